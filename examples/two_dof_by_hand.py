@@ -1,0 +1,44 @@
+"""Build the paper's 2-DOF loop by hand from blocks, run it, and print the IAE.
+
+    python examples/two_dof_by_hand.py [t_final]
+"""
+
+import sys
+
+import numpy as np
+
+from nsomo_cosim import Master, TwoLinkArm, make_observer
+from nsomo_cosim.blocks import (
+    ModelTerms,
+    ObserverBlock,
+    PDGravityController,
+    Sensor,
+    SensorNoise,
+    SineTrajectory,
+)
+from nsomo_cosim.disturbances import paper_2dof_disturbance
+from nsomo_cosim.metrics import iae
+from plants.two_link import TwoLinkPlant
+
+t_final = float(sys.argv[1]) if len(sys.argv) > 1 else 20.0
+arm = TwoLinkArm()                       # the observer's (and controller's) model
+dist = paper_2dof_disturbance()          # tau_ext = [5 sin t, 5 sgn(sin t)]
+noise = SensorNoise(bound=6.0e-4)
+
+m = Master(h=1e-3)
+m.add(
+    TwoLinkPlant("plant", disturbance=dist),
+    PDGravityController("ctrl", arm, SineTrajectory(1.0, 1.0), Kp=[100.0, 50.0], Kd=[8.0, 1.3]),
+    Sensor("sensor", 2, q=noise, dq=noise, tau=noise, seed=0),
+    ModelTerms("model", arm),
+    ObserverBlock("nsomo", make_observer("NSOMO", 2, k=15, mu=0.6, alpha=10, beta=0.4)),
+)
+for src, dst in [("plant.q", "ctrl.q"), ("plant.dq", "ctrl.dq"), ("ctrl.tau", "plant.tau"),
+                 ("plant.q", "sensor.q"), ("plant.dq", "sensor.dq"), ("ctrl.tau", "sensor.tau"),
+                 ("sensor.q_meas", "model.q"), ("sensor.dq_meas", "model.dq"),
+                 ("sensor.tau_meas", "nsomo.tau"), ("model.p", "nsomo.p"), ("model.beta", "nsomo.beta")]:
+    m.connect(src, dst)
+
+res = m.run(t_final, record=["plant.tau_ext", "nsomo.tau_ext"])
+print("evaluation order:", m.order())
+print("NSOMO IAE per joint (N·m·s):", np.round(iae(res["nsomo.tau_ext"], res["plant.tau_ext"], m.h), 3))

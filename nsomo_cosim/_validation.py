@@ -1,0 +1,70 @@
+"""Small validators shared by parameter dataclasses and functions.
+
+Each raises :class:`ValueError` (or :class:`TypeError`) with a message that
+names the offending parameter or signal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def as_float_array(name, value):
+    """Convert to a float array, refusing non-numeric input with the name."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be numeric, got {value!r}") from exc
+    return arr
+
+
+def check_finite(name, value):
+    arr = as_float_array(name, value)
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))
+        raise ValueError(f"{name} contains NaN or inf (first at index {tuple(bad[0])})")
+    return arr
+
+
+def check_positive(name, value):
+    """Return ``value`` as float array (or float) after checking ``> 0`` and finite."""
+    arr = check_finite(name, value)
+    if np.any(arr <= 0):
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return float(arr) if arr.ndim == 0 else arr
+
+
+def check_nonnegative(name, value):
+    arr = check_finite(name, value)
+    if np.any(arr < 0):
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return float(arr) if arr.ndim == 0 else arr
+
+
+def check_open_unit(name, value):
+    """Check ``0 < value < 1``."""
+    arr = check_finite(name, value)
+    if np.any((arr <= 0) | (arr >= 1)):
+        raise ValueError(f"{name} must lie in the open interval (0, 1), got {value!r}")
+    return float(arr) if arr.ndim == 0 else arr
+
+
+def check_joint_vector(name, value, n=None):
+    """Check a per-joint parameter: a scalar or a 1-D array of length ``n``."""
+    arr = check_finite(name, value)
+    if arr.ndim > 1:
+        raise ValueError(f"{name} must be a scalar or a 1-D per-joint vector, got shape {arr.shape}")
+    if n is not None and arr.ndim == 1 and arr.shape[0] != n:
+        raise ValueError(f"{name} has {arr.shape[0]} entries but the robot has {n} joints")
+    return arr
+
+
+def check_signal(name, value, n):
+    """Check a joint signal of shape ``(..., n)`` with finite entries."""
+    arr = as_float_array(name, value)
+    if arr.ndim == 0 or arr.shape[-1] != n:
+        raise ValueError(f"signal {name} must have shape (..., {n}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))
+        raise ValueError(f"signal {name} contains NaN or inf (first at index {tuple(bad[0])})")
+    return arr

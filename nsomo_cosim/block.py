@@ -1,0 +1,80 @@
+"""The block contract: the FMI 2.0 co-simulation slave, in Python.
+
+A block has named inputs and outputs, parameters given at construction, and
+three calls that a :class:`~nsomo_cosim.master.Master` makes:
+
+``setup(t0)``
+    Enter the initialisation mode and leave it: reset internal state.
+``evaluate(t)``
+    Compute the outputs at the communication point ``t`` from the state and,
+    for a block with ``feedthrough = True``, from the inputs just set
+    (fmi2SetReal then fmi2GetReal at the same instant).
+``do_step(t, h)``
+    Advance the state from ``t`` to ``t + h`` using the inputs set at ``t``
+    (fmi2DoStep). Inputs are held constant over the step (zero-order hold).
+
+Inputs are read from ``self.u[name]``, outputs are written to ``self.y[name]``.
+Signals are NumPy arrays; joint signals have shape ``(..., n)``.
+A Python block and an FMU block (:mod:`nsomo_cosim.fmu_block`) are
+interchangeable: the master only uses this contract.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["Block"]
+
+
+class Block:
+    """Base class of every co-simulation block.
+
+    Subclasses set :attr:`inputs`, :attr:`outputs` (tuples of names),
+    :attr:`feedthrough`, and may give defaults for optional inputs in
+    :attr:`input_defaults`.
+    """
+
+    inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+    #: True when an output at ``t`` depends on an input at the same ``t``.
+    feedthrough: bool = False
+    #: Inputs that may be left unconnected, with their values.
+    input_defaults: dict = {}
+
+    def __init__(self, name: str):
+        if not isinstance(name, str) or not name or "." in name:
+            raise ValueError(f"block name must be a non-empty string without '.', got {name!r}")
+        self.name = name
+        self.u: dict[str, np.ndarray] = {}
+        self.y: dict[str, np.ndarray] = {}
+
+    # -- the contract ------------------------------------------------------------
+    def setup(self, t0: float) -> None:
+        """Reset state for a run starting at ``t0`` (s)."""
+
+    def evaluate(self, t: float) -> None:
+        """Write ``self.y`` for the communication point ``t``."""
+        raise NotImplementedError
+
+    def do_step(self, t: float, h: float) -> None:
+        """Advance from ``t`` to ``t + h`` (s) with the inputs set at ``t``."""
+
+    def terminate(self) -> None:
+        """Release resources (files, FMU instances, physics servers)."""
+
+    # -- helpers -----------------------------------------------------------------
+    def describe(self) -> dict:
+        """Names of the ports and the parameters, for a result's config."""
+        return {
+            "type": f"{type(self).__module__}.{type(self).__qualname__}",
+            "inputs": list(self.inputs),
+            "outputs": list(self.outputs),
+            "params": self.parameters(),
+        }
+
+    def parameters(self) -> dict:
+        """JSON-serialisable parameters (override)."""
+        return {}
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name!r}>"

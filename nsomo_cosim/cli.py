@@ -1,0 +1,104 @@
+"""Command line: ``nsomo-cosim <command> ...``.
+
+Commands
+--------
+run        run a scenario by name and write a result folder
+scenarios  list the scenarios
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import __version__
+
+EPILOG = """examples:
+  nsomo-cosim run paper-2dof --out runs/paper2dof
+  nsomo-cosim run paper-2dof --out runs/p5 --seeds 5 --t-final 10
+  nsomo-cosim scenarios
+"""
+
+
+def _add_run(sub):
+    from .scenarios import SCENARIOS
+
+    p = sub.add_parser(
+        "run",
+        help="run a scenario and write DIR/metrics.json, table.md, signals.npz and figures",
+        description="Run a named scenario. Scenarios: "
+        + "; ".join(f"{k}: {v}" for k, v in SCENARIOS.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("scenario", help="scenario name (see 'nsomo-cosim scenarios')")
+    p.add_argument("--out", required=True, metavar="DIR", help="result folder to create")
+    p.add_argument("--seed", type=int, default=None, help="first noise seed (default: the scenario's, 0)")
+    p.add_argument("--seeds", type=int, default=None,
+                   help="number of noise seeds run as one batch; tables then show mean ± std")
+    p.add_argument("--t-final", type=float, default=None, metavar="S", help="horizon in seconds")
+    p.add_argument("--config", default=None, metavar="FILE.toml",
+                   help="scenario file replacing the built-in one (same keys)")
+    p.add_argument("--backend", choices=("python", "fmu"), default="python",
+                   help="python blocks, or the observer and plant as FMUs (fmpy)")
+    p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=_cmd_run)
+
+
+def _cmd_run(args):
+    from .scenarios import run_scenario
+
+    r = run_scenario(args.scenario, args.out, config=args.config, overwrite=args.overwrite,
+                     progress=False if args.no_progress else None, backend=args.backend,
+                     seed=args.seed, seeds=args.seeds, t_final=args.t_final)
+    print(r["table"])
+    print(f"wrote {r['out']}/ (metrics.json, table.md, signals.npz, figures) in {r['wall_s']:.2f} s")
+    return 0
+
+
+def _cmd_scenarios(args):
+    from .scenarios import SCENARIOS
+
+    for k, v in SCENARIOS.items():
+        print(f"{k:20s} {v}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="nsomo-cosim",
+        description="Sensorless collision detection: GM, SOMO and NSOMO momentum observers, "
+        "TVDT thresholds, co-simulation and theorem checks.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"nsomo-cosim {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _add_run(sub)
+    p = sub.add_parser("scenarios", help="list the scenarios", description="List the scenarios.")
+    p.set_defaults(func=_cmd_scenarios)
+    for extra in _EXTRA_COMMANDS:
+        extra(sub)
+    return parser
+
+
+#: Other modules register their subcommands here (fmu, verify, bandwidth, detect ...).
+_EXTRA_COMMANDS: list = []
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, KeyError, TypeError, FileExistsError, FileNotFoundError) as exc:
+        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"nsomo-cosim: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,236 @@
+"""The co-simulation master: owns the clock, the connections and the recorder.
+
+Blocks know nothing about each other. The master connects an output
+``"src.port"`` to an input ``"dst.port"`` by name, steps every block at a fixed
+communication step ``h`` and records chosen signals.
+
+One communication point ``t_k = t0 + k h`` runs in three phases:
+
+1. **evaluate** the blocks in dependency order (a block with direct
+   feedthrough comes after the blocks that feed it); each block's inputs are
+   set from the outputs already computed at ``t_k``;
+2. **record** the chosen signals at ``t_k``;
+3. **step**: set every input again (so blocks without feedthrough also see the
+   values at ``t_k``) and call ``do_step(t_k, h)`` on every block.
+
+This is the usual fixed-step Gauss–Seidel order of an FMI master for a loop
+whose algebraic part is acyclic; an algebraic loop (a cycle of feedthrough
+blocks) is refused with the blocks named.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .block import Block
+
+__all__ = ["Master", "Result"]
+
+
+@dataclass
+class Result:
+    """Recorded signals of a run.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N + 1,)
+        Communication points (s).
+    signals : dict[str, ndarray]
+        ``"block.port"`` -> array of shape ``(N + 1, ...)``.
+    """
+
+    t: np.ndarray
+    signals: dict = field(default_factory=dict)
+    h: float = 0.0
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        try:
+            return self.signals[key]
+        except KeyError:
+            raise KeyError(
+                f"signal {key!r} was not recorded; recorded: {sorted(self.signals)}"
+            ) from None
+
+    def save_npz(self, path) -> None:
+        np.savez_compressed(path, t=self.t, h=self.h, **self.signals)
+
+    @classmethod
+    def load_npz(cls, path) -> Result:
+        with np.load(path) as data:
+            sig = {k: data[k] for k in data.files if k not in ("t", "h")}
+            return cls(t=data["t"], signals=sig, h=float(data["h"]))
+
+
+class Master:
+    """Fixed-step co-simulation master.
+
+    Parameters
+    ----------
+    h : float
+        Communication step (s), ``> 0``.
+
+    Examples
+    --------
+    >>> m = Master(h=1e-3)                                   # doctest: +SKIP
+    >>> m.add(plant, ctrl); m.connect("plant.q", "ctrl.q")  # doctest: +SKIP
+    >>> res = m.run(t_final=1.0, record=["plant.q"])         # doctest: +SKIP
+    """
+
+    def __init__(self, h: float):
+        if not (isinstance(h, int | float) and math.isfinite(h) and h > 0):
+            raise ValueError(f"communication step h must be a finite number > 0, got {h!r}")
+        self.h = float(h)
+        self.blocks: dict[str, Block] = {}
+        self._conn: dict[tuple[str, str], tuple[str, str]] = {}  # (dst, port) -> (src, port)
+
+    # -- building ----------------------------------------------------------------
+    def add(self, *blocks: Block) -> Master:
+        for b in blocks:
+            if not isinstance(b, Block):
+                raise TypeError(f"{b!r} is not a Block")
+            if b.name in self.blocks:
+                raise ValueError(f"a block named {b.name!r} is already in the master")
+            self.blocks[b.name] = b
+        return self
+
+    def _split(self, signal: str, kind: str) -> tuple[str, str]:
+        if not isinstance(signal, str) or signal.count(".") < 1:
+            raise ValueError(f"signal names are 'block.port', got {signal!r}")
+        bname, port = signal.split(".", 1)
+        if bname not in self.blocks:
+            raise KeyError(f"no block named {bname!r} (in {signal!r}); blocks: {sorted(self.blocks)}")
+        ports = self.blocks[bname].inputs if kind == "input" else self.blocks[bname].outputs
+        if port not in ports:
+            raise KeyError(f"block {bname!r} has no {kind} {port!r}; its {kind}s: {list(ports)}")
+        return bname, port
+
+    def connect(self, src: str, dst: str) -> Master:
+        """Connect output ``src`` (``"block.port"``) to input ``dst``."""
+        s = self._split(src, "output")
+        d = self._split(dst, "input")
+        if d in self._conn:
+            raise ValueError(f"input {dst!r} is already connected to {'.'.join(self._conn[d])!r}")
+        self._conn[d] = s
+        return self
+
+    @property
+    def connections(self) -> list[tuple[str, str]]:
+        return [(".".join(s), ".".join(d)) for d, s in self._conn.items()]
+
+    # -- ordering ----------------------------------------------------------------
+    def order(self) -> list[str]:
+        """Evaluation order: topological over feedthrough dependencies."""
+        deps = {name: set() for name in self.blocks}
+        for (dname, _), (sname, _) in self._conn.items():
+            if self.blocks[dname].feedthrough and sname != dname:
+                deps[dname].add(sname)
+            elif self.blocks[dname].feedthrough and sname == dname:
+                raise ValueError(f"algebraic loop: block {dname!r} feeds its own feedthrough input")
+        order, done, visiting = [], set(), []
+
+        def visit(n):
+            if n in done:
+                return
+            if n in visiting:
+                cyc = visiting[visiting.index(n):] + [n]
+                raise ValueError("algebraic loop through feedthrough blocks: " + " -> ".join(cyc))
+            visiting.append(n)
+            for m in sorted(deps[n]):
+                visit(m)
+            visiting.pop()
+            done.add(n)
+            order.append(n)
+
+        for n in self.blocks:  # insertion order is kept where free
+            visit(n)
+        return order
+
+    def _check_inputs(self):
+        for b in self.blocks.values():
+            for port in b.inputs:
+                if (b.name, port) not in self._conn and port not in b.input_defaults:
+                    raise ValueError(f"input {b.name}.{port} is not connected and has no default")
+
+    # -- running -----------------------------------------------------------------
+    def run(self, t_final: float, record=(), t0: float = 0.0, progress: bool | None = None) -> Result:
+        """Run from ``t0`` to ``t_final`` and return the recorded signals.
+
+        Parameters
+        ----------
+        t_final : float
+            End time (s); the number of steps is ``round((t_final - t0) / h)``.
+        record : iterable of str
+            Output signals ``"block.port"`` to record at every point.
+        progress : bool, optional
+            Show a progress bar (default: when the run has more than 5000 steps).
+        """
+        if not (math.isfinite(t_final) and t_final > t0):
+            raise ValueError(f"t_final must be finite and > t0 = {t0}, got {t_final!r}")
+        n_steps = int(round((t_final - t0) / self.h))
+        if n_steps < 1:
+            raise ValueError(f"horizon {t_final - t0} s is shorter than one step h = {self.h} s")
+        record = list(record)
+        rec_keys = [self._split(r, "output") for r in record]
+        self._check_inputs()
+        order = [self.blocks[n] for n in self.order()]
+        blocks = list(self.blocks.values())
+        # per block: list of (input port, source block, source port)
+        wiring = {b.name: [] for b in blocks}
+        for (dname, dport), (sname, sport) in self._conn.items():
+            wiring[dname].append((dport, self.blocks[sname], sport))
+        for b in blocks:
+            for port, val in b.input_defaults.items():
+                b.u.setdefault(port, np.asarray(val, dtype=float))
+        for b in blocks:
+            b.setup(t0)
+        t = t0 + self.h * np.arange(n_steps + 1)
+        buffers: dict[str, np.ndarray] = {}
+        show = progress if progress is not None else n_steps > 5000
+        bar = None
+        if show:
+            from tqdm import tqdm
+
+            bar = tqdm(total=n_steps, unit="step", desc="co-simulation", mininterval=0.5)
+        try:
+            for k in range(n_steps + 1):
+                tk = float(t[k])
+                for b in order:  # phase 1: evaluate
+                    if b.feedthrough:
+                        u = b.u
+                        for port, src, sport in wiring[b.name]:
+                            u[port] = src.y[sport]
+                    b.evaluate(tk)
+                for key, (bn, port) in zip(record, rec_keys, strict=True):  # phase 2
+                    val = self.blocks[bn].y[port]
+                    buf = buffers.get(key)
+                    if buf is None:
+                        val = np.asarray(val)
+                        buf = buffers[key] = np.empty((n_steps + 1,) + val.shape, dtype=val.dtype)
+                    buf[k] = val
+                if k == n_steps:
+                    break
+                for b in blocks:  # phase 3: step
+                    u = b.u
+                    for port, src, sport in wiring[b.name]:
+                        u[port] = src.y[sport]
+                    b.do_step(tk, self.h)
+                if bar is not None and k % 200 == 0:
+                    bar.update(min(200, n_steps - bar.n))
+        finally:
+            if bar is not None:
+                bar.update(n_steps - bar.n)
+                bar.close()
+            for b in blocks:
+                b.terminate()
+        return Result(t=t, signals=buffers, h=self.h)
+
+    def describe(self) -> dict:
+        return {
+            "h": self.h,
+            "blocks": {n: b.describe() for n, b in self.blocks.items()},
+            "connections": self.connections,
+            "order": self.order(),
+        }

@@ -1,0 +1,405 @@
+"""Momentum observers of the external joint torque: GM, SOMO and NSOMO.
+
+All three share one discrete-time form, explicit Euler at the step ``h``
+(fixed, or the actual step of an irregular log). With
+``beta = g(q) - C(q, dq)^T dq`` and ``p = M(q) dq`` (De Luca's convention,
+so that eq. (13) reads ``dp/dt = tau - beta + tau_ext``), at sample ``k``::
+
+    p_tilde_k = p_k - p_hat_k
+    r_k       = residual of the observer            (the estimate of tau_ext)
+    p_hat_{k+1} = p_hat_k + h_k * (tau_k - rho_k - beta_k + u_k)
+
+with the correction ``u_k`` and residual ``r_k`` per observer:
+
+======  ===============================================  ==========================
+GM      ``u_k = K p_tilde_k``                  eq. (14)  ``r_k = u_k``
+SOMO    ``u_k = T |p_tilde_k|^(1/2) sgn(p_tilde_k) + sigma_k``  ``r_k = sigma_k`` (or
+        ``sigma_{k+1} = sigma_k + h_k Q sgn(p_tilde_k)`` eq. (15)  ``u_k`` with
+                                                                  ``residual="full"``)
+NSOMO   ``u_k = -nrl(p_tilde_k)`` (eq. (17) with S = p_tilde)     ``r_k = u_k``
+        eq. (18) is ``k2 = 1``
+======  ===============================================  ==========================
+
+Initialisation: ``p_hat_0 = p_0`` (the first measured momentum), ``sigma_0 = 0``,
+and ``sgn(0) = 0``. The residual at sample ``k`` therefore uses only inputs up
+to sample ``k`` and ``r_0 = 0`` for GM and NSOMO. ``rho`` is an optional known
+internal disturbance (e.g. friction compensation, the paper's ρ), zero by default.
+The C implementation in ``fmus/`` follows this exact update to round-off.
+
+Shapes: every signal is ``(..., n)``: joints last, any leading batch axes.
+Gains are scalars or per-joint vectors of shape ``(n,)``, or, to sweep
+parameters in one batch, arrays broadcastable to the batch shape ``(..., n)``.
+
+Interpretation notes (the paper is silent or ambiguous):
+
+* The paper writes ``G(q_dot)`` in eqs. (14) and (18); it is ``G(q)``.
+* For SOMO the paper states ``sigma ≈ tau_ext`` (below eq. 15); that is the
+  default residual. Adding the ``T`` term (``residual="full"``) gives the full
+  correction ``u_k``, which is noisier but has no integrator lag.
+* ``T`` and ``Q`` are matrices in the paper; here they are diagonal (per joint).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from ._validation import (
+    check_joint_vector,
+    check_open_unit,
+    check_positive,
+    check_signal,
+)
+from .reaching_laws import nrl
+
+__all__ = [
+    "GMParams",
+    "SOMOParams",
+    "NSOMOParams",
+    "MomentumObserver",
+    "GM",
+    "SOMO",
+    "NSOMO",
+    "make_observer",
+    "run_observer",
+    "PAPER_TABLE1",
+]
+
+
+def _positive_gain(name, value):
+    arr = check_joint_vector(name, value) if np.ndim(value) <= 1 else np.asarray(value, float)
+    check_positive(name, arr)
+    return arr
+
+
+def _unit_gain(name, value):
+    arr = check_joint_vector(name, value) if np.ndim(value) <= 1 else np.asarray(value, float)
+    check_open_unit(name, arr)
+    return arr
+
+
+def _freeze(arr):
+    arr = np.array(arr, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class GMParams:
+    """Generalized-momentum observer, eq. (14).
+
+    Parameters
+    ----------
+    K : float or array_like, shape (n,)
+        Observer gain, ``K > 0`` (1/s); the residual is a first-order filter
+        ``r/tau_ext = K/(s + K)`` of bandwidth ``K`` rad/s.
+    """
+
+    K: object = 7.5
+    name: ClassVar[str] = "GM"
+
+    def __post_init__(self):
+        object.__setattr__(self, "K", _freeze(_positive_gain("gm.K", self.K)))
+
+
+@dataclass(frozen=True)
+class SOMOParams:
+    """Super-twisting sliding-mode momentum observer, eq. (15).
+
+    Parameters
+    ----------
+    T : float or array_like, shape (n,)
+        Proportional (square-root) gain, ``T > 0`` (N·m / (N·m·s)^(1/2)).
+    Q : float or array_like, shape (n,)
+        Integral gain, ``Q > 0`` (N·m/s): the largest rate of change of ``sigma``.
+    residual : {"sigma", "full"}
+        ``"sigma"`` (paper: ``sigma ≈ tau_ext``) or ``"full"`` (``u_k``).
+    """
+
+    T: object = 10.0
+    Q: object = 20.0
+    residual: str = "sigma"
+    name: ClassVar[str] = "SOMO"
+
+    def __post_init__(self):
+        object.__setattr__(self, "T", _freeze(_positive_gain("somo.T", self.T)))
+        object.__setattr__(self, "Q", _freeze(_positive_gain("somo.Q", self.Q)))
+        if self.residual not in ("sigma", "full"):
+            raise ValueError(f"somo.residual must be 'sigma' or 'full', got {self.residual!r}")
+
+
+@dataclass(frozen=True)
+class NSOMOParams:
+    """Novel sliding-mode momentum observer built on the NRL, eqs. (17)-(18).
+
+    Parameters
+    ----------
+    k : float or array_like, shape (n,)
+        Gain, ``k > 0``; the NRL gain varies in ``[k, k/mu]``.
+    mu : float or array_like
+        ``0 < mu < 1``.
+    alpha : float or array_like
+        ``alpha > 0`` (1/(N·m·s)).
+    beta : float or array_like
+        ``0 < beta < 1``.
+    k2 : float or array_like, default 1
+        Weight of the ``|p_tilde|^(1+beta)`` term; eq. (18) is ``k2 = 1``.
+    """
+
+    k: object = 15.0
+    mu: object = 0.6
+    alpha: object = 10.0
+    beta: object = 0.4
+    k2: object = 1.0
+    name: ClassVar[str] = "NSOMO"
+
+    def __post_init__(self):
+        for fname in ("k", "alpha", "k2"):
+            val = _positive_gain(f"nsomo.{fname}", getattr(self, fname))
+            object.__setattr__(self, fname, _freeze(val))
+        for fname in ("mu", "beta"):
+            val = _unit_gain(f"nsomo.{fname}", getattr(self, fname))
+            object.__setattr__(self, fname, _freeze(val))
+
+
+#: The paper's Table 1 parameters.
+PAPER_TABLE1 = {
+    "GM": GMParams(K=7.5),
+    "SOMO": SOMOParams(T=10.0, Q=20.0),
+    "NSOMO": NSOMOParams(k=15.0, mu=0.6, alpha=10.0, beta=0.4, k2=1.0),
+}
+
+
+@dataclass
+class MomentumObserver:
+    """Common discrete-time momentum observer (see the module docstring).
+
+    Use :meth:`reset` with the first momentum, then :meth:`step` once per
+    sample, or :meth:`residual` and :meth:`advance` separately (the block
+    contract of :mod:`nsomo_cosim.blocks`: evaluate the output at ``t_k``,
+    then advance to ``t_{k+1}``).
+
+    Parameters
+    ----------
+    params : GMParams, SOMOParams or NSOMOParams
+    n : int
+        Number of joints.
+    """
+
+    params: object
+    n: int
+    p_hat: np.ndarray | None = field(default=None, init=False, repr=False)
+    sigma: np.ndarray | None = field(default=None, init=False, repr=False)
+    _u: np.ndarray | None = field(default=None, init=False, repr=False)
+    _ptilde: np.ndarray | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self):
+        if not isinstance(self.n, int | np.integer) or self.n < 1:
+            raise ValueError(f"n (number of joints) must be a positive integer, got {self.n!r}")
+        for fname in getattr(self.params, "__dataclass_fields__", {}):
+            val = getattr(self.params, fname)
+            if isinstance(val, np.ndarray) and val.ndim >= 1 and val.shape[-1] not in (1, self.n):
+                raise ValueError(
+                    f"{self.params.name.lower()}.{fname} has {val.shape[-1]} entries "
+                    f"but the observer has n = {self.n} joints"
+                )
+
+    @property
+    def name(self) -> str:
+        return self.params.name
+
+    # --- state -----------------------------------------------------------------
+    def reset(self, p0):
+        """Initialise with the first measured momentum ``p0`` (shape ``(..., n)``)."""
+        p0 = check_signal("p", p0, self.n)
+        self.p_hat = np.array(p0, dtype=float, copy=True)
+        self.sigma = np.zeros_like(self.p_hat)
+        self._u = None
+        return self
+
+    @property
+    def initialised(self) -> bool:
+        return self.p_hat is not None
+
+    def get_state(self) -> dict:
+        """A copy of the internal state (for save/restore, like fmi2GetFMUstate)."""
+        if not self.initialised:
+            raise RuntimeError(f"{self.name} observer is not initialised: call reset(p0) first")
+        return {"p_hat": self.p_hat.copy(), "sigma": self.sigma.copy()}
+
+    def set_state(self, state: dict):
+        self.p_hat = np.array(state["p_hat"], dtype=float, copy=True)
+        self.sigma = np.array(state["sigma"], dtype=float, copy=True)
+        self._u = None
+
+    # --- the update ---------------------------------------------------------------
+    def _correction(self, ptilde):
+        """Return ``(u_k, r_k)`` for the momentum error ``ptilde``."""
+        raise NotImplementedError
+
+    def residual(self, p):
+        """Residual ``r_k`` (N·m) for the momentum ``p_k``, without advancing.
+
+        Initialises ``p_hat = p`` on the first call if :meth:`reset` was not called.
+        """
+        if not self.initialised:
+            self.reset(p)
+        p = np.asarray(p, dtype=float)
+        if p.shape[-1:] != (self.n,):
+            raise ValueError(f"signal p must have shape (..., {self.n}), got {p.shape}")
+        ptilde = p - self.p_hat
+        u, r = self._correction(ptilde)
+        if not np.all(np.isfinite(u)):
+            raise ValueError(
+                f"{self.name}: signal p contains NaN or inf (or the state diverged); "
+                "no step was taken"
+            )
+        self._ptilde, self._u = ptilde, u
+        return r
+
+    def advance(self, tau, beta, h, rho=None):
+        """Advance ``p_hat`` (and ``sigma``) from sample k to k+1.
+
+        Uses the correction computed by the last :meth:`residual` call.
+
+        Parameters
+        ----------
+        tau : array_like, (..., n)
+            Joint torque at sample k (N·m).
+        beta : array_like, (..., n)
+            ``g(q) - C^T(q, dq) dq`` at sample k (N·m).
+        h : float
+            Step to the next sample (s), ``> 0``.
+        rho : array_like, (..., n), optional
+            Known internal disturbance to compensate (N·m).
+        """
+        if self._u is None:
+            raise RuntimeError(f"{self.name}: call residual(p_k) before advance()")
+        if not (h > 0 and np.isfinite(h)):
+            raise ValueError(f"step h must be a finite number > 0, got {h!r}")
+        rate = np.asarray(tau, dtype=float) - np.asarray(beta, dtype=float) + self._u
+        if rho is not None:
+            rate = rate - np.asarray(rho, dtype=float)
+        if rate.shape[-1:] != (self.n,) or not np.all(np.isfinite(rate)):
+            _explain_bad("tau", tau, self.n)
+            _explain_bad("beta", beta, self.n)
+            if rho is not None:
+                _explain_bad("rho", rho, self.n)
+            raise ValueError(f"{self.name}: inputs have incompatible shapes {rate.shape}")
+        self.p_hat = self.p_hat + h * rate  # eq. (14)/(15)/(18), explicit Euler
+        self._advance_extra(h)
+        self._u = None
+
+    def _advance_extra(self, h):
+        pass
+
+    def step(self, tau, p, beta, h, rho=None):
+        """``r_k = residual(p_k)`` then ``advance(tau_k, beta_k, h)``; returns ``r_k``."""
+        r = self.residual(p)
+        self.advance(tau, beta, h, rho)
+        return r
+
+
+def _explain_bad(name, value, n):
+    check_signal(name, value, n)
+
+
+class GM(MomentumObserver):
+    """Generalized momentum observer, eq. (14): ``r = K (p - p_hat)``."""
+
+    def __init__(self, params: GMParams | None = None, n: int = 2):
+        super().__init__(params or GMParams(), n)
+
+    def _correction(self, ptilde):
+        u = self.params.K * ptilde
+        return u, u
+
+
+class SOMO(MomentumObserver):
+    """Super-twisting sliding-mode momentum observer, eq. (15)."""
+
+    def __init__(self, params: SOMOParams | None = None, n: int = 2):
+        super().__init__(params or SOMOParams(), n)
+
+    def _correction(self, ptilde):
+        s = np.sign(ptilde)
+        self._sgn = s
+        u = self.params.T * np.sqrt(np.abs(ptilde)) * s + self.sigma
+        r = self.sigma.copy() if self.params.residual == "sigma" else u
+        return u, r
+
+    def _advance_extra(self, h):
+        self.sigma = self.sigma + h * self.params.Q * self._sgn  # eq. (15)
+
+
+class NSOMO(MomentumObserver):
+    """Novel sliding-mode momentum observer, eq. (18), with general ``k2`` (eq. 17)."""
+
+    def __init__(self, params: NSOMOParams | None = None, n: int = 2):
+        super().__init__(params or NSOMOParams(), n)
+
+    def _correction(self, ptilde):
+        P = self.params
+        u = -nrl(ptilde, P.k, P.mu, P.alpha, P.beta, P.k2, validate=False)
+        return u, u
+
+
+_CLASSES = {"GM": (GM, GMParams), "SOMO": (SOMO, SOMOParams), "NSOMO": (NSOMO, NSOMOParams)}
+
+
+def make_observer(kind: str, n: int, **params) -> MomentumObserver:
+    """Build an observer by name (``"GM"``, ``"SOMO"``, ``"NSOMO"``, case-insensitive)."""
+    key = str(kind).upper()
+    if key not in _CLASSES:
+        raise ValueError(f"unknown observer {kind!r}; choose one of {sorted(_CLASSES)}")
+    cls, pcls = _CLASSES[key]
+    try:
+        p = pcls(**params)
+    except TypeError as exc:
+        raise TypeError(f"bad parameters for {key}: {exc}") from exc
+    return cls(p, n)
+
+
+def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None) -> np.ndarray:
+    """Run an observer over a whole recorded series.
+
+    Parameters
+    ----------
+    observer : MomentumObserver
+        Reset here with ``p[0]``.
+    t : array_like, shape (N,)
+        Strictly increasing sample times (s); the actual step ``t[k+1]-t[k]``
+        is used, so irregular logs are handled.
+    tau, p, beta : array_like, shape (N, ..., n)
+    rho : array_like, shape (N, ..., n), optional
+
+    Returns
+    -------
+    r : ndarray, shape (N, ..., n)
+        Residuals ``r_k`` (N·m).
+    """
+    t = np.asarray(t, dtype=float)
+    n = observer.n
+    tau = check_signal("tau", tau, n)
+    p = check_signal("p", p, n)
+    beta = check_signal("beta", beta, n)
+    if t.ndim != 1 or t.shape[0] != p.shape[0] or tau.shape != p.shape or beta.shape != p.shape:
+        raise ValueError(
+            f"shapes do not match: t {t.shape}, tau {tau.shape}, p {p.shape}, beta {beta.shape}"
+        )
+    dt = np.diff(t)
+    if np.any(~(dt > 0)):
+        k = int(np.argmax(~(dt > 0)))
+        raise ValueError(f"time stamps must be strictly increasing (t[{k + 1}] <= t[{k}])")
+    if rho is not None:
+        rho = check_signal("rho", rho, n)
+    observer.reset(p[0])
+    out = np.empty_like(p)
+    N = t.shape[0]
+    for k in range(N):
+        out[k] = observer.residual(p[k])
+        if k + 1 < N:
+            observer.advance(tau[k], beta[k], dt[k], None if rho is None else rho[k])
+    return out

@@ -1,0 +1,177 @@
+"""Robot model terms: the observer's model of the robot.
+
+The observers need only two terms of the rigid-body model (eq. 1),
+
+* the generalised momentum ``p = M(q) dq``  (N·m·s), eq. (12), and
+* ``beta = g(q) - C(q, dq)^T dq``            (N·m), from eq. (13),
+
+so that ``dp/dt = tau - beta + tau_ext`` (De Luca's convention, using
+Property 1, ``dM/dt = C + C^T``). A :class:`RobotModel` supplies them; it is
+always a separate object from the plant, so model error is explicit.
+
+:class:`TwoLinkArm` is the paper's 2-DOF arm of eqs. (51)-(52). The 7-DOF
+Panda model (Pinocchio, from a URDF) lives in :mod:`plants.panda`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from ._validation import check_positive, check_signal
+
+__all__ = ["RobotModel", "TwoLinkArm", "TwoLinkParams"]
+
+
+@runtime_checkable
+class RobotModel(Protocol):
+    """What an observer needs of a robot: ``n``, ``momentum`` and ``beta``."""
+
+    n: int
+
+    def momentum(self, q, dq) -> np.ndarray:  # pragma: no cover - protocol
+        """``p = M(q) dq``, shape ``(..., n)``."""
+
+    def beta(self, q, dq) -> np.ndarray:  # pragma: no cover - protocol
+        """``g(q) - C(q, dq)^T dq``, shape ``(..., n)``."""
+
+
+@dataclass(frozen=True)
+class TwoLinkParams:
+    """Parameters of the 2-DOF arm of eq. (52); defaults are the paper's values.
+
+    Parameters
+    ----------
+    m1, m2 : float
+        Link masses (kg).
+    rc1, rc2 : float
+        Distances from each joint to its link's centre of mass (m).
+    r1, r2 : float
+        Link lengths (m); ``r2`` does not enter eq. (52).
+    g : float
+        Gravitational acceleration (m/s²); ``g = 0`` gives a horizontal arm.
+
+    Notes
+    -----
+    Eq. (52) has no link inertia about the centre of mass: the links are point
+    masses. The paper calls the arm "horizontal" (Figure 4) yet has gravity
+    terms ``g cos q``; we keep eq. (52) as written (gravity in the plane of motion).
+    """
+
+    m1: float = 0.55
+    m2: float = 0.55
+    rc1: float = 0.18
+    rc2: float = 0.18
+    r1: float = 0.36
+    r2: float = 0.36
+    g: float = 9.81
+
+    def __post_init__(self):
+        for name in ("m1", "m2", "rc1", "rc2", "r1", "r2"):
+            check_positive(f"two_link.{name}", getattr(self, name))
+        if not np.isfinite(self.g) or self.g < 0:
+            raise ValueError(f"two_link.g must be finite and >= 0, got {self.g!r}")
+
+
+class TwoLinkArm:
+    """The paper's 2-DOF arm, eqs. (51)-(52), vectorised over leading axes.
+
+    All methods take ``q, dq`` of shape ``(..., 2)``.
+    """
+
+    n = 2
+
+    def __init__(self, params: TwoLinkParams | None = None):
+        self.params = params or TwoLinkParams()
+        P = self.params
+        self._a = P.m1 * P.rc1**2 + P.m2 * (P.r1**2 + P.rc2**2)
+        self._b = P.m2 * P.r1 * P.rc2
+        self._d = P.m2 * P.rc2**2
+        self._g1 = (P.m1 * P.rc1 + P.m2 * P.r1) * P.g
+        self._g2 = P.m2 * P.rc2 * P.g
+
+    def _check(self, q, dq=None):
+        q = check_signal("q", q, 2)
+        if dq is None:
+            return q
+        dq = check_signal("dq", dq, 2)
+        return q, dq
+
+    def mass_matrix(self, q) -> np.ndarray:
+        """``M(q)``, eq. (52), shape ``(..., 2, 2)`` (kg·m²)."""
+        q = self._check(q)
+        c2 = np.cos(q[..., 1])
+        m11 = self._a + 2.0 * self._b * c2
+        m12 = self._d + self._b * c2
+        m22 = np.full_like(m11, self._d)
+        return np.stack([np.stack([m11, m12], -1), np.stack([m12, m22], -1)], -2)
+
+    def coriolis_matrix(self, q, dq) -> np.ndarray:
+        """``C(q, dq)`` of eq. (51), shape ``(..., 2, 2)``; satisfies ``dM/dt = C + C^T``."""
+        q, dq = self._check(q, dq)
+        c0 = self._b * np.sin(q[..., 1])
+        z = np.zeros_like(c0)
+        row1 = np.stack([-c0 * dq[..., 1], -c0 * (dq[..., 0] + dq[..., 1])], -1)
+        row2 = np.stack([c0 * dq[..., 0], z], -1)
+        return np.stack([row1, row2], -2)
+
+    def gravity(self, q) -> np.ndarray:
+        """``g(q)``, eq. (52), shape ``(..., 2)`` (N·m)."""
+        q = self._check(q)
+        c12 = np.cos(q[..., 0] + q[..., 1])
+        g2 = self._g2 * c12
+        return np.stack([self._g1 * np.cos(q[..., 0]) + g2, g2], -1)
+
+    def momentum(self, q, dq) -> np.ndarray:
+        """``p = M(q) dq`` (N·m·s)."""
+        q, dq = self._check(q, dq)
+        c2 = np.cos(q[..., 1])
+        m11 = self._a + 2.0 * self._b * c2
+        m12 = self._d + self._b * c2
+        return np.stack([m11 * dq[..., 0] + m12 * dq[..., 1], m12 * dq[..., 0] + self._d * dq[..., 1]], -1)
+
+    def beta(self, q, dq) -> np.ndarray:
+        """``beta = g(q) - C^T(q, dq) dq`` (N·m).
+
+        For eq. (51), ``C^T dq = [0, -C0 dq1 (dq1 + dq2)]``.
+        """
+        q, dq = self._check(q, dq)
+        c0 = self._b * np.sin(q[..., 1])
+        g = self.gravity(q)
+        ctq2 = -c0 * dq[..., 0] * (dq[..., 0] + dq[..., 1])
+        return np.stack([g[..., 0], g[..., 1] - ctq2], -1)
+
+    def nonlinear_terms(self, q, dq) -> np.ndarray:
+        """``C(q, dq) dq + g(q)`` (N·m): ``[-C0 dq2 (2 dq1 + dq2), C0 dq1²] + g``."""
+        c0 = self._b * np.sin(q[..., 1])
+        c12 = np.cos(q[..., 0] + q[..., 1])
+        g2 = self._g2 * c12
+        h1 = -c0 * dq[..., 1] * (2.0 * dq[..., 0] + dq[..., 1]) + self._g1 * np.cos(q[..., 0]) + g2
+        h2 = c0 * dq[..., 0] ** 2 + g2
+        return np.stack([h1, h2], -1)
+
+    def forward_dynamics(self, q, dq, tau) -> np.ndarray:
+        """``ddq = M^{-1} (tau - C dq - g)``, eq. (51), closed-form 2x2 inverse.
+
+        Not validated (hot path of the plant integrator).
+        """
+        c2 = np.cos(q[..., 1])
+        m11 = self._a + 2.0 * self._b * c2
+        m12 = self._d + self._b * c2
+        m22 = self._d
+        rhs = tau - self.nonlinear_terms(q, dq)
+        det = m11 * m22 - m12 * m12
+        dd1 = (m22 * rhs[..., 0] - m12 * rhs[..., 1]) / det
+        dd2 = (m11 * rhs[..., 1] - m12 * rhs[..., 0]) / det
+        return np.stack([dd1, dd2], -1)
+
+    def kinetic_energy(self, q, dq) -> np.ndarray:
+        """``0.5 dq^T M dq`` (J)."""
+        return 0.5 * np.sum(dq * self.momentum(q, dq), axis=-1)
+
+    def potential_energy(self, q) -> np.ndarray:
+        """Potential energy whose gradient is ``g(q)`` (J)."""
+        q = self._check(q)
+        return self._g1 * np.sin(q[..., 0]) + self._g2 * np.sin(q[..., 0] + q[..., 1])

@@ -1,0 +1,91 @@
+"""Scenarios: named, data-defined runs that write a result folder.
+
+A scenario is a TOML file (beside this module) validated against its config
+dataclass, plus the code that builds its blocks. ``run_scenario`` runs one by
+name and writes ``metrics.json``, ``table.md``, ``signals.npz``, figures and
+``config.json`` into a folder that appears only when complete.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..results import result_folder, versions, write_json
+
+__all__ = ["SCENARIOS", "run_scenario", "scenario_names"]
+
+#: name -> one-line description
+SCENARIOS = {
+    "paper-2dof": "Section 5: 2-DOF arm, GM/SOMO/NSOMO side by side, Table 2 and Figure 5",
+}
+
+
+def scenario_names() -> list[str]:
+    return sorted(SCENARIOS)
+
+
+def _check_name(name):
+    if name not in SCENARIOS:
+        raise KeyError(f"unknown scenario {name!r}; available: {', '.join(scenario_names())}")
+
+
+def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None, backend="python",
+                 **overrides) -> dict:
+    """Run scenario ``name`` and write its result folder ``out``.
+
+    Parameters
+    ----------
+    config : path, optional
+        A TOML file replacing the scenario's default file.
+    overrides : dict
+        Top-level config keys (``seed``, ``seeds``, ``t_final`` ...); ``None`` values are ignored.
+
+    Returns
+    -------
+    dict with ``metrics``, ``table`` (Markdown), ``wall_s`` and ``out``.
+    """
+    _check_name(name)
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"result folder {out} exists; pass --overwrite to replace it")
+    if name == "paper-2dof":
+        from . import two_dof
+
+        cfg = two_dof.load_config(config, **overrides)
+        with result_folder(out, overwrite=overwrite) as tmp:
+            r = two_dof.run(cfg, progress=progress, backend=backend)
+            table = two_dof.table_markdown(r["metrics"], seeds=cfg.seeds)
+            config_dict = {"scenario": name, "backend": backend, **cfg.to_dict(),
+                           "seeds_used": r["seeds"], "versions": versions()}
+            metrics = {**r["metrics"], "config": config_dict, "wall_s": r["wall_s"],
+                       "paper_table2": two_dof.PAPER_TABLE2}
+            write_json(tmp / "metrics.json", metrics)
+            write_json(tmp / "config.json", config_dict)
+            head = (f"# {name}: Table 2, ours beside the paper's\n\n"
+                    f"{cfg.seeds} noise seed(s) from {cfg.seed}"
+                    f"{' (mean ± std)' if cfg.seeds > 1 else ''}; h = {cfg.h} s; t_f = {cfg.t_final} s; "
+                    f"backend {backend}; wall {r['wall_s']:.2f} s.\n\n")
+            (tmp / "table.md").write_text(head + table)
+            res = r["result"]
+            res.save_npz(tmp / "signals.npz")
+            _figures_2dof(res, cfg, tmp)
+        return {"metrics": r["metrics"], "table": table, "wall_s": r["wall_s"], "out": out}
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _figures_2dof(res, cfg, folder):
+    from ..plotting import plot_estimates
+
+    truth = res["truth.tau_ext"]
+    ests = {k: res[f"{k.lower()}.tau_ext"] for k in cfg.observers}
+    if truth.ndim == 2 and next(iter(ests.values())).ndim == 3:
+        ests = {k: v[:, 0] for k, v in ests.items()}
+    plot_estimates(res.t, truth, ests, folder / "figure5.png",
+                   title="paper-2dof: external torque estimates (cf. paper Figure 5)")
+    # zoom on the first full jump of tau_ext2
+    sel = (res.t > np.pi - 0.3) & (res.t < np.pi + 1.2)
+    plot_estimates(res.t[sel], truth[sel], {k: v[sel] for k, v in ests.items()},
+                   folder / "figure5_zoom_jump.png", joints=[1],
+                   title="paper-2dof: joint 2 around the jump at t = π")

@@ -1,0 +1,354 @@
+"""Scenario ``paper-2dof``: the paper's Section 5 study (Tables 1-2, Figure 5).
+
+The loop, all blocks stepped at ``h = 1 ms`` by the :class:`~nsomo_cosim.master.Master`::
+
+    ctrl (PD + g, ZOH) --tau--> plant (eq. 51, RK4, tau_ext inside) --q,dq--> ctrl
+    plant.q, plant.dq, ctrl.tau --> sensor (U(±6e-4)) --> model (p, beta) --> GM, SOMO, NSOMO
+
+All three observers run side by side on the same measured signals.
+
+Controller gains (the paper does not give them): with a zero-order hold at
+1 kHz, a PD loop is stable only while ``Kd h / lambda_min(M)`` is well below 2;
+eq. (52)'s ``M`` has ``lambda_min ≈ 1.6e-3 kg·m²`` near ``q2 = 0``, so
+``Kd = 20`` diverges (measured: J2 IAE > 2000). We use ``Kp = [100, 50]``,
+``Kd = [8, 1.3]``: joint-wise damping ratio ≈ 0.7, tracking error < 0.11 rad
+under the ±5 N·m disturbances, and a ZOH loop spectral radius < 1 at every
+``q2`` (:func:`zoh_pd_spectral_radius`). The observers do not depend on how
+well the arm tracks; they see the same torques either way.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import time
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from .._validation import check_nonnegative, check_positive
+from ..blocks import ModelTerms, ObserverBlock, PDGravityController, Sensor, SensorNoise, SineTrajectory
+from ..disturbances import SignOfSine, paper_2dof_disturbance
+from ..master import Master, Result
+from ..metrics import hold_rms, iae, rise_time, settling_times, xcorr_delay
+from ..observers import GMParams, NSOMOParams, SOMOParams, make_observer
+from ..robot_model import TwoLinkArm
+
+__all__ = [
+    "TwoDofConfig",
+    "load_config",
+    "build_master",
+    "run",
+    "compute_metrics",
+    "PAPER_TABLE2",
+    "zoh_pd_spectral_radius",
+]
+
+OBSERVERS = ("GM", "SOMO", "NSOMO")
+
+#: Table 2 of the paper: J1 IAE, J2 IAE (printed "Nm"; N·m·s), J1 delay (s),
+#: J1 rise time (s), J2 regulation time (s).
+PAPER_TABLE2 = {
+    "GM": {"iae": [8.49, 8.67], "j1_delay_s": 0.15, "j1_rise_s": 1.5, "j2_settle_s": 0.70},
+    "SOMO": {"iae": [0.60, 16.01], "j1_delay_s": 0.01, "j1_rise_s": 1.33, "j2_settle_s": 0.24},
+    "NSOMO": {"iae": [1.05, 1.06], "j1_delay_s": 0.02, "j1_rise_s": 1.35, "j2_settle_s": 0.10},
+}
+
+_CONFIG_DIR = Path(__file__).resolve().parent
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    Kp: tuple = (100.0, 50.0)
+    Kd: tuple = (8.0, 1.3)
+
+    def __post_init__(self):
+        for k in ("Kp", "Kd"):
+            v = np.broadcast_to(check_positive(f"controller.{k}", getattr(self, k)), (2,))
+            object.__setattr__(self, k, tuple(v.tolist()))
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    amplitude: float = 1.0
+    omega: float = 1.0
+
+    def __post_init__(self):
+        check_nonnegative("trajectory.amplitude", self.amplitude)
+        check_positive("trajectory.omega", self.omega)
+
+
+@dataclass(frozen=True)
+class TwoDofConfig:
+    """Every parameter of the ``paper-2dof`` scenario (defaults: the paper's)."""
+
+    description: str = ""
+    h: float = 1e-3
+    t_final: float = 20.0
+    seed: int = 0
+    seeds: int = 1
+    plant: str = "plants.two_link:TwoLinkPlant"
+    substeps: int = 4
+    noise_bound: float = 6.0e-4
+    disturbance_coupling: str = "exact"
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    observers: dict = field(default_factory=lambda: {
+        "GM": GMParams(), "SOMO": SOMOParams(), "NSOMO": NSOMOParams()})
+
+    def __post_init__(self):
+        check_positive("h", self.h)
+        check_positive("t_final", self.t_final)
+        if self.t_final < 1.0 + 0.5 + self.h:
+            raise ValueError(f"t_final must be at least 1.5 s for the delay metric, got {self.t_final}")
+        if not isinstance(self.seeds, int) or self.seeds < 1:
+            raise ValueError(f"seeds must be a positive integer, got {self.seeds!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not isinstance(self.substeps, int) or self.substeps < 1:
+            raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
+        check_nonnegative("noise_bound", self.noise_bound)
+        if self.disturbance_coupling not in ("exact", "zoh"):
+            raise ValueError(
+                f"disturbance_coupling must be 'exact' or 'zoh', got {self.disturbance_coupling!r}")
+        unknown = set(self.observers) - set(OBSERVERS)
+        if unknown:
+            raise ValueError(f"unknown observers {sorted(unknown)}; choose from {list(OBSERVERS)}")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["observers"] = {k: _params_dict(v) for k, v in self.observers.items()}
+        return d
+
+
+def _params_dict(p):
+    return {f.name: (np.asarray(getattr(p, f.name)).tolist() if isinstance(getattr(p, f.name), np.ndarray)
+                     else getattr(p, f.name)) for f in fields(p)}
+
+
+_PARAM_CLASSES = {"GM": GMParams, "SOMO": SOMOParams, "NSOMO": NSOMOParams}
+
+
+def _build(cls, data, where):
+    names = {f.name for f in fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"unknown key(s) {sorted(unknown)} in {where}; allowed: {sorted(names)}")
+    return cls(**data)
+
+
+def config_from_dict(data: dict) -> TwoDofConfig:
+    """Build a validated config from a (TOML) mapping; unknown keys are refused."""
+    data = dict(data)
+    data.pop("name", None)
+    if "controller" in data:
+        data["controller"] = _build(ControllerConfig, data["controller"], "[controller]")
+    if "trajectory" in data:
+        data["trajectory"] = _build(TrajectoryConfig, data["trajectory"], "[trajectory]")
+    if "observers" in data:
+        obs = {}
+        for k, v in data["observers"].items():
+            if k not in _PARAM_CLASSES:
+                raise ValueError(f"unknown observer [observers.{k}]; choose from {list(OBSERVERS)}")
+            obs[k] = _build(_PARAM_CLASSES[k], v, f"[observers.{k}]")
+        data["observers"] = obs
+    return _build(TwoDofConfig, data, "the scenario file")
+
+
+def load_config(path: str | Path | None = None, **overrides) -> TwoDofConfig:
+    """Load ``paper-2dof.toml`` (or ``path``) and apply keyword overrides."""
+    path = Path(path) if path is not None else _CONFIG_DIR / "paper-2dof.toml"
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"malformed scenario file {path}: {exc}") from exc
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    return config_from_dict(data)
+
+
+def _resolve(spec: str):
+    mod, _, attr = spec.partition(":")
+    if not attr:
+        raise ValueError(f"block type must be 'module:attribute', got {spec!r}")
+    return getattr(importlib.import_module(mod), attr)
+
+
+def build_master(cfg: TwoDofConfig, seeds=None, observers=None) -> Master:
+    """Build the closed loop of the scenario as Python blocks.
+
+    Parameters
+    ----------
+    seeds : list of int, optional
+        Noise seeds; more than one runs a batch (leading axis) in one pass.
+    observers : dict name -> MomentumObserver, optional
+        Override the observers built from ``cfg.observers``.
+    """
+    seeds = [cfg.seed] if seeds is None else list(seeds)
+    batch = len(seeds) > 1
+    arm = TwoLinkArm()  # the observer's and controller's model: exact, as in the paper's Section 5
+    dist = paper_2dof_disturbance()
+    q0 = np.zeros((len(seeds), 2)) if batch else np.zeros(2)
+    plant_cls = _resolve(cfg.plant)
+    plant = plant_cls("plant", disturbance=dist if cfg.disturbance_coupling == "exact" else None,
+                      substeps=cfg.substeps, q0=q0, dq0=np.zeros_like(q0))
+    traj = SineTrajectory(cfg.trajectory.amplitude, cfg.trajectory.omega)
+    ctrl = PDGravityController("ctrl", arm, traj, np.array(cfg.controller.Kp), np.array(cfg.controller.Kd))
+    nz = SensorNoise(cfg.noise_bound)
+    sensor = Sensor("sensor", 2, nz, nz, nz, seed=seeds if batch else seeds[0])
+    model = ModelTerms("model", arm)
+    m = Master(cfg.h)
+    m.add(plant, ctrl, sensor, model)
+    if cfg.disturbance_coupling == "zoh":
+        from ..blocks import TorqueSource
+
+        m.add(TorqueSource("ext", dist))
+        m.connect("ext.tau_ext", "plant.tau_ext_in")
+    m.connect("plant.q", "ctrl.q")
+    m.connect("plant.dq", "ctrl.dq")
+    m.connect("ctrl.tau", "plant.tau")
+    m.connect("plant.q", "sensor.q")
+    m.connect("plant.dq", "sensor.dq")
+    m.connect("ctrl.tau", "sensor.tau")
+    m.connect("sensor.q_meas", "model.q")
+    m.connect("sensor.dq_meas", "model.dq")
+    if observers is None:
+        observers = {k: make_observer(k, 2, **_params_dict(p)) for k, p in cfg.observers.items()}
+    for name, obs in observers.items():
+        b = ObserverBlock(name.lower(), obs)
+        m.add(b)
+        m.connect("sensor.tau_meas", f"{b.name}.tau")
+        m.connect("model.p", f"{b.name}.p")
+        m.connect("model.beta", f"{b.name}.beta")
+    return m
+
+
+def truth_signal(t) -> np.ndarray:
+    """``tau_ext`` at the sample times (N·m), shape ``(N, 2)``."""
+    return paper_2dof_disturbance().sample(t)
+
+
+def compute_metrics(t, h, truth, est) -> dict:
+    """Table 2 metrics for one estimate ``est`` of shape ``(N, 2)`` (see :mod:`metrics`)."""
+    t = np.asarray(t)
+    t_end = t[-1]
+    sq = SignOfSine(5.0, 1.0)
+    jumps = sq.step_times(0.0, t_end + h)
+    period = 2 * math.pi
+    n_per = int((t_end - 1.0 - 0.5) // period)
+    i0 = int(round(1.0 / h))
+    i1 = i0 + int(round(max(n_per, 0) * period / h)) if n_per >= 1 else len(t) - int(round(0.5 / h))
+    full_jumps = [j for j in jumps if j > 0]
+    settle = settling_times(est[:, 1], truth[:, 1], t, full_jumps, band=0.05)
+    finite = [s for s in settle if np.isfinite(s)]
+    return {
+        "iae": iae(est, truth, h).tolist(),
+        "j1_delay_s": xcorr_delay(est[:, 0], truth[:, 0], h, i0, i1, max_lag_s=0.5),
+        "j1_rise_s": rise_time(est[:, 0], t, 5.0, 0.97, 0.05),
+        "j2_settle_s": float(np.mean(finite)) if finite else float("nan"),
+        "j2_settle_per_step_s": settle,
+        "j2_chatter_rms": hold_rms(est[:, 1], truth[:, 1], t, jumps, t_end=t_end + h),
+    }
+
+
+def _aggregate(per_seed: list[dict]) -> dict:
+    keys = ("iae", "j1_delay_s", "j1_rise_s", "j2_settle_s", "j2_chatter_rms")
+    out = {}
+    for k in keys:
+        vals = np.array([d[k] for d in per_seed], float)
+        out[k] = vals.mean(axis=0).tolist()
+        if len(per_seed) > 1:
+            out[k + "_std"] = vals.std(axis=0, ddof=1).tolist()
+    if len(per_seed) == 1:
+        out["j2_settle_per_step_s"] = per_seed[0]["j2_settle_per_step_s"]
+    return out
+
+
+def simulate(cfg: TwoDofConfig, progress=None, backend: str = "python") -> tuple[Result, list[int]]:
+    seeds = list(range(cfg.seed, cfg.seed + cfg.seeds))
+    if backend == "python":
+        m = build_master(cfg, seeds=seeds)
+    elif backend == "fmu":
+        from ..fmu.loop import build_fmu_master
+
+        m = build_fmu_master(cfg, seeds=seeds)
+    else:
+        raise ValueError(f"unknown backend {backend!r}; choose 'python' or 'fmu'")
+    rec = ["plant.q", "plant.dq", "ctrl.tau"] + [f"{k.lower()}.tau_ext" for k in cfg.observers]
+    res = m.run(cfg.t_final, record=rec, progress=progress)
+    return res, seeds
+
+
+def run(cfg: TwoDofConfig, progress=None, backend: str = "python") -> dict:
+    """Simulate and compute the metrics. Returns ``{"result", "metrics", "per_seed", "wall_s"}``."""
+    t0 = time.perf_counter()
+    res, seeds = simulate(cfg, progress=progress, backend=backend)
+    wall = time.perf_counter() - t0
+    truth = truth_signal(res.t)
+    res.signals["truth.tau_ext"] = truth
+    metrics, per_seed = {}, {}
+    for name in cfg.observers:
+        est = res[f"{name.lower()}.tau_ext"]
+        ests = [est] if est.ndim == 2 else [est[:, b] for b in range(est.shape[1])]
+        per = [compute_metrics(res.t, cfg.h, truth, e) for e in ests]
+        per_seed[name] = per
+        metrics[name] = _aggregate(per)
+    return {"result": res, "metrics": metrics, "per_seed": per_seed, "wall_s": wall, "seeds": seeds}
+
+
+def _fmt(v, std=None, nd=2):
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "n/a"
+    s = f"{v:.{nd}f}"
+    if std is not None:
+        s += f" ± {std:.{nd}f}"
+    return s
+
+
+def table_markdown(metrics: dict, seeds: int = 1) -> str:
+    """Table 2, ours beside the paper's."""
+    lines = [
+        "| Observer | J1 IAE (N·m·s) | J2 IAE (N·m·s) | J1 delay (s) | J1 rise (s) | J2 settling (s) "
+        "| J2 chatter RMS (N·m) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, m in metrics.items():
+        def sd(k, m=m):
+            return m.get(k + "_std") if seeds > 1 else None
+
+        iae_sd = sd("iae") or [None, None]
+        p = PAPER_TABLE2.get(name, {})
+        lines.append(
+            f"| {name} (ours) | {_fmt(m['iae'][0], iae_sd[0])} | {_fmt(m['iae'][1], iae_sd[1])} | "
+            f"{_fmt(m['j1_delay_s'], sd('j1_delay_s'), 3)} | {_fmt(m['j1_rise_s'], sd('j1_rise_s'), 3)} | "
+            f"{_fmt(m['j2_settle_s'], sd('j2_settle_s'), 3)} | "
+            f"{_fmt(m['j2_chatter_rms'], sd('j2_chatter_rms'), 4)} |"
+        )
+        if p:
+            lines.append(
+                f"| {name} (paper) | {p['iae'][0]:.2f} | {p['iae'][1]:.2f} | {p['j1_delay_s']:.2f} | "
+                f"{p['j1_rise_s']:.2f} | {p['j2_settle_s']:.2f} | — |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def zoh_pd_spectral_radius(Kp, Kd, h, q2_grid=None, arm=None) -> float:
+    """Largest spectral radius over ``q2`` of the linearised ZOH PD loop.
+
+    With gravity compensated and Coriolis terms neglected near rest, each step is
+    ``a_k = -M^{-1}(Kp x_k + Kd v_k)``, ``x_{k+1} = x_k + h v_k + h²/2 a_k``,
+    ``v_{k+1} = v_k + h a_k`` (exact ZOH of the double integrator).
+    Below 1: the sampled loop is stable at that configuration.
+    """
+    arm = arm or TwoLinkArm()
+    q2_grid = np.linspace(-np.pi, np.pi, 73) if q2_grid is None else q2_grid
+    Kp, Kd = np.diag(np.broadcast_to(Kp, (2,))), np.diag(np.broadcast_to(Kd, (2,)))
+    worst = 0.0
+    for q2 in q2_grid:
+        Minv = np.linalg.inv(arm.mass_matrix(np.array([0.0, q2])))
+        A = np.block([[np.eye(2) - 0.5 * h * h * Minv @ Kp, h * np.eye(2) - 0.5 * h * h * Minv @ Kd],
+                      [-h * Minv @ Kp, np.eye(2) - h * Minv @ Kd]])
+        worst = max(worst, float(np.max(np.abs(np.linalg.eigvals(A)))))
+    return worst

@@ -1,0 +1,32 @@
+import numpy as np
+import pytest
+
+from nsomo_cosim import metrics as M
+
+
+def test_xcorr_delay_recovers_known_shift():
+    h = 1e-3
+    t = np.arange(0, 20, h)
+    truth = 5 * np.sin(t)
+    for lag in (0.0, 0.0137, 0.15):
+        est = 0.8 * 5 * np.sin(t - lag)
+        d = M.xcorr_delay(est, truth, h, 1000, 1000 + int(round(4 * np.pi / h)), 0.5)
+        assert d == pytest.approx(lag, abs=2e-4)
+
+
+def test_iae_and_rise_and_settling_closed_forms():
+    h, K = 1e-4, 7.5
+    t = np.arange(0, 3, h)
+    truth = np.where(t >= 0, 10.0, 0.0)
+    est = 10 * (1 - np.exp(-K * t))
+    assert M.iae(est, truth, h) == pytest.approx(10 / K * (1 - np.exp(-K * 3)), rel=1e-3)
+    st = M.settling_times(est, truth, t, [0.0], band=0.05, t_next=2.9)
+    assert st[0] == pytest.approx(np.log(10 / 0.05) / K, abs=2 * h)
+    assert M.rise_time(est, t, 10.0, 0.97, 0.0) == pytest.approx(-np.log(0.03) / K, abs=2 * h)
+
+
+def test_hold_rms_uses_second_half():
+    t = np.arange(0, 2, 0.001)
+    truth = np.zeros_like(t)
+    est = np.where((t % 1.0) < 0.5, 100.0, 0.1)
+    assert M.hold_rms(est, truth, t, [0.0, 1.0], t_end=2.0) == pytest.approx(0.1)

@@ -1,0 +1,117 @@
+"""End to end: the paper-2dof scenario against the paper's Table 2, the CLI and the examples."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nsomo_cosim.cli import main
+from nsomo_cosim.scenarios import run_scenario, two_dof
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "paper"
+    return run_scenario("paper-2dof", out, progress=False), out
+
+
+def test_table2_where_paper_is_unambiguous(full_run):
+    r, out = full_run
+    m = r["metrics"]
+    assert m["GM"]["iae"][0] == pytest.approx(8.49, rel=0.05)
+    assert m["GM"]["iae"][1] == pytest.approx(8.67, rel=0.05)
+    assert m["SOMO"]["iae"][1] == pytest.approx(16.01, rel=0.05)
+    assert m["NSOMO"]["iae"][0] == pytest.approx(1.05, rel=0.10)
+    assert m["NSOMO"]["iae"][1] == pytest.approx(1.06, rel=0.10)
+    assert m["NSOMO"]["iae"][1] < min(m["GM"]["iae"][1], m["SOMO"]["iae"][1])
+    # GM is K/(s+K): its settling time after a 10 N·m jump into a 0.05 band is ln(200)/K
+    assert m["GM"]["j2_settle_s"] == pytest.approx(np.log(200) / 7.5, abs=0.01)
+    # and its lag on a 1 rad/s sine is atan(1/K)/1 rad/s
+    assert m["GM"]["j1_delay_s"] == pytest.approx(np.arctan(1 / 7.5), abs=0.005)
+
+
+def test_result_folder_contents(full_run):
+    _, out = full_run
+    for f in ("metrics.json", "table.md", "signals.npz", "figure5.png", "config.json"):
+        assert (out / f).is_file(), f
+    d = json.loads((out / "metrics.json").read_text())
+    for k in ("GM", "SOMO", "NSOMO"):
+        assert set(d[k]) >= {"iae", "j1_delay_s", "j1_rise_s", "j2_settle_s", "j2_chatter_rms"}
+        assert len(d[k]["iae"]) == 2
+    assert d["config"]["observers"]["NSOMO"]["mu"] == 0.6
+    assert d["config"]["versions"]["numpy"]
+    with np.load(out / "signals.npz") as s:
+        assert s["nsomo.tau_ext"].shape == (20001, 2)
+
+
+def test_seed_batch_matches_single_runs(tmp_path):
+    cfg = two_dof.load_config(t_final=3.0, seed=4, seeds=3)
+    batch = two_dof.run(cfg, progress=False)
+    for i, seed in enumerate((4, 5, 6)):
+        single = two_dof.run(two_dof.load_config(t_final=3.0, seed=seed), progress=False)
+        for k in ("GM", "SOMO", "NSOMO"):
+            np.testing.assert_allclose(batch["per_seed"][k][i]["iae"], single["metrics"][k]["iae"],
+                                       rtol=1e-12)
+    assert "iae_std" in batch["metrics"]["NSOMO"]
+
+
+def test_cli_run_and_errors(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["run", "paper-2dof", "--out", str(out), "--t-final", "2", "--no-progress"]) == 0
+    assert "NSOMO (paper)" in capsys.readouterr().out
+    assert main(["run", "paper-2dof", "--out", str(out), "--t-final", "2"]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert main(["run", "no-such", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown scenario" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("h = 0.001\nt_final = 2.0\n[observers.NSOMO]\nmu = 1.5\n")
+    assert main(["run", "paper-2dof", "--out", str(tmp_path / "y"), "--config", str(bad)]) == 2
+    assert "nsomo.mu" in capsys.readouterr().err
+    bad.write_text("h = 0.001\nnoise = 3\n")
+    assert main(["run", "paper-2dof", "--out", str(tmp_path / "y"), "--config", str(bad)]) == 2
+    assert "unknown key" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()
+
+
+def test_failed_run_leaves_no_folder(tmp_path, monkeypatch):
+    def boom(*a, **k):
+        raise RuntimeError("simulated crash")
+
+    monkeypatch.setattr(two_dof, "_figures_2dof", boom, raising=False)
+    from nsomo_cosim import scenarios
+
+    monkeypatch.setattr(scenarios, "_figures_2dof", boom)
+    with pytest.raises(RuntimeError):
+        run_scenario("paper-2dof", tmp_path / "z", t_final=2.0, progress=False)
+    assert not (tmp_path / "z").exists()
+    assert not any(p.name.startswith(".z.partial") for p in tmp_path.iterdir())
+
+
+def test_help_is_complete(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "run" in out and "scenarios" in out
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    out = capsys.readouterr().out
+    for opt in ("--out", "--seed", "--seeds", "--t-final", "--backend", "--overwrite"):
+        assert opt in out
+
+
+@pytest.mark.parametrize("script,args,expect", [
+    ("two_dof_by_hand.py", ["3"], "NSOMO IAE"),
+    ("observer_on_arrays.py", [], "NSOMO"),
+    ("run_paper_2dof.py", ["{tmp}/ex", "2"], "NSOMO J2 IAE"),
+])
+def test_examples_run(script, args, expect, tmp_path):
+    args = [a.format(tmp=tmp_path) for a in args]
+    p = subprocess.run([sys.executable, str(ROOT / "examples" / script), *args],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    assert expect in p.stdout
