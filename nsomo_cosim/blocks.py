@@ -8,7 +8,7 @@ Plants are blocks too; they live in the top-level ``plants`` package.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -206,7 +206,7 @@ class ObserverBlock(Block):
 
     def parameters(self):
         P = self.observer.params
-        return {"observer": P.name, **{k: _jsonable(getattr(P, k)) for k in P.__dataclass_fields__}}
+        return {"observer": P.name, **{f.name: _jsonable(getattr(P, f.name)) for f in fields(P)}}
 
 
 def _jsonable(v):

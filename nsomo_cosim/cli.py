@@ -4,6 +4,8 @@ Commands
 --------
 run        run a scenario by name and write a result folder
 scenarios  list the scenarios
+verify     theorem verification report (from the ``analysis`` package)
+bandwidth  bandwidth analysis report (from the ``analysis`` package)
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ EPILOG = """examples:
   nsomo-cosim run paper-2dof --out runs/paper2dof
   nsomo-cosim run paper-2dof --out runs/p5 --seeds 5 --t-final 10
   nsomo-cosim scenarios
+  nsomo-cosim verify --out runs/verify
+  nsomo-cosim bandwidth --out runs/bandwidth
 """
 
 
@@ -77,13 +81,27 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     p = sub.add_parser("scenarios", help="list the scenarios", description="List the scenarios.")
     p.set_defaults(func=_cmd_scenarios)
-    for extra in _EXTRA_COMMANDS:
-        extra(sub)
+    for spec in PLUGINS:
+        _load_plugin(spec, sub)
     return parser
 
 
-#: Other modules register their subcommands here (fmu, verify, bandwidth, detect ...).
-_EXTRA_COMMANDS: list = []
+#: Packages that add subcommands, as "module:function(subparsers)". They are named, not
+#: imported, by the core (the analysis package depends on nsomo_cosim, not the reverse).
+PLUGINS = ["nsomo_cosim.fmu.cli:register", "analysis.cli:register"]
+
+
+def _load_plugin(spec, sub):
+    import importlib
+
+    mod, _, fn = spec.partition(":")
+    try:
+        register = getattr(importlib.import_module(mod), fn)
+    except ModuleNotFoundError as exc:
+        if exc.name and mod.startswith(exc.name):
+            return  # that package is not installed: its commands are absent
+        raise
+    register(sub)
 
 
 def main(argv=None) -> int:

@@ -63,6 +63,7 @@ __all__ = [
     "SOMO",
     "NSOMO",
     "make_observer",
+    "observer_from_params",
     "run_observer",
     "PAPER_TABLE1",
 ]
@@ -360,6 +361,14 @@ def make_observer(kind: str, n: int, **params) -> MomentumObserver:
     except TypeError as exc:
         raise TypeError(f"bad parameters for {key}: {exc}") from exc
     return cls(p, n)
+
+
+def observer_from_params(params, n: int) -> MomentumObserver:
+    """Build the observer that a ``GMParams``/``SOMOParams``/``NSOMOParams`` describes."""
+    for cls, pcls in _CLASSES.values():
+        if isinstance(params, pcls):
+            return cls(params, n)
+    raise TypeError(f"not observer parameters: {params!r}")
 
 
 def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None) -> np.ndarray:

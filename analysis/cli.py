@@ -1,0 +1,43 @@
+"""Subcommands that the analysis package adds to ``nsomo-cosim``: verify, bandwidth."""
+
+from __future__ import annotations
+
+
+def _verify(args):
+    from .verify import run_verify
+
+    verdicts, wall = run_verify(args.out, quick=args.quick, overwrite=args.overwrite,
+                                progress=not args.no_progress)
+    n_false = sum(not v["holds"] for v in verdicts)
+    print(f"{len(verdicts)} verdicts, {n_false} find the claim false; wrote {args.out}/report.md, report.html, "
+          f"verdicts.json in {wall:.1f} s")
+    return 0
+
+
+def _bandwidth(args):
+    from .bandwidth_report import run_bandwidth
+
+    d = run_bandwidth(args.out, overwrite=args.overwrite, t_final=args.t_final)
+    print(f"wrote {args.out}/report.md, report.html, bandwidth.json and figures in {d['wall_s']:.1f} s")
+    return 0
+
+
+def register(sub):
+    p = sub.add_parser("verify", help="verify the paper's Theorems 1-3 and the discrete-time behaviour "
+                       "(casadi, scipy): DIR/report.md, report.html, verdicts.json",
+                       description="Decide every quantitative claim of Section 3.2 by computation, with "
+                       "counterexamples and corrected bounds that are verified the same way.")
+    p.add_argument("--out", required=True, metavar="DIR", help="report folder to create")
+    p.add_argument("--quick", action="store_true", help="a coarser parameter grid (for tests)")
+    p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=_verify)
+
+    p = sub.add_parser("bandwidth", help="GM bandwidth (python-control), SOMO/NSOMO describing functions, "
+                       "equal-bandwidth tuning: DIR/report.md, report.html, bandwidth.json",
+                       description="Observer bandwidth and noise analysis with python-control.")
+    p.add_argument("--out", required=True, metavar="DIR", help="report folder to create")
+    p.add_argument("--t-final", type=float, default=20.0, metavar="S",
+                   help="horizon of the paper-2dof reruns at equal bandwidth (s)")
+    p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists")
+    p.set_defaults(func=_bandwidth)

@@ -1,0 +1,250 @@
+"""``nsomo-cosim verify --out DIR``: the theorem-verification report.
+
+Writes ``DIR/report.md``, ``DIR/report.html``, ``DIR/verdicts.json`` (one entry per
+claim and parameter case) and the figures.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from nsomo_cosim.results import result_folder, versions, write_json  # noqa: E402
+
+from . import theorems as th  # noqa: E402
+from ._report import Report, fmt  # noqa: E402
+
+GRID = {"mu": (0.2, 0.6, 0.9), "alpha": (1.0, 10.0, 100.0), "beta": (0.2, 0.4, 0.8), "k": (1.0, 15.0, 100.0)}
+DELTAS_MAIN = (1.0, 5.0, 20.0)
+DELTAS_RANGE = tuple(np.geomspace(0.1, 200.0, 12).round(6))
+
+
+def grid_params(grid=GRID):
+    for mu, al, be, k in itertools.product(grid["mu"], grid["alpha"], grid["beta"], grid["k"]):
+        yield th.NRLParams(mu=mu, alpha=al, beta=be, k=k)
+
+
+def _theorem3_light(delta, p):
+    """Theorem 3 for the grid: the exact root checked by a DOP853 simulation (no OCP)."""
+    claimed = th.claimed_ultimate_bound(delta, p)
+    exact = th.ultimate_bound_exact(delta, p)
+    sims = th.ultimate_bound_simulated(delta, p, cases=("constant",))
+    if abs(sims["constant"] - exact) > 1e-6 * max(exact, 1e-12) + 1e-12:
+        raise AssertionError(f"theorem 3: simulation {sims['constant']} vs root {exact} at {p}, Delta {delta}")
+    holds = exact <= claimed * (1 + 1e-12)
+    return th._verdict(
+        "theorem3_ultimate_bound", {**p.as_dict(), "Delta": delta}, claimed, exact, holds,
+        method="exact root of phi(x) = Delta (brentq) and LSODA simulation under constant tau_ext = Delta",
+        tolerance="agree to 1e-6 relative",
+        counterexample=None if holds else {"tau_ext": f"constant {delta} N·m", "ultimate_abs_ptilde": exact},
+        corrected_bound=th.corrected_ultimate_bound(delta, p),
+        corrected_holds=bool(exact <= th.corrected_ultimate_bound(delta, p) * (1 + 1e-12)),
+        simulations=sims,
+    )
+
+
+def build_verdicts(quick: bool = False, progress: bool = True):
+    grid = {k: v[::2] for k, v in GRID.items()} if quick else GRID
+    params = list(grid_params(grid))
+    verdicts = []
+    jobs = [("t1", th.PAPER, None), ("t2", th.PAPER, None)]
+    jobs += [("t3_full", th.PAPER, d) for d in DELTAS_MAIN]
+    jobs += [("t3", th.PAPER, d) for d in (DELTAS_RANGE[::3] if quick else DELTAS_RANGE)]
+    jobs += [(kind, p, None) for p in params for kind in ("t1", "t2")]
+    jobs += [("t3", p, 5.0) for p in params]
+    hs = (1e-4, 1e-3, 1e-2)
+    jobs += [("dn", th.NRLParams(k=k), h) for h in hs for k in (5.0, 15.0, 50.0)]
+    jobs += [("ds", (T, Q), h) for h in hs for (T, Q) in ((10.0, 20.0), (1.6 * math.sqrt(200), 200.0),
+                                                        (1.0, 2000.0))]
+    for kind, p, extra in tqdm(jobs, desc="verify", disable=not progress, unit="case"):
+        if kind == "t1":
+            v = th.theorem1(p, n_starts=6 if quick else 12)
+        elif kind == "t2":
+            v = th.theorem2(p)
+        elif kind == "t3_full":
+            v = th.theorem3(extra, p)
+        elif kind == "t3":
+            v = _theorem3_light(extra, p)
+        elif kind == "dn":
+            d = th.discrete_nsomo(extra, p)
+            agree = abs(d["band_r"] - d["analytic_period2_r"]) <= 1e-6 * d["analytic_period2_r"]
+            if not agree:
+                raise AssertionError(f"discrete NSOMO: iteration {d['band_r']} vs analytic {d['analytic_period2_r']}")
+            v = th._verdict(
+                "sec322_nrl_no_chattering_discrete", {**p.as_dict(), "h": extra}, 0.0, d["band_r"],
+                d["band_r"] <= 1e-12,
+                method="iteration of the discrete NSOMO error map from 57 starts (tau_ext = 0) and the analytic "
+                       "period-2 orbit phi(x_c) = 2 x_c/h",
+                tolerance="agree to 1e-6 relative",
+                counterexample={"tau_ext": 0.0, "band_r_Nm": d["band_r"], "band_ptilde_Nms": d["band_ptilde"]},
+                corrected_bound=d["analytic_period2_r"], discrete=d,
+            )
+        elif kind == "ds":
+            T, Q = p
+            d = th.discrete_somo(extra, T=T, Q=Q)
+            v = th._verdict(
+                "somo_discrete_band", {"T": T, "Q": Q, "h": extra, "tau_ext": 1.0}, Q * extra,
+                d["band_sigma"] if math.isfinite(d["band_sigma"]) else 1e300, d["converges"],
+                method="iteration of the discrete super-twisting error map; claimed = the O(Q h) band",
+                tolerance="converges: band <= 10 Q h", discrete=d,
+            )
+        verdicts.append(v)
+    return verdicts
+
+
+def _fig_reaching(folder):
+    p = th.PAPER
+    S0 = np.geomspace(1e-4, 1e8, 80)
+    t = [th.reaching_time_quad(s, p) for s in S0]
+    sel = S0[::8]
+    tc = [th.reaching_time_casadi(s, p) for s in sel]
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    ax.semilogx(S0, t, label="t(S0), quadrature of eq. (22)")
+    ax.semilogx(sel, tc, "o", mfc="none", label="t(S0), CVODES + root-finder")
+    ax.axhline(th.claimed_reaching_bound(p), color="r", ls="--", label="claimed T1 + T2 (eq. 28)")
+    ax.axhline(th.corrected_reaching_bound(p), color="g", ls=":", label="corrected bound")
+    ax.axhline(th.reaching_time_sup_quad(p), color="k", lw=0.6, label="supremum")
+    ax.set_xlabel("|S0| (N·m·s)")
+    ax.set_ylabel("reaching time (s)")
+    ax.set_title("Theorem 2 at the paper's parameters")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(folder / "theorem2_reaching_time.png", dpi=110)
+    plt.close(fig)
+
+
+def _fig_ultimate(folder):
+    p = th.PAPER
+    D = np.geomspace(0.1, 200, 60)
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    ax.loglog(D, [th.ultimate_bound_exact(d, p) for d in D], "k", label="exact sup |p~| (root of φ = Δ)")
+    ax.loglog(D, [th.claimed_ultimate_bound(d, p) for d in D], "r--", label="claimed, eq. (29)")
+    ax.loglog(D, [th.corrected_ultimate_bound(d, p) for d in D], "g:", label="corrected (D ≤ 1)")
+    ax.set_xlabel("Δ (N·m)")
+    ax.set_ylabel("ultimate |p~| (N·m·s)")
+    ax.set_title("Theorem 3 at the paper's parameters")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(folder / "theorem3_ultimate_bound.png", dpi=110)
+    plt.close(fig)
+
+
+def _fig_discrete(folder):
+    hs = np.geomspace(1e-5, 2e-2, 25)
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for k in (5.0, 15.0, 50.0):
+        p = th.NRLParams(k=k)
+        ax.loglog(hs * 1e3, [th.discrete_nsomo(h, p, x0=[1e-3, 1.0], n_iter=4000)["band_r"] for h in hs],
+                  label=f"NSOMO k = {k:g}")
+    ax.loglog(hs * 1e3, 20.0 * hs, "k--", label="SOMO σ band ≈ Q h (Q = 20)")
+    ax.set_xlabel("sample time h (ms)")
+    ax.set_ylabel("chattering band of r (N·m, peak)")
+    ax.set_title("Discrete-time chattering at τ_ext = 0 (continuous theory: none for the NRL)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(folder / "discrete_chattering.png", dpi=110)
+    plt.close(fig)
+
+
+def write_report(verdicts, folder, wall):
+    R = Report("Verification of the paper's Section 3.2 claims")
+    n_false = sum(not v["holds"] for v in verdicts)
+    R.p(f"{len(verdicts)} verdicts, {n_false} of them find the claim false. Wall time {wall:.1f} s on this "
+        "machine. Every number is computed; each verdict states its method and the tolerance to which its "
+        "two methods agree. Parameters outside the theorems' hypotheses are refused, never reported.")
+    R.h("Summary")
+    rows = []
+    for claim in dict.fromkeys(v["claim"] for v in verdicts):
+        vs = [v for v in verdicts if v["claim"] == claim]
+        rows.append([claim, len(vs), sum(v["holds"] for v in vs), sum(not v["holds"] for v in vs)])
+    R.table(["claim", "cases", "holds", "fails"], rows)
+
+    paper = [v for v in verdicts if v["params"].get("mu") == 0.6 and v["params"].get("alpha") == 10.0
+             and v["params"].get("beta") == 0.4 and v["params"].get("k") == 15.0]
+    R.h("At the paper's parameters (μ = 0.6, α = 10, β = 0.4, k = 15, k2 = 1)")
+    R.table(["claim", "Δ", "claimed", "computed", "holds", "counterexample", "corrected bound (holds)", "method"],
+            [[v["claim"], fmt(v["params"].get("Delta")), fmt(v["claimed"]), fmt(v["computed"]), fmt(v["holds"]),
+              fmt(v["counterexample"]) if v["counterexample"] else "—",
+              f"{fmt(v['corrected_bound'])} ({fmt(v.get('corrected_holds', True))})"
+              if v["corrected_bound"] is not None else "—", v["method"] + "; " + v["tolerance"]]
+             for v in paper if v["claim"].startswith("theorem")])
+
+    t2 = next(v for v in paper if v["claim"] == "theorem2_reaching_time_bound")
+    R.h("Theorem 2: reaching time")
+    R.p("Eq. (23) for t1 is right. The faulty step: " + t2["faulty_step"] + " The supremum of the true reaching "
+        f"time is {t2['computed']:.6f} s against the claimed {t2['claimed']:.6f} s; the smallest |S0| that "
+        f"breaks the claim is {t2['counterexample']['S0']:.4g} N·m·s. Corrected bound (verified on every case "
+        "below): t < μπ/(2kβ√k2) + (1−μ) min(π/(2kβ√k2), Γ(β)/(kα^β)).")
+    R.figure(folder / "theorem2_reaching_time.png", "Reaching time vs initial |S0|: claimed, corrected, two methods")
+    g2 = [v for v in verdicts if v["claim"] == "theorem2_reaching_time_bound"]
+    R.table(["μ", "α", "β", "k", "claimed (s)", "sup t (s)", "holds", "smallest breaking S0", "corrected (s)",
+             "corrected holds"],
+            [[fmt(v["params"]["mu"]), fmt(v["params"]["alpha"]), fmt(v["params"]["beta"]), fmt(v["params"]["k"]),
+              fmt(v["claimed"]), fmt(v["computed"]), fmt(v["holds"]),
+              fmt(v["counterexample"]["S0"]) if v["counterexample"] else "—", fmt(v["corrected_bound"]),
+              fmt(v["corrected_holds"])] for v in g2])
+
+    t3 = [v for v in verdicts if v["claim"] == "theorem3_ultimate_bound"]
+    R.h("Theorem 3: ultimate bound of the observation error")
+    R.p("The largest ultimate |p~| for |τ_ext| < Δ is the root x* of φ(x) = Δ (φ increases strictly; the "
+        "constant disturbance Δ attains it in the limit; the optimal-control problem finds the same value). "
+        "The faulty step: eq. (35)/(39) replace D = μ + (1−μ)e^{−α|p~|} ∈ [μ, 1] by its lower bound μ, which "
+        "shrinks the region where the proof needs dV/dt < 0. With D ≤ 1 the bound "
+        "min((Δ/k)^{1/(1−β)}, (Δ/(k k2))^{1/(1+β)}) holds (verified on every case).")
+    R.figure(folder / "theorem3_ultimate_bound.png", "Ultimate |p~| vs Δ: exact, claimed (eq. 29), corrected")
+    R.table(["μ", "α", "β", "k", "Δ", "claimed", "exact sup |p~|", "holds", "corrected", "corrected holds", "method"],
+            [[fmt(v["params"]["mu"]), fmt(v["params"]["alpha"]), fmt(v["params"]["beta"]), fmt(v["params"]["k"]),
+              fmt(v["params"]["Delta"]), fmt(v["claimed"]), fmt(v["computed"]), fmt(v["holds"]),
+              fmt(v["corrected_bound"]), fmt(v["corrected_holds"]), "OCP + sims" if "ocp" in v else "sim"]
+             for v in t3])
+
+    R.h("Theorem 1: S·dS/dt ≤ 0")
+    t1 = [v for v in verdicts if v["claim"] == "theorem1_S_Sdot_nonpositive"]
+    R.p(f"Holds in all {sum(v['holds'] for v in t1)}/{len(t1)} cases (grid maximum and IPOPT maximum of S·dS/dt "
+        "are ≤ 0, equal to 0 only at S = 0). Method: " + t1[0]["method"] + ".")
+
+    R.h("Section 3.2.2 in discrete time (explicit Euler at h)")
+    dn = [v for v in verdicts if v["claim"] == "sec322_nrl_no_chattering_discrete"]
+    R.p("In continuous time the NRL has dS/dt → 0 at S → 0, hence no chattering. The discrete NSOMO "
+        "p~_{k+1} = p~_k + h(τ_ext − φ(p~_k)) is not: near 0, φ ≈ k|p~|^{1−β} is steeper than 2|p~|/h, so 0 "
+        "repels and the error settles on a period-2 orbit with φ(x_c) = 2x_c/h (iteration and analytic orbit "
+        "agree). Under a constant τ_ext ≠ 0 the fixed point is away from 0 and attracting (no chattering). "
+        "Starts beyond h φ(x) = 2x diverge.")
+    R.figure(folder / "discrete_chattering.png", "Discrete chattering band of the residual at τ_ext = 0")
+    R.table(["k", "h (s)", "band of r (N·m)", "band of p~ (N·m·s)", "analytic r band", "largest converging |p~0|",
+             "analytic divergence |p~0|"],
+            [[fmt(v["params"]["k"]), fmt(v["params"]["h"]), fmt(v["computed"]),
+              fmt(v["discrete"]["band_ptilde"]), fmt(v["discrete"]["analytic_period2_r"]),
+              fmt(v["discrete"]["largest_converging_x0"]), fmt(v["discrete"]["analytic_divergence_x0"])]
+             for v in dn])
+    ds = [v for v in verdicts if v["claim"] == "somo_discrete_band"]
+    R.p("SOMO (super-twisting, σ as estimate) at τ_ext = 1 N·m: the discrete σ keeps a band of order Q·h.")
+    R.table(["T", "Q", "h (s)", "Q h", "band of σ (N·m)", "converges (band ≤ 10 Q h)"],
+            [[fmt(v["params"]["T"]), fmt(v["params"]["Q"]), fmt(v["params"]["h"]), fmt(v["claimed"]),
+              fmt(v["computed"]), fmt(v["holds"])] for v in ds])
+    R.write(folder)
+
+
+def run_verify(out, quick=False, overwrite=False, progress=True):
+    t0 = time.perf_counter()
+    with result_folder(out, overwrite=overwrite) as tmp:
+        verdicts = build_verdicts(quick=quick, progress=progress)
+        _fig_reaching(tmp)
+        _fig_ultimate(tmp)
+        _fig_discrete(tmp)
+        wall = time.perf_counter() - t0
+        write_json(tmp / "verdicts.json", {"verdicts": verdicts, "versions": versions(), "wall_s": wall,
+                                           "quick": quick})
+        write_report(verdicts, tmp, wall)
+    return verdicts, wall

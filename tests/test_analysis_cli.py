@@ -1,0 +1,25 @@
+import json
+
+from nsomo_cosim.cli import main
+
+
+def test_verify_quick_writes_report(tmp_path, capsys):
+    out = tmp_path / "v"
+    assert main(["verify", "--out", str(out), "--quick", "--no-progress"]) == 0
+    d = json.loads((out / "verdicts.json").read_text())["verdicts"]
+    claims = {v["claim"] for v in d}
+    assert {"theorem1_S_Sdot_nonpositive", "theorem2_reaching_time_bound", "theorem3_ultimate_bound",
+            "sec322_nrl_no_chattering_discrete"} <= claims
+    for v in d:
+        assert set(v) >= {"claim", "params", "claimed", "computed", "holds", "counterexample", "corrected_bound"}
+    for f in ("report.md", "report.html", "theorem2_reaching_time.png"):
+        assert (out / f).is_file()
+    assert "find the claim false" in capsys.readouterr().out
+
+
+def test_bandwidth_report(tmp_path):
+    out = tmp_path / "b"
+    assert main(["bandwidth", "--out", str(out), "--t-final", "2"]) == 0
+    d = json.loads((out / "bandwidth.json").read_text())
+    assert abs(d["gm_bandwidth"][0]["continuous"] - 7.5) < 1e-6
+    assert (out / "gm_bode.png").is_file() and (out / "report.html").is_file()

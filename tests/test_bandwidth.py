@@ -1,0 +1,62 @@
+import math
+
+import control as ct
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from analysis import bandwidth as bw
+from nsomo_cosim.observers import PAPER_TABLE1
+
+DB3 = -20 * math.log10(math.sqrt(2))
+
+
+@pytest.mark.parametrize("K", [7.5, 66.5, 300.0])
+def test_gm_continuous_bandwidth_is_K(K):
+    assert float(ct.bandwidth(bw.gm_continuous(K), dbdrop=DB3)) == pytest.approx(K, rel=1e-6)
+
+
+@pytest.mark.parametrize("K", [7.5, 200.0])
+def test_gm_discrete_bandwidth_closed_form(K):
+    h = 1e-3
+    a = 1 - h * K
+    w = math.acos((1 + a * a - 2 * (h * K) ** 2) / (2 * a)) / h
+    assert bw.discrete_bandwidth(bw.gm_discrete_euler(K, h)) == pytest.approx(w, rel=1e-6)
+
+
+def test_noise_gains_closed_form():
+    tr = bw.gm_noise_transfers(7.5, 1e-3)
+    cf = bw.gm_noise_gains_closed_form(7.5, 1e-3)
+    assert bw.noise_gain_rms(tr["p_to_r"]) == pytest.approx(cf["p_to_r"], rel=1e-9)
+    assert bw.noise_gain_rms(tr["tau_to_r"]) == pytest.approx(cf["tau_to_r"], rel=1e-6)
+
+
+def test_describing_functions_closed_forms():
+    A = 0.37
+    ns, ng = bw.somo_df(A)
+    assert ng == pytest.approx(4 / (math.pi * A), rel=1e-3)
+    c = 4 / math.pi * quad(lambda t: math.sin(t) ** 1.5, 0, math.pi / 2)[0]
+    assert ns == pytest.approx(c / math.sqrt(A), rel=1e-3)
+
+
+def test_equivalent_bandwidth_confirmed_by_simulation():
+    w = bw.nsomo_equivalent_bandwidth(5.0, PAPER_TABLE1["NSOMO"])
+    assert bw.simulated_gain(PAPER_TABLE1["NSOMO"], 5.0, w) == pytest.approx(1 / math.sqrt(2), abs=0.02)
+    ws = bw.somo_equivalent_bandwidth(5.0, PAPER_TABLE1["SOMO"])
+    assert bw.simulated_gain(PAPER_TABLE1["SOMO"], 5.0, ws) == pytest.approx(1 / math.sqrt(2), abs=0.02)
+
+
+def test_tuner_equal_bandwidth():
+    tuned = bw.tune_equal_bandwidth(20.0, 5.0)
+    assert float(tuned["GM"].K) == 20.0
+    for p in tuned.values():
+        assert bw.simulated_gain(p, 5.0, 20.0) == pytest.approx(1 / math.sqrt(2), abs=0.02)
+    assert float(tuned["SOMO"].T) == pytest.approx(1.6 * math.sqrt(float(tuned["SOMO"].Q)))
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="K"):
+        bw.gm_continuous(-1.0)
+    with pytest.raises(ValueError, match="amplitude"):
+        bw.nsomo_equivalent_bandwidth(0.0)
+    assert np.isfinite(bw.nsomo_df(0.1))

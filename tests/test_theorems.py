@@ -1,0 +1,105 @@
+"""The theorem checks cross-checked against closed forms and between their two methods."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from analysis import theorems as th
+
+
+def test_theorem1_holds_at_paper_parameters():
+    v = th.theorem1(th.PAPER, n_grid=2001, n_starts=4)
+    assert v["holds"] and v["grid_max"] <= 0 and v["ipopt_max"] <= 1e-12
+
+
+@pytest.mark.parametrize("S0", [1e-3, 0.3, 7.0, 300.0])
+def test_reaching_time_two_methods_agree(S0):
+    tq = th.reaching_time_quad(S0)
+    tc = th.reaching_time_casadi(S0)
+    assert tq == pytest.approx(tc, abs=1e-8)
+    # D in [mu, 1] brackets t between mu*t_u and t_u with t_u = atan(S0^beta)/(k beta) (eq. 23 with mu = 1)
+    tu = math.atan(S0 ** 0.4) / (15 * 0.4)
+    assert 0.6 * tu < tq < tu
+
+
+def test_reaching_time_large_alpha_tends_to_eq23():
+    p = th.NRLParams(alpha=1e7)
+    S0 = 2.0
+    # t1 of eq. (23) plus, for alpha -> inf, t2 -> (1-mu) Gamma(beta) / (k alpha^beta)
+    expect = 0.6 / (15 * 0.4) * math.atan(S0 ** 0.4) + 0.4 * math.gamma(0.4) / (15 * 1e7 ** 0.4)
+    assert th.reaching_time_quad(S0, p) == pytest.approx(expect, rel=1e-5)
+
+
+def test_theorem2_claim_fails_at_paper_parameters_with_smallest_counterexample():
+    v = th.theorem2()
+    assert not v["holds"]
+    assert v["claimed"] == pytest.approx(0.6 * math.pi / (2 * 15 * 0.4) + 0.4 / 30)
+    assert v["sup_quad"] == pytest.approx(v["sup_casadi"], abs=1e-8)
+    S0 = v["counterexample"]["S0"]
+    assert th.reaching_time_quad(S0) > v["claimed"]
+    assert th.reaching_time_quad(S0 * 0.999) < v["claimed"]
+    assert v["corrected_holds"] and v["computed"] <= v["corrected_bound"]
+
+
+@pytest.mark.parametrize("p", [th.NRLParams(mu=0.2, alpha=1.0, beta=0.8, k=1.0),
+                               th.NRLParams(mu=0.9, alpha=100.0, beta=0.2, k=100.0, k2=3.0)])
+def test_corrected_reaching_bound_holds_and_sup_by_two_methods(p):
+    sq, sc = th.reaching_time_sup_quad(p), th.reaching_time_sup_casadi(p)
+    assert sq == pytest.approx(sc, abs=1e-7)
+    assert sq <= th.corrected_reaching_bound(p)
+
+
+def test_theorem3_exact_bound_ocp_and_claim():
+    v = th.theorem3(5.0)
+    x = v["computed"]
+    assert th.PAPER.phi(x) == pytest.approx(5.0, rel=1e-10)
+    assert v["ocp"] == pytest.approx(x, rel=1e-4)
+    assert max(v["simulations"].values()) <= x * (1 + 1e-6)
+    assert not v["holds"] and v["claimed"] < x <= v["corrected_bound"]
+
+
+def test_theorem3_holds_for_large_delta():
+    x = th.ultimate_bound_exact(20.0)
+    assert x <= th.claimed_ultimate_bound(20.0, th.PAPER)
+
+
+def test_hypotheses_refused_with_name():
+    with pytest.raises(ValueError, match="0 < mu < 1"):
+        th.NRLParams(mu=1.0)
+    with pytest.raises(ValueError, match="0 < beta < 1"):
+        th.NRLParams(beta=0.0)
+    with pytest.raises(ValueError, match="alpha > 0"):
+        th.NRLParams(alpha=-1.0)
+    with pytest.raises(ValueError, match="k > 0"):
+        th.NRLParams(k=0.0)
+    with pytest.raises(ValueError, match="Delta"):
+        th.theorem3(0.0)
+    with pytest.raises(ValueError, match="finite"):
+        th.NRLParams(mu=float("nan"))
+
+
+def test_discrete_nsomo_period2_orbit_closed_form():
+    d = th.discrete_nsomo(1e-3, x0=[1e-4, 1.0], n_iter=4000)
+    xc = d["analytic_period2_ptilde"]
+    assert xc - 1e-3 * th.PAPER.phi(xc) == pytest.approx(-xc, rel=1e-9)  # x -> -x
+    assert d["band_r"] == pytest.approx(d["analytic_period2_r"], rel=1e-6)
+    assert d["band_r"] > 0  # the discrete NRL chatters, unlike the continuous claim
+
+
+def test_discrete_nsomo_constant_disturbance_converges():
+    d = th.discrete_nsomo(1e-3, tau_ext=5.0, x0=[0.01, 1.0], n_iter=4000)
+    assert d["band_r"] < 1e-10
+
+
+def test_discrete_somo_band_order_qh():
+    d = th.discrete_somo(1e-3, T=10.0, Q=20.0, tau_ext=1.0)
+    assert d["converges"] and d["band_sigma"] <= 10 * 20.0 * 1e-3
+
+
+def test_sqrt_integral_identity_used_in_corrected_bound():
+    # ∫_0^∞ e^{-a S} S^{b-1} dS = Γ(b)/a^b (the step of the corrected Theorem 2 bound)
+    a, b = 10.0, 0.4
+    v, _ = quad(lambda S: np.exp(-a * S) * S ** (b - 1), 0, np.inf, limit=200)
+    assert v == pytest.approx(math.gamma(b) / a**b, rel=1e-6)
