@@ -10,8 +10,13 @@ One communication point ``t_k = t0 + k h`` runs in three phases:
    feedthrough comes after the blocks that feed it); each block's inputs are
    set from the outputs already computed at ``t_k``;
 2. **record** the chosen signals at ``t_k``;
-3. **step**: set every input again (so blocks without feedthrough also see the
-   values at ``t_k``) and call ``do_step(t_k, h)`` on every block.
+3. **step**: set every input again from the outputs at ``t_k`` (so blocks without
+   feedthrough also see them), and only then call ``do_step(t_k, h)`` on every block
+   (a block's ``do_step`` may update its outputs to ``t_{k+1}``; no block sees those
+   before the next communication point).
+
+The clock counts integer nanoseconds, like libcosim's: ``t_k = (t0 + k h)`` computed
+exactly in ns and converted once, and each ``do_step`` gets ``t_{k+1} - t_k``.
 
 This is the usual fixed-step Gauss–Seidel order of an FMI master for a loop
 whose algebraic part is acyclic; an algebraic loop (a cycle of feedthrough
@@ -83,6 +88,9 @@ class Master:
         if not (isinstance(h, int | float) and math.isfinite(h) and h > 0):
             raise ValueError(f"communication step h must be a finite number > 0, got {h!r}")
         self.h = float(h)
+        self._h_ns = int(round(self.h * 1e9))
+        if self._h_ns < 1 or abs(self._h_ns * 1e-9 - self.h) > 1e-12 * self.h:
+            raise ValueError(f"communication step h = {h!r} s must be a whole number of nanoseconds")
         self.blocks: dict[str, Block] = {}
         self._conn: dict[tuple[str, str], tuple[str, str]] = {}  # (dst, port) -> (src, port)
 
@@ -186,7 +194,10 @@ class Master:
                 b.u.setdefault(port, np.asarray(val, dtype=float))
         for b in blocks:
             b.setup(t0)
-        t = t0 + self.h * np.arange(n_steps + 1)
+        # integer-nanosecond clock (as libcosim keeps it): t_k = (t0_ns + k h_ns) / 1e9 exactly, and each
+        # step is t_{k+1} - t_k, so no drift accumulates and another engine's time stamps are reproduced
+        t0_ns = int(round(t0 * 1e9))
+        t = (t0_ns + self._h_ns * np.arange(n_steps + 1, dtype=np.int64)) / 1e9
         buffers: dict[str, np.ndarray] = {}
         show = progress if progress is not None else n_steps > 5000
         bar = None
@@ -212,11 +223,12 @@ class Master:
                     buf[k] = val
                 if k == n_steps:
                     break
-                for b in blocks:  # phase 3: step
+                for b in blocks:  # phase 3: every input from the outputs at t_k, then step all
                     u = b.u
                     for port, src, sport in wiring[b.name]:
                         u[port] = src.y[sport]
-                    b.do_step(tk, self.h)
+                for b in blocks:
+                    b.do_step(tk, float(t[k + 1]) - tk)
                 if bar is not None and k % 200 == 0:
                     bar.update(min(200, n_steps - bar.n))
         finally:

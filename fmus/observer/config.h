@@ -1,0 +1,15 @@
+/* The observer FMU: GM (eq. 14), SOMO (eq. 15), NSOMO (eqs. 17-18) of the external joint
+ * torque, with the TVDT threshold (eqs. 44-46), detection (eq. 49) and isolation (eq. 50).
+ * The number of joints NJ and the variable table come from the generated variables.h. */
+#ifndef NSOMO_OBSERVER_CONFIG_H
+#define NSOMO_OBSERVER_CONFIG_H
+
+#define MODEL_NAME "nsomo_observer"
+
+#define OBS_GM 1
+#define OBS_SOMO 2
+#define OBS_NSOMO 3
+
+#define N_THETA 5 /* regressor W = [|ddq|, dq^2, |q|, exp(-gamma dq^2), sgn|dq|], eq. (44) */
+
+#endif

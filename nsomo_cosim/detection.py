@@ -1,0 +1,276 @@
+"""Time-varying dynamic threshold (TVDT), collision detection and isolation (Section 4).
+
+Reading of the paper (stated in the README). Without collision the residual is the
+internal disturbance, ``r_i = rho_i`` (eq. 47). The TVDT models it per joint as
+``delta_i = W(q_i, dq_i, ddq_i) Theta_i`` with the regressor of eq. (44),
+
+    W = [|ddq|, dq², |q|, exp(-gamma dq²), sgn|dq|]
+
+identified by least squares on collision-free data (eq. 45; we solve it with
+``numpy.linalg.lstsq``, not the normal equations), and the envelope of eq. (46),
+``delta_L = W Theta - v_lower``, ``delta_U = W Theta + v_upper``, with margins chosen so
+that the envelope contains every collision-free residual of the identification data
+(times a safety factor). The indicator of eq. (49) flags joint i when ``r_i`` leaves
+``[delta_L, delta_U]`` (the paper's ``|r_i| > |delta_i|`` for a symmetric envelope), and
+eq. (50) isolates the collided link as the highest flagged joint (a contact on link i
+loads joints 1..i).
+
+The paper's eq. (45) writes ``(W^T W) W^T delta`` (the inverse is missing) and fits the
+*measured joint torque* in its Figure 9; fitting the observer residual is what eq. (47)
+needs, and is what a threshold on the residual can use.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ._validation import check_nonnegative, check_positive
+
+__all__ = [
+    "regressor",
+    "TVDT",
+    "identify_tvdt",
+    "indicator",
+    "fixed_indicator",
+    "isolate",
+    "events",
+    "debounce",
+]
+
+N_THETA = 5
+FEATURES = ("|ddq|", "dq^2", "|q|", "exp(-gamma dq^2)", "sgn|dq|")
+
+
+def regressor(q, dq, ddq, gamma):
+    """``W(q, dq, ddq)`` of eq. (44), shape ``(..., n, 5)``."""
+    q, dq, ddq = (np.asarray(x, float) for x in (q, dq, ddq))
+    dq2 = dq * dq
+    return np.stack([np.abs(ddq), dq2, np.abs(q), np.exp(-gamma * dq2), (dq != 0).astype(float)], axis=-1)
+
+
+@dataclass(frozen=True)
+class TVDT:
+    """An identified TVDT for n joints.
+
+    Attributes
+    ----------
+    theta : (n, 5) coefficients ``b_0 .. b_4`` of eq. (43)-(44) (N·m per feature unit).
+    v_upper, v_lower : (n,) margins of eq. (46) (N·m), >= 0.
+    gamma : float, ``> 0`` (s²/rad²).
+    robot : str, a name to refuse a threshold file made for another robot.
+    fit : dict, fit quality per joint (RMS of the fit, R², coverage).
+    """
+
+    theta: np.ndarray
+    v_upper: np.ndarray
+    v_lower: np.ndarray
+    gamma: float
+    robot: str = ""
+    observer: str = ""
+    fit: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        th = np.asarray(self.theta, float)
+        if th.ndim != 2 or th.shape[1] != N_THETA or not np.all(np.isfinite(th)):
+            raise ValueError(f"tvdt.theta must be a finite (n, 5) array, got shape {th.shape}")
+        n = th.shape[0]
+        vu = np.broadcast_to(np.asarray(self.v_upper, float), (n,)).copy()
+        vl = np.broadcast_to(np.asarray(self.v_lower, float), (n,)).copy()
+        check_nonnegative("tvdt.v_upper", vu)
+        check_nonnegative("tvdt.v_lower", vl)
+        check_positive("tvdt.gamma", self.gamma)
+        object.__setattr__(self, "theta", th)
+        object.__setattr__(self, "v_upper", vu)
+        object.__setattr__(self, "v_lower", vl)
+        object.__setattr__(self, "gamma", float(self.gamma))
+
+    @property
+    def n(self) -> int:
+        return self.theta.shape[0]
+
+    def center(self, q, dq, ddq):
+        """``W Theta`` per joint, shape ``(..., n)``."""
+        W = regressor(q, dq, ddq, self.gamma)
+        if W.shape[-2] != self.n:
+            raise ValueError(f"the TVDT is for {self.n} joints, the signals have {W.shape[-2]}")
+        return np.einsum("...ij,ij->...i", W, self.theta)
+
+    def envelope(self, q, dq, ddq):
+        """``(delta_L, delta_U)`` of eq. (46), each ``(..., n)``."""
+        c = self.center(q, dq, ddq)
+        return c - self.v_lower, c + self.v_upper
+
+    def with_margins(self, scale):
+        """The same TVDT with both margins scaled (for ROC sweeps)."""
+        return TVDT(self.theta, self.v_upper * scale, self.v_lower * scale, self.gamma, self.robot,
+                    self.observer, self.fit)
+
+    # -- file -------------------------------------------------------------------------------------
+    def to_json(self) -> dict:
+        return {"format": "nsomo-cosim TVDT v1", "robot": self.robot, "observer": self.observer, "n": self.n,
+                "gamma": self.gamma, "features": list(FEATURES), "theta": self.theta.tolist(),
+                "v_upper": self.v_upper.tolist(), "v_lower": self.v_lower.tolist(), "fit": self.fit}
+
+    def save(self, path):
+        Path(path).write_text(json.dumps(self.to_json(), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, path, robot: str | None = None, n: int | None = None) -> TVDT:
+        """Load a TVDT file; refuse one made for another robot or joint count."""
+        try:
+            d = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"cannot read TVDT file {path}: {exc}") from exc
+        if d.get("format") != "nsomo-cosim TVDT v1":
+            raise ValueError(f"{path} is not a nsomo-cosim TVDT file (format {d.get('format')!r})")
+        missing = {"theta", "v_upper", "v_lower", "gamma"} - set(d)
+        if missing:
+            raise ValueError(f"TVDT file {path} lacks {sorted(missing)}")
+        if robot is not None and d.get("robot") and d["robot"] != robot:
+            raise ValueError(f"TVDT file {path} is for robot {d['robot']!r}, not {robot!r}")
+        t = cls(np.array(d["theta"]), np.array(d["v_upper"]), np.array(d["v_lower"]), d["gamma"],
+                d.get("robot", ""), d.get("observer", ""), d.get("fit", {}))
+        if n is not None and t.n != n:
+            raise ValueError(f"TVDT file {path} has {t.n} joints, the robot has {n}")
+        return t
+
+
+def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0), safety: float = 1.2,
+                  robot: str = "", observer: str = "") -> TVDT:
+    """Identify a TVDT from collision-free samples (eq. 45-46).
+
+    Parameters
+    ----------
+    r, q, dq, ddq : (N, n) residual (N·m) and motion (rad, rad/s, rad/s²); rows from any number of runs.
+    gammas : candidates for gamma (one per robot, as in eq. 43); the one with the smallest total
+        envelope width ``Σ (v_upper + v_lower)`` is kept ("gamma chosen by the fit").
+    safety : factor >= 1 on the margins, so that the envelope contains every identification
+        residual with room to spare.
+
+    Raises
+    ------
+    ValueError
+        Too few samples, NaN, or a rank-deficient regressor (a feature that never varies).
+    """
+    r, q, dq, ddq = (np.asarray(x, float) for x in (r, q, dq, ddq))
+    if r.ndim != 2 or not (r.shape == q.shape == dq.shape == ddq.shape):
+        raise ValueError(f"r, q, dq, ddq must all be (N, n); got {r.shape}, {q.shape}, {dq.shape}, {ddq.shape}")
+    N, n = r.shape
+    if N < 10 * N_THETA:
+        raise ValueError(f"too few collision-free samples to identify a TVDT: {N} < {10 * N_THETA}")
+    for name, x in (("r", r), ("q", q), ("dq", dq), ("ddq", ddq)):
+        if not np.all(np.isfinite(x)):
+            row = int(np.argwhere(~np.isfinite(x))[0, 0])
+            raise ValueError(f"{name} has NaN or inf at row {row}")
+    if not safety >= 1:
+        raise ValueError(f"safety factor must be >= 1, got {safety}")
+    best = None
+    for g in gammas:
+        check_positive("tvdt.gamma", g)
+        W = regressor(q, dq, ddq, g)  # (N, n, 5)
+        theta = np.empty((n, N_THETA))
+        vu = np.empty(n)
+        vl = np.empty(n)
+        fit = {}
+        for i in range(n):  # n small least-squares problems (one per joint), not a hot path
+            A = W[:, i, :]
+            sol, _, rank, sv = np.linalg.lstsq(A, r[:, i], rcond=None)
+            if rank < N_THETA:
+                # drop the features that carry no information (e.g. sgn|dq| == 1 always) instead of failing
+                keep = np.ptp(A, axis=0) > 0
+                keep[4] = keep[4] or np.all(A[:, 4] == 1)
+                cols = np.nonzero(keep)[0]
+                sol_k, _, rank_k, _ = np.linalg.lstsq(A[:, cols], r[:, i], rcond=None)
+                if rank_k < cols.size:
+                    raise ValueError(f"joint {i + 1}: the TVDT regressor is rank deficient ({rank_k} < {cols.size})"
+                                     "; the data does not excite the threshold model")
+                sol = np.zeros(N_THETA)
+                sol[cols] = sol_k
+            theta[i] = sol
+            e = r[:, i] - A @ sol
+            vu[i] = max(0.0, float(e.max())) * safety
+            vl[i] = max(0.0, float(-e.min())) * safety
+            ss = float(np.sum((r[:, i] - r[:, i].mean()) ** 2))
+            fit[f"joint{i + 1}"] = {"rms_fit_nm": float(np.sqrt(np.mean(e * e))),
+                                    "r2": float(1 - np.sum(e * e) / ss) if ss > 0 else float("nan"),
+                                    "max_above_nm": float(e.max()), "max_below_nm": float(-e.min())}
+        width = float(np.sum(vu + vl))
+        if best is None or width < best[0]:
+            best = (width, g, theta, vu, vl, fit)
+    _, g, theta, vu, vl, fit = best
+    fit["gamma_candidates"] = list(map(float, gammas))
+    fit["samples"] = int(N)
+    fit["safety"] = float(safety)
+    return TVDT(theta, vu, vl, g, robot, observer, fit)
+
+
+def indicator(r, lower, upper) -> np.ndarray:
+    """Eq. (49): 1 where the residual leaves the envelope."""
+    r = np.asarray(r, float)
+    return (r > upper) | (r < lower)
+
+
+def fixed_indicator(r, threshold) -> np.ndarray:
+    """A fixed per-joint threshold on ``|r|`` (as robot vendors ship)."""
+    return np.abs(np.asarray(r, float)) > np.asarray(threshold, float)
+
+
+def isolate(flags) -> np.ndarray:
+    """Eq. (50): the collided link, the highest flagged joint (1-based); 0 where none is flagged."""
+    f = np.asarray(flags, bool)
+    n = f.shape[-1]
+    idx = np.where(f, np.arange(1, n + 1), 0)
+    return idx.max(axis=-1)
+
+
+def debounce(flags, k: int) -> np.ndarray:
+    """Keep a flag only once it has been raised for ``k`` consecutive samples (time axis first)."""
+    f = np.asarray(flags, bool)
+    if k <= 1:
+        return f
+    c = np.cumsum(f, axis=0, dtype=np.int64)
+    shifted = np.concatenate([np.zeros((k,) + f.shape[1:], np.int64), c[:-k]], axis=0)
+    return (c - shifted) >= k
+
+
+def events(t, flags, r=None, min_gap_s: float = 0.0) -> list[dict]:
+    """Collision events from an any-joint flag series: onset, end, peak |r| and links.
+
+    ``flags`` is (N, n); an event is a maximal run of samples with any joint flagged
+    (runs closer than ``min_gap_s`` are merged).
+    """
+    t = np.asarray(t, float)
+    f = np.asarray(flags, bool)
+    anyf = f.any(axis=-1)
+    out = []
+    i, N = 0, len(t)
+    while i < N:
+        if not anyf[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < N and (anyf[j + 1] or (min_gap_s > 0 and _next_within(anyf, t, j, min_gap_s))):
+            j += 1
+        sl = slice(i, j + 1)
+        ev = {"onset_s": float(t[i]), "end_s": float(t[j]), "joints": sorted(set(np.nonzero(f[sl].any(0))[0] + 1)),
+              "link": int(isolate(f[sl].any(0)))}
+        if r is not None:
+            ra = np.abs(np.asarray(r, float)[sl])
+            ev["peak_nm"] = float(ra.max())
+            ev["peak_joint"] = int(np.unravel_index(np.argmax(ra), ra.shape)[1] + 1)
+        out.append(ev)
+        i = j + 1
+    return out
+
+
+def _next_within(anyf, t, j, gap):
+    k = j + 1
+    while k < len(t) and t[k] - t[j] <= gap:
+        if anyf[k]:
+            return True
+        k += 1
+    return False

@@ -1,0 +1,230 @@
+"""An FMU as a co-simulation block, through fmpy (FMI 2.0 co-simulation).
+
+Structured scalar names ``name[i]`` are grouped into vector ports ``name`` of shape
+``(n,)``; other scalars are ports of shape ``()``. Parameters are set by name
+(scalars, or sequences for vector parameters) before initialisation. With
+``batch = B`` the block holds B instances of the FMU and its ports have a leading
+batch axis, like the Python blocks.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import OrderedDict
+
+import numpy as np
+
+from ..block import Block
+
+__all__ = ["FMUBlock", "make_callbacks", "FMUError"]
+
+
+class FMUError(RuntimeError):
+    """An FMU call returned fmi2Error; the message carries what the FMU logged."""
+
+
+def make_callbacks(messages: list):
+    """fmi2 callbacks whose logger appends ``(status, category, message)`` to ``messages``."""
+    from fmpy import fmi2
+
+    def logger(env, instance, status, category, message):
+        messages.append((int(status), (category or b"").decode(errors="replace"),
+                         (message or b"").decode(errors="replace")))
+
+    cb = fmi2.fmi2CallbackFunctions()
+    cb.logger = fmi2.fmi2CallbackLoggerTYPE(logger)
+    cb.allocateMemory = fmi2.defaultCallbacks.allocateMemory
+    cb.freeMemory = fmi2.defaultCallbacks.freeMemory
+    cb.stepFinished = fmi2.defaultCallbacks.stepFinished
+    cb.componentEnvironment = None
+    cb._keep = logger  # keep the Python function alive as long as the struct
+    return cb
+
+_INDEX = re.compile(r"^(.*)\[(\d+)\]$")
+
+
+def _group(variables):
+    """name -> list of variables ordered by index (scalars: a one-element list with index None)."""
+    groups: OrderedDict[str, list] = OrderedDict()
+    for v in variables:
+        m = _INDEX.match(v.name)
+        if m:
+            groups.setdefault(m.group(1), []).append((int(m.group(2)), v))
+        else:
+            groups.setdefault(v.name, []).append((None, v))
+    out = OrderedDict()
+    for k, lst in groups.items():
+        if lst[0][0] is None:
+            out[k] = (False, [lst[0][1]])
+        else:
+            lst.sort(key=lambda x: x[0])
+            if [i for i, _ in lst] != list(range(1, len(lst) + 1)):
+                raise ValueError(f"FMU vector {k} has non-contiguous indices")
+            out[k] = (True, [v for _, v in lst])
+    return out
+
+
+class FMUBlock(Block):
+    """Wrap an FMU file as a :class:`~nsomo_cosim.block.Block`.
+
+    Parameters
+    ----------
+    name : str
+    path : str or Path
+        The ``.fmu`` file.
+    parameters : dict, optional
+        Parameter values by FMU name (``"gm.K"``, ``"observer"``, ``"tvdt.theta"``...); a
+        vector parameter takes a sequence of its length (``tvdt.theta`` of an n-joint
+        observer: n x 5).
+    feedthrough : bool, optional
+        Default: True if any output lists input dependencies in the model description.
+    batch : int, optional
+        Number of instances run side by side (a leading batch axis on every port).
+    """
+
+    def __init__(self, name, path, parameters=None, feedthrough=None, batch=None):
+        super().__init__(name)
+        from fmpy import extract, read_model_description
+
+        self.path = str(path)
+        self.md = read_model_description(self.path, validate=True)
+        if self.md.coSimulation is None:
+            raise ValueError(f"{self.path} is not a co-simulation FMU")
+        self.unzipdir = extract(self.path)
+        variables = self.md.modelVariables
+        self._in = _group([v for v in variables if v.causality == "input"])
+        self._out = _group([v for v in variables if v.causality == "output"])
+        self._par = _group([v for v in variables if v.causality == "parameter"])
+        self.inputs = tuple(self._in)
+        self.outputs = tuple(self._out)
+        # an unconnected input keeps the FMU's start value
+        self.input_defaults = {k: np.array([float(v.start or 0.0) for v in vs]) if vec else float(vs[0].start or 0.0)
+                               for k, (vec, vs) in self._in.items()}
+        if feedthrough is None:
+            feedthrough = any(u.dependencies for u in self.md.outputs)
+        self.feedthrough = bool(feedthrough)
+        self.params = dict(parameters or {})
+        for k in self.params:
+            if k not in self._par:
+                raise KeyError(f"FMU {self.md.modelName} has no parameter {k!r}; parameters: {list(self._par)}")
+        self.batch = batch
+        self._slaves = []
+        # value-reference arrays per (type, port)
+        self._in_vrs = {k: self._vrs(vs) for k, (_, vs) in self._in.items()}
+        self._out_vrs = {k: self._vrs(vs) for k, (_, vs) in self._out.items()}
+
+    @staticmethod
+    def _vrs(vs):
+        types = {v.type for v in vs}
+        if len(types) != 1:
+            raise ValueError(f"mixed types in one port: {[v.name for v in vs]}")
+        return types.pop(), [v.valueReference for v in vs]
+
+    def _set(self, s, typ, vrs, values):
+        vals = np.ravel(np.asarray(values, dtype=float))
+        if vals.size != len(vrs):
+            raise ValueError(f"{self.name}: {len(vrs)} values expected, got {vals.size}")
+        if typ == "Real":
+            s.setReal(vrs, vals.tolist())
+        elif typ == "Integer":
+            s.setInteger(vrs, [int(x) for x in vals])
+        elif typ == "Boolean":
+            s.setBoolean(vrs, [bool(x) for x in vals])
+        else:
+            raise TypeError(f"unsupported FMU variable type {typ}")
+
+    def _get(self, s, typ, vrs):
+        if typ == "Real":
+            return np.array(s.getReal(vrs))
+        if typ == "Integer":
+            return np.array(s.getInteger(vrs), dtype=float)
+        return np.array(s.getBoolean(vrs), dtype=float)
+
+    def setup(self, t0):
+        from fmpy.fmi2 import FMU2Slave
+
+        self.terminate()
+        n = 1 if self.batch is None else int(self.batch)
+        self.messages = []
+        self._callbacks = make_callbacks(self.messages)
+        with self._explained("initialisation"):
+            for b in range(n):
+                s = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
+                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=f"{self.name}{b}")
+                s.instantiate(callbacks=self._callbacks)
+                self._slaves.append(s)
+                s.setupExperiment(startTime=t0)
+                s.enterInitializationMode()
+                for k, val in self.params.items():
+                    vec, vs = self._par[k]
+                    typ, vrs = self._vrs(vs)
+                    v = np.asarray(val, dtype=float)
+                    if self.batch is not None and v.ndim >= 1 and v.shape[0] == n and (v.size // n) == len(vrs):
+                        v = v[b]
+                    self._set(s, typ, vrs, np.broadcast_to(v, (len(vrs),)) if v.size == 1 else v)
+                s.exitInitializationMode()
+        self._scalar_out = {k: not vec for k, (vec, _) in self._out.items()}
+        self._read_outputs()
+
+    def _explained(self, what):
+        """Turn fmpy's FMICallException into an FMUError carrying the FMU's own log message."""
+        import contextlib
+
+        from fmpy.fmi1 import FMICallException
+
+        @contextlib.contextmanager
+        def ctx():
+            try:
+                yield
+            except FMICallException as exc:
+                logged = "; ".join(m for st, _, m in self.messages[-3:] if st >= 3) or "no message logged"
+                raise FMUError(f"FMU block {self.name!r} ({self.md.modelName}) failed in {what}: {exc}: {logged}") \
+                    from exc
+
+        return ctx()
+
+    def _read_outputs(self):
+        for k, (typ, vrs) in self._out_vrs.items():
+            vals = [self._get(s, typ, vrs) for s in self._slaves]
+            y = vals[0] if self.batch is None else np.stack(vals)
+            if self._scalar_out[k]:
+                y = y[..., 0]
+            self.y[k] = y
+
+    def _write_inputs(self):
+        for k, (typ, vrs) in self._in_vrs.items():
+            if k not in self.u:
+                continue
+            u = np.asarray(self.u[k], dtype=float)
+            if self.batch is None:
+                self._set(self._slaves[0], typ, vrs, u)
+            else:
+                u = np.broadcast_to(u, (len(self._slaves),) + u.shape[-1:] if u.ndim else (len(self._slaves),))
+                for s, ub in zip(self._slaves, u, strict=True):
+                    self._set(s, typ, vrs, ub)
+
+    def evaluate(self, t):
+        if self.feedthrough:
+            with self._explained(f"evaluate at t = {t:.6g} s"):
+                self._write_inputs()
+                self._read_outputs()
+
+    def do_step(self, t, h):
+        with self._explained(f"doStep at t = {t:.6g} s"):
+            self._write_inputs()
+            for s in self._slaves:
+                s.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+            self._read_outputs()
+
+    def terminate(self):
+        for s in self._slaves:
+            try:
+                s.terminate()
+            except Exception:  # noqa: BLE001 - an instance in its error state may refuse; free it anyway
+                pass
+            s.freeInstance()
+        self._slaves = []
+
+    def parameters(self):
+        return {"fmu": self.path, "model": self.md.modelName, "guid": self.md.guid,
+                "parameters": {k: np.asarray(v).tolist() for k, v in self.params.items()}}

@@ -1,0 +1,100 @@
+"""Build the FMUs: generate ``modelDescription.xml`` and ``variables.h`` from
+:mod:`nsomo_cosim.fmu.spec`, compile the C sources of ``fmus/`` with the system C
+compiler into ``binaries/linux64/``, and pack the FMU with its ``sources/``.
+
+No network and no cmake: one ``cc`` call per FMU.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import zipfile
+from pathlib import Path
+
+from .spec import ModelSpec, c_header, modelDescription, observer_spec, plant2dof_spec
+
+__all__ = ["fmus_dir", "build_fmu", "build_observer_fmu", "build_plant2dof_fmu", "platform_dir"]
+
+
+def fmus_dir() -> Path:
+    """The C sources: ``$NSOMO_FMU_SOURCES`` or ``fmus/`` of the source checkout."""
+    env = os.environ.get("NSOMO_FMU_SOURCES")
+    d = Path(env) if env else Path(__file__).resolve().parents[2] / "fmus"
+    if not (d / "common" / "fmi2_glue.c").is_file():
+        raise FileNotFoundError(
+            f"FMU C sources not found at {d}; install nsomo-cosim from its source checkout (pip install -e .) "
+            "or set NSOMO_FMU_SOURCES to the fmus/ folder")
+    return d
+
+
+def platform_dir() -> str:
+    system = platform.system()
+    bits = "64" if platform.architecture()[0] == "64bit" else "32"
+    if system == "Linux":
+        return f"linux{bits}"
+    if system == "Darwin":
+        return "darwin64"
+    if system == "Windows":
+        return f"win{bits}"
+    raise OSError(f"unsupported platform {system}")
+
+
+def _compiler() -> str:
+    for cc in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if cc and shutil.which(cc):
+            return cc
+    raise FileNotFoundError("no C compiler found (set CC, or install gcc)")
+
+
+def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=()) -> Path:
+    """Build one FMU from ``fmus/<model_dir>/model.c`` and return its path."""
+    src = fmus_dir()
+    out = Path(out)
+    if out.suffix != ".fmu":
+        raise ValueError(f"output file must end in .fmu, got {out}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="nsomo-fmu-") as tmp:
+        root = Path(tmp)
+        sources = root / "sources"
+        sources.mkdir()
+        for f in (src / "include").glob("fmi2*.h"):
+            shutil.copy(f, sources / f.name)
+        for f in ("glue.h", "fmi2_glue.c"):
+            shutil.copy(src / "common" / f, sources / f)
+        for f in ("model.c", "config.h"):
+            shutil.copy(src / model_dir / f, sources / f)
+        (sources / "variables.h").write_text(c_header(spec))
+        (root / "modelDescription.xml").write_text(modelDescription(spec), encoding="utf-8")
+        bindir = root / "binaries" / platform_dir()
+        bindir.mkdir(parents=True)
+        ext = {"Linux": ".so", "Darwin": ".dylib", "Windows": ".dll"}[platform.system()]
+        lib = bindir / f"{spec.name}{ext}"
+        cmd = [_compiler(), "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-Wno-unused-parameter",
+               f"-I{sources}", *extra_cflags, str(sources / "fmi2_glue.c"), str(sources / "model.c"),
+               "-o", str(lib), "-lm"]
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        if p.returncode != 0:
+            raise RuntimeError(f"compiling {spec.name} failed:\n{' '.join(cmd)}\n{p.stderr}")
+        if p.stderr.strip():
+            raise RuntimeError(f"compiling {spec.name} gave warnings (treated as errors):\n{p.stderr}")
+        tmp_out = out.with_name(f".{out.name}.partial")
+        with zipfile.ZipFile(tmp_out, "w", zipfile.ZIP_DEFLATED) as z:
+            for f in sorted(root.rglob("*")):
+                if f.is_file():
+                    z.write(f, f.relative_to(root).as_posix())
+        os.replace(tmp_out, out)
+    return out
+
+
+def build_observer_fmu(n: int, out) -> Path:
+    """The observer FMU (GM/SOMO/NSOMO + TVDT) for ``n`` joints."""
+    return build_fmu(observer_spec(n), "observer", out)
+
+
+def build_plant2dof_fmu(out) -> Path:
+    """The 2-DOF plant FMU of eqs. (51)-(52)."""
+    return build_fmu(plant2dof_spec(), "plant2dof", out)

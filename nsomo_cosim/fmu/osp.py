@@ -1,0 +1,150 @@
+"""The closed loop as FMUs only, for an independent engine (Open Simulation Platform's
+libcosim, through ``libcosimpy``) and for this project's master, from one description.
+
+The loop: the 2-DOF plant FMU with its built-in PD + gravity controller and the
+Section 5 disturbance, feeding three observer FMUs (GM, SOMO, NSOMO) with ``tau_cmd``,
+``p``, ``beta``, ``q``, ``dq``. No noise (the noise source is a Python block). The plant
+has no direct feedthrough and the observers are sinks, so a Jacobi master (libcosim's
+fixed-step algorithm) and the project's Gauss-Seidel master see the same signals.
+
+``write_system(folder)`` writes ``OspSystemStructure.xml`` beside copies of the FMUs;
+``run_libcosim(folder, t_final)`` and ``run_master(folder, t_final)`` return the
+observers' ``tau_ext`` at every communication point.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from ..observers import PAPER_TABLE1
+from .loop import cached_fmu, observer_parameters
+
+__all__ = ["SYSTEM", "write_system", "run_libcosim", "run_master", "osp_xml"]
+
+H = 1e-3
+N = 2
+PLANT_PARAMS = {"controller.enabled": True, "disturbance.paper": True, "substeps": 4,
+                "controller.Kp": [100.0, 50.0], "controller.Kd": [8.0, 1.3]}
+OBSERVERS = ("GM", "SOMO", "NSOMO")
+SIGNALS = (("tau_cmd", "tau"), ("p", "p"), ("beta", "beta"), ("q", "q"), ("dq", "dq"))
+
+SYSTEM = {
+    "step": H,
+    "simulators": {"plant": ("plant2dof.fmu", PLANT_PARAMS),
+                   **{o.lower(): ("observer.fmu", observer_parameters(o, PAPER_TABLE1[o])) for o in OBSERVERS}},
+    "connections": [(("plant", f"{s}[{i + 1}]"), (o.lower(), f"{d}[{i + 1}]"))
+                    for o in OBSERVERS for s, d in SIGNALS for i in range(N)],
+}
+
+
+def _typed(value):
+    v = np.asarray(value)
+    if v.dtype == bool or isinstance(value, bool):
+        return "Boolean", "true" if bool(value) else "false"
+    if isinstance(value, int) or (v.dtype.kind in "iu"):
+        return "Integer", str(int(value))
+    return "Real", repr(float(value))
+
+
+def _scalar_params(params: dict, fmu_path: Path) -> list[tuple[str, object, str]]:
+    """Expand vector parameters to scalar names with the FMU's declared type."""
+    from fmpy import read_model_description
+
+    md = read_model_description(str(fmu_path))
+    types = {v.name: v.type for v in md.modelVariables}
+    out = []
+    for k, val in params.items():
+        arr = np.asarray(val, dtype=float)
+        names = [k] if k in types else [f"{k}[{i + 1}]" for i in range(arr.size)]
+        for name, x in zip(names, np.broadcast_to(arr, (len(names),)), strict=True):
+            if name not in types:
+                raise KeyError(f"{fmu_path.name} has no variable {name}")
+            out.append((name, float(x), types[name]))
+    return out
+
+
+def osp_xml(system: dict, folder: Path) -> str:
+    lines = ['<?xml version="1.0" encoding="utf-8"?>',
+             '<OspSystemStructure xmlns="http://opensimulationplatform.com/MSMI/OSPSystemStructure" version="0.1">',
+             "  <StartTime>0.0</StartTime>", f"  <BaseStepSize>{system['step']!r}</BaseStepSize>",
+             "  <Algorithm>fixedStep</Algorithm>", "  <Simulators>"]
+    for name, (src, params) in system["simulators"].items():
+        lines.append(f'    <Simulator name={quoteattr(name)} source={quoteattr(src)} stepSize="{system["step"]!r}">')
+        lines.append("      <InitialValues>")
+        for var, x, typ in _scalar_params(params, folder / src):
+            val = ("true" if x else "false") if typ == "Boolean" else (str(int(x)) if typ == "Integer" else repr(x))
+            lines.append(f'        <InitialValue variable={quoteattr(var)}><{typ} value="{val}"/></InitialValue>')
+        lines.append("      </InitialValues>")
+        lines.append("    </Simulator>")
+    lines += ["  </Simulators>", "  <Connections>"]
+    for (s, sv), (d, dv) in system["connections"]:
+        lines += ["    <VariableConnection>", f'      <Variable simulator="{s}" name="{sv}"/>',
+                  f'      <Variable simulator="{d}" name="{dv}"/>', "    </VariableConnection>"]
+    lines += ["  </Connections>", "</OspSystemStructure>", ""]
+    return "\n".join(lines)
+
+
+def write_system(folder, system: dict = SYSTEM) -> Path:
+    """Copy the FMUs into ``folder`` and write ``OspSystemStructure.xml`` there."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copy(cached_fmu("plant2dof"), folder / "plant2dof.fmu")
+    shutil.copy(cached_fmu("observer", N), folder / "observer.fmu")
+    path = folder / "OspSystemStructure.xml"
+    path.write_text(osp_xml(system, folder), encoding="utf-8")
+    return path
+
+
+def _outputs():
+    return [(o.lower(), f"tau_ext[{i + 1}]") for o in OBSERVERS for i in range(N)]
+
+
+def run_libcosim(folder, t_final: float) -> dict:
+    """Run the system with libcosim; returns ``{"t": (K,), "gm": (K, n), ...}`` where row k is
+    the observers' output after the step from ``t_k`` (their ``r_k``), ``k = 0 .. K-1``."""
+    from fmpy import read_model_description
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.ERROR)
+    folder = Path(folder)
+    ex = CosimExecution.from_osp_config_file(osp_path=str(folder / "OspSystemStructure.xml"))
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    md = read_model_description(str(folder / "observer.fmu"))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    idx = {o.lower(): ex.slave_index_from_instance_name(o.lower()) for o in OBSERVERS}
+    steps = int(round(t_final / H))
+    out = {o.lower(): np.empty((steps, N)) for o in OBSERVERS}
+    refs = [vr[f"tau_ext[{i + 1}]"] for i in range(N)]
+    for k in range(steps):
+        ex.step(1)
+        for o in OBSERVERS:
+            out[o.lower()][k] = obs.last_real_values(slave_index=idx[o.lower()], variable_references=refs)
+    out["t"] = H * np.arange(steps)
+    return out
+
+
+def run_master(folder, t_final: float, system: dict = SYSTEM) -> dict:
+    """The same system on this project's master (fmpy); same layout as :func:`run_libcosim`."""
+    from ..master import Master
+    from .block import FMUBlock
+
+    folder = Path(folder)
+    m = Master(system["step"])
+    for name, (src, params) in system["simulators"].items():
+        m.add(FMUBlock(name, folder / src, parameters=params))
+    vector_links = dict.fromkeys((f"{s}.{sv.split('[')[0]}", f"{d}.{dv.split('[')[0]}")
+                                 for (s, sv), (d, dv) in system["connections"])
+    for src, dst in vector_links:  # the scalar connections of OSP become vector port connections here
+        m.connect(src, dst)
+    steps = int(round(t_final / system["step"]))
+    res = m.run(steps * system["step"], record=[f"{o.lower()}.tau_ext" for o in OBSERVERS], progress=False)
+    out = {o.lower(): res[f"{o.lower()}.tau_ext"][:steps] for o in OBSERVERS}
+    out["t"] = res.t[:steps]
+    return out

@@ -1,0 +1,295 @@
+"""The native FMUs: validity, equality with the Python observers, a second FMI engine, hostile calls."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+fmpy = pytest.importorskip("fmpy")
+from fmpy.fmi1 import FMICallException  # noqa: E402
+from fmpy.fmi2 import FMU2Slave  # noqa: E402
+from fmpy.validation import validate_fmu  # noqa: E402
+
+from nsomo_cosim import detection  # noqa: E402
+from nsomo_cosim.fmu.block import make_callbacks  # noqa: E402
+from nsomo_cosim.fmu.build import build_observer_fmu, build_plant2dof_fmu  # noqa: E402
+from nsomo_cosim.fmu.spec import observer_spec  # noqa: E402
+from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fmus")
+    os.environ["NSOMO_FMU_CACHE"] = str(d / "cache")
+    return {"obs2": build_observer_fmu(2, d / "obs2.fmu"), "obs7": build_observer_fmu(7, d / "obs7.fmu"),
+            "plant": build_plant2dof_fmu(d / "plant.fmu")}
+
+
+def test_fmpy_validate(fmus):
+    for f in fmus.values():
+        assert validate_fmu(str(f)) == []
+
+
+def test_second_checker_fmutool(fmus):
+    exe = os.path.join(os.path.dirname(sys.executable), "fmutool")
+    if not os.path.exists(exe):
+        pytest.skip("fmu-manipulation-toolbox not installed")
+    for f in fmus.values():
+        p = subprocess.run([exe, "-input", str(f), "-check"], capture_output=True, text=True, timeout=120)
+        out = p.stdout + p.stderr
+        assert p.returncode == 0, out
+        assert "No semantic error" in out and "compliant with FMI-2.0" in out, out
+
+
+class Driver:
+    """Drive an FMU directly through fmpy, collecting its log."""
+
+    def __init__(self, path, n=None):
+        self.md = fmpy.read_model_description(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.msgs = []
+        self.cb = make_callbacks(self.msgs)
+        self.s = FMU2Slave(guid=self.md.guid, unzipDirectory=fmpy.extract(str(path)),
+                           modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="t")
+        self.s.instantiate(callbacks=self.cb)
+
+    def vrs(self, base, n):
+        return [self.vr[f"{base}[{i + 1}]"] for i in range(n)]
+
+    def last(self):
+        return self.msgs[-1][2] if self.msgs else ""
+
+    def close(self):
+        self.s.freeInstance()
+
+
+def _python_reference(kind, t, tau, p, beta, q, dq, ddq, tvdt):
+    obs = observer_from_params(PAPER_TABLE1[kind], p.shape[1])
+    r = np.empty_like(p)
+    obs.reset(p[0])
+    for k in range(len(t)):
+        r[k] = obs.residual(p[k])
+        if k + 1 < len(t):
+            obs.advance(tau[k], beta[k], 1e-3)  # the step the FMU is given
+    lo, up = tvdt.envelope(q, dq, ddq)
+    flags = detection.indicator(r, lo, up)
+    return r, flags, detection.isolate(flags)
+
+
+@pytest.mark.parametrize("kind,number", [("GM", 1), ("SOMO", 2), ("NSOMO", 3)])
+def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number):
+    n, N, h = 7, 3000, 1e-3
+    rng = np.random.default_rng(number)
+    t = h * np.arange(N)
+    tau = rng.normal(0, 2, (N, n))
+    beta = rng.normal(0, 2, (N, n))
+    ext = 3 * np.sin(3 * t)[:, None] * (np.arange(n) < 4)
+    p = np.cumsum(np.r_[np.zeros((1, n)), h * (tau - beta + ext)[:-1]], axis=0) + 0.1
+    q, dq = np.sin(t)[:, None] * np.ones(n), np.cos(t)[:, None] * np.ones(n)
+    ddq = -q
+    tvdt = detection.TVDT(rng.uniform(-0.5, 0.5, (n, 5)), np.full(n, 0.8), np.full(n, 1.1), 0.7)
+    r_py, flags_py, link_py = _python_reference(kind, t, tau, p, beta, q, dq, ddq, tvdt)
+    d = Driver(fmus["obs7"])
+    s = d.s
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.setInteger([d.vr["observer"]], [number])
+    s.setBoolean([d.vr["tvdt.enabled"]], [True])
+    s.setReal([d.vr[f"tvdt.theta[{i + 1},{j + 1}]"] for i in range(n) for j in range(5)], tvdt.theta.ravel().tolist())
+    s.setReal(d.vrs("tvdt.v_upper", n), tvdt.v_upper.tolist())
+    s.setReal(d.vrs("tvdt.v_lower", n), tvdt.v_lower.tolist())
+    s.setReal([d.vr["tvdt.gamma"]], [tvdt.gamma])
+    s.exitInitializationMode()
+    ins = {k: d.vrs(k, n) for k in ("tau", "p", "beta", "q", "dq", "ddq")}
+    out_r, out_c = d.vrs("tau_ext", n), d.vrs("collision", n)
+    r_fmu = np.empty_like(p)
+    flags_fmu = np.zeros_like(flags_py)
+    link_fmu = np.zeros(N, int)
+    for k in range(N):
+        for name, arr in (("tau", tau), ("p", p), ("beta", beta), ("q", q), ("dq", dq), ("ddq", ddq)):
+            s.setReal(ins[name], arr[k].tolist())
+        s.doStep(currentCommunicationPoint=t[k], communicationStepSize=h)
+        r_fmu[k] = s.getReal(out_r)  # doStep outputs r_k of the sample just stepped
+        flags_fmu[k] = s.getBoolean(out_c)
+        link_fmu[k] = s.getInteger([d.vr["collided_link"]])[0]
+    d.close()
+    assert np.max(np.abs(r_fmu - r_py)) <= 1e-9
+    np.testing.assert_array_equal(flags_fmu, flags_py)
+    np.testing.assert_array_equal(link_fmu, link_py)
+    assert flags_py.any() and not flags_py.all()  # the test exercises both outcomes
+
+
+def test_fmu_backend_reproduces_python_run():
+    from nsomo_cosim.scenarios import two_dof
+
+    cfg = two_dof.load_config()
+    a = two_dof.run(cfg, progress=False)
+    b = two_dof.run(cfg, progress=False, backend="fmu")
+    for k in ("gm", "somo", "nsomo"):
+        assert np.max(np.abs(a["result"][f"{k}.tau_ext"] - b["result"][f"{k}.tau_ext"])) <= 1e-9
+    for k in ("GM", "SOMO", "NSOMO"):
+        np.testing.assert_allclose(a["metrics"][k]["iae"], b["metrics"][k]["iae"], rtol=1e-12)
+        assert a["metrics"][k]["j2_settle_s"] == pytest.approx(b["metrics"][k]["j2_settle_s"], abs=1e-12)
+
+
+def test_libcosim_matches_project_master(tmp_path):
+    pytest.importorskip("libcosimpy")
+    from nsomo_cosim.fmu import osp
+
+    osp.write_system(tmp_path)
+    assert (tmp_path / "OspSystemStructure.xml").is_file()
+    a = osp.run_libcosim(tmp_path, 20.0)
+    b = osp.run_master(tmp_path, 20.0)
+    for k in ("gm", "somo", "nsomo"):
+        assert a[k].shape == (20000, 2)
+        assert np.max(np.abs(a[k] - b[k])) <= 1e-9
+        assert np.max(np.abs(a[k])) > 1.0  # the observers saw the disturbance
+
+
+def test_hostile_calls_are_refused_and_logged(fmus):
+    d = Driver(fmus["obs2"])
+    s = d.s
+    with pytest.raises(FMICallException):
+        s.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
+    assert "initialise first" in d.last()
+    s.reset()  # recovers from the error state
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    with pytest.raises(FMICallException):
+        s.setReal([99999], [1.0])
+    assert "unknown Real value reference 99999" in d.last()
+    with pytest.raises(FMICallException):  # in the error state everything but reset is refused
+        s.setReal([d.vr["nsomo.mu[1]"]], [0.5])
+    assert "error state" in d.last()
+    s.reset()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    for name, bad, why in (("nsomo.mu[1]", 1.5, "open interval"), ("nsomo.beta[2]", 0.0, "open interval"),
+                           ("gm.K[1]", -1.0, "> 0"), ("somo.Q[2]", float("nan"), "NaN")):
+        with pytest.raises(FMICallException):
+            s.setReal([d.vr[name]], [bad])
+        assert name in d.last() and why in d.last()
+        s.reset()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+    with pytest.raises(FMICallException):
+        s.setInteger([d.vr["observer"]], [4])
+    assert "observer" in d.last()
+    s.reset()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    with pytest.raises(FMICallException):
+        s.setReal([d.vr["gm.K[1]"]], [3.0])
+    assert "fixed parameter" in d.last()
+    s.reset()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    with pytest.raises(FMICallException):
+        s.setReal([d.vr["tau_ext[1]"]], [3.0])
+    assert "output" in d.last()
+    s.reset()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    with pytest.raises(FMICallException):
+        s.setReal([d.vr["p[2]"]], [float("inf")])
+    assert "p[2]" in d.last()
+    s.reset()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    with pytest.raises(FMICallException):
+        s.doStep(currentCommunicationPoint=0.0, communicationStepSize=-1e-3)
+    assert "communicationStepSize" in d.last()
+    d.close()
+
+
+def test_fmu_state_save_and_restore(fmus):
+    d = Driver(fmus["obs2"])
+    s = d.s
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    p, out = d.vrs("p", 2), d.vrs("tau_ext", 2)
+    for k in range(5):
+        s.setReal(p, [0.01 * k, -0.02 * k])
+        s.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
+    state = s.getFMUstate()
+    seq = []
+    for k in range(5, 10):
+        s.setReal(p, [0.01 * k, -0.02 * k])
+        s.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
+        seq.append(s.getReal(out))
+    s.setFMUstate(state)
+    for k in range(5, 10):
+        s.setReal(p, [0.01 * k, -0.02 * k])
+        s.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
+        assert s.getReal(out) == seq[k - 5]
+    s.freeFMUstate(state)
+    d.close()
+
+
+FUZZ = r'''
+import random, sys
+import fmpy
+from fmpy.fmi2 import FMU2Slave
+from nsomo_cosim.fmu.block import make_callbacks
+path, seed = sys.argv[1], int(sys.argv[2])
+md = fmpy.read_model_description(path)
+vrs = [v.valueReference for v in md.modelVariables]
+msgs = []
+cb = make_callbacks(msgs)
+s = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(path), modelIdentifier=md.coSimulation.modelIdentifier,
+              instanceName="fuzz")
+s.instantiate(callbacks=cb)
+rng = random.Random(seed)
+vals = [0.0, 1.0, -1.0, 0.5, 1e300, -1e-300, float("nan"), float("inf"), 2.0, 3.0]
+t = 0.0
+calls = ["setupExperiment", "enterInitializationMode", "exitInitializationMode", "doStep", "setReal", "getReal",
+         "setInteger", "getInteger", "setBoolean", "getBoolean", "reset", "terminate", "getFMUstate"]
+ok = err = 0
+for i in range(3000):
+    c = rng.choice(calls)
+    try:
+        if c == "setupExperiment": s.setupExperiment(startTime=0.0); t = 0.0
+        elif c == "enterInitializationMode": s.enterInitializationMode()
+        elif c == "exitInitializationMode": s.exitInitializationMode()
+        elif c == "doStep":
+            h = rng.choice([1e-3, 1e-3, 1e-3, 0.0, -1.0, 0.5])
+            s.doStep(currentCommunicationPoint=rng.choice([t, t, t + 1.0]), communicationStepSize=h); t += h
+        elif c == "setReal": s.setReal([rng.choice(vrs + [10**6])], [rng.choice(vals)])
+        elif c == "getReal": s.getReal([rng.choice(vrs + [10**6])])
+        elif c == "setInteger": s.setInteger([rng.choice(vrs + [10**6])], [rng.choice([0, 1, 2, 3, 4, -7])])
+        elif c == "getInteger": s.getInteger([rng.choice(vrs)])
+        elif c == "setBoolean": s.setBoolean([rng.choice(vrs)], [rng.choice([True, False])])
+        elif c == "getBoolean": s.getBoolean([rng.choice(vrs)])
+        elif c == "reset": s.reset(); t = 0.0
+        elif c == "terminate": s.terminate()
+        elif c == "getFMUstate": st = s.getFMUstate(); s.setFMUstate(st); s.freeFMUstate(st)
+        ok += 1
+    except Exception:
+        err += 1
+s.freeInstance()
+assert all(isinstance(m[2], str) and m[2] for m in msgs)
+print("calls", ok + err, "ok", ok, "refused", err, "messages", len(msgs))
+'''
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_randomised_hostile_sequences_never_crash(fmus, tmp_path, seed):
+    script = tmp_path / "fuzz.py"
+    script.write_text(FUZZ)
+    for key in ("obs2", "plant"):
+        p = subprocess.run([sys.executable, str(script), str(fmus[key]), str(seed)], capture_output=True,
+                           text=True, timeout=300)
+        assert p.returncode == 0, p.stderr[-2000:]
+        assert "refused" in p.stdout
+
+
+def test_spec_refuses_bad_joint_count():
+    with pytest.raises(ValueError, match="number of joints"):
+        observer_spec(0)
