@@ -22,7 +22,28 @@ def _bandwidth(args):
     return 0
 
 
+def _panda_log(args):
+    from .panda_log import DEFAULT_DIR, run_panda_log
+
+    summaries, meta = run_panda_log(args.out, data_dir=args.data or DEFAULT_DIR, overwrite=args.overwrite)
+    for key, summary in summaries.items():
+        for k, s in summary.items():
+            p = s["pulses"]
+            print(f"{key:16s} {k:6s} safety {s['safety']:.2f}: held-out alarms {s['heldout_alarm_events']}, pulses "
+                  f"detected {p['detected']}/{p['contacts']}, mean delay {p['mean_delay_ms']:.1f} ms")
+    print(f"wrote {args.out}/report.md, report.html, metrics.json, panda_log.csv, figures in {meta['wall_s']:.1f} s")
+    return 0
+
+
 def register(sub):
+    p = sub.add_parser("panda-log", help="observers, TVDT (identified on 60 %, tested on 40 %) and synthetic-pulse "
+                       "detection on the real Panda log", description="Run the detection pipeline on the real "
+                       "Panda log of Gaz et al. (2019) in ../shared/data/panda_gaz2019.")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--data", metavar="DIR", help="folder of the log (default ../shared/data/panda_gaz2019)")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=_panda_log)
+
     p = sub.add_parser("verify", help="verify the paper's Theorems 1-3 and the discrete-time behaviour "
                        "(casadi, scipy): DIR/report.md, report.html, verdicts.json",
                        description="Decide every quantitative claim of Section 3.2 by computation, with "

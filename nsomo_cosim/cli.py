@@ -81,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     p = sub.add_parser("scenarios", help="list the scenarios", description="List the scenarios.")
     p.set_defaults(func=_cmd_scenarios)
+    from .offline_cli import add_parser as _add_offline
+
+    _add_offline(sub)
     for spec in PLUGINS:
         _load_plugin(spec, sub)
     return parser
@@ -112,7 +115,7 @@ def main(argv=None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (ValueError, KeyError, TypeError, FileExistsError, FileNotFoundError) as exc:
+    except (ValueError, KeyError, TypeError, FileExistsError, FileNotFoundError, RuntimeError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"nsomo-cosim: error: {msg}", file=sys.stderr)
         return 2

@@ -34,6 +34,8 @@ __all__ = [
     "regressor",
     "TVDT",
     "identify_tvdt",
+    "needed_safety",
+    "cross_validated_safety",
     "indicator",
     "fixed_indicator",
     "isolate",
@@ -180,10 +182,12 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
             A = W[:, i, :]
             sol, _, rank, sv = np.linalg.lstsq(A, r[:, i], rcond=None)
             if rank < N_THETA:
-                # drop the features that carry no information (e.g. sgn|dq| == 1 always) instead of failing
-                keep = np.ptp(A, axis=0) > 0
-                keep[4] = keep[4] or np.all(A[:, 4] == 1)
-                cols = np.nonzero(keep)[0]
+                # features that never vary carry no information (sgn|dq| = 1 throughout a motion, all of them at a
+                # static pose): keep the varying ones and one constant column as the intercept. Collinear varying
+                # features are an error: the data does not excite the model.
+                ptp = np.ptp(A, axis=0)
+                const = np.nonzero((ptp == 0) & (A[0] != 0))[0]
+                cols = np.r_[np.nonzero(ptp > 0)[0], const[:1]].astype(int)
                 sol_k, _, rank_k, _ = np.linalg.lstsq(A[:, cols], r[:, i], rcond=None)
                 if rank_k < cols.size:
                     raise ValueError(f"joint {i + 1}: the TVDT regressor is rank deficient ({rank_k} < {cols.size})"
@@ -206,6 +210,32 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
     fit["samples"] = int(N)
     fit["safety"] = float(safety)
     return TVDT(theta, vu, vl, g, robot, observer, fit)
+
+
+def needed_safety(T: TVDT, r, q, dq, ddq) -> float:
+    """The smallest margin factor for which ``T``'s envelope contains every residual of ``r``
+    (relative to its own margins; 1 = the margins as identified)."""
+    c = T.center(q, dq, ddq)
+    e = np.asarray(r, float) - c
+    up = np.max(e, axis=0) / np.maximum(T.v_upper, 1e-12)
+    lo = np.max(-e, axis=0) / np.maximum(T.v_lower, 1e-12)
+    return float(max(1.0, np.max(np.maximum(up, lo))))
+
+
+def cross_validated_safety(r, q, dq, ddq, folds: int = 2, extra: float = 1.05, **kw) -> float:
+    """Choose the margin safety factor from the identification data alone: split it into
+    ``folds`` consecutive parts, identify on all but one (safety 1) and measure on the left-out
+    part the factor needed to contain it; return the largest, times ``extra``."""
+    r, q, dq, ddq = (np.asarray(x, float) for x in (r, q, dq, ddq))
+    N = r.shape[0]
+    edges = np.linspace(0, N, folds + 1).astype(int)
+    worst = 1.0
+    for f in range(folds):
+        test = np.zeros(N, bool)
+        test[edges[f]:edges[f + 1]] = True
+        T = identify_tvdt(r[~test], q[~test], dq[~test], ddq[~test], safety=1.0, **kw)
+        worst = max(worst, needed_safety(T, r[test], q[test], dq[test], ddq[test]))
+    return worst * extra
 
 
 def indicator(r, lower, upper) -> np.ndarray:

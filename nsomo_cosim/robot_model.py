@@ -22,7 +22,7 @@ import numpy as np
 
 from ._validation import check_positive, check_signal
 
-__all__ = ["RobotModel", "TwoLinkArm", "TwoLinkParams"]
+__all__ = ["RobotModel", "TwoLinkArm", "TwoLinkParams", "URDFModel"]
 
 
 @runtime_checkable
@@ -175,3 +175,111 @@ class TwoLinkArm:
         """Potential energy whose gradient is ``g(q)`` (J)."""
         q = self._check(q)
         return self._g1 * np.sin(q[..., 0]) + self._g2 * np.sin(q[..., 0] + q[..., 1])
+
+
+class URDFModel:
+    """The observer's model of any fixed-base robot from a URDF, with Pinocchio.
+
+    ``p = M(q) dq`` (with the reflected rotor inertia, ``armature``, on M's diagonal) and
+    ``beta = g(q) - C(q, dq)^T dq`` with Pinocchio's Coriolis matrix (which satisfies
+    ``dM/dt = C + C^T``). Signals ``(..., n)``; a leading batch is looped over (Pinocchio
+    evaluates one configuration at a time).
+
+    Parameters
+    ----------
+    urdf : path to a URDF file.
+    armature : (n,) kg·m², optional.
+    payload : (mass kg, (x, y, z) m in the last link frame), optional point mass.
+    gravity : float, m/s² along -z of the base.
+    """
+
+    def __init__(self, urdf, armature=None, payload=None, gravity=9.81):
+        try:
+            import pinocchio as pin
+        except ImportError as exc:  # pragma: no cover
+            raise ImportError("URDFModel needs Pinocchio: pip install pin") from exc
+        from pathlib import Path
+
+        path = Path(urdf)
+        if not path.is_file():
+            raise FileNotFoundError(f"URDF not found: {path}")
+        try:
+            self.model = pin.buildModelFromUrdf(str(path))
+        except (ValueError, RuntimeError) as exc:
+            raise ValueError(f"malformed URDF {path}: {exc}") from exc
+        if self.model.nq != self.model.nv:
+            raise ValueError(f"{path}: only revolute/prismatic joints are supported (nq {self.model.nq} != nv "
+                             f"{self.model.nv})")
+        self.n = self.model.nv
+        if self.n < 1:
+            raise ValueError(f"{path}: the URDF has no moving joint")
+        self.urdf = str(path)
+        self.joint_names = [self.model.names[i] for i in range(1, self.model.njoints)]
+        self.model.gravity.linear[:] = [0.0, 0.0, -float(gravity)]
+        if armature is not None:
+            arm = np.broadcast_to(np.asarray(armature, float), (self.n,))
+            if np.any(arm < 0) or not np.all(np.isfinite(arm)):
+                raise ValueError(f"armature must be finite and >= 0, got {armature}")
+            self.model.armature[:] = arm  # crba adds it to the diagonal of M
+        if payload is not None:
+            m, com = payload
+            if not m > 0:
+                raise ValueError(f"payload mass must be > 0, got {m}")
+            jid = self.model.njoints - 1
+            self.model.inertias[jid] = self.model.inertias[jid] + pin.Inertia(
+                float(m), np.asarray(com, float), np.eye(3) * 1e-9)
+        self.data = self.model.createData()
+        self._pin = pin
+        self.params = {"urdf": self.urdf, "n": self.n}
+
+    def _each(self, fn, *arrays):
+        arrays = [check_signal(nm, a, self.n) for nm, a in zip(("q", "dq"), arrays, strict=False)]
+        shape = arrays[0].shape
+        flat = [a.reshape(-1, self.n) for a in arrays]
+        out = np.array([fn(*(f[k] for f in flat)) for k in range(flat[0].shape[0])])
+        return out.reshape(shape[:-1] + out.shape[1:])
+
+    def mass_matrix(self, q):
+        pin, m, d = self._pin, self.model, self.data
+
+        def M(qk):
+            A = pin.crba(m, d, qk)
+            return np.triu(A) + np.triu(A, 1).T
+
+        return self._each(M, q)
+
+    def gravity(self, q):
+        return self._each(lambda qk: self._pin.computeGeneralizedGravity(self.model, self.data, qk).copy(), q)
+
+    def coriolis_matrix(self, q, dq):
+        return self._each(lambda a, b: self._pin.computeCoriolisMatrix(self.model, self.data, a, b).copy(), q, dq)
+
+    def terms(self, q, dq):
+        """``(p, beta)`` in one pass, each ``(..., n)``."""
+        pin, m, d = self._pin, self.model, self.data
+
+        def both(qk, vk):
+            A = pin.crba(m, d, qk)
+            M = np.triu(A) + np.triu(A, 1).T
+            C = pin.computeCoriolisMatrix(m, d, qk, vk)
+            g = pin.computeGeneralizedGravity(m, d, qk)
+            return np.stack([M @ vk, g - C.T @ vk])
+
+        out = self._each(both, q, dq)
+        return out[..., 0, :], out[..., 1, :]
+
+    def momentum(self, q, dq):
+        return self.terms(q, dq)[0]
+
+    def beta(self, q, dq):
+        return self.terms(q, dq)[1]
+
+    def inverse_dynamics(self, q, dq, ddq):
+        """``M ddq + C dq + g`` (N·m), Pinocchio's RNEA (armature included)."""
+        pin, m, d = self._pin, self.model, self.data
+        q = check_signal("q", q, self.n)
+        dq = check_signal("dq", dq, self.n)
+        ddq = check_signal("ddq", ddq, self.n)
+        fl = [x.reshape(-1, self.n) for x in (q, dq, ddq)]
+        out = np.array([pin.rnea(m, d, fl[0][k], fl[1][k], fl[2][k]) for k in range(fl[0].shape[0])])
+        return out.reshape(q.shape)

@@ -11,7 +11,7 @@ from nsomo_cosim.block import Block
 from nsomo_cosim.disturbances import JointProfiles
 from nsomo_cosim.robot_model import TwoLinkArm, TwoLinkParams
 
-__all__ = ["TwoLinkPlant"]
+__all__ = ["TwoLinkPlant", "two_link_urdf"]
 
 
 class TwoLinkPlant(Block):
@@ -156,3 +156,29 @@ class TwoLinkPlant(Block):
         return {"arm": vars(P) if not isinstance(P, TwoLinkParams) else P.__dict__,
                 "substeps": self.substeps, "q0": self.q0.tolist(), "dq0": self.dq0.tolist(),
                 "disturbance": None if self.disturbance is None else self.disturbance.describe()}
+
+
+def two_link_urdf(params: TwoLinkParams | None = None, name: str = "two_link_eq52") -> str:
+    """The arm of eq. (52) as a URDF: point masses (inertia 1e-9 kg·m²) at ``rc1``, ``rc2``,
+    joints about -y so that ``q = 0`` is horizontal and gravity (-z) gives ``g cos q`` as in eq. (52)."""
+    P = params or TwoLinkParams()
+    tiny = 'ixx="1e-9" ixy="0" ixz="0" iyy="1e-9" iyz="0" izz="1e-9"'
+    return f"""<?xml version="1.0"?>
+<robot name="{name}">
+  <link name="base"/>
+  <link name="link1">
+    <inertial><origin xyz="{P.rc1!r} 0 0" rpy="0 0 0"/><mass value="{P.m1!r}"/><inertia {tiny}/></inertial>
+  </link>
+  <link name="link2">
+    <inertial><origin xyz="{P.rc2!r} 0 0" rpy="0 0 0"/><mass value="{P.m2!r}"/><inertia {tiny}/></inertial>
+  </link>
+  <joint name="joint1" type="revolute">
+    <parent link="base"/><child link="link1"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 -1 0"/>
+    <limit lower="-10" upper="10" velocity="100" effort="100"/>
+  </joint>
+  <joint name="joint2" type="revolute">
+    <parent link="link1"/><child link="link2"/><origin xyz="{P.r1!r} 0 0" rpy="0 0 0"/><axis xyz="0 -1 0"/>
+    <limit lower="-10" upper="10" velocity="100" effort="100"/>
+  </joint>
+</robot>
+"""

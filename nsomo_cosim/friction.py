@@ -1,0 +1,95 @@
+"""Joint friction models (the paper's ρ, eq. 2/4) and their least-squares identification.
+
+* ``ViscousCoulomb``: ``tau_f = viscous dq + coulomb sgn(dq) + offset`` (eq. 2: ``B dq`` and
+  ``T_k sign(dq)``, plus a constant offset that torque sensors often have).
+* ``Sigmoid``: the model of Gaz et al. (2019),
+  ``tau_f = phi1/(1+e^{-phi2 (dq+phi3)}) - phi1/(1+e^{-phi2 phi3})``.
+
+Both are vectorised over joints (last axis) and time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validation import check_finite, check_nonnegative
+
+__all__ = ["ViscousCoulomb", "Sigmoid", "friction_from_dict", "identify_viscous_coulomb"]
+
+
+@dataclass(frozen=True)
+class ViscousCoulomb:
+    viscous: np.ndarray
+    coulomb: np.ndarray
+    offset: np.ndarray
+
+    def __post_init__(self):
+        for k in ("viscous", "coulomb", "offset"):
+            object.__setattr__(self, k, np.atleast_1d(check_finite(f"friction.{k}", getattr(self, k))))
+        check_nonnegative("friction.viscous", self.viscous)
+        check_nonnegative("friction.coulomb", self.coulomb)
+
+    def __call__(self, dq):
+        dq = np.asarray(dq, float)
+        return self.viscous * dq + self.coulomb * np.sign(dq) + self.offset
+
+    def to_dict(self):
+        return {"model": "viscous_coulomb", "viscous": self.viscous.tolist(), "coulomb": self.coulomb.tolist(),
+                "offset": self.offset.tolist()}
+
+
+@dataclass(frozen=True)
+class Sigmoid:
+    phi1: np.ndarray
+    phi2: np.ndarray
+    phi3: np.ndarray
+
+    def __post_init__(self):
+        for k in ("phi1", "phi2", "phi3"):
+            object.__setattr__(self, k, np.atleast_1d(check_finite(f"friction.{k}", getattr(self, k))))
+
+    def __call__(self, dq):
+        dq = np.asarray(dq, float)
+        at_zero = self.phi1 / (1 + np.exp(-self.phi2 * self.phi3))
+        return self.phi1 / (1 + np.exp(-self.phi2 * (dq + self.phi3))) - at_zero
+
+    def to_dict(self):
+        return {"model": "sigmoid", "phi1": self.phi1.tolist(), "phi2": self.phi2.tolist(), "phi3": self.phi3.tolist()}
+
+
+def friction_from_dict(d: dict, n: int):
+    """Build a friction model from a robot-extras or parameters mapping; checks the joint count."""
+    model = d.get("model")
+    if model == "sigmoid":
+        f = Sigmoid(d["phi1"], d["phi2"], d["phi3"])
+        sizes = {f.phi1.size, f.phi2.size, f.phi3.size}
+    elif model in ("viscous_coulomb", "viscous+coulomb"):
+        f = ViscousCoulomb(d.get("viscous", 0.0), d.get("coulomb", 0.0), d.get("offset", 0.0))
+        sizes = {f.viscous.size, f.coulomb.size, f.offset.size}
+    else:
+        raise ValueError(f"unknown friction model {model!r}; use 'sigmoid' or 'viscous_coulomb'")
+    if not sizes <= {1, n}:
+        raise ValueError(f"friction parameters have {sorted(sizes)} entries, the robot has {n} joints")
+    return f
+
+
+def identify_viscous_coulomb(dq, residual_torque, dead_band: float = 1e-3) -> ViscousCoulomb:
+    """Least-squares fit of ``residual_torque ≈ B dq + T_k sgn(dq) + c`` per joint
+    (``residual_torque`` = measured torque minus rigid-body torque, on collision-free data).
+
+    Samples with ``|dq| < dead_band`` are left out of the Coulomb regressor's sign.
+    """
+    dq = np.asarray(dq, float)
+    y = np.asarray(residual_torque, float)
+    if dq.shape != y.shape or dq.ndim != 2:
+        raise ValueError(f"dq and residual torque must both be (N, n), got {dq.shape}, {y.shape}")
+    n = dq.shape[1]
+    B, T, c = np.zeros(n), np.zeros(n), np.zeros(n)
+    for i in range(n):
+        s = np.where(np.abs(dq[:, i]) < dead_band, 0.0, np.sign(dq[:, i]))
+        A = np.stack([dq[:, i], s, np.ones_like(s)], 1)
+        sol, *_ = np.linalg.lstsq(A, y[:, i], rcond=None)
+        B[i], T[i], c[i] = max(sol[0], 0.0), max(sol[1], 0.0), sol[2]
+    return ViscousCoulomb(B, T, c)

@@ -1,0 +1,178 @@
+"""A URDF of the Panda arm with the identified dynamic parameters of Gaz et al. (2019).
+
+The parameter file (``../shared/data/panda_gaz2019/parameters.json``) gives the modified-DH
+(Craig) kinematics, link masses, centres of mass and inertias about the centre of mass in
+the link frames, and the sigmoid friction model. Frame i of the DH table is the URDF frame
+of link i (as in franka_description), so joint i's origin is
+``RotX(alpha_i) TransX(a_i) TransZ(d_i)``: ``xyz = (a, -d sin(alpha), d cos(alpha))``,
+``rpy = (alpha, 0, 0)``; the joint turns about its z axis. Row 8 is the fixed flange.
+
+Collision geometry: pybullet_data's ``franka_panda`` meshes, which are drawn in the same
+link frames (their placeholder inertias, 0.1 kg·m² on every axis, are not used).
+Joint limits, velocity and effort limits: Franka's datasheet values.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["PandaParameters", "load_parameters", "panda_urdf", "write_urdf", "JOINT_LIMITS", "friction_torque"]
+
+#: (lower, upper) rad, velocity rad/s, effort N·m (Franka Emika datasheet)
+JOINT_LIMITS = [(-2.8973, 2.8973, 2.175, 87.0), (-1.7628, 1.7628, 2.175, 87.0), (-2.8973, 2.8973, 2.175, 87.0),
+                (-3.0718, -0.0698, 2.175, 87.0), (-2.8973, 2.8973, 2.61, 12.0), (-0.0175, 3.7525, 2.61, 12.0),
+                (-2.8973, 2.8973, 2.61, 12.0)]
+
+
+@dataclass(frozen=True)
+class PandaParameters:
+    """Identified Panda parameters (SI units), validated."""
+
+    a: np.ndarray  # (8,)
+    d: np.ndarray  # (8,)
+    alpha: np.ndarray  # (8,)
+    mass: np.ndarray  # (7,) kg
+    com: np.ndarray  # (7, 3) m, in the link frame
+    inertia: np.ndarray  # (7, 6) Ixx Ixy Ixz Iyy Iyz Izz about the COM, kg m^2
+    phi1: np.ndarray  # (7,) friction model, N·m
+    phi2: np.ndarray  # (7,) s/rad
+    phi3: np.ndarray  # (7,) rad/s
+    source: str = ""
+
+    def __post_init__(self):
+        shapes = {"a": (8,), "d": (8,), "alpha": (8,), "mass": (7,), "com": (7, 3), "inertia": (7, 6),
+                  "phi1": (7,), "phi2": (7,), "phi3": (7,)}
+        for k, shp in shapes.items():
+            v = np.asarray(getattr(self, k), float)
+            if v.shape != shp:
+                raise ValueError(f"Panda parameter {k} must have shape {shp}, got {v.shape}")
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"Panda parameter {k} contains NaN or inf")
+            object.__setattr__(self, k, v)
+        if np.any(self.mass <= 0):
+            raise ValueError(f"link masses must be > 0, got {self.mass}")
+        for i, I in enumerate(self.inertia):
+            M = np.array([[I[0], I[1], I[2]], [I[1], I[3], I[4]], [I[2], I[4], I[5]]])
+            if np.min(np.linalg.eigvalsh(M)) <= 0:
+                raise ValueError(f"inertia of link {i + 1} is not positive definite")
+
+    def scaled(self, mass_scale=1.0, inertia_scale=1.0, com_shift=0.0) -> PandaParameters:
+        """A perturbed copy (model error): masses and inertias scaled (scalars or (7,)),
+        centres of mass shifted by ``com_shift`` (m, scalar added to every coordinate, or (7, 3))."""
+        ms = np.broadcast_to(np.asarray(mass_scale, float), (7,))
+        Is = np.broadcast_to(np.asarray(inertia_scale, float), (7,))
+        if np.any(ms <= 0) or np.any(Is <= 0):
+            raise ValueError("mass and inertia scales must be > 0")
+        return PandaParameters(self.a, self.d, self.alpha, self.mass * ms, self.com + com_shift,
+                               self.inertia * Is[:, None], self.phi1, self.phi2, self.phi3, self.source)
+
+
+def load_parameters(path) -> PandaParameters:
+    """Read ``parameters.json``; a missing or malformed file is a clear error."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"Panda parameter file not found: {path}") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"malformed Panda parameter file {path}: {exc}") from exc
+    try:
+        k, L, f = d["kinematics"], d["links"], d["friction"]
+        return PandaParameters(k["a"], k["d"], k["alpha"], L["mass_kg"], L["com_m_in_link_frame"],
+                               L["inertia_about_com_kgm2"], f["phi1"], f["phi2"], f["phi3"], d.get("source", ""))
+    except KeyError as exc:
+        raise ValueError(f"Panda parameter file {path} lacks the key {exc}") from None
+
+
+def friction_torque(dq, P: PandaParameters):
+    """Sigmoid friction of Gaz et al.: ``phi1/(1+e^{-phi2 (dq+phi3)}) - phi1/(1+e^{-phi2 phi3})`` (N·m)."""
+    dq = np.asarray(dq, float)
+    return P.phi1 / (1 + np.exp(-P.phi2 * (dq + P.phi3))) - P.phi1 / (1 + np.exp(-P.phi2 * P.phi3))
+
+
+def _mesh_dir():
+    try:
+        import pybullet_data
+    except ImportError:
+        return None
+    d = Path(pybullet_data.getDataPath()) / "franka_panda" / "meshes" / "collision"
+    return d if d.is_dir() else None
+
+
+def _f(x) -> str:
+    return repr(float(x))
+
+
+def panda_urdf(P: PandaParameters, collision: str = "mesh", name: str = "panda_gaz2019",
+               payload: tuple | None = None) -> str:
+    """The URDF text.
+
+    Parameters
+    ----------
+    collision : "mesh" (pybullet_data's Panda collision meshes), "capsule" (simple shapes) or "none".
+    payload : (mass kg, (x, y, z) m in the flange frame), optional, a point mass added on the flange.
+    """
+    meshes = _mesh_dir() if collision == "mesh" else None
+    if collision == "mesh" and meshes is None:
+        collision = "capsule"
+    out = ['<?xml version="1.0"?>', f'<robot name="{name}">', '  <link name="panda_link0">']
+    out += _collision(0, collision, meshes)
+    out += ["  </link>"]
+    for i in range(7):
+        I = P.inertia[i]
+        out += [f'  <link name="panda_link{i + 1}">', "    <inertial>",
+                f'      <origin xyz="{_f(P.com[i][0])} {_f(P.com[i][1])} {_f(P.com[i][2])}" rpy="0 0 0"/>',
+                f'      <mass value="{_f(P.mass[i])}"/>',
+                f'      <inertia ixx="{_f(I[0])}" ixy="{_f(I[1])}" ixz="{_f(I[2])}" iyy="{_f(I[3])}" iyz="{_f(I[4])}" '
+                f'izz="{_f(I[5])}"/>', "    </inertial>"]
+        out += _collision(i + 1, collision, meshes)
+        out += ["  </link>"]
+        a, d, al = P.a[i], P.d[i], P.alpha[i]
+        lo, hi, vel, eff = JOINT_LIMITS[i]
+        out += [f'  <joint name="panda_joint{i + 1}" type="revolute">', f'    <parent link="panda_link{i}"/>',
+                f'    <child link="panda_link{i + 1}"/>',
+                f'    <origin xyz="{_f(a)} {_f(-d * math.sin(al))} {_f(d * math.cos(al))}" rpy="{_f(al)} 0 0"/>',
+                '    <axis xyz="0 0 1"/>',
+                f'    <limit lower="{lo}" upper="{hi}" velocity="{vel}" effort="{eff}"/>',
+                '    <dynamics damping="0" friction="0"/>', "  </joint>"]
+    a, d, al = P.a[7], P.d[7], P.alpha[7]
+    out += ['  <link name="panda_flange">']
+    if payload is not None:
+        m, (x, y, z) = payload
+        if not m > 0:
+            raise ValueError(f"payload mass must be > 0, got {m}")
+        out += ["    <inertial>", f'      <origin xyz="{_f(x)} {_f(y)} {_f(z)}" rpy="0 0 0"/>',
+                f'      <mass value="{_f(m)}"/>',
+                '      <inertia ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/>', "    </inertial>"]
+    out += ["  </link>", '  <joint name="panda_flange_joint" type="fixed">', '    <parent link="panda_link7"/>',
+            '    <child link="panda_flange"/>',
+            f'    <origin xyz="{_f(a)} {_f(-d * math.sin(al))} {_f(d * math.cos(al))}" rpy="{_f(al)} 0 0"/>',
+            "  </joint>",
+            "</robot>", ""]
+    return "\n".join(out)
+
+
+_CAPSULES = {0: (0.06, 0.14, 0.07), 1: (0.06, 0.2, -0.1), 2: (0.06, 0.12, 0.0), 3: (0.06, 0.2, -0.1),
+             4: (0.06, 0.12, 0.0), 5: (0.06, 0.25, -0.12), 6: (0.05, 0.08, 0.0), 7: (0.05, 0.1, 0.05)}
+
+
+def _collision(i, kind, meshes):
+    if kind == "none":
+        return []
+    if kind == "mesh":
+        return ["    <collision>", '      <origin xyz="0 0 0" rpy="0 0 0"/>',
+                f'      <geometry><mesh filename="{meshes / f"link{i}.obj"}"/></geometry>', "    </collision>"]
+    r, L, z = _CAPSULES[i]
+    return ["    <collision>", f'      <origin xyz="0 0 {z}" rpy="0 0 0"/>',
+            f'      <geometry><cylinder radius="{r}" length="{L}"/></geometry>', "    </collision>"]
+
+
+def write_urdf(path, P: PandaParameters, **kw) -> Path:
+    path = Path(path)
+    path.write_text(panda_urdf(P, **kw))
+    return path

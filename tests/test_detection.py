@@ -1,0 +1,90 @@
+import json
+
+import numpy as np
+import pytest
+
+from nsomo_cosim import detection as D
+
+
+def _synthetic(N=4000, n=2, seed=0, noise=0.05):
+    rng = np.random.default_rng(seed)
+    t = np.arange(N) * 1e-3
+    q = np.sin(t)[:, None] * np.array([1.0, 0.5])
+    dq = np.cos(1.7 * t)[:, None] * np.array([1.0, 0.5])
+    ddq = -q + 0.3 * np.sin(5 * t)[:, None]
+    theta = np.array([[0.2, 1.5, -0.5, 0.8, 0.3], [0.0, 0.7, 0.4, -0.2, 0.1]])
+    W = D.regressor(q, dq, ddq, 0.5)
+    r = np.einsum("kij,ij->ki", W, theta) + rng.uniform(-noise, noise, (N, n))
+    return t, q, dq, ddq, r, theta
+
+
+def test_regressor_closed_form():
+    W = D.regressor(np.array([[-0.5]]), np.array([[2.0]]), np.array([[-3.0]]), 0.25)
+    np.testing.assert_allclose(W[0, 0], [3.0, 4.0, 0.5, np.exp(-1.0), 1.0])
+    assert D.regressor(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), 1.0)[0, 0, 4] == 0.0
+
+
+def test_identification_recovers_known_coefficients_and_contains_data():
+    t, q, dq, ddq, r, theta = _synthetic(noise=0.0)
+    T = D.identify_tvdt(r, q, dq, ddq, gammas=(0.5,), safety=1.0)
+    np.testing.assert_allclose(T.theta, theta, atol=1e-7)
+    t, q, dq, ddq, r, theta = _synthetic()
+    T = D.identify_tvdt(r, q, dq, ddq, gammas=(0.5,), safety=1.0)
+    lo, up = T.envelope(q, dq, ddq)
+    assert np.all((r >= lo - 1e-12) & (r <= up + 1e-12))
+    assert np.all(T.v_upper <= 0.06) and np.all(T.v_lower <= 0.06)
+    assert T.fit["joint1"]["r2"] > 0.99
+
+
+def test_gamma_chosen_by_fit():
+    t, q, dq, ddq, r, _ = _synthetic()
+    T = D.identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.5, 5.0))
+    assert T.gamma == 0.5
+
+
+def test_indicator_isolation_events_debounce():
+    r = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 3.0], [0.0, 0.0]])
+    flags = D.indicator(r, -1.0, 1.0)
+    np.testing.assert_array_equal(D.isolate(flags), [0, 1, 2, 0])
+    ev = D.events(np.arange(4) * 0.1, flags, r)
+    assert len(ev) == 1 and ev[0]["joints"] == [1, 2] and ev[0]["link"] == 2 and ev[0]["peak_nm"] == 3.0
+    np.testing.assert_array_equal(D.debounce(flags, 2)[:, 0], [False, False, True, False])
+
+
+def test_save_load_and_bad_files(tmp_path):
+    t, q, dq, ddq, r, _ = _synthetic()
+    T = D.identify_tvdt(r, q, dq, ddq, robot="arm2")
+    T.save(tmp_path / "t.json")
+    U = D.TVDT.load(tmp_path / "t.json", robot="arm2", n=2)
+    np.testing.assert_array_equal(U.theta, T.theta)
+    with pytest.raises(ValueError, match="for robot 'arm2', not 'panda'"):
+        D.TVDT.load(tmp_path / "t.json", robot="panda")
+    with pytest.raises(ValueError, match="has 2 joints"):
+        D.TVDT.load(tmp_path / "t.json", n=7)
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(ValueError, match="cannot read"):
+        D.TVDT.load(tmp_path / "bad.json")
+    (tmp_path / "other.json").write_text(json.dumps({"format": "x"}))
+    with pytest.raises(ValueError, match="not a nsomo-cosim TVDT"):
+        D.TVDT.load(tmp_path / "other.json")
+
+
+def test_identification_refuses_bad_data():
+    t, q, dq, ddq, r, _ = _synthetic()
+    with pytest.raises(ValueError, match="too few"):
+        D.identify_tvdt(r[:20], q[:20], dq[:20], ddq[:20])
+    r2 = r.copy()
+    r2[7, 1] = np.nan
+    with pytest.raises(ValueError, match="row 7"):
+        D.identify_tvdt(r2, q, dq, ddq)
+    with pytest.raises(ValueError, match="rank deficient"):  # |ddq| == |q|: two features collinear
+        D.identify_tvdt(r, q, dq, -q)
+    z = np.zeros_like(q)  # a static pose: only the constant term is identifiable, and that is what is fitted
+    T = D.identify_tvdt(r, z, z, z)
+    assert np.count_nonzero(T.theta[0]) == 1 and T.theta[0, 3] == pytest.approx(r[:, 0].mean())
+
+
+def test_cross_validated_safety_at_least_one():
+    t, q, dq, ddq, r, _ = _synthetic()
+    s = D.cross_validated_safety(r, q, dq, ddq, folds=3)
+    assert s >= 1.05
