@@ -35,7 +35,29 @@ def _panda_log(args):
     return 0
 
 
+def _detect(args):
+    from .detect import run_detect
+
+    results, wall = run_detect(args.out, overwrite=args.overwrite, t_final=args.t_final)
+    for o, r in results.items():
+        fa = sum(v["alarm_events"] for v in r["tvdt"]["free"].values())
+        col = r["tvdt"]["collision"]
+        print(f"{o:6s} TVDT: false alarms on {len(r['tvdt']['free'])} collision-free runs: {fa}; "
+              + "; ".join(f"{n}: {d['detected']}/{d['contacts']} detected, {d['mean_delay_ms']:.1f} ms"
+                          for n, d in col.items()))
+    print(f"wrote {args.out}/report.md, metrics.json, tvdt_*.json, roc.png in {wall:.0f} s")
+    return 0
+
+
 def register(sub):
+    p = sub.add_parser("detect", help="identify TVDTs on collision-free Panda runs and evaluate detection on "
+                       "unseen runs (false alarms, misses, delays, isolation, ROC)",
+                       description="Threshold identification and detection evaluation on the simulated Panda.")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--t-final", type=float, default=30.0, metavar="S", help="length of the collision runs (s)")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=_detect)
+
     p = sub.add_parser("panda-log", help="observers, TVDT (identified on 60 %, tested on 40 %) and synthetic-pulse "
                        "detection on the real Panda log", description="Run the detection pipeline on the real "
                        "Panda log of Gaz et al. (2019) in ../shared/data/panda_gaz2019.")

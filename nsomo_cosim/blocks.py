@@ -26,6 +26,8 @@ __all__ = [
     "ObserverBlock",
     "SineTrajectory",
     "PDGravityController",
+    "FrictionCompensation",
+    "Detector",
 ]
 
 
@@ -126,8 +128,9 @@ class Sensor(Block):
         self.models = (q, dq, tau)
         self.batch = not np.isscalar(seed)
         self.seeds = list(seed) if self.batch else [seed]
-        self._bounds = np.array([m.bound for m in self.models])[:, None]
-        self._res = [m.resolution for m in self.models]
+        # per signal and joint: bounds (3, n) and resolutions (3, n); scalars or per-joint vectors
+        self._bounds = np.stack([np.broadcast_to(np.asarray(m.bound, float), (self.n,)) for m in self.models])
+        self._res = np.stack([np.broadcast_to(np.asarray(m.resolution, float), (self.n,)) for m in self.models])
 
     def setup(self, t0):
         self._noise = _NoiseStream(self.seeds, 3, self.n)
@@ -138,13 +141,15 @@ class Sensor(Block):
             e = e[0]
         for i, (src, dst) in enumerate(zip(self.inputs, self.outputs, strict=True)):
             x = self.u[src] + e[..., i, :]
-            if self._res[i] > 0:
-                x = np.round(x / self._res[i]) * self._res[i]
+            res = self._res[i]
+            if np.any(res > 0):
+                x = np.where(res > 0, np.round(x / np.where(res > 0, res, 1.0)) * res, x)
             self.y[dst] = x
 
     def parameters(self):
         return {
-            "noise": {k: vars(m) for k, m in zip(self.inputs, self.models, strict=True)},
+            "noise": {k: {f: np.asarray(v).tolist() for f, v in vars(m).items()}
+                      for k, m in zip(self.inputs, self.models, strict=True)},
             "seed": self.seeds if self.batch else self.seeds[0],
         }
 
@@ -213,6 +218,82 @@ def _jsonable(v):
     if isinstance(v, np.ndarray):
         return v.item() if v.ndim == 0 else v.tolist()
     return v
+
+
+class FrictionCompensation(Block):
+    """The known internal disturbance ``rho`` (eq. 4) from a friction model of the measured velocity.
+
+    Input ``dq`` (rad/s); output ``rho`` (N·m), to connect to the observers' ``rho``.
+    """
+
+    inputs = ("dq",)
+    outputs = ("rho",)
+    feedthrough = True
+
+    def __init__(self, name, friction):
+        super().__init__(name)
+        self.friction = friction
+
+    def evaluate(self, t):
+        self.y["rho"] = self.friction(self.u["dq"])
+
+
+class Detector(Block):
+    """Collision detection on a residual: fixed thresholds or a TVDT (eq. 49), isolation (eq. 50).
+
+    Inputs ``r`` (N·m), ``q``, ``dq``; outputs ``flags`` (0/1 per joint), ``link`` (eq. 50, 0 = none),
+    ``stop`` (1 from the first detection on; latches). The TVDT needs accelerations: a causal first-order
+    low-pass (``ddq_tau`` s) of the backward difference of ``dq``. ``debounce`` samples in a row are needed
+    to raise a flag. The outputs at ``t_k`` are the decision on the inputs of ``t_{k-1}`` (a unit delay, as a
+    digital safety loop has), so the loop controller -> observer -> detector -> controller has no algebraic loop.
+    """
+
+    inputs = ("r", "q", "dq")
+    outputs = ("flags", "link", "stop")
+    feedthrough = False
+
+    def __init__(self, name, n, threshold=None, tvdt=None, debounce=1, ddq_tau=0.02):
+        super().__init__(name)
+        if (threshold is None) == (tvdt is None):
+            raise ValueError("give exactly one of threshold and tvdt")
+        self.n = n
+        self.threshold = None if threshold is None else np.broadcast_to(np.asarray(threshold, float), (n,))
+        self.tvdt = tvdt
+        self.debounce = int(debounce)
+        self.ddq_tau = ddq_tau
+
+    def setup(self, t0):
+        self._prev_dq = None
+        self._ddq = np.zeros(self.n)
+        self._count = np.zeros(self.n, int)
+        self._stop = 0.0
+        self._t = t0
+        self.y.update(flags=np.zeros(self.n), link=np.array(0.0), stop=np.array(0.0))
+
+    def evaluate(self, t):
+        pass  # outputs were set by the last do_step (the decision on the previous sample)
+
+    def do_step(self, t, h):
+        from .detection import indicator
+
+        r, q, dq = (np.asarray(self.u[k], float) for k in ("r", "q", "dq"))
+        if self._prev_dq is not None and t > self._t:
+            h = t - self._t
+            a = h / (self.ddq_tau + h)
+            self._ddq = self._ddq + a * ((dq - self._prev_dq) / h - self._ddq)
+        self._prev_dq, self._t = dq.copy(), t
+        if self.tvdt is not None:
+            lo, up = self.tvdt.envelope(q, dq, self._ddq)
+            raw = indicator(r, lo, up)
+        else:
+            raw = np.abs(r) > self.threshold
+        self._count = np.where(raw, self._count + 1, 0)
+        flags = self._count >= self.debounce
+        if flags.any():
+            self._stop = 1.0
+        self.y["flags"] = flags.astype(float)
+        self.y["link"] = np.array(float(np.max(np.nonzero(flags)[0] + 1)) if flags.any() else 0.0)
+        self.y["stop"] = np.array(self._stop)
 
 
 @dataclass(frozen=True)

@@ -142,7 +142,7 @@ class TVDT:
 
 
 def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0), safety: float = 1.2,
-                  robot: str = "", observer: str = "") -> TVDT:
+                  robot: str = "", observer: str = "", strict: bool = False) -> TVDT:
     """Identify a TVDT from collision-free samples (eq. 45-46).
 
     Parameters
@@ -156,7 +156,10 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
     Raises
     ------
     ValueError
-        Too few samples, NaN, or a rank-deficient regressor (a feature that never varies).
+        Too few samples or NaN; with ``strict=True`` also a rank-deficient regressor (collinear features).
+        Otherwise collinear features of a joint are dropped (QR with column pivoting keeps an independent
+        subset) and listed in ``fit["jointI"]["dropped"]``: a joint that barely moves has
+        ``exp(-gamma dq²) ≈ 1 - gamma dq²``, collinear with the constant and ``dq²``.
     """
     r, q, dq, ddq = (np.asarray(x, float) for x in (r, q, dq, ddq))
     if r.ndim != 2 or not (r.shape == q.shape == dq.shape == ddq.shape):
@@ -178,6 +181,7 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
         vu = np.empty(n)
         vl = np.empty(n)
         fit = {}
+        dropped = {}
         for i in range(n):  # n small least-squares problems (one per joint), not a hot path
             A = W[:, i, :]
             sol, _, rank, sv = np.linalg.lstsq(A, r[:, i], rcond=None)
@@ -190,10 +194,17 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
                 cols = np.r_[np.nonzero(ptp > 0)[0], const[:1]].astype(int)
                 sol_k, _, rank_k, _ = np.linalg.lstsq(A[:, cols], r[:, i], rcond=None)
                 if rank_k < cols.size:
-                    raise ValueError(f"joint {i + 1}: the TVDT regressor is rank deficient ({rank_k} < {cols.size})"
-                                     "; the data does not excite the threshold model")
+                    if strict:
+                        raise ValueError(f"joint {i + 1}: the TVDT regressor is rank deficient ({rank_k} < "
+                                         f"{cols.size}); the data does not excite the threshold model")
+                    from scipy.linalg import qr
+
+                    _, _, piv = qr(A[:, cols], mode="economic", pivoting=True)
+                    cols = np.sort(cols[piv[:rank_k]])
+                    sol_k, *_ = np.linalg.lstsq(A[:, cols], r[:, i], rcond=None)
                 sol = np.zeros(N_THETA)
                 sol[cols] = sol_k
+                dropped[i] = [FEATURES[c] for c in range(N_THETA) if c not in set(cols.tolist())]
             theta[i] = sol
             e = r[:, i] - A @ sol
             vu[i] = max(0.0, float(e.max())) * safety
@@ -201,7 +212,8 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
             ss = float(np.sum((r[:, i] - r[:, i].mean()) ** 2))
             fit[f"joint{i + 1}"] = {"rms_fit_nm": float(np.sqrt(np.mean(e * e))),
                                     "r2": float(1 - np.sum(e * e) / ss) if ss > 0 else float("nan"),
-                                    "max_above_nm": float(e.max()), "max_below_nm": float(-e.min())}
+                                    "max_above_nm": float(e.max()), "max_below_nm": float(-e.min()),
+                                    "dropped": dropped.get(i, [])}
         width = float(np.sum(vu + vl))
         if best is None or width < best[0]:
             best = (width, g, theta, vu, vl, fit)

@@ -78,7 +78,9 @@ def test_identification_refuses_bad_data():
     with pytest.raises(ValueError, match="row 7"):
         D.identify_tvdt(r2, q, dq, ddq)
     with pytest.raises(ValueError, match="rank deficient"):  # |ddq| == |q|: two features collinear
-        D.identify_tvdt(r, q, dq, -q)
+        D.identify_tvdt(r, q, dq, -q, strict=True)
+    T = D.identify_tvdt(r, q, dq, -q)  # by default the collinear feature is dropped and reported
+    assert len(T.fit["joint1"]["dropped"]) == 1
     z = np.zeros_like(q)  # a static pose: only the constant term is identifiable, and that is what is fitted
     T = D.identify_tvdt(r, z, z, z)
     assert np.count_nonzero(T.theta[0]) == 1 and T.theta[0, 3] == pytest.approx(r[:, 0].mean())

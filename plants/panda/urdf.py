@@ -120,7 +120,10 @@ def panda_urdf(P: PandaParameters, collision: str = "mesh", name: str = "panda_g
     meshes = _mesh_dir() if collision == "mesh" else None
     if collision == "mesh" and meshes is None:
         collision = "capsule"
-    out = ['<?xml version="1.0"?>', f'<robot name="{name}">', '  <link name="panda_link0">']
+    # links without an inertial get mass 1 kg in PyBullet: give the base and the flange a negligible one
+    tiny = ["    <inertial>", '      <origin xyz="0 0 0" rpy="0 0 0"/>', '      <mass value="1e-6"/>',
+            '      <inertia ixx="1e-12" ixy="0" ixz="0" iyy="1e-12" iyz="0" izz="1e-12"/>', "    </inertial>"]
+    out = ['<?xml version="1.0"?>', f'<robot name="{name}">', '  <link name="panda_link0">'] + tiny
     out += _collision(0, collision, meshes)
     out += ["  </link>"]
     for i in range(7):
@@ -142,7 +145,9 @@ def panda_urdf(P: PandaParameters, collision: str = "mesh", name: str = "panda_g
                 '    <dynamics damping="0" friction="0"/>', "  </joint>"]
     a, d, al = P.a[7], P.d[7], P.alpha[7]
     out += ['  <link name="panda_flange">']
-    if payload is not None:
+    if payload is None:
+        out += tiny
+    else:
         m, (x, y, z) = payload
         if not m > 0:
             raise ValueError(f"payload mass must be > 0, got {m}")

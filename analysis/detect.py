@@ -1,0 +1,207 @@
+"""``nsomo-cosim detect --out DIR``: threshold identification and detection evaluation on the simulated Panda.
+
+1. Identify a TVDT per observer on the ``panda-identify`` runs (static pose, circle at 0.5x, 1x, 1.5x);
+   margins cross-validated on those runs alone (3 folds).
+2. Evaluate, per observer and per threshold type (TVDT; fixed per-joint threshold = the largest |r| seen in
+   identification times the same factor, as vendors ship fixed thresholds), on runs never used for
+   identification: five collision-free trajectories (circle at 0.75x, 1.25x, 2x, a different amplitude, and a
+   hold at another pose) for false alarms, and the impact, balloon and hand-squeeze scenarios for misses,
+   delays (contact onset -> first flag, ms) and isolation (eq. 50 vs the touched link).
+3. A ROC-style plot: fixed threshold swept vs TVDT margins swept (false-alarm fraction vs detection rate).
+
+Accelerations for the regressor: zero-phase Butterworth (offline) on the measured velocities, as the paper.
+"""
+
+from __future__ import annotations
+
+import time
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from nsomo_cosim.detection import (  # noqa: E402  # noqa: E402
+    cross_validated_safety,
+    events,
+    fixed_indicator,
+    identify_tvdt,
+    indicator,
+    isolate,
+)
+from nsomo_cosim.offline import accelerations, detection_metrics  # noqa: E402
+from nsomo_cosim.results import result_folder, versions, write_json  # noqa: E402
+from plants.panda import scenarios as S  # noqa: E402
+
+from ._report import Report  # noqa: E402
+
+OBS = ("GM", "SOMO", "NSOMO")
+REC = S.REC + ["sensor.q_meas", "sensor.dq_meas", "plant.contact_link"]
+
+
+class Amplitude(S.CircleTrajectory):
+    def __init__(self, speed, scale):
+        super().__init__(speed)
+        self.A = self.A * scale
+
+
+class HoldAt(S.HoldTrajectory):
+    def __init__(self, dq):
+        self.q = S.Q_HOME + np.asarray(dq)
+
+    def __call__(self, t):
+        return self.q.copy(), np.zeros(7)
+
+
+def _run(folder, t_final, progress, **kw):
+    m, _ = S.build("detect", folder, **kw)
+    return m.run(t_final, record=REC, progress=progress)
+
+
+def _signals(res):
+    q, dq = res["sensor.q_meas"], res["sensor.dq_meas"]
+    return q, dq, accelerations(res.t, dq)
+
+
+def _collision_runs(folder):
+    """(name, objects, trajectory) of the collision scenarios, as in plants.panda.scenarios."""
+    from nsomo_cosim.robot_model import URDFModel
+
+    model = URDFModel(S._urdfs(folder)[1])
+    out = []
+    traj = S.CircleTrajectory()
+    objs = []
+    for t_hit, speed in ((9.0, 0.78), (21.0, 0.5)):
+        q_hit, _ = traj(t_hit)
+        objs.append(S.ContactObject(f"cushion@{t_hit}", "box", [0.05, 0.05, 0.05],
+                                    S.strike_path(S._link_point(model, q_hit, 4), [0.0, 1.0, 0.0], t_hit, 0.25, 0.06,
+                                                  speed), stiffness=2000.0, damping=40.0, mass=0.5))
+    out.append(("panda-impact", objs, traj))
+    target = S._link_point(model, S.Q_HOME, 6)
+    for name, (radius, k, c) in (("panda-balloon", (0.12, 150.0, 10.0)), ("panda-hand-squeeze", (0.05, 1500.0, 40.0))):
+        objs = [S.ContactObject(f"squeeze{i}", "sphere", radius, S.squeeze_path(target, [0.0, 1.0, 0.0], t_on, radius),
+                                stiffness=k, damping=c, mass=0.3) for i, t_on in enumerate((4.0, 17.0))]
+        out.append((name, objs, S.HoldTrajectory()))
+    return out
+
+
+def run_detect(out, overwrite=False, t_final=30.0, progress=False):
+    t0 = time.perf_counter()
+    with result_folder(out, overwrite=overwrite) as tmp:
+        # 1. identification runs
+        ident = {"static": S.HoldTrajectory(), "circle_x0.5": S.CircleTrajectory(0.5),
+                 "circle_x1": S.CircleTrajectory(1.0), "circle_x1.5": S.CircleTrajectory(1.5)}
+        data = {k: [] for k in ("r", "q", "dq", "ddq")}
+        rs = {o: [] for o in OBS}
+        for traj in ident.values():
+            res = _run(tmp, t_final / 3, progress, trajectory=traj)
+            q, dq, ddq = _signals(res)
+            for o in OBS:
+                rs[o].append(res[f"{o.lower()}.tau_ext"])
+            data["q"].append(q)
+            data["dq"].append(dq)
+            data["ddq"].append(ddq)
+        Q, DQ, DDQ = (np.concatenate(data[k]) for k in ("q", "dq", "ddq"))
+        tvdt, fixed, safety = {}, {}, {}
+        for o in OBS:
+            R = np.concatenate(rs[o])
+            safety[o] = cross_validated_safety(R, Q, DQ, DDQ, folds=3)
+            tvdt[o] = identify_tvdt(R, Q, DQ, DDQ, safety=safety[o], robot="panda_sim", observer=o)
+            tvdt[o].save(tmp / f"tvdt_{o}.json")
+            fixed[o] = np.abs(R).max(axis=0) * safety[o]
+        # 2a. collision-free test trajectories
+        free_runs = {"circle_x0.75": S.CircleTrajectory(0.75), "circle_x1.25": S.CircleTrajectory(1.25),
+                     "circle_x2": S.CircleTrajectory(2.0), "circle_amplitude_x0.6": Amplitude(1.0, 0.6),
+                     "hold_other_pose": HoldAt([0.3, 0.2, -0.2, 0.3, 0.1, -0.2, 0.4])}
+        results = {o: {"tvdt": {"free": {}, "collision": {}}, "fixed": {"free": {}, "collision": {}}} for o in OBS}
+        roc_data = {o: {"free": [], "coll": []} for o in OBS}
+        for name, traj in free_runs.items():
+            res = _run(tmp, t_final / 3, progress, trajectory=traj)
+            q, dq, ddq = _signals(res)
+            for o in OBS:
+                r = res[f"{o.lower()}.tau_ext"]
+                for kind, flags in (("tvdt", indicator(r, *tvdt[o].envelope(q, dq, ddq))),
+                                    ("fixed", fixed_indicator(r, fixed[o]))):
+                    results[o][kind]["free"][name] = {"alarm_events": len(events(res.t, flags)),
+                                                      "alarm_fraction": float(flags.any(axis=1).mean())}
+                roc_data[o]["free"].append((r, q, dq, ddq))
+        # 2b. collision scenarios
+        for name, objs, traj in _collision_runs(tmp):
+            res = _run(tmp, t_final, progress, trajectory=traj, objects=objs)
+            q, dq, ddq = _signals(res)
+            label = res["plant.f_contact"] > 1.0  # N
+            link_true = res["plant.contact_link"]
+            for o in OBS:
+                r = res[f"{o.lower()}.tau_ext"]
+                for kind, flags in (("tvdt", indicator(r, *tvdt[o].envelope(q, dq, ddq))),
+                                    ("fixed", fixed_indicator(r, fixed[o]))):
+                    dm = detection_metrics(res.t, flags, label)
+                    lk = isolate(flags)
+                    sel = label & (lk > 0)
+                    dm["isolation_accuracy"] = float(np.mean(lk[sel] == link_true[sel])) if sel.any() else None
+                    dm["isolated_links"] = sorted({int(x) for x in lk[sel]})
+                    dm["touched_links"] = sorted({int(x) for x in link_true[label]})
+                    results[o][kind]["collision"][name] = dm
+                roc_data[o]["coll"].append((r, q, dq, ddq, label))
+        # 3. ROC-style sweep
+        _roc(tmp, roc_data, tvdt, fixed)
+        wall = time.perf_counter() - t0
+        write_json(tmp / "metrics.json", {"results": results, "safety": safety,
+                                          "fixed_thresholds_nm": {o: fixed[o].tolist() for o in OBS},
+                                          "wall_s": wall, "versions": versions()})
+        _report(tmp, results, safety, fixed, wall)
+    return results, wall
+
+
+def _roc(folder, roc_data, tvdt, fixed):
+    scales = np.geomspace(0.3, 3.0, 15)
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for o, c in zip(OBS, ("tab:blue", "tab:orange", "tab:green"), strict=True):
+        for kind, ls in (("tvdt", "-"), ("fixed", "--")):
+            pts = []
+            for s in scales:
+                fa = np.mean([(indicator(r, *tvdt[o].with_margins(s).envelope(q, dq, a)) if kind == "tvdt"
+                               else fixed_indicator(r, fixed[o] * s)).any(axis=1).mean()
+                              for r, q, dq, a in roc_data[o]["free"]])
+                det = []
+                for r, q, dq, a, lab in roc_data[o]["coll"]:
+                    f = (indicator(r, *tvdt[o].with_margins(s).envelope(q, dq, a)) if kind == "tvdt"
+                         else fixed_indicator(r, fixed[o] * s)).any(axis=1)
+                    det.append(f[lab].mean() if lab.any() else np.nan)
+                pts.append((fa, np.nanmean(det)))
+            pts = np.array(pts)
+            ax.plot(pts[:, 0] + 1e-6, pts[:, 1], ls, color=c, marker=".", label=f"{o} {kind}")
+    ax.set_xscale("log")
+    ax.set_xlabel("false-alarm fraction of collision-free samples")
+    ax.set_ylabel("fraction of contact samples flagged")
+    ax.set_title("Threshold sweep: TVDT margins (solid) vs fixed thresholds (dashed)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(folder / "roc.png", dpi=110)
+    plt.close(fig)
+
+
+def _report(folder, results, safety, fixed, wall):
+    R = Report("Collision detection on the simulated Panda: TVDT vs fixed thresholds")
+    R.p(f"Identified on panda-identify runs (static, circle 0.5x/1x/1.5x); margins cross-validated on those runs "
+        f"(factors: {', '.join(f'{o} {s:.2f}' for o, s in safety.items())}). Evaluated on runs never used for "
+        f"identification. Wall {wall:.0f} s.")
+    for kind in ("tvdt", "fixed"):
+        R.h(f"{kind.upper()}: collision-free runs (false alarms)")
+        names = list(next(iter(results.values()))[kind]["free"])
+        R.table(["observer"] + names, [[o] + [f"{results[o][kind]['free'][n]['alarm_events']} "
+                                              f"({100 * results[o][kind]['free'][n]['alarm_fraction']:.2f} %)"
+                                              for n in names] for o in OBS])
+        R.h(f"{kind.upper()}: collision runs")
+        rows = []
+        for o in OBS:
+            for n, dm in results[o][kind]["collision"].items():
+                rows.append([o, n, f"{dm['detected']}/{dm['contacts']}", f"{dm['mean_delay_ms']:.1f}",
+                             dm["false_alarm_events"], dm["isolated_links"], dm["touched_links"],
+                             "—" if dm["isolation_accuracy"] is None else f"{100 * dm['isolation_accuracy']:.0f} %"])
+        R.table(["observer", "scenario", "contacts detected", "mean delay (ms)", "false alarms", "isolated links",
+                 "touched links", "isolation accuracy (flagged contact samples)"], rows)
+    R.figure(folder / "roc.png", "ROC-style sweep")
+    R.write(folder)

@@ -1,0 +1,411 @@
+"""The paper's Section 6 experiments on the simulated Panda (PyBullet plant, Pinocchio observer model).
+
+Scenarios (``nsomo-cosim run NAME --out DIR``), 30 s at 1 kHz unless stated:
+
+* ``panda-identify``: collision-free runs for threshold identification: a static pose and the
+  end-effector "circle" at three speeds (a joint-space approximation of the paper's y-z circle:
+  joints 2, 4, 6 and 7 in quadrature, the end joint at 1.02 rad and 0.4 rad/s as in Figure 8).
+* ``panda-impact`` (scenario A): during the circle a hand-held soft cushion (a box held by a
+  position constraint, contact stiffness 2000 N/m) strikes the elbow twice, fast then slower.
+* ``panda-sine`` (scenario B): a 0.5 kg bottle on an elastic string (spring 40 N/m, damping 0.4 N·s/m,
+  rest length 0.2 m) hangs from the flange; its force is applied at the flange.
+* ``panda-balloon`` / ``panda-hand-squeeze``: fixed-point control while a soft sphere (balloon:
+  radius 0.12 m, 150 N/m; hand: 0.05 m, 1500 N/m) slowly squeezes the end link, holds and releases, twice.
+* ``panda-human``: impacts of upper arm, lower arm, back and chest with effective masses and spring
+  constants as commonly quoted from ISO/TS 15066 Annex A (upper arm 3 kg, 30 N/mm; lower arm 2 kg,
+  40 N/mm; back/shoulders 40 kg, 35 N/mm; chest 40 kg, 25 N/mm; not checked against the standard),
+  each in its own 6 s run; the robot holds its position once NSOMO's residual leaves a fixed
+  threshold; peak contact force against ``../shared/data/iso_ts_15066_limits.json``.
+
+Sensors: 14-bit encoders (2π/2^14 rad) and 13-bit torque sensors (2·87/2^13 and 2·12/2^13 N·m)
+with uniform noise whose bound is calibrated on the real Panda log (√3 × the standard deviation of
+the signal minus its 25 Hz zero-phase low-pass). Model error: the observer's model has the
+identified parameters, the plant 5 % heavier links and 5 % larger inertias; plant joint friction is
+the identified sigmoid plus 0.05 N·m·s/rad viscous; the observers compensate the sigmoid (ρ).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from nsomo_cosim.block import Block
+from nsomo_cosim.blocks import (
+    Detector,
+    FrictionCompensation,
+    ModelTerms,
+    ObserverBlock,
+    PDGravityController,
+    Sensor,
+    SensorNoise,
+)
+from nsomo_cosim.friction import Sigmoid
+from nsomo_cosim.master import Master
+from nsomo_cosim.metrics import rms, xcorr_delay
+from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params
+from nsomo_cosim.robot_model import URDFModel
+
+from .plant import ContactObject, PandaPlant
+from .urdf import load_parameters, write_urdf
+
+SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
+PARAMS = SHARED / "panda_gaz2019" / "parameters.json"
+Q_HOME = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 1.7, 0.8])
+KP = np.array([400.0, 400.0, 300.0, 300.0, 100.0, 60.0, 30.0])  # ZOH at 1 kHz: spectral radius 0.997 on the circle
+KD = np.array([20.0, 20.0, 10.0, 10.0, 3.0, 3.0, 1.5])  # (Franka's 600/50 gains need the rotor inertia this URDF lacks)
+
+#: Table 3 of the paper: (delay s, RMS N·m) per experiment and joint
+PAPER_TABLE3 = {
+    "panda-impact": {"joint": 2, "GM": (0.10, 3.858), "SOMO": (0.03, 5.501), "NSOMO": (0.01, 3.537)},
+    "panda-sine": {"joint": 2, "GM": (0.22, 0.680), "SOMO": (0.18, 0.177), "NSOMO": (0.14, 0.167)},
+    "panda-balloon": {"joint": 3, "GM": (0.98, 0.295), "SOMO": (0.52, 0.257), "NSOMO": (0.51, 0.245)},
+    "panda-hand-squeeze": {"joint": 3, "GM": (0.35, 0.677), "SOMO": (0.28, 0.570), "NSOMO": (0.20, 0.554)},
+}
+REPORT_JOINTS = {"panda-impact": [2], "panda-sine": [2, 3], "panda-balloon": [3], "panda-hand-squeeze": [3],
+                 "panda-human": [2, 6], "panda-identify": [1, 2, 3, 4]}
+BODY = {"upper_arm": (3.0, 30e3), "lower_arm": (2.0, 40e3), "back_shoulders": (40.0, 35e3), "chest": (40.0, 25e3)}
+
+
+class CircleTrajectory:
+    """Joint-space approximation of the paper's end-effector circle (module docstring)."""
+
+    def __init__(self, speed=1.0, static=False):
+        self.w = 0.4 / 1.02 * speed
+        self.A = np.array([0.0, 0.25, 0.0, 0.35, 0.0, 0.3, 1.02]) * (0.0 if static else 1.0)
+        self.phase = np.array([0.0, 0.0, 0.0, 0.5 * np.pi, 0.0, 0.0, 0.0])
+
+    ramp = 2.0  # s: the amplitude rises as 0.5 (1 - cos(pi t / ramp)), so the motion starts at rest
+
+    def __call__(self, t):
+        a = self.w * t + self.phase
+        if t < self.ramp:
+            s, ds = 0.5 * (1 - math.cos(math.pi * t / self.ramp)), 0.5 * math.pi / self.ramp * math.sin(
+                math.pi * t / self.ramp)
+        else:
+            s, ds = 1.0, 0.0
+        return Q_HOME + s * self.A * np.sin(a), ds * self.A * np.sin(a) + s * self.A * self.w * np.cos(a)
+
+    def __repr__(self):
+        return f"CircleTrajectory(w={self.w:.4f} rad/s, A={self.A.tolist()}, ramp={self.ramp} s)"
+
+
+class HoldTrajectory:
+    def __call__(self, t):
+        return Q_HOME.copy(), np.zeros(7)
+
+    def __repr__(self):
+        return "HoldTrajectory(Q_HOME)"
+
+
+class BottleSpring(Block):
+    """A bottle (point mass) on an elastic string from the flange; output ``f_ext`` on the flange (N, world)."""
+
+    inputs = ("flange_pos", "flange_vel")
+    outputs = ("f_ext",)
+    feedthrough = True  # the string force depends on the flange position at the same instant
+
+    def __init__(self, name, mass=0.5, k=40.0, c=0.4, rest=0.2, pull=0.08):
+        super().__init__(name)
+        self.m, self.k, self.c, self.rest, self.pull = mass, k, c, rest, pull
+
+    def setup(self, t0):
+        self.x = None
+        self.y["f_ext"] = np.zeros(3)
+
+    def _force(self, xf, vf):
+        d = self.x - xf
+        L = float(np.linalg.norm(d))
+        u = d / L if L > 0 else np.array([0, 0, -1.0])
+        stretch = max(L - self.rest, 0.0)
+        rate = float(np.dot(self.v - vf, u))
+        return (self.k * stretch + (self.c * rate if stretch > 0 else 0.0)) * u  # string pulls the flange
+
+    def evaluate(self, t):
+        xf, vf = np.asarray(self.u["flange_pos"]), np.asarray(self.u["flange_vel"])
+        if self.x is None:
+            self.x = xf + np.array([0.0, 0.0, -(self.rest + self.m * 9.81 / self.k + self.pull)])
+            self.v = np.zeros(3)
+        self.y["f_ext"] = self._force(xf, vf)
+
+    def do_step(self, t, h):
+        F = self.y["f_ext"]
+        acc = -F / self.m + np.array([0.0, 0.0, -9.81])
+        self.v = self.v + h * acc
+        self.x = self.x + h * self.v
+
+
+def calibrate_noise():
+    """Uniform-noise bounds (rad/s, N·m) per joint from the real Panda log, or defaults without it."""
+    try:
+        from scipy import signal as sps
+
+        from analysis.panda_log import load_gaz_log
+
+        log = load_gaz_log(SHARED / "panda_gaz2019")
+    except (FileNotFoundError, ImportError, ValueError):
+        return np.full(7, 2e-3), np.array([0.05] * 4 + [0.02] * 3), "defaults (no real log)"
+    h = 1e-3
+    tu = np.arange(log.t[0], log.t[-1], h)
+    sos = sps.butter(4, 25.0, fs=1 / h, output="sos")
+    out = []
+    for x in (log.dq, log.tau):
+        xu = np.stack([np.interp(tu, log.t, x[:, j]) for j in range(7)], 1)
+        out.append(math.sqrt(3) * np.std(xu - sps.sosfiltfilt(sos, xu, axis=0), axis=0))
+    return out[0], out[1], "calibrated on the real Panda log"
+
+
+def _urdfs(folder, mass_error=1.05):
+    P = load_parameters(PARAMS)
+    nominal = write_urdf(Path(folder) / "panda_nominal.urdf", P, collision="none")
+    true = write_urdf(Path(folder) / "panda_true.urdf", P.scaled(mass_error, mass_error), collision="mesh")
+    return P, nominal, true
+
+
+def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None, model_error=True,
+          friction=True, noise=True, observers=None):
+    P, nominal, true = _urdfs(folder, 1.05 if model_error else 1.0)
+    fr = Sigmoid(P.phi1, P.phi2, P.phi3) if friction else None
+    plant = PandaPlant("plant", true, Q_HOME, friction=fr, viscous=0.05 if friction else 0.0, objects=objects)
+    model = URDFModel(nominal)
+    m = Master(1e-3)
+    ctrl = PDGravityController("ctrl", model, trajectory or CircleTrajectory(), KP, KD)
+    dq_b, tau_b, how = calibrate_noise() if noise else (np.zeros(7), np.zeros(7), "none")
+    enc = 2 * np.pi / 2**14 if noise else 0.0
+    tres = (np.array([2 * 87.0] * 4 + [2 * 12.0] * 3) / 2**13) if noise else 0.0
+    sensor = Sensor("sensor", 7, q=SensorNoise(0.0, enc), dq=SensorNoise(dq_b, 0.0), tau=SensorNoise(tau_b, tres),
+                    seed=0)
+    terms = ModelTerms("model", model)
+    m.add(plant, ctrl, sensor, terms)
+    for a, b in (("plant.q", "ctrl.q"), ("plant.dq", "ctrl.dq"), ("ctrl.tau", "plant.tau"), ("plant.q", "sensor.q"),
+                 ("plant.dq", "sensor.dq"), ("ctrl.tau", "sensor.tau"), ("sensor.q_meas", "model.q"),
+                 ("sensor.dq_meas", "model.dq")):
+        m.connect(a, b)
+    if fr is not None:
+        m.add(FrictionCompensation("rho", fr))
+        m.connect("sensor.dq_meas", "rho.dq")
+    for k, prm in (observers or PAPER_TABLE1).items():
+        b = ObserverBlock(k.lower(), observer_from_params(prm, 7))
+        m.add(b)
+        m.connect("sensor.tau_meas", f"{b.name}.tau")
+        m.connect("model.p", f"{b.name}.p")
+        m.connect("model.beta", f"{b.name}.beta")
+        if fr is not None:
+            m.connect("rho.rho", f"{b.name}.rho")
+    if bottle:
+        m.add(BottleSpring("bottle"))
+        m.connect("plant.flange_pos", "bottle.flange_pos")
+        m.connect("plant.flange_vel", "bottle.flange_vel")
+        m.connect("bottle.f_ext", "plant.f_ext")
+    if detector is not None:
+        m.add(detector)
+        m.connect("nsomo.tau_ext", f"{detector.name}.r")
+        m.connect("sensor.q_meas", f"{detector.name}.q")
+        m.connect("sensor.dq_meas", f"{detector.name}.dq")
+        m.connect(f"{detector.name}.stop", "ctrl.stop")
+    return m, {"noise": how, "dq_noise_bound": np.asarray(dq_b).tolist(), "tau_noise_bound": np.asarray(tau_b).tolist(),
+               "encoder_resolution_rad": enc, "torque_resolution_nm": np.asarray(tres).tolist(),
+               "model_error": "plant masses and inertias x1.05" if model_error else "none"}
+
+
+def _link_point(model: URDFModel, q, joint_id):
+    pin = model._pin
+    pin.forwardKinematics(model.model, model.data, q)
+    return model.data.oMi[joint_id].translation.copy()
+
+
+def strike_path(target, direction, t_hit, approach=0.25, depth=0.03, speed=0.5, dwell=0.15):
+    """A hand-held object: waits ``approach`` m away along ``direction``, moves at ``speed`` (m/s) to ``depth``
+    m into ``target``, stays ``dwell`` s, moves back."""
+    target, u = np.asarray(target, float), np.asarray(direction, float) / np.linalg.norm(direction)
+    travel = (approach + depth) / speed
+
+    def path(t):
+        t1 = t_hit - travel
+        if t < t1:
+            s = 0.0
+        elif t < t_hit:
+            s = (t - t1) / travel
+        elif t < t_hit + dwell:
+            s = 1.0
+        elif t < t_hit + dwell + travel:
+            s = 1.0 - (t - t_hit - dwell) / travel
+        else:
+            s = 0.0
+        return tuple(target + u * (approach - s * (approach + depth)))
+
+    return path
+
+
+def squeeze_path(target, direction, t_on, radius, ramp=4.0, hold=3.0, depth=0.03, surface=0.07):
+    """A slow squeeze: the sphere's surface starts 0.3 m from the link surface (``surface`` m from the
+    link frame origin), comes ``depth`` m into it along ``direction`` with a raised-cosine ramp,
+    holds, and withdraws."""
+    target, u = np.asarray(target, float), np.asarray(direction, float) / np.linalg.norm(direction)
+    start = 0.3
+    radius = radius + surface
+
+    def path(t):
+        dt = t - t_on
+        if dt < 0:
+            s = 0.0
+        elif dt < ramp:
+            s = 0.5 * (1 - math.cos(math.pi * dt / ramp))
+        elif dt < ramp + hold:
+            s = 1.0
+        elif dt < 2 * ramp + hold:
+            s = 0.5 * (1 + math.cos(math.pi * (dt - ramp - hold) / ramp))
+        else:
+            s = 0.0
+        return tuple(target + u * (radius + start - s * (start + depth)))
+
+    return path
+
+
+def _contact_metrics(res, joints, h):
+    truth = res["plant.tau_ext"]
+    out = {}
+    active = np.abs(truth).max(axis=1) > 0.05 * max(np.abs(truth).max(), 1e-9)
+    idx = np.nonzero(active)[0]
+    if idx.size == 0:
+        return {k: {"delay_s": {}, "rms_nm": {}} for k in ("GM", "SOMO", "NSOMO")}, (0, 0)
+    pad = int(0.5 / h)
+    i0, i1 = max(idx[0] - pad, int(0.5 / h)), min(idx[-1] + pad, truth.shape[0] - int(0.5 / h))
+    for k in ("GM", "SOMO", "NSOMO"):
+        est = res[f"{k.lower()}.tau_ext"]
+        d, r = {}, {}
+        for j in joints:
+            d[f"joint{j}"] = float(xcorr_delay(est[:, j - 1], truth[:, j - 1], h, i0, i1, max_lag_s=0.5))
+            r[f"joint{j}"] = float(rms(est[i0:i1, j - 1] - truth[i0:i1, j - 1]))
+        out[k] = {"delay_s": d, "rms_nm": r}
+    return out, (i0 * h, i1 * h)
+
+
+def _plot(res, joints, path, title):
+    from nsomo_cosim.plotting import plot_estimates
+
+    ests = {k: res[f"{k.lower()}.tau_ext"] for k in ("GM", "SOMO", "NSOMO")}
+    plot_estimates(res.t, res["plant.tau_ext"], ests, path, joints=[j - 1 for j in joints], title=title,
+                   truth_label="ground truth Σ Jᵀ F")
+
+
+REC = ["plant.tau_ext", "plant.f_contact", "plant.q", "plant.dq", "gm.tau_ext", "somo.tau_ext", "nsomo.tau_ext"]
+
+
+def run_panda(name, out_dir, t_final=None, progress=None):
+    """Run one Panda scenario into ``out_dir`` (already created, temporary); returns (metrics, table_md)."""
+    out_dir = Path(out_dir)
+    h = 1e-3
+    t_final = 30.0 if t_final is None else float(t_final)
+    wall0 = time.perf_counter()
+    info = {}
+    if name == "panda-identify":
+        runs = {"static": HoldTrajectory(), "circle_x0.5": CircleTrajectory(0.5), "circle_x1": CircleTrajectory(1.0),
+                "circle_x1.5": CircleTrajectory(1.5)}
+        metrics = {}
+        per = max(t_final / len(runs), 2.0)
+        for rn, traj in runs.items():
+            m, info = build(name, out_dir, trajectory=traj)
+            res = m.run(per, record=REC + ["sensor.q_meas", "sensor.dq_meas"], progress=progress)
+            np.savez_compressed(out_dir / f"identify_{rn}.npz", t=res.t, **{k: v for k, v in res.signals.items()})
+            metrics[rn] = {k: {"rms_residual_nm": rms(res[f"{k.lower()}.tau_ext"]).tolist()}
+                           for k in ("GM", "SOMO", "NSOMO")}
+            if rn == "circle_x1":
+                _plot(res, REPORT_JOINTS[name], out_dir / "identify_circle.png", "panda-identify: collision-free circle")
+        wall = time.perf_counter() - wall0
+        rows = ["| run | " + " | ".join(f"{k} RMS residual joints 1-7 (N·m)" for k in ("GM", "SOMO", "NSOMO")) + " |",
+                "|---|---|---|---|"]
+        for rn, mm in metrics.items():
+            rows.append(f"| {rn} | " + " | ".join(", ".join(f"{x:.3f}" for x in mm[k]["rms_residual_nm"])
+                                                  for k in ("GM", "SOMO", "NSOMO")) + " |")
+        return {"runs": metrics, "sensors": info, "wall_s": wall, "sim_s": per * len(runs)}, "\n".join(rows) + "\n"
+    if name == "panda-human":
+        return _run_human(out_dir, progress)
+    objects, traj, bottle = [], None, False
+    model = URDFModel(_urdfs(out_dir)[1])
+    if name == "panda-impact":
+        traj = CircleTrajectory()
+        for t_hit, speed in ((9.0, 0.78), (21.0, 0.5)):
+            q_hit, _ = traj(t_hit)
+            target = _link_point(model, q_hit, 4)  # elbow (joint-4 frame)
+            objects.append(ContactObject(f"cushion@{t_hit}", "box", [0.05, 0.05, 0.05],
+                                         strike_path(target + [0, 0, 0.0], [0.0, 1.0, 0.0], t_hit, 0.25, 0.06,
+                                                     speed), stiffness=2000.0, damping=40.0, mass=0.5))
+    elif name == "panda-sine":
+        traj, bottle = CircleTrajectory(), True
+    elif name in ("panda-balloon", "panda-hand-squeeze"):
+        traj = HoldTrajectory()
+        target = _link_point(model, Q_HOME, 6)
+        radius, k, c = (0.12, 150.0, 10.0) if name == "panda-balloon" else (0.05, 1500.0, 40.0)
+        for i, t_on in enumerate((4.0, 17.0)):
+            objects.append(ContactObject(f"squeeze{i}", "sphere", radius,
+                                         squeeze_path(target, [0.0, 1.0, 0.0], t_on, radius), stiffness=k, damping=c,
+                                         mass=0.3))
+    else:
+        raise KeyError(f"unknown Panda scenario {name!r}")
+    m, info = build(name, out_dir, objects=objects, trajectory=traj, bottle=bottle)
+    res = m.run(t_final, record=REC, progress=progress)
+    wall = time.perf_counter() - wall0
+    joints = REPORT_JOINTS[name]
+    metrics, window = _contact_metrics(res, joints, h)
+    res.save_npz(out_dir / "signals.npz")
+    _plot(res, joints, out_dir / "estimates.png", f"{name}: estimates vs ground truth")
+    paper = PAPER_TABLE3.get(name)
+    rows = ["| observer | " + " | ".join(f"delay j{j} (s) | RMS j{j} (N·m)" for j in joints) + " | paper delay (s) | "
+            "paper RMS (N·m) |", "|---|" + "---|---|" * len(joints) + "---|---|"]
+    for k in ("GM", "SOMO", "NSOMO"):
+        cells = " | ".join(f"{metrics[k]['delay_s'][f'joint{j}']:.3f} | {metrics[k]['rms_nm'][f'joint{j}']:.3f}"
+                           for j in joints)
+        pd, pr = paper[k] if paper else ("—", "—")
+        rows.append(f"| {k} | {cells} | {pd} | {pr} |")
+    out = {**metrics, "contact_window_s": list(window), "peak_contact_force_n": float(res["plant.f_contact"].max()),
+           "sensors": info, "wall_s": wall, "sim_s": t_final, "paper_table3": paper}
+    return out, "\n".join(rows) + "\n"
+
+
+def _run_human(out_dir, progress):
+    limits = json.loads((SHARED / "iso_ts_15066_limits.json").read_text())
+    wall0 = time.perf_counter()
+    traj = CircleTrajectory(1.5)
+    model = URDFModel(_urdfs(out_dir)[1])
+    results = {}
+    for i, (part, (mass, k)) in enumerate(BODY.items()):
+        # the body part stands still where the moving flange will be at t_hit, the robot runs into it
+        t_hit = 3.0
+        q_hit, dq_hit = traj(t_hit)
+        p0 = _link_point(model, q_hit, 7)
+        v = (_link_point(model, q_hit + 1e-4 * dq_hit, 7) - p0) / 1e-4
+        u = v / np.linalg.norm(v)
+        centre = tuple(p0 + u * 0.13)
+        obj = ContactObject(part, "box", [0.06, 0.06, 0.06], (lambda c: (lambda t: c))(centre),
+                            stiffness=k, damping=2 * 0.2 * math.sqrt(k * mass), mass=mass, max_force=2000.0)
+        det = Detector("det", 7, threshold=np.array([4.0, 6.0, 4.0, 4.0, 2.0, 2.0, 1.0]), debounce=3)
+        m, info = build("panda-human", out_dir, objects=[obj], trajectory=traj, detector=det)
+        res = m.run(6.0, record=REC + ["det.stop", "det.link"], progress=progress)
+        stop = res["det.stop"]
+        t_det = float(res.t[np.argmax(stop > 0)]) if np.any(stop > 0) else None
+        f = res["plant.f_contact"]
+        t_c = float(res.t[np.argmax(f > 0)]) if np.any(f > 0) else None
+        key = {"upper_arm": "upper_arm", "lower_arm": "lower_arm", "back_shoulders": "back_shoulders",
+               "chest": "chest"}[part]
+        lim = limits["quasi_static_force_N"][key]
+        peak = float(f.max())
+        results[part] = {"effective_mass_kg": mass, "stiffness_n_per_m": k, "contact_s": t_c, "detected_s": t_det,
+                         "detection_delay_ms": None if (t_c is None or t_det is None) else 1e3 * (t_det - t_c),
+                         "peak_force_n": peak, "iso_quasi_static_limit_n": lim,
+                         "iso_transient_limit_n": lim * limits["transient_factor"],
+                         "below_transient_limit": peak < lim * limits["transient_factor"],
+                         "peak_residual_nm": {f"joint{j}": float(np.abs(res["nsomo.tau_ext"][:, j - 1]).max())
+                                              for j in (2, 6)}}
+        if i == 0:
+            _plot(res, [2, 6], out_dir / "human_upper_arm.png", "panda-human: upper arm impact, robot stops on detection")
+    rows = ["| body part | m (kg) | k (N/mm) | detection delay (ms) | peak force (N) | ISO quasi-static (N) | "
+            "ISO transient (N) |", "|---|---|---|---|---|---|---|"]
+    for part, r in results.items():
+        dd = "missed" if r["detection_delay_ms"] is None else f"{r['detection_delay_ms']:.0f}"
+        rows.append(f"| {part} | {r['effective_mass_kg']:g} | {r['stiffness_n_per_m'] / 1e3:g} | {dd} | "
+                    f"{r['peak_force_n']:.1f} | {r['iso_quasi_static_limit_n']} | {r['iso_transient_limit_n']:g} |")
+    return {"parts": results, "wall_s": time.perf_counter() - wall0, "sim_s": 6.0 * len(BODY)}, "\n".join(rows) + "\n"
