@@ -19,7 +19,8 @@ __all__ = ["SCENARIOS", "run_scenario", "scenario_names"]
 #: name -> one-line description
 SCENARIOS = {
     "paper-2dof": "Section 5: 2-DOF arm, GM/SOMO/NSOMO side by side, Table 2 and Figure 5",
-    "panda-identify": "Section 6.2: collision-free Panda runs (static, circle at 3 speeds) for threshold identification",
+    "panda-identify": "Section 6.2: collision-free Panda runs (static, circle at 3 speeds) for threshold "
+                      "identification",
     "panda-impact": "Section 6.3.1 A: a soft cushion strikes the Panda's elbow twice during the circle (Table 3)",
     "panda-sine": "Section 6.3.1 B: a bottle on an elastic string hangs from the flange (Table 3)",
     "panda-balloon": "Section 6.3.2: a balloon slowly squeezes the end link at a fixed pose (Table 3)",
@@ -93,7 +94,8 @@ def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None,
             metrics, table = run(name, tmp, t_final=overrides.get("t_final"), progress=progress)
             metrics["config"] = {"scenario": name, "t_final": overrides.get("t_final"), "versions": versions()}
             write_json(tmp / "metrics.json", metrics)
-            head = f"# {name}\n\n{SCENARIOS[name]}\n\nwall {metrics['wall_s']:.1f} s for {metrics['sim_s']:g} s simulated\n\n"
+            head = (f"# {name}\n\n{SCENARIOS[name]}\n\nwall {metrics['wall_s']:.1f} s for {metrics['sim_s']:g} s "
+                    "simulated\n\n")
             (tmp / "table.md").write_text(head + table)
         return {"metrics": metrics, "table": table, "wall_s": metrics["wall_s"], "out": out}
     raise AssertionError("unreachable")  # pragma: no cover

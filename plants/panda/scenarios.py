@@ -314,7 +314,8 @@ def run_panda(name, out_dir, t_final=None, progress=None):
             metrics[rn] = {k: {"rms_residual_nm": rms(res[f"{k.lower()}.tau_ext"]).tolist()}
                            for k in ("GM", "SOMO", "NSOMO")}
             if rn == "circle_x1":
-                _plot(res, REPORT_JOINTS[name], out_dir / "identify_circle.png", "panda-identify: collision-free circle")
+                _plot(res, REPORT_JOINTS[name], out_dir / "identify_circle.png",
+                      "panda-identify: collision-free circle")
         wall = time.perf_counter() - wall0
         rows = ["| run | " + " | ".join(f"{k} RMS residual joints 1-7 (N·m)" for k in ("GM", "SOMO", "NSOMO")) + " |",
                 "|---|---|---|---|"]
@@ -401,7 +402,8 @@ def _run_human(out_dir, progress):
                          "peak_residual_nm": {f"joint{j}": float(np.abs(res["nsomo.tau_ext"][:, j - 1]).max())
                                               for j in (2, 6)}}
         if i == 0:
-            _plot(res, [2, 6], out_dir / "human_upper_arm.png", "panda-human: upper arm impact, robot stops on detection")
+            _plot(res, [2, 6], out_dir / "human_upper_arm.png",
+                  "panda-human: upper arm impact, robot stops on detection")
     rows = ["| body part | m (kg) | k (N/mm) | detection delay (ms) | peak force (N) | ISO quasi-static (N) | "
             "ISO transient (N) |", "|---|---|---|---|---|---|---|"]
     for part, r in results.items():
