@@ -58,7 +58,7 @@ def register(sub):
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_detect)
 
-    p = sub.add_parser("panda-log", help="observers, TVDT (identified on 60 %, tested on 40 %) and synthetic-pulse "
+    p = sub.add_parser("panda-log", help="observers, TVDT (identified on 60 %%, tested on 40 %%) and synthetic-pulse "
                        "detection on the real Panda log", description="Run the detection pipeline on the real "
                        "Panda log of Gaz et al. (2019) in ../shared/data/panda_gaz2019.")
     p.add_argument("--out", required=True, metavar="DIR")

@@ -81,9 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     p = sub.add_parser("scenarios", help="list the scenarios", description="List the scenarios.")
     p.set_defaults(func=_cmd_scenarios)
+    from .bench import add_parser as _add_bench
     from .offline_cli import add_parser as _add_offline
 
     _add_offline(sub)
+    _add_bench(sub)
     for spec in PLUGINS:
         _load_plugin(spec, sub)
     return parser

@@ -41,6 +41,7 @@ Interpretation notes (the paper is silent or ambiguous):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -52,7 +53,6 @@ from ._validation import (
     check_positive,
     check_signal,
 )
-from .reaching_laws import nrl
 
 __all__ = [
     "GMParams",
@@ -247,12 +247,13 @@ class MomentumObserver:
         """
         if not self.initialised:
             self.reset(p)
-        p = np.asarray(p, dtype=float)
+        if not isinstance(p, np.ndarray) or p.dtype != np.float64:
+            p = np.asarray(p, dtype=float)
         if p.shape[-1:] != (self.n,):
             raise ValueError(f"signal p must have shape (..., {self.n}), got {p.shape}")
         ptilde = p - self.p_hat
         u, r = self._correction(ptilde)
-        if not np.all(np.isfinite(u)):
+        if not math.isfinite(u.sum()):  # one reduction: the sum is finite iff every entry is
             raise ValueError(
                 f"{self.name}: signal p contains NaN or inf (or the state diverged); "
                 "no step was taken"
@@ -278,12 +279,13 @@ class MomentumObserver:
         """
         if self._u is None:
             raise RuntimeError(f"{self.name}: call residual(p_k) before advance()")
-        if not (h > 0 and np.isfinite(h)):
+        if not (h > 0 and math.isfinite(h)):
             raise ValueError(f"step h must be a finite number > 0, got {h!r}")
-        rate = np.asarray(tau, dtype=float) - np.asarray(beta, dtype=float) + self._u
+        rate = tau - beta + self._u if isinstance(tau, np.ndarray) and isinstance(beta, np.ndarray) else (
+            np.asarray(tau, dtype=float) - np.asarray(beta, dtype=float) + self._u)
         if rho is not None:
             rate = rate - np.asarray(rho, dtype=float)
-        if rate.shape[-1:] != (self.n,) or not np.all(np.isfinite(rate)):
+        if rate.shape != self._u.shape or not math.isfinite(rate.sum()):
             _explain_bad("tau", tau, self.n)
             _explain_bad("beta", beta, self.n)
             if rho is not None:
@@ -340,10 +342,15 @@ class NSOMO(MomentumObserver):
 
     def __init__(self, params: NSOMOParams | None = None, n: int = 2):
         super().__init__(params or NSOMOParams(), n)
+        P = self.params
+        # constants of eq. (17), precomputed for the hot path: u = g(|x|) |x|^(1-beta) (1 + k2 |x|^(2 beta)) sgn x
+        self._c = (P.k, P.mu, 1.0 - P.mu, -P.alpha, 1.0 - P.beta, 2.0 * P.beta, P.k2)
 
     def _correction(self, ptilde):
-        P = self.params
-        u = -nrl(ptilde, P.k, P.mu, P.alpha, P.beta, P.k2, validate=False)
+        k, mu, omu, nal, e1, e2, k2 = self._c
+        a = np.abs(ptilde)
+        low = a**e1
+        u = (k / (mu + omu * np.exp(nal * a))) * (low + k2 * (low * a**e2)) * np.sign(ptilde)
         return u, u
 
 

@@ -112,6 +112,12 @@ class FMUBlock(Block):
         # value-reference arrays per (type, port)
         self._in_vrs = {k: self._vrs(vs) for k, (_, vs) in self._in.items()}
         self._out_vrs = {k: self._vrs(vs) for k, (_, vs) in self._out.items()}
+        # one get call per type for all outputs (fmpy's per-call cost dominates a step)
+        self._out_by_type = {}
+        for k, (typ, vrs) in self._out_vrs.items():
+            lst = self._out_by_type.setdefault(typ, ([], []))
+            lst[1].append((k, len(lst[0]), len(lst[0]) + len(vrs)))
+            lst[0].extend(vrs)
 
     @staticmethod
     def _vrs(vs):
@@ -164,6 +170,7 @@ class FMUBlock(Block):
                     self._set(s, typ, vrs, np.broadcast_to(v, (len(vrs),)) if v.size == 1 else v)
                 s.exitInitializationMode()
         self._scalar_out = {k: not vec for k, (vec, _) in self._out.items()}
+        self._prepare_io()
         self._read_outputs()
 
     def _explained(self, what):
@@ -183,38 +190,72 @@ class FMUBlock(Block):
 
         return ctx()
 
+    def _prepare_io(self):
+        """Preallocated ctypes arrays for the per-step calls (fmpy's list conversions cost more than the FMU)."""
+        from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
+
+        ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}
+        self._io_out = {}
+        for typ, (vrs, _) in self._out_by_type.items():
+            cvr = (fmi2ValueReference * len(vrs))(*vrs)
+            bufs = [(ctype[typ] * len(vrs))() for _ in self._slaves]
+            fn = {"Real": "fmi2GetReal", "Integer": "fmi2GetInteger", "Boolean": "fmi2GetBoolean"}[typ]
+            self._io_out[typ] = (cvr, bufs, fn)
+        self._io_in = None
+
     def _read_outputs(self):
-        for k, (typ, vrs) in self._out_vrs.items():
-            vals = [self._get(s, typ, vrs) for s in self._slaves]
-            y = vals[0] if self.batch is None else np.stack(vals)
-            if self._scalar_out[k]:
-                y = y[..., 0]
-            self.y[k] = y
+        for typ, (vrs, ports) in self._out_by_type.items():
+            cvr, bufs, fn = self._io_out[typ]
+            vals = []
+            for s, buf in zip(self._slaves, bufs, strict=True):
+                getattr(s, fn)(s.component, cvr, len(vrs), buf)
+                vals.append(np.array(buf, dtype=float))
+            allv = vals[0] if self.batch is None else np.stack(vals)
+            for k, a, b in ports:
+                y = allv[..., a:b]
+                self.y[k] = y[..., 0] if self._scalar_out[k] else y
 
     def _write_inputs(self):
-        for k, (typ, vrs) in self._in_vrs.items():
+        """All Real inputs in one setReal call per instance (the only input type of these FMUs)."""
+        vrs, cols = [], []
+        for k, (typ, kvrs) in self._in_vrs.items():
             if k not in self.u:
                 continue
+            if typ != "Real":
+                raise TypeError(f"{self.name}: input {k} is {typ}; only Real inputs are supported")
             u = np.asarray(self.u[k], dtype=float)
-            if self.batch is None:
-                self._set(self._slaves[0], typ, vrs, u)
-            else:
-                u = np.broadcast_to(u, (len(self._slaves),) + u.shape[-1:] if u.ndim else (len(self._slaves),))
-                for s, ub in zip(self._slaves, u, strict=True):
-                    self._set(s, typ, vrs, ub)
+            shape = (len(self._slaves), len(kvrs)) if self.batch is not None else (len(kvrs),)
+            cols.append(np.broadcast_to(u, shape) if u.size != np.prod(shape) else u.reshape(shape))
+            vrs.extend(kvrs)
+        if not vrs:
+            return
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        allu = np.ascontiguousarray(np.concatenate(cols, axis=-1), dtype=np.float64)
+        if self._io_in is None or self._io_in[0] != vrs:
+            self._io_in = (vrs, (fmi2ValueReference * len(vrs))(*vrs), [(fmi2Real * len(vrs))() for _ in self._slaves])
+        _, cvr, bufs = self._io_in
+        rows = allu[None] if self.batch is None else allu
+        for s, buf, ub in zip(self._slaves, bufs, rows, strict=True):
+            np.ctypeslib.as_array(buf)[:] = ub
+            s.fmi2SetReal(s.component, cvr, len(vrs), buf)
 
     def evaluate(self, t):
         if self.feedthrough:
             with self._explained(f"evaluate at t = {t:.6g} s"):
                 self._write_inputs()
                 self._read_outputs()
+                self._sent = {k: self.u.get(k) for k in self._in_vrs}
 
     def do_step(self, t, h):
         with self._explained(f"doStep at t = {t:.6g} s"):
-            self._write_inputs()
+            # a feedthrough FMU got its inputs at evaluate: send again only if the master changed them since
+            if not self.feedthrough or any(self.u.get(k) is not v for k, v in getattr(self, "_sent", {}).items()):
+                self._write_inputs()
             for s in self._slaves:
-                s.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-            self._read_outputs()
+                s.fmi2DoStep(s.component, t, h, 1)
+            if not self.feedthrough:  # a feedthrough block's outputs are read at the next evaluate
+                self._read_outputs()
 
     def terminate(self):
         for s in self._slaves:

@@ -1,0 +1,240 @@
+"""``nsomo-cosim bench --out FILE.json [--quick]``: what the hot paths cost, measured here.
+
+Every figure is the median of repeated runs with its spread (min, max) and the repeat count; the
+machine and versions are recorded. A plot of the scaling (observer cost vs joints and vs batch)
+is written beside the JSON. Targets (issue 7) are stated with each figure and the margin measured.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .observers import make_observer
+from .results import versions
+
+TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_step_ns_n7": 200.0,
+           "fmu_step_us_n7": 15.0, "rtf_paper2dof_python": 20.0, "rtf_panda": 3.0}
+
+
+def _stats(samples, unit):
+    return {"median": statistics.median(samples), "min": min(samples), "max": max(samples), "repeats": len(samples),
+            "unit": unit}
+
+
+def _time_observer(kind, n, batch=None, steps=2000, repeats=5):
+    shape = (n,) if batch is None else (batch, n)
+    o = make_observer(kind, n)
+    o.reset(np.zeros(shape))
+    rng = np.random.default_rng(0)
+    p, tau, beta = rng.random(shape), rng.random(shape), rng.random(shape)
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            o.residual(p)
+            o.advance(tau, beta, 1e-3)
+        out.append((time.perf_counter() - t0) / steps * 1e6)
+    return out
+
+
+def bench_observers(quick):
+    res = {}
+    steps = 500 if quick else 3000
+    for kind in ("GM", "SOMO", "NSOMO"):
+        for n in (2, 7):
+            res[f"{kind}_n{n}"] = _stats(_time_observer(kind, n, steps=steps), "us/step")
+        for b in (1, 10, 100, 1000, 10000):
+            s = _time_observer(kind, 7, batch=b, steps=max(20, steps // max(1, b // 100)), repeats=3)
+            res[f"{kind}_n7_batch{b}_per_instance"] = _stats([x / b for x in s], "us/step/instance")
+    return res
+
+
+def bench_scaling(quick):
+    ns = (2, 7, 20, 50, 100, 200, 500)
+    out = {"n": list(ns), "NSOMO_us": [], "batch": [1, 10, 100, 1000, 10000], "NSOMO_batch_us_per_instance": []}
+    for n in ns:
+        out["NSOMO_us"].append(statistics.median(_time_observer("NSOMO", n, steps=300 if quick else 1500, repeats=3)))
+    for b in out["batch"]:
+        s = _time_observer("NSOMO", 7, batch=b, steps=50 if quick else 200, repeats=3)
+        out["NSOMO_batch_us_per_instance"].append(statistics.median(s) / b)
+    return out
+
+
+def bench_c(quick):
+    from .fmu.build import _compiler, fmus_dir
+    from .fmu.spec import c_header, observer_spec
+
+    src = fmus_dir()
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        (d / "variables.h").write_text(c_header(observer_spec(7)))
+        exe = d / "bench"
+        cmd = [_compiler(), "-O2", "-std=c99", f"-I{d}", f"-I{src / 'include'}", f"-I{src / 'common'}",
+               f"-I{src / 'observer'}", "-D_POSIX_C_SOURCE=199309L", str(src / "bench" / "observer_bench.c"),
+               str(src / "observer" / "model.c"), "-o", str(exe), "-lm"]
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        if p.returncode != 0:
+            return {"error": p.stderr}
+        out = subprocess.run([str(exe), "200000" if quick else "2000000"], capture_output=True, text=True, check=True)
+    res = {}
+    for line in out.stdout.split("\n"):
+        if line.strip():
+            k, ns, _ = line.split()
+            res[f"{k}_n7"] = {"median": float(ns), "unit": "ns/step", "note": "best of 5 repeats, -O2"}
+    return res
+
+
+def bench_fmu(quick):
+    from .fmu.block import FMUBlock
+    from .fmu.loop import cached_fmu
+
+    b = FMUBlock("obs", cached_fmu("observer", 7), parameters={"observer": 3})
+    b.setup(0.0)
+    rng = np.random.default_rng(0)
+    for k in b.inputs:
+        b.u[k] = rng.random(7)
+    steps = 500 if quick else 3000
+    out = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for k in range(steps):
+            b.evaluate(k * 1e-3)  # set all inputs, get all outputs
+            b.do_step(k * 1e-3, 1e-3)  # set inputs again, doStep, get outputs
+        out.append((time.perf_counter() - t0) / steps * 1e6)
+        b.terminate()
+        b.setup(0.0)
+    b.terminate()
+    return {"NSOMO_n7_exchange": _stats(out, "us/step"),
+            "note": "through FMUBlock (fmpy): evaluate (setReal x6 ports, getReal/Boolean/Integer) + doStep"}
+
+
+def bench_rtf(quick):
+    from .scenarios import two_dof
+
+    res = {}
+    t_final = 4.0 if quick else 20.0
+    for backend in ("python", "fmu"):
+        walls = []
+        for _ in range(1 if quick else 3):
+            cfg = two_dof.load_config(t_final=t_final)
+            t0 = time.perf_counter()
+            two_dof.simulate(cfg, progress=False, backend=backend)
+            walls.append(time.perf_counter() - t0)
+        res[f"paper2dof_{backend}"] = _stats([t_final / w for w in walls], "simulated s per wall s")
+    # 100 seeds in one batch
+    cfg = two_dof.load_config(t_final=2.0 if quick else 20.0, seeds=10 if quick else 100)
+    t0 = time.perf_counter()
+    two_dof.run(cfg, progress=False)
+    res["paper2dof_batch_seeds"] = {"seeds": cfg.seeds, "t_final_s": cfg.t_final,
+                                    "wall_s": time.perf_counter() - t0}
+    try:
+        from plants.panda.scenarios import build
+
+        with tempfile.TemporaryDirectory() as d:
+            m, _ = build("bench", d, bottle=True)
+            tf = 3.0 if quick else 30.0
+            t0 = time.perf_counter()
+            m.run(tf, record=["nsomo.tau_ext", "plant.tau_ext"], progress=False)
+            res["panda_sine_3_observers"] = _stats([tf / (time.perf_counter() - t0)], "simulated s per wall s")
+    except ImportError as exc:
+        res["panda_sine_3_observers"] = {"error": str(exc)}
+    return res
+
+
+def bench_engines(quick):
+    try:
+        from .fmu import osp
+    except ImportError as exc:
+        return {"error": str(exc)}
+    with tempfile.TemporaryDirectory() as d:
+        osp.write_system(d)
+        tf = 1.0 if quick else 5.0
+        t0 = time.perf_counter()
+        osp.run_libcosim(d, tf)
+        a = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        osp.run_master(d, tf)
+        b = time.perf_counter() - t0
+    steps = tf / osp.H
+    return {"libcosim_us_per_step": 1e6 * a / steps, "project_master_us_per_step": 1e6 * b / steps,
+            "system": "plant2dof FMU + 3 observer FMUs (n = 2)",
+            "note": "libcosim timing includes Python calls per step to read 6 outputs (last-value observer)"}
+
+
+def _plot(scaling, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    ax[0].loglog(scaling["n"], scaling["NSOMO_us"], "o-")
+    ax[0].set_xlabel("joints n")
+    ax[0].set_ylabel("µs per step (one instance)")
+    ax[0].set_title("NSOMO step vs joints")
+    ax[1].loglog(scaling["batch"], scaling["NSOMO_batch_us_per_instance"], "o-")
+    ax[1].set_xlabel("batch size (n = 7)")
+    ax[1].set_ylabel("µs per step per instance")
+    ax[1].set_title("NSOMO step vs batch")
+    for a in ax:
+        a.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_bench(out, quick=False):
+    out = Path(out)
+    t0 = time.perf_counter()
+    result = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
+                          "cpus": os.cpu_count(), "python": platform.python_version()},
+              "versions": versions(), "quick": quick}
+    result["observer_step_us"] = bench_observers(quick)
+    result["c_step_ns"] = bench_c(quick)
+    result["fmu_step_us"] = bench_fmu(quick)
+    result["rtf"] = bench_rtf(quick)
+    result["master_vs_engine"] = bench_engines(quick)
+    result["scaling"] = bench_scaling(quick)
+    o, c, f, r = result["observer_step_us"], result["c_step_ns"], result["fmu_step_us"], result["rtf"]
+    measured = {"nsomo_step_us_n7": o["NSOMO_n7"]["median"],
+                "nsomo_per_instance_us_batch1000": o["NSOMO_n7_batch1000_per_instance"]["median"],
+                "c_step_ns_n7": c.get("NSOMO_n7", {}).get("median", float("nan")),
+                "fmu_step_us_n7": f["NSOMO_n7_exchange"]["median"],
+                "rtf_paper2dof_python": r["paper2dof_python"]["median"],
+                "rtf_panda": r["panda_sine_3_observers"].get("median", float("nan"))}
+    lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7"}
+    result["targets"] = {k: {"target": TARGETS[k], "measured": v,
+                             "met": bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
+                             "ratio_measured_to_target": v / TARGETS[k]} for k, v in measured.items()}
+    result["wall_s"] = time.perf_counter() - t0
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".partial")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    os.replace(tmp, out)
+    _plot(result["scaling"], out.with_suffix(".png"))
+    return result
+
+
+def add_parser(sub):
+    p = sub.add_parser("bench", help="measure observer, C, FMU and co-simulation costs: FILE.json (+ scaling plot)",
+                       description="Benchmarks (median of repeats, spread, machine and versions recorded).")
+    p.add_argument("--out", required=True, metavar="FILE.json")
+    p.add_argument("--quick", action="store_true", help="short runs (seconds), for a smoke test")
+
+    def _cmd(args):
+        r = run_bench(args.out, quick=args.quick)
+        for k, t in r["targets"].items():
+            print(f"{k:34s} measured {t['measured']:.4g} target {t['target']:g} {'met' if t['met'] else 'MISSED'}")
+        print(f"wrote {args.out} and {Path(args.out).with_suffix('.png')} in {r['wall_s']:.0f} s")
+        return 0
+
+    p.set_defaults(func=_cmd)

@@ -1,0 +1,22 @@
+"""The benchmark's parts run and report numbers with units (timings are not asserted: they are measured)."""
+
+import json
+
+from nsomo_cosim import bench
+
+
+def test_observer_and_c_benchmarks_report(tmp_path):
+    o = bench.bench_observers(quick=True)
+    assert o["NSOMO_n7"]["unit"] == "us/step" and o["NSOMO_n7"]["median"] > 0
+    assert {"NSOMO_n7_batch1000_per_instance", "GM_n2", "SOMO_n7"} <= set(o)
+    c = bench.bench_c(quick=True)
+    assert "error" not in c, c
+    assert c["NSOMO_n7"]["unit"] == "ns/step" and c["NSOMO_n7"]["median"] > 0
+
+
+def test_scaling_plot(tmp_path):
+    s = bench.bench_scaling(quick=True)
+    assert len(s["NSOMO_us"]) == len(s["n"]) == 7
+    bench._plot(s, tmp_path / "scaling.png")
+    assert (tmp_path / "scaling.png").stat().st_size > 1000
+    json.dumps(s)
