@@ -172,15 +172,22 @@ def tuner_section(R, folder, data, t_final):
         "Read: at equal bandwidth the ranking is what these rows show, not Table 2's.")
 
 
-def run_bandwidth(out, overwrite=False, t_final=20.0):
+def run_bandwidth(out, overwrite=False, t_final=20.0, progress=True):
+    from tqdm import tqdm
+
     t0 = time.perf_counter()
     data = {"gm_bandwidth": [], "table1_equivalent_bandwidth": []}
     with result_folder(out, overwrite=overwrite) as tmp:
         R = Report("Observer bandwidth and noise analysis (python-control)")
         R.p(f"Sample time h = {H} s (1 kHz); Table 1 gains unless stated. Method notes in analysis/bandwidth.py.")
-        gm_section(R, tmp, data)
-        df_section(R, tmp, data)
-        tuner_section(R, tmp, data, t_final)
+        steps = [("GM transfer functions and noise", lambda: gm_section(R, tmp, data)),
+                 ("describing functions", lambda: df_section(R, tmp, data)),
+                 ("equal-bandwidth tuning and paper-2dof reruns", lambda: tuner_section(R, tmp, data, t_final))]
+        with tqdm(total=len(steps), desc="bandwidth", unit="section", disable=not progress) as bar:
+            for what, fn in steps:
+                bar.set_postfix_str(what)
+                fn()
+                bar.update(1)
         wall = time.perf_counter() - t0
         R.p(f"Wall time {wall:.1f} s.")
         data["wall_s"] = wall

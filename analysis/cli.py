@@ -17,7 +17,7 @@ def _verify(args):
 def _bandwidth(args):
     from .bandwidth_report import run_bandwidth
 
-    d = run_bandwidth(args.out, overwrite=args.overwrite, t_final=args.t_final)
+    d = run_bandwidth(args.out, overwrite=args.overwrite, t_final=args.t_final, progress=not args.no_progress)
     print(f"wrote {args.out}/report.md, report.html, bandwidth.json and figures in {d['wall_s']:.1f} s")
     return 0
 
@@ -83,4 +83,5 @@ def register(sub):
     p.add_argument("--t-final", type=float, default=20.0, metavar="S",
                    help="horizon of the paper-2dof reruns at equal bandwidth (s)")
     p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_bandwidth)
