@@ -86,6 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_offline(sub)
     _add_bench(sub)
+    from .sweep import add_parser as _add_sweep
+
+    _add_sweep(sub)
     for spec in PLUGINS:
         _load_plugin(spec, sub)
     return parser
@@ -117,7 +120,7 @@ def main(argv=None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (ValueError, KeyError, TypeError, FileExistsError, FileNotFoundError, RuntimeError) as exc:
+    except (ValueError, KeyError, TypeError, FileExistsError, FileNotFoundError, RuntimeError, ConnectionError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"nsomo-cosim: error: {msg}", file=sys.stderr)
         return 2

@@ -1,0 +1,274 @@
+"""Parameter sweeps and tuning: ``nsomo-cosim sweep CONFIG.toml --out DIR [--scheduler ADDRESS]``.
+
+A sweep runs the ``paper-2dof`` scenario for every point of a grid (or random samples) of one
+observer's parameters, and records per point the IAE (both joints, N·m·s) and the chattering
+(N·m), at the scenario's noise. Points run on all local cores (a process pool) or, with
+``--scheduler``, on a Dask distributed cluster.
+
+Resumable: each finished point is appended to ``DIR/results.jsonl`` at once; a rerun with the same
+config skips the points already there, and a folder made by a different config is refused
+(``DIR/sweep.json`` holds the config and its hash). ``DIR/pareto.png`` plots IAE against chattering
+with the Pareto front, ``DIR/summary.json`` the best point and the Table 1 reference.
+
+Config (TOML; unknown keys refused)::
+
+    observer = "NSOMO"          # GM | SOMO | NSOMO
+    mode = "grid"               # or "random" (then: samples = N, seed = S, and each range is [lo, hi])
+    t_final = 20.0              # s
+    seed = 0                    # noise seed of the scenario
+    [space]                     # parameter -> list of values (grid) or [lo, hi] (random, log-uniform)
+    k = [5.0, 15.0, 40.0]
+    mu = [0.3, 0.6]
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import time
+import tomllib
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from .observers import GMParams, NSOMOParams, SOMOParams
+
+__all__ = ["SweepConfig", "load_sweep", "points", "run_sweep", "evaluate_point", "pareto_front"]
+
+PARAMS = {"GM": GMParams, "SOMO": SOMOParams, "NSOMO": NSOMOParams}
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    observer: str
+    space: dict
+    mode: str = "grid"
+    samples: int = 20
+    seed: int = 0
+    t_final: float = 20.0
+
+    def __post_init__(self):
+        if self.observer not in PARAMS:
+            raise ValueError(f"sweep observer must be one of {list(PARAMS)}, got {self.observer!r}")
+        if self.mode not in ("grid", "random"):
+            raise ValueError(f"sweep mode must be 'grid' or 'random', got {self.mode!r}")
+        allowed = {f.name for f in fields(PARAMS[self.observer])} - {"residual"}
+        if not self.space:
+            raise ValueError("the sweep [space] is empty")
+        for k, v in self.space.items():
+            if k not in allowed:
+                raise ValueError(f"unknown {self.observer} parameter {k!r} in [space]; allowed: {sorted(allowed)}")
+            if not isinstance(v, list) or len(v) == 0:
+                raise ValueError(f"[space] {k} must be a non-empty list, got {v!r}")
+            if self.mode == "random" and (len(v) != 2 or not v[0] < v[1]):
+                raise ValueError(f"random mode: [space] {k} must be [lo, hi] with lo < hi, got {v!r}")
+        if not (isinstance(self.samples, int) and self.samples > 0):
+            raise ValueError(f"samples must be a positive integer, got {self.samples!r}")
+        if not (self.t_final > 1.5):
+            raise ValueError(f"t_final must be > 1.5 s, got {self.t_final}")
+
+    def to_dict(self):
+        return {"observer": self.observer, "space": self.space, "mode": self.mode, "samples": self.samples,
+                "seed": self.seed, "t_final": self.t_final}
+
+    @property
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def load_sweep(path) -> SweepConfig:
+    try:
+        with open(path, "rb") as f:
+            d = tomllib.load(f)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"sweep config not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"malformed sweep config {path}: {exc}") from exc
+    allowed = {f.name for f in fields(SweepConfig)}
+    unknown = set(d) - allowed
+    if unknown:
+        raise ValueError(f"unknown key(s) {sorted(unknown)} in {path}; allowed: {sorted(allowed)}")
+    if "space" not in d or "observer" not in d:
+        raise ValueError(f"{path} needs 'observer' and a [space] table")
+    return SweepConfig(**d)
+
+
+def points(cfg: SweepConfig) -> list[dict]:
+    keys = sorted(cfg.space)
+    if cfg.mode == "grid":
+        return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*(cfg.space[k] for k in keys))]
+    rng = np.random.default_rng(cfg.seed)
+    out = []
+    for _ in range(cfg.samples):
+        p = {}
+        for k in keys:
+            lo, hi = cfg.space[k]
+            p[k] = float(math.exp(rng.uniform(math.log(lo), math.log(hi)))) if lo > 0 else float(rng.uniform(lo, hi))
+        out.append(p)
+    return out
+
+
+def _key(p: dict) -> str:
+    return json.dumps({k: round(float(v), 12) for k, v in sorted(p.items())})
+
+
+def evaluate_point(observer: str, params: dict, t_final: float, seed: int) -> dict:
+    """Run paper-2dof with one observer at ``params`` (invalid parameters give an ``error`` entry)."""
+    from .scenarios import two_dof
+
+    try:
+        prm = PARAMS[observer](**params)
+    except (ValueError, TypeError) as exc:
+        return {"params": params, "error": str(exc)}
+    cfg = two_dof.load_config(t_final=t_final, seed=seed)
+    from dataclasses import replace
+
+    cfg = replace(cfg, observers={observer: prm})
+    t0 = time.perf_counter()
+    try:
+        r = two_dof.run(cfg, progress=False)
+    except (FloatingPointError, ValueError) as exc:
+        return {"params": params, "error": str(exc)}
+    m = r["metrics"][observer]
+    return {"params": params, "iae": m["iae"], "iae_sum": float(sum(m["iae"])), "j2_chatter_rms": m["j2_chatter_rms"],
+            "j2_settle_s": m["j2_settle_s"], "wall_s": time.perf_counter() - t0}
+
+
+def pareto_front(results) -> list[int]:
+    """Indices of the points not dominated in (iae_sum, j2_chatter_rms), both minimised."""
+    ok = [(i, r["iae_sum"], r["j2_chatter_rms"]) for i, r in enumerate(results) if "error" not in r]
+    front = []
+    for i, a, b in ok:
+        if not any((a2 <= a and b2 <= b) and (a2 < a or b2 < b) for _, a2, b2 in ok):
+            front.append(i)
+    return front
+
+
+def _connect(address, timeout=10.0):
+    try:
+        from dask.distributed import Client
+    except ImportError as exc:
+        raise ImportError("--scheduler needs dask.distributed: pip install dask distributed") from exc
+    try:
+        return Client(address, timeout=timeout)
+    except (OSError, TimeoutError) as exc:
+        raise ConnectionError(f"no Dask scheduler answered at {address} within {timeout:g} s: {exc}") from exc
+
+
+def run_sweep(cfg: SweepConfig, out, scheduler=None, workers=None, max_points=None, progress=True) -> dict:
+    """Run (or resume) a sweep into ``out``; returns the summary. ``max_points`` stops after that many new
+    points (what an interruption does), keeping what finished."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta_path, res_path = out / "sweep.json", out / "results.jsonl"
+    if meta_path.exists():
+        meta = json.loads(meta_path.read_text())
+        if meta.get("digest") != cfg.digest:
+            raise ValueError(f"{out} holds results of a different sweep config (digest {meta.get('digest')} != "
+                             f"{cfg.digest}); use another folder")
+    else:
+        meta_path.write_text(json.dumps({"config": cfg.to_dict(), "digest": cfg.digest}, indent=2) + "\n")
+    done = {}
+    if res_path.exists():
+        for line in res_path.read_text().splitlines():
+            if line.strip():
+                try:
+                    r = json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # a line cut by an interruption: that point runs again
+                done[_key(r["params"])] = r
+    todo = [p for p in points(cfg) if _key(p) not in done]
+    if max_points is not None:
+        todo = todo[:max_points]
+    bar = tqdm(total=len(todo), desc="sweep", unit="point", disable=not progress)
+    if res_path.exists() and res_path.stat().st_size and not res_path.read_bytes().endswith(b"\n"):
+        with open(res_path, "a") as f:  # a line cut by an interruption: end it, it is skipped on reading
+            f.write("\n")
+    with open(res_path, "a") as f:
+        def record(r):
+            f.write(json.dumps(r) + "\n")
+            f.flush()
+            done[_key(r["params"])] = r
+            bar.update(1)
+
+        if scheduler:
+            client = _connect(scheduler)
+            try:
+                futs = [client.submit(evaluate_point, cfg.observer, p, cfg.t_final, cfg.seed, pure=False) for p in todo]
+                from dask.distributed import as_completed as das_completed
+
+                for fut in das_completed(futs):
+                    record(fut.result())
+            finally:
+                client.close()
+        elif todo:
+            n = workers or max(1, os.cpu_count() or 1)
+            if n == 1:
+                for p in todo:
+                    record(evaluate_point(cfg.observer, p, cfg.t_final, cfg.seed))
+            else:
+                with ProcessPoolExecutor(max_workers=n) as ex:
+                    futs = [ex.submit(evaluate_point, cfg.observer, p, cfg.t_final, cfg.seed) for p in todo]
+                    for fut in as_completed(futs):
+                        record(fut.result())
+    bar.close()
+    results = list(done.values())
+    summary = _summarise(cfg, results, out)
+    return summary
+
+
+def _summarise(cfg, results, out):
+    ok = [r for r in results if "error" not in r]
+    best = min(ok, key=lambda r: r["iae_sum"]) if ok else None
+    front = pareto_front(results)
+    summary = {"points": len(points(cfg)), "finished": len(results), "failed": len(results) - len(ok),
+               "best": best, "pareto": [results[i] for i in front], "complete": len(results) >= len(points(cfg))}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if ok:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6.5, 4.5))
+        ax.scatter([r["iae_sum"] for r in ok], [r["j2_chatter_rms"] for r in ok], s=12, alpha=0.6, label="points")
+        fr = sorted((results[i] for i in front), key=lambda r: r["iae_sum"])
+        ax.plot([r["iae_sum"] for r in fr], [r["j2_chatter_rms"] for r in fr], "r.-", label="Pareto front")
+        ax.set_xlabel("IAE J1 + J2 (N·m·s)")
+        ax.set_ylabel("J2 chattering RMS (N·m)")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(f"{cfg.observer} sweep on paper-2dof ({len(ok)} points)")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / "pareto.png", dpi=110)
+        plt.close(fig)
+    return summary
+
+
+def add_parser(sub):
+    p = sub.add_parser("sweep", help="grid or random search over observer parameters on paper-2dof (resumable; "
+                       "local cores or a Dask cluster)", description=__doc__.split("\n\n")[1] if __doc__ else "")
+    p.add_argument("config", metavar="CONFIG.toml")
+    p.add_argument("--out", required=True, metavar="DIR", help="results folder (resumed if it holds this sweep)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://host:8786")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument("--no-progress", action="store_true")
+
+    def _cmd(args):
+        cfg = load_sweep(args.config)
+        s = run_sweep(cfg, args.out, scheduler=args.scheduler, workers=args.workers, progress=not args.no_progress)
+        b = s["best"]
+        print(f"{s['finished']}/{s['points']} points ({s['failed']} failed); best IAE sum "
+              f"{b['iae_sum']:.4f} N·m·s at {b['params']}" if b else "no successful point")
+        return 0
+
+    p.set_defaults(func=_cmd)

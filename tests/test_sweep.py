@@ -1,0 +1,79 @@
+"""Sweeps: config validation, resumability after an interruption, a local Dask cluster."""
+
+import json
+
+import pytest
+
+from nsomo_cosim import sweep as S
+from nsomo_cosim.cli import main
+
+
+def _cfg(tmp_path, text):
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    return p
+
+
+GRID = 'observer = "NSOMO"\nmode = "grid"\nt_final = 2.0\n[space]\nk = [10.0, 20.0]\nmu = [0.4, 0.6]\n'
+
+
+def test_bad_configs_named(tmp_path):
+    with pytest.raises(ValueError, match="unknown key"):
+        S.load_sweep(_cfg(tmp_path, "bogus = 1\n" + GRID))
+    with pytest.raises(ValueError, match="unknown NSOMO parameter 'K'"):
+        S.load_sweep(_cfg(tmp_path, 'observer = "NSOMO"\n[space]\nK = [1.0]\n'))
+    with pytest.raises(ValueError, match="non-empty list"):
+        S.load_sweep(_cfg(tmp_path, 'observer = "NSOMO"\n[space]\nk = []\n'))
+    with pytest.raises(ValueError, match=r"\[lo, hi\]"):
+        S.load_sweep(_cfg(tmp_path, 'observer = "GM"\nmode = "random"\n[space]\nK = [5.0, 1.0]\n'))
+
+
+def test_interrupted_sweep_resumes_without_duplicates(tmp_path):
+    cfg = S.load_sweep(_cfg(tmp_path, GRID))
+    out = tmp_path / "r"
+    s1 = S.run_sweep(cfg, out, workers=1, max_points=3, progress=False)  # "interrupted" after 3 of 4
+    assert s1["finished"] == 3 and not s1["complete"]
+    with open(out / "results.jsonl", "a") as f:
+        f.write('{"params": {"k": 20.0, "mu"')  # a line cut by the interruption
+    s2 = S.run_sweep(cfg, out, workers=1, progress=False)
+    assert s2["finished"] == 4 and s2["complete"]
+    keys = [json.dumps(json.loads(line)["params"], sort_keys=True) for line in (out / "results.jsonl").read_text()
+            .splitlines() if line.strip().endswith("}")]
+    assert len(set(keys)) == 4
+    other = S.load_sweep(_cfg(tmp_path, GRID.replace("20.0", "25.0")))
+    with pytest.raises(ValueError, match="different sweep config"):
+        S.run_sweep(other, out, workers=1, progress=False)
+    assert (out / "pareto.png").is_file()
+
+
+def test_invalid_point_is_recorded_not_fatal(tmp_path):
+    cfg = S.load_sweep(_cfg(tmp_path, 'observer = "NSOMO"\nt_final = 2.0\n[space]\nmu = [0.5, 1.5]\n'))
+    s = S.run_sweep(cfg, tmp_path / "r", workers=1, progress=False)
+    assert s["failed"] == 1 and "nsomo.mu" in [r for r in
+                                               map(json.loads, (tmp_path / "r" / "results.jsonl").read_text()
+                                                   .splitlines()) if "error" in r][0]["error"]
+
+
+def test_local_dask_cluster(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None)
+    try:
+        cfg = S.load_sweep(_cfg(tmp_path, GRID))
+        s = S.run_sweep(cfg, tmp_path / "d", scheduler=cluster.scheduler_address, progress=False)
+        assert s["finished"] == 4 and s["best"]["iae_sum"] > 0
+    finally:
+        cluster.close()
+
+
+def test_unreachable_scheduler_fails_fast(tmp_path, capsys):
+    rc = main(["sweep", str(_cfg(tmp_path, GRID)), "--out", str(tmp_path / "x"), "--scheduler",
+               "tcp://127.0.0.1:9", "--no-progress"])
+    assert rc == 2
+    assert "no Dask scheduler answered" in capsys.readouterr().err
+
+
+def test_cli_seeds_100_batch(tmp_path):
+    assert main(["run", "paper-2dof", "--out", str(tmp_path / "s"), "--seeds", "100", "--t-final", "2",
+                 "--no-progress"]) == 0
+    m = json.loads((tmp_path / "s" / "metrics.json").read_text())
+    assert len(m["config"]["seeds_used"]) == 100 and "iae_std" in m["NSOMO"]
