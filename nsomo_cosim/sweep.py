@@ -15,7 +15,7 @@ Config (TOML; unknown keys refused)::
     observer = "NSOMO"          # GM | SOMO | NSOMO
     mode = "grid"               # or "random" (then: samples = N, seed = S, and each range is [lo, hi])
     t_final = 20.0              # s
-    seed = 0                    # noise seed of the scenario
+    seed = 0                    # the scenario's noise seed, and the random-sampling seed
     [space]                     # parameter -> list of values (grid) or [lo, hi] (random, log-uniform)
     k = [5.0, 15.0, 40.0]
     mu = [0.3, 0.6]

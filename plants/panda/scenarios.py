@@ -2,7 +2,7 @@
 
 Scenarios (``nsomo-cosim run NAME --out DIR``), 30 s at 1 kHz unless stated:
 
-* ``panda-identify``: collision-free runs for threshold identification: a static pose and the
+* ``panda-identify``: collision-free runs for threshold identification: two static poses and the
   end-effector "circle" at three speeds (a joint-space approximation of the paper's y-z circle:
   joints 2, 4, 6 and 7 in quadrature, the end joint at 1.02 rad and 0.4 rad/s as in Figure 8).
 * ``panda-impact`` (scenario A): during the circle a hand-held soft cushion (a box held by a
@@ -99,6 +99,19 @@ class HoldTrajectory:
 
     def __repr__(self):
         return "HoldTrajectory(Q_HOME)"
+
+
+class _HoldAt(HoldTrajectory):
+    """Hold ``Q_HOME + offset``."""
+
+    def __init__(self, offset):
+        self.q = Q_HOME + np.asarray(offset, float)
+
+    def __call__(self, t):
+        return self.q.copy(), np.zeros(7)
+
+    def __repr__(self):
+        return f"HoldAt({self.q.round(3).tolist()})"
 
 
 class BottleSpring(Block):
@@ -303,7 +316,8 @@ def run_panda(name, out_dir, t_final=None, progress=None):
     wall0 = time.perf_counter()
     info = {}
     if name == "panda-identify":
-        runs = {"static": HoldTrajectory(), "circle_x0.5": CircleTrajectory(0.5), "circle_x1": CircleTrajectory(1.0),
+        runs = {"static": HoldTrajectory(), "static_pose2": _HoldAt([0.4, -0.2, 0.3, 0.2, -0.2, 0.2, -0.5]),
+                "circle_x0.5": CircleTrajectory(0.5), "circle_x1": CircleTrajectory(1.0),
                 "circle_x1.5": CircleTrajectory(1.5)}
         metrics = {}
         per = max(t_final / len(runs), 2.0)
