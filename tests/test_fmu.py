@@ -148,63 +148,47 @@ def test_libcosim_matches_project_master(tmp_path):
         assert np.max(np.abs(a[k])) > 1.0  # the observers saw the disturbance
 
 
+def _restart(s, initialised=False):
+    """Leave the error state: reset, set up, enter (and optionally leave) initialisation."""
+    s.reset()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    if initialised:
+        s.exitInitializationMode()
+
+
 def test_hostile_calls_are_refused_and_logged(fmus):
     d = Driver(fmus["obs2"])
     s = d.s
     with pytest.raises(FMICallException):
         s.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
     assert "initialise first" in d.last()
-    s.reset()  # recovers from the error state
-    s.setupExperiment(startTime=0.0)
-    s.enterInitializationMode()
+    _restart(s)  # recovers from the error state
     with pytest.raises(FMICallException):
         s.setReal([99999], [1.0])
     assert "unknown Real value reference 99999" in d.last()
     with pytest.raises(FMICallException):  # in the error state everything but reset is refused
         s.setReal([d.vr["nsomo.mu[1]"]], [0.5])
     assert "error state" in d.last()
-    s.reset()
-    s.setupExperiment(startTime=0.0)
-    s.enterInitializationMode()
+    _restart(s)
     for name, bad, why in (("nsomo.mu[1]", 1.5, "open interval"), ("nsomo.beta[2]", 0.0, "open interval"),
                            ("gm.K[1]", -1.0, "> 0"), ("somo.Q[2]", float("nan"), "NaN")):
         with pytest.raises(FMICallException):
             s.setReal([d.vr[name]], [bad])
         assert name in d.last() and why in d.last()
-        s.reset()
-        s.setupExperiment(startTime=0.0)
-        s.enterInitializationMode()
+        _restart(s)
     with pytest.raises(FMICallException):
         s.setInteger([d.vr["observer"]], [4])
     assert "observer" in d.last()
-    s.reset()
-    s.setupExperiment(startTime=0.0)
-    s.enterInitializationMode()
-    s.exitInitializationMode()
-    with pytest.raises(FMICallException):
-        s.setReal([d.vr["gm.K[1]"]], [3.0])
-    assert "fixed parameter" in d.last()
-    s.reset()
-    s.setupExperiment(startTime=0.0)
-    s.enterInitializationMode()
-    s.exitInitializationMode()
-    with pytest.raises(FMICallException):
-        s.setReal([d.vr["tau_ext[1]"]], [3.0])
-    assert "output" in d.last()
-    s.reset()
-    s.setupExperiment(startTime=0.0)
-    s.enterInitializationMode()
-    s.exitInitializationMode()
-    with pytest.raises(FMICallException):
-        s.setReal([d.vr["p[2]"]], [float("inf")])
-    assert "p[2]" in d.last()
-    s.reset()
-    s.setupExperiment(startTime=0.0)
-    s.enterInitializationMode()
-    s.exitInitializationMode()
-    with pytest.raises(FMICallException):
-        s.doStep(currentCommunicationPoint=0.0, communicationStepSize=-1e-3)
-    assert "communicationStepSize" in d.last()
+    for call, needle in ((lambda: s.setReal([d.vr["gm.K[1]"]], [3.0]), "fixed parameter"),
+                         (lambda: s.setReal([d.vr["tau_ext[1]"]], [3.0]), "output"),
+                         (lambda: s.setReal([d.vr["p[2]"]], [float("inf")]), "p[2]"),
+                         (lambda: s.doStep(currentCommunicationPoint=0.0, communicationStepSize=-1e-3),
+                          "communicationStepSize")):
+        _restart(s, initialised=True)
+        with pytest.raises(FMICallException):
+            call()
+        assert needle in d.last()
     d.close()
 
 
