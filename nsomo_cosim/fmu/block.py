@@ -152,6 +152,8 @@ class FMUBlock(Block):
         self.terminate()
         n = 1 if self.batch is None else int(self.batch)
         self.messages = []
+        self._guard = self._Guard(self)
+        self._io_in = None
         self._callbacks = make_callbacks(self.messages)
         with self._explained("initialisation"):
             for b in range(n):
@@ -171,24 +173,30 @@ class FMUBlock(Block):
                 s.exitInitializationMode()
         self._scalar_out = {k: not vec for k, (vec, _) in self._out.items()}
         self._prepare_io()
+        self._io_in = None
         self._read_outputs()
 
     def _explained(self, what):
         """Turn fmpy's FMICallException into an FMUError carrying the FMU's own log message."""
-        import contextlib
+        self._what = what
+        return self._guard
 
-        from fmpy.fmi1 import FMICallException
+    class _Guard:
+        def __init__(self, block):
+            self.block = block
 
-        @contextlib.contextmanager
-        def ctx():
-            try:
-                yield
-            except FMICallException as exc:
-                logged = "; ".join(m for st, _, m in self.messages[-3:] if st >= 3) or "no message logged"
-                raise FMUError(f"FMU block {self.name!r} ({self.md.modelName}) failed in {what}: {exc}: {logged}") \
-                    from exc
+        def __enter__(self):
+            return self
 
-        return ctx()
+        def __exit__(self, typ, exc, tb):
+            from fmpy.fmi1 import FMICallException
+
+            if typ is not None and issubclass(typ, FMICallException):
+                b = self.block
+                what = b._what(b) if callable(b._what) else b._what
+                logged = "; ".join(m for st, _, m in b.messages[-3:] if st >= 3) or "no message logged"
+                raise FMUError(f"FMU block {b.name!r} ({b.md.modelName}) failed in {what}: {exc}: {logged}") from exc
+            return False
 
     def _prepare_io(self):
         """Preallocated ctypes arrays for the per-step calls (fmpy's list conversions cost more than the FMU)."""
@@ -200,60 +208,76 @@ class FMUBlock(Block):
             cvr = (fmi2ValueReference * len(vrs))(*vrs)
             bufs = [(ctype[typ] * len(vrs))() for _ in self._slaves]
             fn = {"Real": "fmi2GetReal", "Integer": "fmi2GetInteger", "Boolean": "fmi2GetBoolean"}[typ]
-            self._io_out[typ] = (cvr, bufs, fn)
-        self._io_in = None
+            views = [np.ctypeslib.as_array(b) for b in bufs]
+            self._io_out[typ] = (cvr, bufs, fn, views, [s._functions[fn] for s in self._slaves])
+
+    @staticmethod
+    def _raw(s, fn, *args):
+        """Call the FMU's C function directly (fmpy's ctypes function, without its Python wrapper) and check
+        the status as fmpy does: above fmi2Warning raises FMICallException."""
+        res = s._functions[fn](*args)
+        if res > 1:
+            from fmpy.fmi1 import FMICallException
+
+            raise FMICallException(function=fn, status=res)
 
     def _read_outputs(self):
         for typ, (vrs, ports) in self._out_by_type.items():
-            cvr, bufs, fn = self._io_out[typ]
+            cvr, bufs, fn, views, fns = self._io_out[typ]
+            nv = len(vrs)
             vals = []
-            for s, buf in zip(self._slaves, bufs, strict=True):
-                getattr(s, fn)(s.component, cvr, len(vrs), buf)
-                vals.append(np.array(buf, dtype=float))
+            for s, f, buf, view in zip(self._slaves, fns, bufs, views, strict=True):
+                if f(s.component, cvr, nv, buf) > 1:
+                    self._raw(s, fn, s.component, cvr, nv, buf)  # raises with the status
+                vals.append(view.astype(float))
             allv = vals[0] if self.batch is None else np.stack(vals)
             for k, a, b in ports:
                 y = allv[..., a:b]
                 self.y[k] = y[..., 0] if self._scalar_out[k] else y
 
     def _write_inputs(self):
-        """All Real inputs in one setReal call per instance (the only input type of these FMUs)."""
-        vrs, cols = [], []
-        for k, (typ, kvrs) in self._in_vrs.items():
-            if k not in self.u:
-                continue
-            if typ != "Real":
-                raise TypeError(f"{self.name}: input {k} is {typ}; only Real inputs are supported")
-            u = np.asarray(self.u[k], dtype=float)
-            shape = (len(self._slaves), len(kvrs)) if self.batch is not None else (len(kvrs),)
-            cols.append(np.broadcast_to(u, shape) if u.size != np.prod(shape) else u.reshape(shape))
-            vrs.extend(kvrs)
-        if not vrs:
-            return
-        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+        """All Real inputs in one fmi2SetReal per instance, written straight into a preallocated buffer."""
+        if self._io_in is None:
+            from fmpy.fmi2 import fmi2Real, fmi2ValueReference
 
-        allu = np.ascontiguousarray(np.concatenate(cols, axis=-1), dtype=np.float64)
-        if self._io_in is None or self._io_in[0] != vrs:
-            self._io_in = (vrs, (fmi2ValueReference * len(vrs))(*vrs), [(fmi2Real * len(vrs))() for _ in self._slaves])
-        _, cvr, bufs = self._io_in
-        rows = allu[None] if self.batch is None else allu
-        for s, buf, ub in zip(self._slaves, bufs, rows, strict=True):
-            np.ctypeslib.as_array(buf)[:] = ub
-            s.fmi2SetReal(s.component, cvr, len(vrs), buf)
+            layout, vrs = [], []
+            for k, (typ, kvrs) in self._in_vrs.items():
+                if typ != "Real":
+                    raise TypeError(f"{self.name}: input {k} is {typ}; only Real inputs are supported")
+                layout.append((k, len(vrs), len(vrs) + len(kvrs)))
+                vrs.extend(kvrs)
+            bufs = [(fmi2Real * len(vrs))() for _ in self._slaves]
+            self._io_in = (layout, (fmi2ValueReference * len(vrs))(*vrs), bufs,
+                           [np.ctypeslib.as_array(b) for b in bufs], len(vrs))
+        layout, cvr, bufs, views, nv = self._io_in
+        if nv == 0:
+            return
+        for k, a, b in layout:
+            if k in self.u:
+                u = self.u[k]
+                if self.batch is None:
+                    views[0][a:b] = u
+                else:
+                    u = np.broadcast_to(np.asarray(u, float), (len(self._slaves), b - a))
+                    for v, ub in zip(views, u, strict=True):
+                        v[a:b] = ub
+        for s, buf in zip(self._slaves, bufs, strict=True):
+            self._raw(s, "fmi2SetReal", s.component, cvr, nv, buf)
 
     def evaluate(self, t):
         if self.feedthrough:
-            with self._explained(f"evaluate at t = {t:.6g} s"):
+            with self._explained(lambda b, t=t: f"evaluate at t = {t:.6g} s"):
                 self._write_inputs()
                 self._read_outputs()
                 self._sent = {k: self.u.get(k) for k in self._in_vrs}
 
     def do_step(self, t, h):
-        with self._explained(f"doStep at t = {t:.6g} s"):
+        with self._explained(lambda b, t=t: f"doStep at t = {t:.6g} s"):
             # a feedthrough FMU got its inputs at evaluate: send again only if the master changed them since
             if not self.feedthrough or any(self.u.get(k) is not v for k, v in getattr(self, "_sent", {}).items()):
                 self._write_inputs()
             for s in self._slaves:
-                s.fmi2DoStep(s.component, t, h, 1)
+                self._raw(s, "fmi2DoStep", s.component, t, h, 1)
             if not self.feedthrough:  # a feedthrough block's outputs are read at the next evaluate
                 self._read_outputs()
 
