@@ -343,7 +343,7 @@ def run_panda(name, out_dir, t_final=None, progress=None):
     model = URDFModel(_urdfs(out_dir)[1])
     if name == "panda-impact":
         traj = CircleTrajectory()
-        for t_hit, speed in ((9.0, 0.78), (21.0, 0.5)):
+        for t_hit, speed in ((9.0, 0.78), (21.0, 0.5)):  # cushion speeds (m/s); joint 2 then peaks at 0.83, 0.64 rad/s
             q_hit, _ = traj(t_hit)
             target = _link_point(model, q_hit, 4)  # elbow (joint-4 frame)
             objects.append(ContactObject(f"cushion@{t_hit}", "box", [0.05, 0.05, 0.05],
