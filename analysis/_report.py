@@ -89,3 +89,19 @@ def fmt(x, nd=6):
     if isinstance(x, float):
         return f"{x:.{nd}g}"
     return str(x)
+
+
+def save_axes(fig, ax, path, xlabel, ylabel, title=None, legend=True, dpi=110):
+    """Label, grid and legend one axes, then save and close its figure (the reports' common ending)."""
+    import matplotlib.pyplot as plt
+
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    if legend:
+        ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)

@@ -18,7 +18,7 @@ from nsomo_cosim.results import result_folder, versions, write_json  # noqa: E40
 from nsomo_cosim.robot_model import TwoLinkArm  # noqa: E402
 
 from . import bandwidth as bw  # noqa: E402
-from ._report import Report, fmt  # noqa: E402
+from ._report import Report, fmt, save_axes  # noqa: E402
 
 H = 1e-3
 NOISE_BOUND = 6.0e-4  # the paper's uniform noise bound: std = b / sqrt(3)
@@ -100,13 +100,9 @@ def df_section(R, folder, data):
     ax.loglog(A, 10.0 * ns, label="SOMO T·|x|^½sgn (T = 10)")
     ax.loglog(A, 20.0 * ng, label="SOMO Q·sgn (Q = 20), integrated")
     ax.axhline(7.5, color="k", ls="--", label="GM K = 7.5")
-    ax.set_xlabel("amplitude A of p~ (N·m·s)")
-    ax.set_ylabel("describing function N(A) (1/s)")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(folder / "describing_functions.png", dpi=110)
-    plt.close(fig)
+    save_axes(fig, ax, folder / "describing_functions.png",
+              "amplitude A of p~ (N·m·s)",
+              "describing function N(A) (1/s)")
     R.figure(folder / "describing_functions.png", "Describing functions (python-control describing_function)")
 
     amps = np.geomspace(0.05, 50, 25)
@@ -115,14 +111,10 @@ def df_section(R, folder, data):
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for k, v in eq.items():
         ax.loglog(amps, v, label=k)
-    ax.set_xlabel("amplitude a of τ_ext (N·m)")
-    ax.set_ylabel("equivalent bandwidth (rad/s)")
-    ax.set_title("Table 1 observers: amplitude-dependent bandwidth")
-    ax.legend()
-    ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(folder / "equivalent_bandwidth.png", dpi=110)
-    plt.close(fig)
+    save_axes(fig, ax, folder / "equivalent_bandwidth.png",
+              "amplitude a of τ_ext (N·m)",
+              "equivalent bandwidth (rad/s)",
+              "Table 1 observers: amplitude-dependent bandwidth")
     R.figure(folder / "equivalent_bandwidth.png", "Equivalent bandwidth vs disturbance amplitude")
     rows = []
     for a in (1.0, 5.0, 20.0):

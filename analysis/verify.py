@@ -20,7 +20,7 @@ from tqdm import tqdm  # noqa: E402
 from nsomo_cosim.results import result_folder, versions, write_json  # noqa: E402
 
 from . import theorems as th  # noqa: E402
-from ._report import Report, fmt  # noqa: E402
+from ._report import Report, fmt, save_axes  # noqa: E402
 
 GRID = {"mu": (0.2, 0.6, 0.9), "alpha": (1.0, 10.0, 100.0), "beta": (0.2, 0.4, 0.8), "k": (1.0, 15.0, 100.0)}
 DELTAS_MAIN = (1.0, 5.0, 20.0)
@@ -112,14 +112,10 @@ def _fig_reaching(folder):
     ax.axhline(th.claimed_reaching_bound(p), color="r", ls="--", label="claimed T1 + T2 (eq. 28)")
     ax.axhline(th.corrected_reaching_bound(p), color="g", ls=":", label="corrected bound")
     ax.axhline(th.reaching_time_sup_quad(p), color="k", lw=0.6, label="supremum")
-    ax.set_xlabel("|S0| (N·m·s)")
-    ax.set_ylabel("reaching time (s)")
-    ax.set_title("Theorem 2 at the paper's parameters")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(folder / "theorem2_reaching_time.png", dpi=110)
-    plt.close(fig)
+    save_axes(fig, ax, folder / "theorem2_reaching_time.png",
+              "|S0| (N·m·s)",
+              "reaching time (s)",
+              "Theorem 2 at the paper's parameters")
 
 
 def _fig_ultimate(folder):
@@ -129,14 +125,10 @@ def _fig_ultimate(folder):
     ax.loglog(D, [th.ultimate_bound_exact(d, p) for d in D], "k", label="exact sup |p~| (root of φ = Δ)")
     ax.loglog(D, [th.claimed_ultimate_bound(d, p) for d in D], "r--", label="claimed, eq. (29)")
     ax.loglog(D, [th.corrected_ultimate_bound(d, p) for d in D], "g:", label="corrected (D ≤ 1)")
-    ax.set_xlabel("Δ (N·m)")
-    ax.set_ylabel("ultimate |p~| (N·m·s)")
-    ax.set_title("Theorem 3 at the paper's parameters")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(folder / "theorem3_ultimate_bound.png", dpi=110)
-    plt.close(fig)
+    save_axes(fig, ax, folder / "theorem3_ultimate_bound.png",
+              "Δ (N·m)",
+              "ultimate |p~| (N·m·s)",
+              "Theorem 3 at the paper's parameters")
 
 
 def _fig_discrete(folder):
@@ -147,14 +139,10 @@ def _fig_discrete(folder):
         ax.loglog(hs * 1e3, [th.discrete_nsomo(h, p, x0=[1e-3, 1.0], n_iter=4000)["band_r"] for h in hs],
                   label=f"NSOMO k = {k:g}")
     ax.loglog(hs * 1e3, 20.0 * hs, "k--", label="SOMO σ band ≈ Q h (Q = 20)")
-    ax.set_xlabel("sample time h (ms)")
-    ax.set_ylabel("chattering band of r (N·m, peak)")
-    ax.set_title("Discrete-time chattering at τ_ext = 0 (continuous theory: none for the NRL)")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(folder / "discrete_chattering.png", dpi=110)
-    plt.close(fig)
+    save_axes(fig, ax, folder / "discrete_chattering.png",
+              "sample time h (ms)",
+              "chattering band of r (N·m, peak)",
+              "Discrete-time chattering at τ_ext = 0 (continuous theory: none for the NRL)")
 
 
 def write_report(verdicts, folder, wall):
