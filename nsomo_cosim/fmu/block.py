@@ -139,13 +139,6 @@ class FMUBlock(Block):
         else:
             raise TypeError(f"unsupported FMU variable type {typ}")
 
-    def _get(self, s, typ, vrs):
-        if typ == "Real":
-            return np.array(s.getReal(vrs))
-        if typ == "Integer":
-            return np.array(s.getInteger(vrs), dtype=float)
-        return np.array(s.getBoolean(vrs), dtype=float)
-
     def setup(self, t0):
         from fmpy.fmi2 import FMU2Slave
 
