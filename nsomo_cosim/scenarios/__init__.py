@@ -92,8 +92,10 @@ def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None,
         run = getattr(importlib.import_module(mod), fn)
         with result_folder(out, overwrite=overwrite) as tmp:
             metrics, table = run(name, tmp, t_final=overrides.get("t_final"), progress=progress)
-            metrics["config"] = {"scenario": name, "t_final": overrides.get("t_final"), "versions": versions()}
+            metrics["config"] = {"scenario": name, "t_final": overrides.get("t_final"), "backend": backend,
+                                 "module": _EXTERNAL[name], "sensors": metrics.get("sensors"), "versions": versions()}
             write_json(tmp / "metrics.json", metrics)
+            write_json(tmp / "config.json", metrics["config"])
             head = (f"# {name}\n\n{SCENARIOS[name]}\n\nwall {metrics['wall_s']:.1f} s for {metrics['sim_s']:g} s "
                     "simulated\n\n")
             (tmp / "table.md").write_text(head + table)
