@@ -111,9 +111,12 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
             tvdt[o].save(tmp / f"tvdt_{o}.json")
             fixed[o] = np.abs(R).max(axis=0) * safety[o]
         # 2a. collision-free test trajectories
+        # five runs inside the identified range of speeds and poses, two outside it
         free_runs = {"circle_x0.75": S.CircleTrajectory(0.75), "circle_x1.25": S.CircleTrajectory(1.25),
-                     "circle_x2": S.CircleTrajectory(2.0), "circle_amplitude_x0.6": Amplitude(1.0, 0.6),
-                     "hold_other_pose": HoldAt([0.3, 0.2, -0.2, 0.3, 0.1, -0.2, 0.4])}
+                     "circle_x0.6": S.CircleTrajectory(0.6), "circle_x1.1": S.CircleTrajectory(1.1),
+                     "circle_amplitude_x0.6": Amplitude(1.0, 0.6),
+                     "outside:circle_x2": S.CircleTrajectory(2.0),
+                     "outside:hold_other_pose": HoldAt([0.3, 0.2, -0.2, 0.3, 0.1, -0.2, 0.4])}
         results = {o: {"tvdt": {"free": {}, "collision": {}}, "fixed": {"free": {}, "collision": {}}} for o in OBS}
         roc_data = {o: {"free": [], "coll": []} for o in OBS}
         for name, traj in free_runs.items():
@@ -140,6 +143,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
                     lk = isolate(flags)
                     sel = label & (lk > 0)
                     dm["isolation_accuracy"] = float(np.mean(lk[sel] == link_true[sel])) if sel.any() else None
+                    dm["event_isolation"] = _event_isolation(res.t, flags, label, link_true)
                     dm["isolated_links"] = sorted({int(x) for x in lk[sel]})
                     dm["touched_links"] = sorted({int(x) for x in link_true[label]})
                     results[o][kind]["collision"][name] = dm
@@ -152,6 +156,18 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
                                           "wall_s": wall, "versions": versions()})
         _report(tmp, results, safety, fixed, wall)
     return results, wall
+
+
+def _event_isolation(t, flags, label, link_true, window=0.2):
+    """Per labelled contact: eq. (50) over the first ``window`` s of the contact (the highest joint flagged
+    in it) against the highest link touched in it."""
+    out = []
+    on = np.nonzero(label & ~np.r_[False, label[:-1]])[0]
+    for i in on:
+        sel = (t >= t[i]) & (t < t[i] + window) & label
+        f = np.asarray(flags)[sel].any(axis=0)
+        out.append({"onset_s": float(t[i]), "isolated": int(isolate(f)), "touched": int(link_true[sel].max())})
+    return out
 
 
 def _roc(folder, roc_data, tvdt, fixed):
@@ -198,10 +214,13 @@ def _report(folder, results, safety, fixed, wall):
         rows = []
         for o in OBS:
             for n, dm in results[o][kind]["collision"].items():
+                ev = ", ".join(f"{e['isolated']}/{e['touched']}" for e in dm["event_isolation"])
                 rows.append([o, n, f"{dm['detected']}/{dm['contacts']}", f"{dm['mean_delay_ms']:.1f}",
                              dm["false_alarm_events"], dm["isolated_links"], dm["touched_links"],
-                             "—" if dm["isolation_accuracy"] is None else f"{100 * dm['isolation_accuracy']:.0f} %"])
+                             "—" if dm["isolation_accuracy"] is None else f"{100 * dm['isolation_accuracy']:.0f} %",
+                             ev])
         R.table(["observer", "scenario", "contacts detected", "mean delay (ms)", "false alarms", "isolated links",
-                 "touched links", "isolation accuracy (flagged contact samples)"], rows)
+                 "touched links", "isolation accuracy (flagged contact samples)",
+                 "per contact: isolated/touched link (first 0.2 s)"], rows)
     R.figure(folder / "roc.png", "ROC-style sweep")
     R.write(folder)
