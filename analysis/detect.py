@@ -22,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from nsomo_cosim.detection import (  # noqa: E402  # noqa: E402
+from nsomo_cosim.detection import (  # noqa: E402
     cross_validated_safety,
     events,
     fixed_indicator,
@@ -46,14 +46,6 @@ class Amplitude(S.CircleTrajectory):
         self.A = self.A * scale
 
 
-class HoldAt(S.HoldTrajectory):
-    def __init__(self, dq):
-        self.q = S.Q_HOME + np.asarray(dq)
-
-    def __call__(self, t):
-        return self.q.copy(), np.zeros(7)
-
-
 def _run(folder, t_final, progress, **kw):
     m, _ = S.build("detect", folder, **kw)
     return m.run(t_final, record=REC, progress=progress)
@@ -65,24 +57,14 @@ def _signals(res):
 
 
 def _collision_runs(folder):
-    """(name, objects, trajectory) of the collision scenarios, as in plants.panda.scenarios."""
+    """(name, objects, trajectory) of the collision scenarios, exactly as plants.panda.scenarios builds them."""
     from nsomo_cosim.robot_model import URDFModel
 
     model = URDFModel(S._urdfs(folder)[1])
     out = []
-    traj = S.CircleTrajectory()
-    objs = []
-    for t_hit, speed in ((9.0, 0.78), (21.0, 0.5)):
-        q_hit, _ = traj(t_hit)
-        objs.append(S.ContactObject(f"cushion@{t_hit}", "box", [0.05, 0.05, 0.05],
-                                    S.strike_path(S._link_point(model, q_hit, 4), [0.0, 1.0, 0.0], t_hit, 0.25, 0.06,
-                                                  speed), stiffness=2000.0, damping=40.0, mass=0.5))
-    out.append(("panda-impact", objs, traj))
-    target = S._link_point(model, S.Q_HOME, 6)
-    for name, (radius, k, c) in (("panda-balloon", (0.12, 150.0, 10.0)), ("panda-hand-squeeze", (0.05, 1500.0, 40.0))):
-        objs = [S.ContactObject(f"squeeze{i}", "sphere", radius, S.squeeze_path(target, [0.0, 1.0, 0.0], t_on, radius),
-                                stiffness=k, damping=c, mass=0.3) for i, t_on in enumerate((4.0, 17.0))]
-        out.append((name, objs, S.HoldTrajectory()))
+    for name in ("panda-impact", "panda-balloon", "panda-hand-squeeze"):
+        objects, traj, _ = S.contact_setup(name, model)
+        out.append((name, objects, traj))
     return out
 
 
@@ -116,7 +98,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
                      "circle_x0.6": S.CircleTrajectory(0.6), "circle_x1.1": S.CircleTrajectory(1.1),
                      "circle_amplitude_x0.6": Amplitude(1.0, 0.6),
                      "outside:circle_x2": S.CircleTrajectory(2.0),
-                     "outside:hold_other_pose": HoldAt([0.3, 0.2, -0.2, 0.3, 0.1, -0.2, 0.4])}
+                     "outside:hold_other_pose": S.HoldAt([0.3, 0.2, -0.2, 0.3, 0.1, -0.2, 0.4])}
         results = {o: {"tvdt": {"free": {}, "collision": {}}, "fixed": {"free": {}, "collision": {}}} for o in OBS}
         roc_data = {o: {"free": [], "coll": []} for o in OBS}
         for name, traj in free_runs.items():

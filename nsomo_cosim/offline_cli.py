@@ -44,19 +44,10 @@ def _cmd(args):
 
     if not 0 < args.identify_fraction <= 1:
         raise ValueError(f"--identify-fraction must be in (0, 1], got {args.identify_fraction}")
-    extras0 = None
-    if args.extras:
-        import json as _j
-
-        raw = _j.loads(Path(args.extras).read_text())
-        arm = raw.get("armature")
-        pl = raw.get("payload")
-        payload = None if pl is None else (pl["mass"], pl.get("com", (0, 0, 0)))
-        model = URDFModel(args.urdf, armature=arm, payload=payload)
-        extras0 = RobotExtras.load(args.extras, model.n)
-    else:
-        model = URDFModel(args.urdf)
-    extras = extras0 or RobotExtras()
+    model = URDFModel(args.urdf)
+    extras = RobotExtras.load(args.extras, model.n) if args.extras else RobotExtras()
+    if extras.armature is not None or extras.payload is not None:  # what a URDF does not hold
+        model = URDFModel(args.urdf, armature=extras.armature, payload=extras.payload)
     robot = args.robot or extras.robot
     log = read_log(args.log, n=model.n, sort=args.sort)
     if args.friction:

@@ -33,7 +33,7 @@ from ..blocks import ModelTerms, ObserverBlock, PDGravityController, Sensor, Sen
 from ..disturbances import SignOfSine, paper_2dof_disturbance
 from ..master import Master, Result
 from ..metrics import hold_rms, iae, rise_time, settling_times, xcorr_delay
-from ..observers import GMParams, NSOMOParams, SOMOParams, make_observer
+from ..observers import GMParams, NSOMOParams, SOMOParams, observer_from_params
 from ..robot_model import TwoLinkArm
 
 __all__ = [
@@ -215,7 +215,7 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None) -> Master:
     m.connect("sensor.q_meas", "model.q")
     m.connect("sensor.dq_meas", "model.dq")
     if observers is None:
-        observers = {k: make_observer(k, 2, **_params_dict(p)) for k, p in cfg.observers.items()}
+        observers = {k: observer_from_params(p, 2) for k, p in cfg.observers.items()}
     for name, obs in observers.items():
         b = ObserverBlock(name.lower(), obs)
         m.add(b)

@@ -101,7 +101,7 @@ class HoldTrajectory:
         return "HoldTrajectory(Q_HOME)"
 
 
-class _HoldAt(HoldTrajectory):
+class HoldAt(HoldTrajectory):
     """Hold ``Q_HOME + offset``."""
 
     def __init__(self, offset):
@@ -278,6 +278,33 @@ def squeeze_path(target, direction, t_on, radius, ramp=4.0, hold=3.0, depth=0.03
     return path
 
 
+def contact_setup(name, model: URDFModel):
+    """``(objects, trajectory, bottle)`` of a contact scenario (impact, sine, balloon, hand-squeeze); ``model``
+    places the objects on the reference trajectory's links."""
+    objects, traj, bottle = [], None, False
+    if name == "panda-impact":
+        traj = CircleTrajectory()
+        for t_hit, speed in ((9.0, 0.78), (21.0, 0.5)):  # cushion speeds (m/s); joint 2 then peaks at 0.83, 0.64 rad/s
+            q_hit, _ = traj(t_hit)
+            target = _link_point(model, q_hit, 4)  # elbow (joint-4 frame)
+            objects.append(ContactObject(f"cushion@{t_hit}", "box", [0.05, 0.05, 0.05],
+                                         strike_path(target, [0.0, 1.0, 0.0], t_hit, 0.25, 0.06, speed),
+                                         stiffness=2000.0, damping=40.0, mass=0.5))
+    elif name == "panda-sine":
+        traj, bottle = CircleTrajectory(), True
+    elif name in ("panda-balloon", "panda-hand-squeeze"):
+        traj = HoldTrajectory()
+        target = _link_point(model, Q_HOME, 6)
+        radius, k, c = (0.12, 150.0, 10.0) if name == "panda-balloon" else (0.05, 1500.0, 40.0)
+        for i, t_on in enumerate((4.0, 17.0)):
+            objects.append(ContactObject(f"squeeze{i}", "sphere", radius,
+                                         squeeze_path(target, [0.0, 1.0, 0.0], t_on, radius), stiffness=k, damping=c,
+                                         mass=0.3))
+    else:
+        raise KeyError(f"unknown Panda scenario {name!r}")
+    return objects, traj, bottle
+
+
 def _contact_metrics(res, joints, h):
     truth = res["plant.tau_ext"]
     out = {}
@@ -316,7 +343,7 @@ def run_panda(name, out_dir, t_final=None, progress=None):
     wall0 = time.perf_counter()
     info = {}
     if name == "panda-identify":
-        runs = {"static": HoldTrajectory(), "static_pose2": _HoldAt([0.4, -0.2, 0.3, 0.2, -0.2, 0.2, -0.5]),
+        runs = {"static": HoldTrajectory(), "static_pose2": HoldAt([0.4, -0.2, 0.3, 0.2, -0.2, 0.2, -0.5]),
                 "circle_x0.5": CircleTrajectory(0.5), "circle_x1": CircleTrajectory(1.0),
                 "circle_x1.5": CircleTrajectory(1.5)}
         metrics = {}
@@ -339,28 +366,8 @@ def run_panda(name, out_dir, t_final=None, progress=None):
         return {"runs": metrics, "sensors": info, "wall_s": wall, "sim_s": per * len(runs)}, "\n".join(rows) + "\n"
     if name == "panda-human":
         return _run_human(out_dir, progress)
-    objects, traj, bottle = [], None, False
     model = URDFModel(_urdfs(out_dir)[1])
-    if name == "panda-impact":
-        traj = CircleTrajectory()
-        for t_hit, speed in ((9.0, 0.78), (21.0, 0.5)):  # cushion speeds (m/s); joint 2 then peaks at 0.83, 0.64 rad/s
-            q_hit, _ = traj(t_hit)
-            target = _link_point(model, q_hit, 4)  # elbow (joint-4 frame)
-            objects.append(ContactObject(f"cushion@{t_hit}", "box", [0.05, 0.05, 0.05],
-                                         strike_path(target + [0, 0, 0.0], [0.0, 1.0, 0.0], t_hit, 0.25, 0.06,
-                                                     speed), stiffness=2000.0, damping=40.0, mass=0.5))
-    elif name == "panda-sine":
-        traj, bottle = CircleTrajectory(), True
-    elif name in ("panda-balloon", "panda-hand-squeeze"):
-        traj = HoldTrajectory()
-        target = _link_point(model, Q_HOME, 6)
-        radius, k, c = (0.12, 150.0, 10.0) if name == "panda-balloon" else (0.05, 1500.0, 40.0)
-        for i, t_on in enumerate((4.0, 17.0)):
-            objects.append(ContactObject(f"squeeze{i}", "sphere", radius,
-                                         squeeze_path(target, [0.0, 1.0, 0.0], t_on, radius), stiffness=k, damping=c,
-                                         mass=0.3))
-    else:
-        raise KeyError(f"unknown Panda scenario {name!r}")
+    objects, traj, bottle = contact_setup(name, model)
     m, info = build(name, out_dir, objects=objects, trajectory=traj, bottle=bottle)
     res = m.run(t_final, record=REC, progress=progress)
     wall = time.perf_counter() - wall0
