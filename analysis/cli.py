@@ -49,7 +49,31 @@ def _detect(args):
     return 0
 
 
+def _isolability(args):
+    from .isolability import run_isolability
+
+    results, wall = run_isolability(args.out, forces=tuple(args.force), n_poses=args.poses, tvdt=args.tvdt,
+                                    seed=args.seed, overwrite=args.overwrite)
+    for f, per in results.items():
+        print(f"{f:>5s} push: eq. (50) names the touched link on " + ", ".join(
+            f"link {k[4:]} {100 * v['right']:.0f} %" for k, v in per.items()) + " of the surface")
+    print(f"wrote {args.out}/report.md, report.html, isolability.json, isolability.png in {wall:.1f} s")
+    return 0
+
+
 def register(sub):
+    p = sub.add_parser("isolability", help="where on the Panda eq. (50) can name the touched link at all "
+                       "(exact torques of normal pushes on the collision meshes)",
+                       description="Apply eq. (50) to the exact external torque of a normal push at every "
+                       "triangle of every link's collision mesh, over random poses.")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--force", type=float, nargs="+", default=[10.0, 50.0], metavar="N", help="push forces (N)")
+    p.add_argument("--poses", type=int, default=20, help="random poses besides the home pose")
+    p.add_argument("--tvdt", metavar="FILE", help="thresholds = the half-widths of this TVDT (default: fixed)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=_isolability)
+
     p = sub.add_parser("detect", help="identify TVDTs on collision-free Panda runs and evaluate detection on "
                        "unseen runs (false alarms, misses, delays, isolation, ROC)",
                        description="Threshold identification and detection evaluation on the simulated Panda.")

@@ -140,15 +140,22 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
     return results, wall
 
 
-def _event_isolation(t, flags, label, link_true, window=0.2):
-    """Per labelled contact: eq. (50) over the first ``window`` s of the contact (the highest joint flagged
-    in it) against the highest link touched in it."""
+def _event_isolation(t, flags, label, link_true):
+    """Per labelled contact: eq. (50) over the whole contact (the paper: "the 1 ~ i th joint is affected
+    by collision torque during the contact time interval"), eq. (50) at the first flagged sample of the
+    contact (what a reaction at detection knows), and the highest link touched."""
     out = []
-    on = np.nonzero(label & ~np.r_[False, label[:-1]])[0]
+    lab = np.asarray(label, bool)
+    on = np.nonzero(lab & ~np.r_[False, lab[:-1]])[0]
+    off = np.r_[np.nonzero(~lab & np.r_[False, lab[:-1]])[0], len(lab)]
+    f = np.asarray(flags, bool)
     for i in on:
-        sel = (t >= t[i]) & (t < t[i] + window) & label
-        f = np.asarray(flags)[sel].any(axis=0)
-        out.append({"onset_s": float(t[i]), "isolated": int(isolate(f)), "touched": int(link_true[sel].max())})
+        j = off[off > i][0]
+        fc = f[i:j]
+        anyf = fc.any(axis=1)
+        first = int(isolate(fc[np.argmax(anyf)])) if anyf.any() else 0
+        out.append({"onset_s": float(t[i]), "end_s": float(t[j - 1]), "isolated": int(isolate(fc.any(axis=0))),
+                    "isolated_at_detection": first, "touched": int(link_true[i:j].max())})
     return out
 
 
@@ -197,12 +204,14 @@ def _report(folder, results, safety, fixed, wall):
         for o in OBS:
             for n, dm in results[o][kind]["collision"].items():
                 ev = ", ".join(f"{e['isolated']}/{e['touched']}" for e in dm["event_isolation"])
+                ev0 = ", ".join(f"{e['isolated_at_detection']}/{e['touched']}" for e in dm["event_isolation"])
                 rows.append([o, n, f"{dm['detected']}/{dm['contacts']}", f"{dm['mean_delay_ms']:.1f}",
                              dm["false_alarm_events"], dm["isolated_links"], dm["touched_links"],
                              "—" if dm["isolation_accuracy"] is None else f"{100 * dm['isolation_accuracy']:.0f} %",
-                             ev])
+                             ev, ev0])
         R.table(["observer", "scenario", "contacts detected", "mean delay (ms)", "false alarms", "isolated links",
                  "touched links", "isolation accuracy (flagged contact samples)",
-                 "per contact: isolated/touched link (first 0.2 s)"], rows)
+                 "per contact: eq. (50) over the contact / touched link",
+                 "per contact: eq. (50) at the first flag / touched link"], rows)
     R.figure(folder / "roc.png", "ROC-style sweep")
     R.write(folder)

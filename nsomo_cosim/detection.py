@@ -65,6 +65,14 @@ class TVDT:
     gamma : float, ``> 0`` (s²/rad²).
     robot : str, a name to refuse a threshold file made for another robot.
     fit : dict, fit quality per joint (RMS of the fit, R², coverage).
+    w_min, w_max : (n, 5) range of each regressor feature in the identification data; the
+        envelope clips the features to it, so it never extrapolates the fit (default: no clipping).
+
+    Clipping is our addition to eq. (44)-(46). Without it, a feature that the identification data
+    hardly excites (the position of a joint that stayed still, the acceleration of a hard impact,
+    15 rad/s² against 1 rad/s² seen) moves the envelope by its coefficient times a value never
+    seen, and flags joints that no force reaches: on the simulated Panda this was the main source of
+    wrong isolations (distal joints flagged during impacts on link 4).
     """
 
     theta: np.ndarray
@@ -74,6 +82,8 @@ class TVDT:
     robot: str = ""
     observer: str = ""
     fit: dict = field(default_factory=dict)
+    w_min: np.ndarray | None = None
+    w_max: np.ndarray | None = None
 
     def __post_init__(self):
         th = np.asarray(self.theta, float)
@@ -89,6 +99,16 @@ class TVDT:
         object.__setattr__(self, "v_upper", vu)
         object.__setattr__(self, "v_lower", vl)
         object.__setattr__(self, "gamma", float(self.gamma))
+        lo = np.full((n, N_THETA), -np.inf) if self.w_min is None else np.array(self.w_min, float)
+        hi = np.full((n, N_THETA), np.inf) if self.w_max is None else np.array(self.w_max, float)
+        for nm, x in (("w_min", lo), ("w_max", hi)):
+            if x.shape != (n, N_THETA) or np.any(np.isnan(x)):
+                raise ValueError(f"tvdt.{nm} must be an (n, 5) = ({n}, 5) array without NaN, got shape {x.shape}")
+        if np.any(lo > hi):
+            i, j = np.argwhere(lo > hi)[0]
+            raise ValueError(f"tvdt.w_min > tvdt.w_max for joint {i + 1}, feature {FEATURES[j]}")
+        object.__setattr__(self, "w_min", lo)
+        object.__setattr__(self, "w_max", hi)
 
     @property
     def n(self) -> int:
@@ -99,7 +119,7 @@ class TVDT:
         W = regressor(q, dq, ddq, self.gamma)
         if W.shape[-2] != self.n:
             raise ValueError(f"the TVDT is for {self.n} joints, the signals have {W.shape[-2]}")
-        return np.einsum("...ij,ij->...i", W, self.theta)
+        return np.einsum("...ij,ij->...i", np.clip(W, self.w_min, self.w_max), self.theta)
 
     def envelope(self, q, dq, ddq):
         """``(delta_L, delta_U)`` of eq. (46), each ``(..., n)``."""
@@ -109,13 +129,17 @@ class TVDT:
     def with_margins(self, scale):
         """The same TVDT with both margins scaled (for ROC sweeps)."""
         return TVDT(self.theta, self.v_upper * scale, self.v_lower * scale, self.gamma, self.robot,
-                    self.observer, self.fit)
+                    self.observer, self.fit, self.w_min, self.w_max)
 
     # -- file -------------------------------------------------------------------------------------
     def to_json(self) -> dict:
-        return {"format": "nsomo-cosim TVDT v1", "robot": self.robot, "observer": self.observer, "n": self.n,
+        def rng(x):  # JSON has no infinity: null = unbounded
+            return [[float(v) if np.isfinite(v) else None for v in row] for row in x]
+
+        return {"format": "nsomo-cosim TVDT v2", "robot": self.robot, "observer": self.observer, "n": self.n,
                 "gamma": self.gamma, "features": list(FEATURES), "theta": self.theta.tolist(),
-                "v_upper": self.v_upper.tolist(), "v_lower": self.v_lower.tolist(), "fit": self.fit}
+                "v_upper": self.v_upper.tolist(), "v_lower": self.v_lower.tolist(),
+                "w_min": rng(self.w_min), "w_max": rng(self.w_max), "fit": self.fit}
 
     def save(self, path):
         Path(path).write_text(json.dumps(self.to_json(), indent=2) + "\n")
@@ -127,22 +151,56 @@ class TVDT:
             d = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise ValueError(f"cannot read TVDT file {path}: {exc}") from exc
-        if d.get("format") != "nsomo-cosim TVDT v1":
+        if d.get("format") not in ("nsomo-cosim TVDT v1", "nsomo-cosim TVDT v2"):
             raise ValueError(f"{path} is not a nsomo-cosim TVDT file (format {d.get('format')!r})")
         missing = {"theta", "v_upper", "v_lower", "gamma"} - set(d)
         if missing:
             raise ValueError(f"TVDT file {path} lacks {sorted(missing)}")
         if robot is not None and d.get("robot") and d["robot"] != robot:
             raise ValueError(f"TVDT file {path} is for robot {d['robot']!r}, not {robot!r}")
-        t = cls(np.array(d["theta"]), np.array(d["v_upper"]), np.array(d["v_lower"]), d["gamma"],
-                d.get("robot", ""), d.get("observer", ""), d.get("fit", {}))
+        def rng(key, fill):  # v1 files have no feature range: no clipping
+            if key not in d:
+                return None
+            try:
+                return np.array([[fill if v is None else float(v) for v in row] for row in d[key]], float)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"TVDT file {path}: malformed {key}: {exc}") from None
+
+        try:
+            t = cls(np.array(d["theta"], float), np.array(d["v_upper"], float), np.array(d["v_lower"], float),
+                    d["gamma"], d.get("robot", ""), d.get("observer", ""), d.get("fit", {}),
+                    rng("w_min", -np.inf), rng("w_max", np.inf))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"TVDT file {path}: {exc}") from None
         if n is not None and t.n != n:
             raise ValueError(f"TVDT file {path} has {t.n} joints, the robot has {n}")
         return t
 
 
+def _fit_joint(A, y, tol):
+    """Least squares ``y ≈ A x`` on an independent feature subset (see :func:`identify_tvdt`).
+
+    Returns ``(x, kept column indices, exact rank, condition number of the kept scaled columns)``.
+    """
+    from scipy.linalg import qr
+
+    scale = np.sqrt(np.mean(A * A, axis=0))
+    live = np.nonzero(scale > 0)[0]  # an all-zero feature (e.g. |ddq| at rest) carries nothing
+    x = np.zeros(A.shape[1])
+    if live.size == 0:
+        return x, live, 0, 1.0
+    As = A[:, live] / scale[live]  # unit-RMS columns
+    _, R, piv = qr(As, mode="economic", pivoting=True)
+    d = np.abs(np.diag(R)) / np.sqrt(As.shape[0])  # RMS distance of each column from the span of those before it
+    rank = int(np.sum(d > d[0] * max(As.shape) * np.finfo(float).eps))
+    cols = piv[: max(1, int(np.sum(d > tol)))]
+    sol, *_ = np.linalg.lstsq(As[:, cols], y, rcond=None)
+    x[live[cols]] = sol / scale[live[cols]]
+    return x, np.sort(live[cols]), rank, float(np.linalg.cond(As[:, cols]))
+
+
 def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0), safety: float = 1.2,
-                  robot: str = "", observer: str = "", strict: bool = False) -> TVDT:
+                  robot: str = "", observer: str = "", strict: bool = False, collinearity_tol: float = 1e-3) -> TVDT:
     """Identify a TVDT from collision-free samples (eq. 45-46).
 
     Parameters
@@ -152,14 +210,23 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
         envelope width ``Σ (v_upper + v_lower)`` is kept ("gamma chosen by the fit").
     safety : factor >= 1 on the margins, so that the envelope contains every identification
         residual with room to spare.
+    collinearity_tol : a feature is left out when, scaled to unit RMS, it lies within this RMS
+        distance (1e-3) of the span of the features kept before it.
+
+    Least squares, per joint (``numpy.linalg.lstsq`` on the kept features). The features are scaled
+    to unit RMS and ordered by QR with column pivoting (the most independent first); features that
+    the data cannot tell from the others (``collinearity_tol``) are left out, with a zero
+    coefficient, and reported in ``fit["jointI"]["dropped"]``. Why: a joint the
+    data barely moves has ``exp(-gamma dq²) ≈ 1 - gamma dq²``, nearly collinear with ``sgn|dq|`` and
+    ``dq²``; an unrestricted fit then uses cancelling coefficients of 10⁴-10⁵ N·m that fit the noise
+    and swing the envelope by a newton-metre as soon as that joint moves (measured on the simulated
+    Panda's joint 5 during an impact, before this selection existed).
 
     Raises
     ------
     ValueError
-        Too few samples or NaN; with ``strict=True`` also a rank-deficient regressor (collinear features).
-        Otherwise collinear features of a joint are dropped (QR with column pivoting keeps an independent
-        subset) and listed in ``fit["jointI"]["dropped"]``: a joint that barely moves has
-        ``exp(-gamma dq²) ≈ 1 - gamma dq²``, collinear with the constant and ``dq²``.
+        Too few samples or NaN; with ``strict=True`` also an exactly rank-deficient regressor
+        (collinear non-zero features: the data does not excite the threshold model).
     """
     r, q, dq, ddq = (np.asarray(x, float) for x in (r, q, dq, ddq))
     if r.ndim != 2 or not (r.shape == q.shape == dq.shape == ddq.shape):
@@ -173,6 +240,7 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
             raise ValueError(f"{name} has NaN or inf at row {row}")
     if not safety >= 1:
         raise ValueError(f"safety factor must be >= 1, got {safety}")
+    check_nonnegative("collinearity_tol", collinearity_tol)
     best = None
     for g in gammas:
         check_positive("tvdt.gamma", g)
@@ -181,30 +249,13 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
         vu = np.empty(n)
         vl = np.empty(n)
         fit = {}
-        dropped = {}
         for i in range(n):  # n small least-squares problems (one per joint), not a hot path
             A = W[:, i, :]
-            sol, _, rank, sv = np.linalg.lstsq(A, r[:, i], rcond=None)
-            if rank < N_THETA:
-                # features that never vary carry no information (sgn|dq| = 1 throughout a motion, all of them at a
-                # static pose): keep the varying ones and one constant column as the intercept. Collinear varying
-                # features are an error: the data does not excite the model.
-                ptp = np.ptp(A, axis=0)
-                const = np.nonzero((ptp == 0) & (A[0] != 0))[0]
-                cols = np.r_[np.nonzero(ptp > 0)[0], const[:1]].astype(int)
-                sol_k, _, rank_k, _ = np.linalg.lstsq(A[:, cols], r[:, i], rcond=None)
-                if rank_k < cols.size:
-                    if strict:
-                        raise ValueError(f"joint {i + 1}: the TVDT regressor is rank deficient ({rank_k} < "
-                                         f"{cols.size}); the data does not excite the threshold model")
-                    from scipy.linalg import qr
-
-                    _, _, piv = qr(A[:, cols], mode="economic", pivoting=True)
-                    cols = np.sort(cols[piv[:rank_k]])
-                    sol_k, *_ = np.linalg.lstsq(A[:, cols], r[:, i], rcond=None)
-                sol = np.zeros(N_THETA)
-                sol[cols] = sol_k
-                dropped[i] = [FEATURES[c] for c in range(N_THETA) if c not in set(cols.tolist())]
+            sol, cols, rank, cond = _fit_joint(A, r[:, i], collinearity_tol)
+            nonzero = int(np.count_nonzero(np.ptp(A, axis=0) > 0) + np.any((np.ptp(A, axis=0) == 0) & (A[0] != 0)))
+            if strict and rank < nonzero:
+                raise ValueError(f"joint {i + 1}: the TVDT regressor is rank deficient ({rank} < {nonzero}); "
+                                 "the data does not excite the threshold model")
             theta[i] = sol
             e = r[:, i] - A @ sol
             vu[i] = max(0.0, float(e.max())) * safety
@@ -213,15 +264,18 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
             fit[f"joint{i + 1}"] = {"rms_fit_nm": float(np.sqrt(np.mean(e * e))),
                                     "r2": float(1 - np.sum(e * e) / ss) if ss > 0 else float("nan"),
                                     "max_above_nm": float(e.max()), "max_below_nm": float(-e.min()),
-                                    "dropped": dropped.get(i, [])}
+                                    "dropped": [FEATURES[c] for c in range(N_THETA) if c not in set(cols.tolist())],
+                                    "condition_number": cond}
         width = float(np.sum(vu + vl))
         if best is None or width < best[0]:
             best = (width, g, theta, vu, vl, fit)
     _, g, theta, vu, vl, fit = best
+    W = regressor(q, dq, ddq, g)
     fit["gamma_candidates"] = list(map(float, gammas))
     fit["samples"] = int(N)
     fit["safety"] = float(safety)
-    return TVDT(theta, vu, vl, g, robot, observer, fit)
+    fit["collinearity_tol"] = float(collinearity_tol)
+    return TVDT(theta, vu, vl, g, robot, observer, fit, W.min(axis=0), W.max(axis=0))
 
 
 def needed_safety(T: TVDT, r, q, dq, ddq) -> float:

@@ -26,7 +26,8 @@ def test_regressor_closed_form():
 
 def test_identification_recovers_known_coefficients_and_contains_data():
     t, q, dq, ddq, r, theta = _synthetic(noise=0.0)
-    T = D.identify_tvdt(r, q, dq, ddq, gammas=(0.5,), safety=1.0)
+    # exact data: with no collinearity tolerance every feature is kept and the coefficients are recovered
+    T = D.identify_tvdt(r, q, dq, ddq, gammas=(0.5,), safety=1.0, collinearity_tol=0.0)
     np.testing.assert_allclose(T.theta, theta, atol=1e-7)
     t, q, dq, ddq, r, theta = _synthetic()
     T = D.identify_tvdt(r, q, dq, ddq, gammas=(0.5,), safety=1.0)
@@ -79,8 +80,11 @@ def test_identification_refuses_bad_data():
         D.identify_tvdt(r2, q, dq, ddq)
     with pytest.raises(ValueError, match="rank deficient"):  # |ddq| == |q|: two features collinear
         D.identify_tvdt(r, q, dq, -q, strict=True)
-    T = D.identify_tvdt(r, q, dq, -q)  # by default the collinear feature is dropped and reported
-    assert len(T.fit["joint1"]["dropped"]) == 1
+    T = D.identify_tvdt(r, q, dq, -q)  # by default one of the collinear pair is dropped and reported
+    assert {"|ddq|", "|q|"} & set(T.fit["joint1"]["dropped"])
+    assert not {"|ddq|", "|q|"} <= set(T.fit["joint1"]["dropped"])
+    lo, up = T.envelope(q, dq, -q)
+    assert np.all((r >= lo - 1e-12) & (r <= up + 1e-12))
     z = np.zeros_like(q)  # a static pose: only the constant term is identifiable, and that is what is fitted
     T = D.identify_tvdt(r, z, z, z)
     assert np.count_nonzero(T.theta[0]) == 1 and T.theta[0, 3] == pytest.approx(r[:, 0].mean())
@@ -90,3 +94,59 @@ def test_cross_validated_safety_at_least_one():
     t, q, dq, ddq, r, _ = _synthetic()
     s = D.cross_validated_safety(r, q, dq, ddq, folds=3)
     assert s >= 1.05
+
+
+def test_barely_moving_joint_gives_bounded_coefficients():
+    """A joint that only sees sensor noise (|dq| ~ 1e-3 rad/s, like the Panda's joint 5 on the circle):
+    exp(-gamma dq²), sgn|dq| and dq² are nearly collinear. The residual is pure noise, so the identified
+    centre must stay near zero when that joint later moves at 0.03 rad/s; an unrestricted fit used
+    cancelling coefficients of ~1e4-1e5 N·m there and moved the centre by ~1 N·m."""
+    rng = np.random.default_rng(1)
+    N = 20000
+    q = rng.normal(0, 4e-4, (N, 1))
+    dq = rng.normal(0, 1e-3, (N, 1))
+    ddq = rng.normal(0, 0.05, (N, 1))
+    r = rng.uniform(-0.05, 0.05, (N, 1))
+    moving = np.linspace(-0.03, 0.03, 101)[:, None]
+    T = D.identify_tvdt(r, q, dq, ddq, gammas=(10.0,), safety=1.0)
+    c = T.center(np.zeros_like(moving), moving, np.zeros_like(moving))
+    assert np.abs(c).max() < 0.05  # N·m: within the noise bound
+    assert T.fit["joint1"]["dropped"]
+    # the unrestricted fit (no collinearity tolerance) on the same data is what this guards against
+    # (and clipping the features to their identified range, which bounds even that fit)
+    U = D.identify_tvdt(r, q, dq, ddq, gammas=(10.0,), safety=1.0, collinearity_tol=0.0)
+    unclipped = D.TVDT(U.theta, U.v_upper, U.v_lower, U.gamma)
+    cu = unclipped.center(np.zeros_like(moving), moving, np.zeros_like(moving))
+    assert np.abs(U.theta).max() > 1e3 and np.ptp(cu) > 0.5
+    assert np.ptp(U.center(np.zeros_like(moving), moving, np.zeros_like(moving))) < 0.05
+
+
+def test_envelope_never_extrapolates_beyond_identified_features(tmp_path):
+    t, q, dq, ddq, r, _ = _synthetic()
+    T = D.identify_tvdt(r, q, dq, ddq, gammas=(0.5,))
+    W = D.regressor(q, dq, ddq, 0.5)
+    np.testing.assert_array_equal(T.w_min, W.min(axis=0))
+    np.testing.assert_array_equal(T.w_max, W.max(axis=0))
+    # a 10x larger acceleration than ever identified gives the centre of the largest one identified
+    big = np.array([[10 * np.abs(ddq[:, 0]).max(), 10 * np.abs(ddq[:, 1]).max()]])
+    edge = np.array([[np.abs(ddq[:, 0]).max(), np.abs(ddq[:, 1]).max()]])
+    z = np.zeros((1, 2))
+    np.testing.assert_allclose(T.center(z, z, big), T.center(z, z, edge))
+    # an unclipped copy extrapolates linearly (b0 times the excess)
+    U = D.TVDT(T.theta, T.v_upper, T.v_lower, T.gamma)
+    np.testing.assert_allclose((U.center(z, z, big) - U.center(z, z, edge))[0], T.theta[:, 0] * (big - edge)[0])
+    # the range survives the file; a v1 file (no range) loads without clipping
+    T.save(tmp_path / "t.json")
+    L = D.TVDT.load(tmp_path / "t.json")
+    np.testing.assert_array_equal(L.w_max, T.w_max)
+    d = json.loads((tmp_path / "t.json").read_text())
+    d["format"] = "nsomo-cosim TVDT v1"
+    del d["w_min"], d["w_max"]
+    (tmp_path / "v1.json").write_text(json.dumps(d))
+    assert np.all(np.isinf(D.TVDT.load(tmp_path / "v1.json").w_max))
+    with pytest.raises(ValueError, match="w_min > tvdt.w_max for joint 1"):
+        D.TVDT(T.theta, T.v_upper, T.v_lower, T.gamma, w_min=T.w_max + 1, w_max=T.w_max)
+    d["w_min"] = [[0.0] * 4] * 2
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="w_min must be an"):
+        D.TVDT.load(tmp_path / "bad.json")

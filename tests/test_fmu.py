@@ -89,7 +89,9 @@ def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number):
     p = np.cumsum(np.r_[np.zeros((1, n)), h * (tau - beta + ext)[:-1]], axis=0) + 0.1
     q, dq = np.sin(t)[:, None] * np.ones(n), np.cos(t)[:, None] * np.ones(n)
     ddq = -q
-    tvdt = detection.TVDT(rng.uniform(-0.5, 0.5, (n, 5)), np.full(n, 0.8), np.full(n, 1.1), 0.7)
+    W = detection.regressor(q, dq, ddq, 0.7)  # a feature range narrower than the signals, so clipping acts
+    tvdt = detection.TVDT(rng.uniform(-0.5, 0.5, (n, 5)), np.full(n, 0.8), np.full(n, 1.1), 0.7,
+                          w_min=np.percentile(W, 20, axis=0), w_max=np.percentile(W, 80, axis=0))
     r_py, flags_py, link_py = _python_reference(kind, t, tau, p, beta, q, dq, ddq, tvdt)
     d = Driver(fmus["obs7"])
     s = d.s
@@ -101,6 +103,8 @@ def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number):
     s.setReal(d.vrs("tvdt.v_upper", n), tvdt.v_upper.tolist())
     s.setReal(d.vrs("tvdt.v_lower", n), tvdt.v_lower.tolist())
     s.setReal([d.vr["tvdt.gamma"]], [tvdt.gamma])
+    for nm, x in (("w_min", tvdt.w_min), ("w_max", tvdt.w_max)):
+        s.setReal([d.vr[f"tvdt.{nm}[{i + 1},{j + 1}]"] for i in range(n) for j in range(5)], x.ravel().tolist())
     s.exitInitializationMode()
     ins = {k: d.vrs(k, n) for k in ("tau", "p", "beta", "q", "dq", "ddq")}
     out_r, out_c = d.vrs("tau_ext", n), d.vrs("collision", n)
@@ -180,6 +184,11 @@ def test_hostile_calls_are_refused_and_logged(fmus):
     with pytest.raises(FMICallException):
         s.setInteger([d.vr["observer"]], [4])
     assert "observer" in d.last()
+    _restart(s)
+    s.setReal([d.vr["tvdt.w_min[1,3]"], d.vr["tvdt.w_max[1,3]"]], [0.5, 0.2])  # an empty feature range
+    with pytest.raises(FMICallException):
+        s.exitInitializationMode()
+    assert "tvdt.w_min[1,3] > tvdt.w_max[1,3]" in d.last()
     for call, needle in ((lambda: s.setReal([d.vr["gm.K[1]"]], [3.0]), "fixed parameter"),
                          (lambda: s.setReal([d.vr["tau_ext[1]"]], [3.0]), "output"),
                          (lambda: s.setReal([d.vr["p[2]"]], [float("inf")]), "p[2]"),

@@ -7,7 +7,8 @@
  *   NSOMO: u_k = k/(mu + (1-mu) e^{-alpha|p~|}) (|p~|^(1-beta) + k2 |p~|^(1+beta)) sgn p~   eqs. (17)-(18)
  *   p^_{k+1} = p^_k + h (tau_k - beta_k + u_k)
  *
- * Detection: delta = W theta (eq. 44), envelope [delta - v_lower, delta + v_upper] (eq. 46),
+ * Detection: delta = clip(W, w_min, w_max) theta (eq. 44; the features clipped to their identified
+ * range), envelope [delta - v_lower, delta + v_upper] (eq. 46),
  * collision[i] = r_i outside the envelope (eq. 49) or |r_i| > threshold_i without TVDT;
  * collided_link = the highest flagged joint (eq. 50), 0 for none.
  * The operations are in the same order as the Python code, so the results agree to round-off.
@@ -26,7 +27,12 @@ static double sgn(double x) { return (x > 0) - (x < 0); }
 void model_reset(ModelInstance *m) { (void)m; }
 
 fmi2Status model_exit_init(ModelInstance *m) {
-    (void)m;
+    for (int k = 0; k < NJ * N_THETA; ++k)
+        if (m->r[VR_W_MIN + k] > m->r[VR_W_MAX + k]) {
+            glue_log(m, fmi2Error, "logStatusError", "%s > %s", REAL_VARS[VR_W_MIN + k].name,
+                     REAL_VARS[VR_W_MAX + k].name);
+            return fmi2Error;
+        }
     return fmi2OK;
 }
 
@@ -90,8 +96,10 @@ fmi2Status model_update_outputs(ModelInstance *m) {
         if (tvdt) {
             const double q = m->r[VR_Q + i], dq = m->r[VR_DQ + i], ddq = m->r[VR_DDQ + i];
             const double *th = &m->r[VR_THETA + N_THETA * i];
-            const double delta = th[0] * fabs(ddq) + th[1] * dq * dq + th[2] * fabs(q) +
-                                 th[3] * exp(-gamma * dq * dq) + th[4] * (dq != 0.0 ? 1.0 : 0.0);
+            const double *lo = &m->r[VR_W_MIN + N_THETA * i], *hi = &m->r[VR_W_MAX + N_THETA * i];
+            const double w[N_THETA] = {fabs(ddq), dq * dq, fabs(q), exp(-gamma * dq * dq), dq != 0.0 ? 1.0 : 0.0};
+            double delta = 0.0;
+            for (int j = 0; j < N_THETA; ++j) delta += th[j] * fmin(fmax(w[j], lo[j]), hi[j]);
             hit = (r > delta + m->r[VR_V_UPPER + i]) || (r < delta - m->r[VR_V_LOWER + i]);
         } else {
             hit = fabs(r) > m->r[VR_THRESHOLD + i];

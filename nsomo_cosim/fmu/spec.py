@@ -117,6 +117,11 @@ def observer_spec(n: int) -> ModelSpec:
         for j in range(5):
             v.append(Var(f"tvdt.theta[{i + 1},{j + 1}]", R, "parameter", group="THETA",
                          description="TVDT coefficient b_{j-1} of joint i, eq. (44)"))
+    for nm, grp, start, what in (("w_min", "W_MIN", -1e300, "lower"), ("w_max", "W_MAX", 1e300, "upper")):
+        for i in range(n):
+            for j in range(5):
+                v.append(Var(f"tvdt.{nm}[{i + 1},{j + 1}]", R, "parameter", start=start, group=grp,
+                             description=f"{what} end of the identified range of feature j of joint i (clipped to it)"))
     v += _vec("tvdt.v_upper", "V_UPPER", n, type=R, causality="parameter", start=1.0, unit="N.m", rule="nonneg",
               description="upper margin v_i1, eq. (46)")
     v += _vec("tvdt.v_lower", "V_LOWER", n, type=R, causality="parameter", start=1.0, unit="N.m", rule="nonneg",

@@ -6,11 +6,14 @@ Scenarios (``nsomo-cosim run NAME --out DIR``), 30 s at 1 kHz unless stated:
   end-effector "circle" at three speeds (a joint-space approximation of the paper's y-z circle:
   joints 2, 4, 6 and 7 in quadrature, the end joint at 1.02 rad and 0.4 rad/s as in Figure 8).
 * ``panda-impact`` (scenario A): during the circle a hand-held soft cushion (a box held by a
-  position constraint, contact stiffness 2000 N/m) strikes the elbow twice, fast then slower.
+  position constraint, contact stiffness 2000 N/m) drops onto the top of link 4 (the elbow) twice,
+  at 0.78 then 0.5 m/s.
 * ``panda-sine`` (scenario B): a 0.5 kg bottle on an elastic string (spring 40 N/m, damping 0.4 N·s/m,
   rest length 0.2 m) hangs from the flange; its force is applied at the flange.
 * ``panda-balloon`` / ``panda-hand-squeeze``: fixed-point control while a soft sphere (balloon:
-  radius 0.12 m, 150 N/m; hand: 0.05 m, 1500 N/m) slowly squeezes the end link, holds and releases, twice.
+  radius 0.12 m, 150 N/m, pressed 6 cm; hand: 0.05 m, 1500 N/m, pressed 3 cm) slowly squeezes the
+  wrist (link 6) from above and the side, holds and releases, twice.
+  Where the objects touch, and why there: :data:`CONTACT_SITES`.
 * ``panda-human``: impacts of upper arm, lower arm, back and chest with effective masses and spring
   constants as commonly quoted from ISO/TS 15066 Annex A (upper arm 3 kg, 30 N/mm; lower arm 2 kg,
   40 N/mm; back/shoulders 40 kg, 35 N/mm; chest 40 kg, 25 N/mm; not checked against the standard),
@@ -253,10 +256,10 @@ def strike_path(target, direction, t_hit, approach=0.25, depth=0.03, speed=0.5, 
     return path
 
 
-def squeeze_path(target, direction, t_on, radius, ramp=4.0, hold=3.0, depth=0.03, surface=0.07):
-    """A slow squeeze: the sphere's surface starts 0.3 m from the link surface (``surface`` m from the
-    link frame origin), comes ``depth`` m into it along ``direction`` with a raised-cosine ramp,
-    holds, and withdraws."""
+def squeeze_path(target, direction, t_on, radius, ramp=4.0, hold=3.0, depth=0.03, surface=0.0):
+    """A slow squeeze: the sphere's surface starts 0.3 m from the link surface (``surface`` m beyond
+    ``target`` along ``direction``; 0 when ``target`` is on the surface), comes ``depth`` m into it along
+    ``direction`` with a raised-cosine ramp, holds, and withdraws."""
     target, u = np.asarray(target, float), np.asarray(direction, float) / np.linalg.norm(direction)
     start = 0.3
     radius = radius + surface
@@ -278,28 +281,60 @@ def squeeze_path(target, direction, t_on, radius, ramp=4.0, hold=3.0, depth=0.03
     return path
 
 
+def surface_point(model: URDFModel, q, link: int, direction) -> np.ndarray:
+    """The point of link ``link``'s collision mesh farthest along ``direction`` at configuration ``q``
+    (world, m): where an object coming from ``direction`` touches that link first (the mean of the
+    mesh vertices within 3 mm of the extreme, so a flat face gives its middle)."""
+    from .urdf import collision_mesh
+
+    pin = model._pin
+    pin.forwardKinematics(model.model, model.data, np.asarray(q, float))
+    M = model.data.oMi[link]
+    W = collision_mesh(link)[0] @ M.rotation.T + M.translation
+    u = np.asarray(direction, float) / np.linalg.norm(direction)
+    s = W @ u
+    return W[s > s.max() - 3e-3].mean(axis=0)
+
+
+#: where the contact scenarios touch the robot: (link, approach direction in the world frame).
+#: A collision on link i shows in joint i's torque only if the force has a moment about joint i's
+#: axis; without it eq. (50), and any joint-torque isolation, names a lower link. Earlier versions
+#: pushed along world y, which is parallel to joints 2, 4 and 6 at these poses, at the joint-4 frame
+#: origin (impact: 0.77 N·m on joint 4 under 571 N, a 1.3 mm lever) and through joint 5's axis
+#: (squeeze of link 5: 0.18 N·m under 21 N); no observer could isolate those. ``nsomo-cosim
+#: isolability`` measures how common such contacts are on the Panda's surface. The scenarios now
+#: touch off-axis: the cushion drops onto the top of link 4 (the elbow, about 8 cm from joint 4's
+#: axis); the balloon and the hand press link 6 (the wrist) from above and the side, 7-9 cm from
+#: joint 6's axis, so that joints 1-6 are all loaded (joint 3 too, the joint the paper's Table 3
+#: reports for these experiments).
+CONTACT_SITES = {"panda-impact": (4, (0.0, 0.0, 1.0)), "panda-balloon": (6, (0.0, 0.6, 0.8)),
+                 "panda-hand-squeeze": (6, (0.0, 0.6, 0.8))}
+
+
 def contact_setup(name, model: URDFModel):
     """``(objects, trajectory, bottle)`` of a contact scenario (impact, sine, balloon, hand-squeeze); ``model``
-    places the objects on the reference trajectory's links."""
+    places the objects on the reference trajectory's links (:data:`CONTACT_SITES`)."""
     objects, traj, bottle = [], None, False
     if name == "panda-impact":
         traj = CircleTrajectory()
-        for t_hit, speed in ((9.0, 0.78), (21.0, 0.5)):  # cushion speeds (m/s); joint 2 then peaks at 0.83, 0.64 rad/s
-            q_hit, _ = traj(t_hit)
-            target = _link_point(model, q_hit, 4)  # elbow (joint-4 frame)
+        link, u = CONTACT_SITES[name]
+        for t_hit, speed in ((9.0, 0.78), (21.0, 0.5)):  # cushion speeds (m/s)
+            target = surface_point(model, traj(t_hit)[0], link, u)
             objects.append(ContactObject(f"cushion@{t_hit}", "box", [0.05, 0.05, 0.05],
-                                         strike_path(target, [0.0, 1.0, 0.0], t_hit, 0.25, 0.06, speed),
+                                         strike_path(target, u, t_hit, 0.25, 0.03, speed),
                                          stiffness=2000.0, damping=40.0, mass=0.5))
     elif name == "panda-sine":
         traj, bottle = CircleTrajectory(), True
     elif name in ("panda-balloon", "panda-hand-squeeze"):
         traj = HoldTrajectory()
-        target = _link_point(model, Q_HOME, 6)
-        radius, k, c = (0.12, 150.0, 10.0) if name == "panda-balloon" else (0.05, 1500.0, 40.0)
+        link, u = CONTACT_SITES[name]
+        target = surface_point(model, Q_HOME, link, u)
+        # balloon: 0.12 m, 150 N/m, pressed 6 cm (about 10 N); hand: 0.05 m, 1500 N/m, pressed 3 cm (about 15 N)
+        radius, k, c, depth = (0.12, 150.0, 10.0, 0.06) if name == "panda-balloon" else (0.05, 1500.0, 40.0, 0.03)
         for i, t_on in enumerate((4.0, 17.0)):
             objects.append(ContactObject(f"squeeze{i}", "sphere", radius,
-                                         squeeze_path(target, [0.0, 1.0, 0.0], t_on, radius), stiffness=k, damping=c,
-                                         mass=0.3))
+                                         squeeze_path(target, u, t_on, radius, depth=depth, surface=0.0),
+                                         stiffness=k, damping=c, mass=0.3))
     else:
         raise KeyError(f"unknown Panda scenario {name!r}")
     return objects, traj, bottle

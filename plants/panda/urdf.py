@@ -104,6 +104,43 @@ def _mesh_dir():
     return d if d.is_dir() else None
 
 
+def collision_mesh(link: int):
+    """The collision mesh that :func:`panda_urdf` attaches to link ``link`` (0 = base), in the frame of
+    joint ``link`` (m): ``(vertices (V, 3), triangles (F, 3) vertex indices, outward unit normals (F, 3))``.
+    The normals are the triangles' own, oriented like the file's vertex normals."""
+    meshes = _mesh_dir()
+    if meshes is None:
+        raise FileNotFoundError("pybullet_data's franka_panda collision meshes are not installed")
+    path = meshes / f"link{int(link)}.obj"
+    if not path.is_file():
+        raise FileNotFoundError(f"no collision mesh for Panda link {link}: {path}")
+    v, vn, tri, tri_n = [], [], [], []
+    for ln in path.read_text().splitlines():
+        tok = ln.split()
+        if not tok:
+            continue
+        if tok[0] == "v":
+            v.append(tok[1:4])
+        elif tok[0] == "vn":
+            vn.append(tok[1:4])
+        elif tok[0] == "f":
+            if len(tok) != 4:
+                raise ValueError(f"{path}: only triangles are supported, got {ln!r}")
+            ids = [t.split("/") for t in tok[1:]]
+            tri.append([int(i[0]) - 1 for i in ids])
+            tri_n.append([int(i[2]) - 1 if len(i) > 2 and i[2] else -1 for i in ids])
+    if not v or not tri:
+        raise ValueError(f"{path} has no vertices or no triangles")
+    V, T = np.array(v, float), np.array(tri, int)
+    n = np.cross(V[T[:, 1]] - V[T[:, 0]], V[T[:, 2]] - V[T[:, 0]])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    if vn:
+        VN, TN = np.array(vn, float), np.array(tri_n, int)
+        ref = np.where((TN >= 0)[..., None], VN[np.maximum(TN, 0)], 0.0).sum(axis=1)
+        n *= np.where(np.einsum("ij,ij->i", n, ref) < 0, -1.0, 1.0)[:, None]
+    return V, T, n
+
+
 def _f(x) -> str:
     return repr(float(x))
 
