@@ -68,7 +68,7 @@ def register(sub):
                        "triangle of every link's collision mesh, over random poses.")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--force", type=float, nargs="+", default=[10.0, 50.0], metavar="N", help="push forces (N)")
-    p.add_argument("--poses", type=int, default=20, help="random poses besides the home pose")
+    p.add_argument("--poses", type=int, default=100, help="random poses besides the home pose")
     p.add_argument("--tvdt", metavar="FILE", help="thresholds = the half-widths of this TVDT (default: fixed)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--overwrite", action="store_true")

@@ -10,10 +10,15 @@ link the fraction of its surface area where eq. (50) names link i, a lower link,
 is below every threshold). It is the upper bound of any joint-torque isolation with those thresholds:
 an observer only adds lag, noise and model error.
 
+Whether eq. (50) names link i does not depend on the pose: joints beyond i carry nothing, so it
+names i exactly when ``|tau_i| = f |z_i · (r × n)|`` exceeds joint i's threshold, and the point, the
+normal and joint i's axis are all fixed in link i's frame. The poses only decide between "a lower
+link" and "nothing" (the moments about joints 1..i-1).
+
 Conditions (stated in the report): push force ``--force`` N (default 10 and 50 N), thresholds per
 joint (default: the half-widths of a TVDT file if ``--tvdt`` is given, else 0.5 N·m on joints 1-4 and
 0.2 N·m on joints 5-7, the order of the margins ``nsomo-cosim detect`` identifies), the home pose and
-``--poses`` random poses inside the joint limits (seeded).
+``--poses`` (100) random poses inside the joint limits (seeded).
 """
 
 from __future__ import annotations
@@ -86,7 +91,7 @@ def isolability(model, poses, thresholds, force):
     return out
 
 
-def run_isolability(out, forces=(10.0, 50.0), n_poses=20, tvdt=None, seed=0, overwrite=False):
+def run_isolability(out, forces=(10.0, 50.0), n_poses=100, tvdt=None, seed=0, overwrite=False):
     from nsomo_cosim.detection import TVDT
     from nsomo_cosim.results import result_folder, versions, write_json
     from nsomo_cosim.robot_model import URDFModel
@@ -111,6 +116,8 @@ def run_isolability(out, forces=(10.0, 50.0), n_poses=20, tvdt=None, seed=0, ove
         R.p(f"Eq. (50) applied to the exact torque J(p)ᵀF of a normal push at every triangle of each link's "
             f"collision mesh, area-weighted, over the home pose and {n_poses} random poses (seed {seed}). "
             f"Thresholds: {thr_src}. No observer: this is the best any joint-torque isolation can do. "
+            f"'Names it' does not depend on the pose (only the moment about the link's own joint counts, and "
+            f"that is fixed in the link's frame); the poses split the rest into 'a lower link' and 'nothing'. "
             f"Wall {wall:.1f} s.")
         rows = []
         for link in range(1, 8):
