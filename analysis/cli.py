@@ -45,7 +45,7 @@ def _detect(args):
         print(f"{o:6s} TVDT: false alarms on {len(r['tvdt']['free'])} collision-free runs: {fa}; "
               + "; ".join(f"{n}: {d['detected']}/{d['contacts']} detected, {d['mean_delay_ms']:.1f} ms"
                           for n, d in col.items()))
-    print(f"wrote {args.out}/report.md, metrics.json, tvdt_*.json, roc.png in {wall:.0f} s")
+    print(f"wrote {args.out}/report.md, table.md, metrics.json, tvdt_*.json, roc.png in {wall:.0f} s")
     return 0
 
 

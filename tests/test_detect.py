@@ -1,0 +1,25 @@
+"""The issue's acceptance run on the simulated Panda (about 65 s): TVDT identified on collision-free runs,
+evaluated on runs it never saw. The touched link comes from the plant's contact points, not from the
+detector, so the isolation check is independent of it."""
+
+import pytest
+
+pytest.importorskip("pybullet")
+pytest.importorskip("pinocchio")
+
+
+def test_detect_isolates_every_contact_and_raises_no_false_alarm_in_range(tmp_path):
+    from analysis.detect import run_detect
+
+    results, _ = run_detect(tmp_path / "detect")
+    for o, r in results.items():
+        free = r["tvdt"]["free"]
+        inside = [k for k in free if not k.startswith("outside:")]
+        assert len(inside) >= 5
+        assert all(free[k]["alarm_events"] == 0 for k in inside), (o, free)
+        for name, dm in r["tvdt"]["collision"].items():
+            assert dm["detected"] == dm["contacts"] > 0, (o, name)
+            for ev in dm["event_isolation"]:
+                assert ev["isolated"] == ev["touched"], (o, name, ev)
+    for f in ("metrics.json", "table.md", "report.md", "roc.png"):
+        assert (tmp_path / "detect" / f).is_file()
