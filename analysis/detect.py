@@ -4,9 +4,11 @@
    margins cross-validated on those runs alone (3 folds).
 2. Evaluate, per observer and per threshold type (TVDT; fixed per-joint threshold = the largest |r| seen in
    identification times the same factor, as vendors ship fixed thresholds), on runs never used for
-   identification: five collision-free trajectories (circle at 0.75x, 1.25x, 2x, a different amplitude, and a
-   hold at another pose) for false alarms, and the impact, balloon and hand-squeeze scenarios for misses,
-   delays (contact onset -> first flag, ms) and isolation (eq. 50 vs the touched link).
+   identification: seven collision-free trajectories for false alarms (five inside the identified range:
+   circle at 0.6x, 0.75x, 1.1x, 1.25x speed and at 0.6x amplitude; two outside it: 2x speed and a hold at
+   another pose), and the impact, balloon and hand-squeeze scenarios for misses, delays (contact onset ->
+   first flag, ms) and isolation: eq. (50) over each contact and at its first flag, against the highest
+   link the plant reports touched (from PyBullet's contact points, independent of the detector).
 3. A ROC-style plot: fixed threshold swept vs TVDT margins swept (false-alarm fraction vs detection rate).
 
 Accelerations for the regressor: zero-phase Butterworth (offline) on the measured velocities, as the paper.

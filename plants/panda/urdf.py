@@ -215,6 +215,18 @@ def _collision(i, kind, meshes):
 
 
 def write_urdf(path, P: PandaParameters, **kw) -> Path:
+    """Write :func:`panda_urdf` to ``path`` atomically (a temporary file, then a rename), so that two
+    runs sharing a folder never read a half-written URDF."""
+    import os
+    import tempfile
+
     path = Path(path)
-    path.write_text(panda_urdf(P, **kw))
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(panda_urdf(P, **kw))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return path
