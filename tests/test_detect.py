@@ -8,7 +8,7 @@ pytest.importorskip("pybullet")
 pytest.importorskip("pinocchio")
 
 
-def test_detect_isolates_every_contact_and_raises_no_false_alarm_in_range(tmp_path):
+def test_detect_isolates_every_contact_and_raises_no_false_alarm_in_range(tmp_path, shared_dir):
     from analysis.detect import run_detect
 
     results, _ = run_detect(tmp_path / "detect")

@@ -12,7 +12,7 @@ from plants.panda import scenarios as S  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
+def model(tmp_path_factory, shared_dir):
     return URDFModel(S._urdfs(tmp_path_factory.mktemp("urdf"))[2])
 
 
@@ -73,7 +73,7 @@ def test_scenario_sites_load_the_touched_links_joint(model):
     assert abs(old[4]) < 0.05  # the old site: through joint 5's axis
 
 
-def test_isolability_command_writes_report(tmp_path, capsys):
+def test_isolability_command_writes_report(tmp_path, capsys, shared_dir):
     from nsomo_cosim.cli import main
 
     assert main(["isolability", "--out", str(tmp_path / "iso"), "--poses", "2"]) == 0

@@ -72,7 +72,7 @@ def test_momentum_identity_under_smooth_applied_force(tmp_path, params):
     assert np.abs(disc).max() < 1e-6
 
 
-def test_bottle_scenario_short(tmp_path):
+def test_bottle_scenario_short(tmp_path, shared_dir):
     from nsomo_cosim.scenarios import run_scenario
 
     r = run_scenario("panda-sine", tmp_path / "s", t_final=4.0, progress=False)
