@@ -31,24 +31,15 @@ import numpy as np
 from ._report import Report, save_axes
 
 DEFAULT_THRESHOLDS = np.array([0.5, 0.5, 0.5, 0.5, 0.2, 0.2, 0.2])  # N·m
-#: joint limits of the Panda (rad), from Franka's datasheet
-Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
-Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+
+def _joint_range():
+    from plants.panda.urdf import JOINT_LIMITS
+
+    lim = np.array(JOINT_LIMITS)
+    return lim[:, 0], lim[:, 1]
 
 
-def contact_torques(model, q, link, points, forces):
-    """``tau = J(p)^T F`` (N·m), shape (K, n), for world points ``points`` (K, 3) on link ``link``
-    (moved by joint ``link``) pushed by world forces ``forces`` (K, 3) at configuration ``q``.
-
-    Uses ``J(p) = Jv - [p - o]x Jw``, so ``J(p)^T F = Jv^T F + Jw^T ((p - o) x F)``.
-    """
-    pin = model._pin
-    m, d = model.model, model.data
-    pin.computeJointJacobians(m, d, np.asarray(q, float))
-    J = pin.getJointJacobian(m, d, link, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-    r = np.asarray(points, float) - d.oMi[link].translation
-    F = np.asarray(forces, float)
-    return F @ J[:3] + np.cross(r, F) @ J[3:]
+Q_MIN, Q_MAX = _joint_range()  # rad
 
 
 def link_surface(link):
@@ -74,10 +65,9 @@ def isolability(model, poses, thresholds, force):
         res = {"right": 0.0, "lower": 0.0, "none": 0.0}
         lever = []
         for q in poses:
-            model._pin.forwardKinematics(model.model, model.data, q)
-            M = model.data.oMi[link]
-            pw, nw = c @ M.rotation.T + M.translation, n @ M.rotation.T
-            tau = contact_torques(model, q, link, pw, -force * nw)
+            R, o = model.placement(q, link)
+            pw, nw = c @ R.T + o, n @ R.T
+            tau = model.contact_torques(q, link, pw, -force * nw)
             got = isolate(np.abs(tau) > thr)
             w = area / area.sum() / len(poses)
             res["right"] += float(w[got == link].sum())

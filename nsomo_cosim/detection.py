@@ -252,7 +252,8 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
         for i in range(n):  # n small least-squares problems (one per joint), not a hot path
             A = W[:, i, :]
             sol, cols, rank, cond = _fit_joint(A, r[:, i], collinearity_tol)
-            nonzero = int(np.count_nonzero(np.ptp(A, axis=0) > 0) + np.any((np.ptp(A, axis=0) == 0) & (A[0] != 0)))
+            varies = np.ptp(A, axis=0) > 0
+            nonzero = int(np.count_nonzero(varies) + np.any(~varies & (A[0] != 0)))  # constant ones count once
             if strict and rank < nonzero:
                 raise ValueError(f"joint {i + 1}: the TVDT regressor is rank deficient ({rank} < {nonzero}); "
                                  "the data does not excite the threshold model")
@@ -268,14 +269,13 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
                                     "condition_number": cond}
         width = float(np.sum(vu + vl))
         if best is None or width < best[0]:
-            best = (width, g, theta, vu, vl, fit)
-    _, g, theta, vu, vl, fit = best
-    W = regressor(q, dq, ddq, g)
+            best = (width, g, theta, vu, vl, fit, W.min(axis=0), W.max(axis=0))
+    _, g, theta, vu, vl, fit, w_min, w_max = best
     fit["gamma_candidates"] = list(map(float, gammas))
     fit["samples"] = int(N)
     fit["safety"] = float(safety)
     fit["collinearity_tol"] = float(collinearity_tol)
-    return TVDT(theta, vu, vl, g, robot, observer, fit, W.min(axis=0), W.max(axis=0))
+    return TVDT(theta, vu, vl, g, robot, observer, fit, w_min, w_max)
 
 
 def needed_safety(T: TVDT, r, q, dq, ddq) -> float:

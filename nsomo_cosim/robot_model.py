@@ -274,6 +274,26 @@ class URDFModel:
     def beta(self, q, dq):
         return self.terms(q, dq)[1]
 
+    def placement(self, q, joint_id: int):
+        """World rotation (3, 3) and origin (3,) (m) of joint ``joint_id``'s frame (1-based) at ``q``."""
+        self._pin.forwardKinematics(self.model, self.data, np.asarray(q, float))
+        M = self.data.oMi[joint_id]
+        return M.rotation.copy(), M.translation.copy()
+
+    def contact_torques(self, q, joint_id: int, points, forces):
+        """``tau = J(p)^T F`` (N·m), shape (K, n): world forces ``forces`` (K, 3, N) at world points
+        ``points`` (K, 3, m) fixed to the body moved by joint ``joint_id`` (1-based), at ``q``.
+
+        With ``J(p) = Jv - [p - o]x Jw`` (``v_p = v_o + w x (p - o)``, Jacobian in the world-aligned
+        frame of joint ``joint_id``), ``J(p)^T F = Jv^T F + Jw^T ((p - o) x F)``.
+        """
+        pin, m, d = self._pin, self.model, self.data
+        pin.computeJointJacobians(m, d, np.asarray(q, float))
+        J = pin.getJointJacobian(m, d, joint_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        r = np.asarray(points, float) - d.oMi[joint_id].translation
+        F = np.asarray(forces, float)
+        return F @ J[:3] + np.cross(r, F) @ J[3:]
+
     def inverse_dynamics(self, q, dq, ddq):
         """``M ddq + C dq + g`` (N·m), Pinocchio's RNEA (armature included)."""
         pin, m, d = self._pin, self.model, self.data

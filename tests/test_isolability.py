@@ -27,7 +27,7 @@ def test_contact_torques_equal_virtual_work_by_finite_differences(model):
         local = rng.normal(0, 0.05, 3)
         p = M.rotation @ local + M.translation
         F = rng.normal(0, 10, 3)
-        tau = I.contact_torques(model, q, link, p[None], F[None])[0]
+        tau = model.contact_torques(q, link, p[None], F[None])[0]
         fd = np.empty(7)
         for j in range(7):
             dq = np.zeros(7)
@@ -66,9 +66,9 @@ def test_scenario_sites_load_the_touched_links_joint(model):
     link, u = S.CONTACT_SITES["panda-hand-squeeze"]
     p = S.surface_point(model, S.Q_HOME, link, u)
     F = -10.0 * np.asarray(u) / np.linalg.norm(u)
-    tau = I.contact_torques(model, S.Q_HOME, link, p[None], F[None])[0]
+    tau = model.contact_torques(S.Q_HOME, link, p[None], F[None])[0]
     assert abs(tau[5]) > 0.5  # N·m under 10 N: a lever arm over 5 cm about joint 6
-    old = I.contact_torques(model, S.Q_HOME, 5, S._link_point(model, S.Q_HOME, 6)[None],
+    old = model.contact_torques(S.Q_HOME, 5, S._link_point(model, S.Q_HOME, 6)[None],
                             np.array([[0.0, -10.0, 0.0]]))[0]
     assert abs(old[4]) < 0.05  # the old site: through joint 5's axis
 

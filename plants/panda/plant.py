@@ -180,18 +180,11 @@ class PandaPlant(Block):
     def evaluate(self, t):
         pass
 
-    def _point_jacobian(self, q, link_index, point_world):
-        """3x7 Jacobian (Pinocchio, true model) of the world point attached to PyBullet link ``link_index``."""
-        pin = self.truth_model._pin
-        m, d = self.truth_model.model, self.truth_model.data
-        jid = min(link_index + 1, m.njoints - 1)  # PyBullet link i is moved by joint i (Pinocchio id i+1)
-        pin.computeJointJacobians(m, d, q)
-        pin.updateFramePlacements(m, d)
-        J = pin.getJointJacobian(m, d, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-        o = d.oMi[jid].translation
-        r = np.asarray(point_world) - o
-        Jv, Jw = J[:3], J[3:]
-        return Jv - np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]]) @ Jw  # v_p = v_o + w x r
+    def _joint_torques(self, q, link_index, point_world, force):
+        """``J^T F`` (N·m, 7) of a world force at a world point attached to PyBullet link ``link_index``
+        (Pinocchio, true model; PyBullet link i is moved by joint i, Pinocchio id i + 1)."""
+        jid = min(link_index + 1, self.truth_model.model.njoints - 1)
+        return self.truth_model.contact_torques(q, jid, np.asarray(point_world)[None], np.asarray(force)[None])[0]
 
     def do_step(self, t, h):
         pb, cid = self.pb, self.cid
@@ -210,7 +203,7 @@ class PandaPlant(Block):
             pw = np.array(ls[4])
             pb.applyExternalForce(self.body, self.flange, f_ext.tolist(), pw.tolist(), pb.WORLD_FRAME,
                                   physicsClientId=cid)
-            ext += self._point_jacobian(q_before, self.flange, pw).T @ f_ext
+            ext += self._joint_torques(q_before, self.flange, pw, f_ext)
         pb.setJointMotorControlArray(self.body, self.joints, pb.TORQUE_CONTROL, forces=tau_link.tolist(),
                                      physicsClientId=cid)
         pb.stepSimulation(physicsClientId=cid)
@@ -221,7 +214,7 @@ class PandaPlant(Block):
             self._link = max(self._link, min(c[3] + 1, 7))
             link, pos_a, normal_b = c[3], c[5], np.array(c[7])
             F = c[9] * normal_b + c[10] * np.array(c[11]) + c[12] * np.array(c[13])
-            ext += self._point_jacobian(q_before, link, pos_a).T @ F
+            ext += self._joint_torques(q_before, link, pos_a, F)
             ftot += F
         self._tau_ext = ext
         self._f = float(np.linalg.norm(ftot))

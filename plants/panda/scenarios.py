@@ -228,9 +228,7 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
 
 
 def _link_point(model: URDFModel, q, joint_id):
-    pin = model._pin
-    pin.forwardKinematics(model.model, model.data, q)
-    return model.data.oMi[joint_id].translation.copy()
+    return model.placement(q, joint_id)[1]
 
 
 def strike_path(target, direction, t_hit, approach=0.25, depth=0.03, speed=0.5, dwell=0.15):
@@ -256,13 +254,11 @@ def strike_path(target, direction, t_hit, approach=0.25, depth=0.03, speed=0.5, 
     return path
 
 
-def squeeze_path(target, direction, t_on, radius, ramp=4.0, hold=3.0, depth=0.03, surface=0.0):
-    """A slow squeeze: the sphere's surface starts 0.3 m from the link surface (``surface`` m beyond
-    ``target`` along ``direction``; 0 when ``target`` is on the surface), comes ``depth`` m into it along
-    ``direction`` with a raised-cosine ramp, holds, and withdraws."""
+def squeeze_path(target, direction, t_on, radius, ramp=4.0, hold=3.0, depth=0.03):
+    """A slow squeeze: the sphere's surface starts 0.3 m from ``target`` (a point of the link's surface),
+    comes ``depth`` m into it along ``direction`` with a raised-cosine ramp, holds, and withdraws."""
     target, u = np.asarray(target, float), np.asarray(direction, float) / np.linalg.norm(direction)
     start = 0.3
-    radius = radius + surface
 
     def path(t):
         dt = t - t_on
@@ -287,10 +283,8 @@ def surface_point(model: URDFModel, q, link: int, direction) -> np.ndarray:
     mesh vertices within 3 mm of the extreme, so a flat face gives its middle)."""
     from .urdf import collision_mesh
 
-    pin = model._pin
-    pin.forwardKinematics(model.model, model.data, np.asarray(q, float))
-    M = model.data.oMi[link]
-    W = collision_mesh(link)[0] @ M.rotation.T + M.translation
+    R, o = model.placement(q, link)
+    W = collision_mesh(link)[0] @ R.T + o
     u = np.asarray(direction, float) / np.linalg.norm(direction)
     s = W @ u
     return W[s > s.max() - 3e-3].mean(axis=0)
@@ -333,7 +327,7 @@ def contact_setup(name, model: URDFModel):
         radius, k, c, depth = (0.12, 150.0, 10.0, 0.06) if name == "panda-balloon" else (0.05, 1500.0, 40.0, 0.03)
         for i, t_on in enumerate((4.0, 17.0)):
             objects.append(ContactObject(f"squeeze{i}", "sphere", radius,
-                                         squeeze_path(target, u, t_on, radius, depth=depth, surface=0.0),
+                                         squeeze_path(target, u, t_on, radius, depth=depth),
                                          stiffness=k, damping=c, mass=0.3))
     else:
         raise KeyError(f"unknown Panda scenario {name!r}")

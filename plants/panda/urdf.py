@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PandaParameters", "load_parameters", "panda_urdf", "write_urdf", "JOINT_LIMITS", "friction_torque"]
+__all__ = ["PandaParameters", "load_parameters", "panda_urdf", "write_urdf", "JOINT_LIMITS", "collision_mesh"]
 
 #: (lower, upper) rad, velocity rad/s, effort N·m (Franka Emika datasheet)
 JOINT_LIMITS = [(-2.8973, 2.8973, 2.175, 87.0), (-1.7628, 1.7628, 2.175, 87.0), (-2.8973, 2.8973, 2.175, 87.0),
@@ -87,12 +87,6 @@ def load_parameters(path) -> PandaParameters:
                                L["inertia_about_com_kgm2"], f["phi1"], f["phi2"], f["phi3"], d.get("source", ""))
     except KeyError as exc:
         raise ValueError(f"Panda parameter file {path} lacks the key {exc}") from None
-
-
-def friction_torque(dq, P: PandaParameters):
-    """Sigmoid friction of Gaz et al.: ``phi1/(1+e^{-phi2 (dq+phi3)}) - phi1/(1+e^{-phi2 phi3})`` (N·m)."""
-    dq = np.asarray(dq, float)
-    return P.phi1 / (1 + np.exp(-P.phi2 * (dq + P.phi3))) - P.phi1 / (1 + np.exp(-P.phi2 * P.phi3))
 
 
 def _mesh_dir():
