@@ -27,6 +27,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from nsomo_cosim.friction import Sigmoid  # noqa: E402
+from nsomo_cosim.metrics import rms  # noqa: E402
 from nsomo_cosim.offline import LogData, RobotExtras, detection_metrics, run_offline, write_log  # noqa: E402
 from nsomo_cosim.results import result_folder, versions, write_json  # noqa: E402
 from nsomo_cosim.robot_model import URDFModel  # noqa: E402
@@ -106,8 +107,8 @@ def _evaluate(log, model, extras, fraction, safety, onsets, E, label, width):
             iso.append(int(np.max(np.nonzero(flags[w].any(0))[0] + 1)) if flags[w].any() else 0)
         summary[k] = {
             "safety": used[k],
-            "rms_residual_train_nm": np.sqrt(np.mean(base["estimates"][k][:n_id] ** 2, 0)).tolist(),
-            "rms_residual_test_nm": np.sqrt(np.mean(base["estimates"][k][n_id:] ** 2, 0)).tolist(),
+            "rms_residual_train_nm": rms(base["estimates"][k][:n_id], 0).tolist(),
+            "rms_residual_test_nm": rms(base["estimates"][k][n_id:], 0).tolist(),
             "heldout_alarm_events": len(events(log.t[test], held)),
             "heldout_alarm_samples": int(held.any(axis=1).sum()),
             "tvdt_gamma": tv[k].gamma, "tvdt_v_upper": tv[k].v_upper.tolist(), "tvdt_v_lower": tv[k].v_lower.tolist(),

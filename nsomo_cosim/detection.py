@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ._validation import check_nonnegative, check_positive
+from .metrics import rms
 
 __all__ = [
     "regressor",
@@ -184,7 +185,7 @@ def _fit_joint(A, y, tol):
     """
     from scipy.linalg import qr
 
-    scale = np.sqrt(np.mean(A * A, axis=0))
+    scale = rms(A, axis=0)
     live = np.nonzero(scale > 0)[0]  # an all-zero feature (e.g. |ddq| at rest) carries nothing
     x = np.zeros(A.shape[1])
     if live.size == 0:
@@ -262,7 +263,7 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
             vu[i] = max(0.0, float(e.max())) * safety
             vl[i] = max(0.0, float(-e.min())) * safety
             ss = float(np.sum((r[:, i] - r[:, i].mean()) ** 2))
-            fit[f"joint{i + 1}"] = {"rms_fit_nm": float(np.sqrt(np.mean(e * e))),
+            fit[f"joint{i + 1}"] = {"rms_fit_nm": float(rms(e)),
                                     "r2": float(1 - np.sum(e * e) / ss) if ss > 0 else float("nan"),
                                     "max_above_nm": float(e.max()), "max_below_nm": float(-e.min()),
                                     "dropped": [FEATURES[c] for c in range(N_THETA) if c not in set(cols.tolist())],

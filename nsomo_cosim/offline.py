@@ -33,6 +33,7 @@ from scipy import signal as sps
 
 from .detection import events, fixed_indicator, identify_tvdt, indicator, isolate
 from .friction import friction_from_dict
+from .metrics import rms
 from .observers import PAPER_TABLE1, observer_from_params, run_observer
 
 __all__ = ["LogData", "read_log", "write_log", "RobotExtras", "accelerations", "run_offline", "detection_metrics"]
@@ -278,7 +279,7 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
     ddq_on = accelerations(log.t, log.dq, causal=True)
     out = {"t": log.t, "ddq_offline": ddq_off, "ddq_online": ddq_on, "estimates": {}, "flags": {},
            "events": {}, "tvdt": {}, "metrics": {}, "notes": list(log.notes),
-           "ddq_online_vs_offline_rms": np.sqrt(np.mean((ddq_on - ddq_off) ** 2, axis=0)).tolist()}
+           "ddq_online_vs_offline_rms": rms(ddq_on - ddq_off, axis=0).tolist()}
     n_id = int(round(identify_fraction * len(log.t)))
     for name, params in observers.items():
         r = run_observer(observer_from_params(params, n), log.t, tau, p, beta, rho)
@@ -301,7 +302,7 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
         out["events"][name] = events(log.t, flags, r)
         out["isolated_link"] = {**out.get("isolated_link", {}), name: isolate(flags)}
         test = slice(n_id, None) if identify and identify_fraction < 1 else slice(None)
-        m = {"rms_residual_nm": np.sqrt(np.mean(r[test] ** 2, axis=0)).tolist(),
+        m = {"rms_residual_nm": rms(r[test], axis=0).tolist(),
              "alarm_samples": int(flags[test].any(axis=1).sum()),
              "alarm_events": len(events(log.t[test], flags[test]))}
         if log.label is not None:
