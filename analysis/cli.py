@@ -23,9 +23,9 @@ def _bandwidth(args):
 
 
 def _panda_log(args):
-    from .panda_log import DEFAULT_DIR, run_panda_log
+    from .panda_log import run_panda_log
 
-    summaries, meta = run_panda_log(args.out, data_dir=args.data or DEFAULT_DIR, overwrite=args.overwrite)
+    summaries, meta = run_panda_log(args.out, data_dir=args.data, overwrite=args.overwrite)
     for key, summary in summaries.items():
         for k, s in summary.items():
             p = s["pulses"]
@@ -84,9 +84,10 @@ def register(sub):
 
     p = sub.add_parser("panda-log", help="observers, TVDT (identified on 60 %%, tested on 40 %%) and synthetic-pulse "
                        "detection on the real Panda log", description="Run the detection pipeline on the real "
-                       "Panda log of Gaz et al. (2019) in ../shared/data/panda_gaz2019.")
+                       "Panda log of Gaz et al. (2019) that the package carries (or a copy given by --data).")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--data", metavar="DIR", help="folder of the log (default ../shared/data/panda_gaz2019)")
+    p.add_argument("--data", metavar="DIR", help="folder with the log's four exciting_traj_*.txt[.gz] files "
+                   "(default: the packaged copy)")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_panda_log)
 

@@ -2,7 +2,8 @@
 
 ``nsomo-cosim panda-log --out DIR``:
 
-1. converts ``../shared/data/panda_gaz2019`` to the package's log format (``DIR/panda_log.csv``);
+1. converts the packaged log (``nsomo_cosim/data/panda_gaz2019``, or ``--data DIR``) to the
+   package's log format (``DIR/panda_log.csv``);
 2. runs GM, SOMO and NSOMO with the identified model (URDF from ``parameters.json``, Pinocchio)
    and the identified sigmoid friction as ρ;
 3. identifies a TVDT per observer on the first 60 % of the log and counts alarms on the
@@ -31,30 +32,10 @@ from nsomo_cosim.metrics import rms  # noqa: E402
 from nsomo_cosim.offline import LogData, RobotExtras, detection_metrics, run_offline, write_log  # noqa: E402
 from nsomo_cosim.results import result_folder, versions, write_json  # noqa: E402
 from nsomo_cosim.robot_model import URDFModel  # noqa: E402
+from plants.panda.gaz_log import gaz_dir, load_gaz_log  # noqa: E402
 from plants.panda.urdf import load_parameters, write_urdf  # noqa: E402
 
 from ._report import Report  # noqa: E402
-
-DEFAULT_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "panda_gaz2019"
-
-
-def load_gaz_log(folder=DEFAULT_DIR) -> LogData:
-    """Read the four text files (one number per line; 7 joints per sample, C order)."""
-    folder = Path(folder)
-    files = {k: folder / f"exciting_traj_{k}.txt" for k in ("time", "positions", "velocity", "torques")}
-    for f in files.values():
-        if not f.is_file():
-            raise FileNotFoundError(f"Panda log file missing: {f}")
-    t = np.loadtxt(files["time"])
-    arrs = {}
-    for k in ("positions", "velocity", "torques"):
-        x = np.loadtxt(files[k])
-        if x.size != 7 * t.size:
-            raise ValueError(f"{files[k].name} has {x.size} numbers, expected 7 x {t.size}")
-        arrs[k] = x.reshape(t.size, 7)
-    if np.any(np.diff(t) <= 0):
-        raise ValueError("Panda log time stamps are not strictly increasing")
-    return LogData(t, arrs["positions"], arrs["velocity"], arrs["torques"])
 
 
 def pulses(t, t0, t1, n_pulses, joints, amplitude, width, seed=0):
@@ -117,14 +98,16 @@ def _evaluate(log, model, extras, fraction, safety, onsets, E, label, width):
     return summary, base, res, tv, n_id
 
 
-def run_panda_log(out, data_dir=DEFAULT_DIR, overwrite=False, fraction=0.6, amplitude=5.0, width=0.3,
+def run_panda_log(out, data_dir=None, overwrite=False, fraction=0.6, amplitude=5.0, width=0.3,
                   n_pulses=12, safeties=("cv", 1.2)):
     t_start = time.perf_counter()
-    data_dir = Path(data_dir)
+    data_dir = Path(data_dir) if data_dir is not None else gaz_dir()
+    params = data_dir / "parameters.json"
+    params = params if params.is_file() else gaz_dir() / "parameters.json"
     with result_folder(out, overwrite=overwrite) as tmp:
         log = load_gaz_log(data_dir)
         write_log(tmp / "panda_log.csv", log.t, log.q, log.dq, log.tau)
-        P = load_parameters(data_dir / "parameters.json")
+        P = load_parameters(params)
         urdf = write_urdf(tmp / "panda_gaz2019.urdf", P, collision="none")
         model = URDFModel(urdf)
         extras = RobotExtras(robot="panda_gaz2019", friction=Sigmoid(P.phi1, P.phi2, P.phi3))

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .observers import make_observer
+from .resources import fmu_sources
 from .results import versions
 
 TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_step_ns_n7": 200.0,
@@ -70,10 +71,10 @@ def bench_scaling(quick):
 
 
 def bench_c(quick):
-    from .fmu.build import _compiler, fmus_dir
+    from .fmu.build import _compiler
     from .fmu.spec import c_header, observer_spec
 
-    src = fmus_dir()
+    src = fmu_sources()
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         (d / "variables.h").write_text(c_header(observer_spec(7)))
@@ -83,13 +84,13 @@ def bench_c(quick):
                str(src / "observer" / "model.c"), "-o", str(exe), "-lm"]
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:
-            return {"error": p.stderr}
+            raise RuntimeError(f"compiling the C benchmark failed: {p.stderr.strip()}")
         out = subprocess.run([str(exe), "200000" if quick else "2000000"], capture_output=True, text=True, check=True)
     res = {}
     for line in out.stdout.split("\n"):
         if line.strip():
-            k, ns, _ = line.split()
-            res[f"{k}_n7"] = {"median": float(ns), "unit": "ns/step", "note": "best of 5 repeats, -O2"}
+            k, *ns, _ = line.split()
+            res[f"{k}_n7"] = {**_stats([float(x) for x in ns], "ns/step"), "note": "5 repeats, -O2"}
     return res
 
 
@@ -136,25 +137,24 @@ def bench_rtf(quick):
     two_dof.run(cfg, progress=False)
     res["paper2dof_batch_seeds"] = {"seeds": cfg.seeds, "t_final_s": cfg.t_final,
                                     "wall_s": time.perf_counter() - t0}
-    try:
-        from plants.panda.scenarios import build
+    from plants.panda.scenarios import build
 
-        with tempfile.TemporaryDirectory() as d:
-            m, _ = build("bench", d, bottle=True)
-            tf = 3.0 if quick else 30.0
-            t0 = time.perf_counter()
-            m.run(tf, record=["nsomo.tau_ext", "plant.tau_ext"], progress=False)
-            res["panda_sine_3_observers"] = _stats([tf / (time.perf_counter() - t0)], "simulated s per wall s")
-    except ImportError as exc:
-        res["panda_sine_3_observers"] = {"error": str(exc)}
+    with tempfile.TemporaryDirectory() as d:
+        m, _ = build("bench", d, bottle=True)
+        tf = 3.0 if quick else 30.0
+        t0 = time.perf_counter()
+        m.run(tf, record=["nsomo.tau_ext", "plant.tau_ext"], progress=False)
+        res["panda_sine_3_observers"] = _stats([tf / (time.perf_counter() - t0)], "simulated s per wall s")
     return res
 
 
 def bench_engines(quick):
     try:
-        from .fmu import osp
-    except ImportError as exc:
-        return {"error": str(exc)}
+        import libcosimpy  # noqa: F401 - optional (the [test] extra)
+    except ImportError:
+        return {"skipped": "libcosimpy is not installed (pip install 'nsomo-cosim[test]')"}
+    from .fmu import osp
+
     with tempfile.TemporaryDirectory() as d:
         osp.write_system(d)
         tf = 1.0 if quick else 5.0
@@ -198,19 +198,26 @@ def run_bench(out, quick=False):
     result = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
                           "cpus": os.cpu_count(), "python": platform.python_version()},
               "versions": versions(), "quick": quick}
-    result["observer_step_us"] = bench_observers(quick)
-    result["c_step_ns"] = bench_c(quick)
-    result["fmu_step_us"] = bench_fmu(quick)
-    result["rtf"] = bench_rtf(quick)
-    result["master_vs_engine"] = bench_engines(quick)
-    result["scaling"] = bench_scaling(quick)
-    o, c, f, r = result["observer_step_us"], result["c_step_ns"], result["fmu_step_us"], result["rtf"]
-    measured = {"nsomo_step_us_n7": o["NSOMO_n7"]["median"],
-                "nsomo_per_instance_us_batch1000": o["NSOMO_n7_batch1000_per_instance"]["median"],
-                "c_step_ns_n7": c.get("NSOMO_n7", {}).get("median", float("nan")),
-                "fmu_step_us_n7": f["NSOMO_n7_exchange"]["median"],
-                "rtf_paper2dof_python": r["paper2dof_python"]["median"],
-                "rtf_panda": r["panda_sine_3_observers"].get("median", float("nan"))}
+    sections = {"observer_step_us": bench_observers, "c_step_ns": bench_c, "fmu_step_us": bench_fmu, "rtf": bench_rtf,
+                "master_vs_engine": bench_engines, "scaling": bench_scaling}
+    errors = {}
+    for key, fn in sections.items():
+        try:  # one failing section is recorded and reported; the others still run and the JSON is written
+            result[key] = fn(quick)
+        except Exception as exc:  # noqa: BLE001 - recorded in the JSON, and the command exits non-zero
+            result[key] = {"error": f"{type(exc).__name__}: {exc}"}
+            errors[key] = result[key]["error"]
+    result["errors"] = errors
+
+    def get(section, key):
+        return result[section].get(key, {}).get("median", float("nan"))
+
+    measured = {"nsomo_step_us_n7": get("observer_step_us", "NSOMO_n7"),
+                "nsomo_per_instance_us_batch1000": get("observer_step_us", "NSOMO_n7_batch1000_per_instance"),
+                "c_step_ns_n7": get("c_step_ns", "NSOMO_n7"),
+                "fmu_step_us_n7": get("fmu_step_us", "NSOMO_n7_exchange"),
+                "rtf_paper2dof_python": get("rtf", "paper2dof_python"),
+                "rtf_panda": get("rtf", "panda_sine_3_observers")}
     lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7"}
     result["targets"] = {k: {"target": TARGETS[k], "measured": v,
                              "met": bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
@@ -220,7 +227,8 @@ def run_bench(out, quick=False):
     tmp = out.with_name(out.name + ".partial")
     tmp.write_text(json.dumps(result, indent=2) + "\n")
     os.replace(tmp, out)
-    _plot(result["scaling"], out.with_suffix(".png"))
+    if "error" not in result["scaling"]:
+        _plot(result["scaling"], out.with_suffix(".png"))
     return result
 
 
@@ -234,7 +242,9 @@ def add_parser(sub):
         r = run_bench(args.out, quick=args.quick)
         for k, t in r["targets"].items():
             print(f"{k:34s} measured {t['measured']:.4g} target {t['target']:g} {'met' if t['met'] else 'MISSED'}")
+        for k, e in r["errors"].items():
+            print(f"section {k} failed: {e}")
         print(f"wrote {args.out} and {Path(args.out).with_suffix('.png')} in {r['wall_s']:.0f} s")
-        return 0
+        return 1 if r["errors"] else 0
 
     p.set_defaults(func=_cmd)

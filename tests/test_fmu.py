@@ -4,10 +4,9 @@ import os
 import subprocess
 import sys
 
+import fmpy
 import numpy as np
 import pytest
-
-fmpy = pytest.importorskip("fmpy")
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402

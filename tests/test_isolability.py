@@ -3,16 +3,13 @@
 import numpy as np
 import pytest
 
-pytest.importorskip("pybullet")
-pytest.importorskip("pinocchio")
-
-from analysis import isolability as I  # noqa: E402
-from nsomo_cosim.robot_model import URDFModel  # noqa: E402
-from plants.panda import scenarios as S  # noqa: E402
+from analysis import isolability as I
+from nsomo_cosim.robot_model import URDFModel
+from plants.panda import scenarios as S
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory, shared_dir):
+def model(tmp_path_factory):
     return URDFModel(S._urdfs(tmp_path_factory.mktemp("urdf"))[2])
 
 
@@ -73,7 +70,7 @@ def test_scenario_sites_load_the_touched_links_joint(model):
     assert abs(old[4]) < 0.05  # the old site: through joint 5's axis
 
 
-def test_isolability_command_writes_report(tmp_path, capsys, shared_dir):
+def test_isolability_command_writes_report(tmp_path, capsys):
     from nsomo_cosim.cli import main
 
     assert main(["isolability", "--out", str(tmp_path / "iso"), "--poses", "2"]) == 0

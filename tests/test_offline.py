@@ -95,10 +95,10 @@ def test_bad_logs_named(arm_log, tmp_path):
         read_log(arm_log / "log.csv", n=7)
 
 
-def test_real_panda_log(shared_dir, tmp_path):
+def test_real_panda_log(tmp_path):
     from analysis.panda_log import run_panda_log
 
-    summaries, meta = run_panda_log(tmp_path / "p", data_dir=shared_dir / "data" / "panda_gaz2019")
+    summaries, meta = run_panda_log(tmp_path / "p")
     cv = summaries["cross_validated"]
     for k in ("GM", "SOMO", "NSOMO"):
         assert cv[k]["heldout_alarm_events"] == 0  # identified on 60 %, no alarm on the held-out 40 %

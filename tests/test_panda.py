@@ -5,17 +5,15 @@ import json
 import numpy as np
 import pytest
 
-pytest.importorskip("pybullet")
-pytest.importorskip("pinocchio")
-
-from plants.panda import scenarios as S  # noqa: E402
-from plants.panda.plant import ContactObject, PandaPlant  # noqa: E402
-from plants.panda.urdf import load_parameters, panda_urdf, write_urdf  # noqa: E402
+from plants.panda import scenarios as S
+from plants.panda.gaz_log import gaz_dir
+from plants.panda.plant import ContactObject, PandaPlant
+from plants.panda.urdf import load_parameters, panda_urdf, write_urdf
 
 
 @pytest.fixture(scope="module")
-def params(shared_dir):
-    return load_parameters(shared_dir / "data" / "panda_gaz2019" / "parameters.json")
+def params():
+    return load_parameters(gaz_dir() / "parameters.json")
 
 
 def test_gm_residual_without_contact_exact_model(tmp_path, params):
@@ -72,7 +70,7 @@ def test_momentum_identity_under_smooth_applied_force(tmp_path, params):
     assert np.abs(disc).max() < 1e-6
 
 
-def test_bottle_scenario_short(tmp_path, shared_dir):
+def test_bottle_scenario_short(tmp_path):
     from nsomo_cosim.scenarios import run_scenario
 
     r = run_scenario("panda-sine", tmp_path / "s", t_final=4.0, progress=False)

@@ -1,5 +1,6 @@
 /* The observer update alone (no FMI call): model_update_outputs + model_do_step of observer/model.c on a
- * ModelInstance, NJ joints. Prints one line: "<observer> <ns per step>" for GM, SOMO and NSOMO.
+ * ModelInstance, NJ joints. Prints one line per observer (GM, SOMO, NSOMO):
+ * "<observer> <ns per step of repeat 1> ... <ns per step of repeat 5> <last output>".
  * Built and run by `nsomo-cosim bench`. */
 #include <stdio.h>
 #include <string.h>
@@ -25,7 +26,7 @@ int main(int argc, char **argv) {
         memset(&m, 0, sizeof m);
         for (int i = 0; i < N_REAL; ++i) m.r[i] = REAL_VARS[i].start;
         m.iv[IX_OBSERVER] = obs;
-        double best = 1e30;
+        double ns[5];
         for (int rep = 0; rep < 5; ++rep) {
             double t0 = now();
             for (long k = 0; k < steps; ++k) {
@@ -37,10 +38,10 @@ int main(int argc, char **argv) {
                 model_update_outputs(&m);
                 model_do_step(&m, 0.0, 1e-3);
             }
-            double dt = (now() - t0) / steps * 1e9;
-            if (dt < best) best = dt;
+            ns[rep] = (now() - t0) / steps * 1e9;
         }
-        printf("%s %.2f %.6g\n", obs == 1 ? "GM" : (obs == 2 ? "SOMO" : "NSOMO"), best, m.r[VR_TAU_EXT]);
+        printf("%s %.2f %.2f %.2f %.2f %.2f %.6g\n", obs == 1 ? "GM" : (obs == 2 ? "SOMO" : "NSOMO"), ns[0], ns[1],
+               ns[2], ns[3], ns[4], m.r[VR_TAU_EXT]);
     }
     return 0;
 }

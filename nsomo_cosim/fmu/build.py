@@ -15,20 +15,10 @@ import tempfile
 import zipfile
 from pathlib import Path
 
+from ..resources import fmu_sources
 from .spec import ModelSpec, c_header, modelDescription, observer_spec, plant2dof_spec
 
-__all__ = ["fmus_dir", "build_fmu", "build_observer_fmu", "build_plant2dof_fmu", "platform_dir"]
-
-
-def fmus_dir() -> Path:
-    """The C sources: ``$NSOMO_FMU_SOURCES`` or ``fmus/`` of the source checkout."""
-    env = os.environ.get("NSOMO_FMU_SOURCES")
-    d = Path(env) if env else Path(__file__).resolve().parents[2] / "fmus"
-    if not (d / "common" / "fmi2_glue.c").is_file():
-        raise FileNotFoundError(
-            f"FMU C sources not found at {d}; install nsomo-cosim from its source checkout (pip install -e .) "
-            "or set NSOMO_FMU_SOURCES to the fmus/ folder")
-    return d
+__all__ = ["build_fmu", "build_observer_fmu", "build_plant2dof_fmu", "platform_dir"]
 
 
 def platform_dir() -> str:
@@ -50,12 +40,21 @@ def _compiler() -> str:
     raise FileNotFoundError("no C compiler found (set CC, or install gcc)")
 
 
-def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=()) -> Path:
-    """Build one FMU from ``fmus/<model_dir>/model.c`` and return its path."""
-    src = fmus_dir()
+def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=(), overwrite: bool = True) -> Path:
+    """Build one FMU from ``fmus/<model_dir>/model.c`` and return its path.
+
+    The archive is written under a unique temporary name beside ``out`` and renamed onto it, so
+    concurrent builds to one path never see each other's half-written file. ``overwrite=False``
+    refuses an existing ``out``.
+    """
+    src = fmu_sources()
     out = Path(out)
     if out.suffix != ".fmu":
         raise ValueError(f"output file must end in .fmu, got {out}")
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a folder; give a file name ending in .fmu")
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="nsomo-fmu-") as tmp:
         root = Path(tmp)
@@ -81,20 +80,26 @@ def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=()) -> Path:
             raise RuntimeError(f"compiling {spec.name} failed:\n{' '.join(cmd)}\n{p.stderr}")
         if p.stderr.strip():
             raise RuntimeError(f"compiling {spec.name} gave warnings (treated as errors):\n{p.stderr}")
-        tmp_out = out.with_name(f".{out.name}.partial")
-        with zipfile.ZipFile(tmp_out, "w", zipfile.ZIP_DEFLATED) as z:
-            for f in sorted(root.rglob("*")):
-                if f.is_file():
-                    z.write(f, f.relative_to(root).as_posix())
-        os.replace(tmp_out, out)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)
+        os.close(fd)
+        try:
+            with zipfile.ZipFile(tmp_name, "w", zipfile.ZIP_DEFLATED) as z:
+                for f in sorted(root.rglob("*")):
+                    if f.is_file():
+                        z.write(f, f.relative_to(root).as_posix())
+            os.chmod(tmp_name, 0o644)
+            os.replace(tmp_name, out)
+        finally:
+            if os.path.exists(tmp_name):
+                os.unlink(tmp_name)
     return out
 
 
-def build_observer_fmu(n: int, out) -> Path:
+def build_observer_fmu(n: int, out, overwrite: bool = True) -> Path:
     """The observer FMU (GM/SOMO/NSOMO + TVDT) for ``n`` joints."""
-    return build_fmu(observer_spec(n), "observer", out)
+    return build_fmu(observer_spec(n), "observer", out, overwrite=overwrite)
 
 
-def build_plant2dof_fmu(out) -> Path:
+def build_plant2dof_fmu(out, overwrite: bool = True) -> Path:
     """The 2-DOF plant FMU of eqs. (51)-(52)."""
-    return build_fmu(plant2dof_spec(), "plant2dof", out)
+    return build_fmu(plant2dof_spec(), "plant2dof", out, overwrite=overwrite)

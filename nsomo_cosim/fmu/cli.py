@@ -7,11 +7,11 @@ def _build(args):
     from .build import build_observer_fmu, build_plant2dof_fmu
 
     if args.model == "observer":
-        path = build_observer_fmu(args.joints, args.out)
+        path = build_observer_fmu(args.joints, args.out, overwrite=args.overwrite)
     else:
         if args.joints not in (None, 2):
             raise ValueError("the plant2dof FMU has 2 joints; drop --joints or pass 2")
-        path = build_plant2dof_fmu(args.out)
+        path = build_plant2dof_fmu(args.out, overwrite=args.overwrite)
     print(f"built {path}")
     return 0
 
@@ -47,6 +47,7 @@ def register(sub):
     b.add_argument("--model", choices=("observer", "plant2dof"), default="observer")
     b.add_argument("--joints", type=int, default=None, help="number of joints of the observer FMU (default 7)")
     b.add_argument("--out", required=True, metavar="PATH.fmu")
+    b.add_argument("--overwrite", action="store_true", help="replace PATH.fmu if it exists")
     b.set_defaults(func=lambda a: _build(_default_joints(a)))
     s = fs.add_parser("osp-system", help="write the closed loop (plant + GM, SOMO, NSOMO) as an OSP system "
                       "structure with its FMUs", description="Write DIR/OspSystemStructure.xml and the FMUs.")

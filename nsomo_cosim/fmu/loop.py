@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import build_observer_fmu, build_plant2dof_fmu, fmus_dir
+from ..resources import fmu_sources
+from .build import build_observer_fmu, build_plant2dof_fmu
 from .spec import modelDescription, observer_spec, plant2dof_spec
 
 __all__ = ["cached_fmu", "build_fmu_master", "OBSERVER_NUMBER"]
@@ -32,7 +33,7 @@ def cached_fmu(kind: str, n: int = 2) -> Path:
     the hash of the C sources and of the model description."""
     spec = observer_spec(n) if kind == "observer" else plant2dof_spec()
     h = hashlib.sha256(modelDescription(spec).encode())
-    src = fmus_dir()
+    src = fmu_sources()
     for f in sorted(src.rglob("*")):
         if f.is_file() and f.suffix in (".c", ".h"):
             h.update(f.read_bytes())

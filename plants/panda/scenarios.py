@@ -18,7 +18,8 @@ Scenarios (``nsomo-cosim run NAME --out DIR``), 30 s at 1 kHz unless stated:
   constants as commonly quoted from ISO/TS 15066 Annex A (upper arm 3 kg, 30 N/mm; lower arm 2 kg,
   40 N/mm; back/shoulders 40 kg, 35 N/mm; chest 40 kg, 25 N/mm; not checked against the standard),
   each in its own 6 s run; the robot holds its position once NSOMO's residual leaves a fixed
-  threshold; peak contact force against ``../shared/data/iso_ts_15066_limits.json``.
+  threshold; peak contact force against the packaged ISO/TS 15066 limits
+  (``nsomo_cosim/data/iso_ts_15066_limits.json``).
 
 Sensors: 14-bit encoders (2π/2^14 rad) and 13-bit torque sensors (2·87/2^13 and 2·12/2^13 N·m)
 with uniform noise whose bound is calibrated on the real Panda log (√3 × the standard deviation of
@@ -35,6 +36,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy import signal as sps
 
 from nsomo_cosim.block import Block
 from nsomo_cosim.blocks import (
@@ -50,13 +52,13 @@ from nsomo_cosim.friction import Sigmoid
 from nsomo_cosim.master import Master
 from nsomo_cosim.metrics import rms, xcorr_delay
 from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params
+from nsomo_cosim.resources import data_path
 from nsomo_cosim.robot_model import URDFModel
 
+from .gaz_log import gaz_dir, load_gaz_log
 from .plant import ContactObject, PandaPlant
 from .urdf import load_parameters, write_urdf
 
-SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
-PARAMS = SHARED / "panda_gaz2019" / "parameters.json"
 Q_HOME = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 1.7, 0.8])
 KP = np.array([400.0, 400.0, 300.0, 300.0, 100.0, 60.0, 30.0])  # ZOH at 1 kHz: spectral radius 0.997 on the circle
 KD = np.array([20.0, 20.0, 10.0, 10.0, 3.0, 3.0, 1.5])  # (Franka's 600/50 gains need the rotor inertia this URDF lacks)
@@ -155,15 +157,8 @@ class BottleSpring(Block):
 
 
 def calibrate_noise():
-    """Uniform-noise bounds (rad/s, N·m) per joint from the real Panda log, or defaults without it."""
-    try:
-        from scipy import signal as sps
-
-        from analysis.panda_log import load_gaz_log
-
-        log = load_gaz_log(SHARED / "panda_gaz2019")
-    except (FileNotFoundError, ImportError, ValueError):
-        return np.full(7, 2e-3), np.array([0.05] * 4 + [0.02] * 3), "defaults (no real log)"
+    """Uniform-noise bounds (rad/s, N·m) per joint from the real Panda log (packaged)."""
+    log = load_gaz_log()
     h = 1e-3
     tu = np.arange(log.t[0], log.t[-1], h)
     sos = sps.butter(4, 25.0, fs=1 / h, output="sos")
@@ -175,7 +170,7 @@ def calibrate_noise():
 
 
 def _urdfs(folder, mass_error=1.05):
-    P = load_parameters(PARAMS)
+    P = load_parameters(gaz_dir() / "parameters.json")
     nominal = write_urdf(Path(folder) / "panda_nominal.urdf", P, collision="none")
     true = write_urdf(Path(folder) / "panda_true.urdf", P.scaled(mass_error, mass_error), collision="mesh")
     return P, nominal, true
@@ -418,7 +413,7 @@ def run_panda(name, out_dir, t_final=None, progress=None):
 
 
 def _run_human(out_dir, progress):
-    limits = json.loads((SHARED / "iso_ts_15066_limits.json").read_text())
+    limits = json.loads(data_path("iso_ts_15066_limits.json").read_text())
     wall0 = time.perf_counter()
     traj = CircleTrajectory(1.5)
     model = URDFModel(_urdfs(out_dir)[1])

@@ -1,6 +1,6 @@
 """A URDF of the Panda arm with the identified dynamic parameters of Gaz et al. (2019).
 
-The parameter file (``../shared/data/panda_gaz2019/parameters.json``) gives the modified-DH
+The parameter file (packaged: ``nsomo_cosim/data/panda_gaz2019/parameters.json``) gives the modified-DH
 (Craig) kinematics, link masses, centres of mass and inertias about the centre of mass in
 the link frames, and the sigmoid friction model. Frame i of the DH table is the URDF frame
 of link i (as in franka_description), so joint i's origin is
