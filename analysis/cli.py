@@ -30,7 +30,7 @@ def _panda_log(args):
         for k, s in summary.items():
             p = s["pulses"]
             print(f"{key:16s} {k:6s} safety {s['safety']:.2f}: held-out alarms {s['heldout_alarm_events']}, pulses "
-                  f"detected {p['detected']}/{p['contacts']}, mean delay {p['mean_delay_ms']:.1f} ms")
+                  f"detected {p['detected']}/{p['events']}, mean delay {p['mean_delay_ms']:.1f} ms")
     print(f"wrote {args.out}/report.md, report.html, metrics.json, panda_log.csv, figures in {meta['wall_s']:.1f} s")
     return 0
 
@@ -43,7 +43,7 @@ def _detect(args):
         fa = sum(v["alarm_events"] for v in r["tvdt"]["free"].values())
         col = r["tvdt"]["collision"]
         print(f"{o:6s} TVDT: false alarms on {len(r['tvdt']['free'])} collision-free runs: {fa}; "
-              + "; ".join(f"{n}: {d['detected']}/{d['contacts']} detected, {d['mean_delay_ms']:.1f} ms"
+              + "; ".join(f"{n}: {d['detected']}/{d['events']} detected, {d['mean_delay_ms']:.1f} ms"
                           for n, d in col.items()))
     print(f"wrote {args.out}/report.md, table.md, metrics.json, tvdt_*.json, roc.png in {wall:.0f} s")
     return 0
@@ -62,6 +62,9 @@ def _isolability(args):
 
 
 def register(sub):
+    from .m0609 import register as _m0609
+
+    _m0609(sub)
     p = sub.add_parser("isolability", help="where on the Panda eq. (50) can name the touched link at all "
                        "(exact torques of normal pushes on the collision meshes)",
                        description="Apply eq. (50) to the exact external torque of a normal push at every "

@@ -32,8 +32,9 @@ from nsomo_cosim.detection import (  # noqa: E402
     indicator,
     isolate,
 )
-from nsomo_cosim.offline import accelerations, detection_metrics  # noqa: E402
+from nsomo_cosim.offline import accelerations  # noqa: E402
 from nsomo_cosim.results import result_folder, versions, write_json  # noqa: E402
+from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace  # noqa: E402
 from plants.panda import scenarios as S  # noqa: E402
 
 from ._report import Report  # noqa: E402
@@ -123,7 +124,8 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
                 r = res[f"{o.lower()}.tau_ext"]
                 for kind, flags in (("tvdt", indicator(r, *tvdt[o].envelope(q, dq, ddq))),
                                     ("fixed", fixed_indicator(r, fixed[o]))):
-                    dm = detection_metrics(res.t, flags, label)
+                    dm = detection_scores(res.t, flags, label)
+                    dm["lenient_grace_0.5s"] = detection_scores_with_grace(res.t, flags, label, 0.5)
                     lk = isolate(flags)
                     sel = label & (lk > 0)
                     dm["isolation_accuracy"] = float(np.mean(lk[sel] == link_true[sel])) if sel.any() else None
@@ -207,11 +209,13 @@ def _report(folder, results, safety, fixed, wall):
             for n, dm in results[o][kind]["collision"].items():
                 ev = ", ".join(f"{e['isolated']}/{e['touched']}" for e in dm["event_isolation"])
                 ev0 = ", ".join(f"{e['isolated_at_detection']}/{e['touched']}" for e in dm["event_isolation"])
-                rows.append([o, n, f"{dm['detected']}/{dm['contacts']}", f"{dm['mean_delay_ms']:.1f}",
-                             dm["false_alarm_events"], dm["isolated_links"], dm["touched_links"],
+                rows.append([o, n, f"{dm['detected']}/{dm['events']}", f"{dm['mean_delay_ms']:.1f}",
+                             f"{dm['false_alarm_samples']} ({100 * dm['false_alarm_fraction']:.2f} %)",
+                             dm["isolated_links"], dm["touched_links"],
                              "—" if dm["isolation_accuracy"] is None else f"{100 * dm['isolation_accuracy']:.0f} %",
                              ev, ev0])
-        R.table(["observer", "scenario", "contacts detected", "mean delay (ms)", "false alarms", "isolated links",
+        R.table(["observer", "scenario", "contacts detected", "mean delay (ms)",
+                 "false-alarm samples (% of label-0)", "isolated links",
                  "touched links", "isolation accuracy (flagged contact samples)",
                  "per contact: eq. (50) over the contact / touched link",
                  "per contact: eq. (50) at the first flag / touched link"], rows)

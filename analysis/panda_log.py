@@ -29,9 +29,10 @@ import numpy as np  # noqa: E402
 
 from nsomo_cosim.friction import Sigmoid  # noqa: E402
 from nsomo_cosim.metrics import rms  # noqa: E402
-from nsomo_cosim.offline import LogData, RobotExtras, detection_metrics, run_offline, write_log  # noqa: E402
+from nsomo_cosim.offline import LogData, RobotExtras, run_offline, write_log  # noqa: E402
 from nsomo_cosim.results import result_folder, versions, write_json  # noqa: E402
 from nsomo_cosim.robot_model import URDFModel  # noqa: E402
+from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace  # noqa: E402
 from plants.panda.gaz_log import gaz_dir, load_gaz_log  # noqa: E402
 from plants.panda.urdf import load_parameters, write_urdf  # noqa: E402
 
@@ -81,7 +82,8 @@ def _evaluate(log, model, extras, fraction, safety, onsets, E, label, width):
         held = clean["flags"][k][test]
         from nsomo_cosim.detection import events
 
-        dm = detection_metrics(log.t[test], flags[test], label[test])
+        dm = detection_scores(log.t[test], flags[test], label[test])
+        dm["lenient_grace_0.5s"] = detection_scores_with_grace(log.t[test], flags[test], label[test], 0.5)
         iso = []
         for on in onsets:
             w = (log.t >= on) & (log.t < on + width)
@@ -185,12 +187,14 @@ def _report(folder, summaries, meta):
             p = s["pulses"]
             d = p["delay_ms"]
             rows.append([k, f"{s['safety']:.2f}", s["heldout_alarm_events"], s["heldout_alarm_samples"],
-                         f"{p['detected']}/{p['contacts']}", f"{p['mean_delay_ms']:.1f}",
-                         f"{min(d):.1f}" if d else "—", f"{max(d):.1f}" if d else "—", p["false_alarm_events"],
+                         f"{p['detected']}/{p['events']}", f"{p['mean_delay_ms']:.1f}",
+                         f"{min(d):.1f}" if d else "—", f"{max(d):.1f}" if d else "—",
+                         f"{p['false_alarm_samples']} ({100 * p['false_alarm_fraction']:.2f} %)",
                          " ".join(map(str, s["isolated_links"])),
                          ", ".join(f"{x:.2f}" for x in s["rms_residual_test_nm"])])
         R.table(["observer", "safety", "held-out alarm events", "alarm samples", "pulses detected", "mean delay (ms)",
-                 "min (ms)", "max (ms)", "false alarms with pulses", "isolated link per pulse (2,4,2,4...)",
+                 "min (ms)", "max (ms)", "false-alarm samples with pulses (% of label-0)",
+                 "isolated link per pulse (2,4,2,4...)",
                  "held-out RMS residual per joint (N·m)"], rows)
     R.figure(folder / "panda_residuals.png", "Residuals on the real log, with NSOMO's TVDT envelope")
     R.figure(folder / "panda_pulses.png", "Synthetic pulses and detections")

@@ -113,6 +113,11 @@ def _load_plugin(spec, sub):
 
 
 def main(argv=None) -> int:
+    from .offline_cli import SUBCOMMANDS
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["offline"] and len(argv) > 1 and argv[1] not in (*SUBCOMMANDS, "-h", "--help"):
+        argv.insert(1, "run")  # 'offline --urdf ...' (the one-log command before subcommands) is 'offline run'
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

@@ -33,6 +33,7 @@ from .metrics import rms
 
 __all__ = [
     "regressor",
+    "fit_independent",
     "TVDT",
     "identify_tvdt",
     "needed_safety",
@@ -178,8 +179,10 @@ class TVDT:
         return t
 
 
-def _fit_joint(A, y, tol):
-    """Least squares ``y ≈ A x`` on an independent feature subset (see :func:`identify_tvdt`).
+def fit_independent(A, y, tol):
+    """Least squares ``y ≈ A x`` on an independent subset of the columns of ``A`` (see :func:`identify_tvdt`):
+    columns scaled to unit RMS, ordered by QR with column pivoting, those within ``tol`` (RMS) of the span of
+    the ones before them left out (zero coefficient).
 
     Returns ``(x, kept column indices, exact rank, condition number of the kept scaled columns)``.
     """
@@ -252,7 +255,7 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
         fit = {}
         for i in range(n):  # n small least-squares problems (one per joint), not a hot path
             A = W[:, i, :]
-            sol, cols, rank, cond = _fit_joint(A, r[:, i], collinearity_tol)
+            sol, cols, rank, cond = fit_independent(A, r[:, i], collinearity_tol)
             varies = np.ptp(A, axis=0) > 0
             nonzero = int(np.count_nonzero(varies) + np.any(~varies & (A[0] != 0)))  # constant ones count once
             if strict and rank < nonzero:

@@ -35,8 +35,10 @@ from .detection import events, fixed_indicator, identify_tvdt, indicator, isolat
 from .friction import friction_from_dict
 from .metrics import rms
 from .observers import PAPER_TABLE1, observer_from_params, run_observer
+from .resources import open_text
+from .scoring import detection_scores
 
-__all__ = ["LogData", "read_log", "write_log", "RobotExtras", "accelerations", "run_offline", "detection_metrics"]
+__all__ = ["LogData", "read_log", "write_log", "RobotExtras", "accelerations", "run_offline"]
 
 
 @dataclass
@@ -58,7 +60,7 @@ def read_log(path, n: int | None = None, sort: bool = False) -> LogData:
     """Read a CSV log (see the module docstring); ``n`` = expected joint count."""
     path = Path(path)
     try:
-        with open(path, newline="") as f:
+        with open_text(path) as f:  # plain or gzipped CSV
             reader = csv.reader(f)
             header = [h.strip() for h in next(reader)]
             rows = list(reader)
@@ -209,48 +211,6 @@ def accelerations(t, dq, cutoff_hz: float = 20.0, order: int = 4, causal: bool =
     return np.stack([np.interp(t, tu, au[:, j]) for j in range(dq.shape[1])], axis=1)
 
 
-def detection_metrics(t, flags, label, grace_s: float = 0.5) -> dict:
-    """Against a label (True during a collision): per labelled contact, detected or missed and the
-    delay from onset to the first flag (a flag counts up to ``grace_s`` after the contact ends);
-    false alarms = flagged events overlapping no contact (and the fraction of collision-free
-    samples flagged)."""
-    t = np.asarray(t, float)
-    anyf = np.asarray(flags, bool)
-    anyf = anyf.any(axis=-1) if anyf.ndim > 1 else anyf
-    lab = np.asarray(label, bool)
-    segs = []
-    i = 0
-    while i < len(t):
-        if lab[i]:
-            j = i
-            while j + 1 < len(t) and lab[j + 1]:
-                j += 1
-            segs.append((i, j))
-            i = j + 1
-        else:
-            i += 1
-    delays, missed = [], 0
-    for a, b in segs:
-        window = (t >= t[a]) & (t <= t[b] + grace_s) & anyf
-        k = np.nonzero(window)[0]
-        if k.size:
-            delays.append(float(t[k[0]] - t[a]))
-        else:
-            missed += 1
-    ev = events(t, anyf[:, None])
-    covered = lab.copy()
-    for a, b in segs:
-        covered |= (t >= t[a]) & (t <= t[b] + grace_s)
-    false_alarms = sum(1 for e in ev if not np.any(covered[(t >= e["onset_s"]) & (t <= e["end_s"])]))
-    free = ~covered
-    return {"contacts": len(segs), "detected": len(segs) - missed, "missed": missed,
-            "miss_rate": missed / len(segs) if segs else float("nan"),
-            "delay_ms": [1e3 * d for d in delays],
-            "mean_delay_ms": float(1e3 * np.mean(delays)) if delays else float("nan"),
-            "false_alarm_events": false_alarms,
-            "false_alarm_fraction": float(np.mean(anyf[free])) if free.any() else 0.0}
-
-
 def run_offline(log: LogData, model, extras: RobotExtras | None = None, observers=None, tvdt=None,
                 identify: bool = False, identify_fraction: float = 1.0, safety: float = 1.2,
                 threshold=None, robot: str = "") -> dict:
@@ -285,9 +245,10 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
         r = run_observer(observer_from_params(params, n), log.t, tau, p, beta, rho)
         out["estimates"][name] = r
         T = tvdt.get(name) if isinstance(tvdt, dict) else tvdt
-        if identify:
-            T = identify_tvdt(r[:n_id], log.q[:n_id], log.dq[:n_id], ddq_off[:n_id], safety=safety, robot=robot,
-                              observer=name)
+        if identify:  # on the collision-free samples of the identification part only
+            fr = np.ones(n_id, bool) if log.label is None else ~log.label[:n_id]
+            T = identify_tvdt(r[:n_id][fr], log.q[:n_id][fr], log.dq[:n_id][fr], ddq_off[:n_id][fr], safety=safety,
+                              robot=robot, observer=name)
         if T is not None:
             if T.n != n:
                 raise ValueError(f"the TVDT has {T.n} joints, the log {n}")
@@ -306,6 +267,6 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
              "alarm_samples": int(flags[test].any(axis=1).sum()),
              "alarm_events": len(events(log.t[test], flags[test]))}
         if log.label is not None:
-            m.update(detection_metrics(log.t[test], flags[test], log.label[test]))
+            m.update(detection_scores(log.t[test], flags[test], log.label[test]))
         out["metrics"][name] = m
     return out

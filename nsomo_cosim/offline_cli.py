@@ -9,12 +9,22 @@ import numpy as np
 
 from .results import result_folder, versions, write_json
 
+SUBCOMMANDS = ("run", "identify", "detect", "calibrate")
+
 
 def add_parser(sub):
-    p = sub.add_parser(
-        "offline", help="run GM/SOMO/NSOMO and the detector on a recorded CSV log of any URDF robot",
+    top = sub.add_parser(
+        "offline", help="recorded CSV logs of any URDF robot: identify a detector on free-motion logs, calibrate "
+        "it, detect with it (or the one-log 'run')",
         description="Log format: CSV with header t, q1..qn, dq1..dqn, tau1..taun [, ddq1..ddqn] [, label]. "
-        "See the README (section 'Recorded logs').")
+        "'nsomo-cosim offline --urdf ...' without a subcommand is 'offline run'.")
+    osub = top.add_subparsers(dest="offline_command", metavar="SUBCOMMAND", required=True)
+    _add_identify(osub)
+    _add_detect(osub)
+    _add_calibrate(osub)
+    p = osub.add_parser("run", help="observers, TVDT and detection on one log (identification on part of it)",
+                        description="One log: observers, optional TVDT identification on its first fraction, "
+                        "detection and scores.")
     p.add_argument("--urdf", required=True, metavar="FILE", help="robot description for the observer's model")
     p.add_argument("--log", required=True, metavar="FILE.csv")
     p.add_argument("--out", required=True, metavar="DIR")
@@ -86,11 +96,175 @@ def _cmd(args):
                        r["estimates"], tmp / "residuals.png", joints=list(range(min(n, 4))),
                        title=f"offline: {Path(args.log).name}", truth_label="label" if log.label is not None else "0")
     for k, m in r["metrics"].items():
-        extra = (f", detected {m['detected']}/{m['contacts']}, mean delay {m['mean_delay_ms']:.1f} ms, "
-                 f"false alarms {m['false_alarm_events']}") if "contacts" in m else ""
+        extra = (f", detected {m['detected']}/{m['events']}, delay median {m['median_delay_ms']:.1f} / max "
+                 f"{m['max_delay_ms']:.1f} ms, false-alarm samples {m['false_alarm_samples']} "
+                 f"({100 * m['false_alarm_fraction']:.2f} % of label-0 samples)") if "events" in m else ""
         print(f"{k:6s} RMS residual {np.round(m['rms_residual_nm'], 3).tolist()} N·m, alarm events "
               f"{m['alarm_events']}{extra}")
     for note in r["notes"]:
         print("note:", note)
     print(f"wrote {args.out}/")
+    return 0
+
+
+def _common(p, log_help):
+    p.add_argument("--log", action="append", required=True, metavar="FILE.csv", help=log_help)
+    p.add_argument("--extras", action="append", default=[], metavar="FILE.json",
+                   help="robot extras (armature, payload, torque sign/scale) of the --log before it; one per --log, "
+                   "or one for all")
+    p.add_argument("--sort", action="store_true", help="sort non-monotonic time stamps instead of refusing")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--overwrite", action="store_true")
+
+
+def _add_identify(osub):
+    p = osub.add_parser("identify", help="detector model from collision-free logs of several sessions: MODEL_DIR",
+                        description="Identify the drive model (torque scale, friction) and per-observer thresholds on "
+                        "collision-free logs (labelled samples are left out), and report leave-one-log-out false "
+                        "alarms and synthetic-pulse detection.")
+    p.add_argument("--urdf", required=True, metavar="FILE")
+    _common(p, "a collision-free log (repeat for several sessions)")
+    p.add_argument("--config", metavar="OBS.toml", help="observer parameters: tables [GM], [SOMO], [NSOMO] "
+                   "(default: gains for the log's sample rate, see the README)")
+    p.add_argument("--rule", choices=("fixed", "tvdt"), default="fixed",
+                   help="threshold rule (default fixed: safety x max |r| over the logs)")
+    p.add_argument("--safety", type=float, default=1.5, help="margin factor on the thresholds (default 1.5)")
+    p.add_argument("--robot", default="", help="robot name stored in the model")
+    p.set_defaults(func=_cmd_identify)
+
+
+def _add_detect(osub):
+    p = osub.add_parser("detect", help="detect with a saved model: DIR/flags.csv, residuals.csv, metrics.json, figures",
+                        description="Run a detector model on a log; with a label column, score it with the standard "
+                        "metrics (README).")
+    p.add_argument("--model", required=True, metavar="MODEL_DIR")
+    _common(p, "the log to run the detector on")
+    p.set_defaults(func=_cmd_detect)
+
+
+def _add_calibrate(osub):
+    p = osub.add_parser("calibrate", help="re-estimate friction level, offsets and threshold scale on a free run of "
+                        "today's session: MODEL_DIR2", description="Calibrate a detector model on a short "
+                        "collision-free run of the deployment session; the torque scale and friction shape are kept.")
+    p.add_argument("--model", required=True, metavar="MODEL_DIR")
+    _common(p, "a collision-free run of the deployment session")
+    p.add_argument("--min-fraction", type=float, default=0.5,
+                   help="thresholds never drop below this fraction of the identified ones (default 0.5)")
+    p.set_defaults(func=_cmd_calibrate)
+
+
+def _pairs(args):
+    logs, extras = args.log, args.extras
+    if len(extras) not in (0, 1, len(logs)):
+        raise ValueError(f"give one --extras per --log ({len(logs)}), one for all, or none; got {len(extras)}")
+    ex = extras * len(logs) if len(extras) == 1 else (extras or [None] * len(logs))
+    return list(zip(logs, ex, strict=True))
+
+
+def _sessions(urdf, args):
+    from .detector_model import load_session
+
+    return [load_session(urdf, lg, ex, sort=args.sort) for lg, ex in _pairs(args)]
+
+
+def _cmd_identify(args):
+    from .detector_model import default_observers, identify, leave_one_out, load_observer_config
+
+    if not args.safety >= 1 or not np.isfinite(args.safety):
+        raise ValueError(f"--safety must be a finite number >= 1, got {args.safety}")
+    sessions = _sessions(args.urdf, args)
+    fs = 1.0 / float(np.median(np.concatenate([np.diff(s.t) for s in sessions])))
+    observers = load_observer_config(args.config) if args.config else default_observers(fs)
+    robot = args.robot or next((s.extras.robot for s in sessions if s.extras.robot), "")
+    with result_folder(args.out, overwrite=args.overwrite) as tmp:
+        m = identify(args.urdf, sessions, observers, args.rule, args.safety, robot)
+        m.provenance["rule"] = {"threshold": args.rule, "safety": args.safety, "sample_rate_hz": fs}
+        m.provenance["leave_one_log_out"] = loo = (
+            leave_one_out(args.urdf, sessions, observers, args.rule, args.safety, robot) if len(sessions) > 1 else [])
+        m.save(tmp, args.urdf)
+    for k, T in m.thresholds.items():
+        print(f"{k:6s} thresholds ({T.rule}, safety {T.safety:g}) {np.round(T.half_width(), 2).tolist()} N·m")
+    print(f"torque scale {np.round(m.drive.scale, 3).tolist()}")
+    for rec in loo:
+        for k, v in rec["observers"].items():
+            print(f"left out {rec['left_out']}: {k:6s} false-alarm samples {v['false_alarm_samples']} "
+                  f"({100 * v['false_alarm_fraction']:.2f} %), pulses {v['pulses_detected']}/{v['pulses']}, delay "
+                  f"median {v['median_delay_ms']:.0f} / max {v['max_delay_ms']:.0f} ms")
+    print(f"wrote {args.out}/ (model.json, robot.urdf)")
+    return 0
+
+
+def _model_and_session(args, what):
+    """The saved model, its URDF and the one --log as a session (refused for another robot)."""
+    from .detector_model import DetectorModel
+
+    m = DetectorModel.load(args.model)
+    urdf = Path(args.model) / "robot.urdf"
+    if len(args.log) != 1:
+        raise ValueError(f"{args.offline_command} takes one --log ({what})")
+    m.check_robot(urdf)
+    (s,) = _sessions(urdf, args)
+    return m, urdf, s
+
+
+def _cmd_calibrate(args):
+    from .detector_model import calibrate
+
+    m, urdf, s = _model_and_session(args, "a collision-free run of the deployment session")
+    with result_folder(args.out, overwrite=args.overwrite) as tmp:
+        m2, rep = calibrate(m, s, min_fraction=args.min_fraction)
+        m2.save(tmp, urdf)
+    print(f"calibrated on {s.name} ({s.t[-1] - s.t[0]:.1f} s): friction level {np.round(m2.drive.level, 2).tolist()}, "
+          f"offset {np.round(m2.drive.offset, 2).tolist()} N·m")
+    for k, T in m2.thresholds.items():
+        print(f"{k:6s} thresholds {np.round(T.half_width(), 2).tolist()} N·m (scale "
+              f"{np.round(rep[k]['threshold_scale'], 2).tolist()})")
+    print(f"wrote {args.out}/")
+    return 0
+
+
+def _write_csv(path, t, cols: dict):
+    names = list(cols)
+    data = np.column_stack([t] + [cols[k] for k in names])
+    with open(path, "w", newline="") as f:
+        f.write(",".join(["t"] + names) + "\n")
+        np.savetxt(f, data, delimiter=",", fmt="%.10g")
+
+
+def _cmd_detect(args):
+    from .detector_model import detect
+    from .scoring import detection_scores, detection_scores_with_grace
+
+    m, urdf, s = _model_and_session(args, "the log to run the detector on")
+    out = detect(m, s)
+    n = m.drive.n
+    with result_folder(args.out, overwrite=args.overwrite) as tmp:
+        cols = {}
+        for k, f in out["flags"].items():
+            cols[k] = f.any(axis=1).astype(int)
+        for k, f in out["flags"].items():
+            cols.update({f"{k}_j{j + 1}": f[:, j].astype(int) for j in range(n)})
+        _write_csv(tmp / "flags.csv", s.t, cols)
+        _write_csv(tmp / "residuals.csv", s.t, {f"{k}_r{j + 1}": r[:, j] for k, r in out["residuals"].items()
+                                                for j in range(n)})
+        metrics = None
+        if s.log.label is not None:
+            metrics = {k: {"standard": detection_scores(s.t, f, s.log.label),
+                           "lenient_grace_0.5s": detection_scores_with_grace(s.t, f, s.log.label, 0.5)}
+                       for k, f in out["flags"].items()}
+            write_json(tmp / "metrics.json", {"metrics": metrics, "log": s.name, "sha256": s.sha256,
+                                              "model": str(args.model), "versions": versions()})
+        from .plotting import plot_detection
+
+        plot_detection(s.t, out["residuals"], {k: m.thresholds[k] for k in out["residuals"]}, s, out["flags"],
+                       tmp / "residuals.png", title=f"offline detect: {s.name}")
+    for k, f in out["flags"].items():
+        line = f"{k:6s} flagged samples {int(f.any(axis=1).sum())} of {s.t.size}"
+        if metrics:
+            d = metrics[k]["standard"]
+            line += (f"; detected {d['detected']}/{d['events']}, delay median {d['median_delay_ms']:.0f} / max "
+                     f"{d['max_delay_ms']:.0f} ms, false-alarm samples {d['false_alarm_samples']} "
+                     f"({100 * d['false_alarm_fraction']:.2f} %)")
+        print(line)
+    print(f"wrote {args.out}/ (flags.csv, residuals.csv{', metrics.json' if metrics else ''}, residuals.png)")
     return 0

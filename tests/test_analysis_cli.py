@@ -23,3 +23,15 @@ def test_bandwidth_report(tmp_path):
     d = json.loads((out / "bandwidth.json").read_text())
     assert abs(d["gm_bandwidth"][0]["continuous"] - 7.5) < 1e-6
     assert (out / "gm_bode.png").is_file() and (out / "report.html").is_file()
+
+
+def test_m0609_study_writes_report(tmp_path, capsys):
+    out = tmp_path / "m"
+    assert main(["m0609-study", "--out", str(out)]) == 0
+    d = json.loads((out / "study.json").read_text())
+    cal20 = next(c for c in d["calibration"] if c["calibration_s"] == 20)
+    for k in ("GM", "NSOMO"):  # the README's calibration-length finding: 20 s suffice here
+        assert cal20["calibrated"][k]["false_alarm_fraction"] < 0.005
+        assert cal20["calibrated"][k]["pulses_detected"] == cal20["calibrated"][k]["pulses"]
+    assert len(d["controller"]["thresholds_nm"]) == 6 and (out / "report.md").is_file()
+    assert "calibrated on 20 s" in capsys.readouterr().out

@@ -15,7 +15,7 @@ def test_detect_isolates_every_contact_and_raises_no_false_alarm_in_range(tmp_pa
         assert len(inside) >= 5
         assert all(free[k]["alarm_events"] == 0 for k in inside), (o, free)
         for name, dm in r["tvdt"]["collision"].items():
-            assert dm["detected"] == dm["contacts"] > 0, (o, name)
+            assert dm["detected"] == dm["events"] > 0, (o, name)
             for ev in dm["event_isolation"]:
                 assert ev["isolated"] == ev["touched"], (o, name, ev)
     for f in ("metrics.json", "table.md", "report.md", "roc.png"):

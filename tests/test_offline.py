@@ -63,8 +63,13 @@ def test_offline_cli_on_labelled_two_link_log(arm_log, tmp_path, capsys):
     assert rc == 0, capsys.readouterr().err
     m = json.loads((out / "metrics.json").read_text())["metrics"]
     for k in ("GM", "SOMO", "NSOMO"):
-        assert m[k]["contacts"] == 3
+        assert m[k]["events"] == 3 and m[k]["variant"] == "standard"
         assert {"delay_ms", "missed", "false_alarm_events", "false_alarm_fraction"} <= set(m[k])
+    # false alarms sample by sample outside the labels: a detector that flags everything fails here (fraction
+    # 1.0). GM with the paper's 2-DOF gain (K = 7.5) is not held to it: its TVDT from the first 55 % flags
+    # 78 % of the label-0 samples of the rest (measured), which the old 0.5 s grace window hid.
+    for k in ("SOMO", "NSOMO"):
+        assert m[k]["false_alarm_fraction"] < 0.01, (k, m[k]["false_alarm_fraction"])
     assert m["NSOMO"]["detected"] == 3 and m["GM"]["detected"] == 3
     assert all(0 <= d < 400 for k in ("GM", "NSOMO") for d in m[k]["delay_ms"])  # within the 0.4 s pulses
     assert (out / "tvdt_NSOMO.json").is_file() and (out / "estimates.npz").is_file()
@@ -102,7 +107,7 @@ def test_real_panda_log(tmp_path):
     cv = summaries["cross_validated"]
     for k in ("GM", "SOMO", "NSOMO"):
         assert cv[k]["heldout_alarm_events"] == 0  # identified on 60 %, no alarm on the held-out 40 %
-        assert cv[k]["pulses"]["contacts"] == 12 and cv[k]["pulses"]["delay_ms"]
+        assert cv[k]["pulses"]["events"] == 12 and cv[k]["pulses"]["delay_ms"]
     log = read_log(tmp_path / "p" / "panda_log.csv", n=7)
     assert log.t.size == 20544
     # the identified model fits the log as parameters.json's README says (in-sample RMS torque error)

@@ -119,3 +119,22 @@ def test_wheel_carries_data_and_c_sources(tmp_path):
                  "nsomo_cosim/scenarios/paper-2dof.toml", "plants/panda/gaz_log.py"):
         assert name in names, name
     assert not any(n.startswith(("tests/", "shared/")) for n in names)
+
+
+def test_panda_log_from_a_user_folder_equals_the_packaged_copy(tmp_path):
+    """--data DIR (uncompressed originals) keeps working and reads the same numbers."""
+    import gzip
+
+    import numpy as np
+
+    from plants.panda.gaz_log import gaz_dir, load_gaz_log
+
+    for f in gaz_dir().glob("exciting_traj_*.txt.gz"):
+        (tmp_path / f.name[:-3]).write_bytes(gzip.decompress(f.read_bytes()))
+    a, b = load_gaz_log(), load_gaz_log(tmp_path)
+    for k in ("t", "q", "dq", "tau"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+    assert a.t.size == 20544
+    (tmp_path / "exciting_traj_time.txt").unlink()
+    with pytest.raises(FileNotFoundError, match="exciting_traj_time"):
+        load_gaz_log(tmp_path)

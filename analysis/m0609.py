@@ -1,0 +1,150 @@
+"""The Doosan M0609 study: detection that transfers between sessions of a real robot it was never tuned on.
+
+``nsomo-cosim m0609-study --out DIR`` (about 30 s) on the two packaged collision-free logs
+(``free_joint``, 2019-03-28, 5 kg payload; ``free_random``, 2019-04-02, none), with everything identified
+by the package's own ``offline identify`` path (:mod:`nsomo_cosim.detector_model`):
+
+1. **leave-one-session-out** for each threshold rule and safety factor: identify on one session, then
+   on the other the false-alarm samples (standard metrics; the log is collision-free) and the
+   detection of synthetic trapezoidal pulses (30 ms rise, 0.3 s hold, amplitude 2 × the largest
+   observer threshold per joint) added to its torque;
+2. **calibration length**: identify on both logs, calibrate on the first ``T`` s of ``free_random``,
+   then false alarms and pulses on the rest of it (the deployment protocol, same day);
+3. the robot controller's own residual on the same logs with the issue's rule (1.1 × max over both
+   free logs), for reference.
+
+Results: ``DIR/report.md``, ``report.html``, ``study.json``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from nsomo_cosim import detector_model as DM
+from nsomo_cosim.resources import data_path, open_text
+from nsomo_cosim.results import result_folder, versions, write_json
+from nsomo_cosim.scoring import detection_scores
+
+from ._report import Report
+
+LOGS = ("free_joint", "free_random")
+
+
+def sessions():
+    d = data_path("doosan_m0609")
+    urdf = d / "m0609.urdf"
+    return urdf, [DM.load_session(urdf, d / f"{n}.csv.gz", d / f"extras_{n}.json") for n in LOGS]
+
+
+def _slice(s: DM.Session, sel) -> DM.Session:
+    lg = s.log
+    log = replace(lg, t=lg.t[sel], q=lg.q[sel], dq=lg.dq[sel], tau=lg.tau[sel],
+                  ddq=None if lg.ddq is None else lg.ddq[sel], label=None if lg.label is None else lg.label[sel])
+    return replace(s, log=log, t=s.t[sel], ID=s.ID[sel], g=s.g[sel], p=s.p[sel], beta=s.beta[sel])
+
+
+def _score(model, s, amp):
+    free = DM.detect(model, s)
+    E, label, onsets = DM.synthetic_pulses(s.t, amp, n_pulses=min(12, int((s.t[-1] - s.t[0]) / 1.5)))
+    pul = DM.detect(model, DM.with_pulses(s, E, label))
+    out = {}
+    for k in model.observers:
+        fa = detection_scores(s.t, free["flags"][k], np.zeros(s.t.size))
+        pu = detection_scores(s.t, pul["flags"][k], label)
+        out[k] = {"false_alarm_fraction": fa["false_alarm_fraction"], "false_alarm_samples": fa["false_alarm_samples"],
+                  "pulses_detected": pu["detected"], "pulses": pu["events"], "median_delay_ms": pu["median_delay_ms"],
+                  "max_delay_ms": pu["max_delay_ms"], "thresholds_nm": model.thresholds[k].half_width().tolist()}
+    return out
+
+
+def controller_residual():
+    """The controller's own residual: thresholds 1.1 × max |res| over both free logs; its false alarms."""
+    d = data_path("doosan_m0609")
+    res = {}
+    for n in LOGS:
+        with open_text(d / f"{n}_ctrl_residual.csv.gz") as f:
+            res[n] = np.loadtxt(f, delimiter=",", skiprows=1)[:, 1:7]
+    thr = 1.1 * np.max([np.abs(r).max(0) for r in res.values()], axis=0)
+    return {"thresholds_nm": thr.tolist(),
+            "false_alarm_fraction": {n: float((np.abs(r) > thr).any(1).mean()) for n, r in res.items()}}
+
+
+def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "tvdt"), cal_seconds=(5, 10, 20)):
+    t0 = time.perf_counter()
+    urdf, S = sessions()
+    obs = DM.default_observers(100.0)
+    loso = []
+    for rule in rules:
+        for sf in safeties:
+            for rec in DM.leave_one_out(urdf, S, obs, rule=rule, safety=sf):
+                loso.append({"rule": rule, "safety": sf, **rec})
+    model = DM.identify(urdf, S, obs, "fixed", 1.5, "doosan_m0609")
+    fr = S[1]
+    cal = []
+    for T in cal_seconds:
+        head = fr.t < fr.t[0] + T
+        m2, _ = DM.calibrate(model, _slice(fr, head))
+        rest = _slice(fr, ~head)
+        amp = np.max([t.half_width() for t in model.thresholds.values()], axis=0)
+        cal.append({"calibration_s": T, "evaluated_s": float(rest.t[-1] - rest.t[0]),
+                    "calibrated": _score(m2, rest, amp), "uncalibrated": _score(model, rest, amp),
+                    "friction_level": m2.drive.level.tolist(), "offset_nm": m2.drive.offset.tolist()})
+    ctrl = controller_residual()
+    wall = time.perf_counter() - t0
+    with result_folder(out, overwrite=overwrite) as tmp:
+        write_json(tmp / "study.json", {"leave_one_session_out": loso, "calibration": cal, "controller": ctrl,
+                                        "torque_scale": model.drive.scale.tolist(), "wall_s": wall,
+                                        "versions": versions()})
+        R = Report("Doosan M0609: detection across sessions")
+        R.p("Regenerate with `nsomo-cosim m0609-study --out DIR`. Two real collision-free logs (100 Hz, 6 joints), "
+            "default gains for 100 Hz (GM K = 25, SOMO T = 10, Q = 200, NSOMO Table 1), drive model with torque scale "
+            "and asymmetric, load-dependent friction. False alarms: standard metrics (fraction of all label-0 "
+            "samples). Pulses: trapezoids, 30 ms rise, 0.3 s hold, amplitude 2 × the largest observer threshold "
+            "of the joint.")
+        R.p(f"Identified torque scale a (measured / rigid-body): {np.round(model.drive.scale, 3).tolist()}.")
+        R.h("Leave one session out")
+        R.table(["rule", "safety", "left out", "observer", "false-alarm samples", "pulses", "delay median / max (ms)",
+                 "thresholds (N·m)"],
+                [[r["rule"], r["safety"], r["left_out"], k, f"{v['false_alarm_samples']} "
+                  f"({100 * v['false_alarm_fraction']:.2f} %)", f"{v['pulses_detected']}/{v['pulses']}",
+                  f"{v['median_delay_ms']:.0f} / {v['max_delay_ms']:.0f}", np.round(v["thresholds_nm"], 1).tolist()]
+                 for r in loso for k, v in r["observers"].items()])
+        R.h("Calibration on the first T s of free_random (identified on both logs, fixed, safety 1.5)")
+        R.table(["T (s)", "observer", "calibrated: false alarms", "pulses", "delay median / max (ms)",
+                 "thresholds (N·m)", "uncalibrated: false alarms", "delay median (ms)"],
+                [[c["calibration_s"], k, f"{100 * v['false_alarm_fraction']:.2f} %",
+                  f"{v['pulses_detected']}/{v['pulses']}", f"{v['median_delay_ms']:.0f} / {v['max_delay_ms']:.0f}",
+                  np.round(v["thresholds_nm"], 1).tolist(),
+                  f"{100 * c['uncalibrated'][k]['false_alarm_fraction']:.2f} %",
+                  f"{c['uncalibrated'][k]['median_delay_ms']:.0f}"] for c in cal for k, v in c["calibrated"].items()])
+        R.h("The controller's own residual (reference)")
+        R.p(f"Thresholds 1.1 × max over both free logs: {np.round(ctrl['thresholds_nm'], 2).tolist()} N·m; false-alarm "
+            f"samples on the free logs: " + ", ".join(f"{k} {100 * v:.2f} %" for k, v in
+                                                       ctrl["false_alarm_fraction"].items()) + " (in-sample).")
+        R.write(tmp)
+    return {"loso": loso, "calibration": cal, "controller": ctrl, "wall_s": wall}
+
+
+def register(sub):
+    p = sub.add_parser("m0609-study", help="Doosan M0609: leave-one-session-out detection and calibration length",
+                       description="Detection across sessions on the packaged M0609 logs.")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--overwrite", action="store_true")
+
+    def _cmd(args):
+        r = run_study(args.out, overwrite=args.overwrite)
+        for c in r["calibration"]:
+            for k, v in c["calibrated"].items():
+                print(f"calibrated on {c['calibration_s']:>2} s: {k:6s} false alarms "
+                      f"{100 * v['false_alarm_fraction']:.2f} %, pulses {v['pulses_detected']}/{v['pulses']}, "
+                      f"median {v['median_delay_ms']:.0f} ms")
+        print(f"wrote {args.out}/report.md, report.html, study.json in {r['wall_s']:.0f} s")
+        return 0
+
+    p.set_defaults(func=_cmd)
+
+
+__all__ = ["run_study", "sessions", "controller_residual", "register"]

@@ -1,0 +1,374 @@
+"""A saved detector for recorded logs of one robot: identify it on collision-free logs of several
+sessions, calibrate it on a short free run of the deployment session, detect with it.
+
+``MODEL_DIR`` (written by ``nsomo-cosim offline identify``, read by ``offline detect`` and
+``offline calibrate``) holds everything detection needs::
+
+    model.json      robot (name, URDF sha256 and joint names, armature), observers and their
+                    parameters, the drive model (torque scale, friction), per observer the thresholds
+                    and the rule that chose them, provenance (each log's sha256, extras, package version)
+    robot.urdf      a copy of the URDF
+    tvdt_<OBS>.json when the rule is "tvdt"
+
+Threshold rules (per observer, per joint): ``"fixed"``: ``safety × max |r|`` over every
+identification log; ``"tvdt"``: the paper's TVDT (eq. 43-46) identified on the stacked residuals with
+that safety factor. The residuals are those of the observers fed with the drive model's torque and
+friction (:mod:`nsomo_cosim.drive_model`).
+
+Gains for a log's sample rate (:func:`default_observers`): GM ``K = min(50, fs / 4)`` 1/s (explicit
+Euler is stable for ``K h < 2``; ``K h = 0.25`` follows a step to 90 % in 8 samples); SOMO ``T = 10``,
+``Q = 200`` N·m/s (σ must follow robot-scale torques of tens of N·m within 0.1-0.2 s, where the
+paper's 2-DOF ``Q = 20`` needs a second); NSOMO the paper's Table 1. A TOML file with tables
+``[GM]``, ``[SOMO]``, ``[NSOMO]`` replaces them (only the observers it names are run).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import tomllib
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from .detection import TVDT, identify_tvdt, indicator
+from .drive_model import DriveModel, calibrate_drive_model, identify_drive_model
+from .observers import GMParams, NSOMOParams, SOMOParams, observer_from_params, run_observer
+
+__all__ = ["Session", "load_session", "default_observers", "load_observer_config", "DetectorModel", "identify",
+           "calibrate", "detect", "synthetic_pulses", "OBSERVER_PARAMS"]
+
+OBSERVER_PARAMS = {"GM": GMParams, "SOMO": SOMOParams, "NSOMO": NSOMOParams}
+FORMAT = "nsomo-cosim detector model v1"
+
+
+def _sha256(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+@dataclass
+class Session:
+    """One log, prepared: the log, the robot model with that log's extras, and the model terms."""
+
+    name: str
+    log: object
+    extras: object
+    t: np.ndarray
+    ID: np.ndarray
+    g: np.ndarray
+    p: np.ndarray
+    beta: np.ndarray
+    sha256: str
+    extras_path: str | None
+
+    @property
+    def free(self) -> np.ndarray:
+        """Collision-free samples (all, unless the log has a label column)."""
+        return np.ones(self.t.size, bool) if self.log.label is None else ~self.log.label
+
+
+def load_session(urdf, log_path, extras_path=None, sort: bool = False) -> Session:
+    """Read a log and compute what every later step needs (accelerations: zero-phase, offline)."""
+    from .offline import RobotExtras, accelerations, read_log
+    from .robot_model import URDFModel
+
+    base = URDFModel(urdf)
+    extras = RobotExtras.load(extras_path, base.n) if extras_path else RobotExtras()
+    model = URDFModel(urdf, armature=extras.armature, payload=extras.payload) if (
+        extras.armature is not None or extras.payload is not None) else base
+    log = read_log(log_path, n=model.n, sort=sort)
+    log.tau = extras.corrected_torque(log.tau)
+    ddq = log.ddq if log.ddq is not None else accelerations(log.t, log.dq)
+    ID = model.inverse_dynamics(log.q, log.dq, ddq)
+    g = model.gravity(log.q)
+    p, beta = model.terms(log.q, log.dq)
+    return Session(Path(log_path).name, log, extras, log.t, ID, g, p, beta, _sha256(log_path),
+                   None if extras_path is None else str(extras_path))
+
+
+def default_observers(fs_hz: float) -> dict:
+    """Observer parameters for a log sampled at ``fs_hz`` (module docstring)."""
+    if not fs_hz > 0:
+        raise ValueError(f"sample rate must be > 0, got {fs_hz}")
+    return {"GM": GMParams(K=min(50.0, fs_hz / 4)), "SOMO": SOMOParams(T=10.0, Q=200.0), "NSOMO": NSOMOParams()}
+
+
+def load_observer_config(path) -> dict:
+    """Observers from a TOML file of tables ``[GM]``, ``[SOMO]``, ``[NSOMO]`` (keys: the parameter names)."""
+    try:
+        d = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"observer config not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"malformed observer config {path}: {exc}") from None
+    return observers_from_dict(d, where=str(path))
+
+
+def observers_from_dict(d: dict, where: str = "observers") -> dict:
+    unknown = set(d) - set(OBSERVER_PARAMS)
+    if unknown or not d:
+        raise ValueError(f"{where}: tables must be among {list(OBSERVER_PARAMS)}, got {sorted(d) or 'none'}")
+    out = {}
+    for name, kw in d.items():
+        cls = OBSERVER_PARAMS[name]
+        allowed = {f.name for f in fields(cls)}
+        if not isinstance(kw, dict) or set(kw) - allowed:
+            got = sorted(kw) if isinstance(kw, dict) else kw
+            raise ValueError(f"{where}: [{name}] takes keys {sorted(allowed)}, got {got}")
+        for k, v in kw.items():
+            vals = v if isinstance(v, list) else [v]
+            if k != "residual" and not all(isinstance(x, int | float) and not isinstance(x, bool) for x in vals):
+                raise ValueError(f"{where}: [{name}] {k} must be a number or a list of numbers, got {v!r}")
+        out[name] = cls(**kw)
+    return out
+
+
+def _params_dict(params) -> dict:
+    return {k: (np.asarray(v).tolist() if not isinstance(v, str) else v) for k, v in asdict(params).items()}
+
+
+def residuals(session: Session, drive: DriveModel, observers: dict) -> dict:
+    """Residual (N, n) per observer on a session, with the drive model's torque and friction."""
+    tau, rho = drive.observer_inputs(session.log.tau, session.log.dq, session.g)
+    n = drive.n
+    return {k: run_observer(observer_from_params(v, n), session.t, tau, session.p, session.beta, rho)
+            for k, v in observers.items()}
+
+
+@dataclass
+class Threshold:
+    """Per-joint detection threshold of one observer: fixed ``|r| > value`` or a TVDT envelope."""
+
+    rule: str
+    safety: float
+    fixed: np.ndarray | None = None
+    tvdt: TVDT | None = None
+
+    def flags(self, r, session: Session, ddq=None) -> np.ndarray:
+        if self.rule == "fixed":
+            return np.abs(r) > self.fixed
+        from .offline import accelerations
+
+        ddq = accelerations(session.t, session.log.dq) if ddq is None else ddq
+        return indicator(r, *self.tvdt.envelope(session.log.q, session.log.dq, ddq))
+
+    def scaled(self, factor) -> Threshold:
+        f = np.asarray(factor, float)
+        if self.rule == "fixed":
+            return Threshold("fixed", self.safety, self.fixed * f)
+        return Threshold("tvdt", self.safety, None, TVDT(self.tvdt.theta, self.tvdt.v_upper * f, self.tvdt.v_lower * f,
+                                                         self.tvdt.gamma, self.tvdt.robot, self.tvdt.observer,
+                                                         self.tvdt.fit, self.tvdt.w_min, self.tvdt.w_max))
+
+    def half_width(self) -> np.ndarray:
+        return self.fixed if self.rule == "fixed" else 0.5 * (self.tvdt.v_upper + self.tvdt.v_lower)
+
+
+def fit_thresholds(res_list, sessions, rule: str, safety: float, observer: str, robot: str) -> Threshold:
+    """Thresholds of one observer from its residuals on the collision-free samples of several sessions."""
+    if rule not in ("fixed", "tvdt"):
+        raise ValueError(f"threshold rule must be 'fixed' or 'tvdt', got {rule!r}")
+    if not safety >= 1:
+        raise ValueError(f"safety factor must be >= 1, got {safety}")
+    if rule == "fixed":
+        peak = np.max([np.abs(r[s.free]).max(axis=0) for r, s in zip(res_list, sessions, strict=True)], axis=0)
+        return Threshold("fixed", safety, safety * peak)
+    from .offline import accelerations
+
+    st = [np.concatenate(x) for x in zip(*[(r[s.free], s.log.q[s.free], s.log.dq[s.free],
+                                            accelerations(s.t, s.log.dq)[s.free])
+                                           for r, s in zip(res_list, sessions, strict=True)], strict=True)]
+    return Threshold("tvdt", safety, None, identify_tvdt(*st, safety=safety, robot=robot, observer=observer))
+
+
+@dataclass
+class DetectorModel:
+    robot: str
+    urdf_sha256: str
+    joint_names: list
+    drive: DriveModel
+    observers: dict
+    thresholds: dict
+    provenance: dict
+
+    def save(self, folder, urdf) -> None:
+        folder = Path(folder)
+        shutil.copyfile(urdf, folder / "robot.urdf")
+        th = {}
+        for k, T in self.thresholds.items():
+            th[k] = {"rule": T.rule, "safety": T.safety}
+            if T.rule == "fixed":
+                th[k]["fixed_nm"] = T.fixed.tolist()
+            else:
+                T.tvdt.save(folder / f"tvdt_{k}.json")
+                th[k]["tvdt_file"] = f"tvdt_{k}.json"
+        d = {"format": FORMAT, "robot": self.robot, "urdf_sha256": self.urdf_sha256, "joint_names": self.joint_names,
+             "drive": self.drive.to_dict(), "observers": {k: _params_dict(v) for k, v in self.observers.items()},
+             "thresholds": th, "provenance": self.provenance}
+        from .results import write_json
+
+        write_json(folder / "model.json", d)
+
+    @classmethod
+    def load(cls, folder) -> DetectorModel:
+        folder = Path(folder)
+        f = folder / "model.json"
+        try:
+            d = json.loads(f.read_text())
+        except FileNotFoundError:
+            raise FileNotFoundError(f"no detector model at {folder} (missing model.json; write one with "
+                                    "'nsomo-cosim offline identify')") from None
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"malformed detector model {f}: {exc}") from None
+        if d.get("format") != FORMAT:
+            raise ValueError(f"{f} is not a {FORMAT!r} file (format {d.get('format')!r})")
+        n = len(d["joint_names"])
+        obs = observers_from_dict({k: {kk: vv for kk, vv in v.items()} for k, v in d["observers"].items()}, str(f))
+        th = {}
+        for k, v in d["thresholds"].items():
+            if v["rule"] == "fixed":
+                th[k] = Threshold("fixed", v["safety"], np.array(v["fixed_nm"], float))
+            else:
+                th[k] = Threshold("tvdt", v["safety"], None, TVDT.load(folder / v["tvdt_file"], n=n))
+        return cls(d["robot"], d["urdf_sha256"], d["joint_names"], DriveModel.from_dict(d["drive"], n), obs, th,
+                   d["provenance"])
+
+    def check_robot(self, urdf) -> None:
+        """Refuse a URDF with other joints than the model's."""
+        from .robot_model import URDFModel
+
+        m = URDFModel(urdf)
+        if m.joint_names != self.joint_names:
+            raise ValueError(f"the detector model is for joints {self.joint_names} ({len(self.joint_names)}), the URDF "
+                             f"{urdf} has {m.joint_names} ({m.n})")
+
+
+def synthetic_pulses(t, thresholds_nm, n_pulses: int = 12, amplitude_factor: float = 2.0, rise_s: float = 0.03,
+                     hold_s: float = 0.3, seed: int = 0):
+    """Trapezoidal external-torque pulses of known timing to add to a collision-free log.
+
+    Pulse i acts on joint ``i mod n`` with amplitude ``amplitude_factor × thresholds_nm[j]`` and random sign,
+    rising linearly over ``rise_s``, held ``hold_s``, falling over ``rise_s``; onsets are spread over the log.
+    Returns ``(E (N, n) N·m, label (N,) bool, onsets (K,) s)``. Inject with ``tau - E`` (the actuators would
+    have needed ``tau - E`` for the recorded motion had ``E`` acted), so the observers estimate ``+E``.
+    """
+    t = np.asarray(t, float)
+    thr = np.asarray(thresholds_nm, float)
+    n = thr.size
+    rng = np.random.default_rng(seed)
+    width = 2 * rise_s + hold_s
+    slots = np.linspace(t[0] + 0.5, t[-1] - width - 0.5, n_pulses + 1)
+    gap = slots[1] - slots[0] - width
+    if gap <= 0:
+        raise ValueError(f"the log ({t[-1] - t[0]:.1f} s) is too short for {n_pulses} pulses of {width:.2f} s")
+    onsets = slots[:-1] + rng.uniform(0.1, 0.9, n_pulses) * gap
+    E = np.zeros((t.size, n))
+    label = np.zeros(t.size, bool)
+    for i, on in enumerate(onsets):
+        j = i % n
+        x = t - on
+        shape = np.clip(np.minimum(x / rise_s, (width - x) / rise_s), 0.0, 1.0)
+        E[:, j] += np.sign(rng.uniform(-1, 1)) * amplitude_factor * thr[j] * shape
+        label |= shape > 0
+    return E, label, onsets
+
+
+def identify(urdf, sessions: list, observers: dict, rule: str = "fixed", safety: float = 1.2, robot: str = "",
+             eps: float = 0.02, load_min_nm: float = 5.0) -> DetectorModel:
+    """Drive model and thresholds from the collision-free samples of every session."""
+    from . import __version__
+    from .robot_model import URDFModel
+
+    drive = identify_drive_model([(s.ID[s.free], s.g[s.free], s.log.dq[s.free], s.log.tau[s.free]) for s in sessions],
+                                 eps=eps, load_min_nm=load_min_nm)
+    res = [residuals(s, drive, observers) for s in sessions]
+    th = {k: fit_thresholds([r[k] for r in res], sessions, rule, safety, k, robot) for k in observers}
+    m = URDFModel(urdf)
+    prov = {"package_version": __version__, "logs": [{"name": s.name, "sha256": s.sha256, "extras": s.extras_path,
+                                                      "samples": int(s.t.size), "free_samples": int(s.free.sum())}
+                                                     for s in sessions]}
+    return DetectorModel(robot, _sha256(urdf), m.joint_names, drive, observers, th, prov)
+
+
+def calibrate(model: DetectorModel, session: Session, min_fraction: float = 0.5) -> tuple[DetectorModel, dict]:
+    """Re-estimate the session-dependent parts on a collision-free run of the deployment session: the
+    drive model's friction level and offset, then each threshold's scale (per joint: the calibration run's
+    need, ``safety × max |r| / half-width``, never below ``min_fraction`` of the identified thresholds)."""
+    free = session.free
+    drive = calibrate_drive_model(model.drive, session.ID[free], session.g[free], session.log.dq[free],
+                                  session.log.tau[free])
+    res = residuals(session, drive, model.observers)
+    th, report = {}, {}
+    for k, T in model.thresholds.items():
+        r = res[k][free]
+        if T.rule == "fixed":
+            need = T.safety * np.abs(r).max(axis=0) / T.fixed
+        else:
+            from .offline import accelerations
+
+            ddq = accelerations(session.t, session.log.dq)[free]
+            c = T.tvdt.center(session.log.q[free], session.log.dq[free], ddq)
+            e = r - c
+            need = T.safety * np.maximum(e.max(0) / np.maximum(T.tvdt.v_upper, 1e-12),
+                                         -e.min(0) / np.maximum(T.tvdt.v_lower, 1e-12))
+        factor = np.maximum(need, min_fraction)
+        th[k] = T.scaled(factor)
+        report[k] = {"threshold_scale": factor.tolist()}
+    prov = {**model.provenance, "calibration": {"log": session.name, "sha256": session.sha256,
+                                                "samples": int(session.t.size),
+                                                "duration_s": float(session.t[-1] - session.t[0]),
+                                                "min_fraction": min_fraction, **report}}
+    return DetectorModel(model.robot, model.urdf_sha256, model.joint_names, drive, model.observers, th, prov), report
+
+
+def detect(model: DetectorModel, session: Session) -> dict:
+    """Residuals and flags (N, n) per observer on a session."""
+    if session.log.n != model.drive.n:
+        raise ValueError(f"the log has {session.log.n} joints, the detector model {model.drive.n}")
+    res = residuals(session, model.drive, model.observers)
+    from .offline import accelerations
+
+    ddq = accelerations(session.t, session.log.dq)
+    return {"residuals": res, "flags": {k: model.thresholds[k].flags(res[k], session, ddq) for k in res}}
+
+
+def with_pulses(session: Session, E, label) -> Session:
+    """The session with the external torque ``E`` injected (``tau - E``) and ``label`` as its label."""
+    from dataclasses import replace
+
+    return replace(session, log=replace(session.log, tau=session.log.tau - E, label=np.asarray(label, bool)))
+
+
+def leave_one_out(urdf, sessions: list, observers: dict, rule: str = "fixed", safety: float = 1.2, robot: str = "",
+                  pulse_factor: float = 2.0, n_pulses: int = 12, **kw) -> list[dict]:
+    """For each session: identify on the others, then on the left-out one the false-alarm samples
+    (standard metrics, the whole log collision-free) and the detection of :func:`synthetic_pulses` whose
+    amplitude is ``pulse_factor`` × the largest threshold among the observers, per joint."""
+    from .scoring import detection_scores
+
+    if len(sessions) < 2:
+        raise ValueError("leave-one-log-out needs at least two logs")
+    out = []
+    for i, s in enumerate(sessions):
+        m = identify(urdf, [x for j, x in enumerate(sessions) if j != i], observers, rule, safety, robot, **kw)
+        amp = np.max([T.half_width() for T in m.thresholds.values()], axis=0)
+        free = detect(m, s)
+        E, label, onsets = synthetic_pulses(s.t, amp, n_pulses=min(n_pulses, max(1, int((s.t[-1] - s.t[0]) / 1.5))),
+                                            amplitude_factor=pulse_factor)
+        pulsed = detect(m, with_pulses(s, E, label))
+        rec = {"left_out": s.name, "identified_on": [x.name for j, x in enumerate(sessions) if j != i],
+               "pulse_amplitude_nm": (pulse_factor * amp).tolist(), "pulses": int(len(onsets)), "observers": {}}
+        for k in observers:
+            fa = detection_scores(s.t, free["flags"][k], np.zeros(s.t.size))
+            pu = detection_scores(s.t, pulsed["flags"][k], label)
+            rec["observers"][k] = {"false_alarm_fraction": fa["false_alarm_fraction"],
+                                   "false_alarm_samples": fa["false_alarm_samples"],
+                                   "false_alarm_events": fa["false_alarm_events"],
+                                   "thresholds_nm": m.thresholds[k].half_width().tolist(),
+                                   "pulses_detected": pu["detected"], "pulses": pu["events"],
+                                   "median_delay_ms": pu["median_delay_ms"], "max_delay_ms": pu["max_delay_ms"],
+                                   "pulse_false_alarm_fraction": pu["false_alarm_fraction"]}
+        out.append(rec)
+    return out

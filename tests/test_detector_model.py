@@ -1,0 +1,162 @@
+"""Drive model, saved detector model and the offline identify / calibrate / detect commands."""
+
+import json
+
+import numpy as np
+import pytest
+
+from nsomo_cosim import detector_model as DM
+from nsomo_cosim.cli import main
+from nsomo_cosim.drive_model import DriveModel, calibrate_drive_model, drive_features, identify_drive_model
+from nsomo_cosim.resources import data_path
+
+M0609 = data_path("doosan_m0609")
+
+
+def _synthetic(seed, level=1.0, offset=0.0, N=4000, n=3):
+    rng = np.random.default_rng(seed)
+    t = np.arange(N) * 0.01
+    dq = np.sin(np.outer(t, [0.7, 1.1, 1.9]) + rng.uniform(0, 6, n)) * [1.0, 0.8, 0.5]
+    ID = 30 * np.sin(np.outer(t, [0.3, 0.5, 0.9])) + 5 * rng.normal(size=(N, n))
+    g = 20 * np.cos(np.outer(t, [0.2, 0.4, 0.6])) + 25
+    return ID, g, dq
+
+
+A_TRUE = np.array([1.0, 1.2, 0.7])
+C_TRUE = np.array([[8.0, 6.0, 3.0, 2.0, 0.5, 0.0], [12.0, 15.0, 5.0, 4.0, -1.0, 0.05], [2.0, 2.5, 1.0, 1.5, 0.2, 0.02]])
+
+
+def _tau(ID, g, dq, level=1.0, offset=0.0, noise=0.0, seed=0):
+    m = DriveModel(A_TRUE, C_TRUE, 0.02, level=level, offset=offset)
+    return m.scale * ID + m.measured_friction(dq, g) + noise * np.random.default_rng(seed).normal(size=ID.shape)
+
+
+def test_drive_model_recovers_scale_and_friction():
+    """Noise-free data from a known model: least squares returns it (a closed form check)."""
+    ID, g, dq = _synthetic(0)
+    m = identify_drive_model([(ID, g, dq, _tau(ID, g, dq))], load_min_nm=5.0)
+    np.testing.assert_allclose(m.scale, A_TRUE, rtol=1e-9)
+    np.testing.assert_allclose(m.coef, C_TRUE, rtol=1e-7, atol=1e-8)
+    tau, rho = m.observer_inputs(_tau(ID, g, dq), dq, g)
+    np.testing.assert_allclose(tau - rho, ID, atol=1e-8)  # what the observers see: the rigid-body torque
+
+
+def test_load_term_left_out_where_the_load_never_varies():
+    ID, g, dq = _synthetic(1)
+    g[:, 0] = 1e-3  # joint 1 carries no gravity load: its load feature would only extrapolate
+    m = identify_drive_model([(ID, g, dq, _tau(ID, g, dq))], load_min_nm=5.0)
+    assert m.fit["joint1"]["load_term"] is False and m.coef[0, -1] == 0.0
+    assert m.fit["joint2"]["load_term"] is True
+
+
+def test_calibration_recovers_a_new_friction_level_and_offset():
+    ID, g, dq = _synthetic(2)
+    m = identify_drive_model([(ID, g, dq, _tau(ID, g, dq))])
+    ID2, g2, dq2 = _synthetic(3, N=2000)
+    c = calibrate_drive_model(m, ID2, g2, dq2, _tau(ID2, g2, dq2, level=1.4, offset=[0.5, -2.0, 0.1]))
+    np.testing.assert_allclose(c.level, 1.4, rtol=1e-7)
+    np.testing.assert_allclose(c.offset, [0.5, -2.0, 0.1], atol=1e-7)
+    np.testing.assert_array_equal(c.scale, m.scale)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"scale": [1.0, -1.0]}, "torque sign"),
+    ({"coef": np.zeros((2, 5))}, "coef finite"),
+    ({"eps": 0.0}, "eps"),
+])
+def test_bad_drive_models_named(kw, match):
+    args = {"scale": [1.0, 1.0], "coef": np.zeros((2, 6)), "eps": 0.02} | kw
+    with pytest.raises(ValueError, match=match):
+        DriveModel(**args)
+
+
+def test_smooth_sign_has_no_chatter_at_rest():
+    phi = drive_features(np.array([[1e-5], [-1e-5]]), np.zeros((2, 1)), 0.02)
+    assert np.abs(phi[:, 0, 2] - phi[:, 0, 3]).max() < 1e-3  # |tanh| of a 10 µrad/s jitter, not ±1
+
+
+@pytest.fixture(scope="module")
+def m0609():
+    return M0609 / "m0609.urdf", [DM.load_session(M0609 / "m0609.urdf", M0609 / f"{n}.csv.gz",
+                                                  M0609 / f"extras_{n}.json") for n in ("free_joint", "free_random")]
+
+
+def test_m0609_leave_one_session_out(m0609):
+    """The issue's criterion on the real logs: thresholds from one session, < 0.5 % false-alarm samples on the
+    other, synthetic pulses (2 x the largest threshold) detected; measured delays 22-33 ms median."""
+    urdf, S = m0609
+    loo = DM.leave_one_out(urdf, S, DM.default_observers(100.0), rule="fixed", safety=1.5)
+    for rec in loo:
+        for k in ("GM", "NSOMO"):
+            v = rec["observers"][k]
+            assert v["false_alarm_fraction"] < 0.005, (rec["left_out"], k, v)
+            assert v["pulses_detected"] == v["pulses"] == 12 and v["median_delay_ms"] <= 40, (rec["left_out"], k, v)
+    # the same pulses on a detector that never flags: the metric counts them as missed
+    assert DM.synthetic_pulses(S[1].t, np.ones(6))[1].any()
+
+
+def test_model_round_trip_and_refusals(m0609, tmp_path):
+    urdf, S = m0609
+    m = DM.identify(urdf, S, {"NSOMO": DM.default_observers(100.0)["NSOMO"]}, "tvdt", 1.5, "doosan_m0609")
+    m.save(tmp_path, urdf)
+    m2 = DM.DetectorModel.load(tmp_path)
+    a, b = DM.detect(m, S[1]), DM.detect(m2, S[1])
+    np.testing.assert_array_equal(a["flags"]["NSOMO"], b["flags"]["NSOMO"])
+    np.testing.assert_allclose(a["residuals"]["NSOMO"], b["residuals"]["NSOMO"], atol=1e-12)
+    assert m2.provenance["logs"][0]["sha256"] == DM._sha256(M0609 / "free_joint.csv.gz")
+    from plants.two_link import two_link_urdf
+
+    other = tmp_path / "arm.urdf"
+    other.write_text(two_link_urdf())
+    with pytest.raises(ValueError, match="detector model is for joints"):
+        m2.check_robot(other)
+    (tmp_path / "model.json").write_text("{}")
+    with pytest.raises(ValueError, match="not a"):
+        DM.DetectorModel.load(tmp_path)
+
+
+def test_observer_config_validated(tmp_path):
+    f = tmp_path / "o.toml"
+    f.write_text("[GM]\nK = 30\n[NSOMO]\nk = 20.0\n")
+    obs = DM.load_observer_config(f)
+    assert set(obs) == {"GM", "NSOMO"} and float(obs["GM"].K) == 30
+    for text, match in (("[GM]\nK = true\n", "must be a number"), ("[XX]\nK = 1\n", "tables must be"),
+                        ("[GM]\nKK = 1\n", "takes keys"), ("[GM]\nK = -1\n", "K")):
+        f.write_text(text)
+        with pytest.raises(ValueError, match=match):
+            DM.load_observer_config(f)
+
+
+def test_offline_identify_calibrate_detect_cli(tmp_path, capsys):
+    u = str(M0609 / "m0609.urdf")
+    logs = []
+    for n in ("free_joint", "free_random"):
+        logs += ["--log", str(M0609 / f"{n}.csv.gz"), "--extras", str(M0609 / f"extras_{n}.json")]
+    assert main(["offline", "identify", "--urdf", u, *logs, "--out", str(tmp_path / "m")]) == 0
+    d = json.loads((tmp_path / "m" / "model.json").read_text())
+    assert d["provenance"]["leave_one_log_out"] and d["thresholds"]["GM"]["rule"] == "fixed"
+    fr = ["--log", str(M0609 / "free_random.csv.gz"), "--extras", str(M0609 / "extras_free_random.json")]
+    assert main(["offline", "calibrate", "--model", str(tmp_path / "m"), *fr, "--out", str(tmp_path / "m2")]) == 0
+    assert main(["offline", "detect", "--model", str(tmp_path / "m2"), *fr, "--out", str(tmp_path / "d")]) == 0
+    head = (tmp_path / "d" / "flags.csv").read_text().splitlines()[0].split(",")
+    assert head[:4] == ["t", "GM", "SOMO", "NSOMO"] and "NSOMO_j6" in head
+    assert (tmp_path / "d" / "residuals.csv").is_file() and (tmp_path / "d" / "residuals.png").is_file()
+    flags = np.loadtxt(tmp_path / "d" / "flags.csv", delimiter=",", skiprows=1)
+    assert flags[:, 3].mean() < 0.005  # NSOMO on its calibration run
+    # a model for another robot is refused, naming the joints
+    from plants.two_link import two_link_urdf
+
+    (tmp_path / "m2" / "robot.urdf").write_text(two_link_urdf())
+    assert main(["offline", "detect", "--model", str(tmp_path / "m2"), *fr, "--out", str(tmp_path / "e")]) == 2
+    assert "error" in capsys.readouterr().err
+
+
+def test_unidentifiable_scale_is_kept_nominal():
+    """A joint whose rigid-body torque is negligible next to its friction (the Panda's joint 7 on the real
+    log fitted a = 0.02 before this rule): its scale stays 1 and the fit says so."""
+    ID, g, dq = _synthetic(4)
+    tau = _tau(ID, g, dq)
+    ID[:, 2] *= 1e-4
+    m = identify_drive_model([(ID, g, dq, tau + 0.05 * np.random.default_rng(0).normal(size=tau.shape))])
+    assert m.fit["joint3"]["scale_fixed"] and m.scale[2] == 1.0
+    assert not m.fit["joint1"]["scale_fixed"] and abs(m.scale[0] - 1.0) < 1e-2

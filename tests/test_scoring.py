@@ -1,0 +1,74 @@
+"""The standard detection metrics against a labelled series scored by hand (DESIGN.md's definitions)."""
+
+import numpy as np
+import pytest
+
+from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace, runs
+
+H = 0.01
+T = np.arange(20) * H
+#              0  1  2  3  4  5  6  7  8  9 10 11 12 13 14 15 16 17 18 19
+LABEL = np.array([1, 1, 0, 0, 1, 1, 1, 0, 0, 0, 1, 1, 0, 0, 0, 0, 1, 1, 0, 0])
+FLAGS = np.array([0, 1, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 1], bool)
+
+
+def test_runs():
+    np.testing.assert_array_equal(runs(LABEL.astype(bool)), [[0, 2], [4, 7], [10, 12], [16, 18]])
+    assert runs(np.zeros(5, bool)).shape == (0, 2)
+    np.testing.assert_array_equal(runs(np.ones(3, bool)), [[0, 3]])
+
+
+def test_hand_scored_log():
+    """Events [0,2) [4,7) [10,12) [16,18). The first is detected but its onset is the log's first sample
+    (no delay); the second is detected 2 samples after onset (20 ms); the last two are missed. Flagged
+    label-0 samples: 7 (touching the second event), 13-14, 19: 4 samples of 11, 3 events, 1 touching."""
+    s = detection_scores(T, FLAGS, LABEL)
+    assert s["variant"] == "standard"
+    assert (s["events"], s["detected"], s["missed"], s["delays_observed"]) == (4, 2, 2, 3)
+    assert s["delay_ms"] == pytest.approx([20.0])
+    assert s["median_delay_ms"] == pytest.approx(20.0) and s["max_delay_ms"] == pytest.approx(20.0)
+    assert s["mean_delay_ms"] == pytest.approx(20.0)
+    assert (s["false_alarm_samples"], s["label0_samples"]) == (4, 11)
+    assert s["false_alarm_fraction"] == pytest.approx(4 / 11)
+    assert (s["false_alarm_events"], s["false_alarm_events_touching_label"]) == (3, 1)
+    assert s["flagged_samples"] == 6
+
+
+def test_per_joint_flags_count_any_joint():
+    f2 = np.zeros((20, 3), bool)
+    f2[FLAGS, 2] = True
+    assert detection_scores(T, f2, LABEL) == detection_scores(T, FLAGS, LABEL)
+
+
+def test_flag_everything_and_flag_nothing():
+    s = detection_scores(T, np.ones(20, bool), LABEL)
+    assert (s["detected"], s["missed"]) == (4, 0)
+    assert s["delay_ms"] == [0.0, 0.0, 0.0] and s["median_delay_ms"] == 0.0
+    assert s["false_alarm_fraction"] == 1.0 and s["false_alarm_samples"] == 11
+    assert (s["false_alarm_events"], s["false_alarm_events_touching_label"]) == (4, 4)
+    s = detection_scores(T, np.zeros(20, bool), LABEL)
+    assert (s["detected"], s["missed"], s["false_alarm_samples"], s["false_alarm_events"]) == (0, 4, 0, 0)
+    assert s["false_alarm_fraction"] == 0.0 and s["delay_ms"] == [] and np.isnan(s["median_delay_ms"])
+
+
+def test_unlabelled_log_has_no_events_and_counts_every_flag():
+    s = detection_scores(T, FLAGS, np.zeros(20))
+    assert s["events"] == 0 and s["false_alarm_samples"] == 6 and s["false_alarm_fraction"] == pytest.approx(0.3)
+
+
+def test_grace_variant_is_named_and_more_lenient():
+    g = detection_scores_with_grace(T, FLAGS, LABEL, grace_s=0.015)
+    assert "lenient" in g["variant"]
+    # sample 7 lies 10 ms after the second event's last sample: inside the grace window, no longer a false alarm
+    assert g["false_alarm_samples"] == 3 and g["false_alarm_events"] == 2
+    assert detection_scores_with_grace(T, FLAGS, LABEL, 0.0) | {"variant": "standard"} == detection_scores(
+        T, FLAGS, LABEL)
+
+
+@pytest.mark.parametrize("t, flags, label, match", [
+    (T, FLAGS[:-1], LABEL, "one sample each"),
+    (T, FLAGS, LABEL * 2, "only 0 and 1"),
+])
+def test_bad_inputs(t, flags, label, match):
+    with pytest.raises(ValueError, match=match):
+        detection_scores(t, flags, label)
