@@ -1,7 +1,8 @@
 """Small validators shared by parameter dataclasses and functions.
 
-Each raises :class:`ValueError` (or :class:`TypeError`) with a message that
-names the offending parameter or signal.
+Each raises :class:`ValueError` with a message that names the offending parameter or signal.
+Booleans and strings are not numbers here (``K = true`` in a TOML file, or ``h = "0.001"``, is refused,
+not read as 1 or parsed).
 """
 
 from __future__ import annotations
@@ -10,11 +11,17 @@ import numpy as np
 
 
 def as_float_array(name, value):
-    """Convert to a float array, refusing non-numeric input with the name."""
+    """Convert to a float array, refusing non-numeric input (booleans and strings included) with the name."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "iuf":
+            raise ValueError(f"{name} must be numeric, got an array of {value.dtype}")
+    elif isinstance(value, bool | str | bytes) or (isinstance(value, list | tuple) and any(
+            isinstance(v, bool | str | bytes) for v in np.ravel(np.array(value, dtype=object)))):
+        raise ValueError(f"{name} must be a number or a list of numbers, got {value!r}")
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be numeric, got {value!r}") from exc
+        raise ValueError(f"{name} must be numeric, got {value!r}") from exc
     return arr
 
 

@@ -44,7 +44,9 @@ def _add_run(sub):
                    help="scenario file replacing the built-in one (same keys)")
     p.add_argument("--backend", choices=("python", "fmu"), default="python",
                    help="python blocks, or the observer and plant as FMUs (fmpy)")
-    p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace DIR if it exists (only a folder nsomo-cosim wrote)")
+    p.add_argument("--force", action="store_true", help="start a run over the work limit (2 GiB of recorded signals)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_cmd_run)
 
@@ -53,7 +55,7 @@ def _cmd_run(args):
     from .scenarios import run_scenario
 
     r = run_scenario(args.scenario, args.out, config=args.config, overwrite=args.overwrite,
-                     progress=False if args.no_progress else None, backend=args.backend,
+                     progress=False if args.no_progress else None, backend=args.backend, force=args.force,
                      seed=args.seed, seeds=args.seeds, t_final=args.t_final)
     print(r["table"])
     print(f"wrote {r['out']}/ (metrics.json, table.md, signals.npz, figures) in {r['wall_s']:.2f} s")
@@ -77,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"nsomo-cosim {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the full traceback of any error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_run(sub)
     p = sub.add_parser("scenarios", help="list the scenarios", description="List the scenarios.")
@@ -114,6 +117,7 @@ def _load_plugin(spec, sub):
 
 def main(argv=None) -> int:
     from .offline_cli import SUBCOMMANDS
+    from .results import Terminated
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["offline"] and len(argv) > 1 and argv[1] not in (*SUBCOMMANDS, "-h", "--help"):
@@ -125,10 +129,26 @@ def main(argv=None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (ValueError, KeyError, TypeError, FileExistsError, FileNotFoundError, RuntimeError, ConnectionError) as exc:
-        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"nsomo-cosim: error: {msg}", file=sys.stderr)
+    except USER_ERRORS as exc:  # bad input or environment: one line (bugs raise on, with their traceback)
+        if args.debug:
+            raise
+        msg = exc
+        if isinstance(exc, ArithmeticError):
+            msg = f"the computation diverged ({type(exc).__name__}: {exc}); check the step size and gains"
+        elif isinstance(exc, OSError) and exc.filename and str(exc.filename) not in str(exc):
+            msg = f"{exc} ({exc.filename})"
+        print(f"nsomo-cosim: error: {' '.join(str(msg).split())}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("nsomo-cosim: interrupted; nothing was written", file=sys.stderr)
+        return 130
+    except Terminated:
+        print("nsomo-cosim: terminated (SIGTERM); nothing was written", file=sys.stderr)
+        return 143
+
+
+#: what a user can cause: bad values, files, folders, FMUs, compilers, connections, diverging runs
+USER_ERRORS = (ValueError, OSError, RuntimeError, ArithmeticError)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -69,9 +69,10 @@ class Session:
         return np.ones(self.t.size, bool) if self.log.label is None else ~self.log.label
 
 
-def load_session(urdf, log_path, extras_path=None, sort: bool = False) -> Session:
-    """Read a log and compute what every later step needs (accelerations: zero-phase, offline)."""
-    from .offline import RobotExtras, accelerations, read_log
+def load_session(urdf, log_path, extras_path=None, sort: bool = False, plausible: bool = True) -> Session:
+    """Read a log and compute what every later step needs (accelerations: zero-phase, offline); with
+    ``plausible`` the log must pass :func:`nsomo_cosim.offline.check_plausible`."""
+    from .offline import RobotExtras, accelerations, check_plausible, read_log
     from .robot_model import URDFModel
 
     base = URDFModel(urdf)
@@ -79,6 +80,8 @@ def load_session(urdf, log_path, extras_path=None, sort: bool = False) -> Sessio
     model = URDFModel(urdf, armature=extras.armature, payload=extras.payload) if (
         extras.armature is not None or extras.payload is not None) else base
     log = read_log(log_path, n=model.n, sort=sort)
+    if plausible:
+        check_plausible(log, where=f"log {Path(log_path).name}")
     log.tau = extras.corrected_torque(log.tau)
     ddq = log.ddq if log.ddq is not None else accelerations(log.t, log.dq)
     ID = model.inverse_dynamics(log.q, log.dq, ddq)
@@ -129,12 +132,23 @@ def _params_dict(params) -> dict:
     return {k: (np.asarray(v).tolist() if not isinstance(v, str) else v) for k, v in asdict(params).items()}
 
 
+#: gaps longer than this many median steps are sub-stepped (:func:`nsomo_cosim.observers.run_observer`)
+GAP_STEPS = 2.5
+
+
 def residuals(session: Session, drive: DriveModel, observers: dict) -> dict:
-    """Residual (N, n) per observer on a session, with the drive model's torque and friction."""
+    """Residual (N, n) per observer on a session, with the drive model's torque and friction; gaps longer
+    than ``GAP_STEPS`` median steps are sub-stepped, and the session's notes say so."""
     tau, rho = drive.observer_inputs(session.log.tau, session.log.dq, session.g)
     n = drive.n
-    return {k: run_observer(observer_from_params(v, n), session.t, tau, session.p, session.beta, rho)
-            for k, v in observers.items()}
+    max_step = GAP_STEPS * float(np.median(np.diff(session.t)))
+    notes: list = []
+    out = {k: run_observer(observer_from_params(v, n), session.t, tau, session.p, session.beta, rho,
+                           max_step=max_step, report=notes) for k, v in observers.items()}
+    for line in notes[:1]:
+        if line not in session.log.notes:
+            session.log.notes.append(line)
+    return out
 
 
 @dataclass

@@ -378,7 +378,8 @@ def observer_from_params(params, n: int) -> MomentumObserver:
     raise TypeError(f"not observer parameters: {params!r}")
 
 
-def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None) -> np.ndarray:
+def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step: float | None = None,
+                 report: list | None = None) -> np.ndarray:
     """Run an observer over a whole recorded series.
 
     Parameters
@@ -390,11 +391,18 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None) -> np.nd
         is used, so irregular logs are handled.
     tau, p, beta : array_like, shape (N, ..., n)
     rho : array_like, shape (N, ..., n), optional
+    max_step : float, optional
+        Longest step (s) taken in one update. A gap longer than this (dropped samples) is crossed in
+        ``ceil(gap / max_step)`` equal sub-steps, with ``tau``, ``beta`` and ``rho`` held (zero-order
+        hold) and the momentum ``p`` interpolated linearly between the two samples, so an explicit
+        update never takes one step the gains were not chosen for. Default: no sub-stepping.
+    report : list, optional
+        Gets one line appended describing the gaps that were sub-stepped, if any.
 
     Returns
     -------
     r : ndarray, shape (N, ..., n)
-        Residuals ``r_k`` (N·m).
+        Residuals ``r_k`` (N·m), at the samples only.
     """
     t = np.asarray(t, dtype=float)
     n = observer.n
@@ -411,11 +419,24 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None) -> np.nd
         raise ValueError(f"time stamps must be strictly increasing (t[{k + 1}] <= t[{k}])")
     if rho is not None:
         rho = check_signal("rho", rho, n)
+    if max_step is not None:
+        check_positive("max_step", max_step)
+    subs = np.ones(dt.shape, int) if max_step is None else np.ceil(dt / max_step - 1e-9).astype(int)
+    if report is not None and np.any(subs > 1):
+        gaps = np.nonzero(subs > 1)[0]
+        report.append(f"sub-stepped {gaps.size} gap(s) longer than {1e3 * max_step:.1f} ms (largest "
+                      f"{1e3 * dt[gaps].max():.1f} ms at t = {t[gaps[np.argmax(dt[gaps])]]:.3f} s) in steps of at most "
+                      f"{1e3 * max_step:.1f} ms")
     observer.reset(p[0])
     out = np.empty_like(p)
     N = t.shape[0]
     for k in range(N):
         out[k] = observer.residual(p[k])
         if k + 1 < N:
-            observer.advance(tau[k], beta[k], dt[k], None if rho is None else rho[k])
+            r_k = None if rho is None else rho[k]
+            m = subs[k]
+            for i in range(1, m):  # only across gaps: hold the inputs, interpolate the momentum
+                observer.advance(tau[k], beta[k], dt[k] / m, r_k)
+                observer.residual(p[k] + (i / m) * (p[k + 1] - p[k]))
+            observer.advance(tau[k], beta[k], dt[k] / m, r_k)
     return out

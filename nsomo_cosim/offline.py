@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from scipy import signal as sps
 
+from ._validation import as_float_array, check_finite, check_positive
 from .detection import events, fixed_indicator, identify_tvdt, indicator, isolate
 from .friction import friction_from_dict
 from .metrics import rms
@@ -56,13 +57,45 @@ class LogData:
         return self.q.shape[1]
 
 
+#: what a plausible log of a robot arm stays within (SI units); beyond it :func:`check_plausible` refuses
+PLAUSIBLE = {"min_rows": 50, "q_abs_rad": 4 * np.pi, "dq_abs_rad_s": 20.0, "tau_abs_nm": 1e4,
+             "step_s": (1e-5, 1.0), "gap_steps": 100}
+
+
+def check_plausible(log: LogData, where: str = "log") -> None:
+    """Refuse a log that is probably in other units or broken (one line naming the problem): fewer than 50
+    rows; joint angles beyond ±4π rad (degrees?); speeds beyond 20 rad/s; torques beyond 10⁴ N·m; a median
+    step outside [10 µs, 1 s] (milliseconds for seconds?); a gap of more than 100 median steps. The CLI's
+    ``--accept-implausible`` skips this check."""
+    P = PLAUSIBLE
+    if log.t.size < P["min_rows"]:
+        raise ValueError(f"{where} has {log.t.size} rows; at least {P['min_rows']} are needed")
+    for name, x, lim, hint in (("q", log.q, P["q_abs_rad"], "angles in degrees?"),
+                               ("dq", log.dq, P["dq_abs_rad_s"], "speeds in deg/s?"),
+                               ("tau", log.tau, P["tau_abs_nm"], "torques in N·mm or raw units?")):
+        m = float(np.abs(x).max())
+        if m > lim:
+            j = int(np.unravel_index(np.argmax(np.abs(x)), x.shape)[1]) + 1
+            raise ValueError(f"{where}: |{name}{j}| reaches {m:.4g}, beyond {lim:.4g} ({hint}); pass "
+                             "--accept-implausible if it is right")
+    dt = np.diff(log.t)
+    h = float(np.median(dt))
+    if not P["step_s"][0] <= h <= P["step_s"][1]:
+        raise ValueError(f"{where}: median time step {h:.4g} s is outside [{P['step_s'][0]:g}, {P['step_s'][1]:g}] s "
+                         "(time in ms?); pass --accept-implausible if it is right")
+    k = int(np.argmax(dt))
+    if dt[k] > P["gap_steps"] * h:
+        raise ValueError(f"{where}: a gap of {dt[k]:.4g} s ({dt[k] / h:.0f} median steps) at t = {log.t[k]:.4g} s; "
+                         "split the log there, or pass --accept-implausible")
+
+
 def read_log(path, n: int | None = None, sort: bool = False) -> LogData:
     """Read a CSV log (see the module docstring); ``n`` = expected joint count."""
     path = Path(path)
     try:
         with open_text(path) as f:  # plain or gzipped CSV
             reader = csv.reader(f)
-            header = [h.strip() for h in next(reader)]
+            header = [h.strip().lstrip("\ufeff") for h in next(reader)]  # a byte-order mark is not a name
             rows = list(reader)
     except FileNotFoundError:
         raise FileNotFoundError(f"log file not found: {path}") from None
@@ -163,16 +196,36 @@ class RobotExtras:
         def vec(k):
             if k not in d:
                 return None
-            v = np.broadcast_to(np.asarray(d[k], float), (n,)).copy() if np.size(d[k]) in (1, n) else None
-            if v is None:
-                raise ValueError(f"robot extras {k} has {np.size(d[k])} entries, the robot has {n} joints")
-            return v
+            v = as_float_array(f"robot extras {k}", d[k])
+            if v.size not in (1, n) or v.ndim > 1:
+                raise ValueError(f"robot extras {k} has {v.size} entries, the robot has {n} joints")
+            return check_finite(f"robot extras {k}", np.broadcast_to(v, (n,)).copy())
 
+        arm, sign, scale = vec("armature"), vec("torque_sign"), vec("torque_scale")
+        if arm is not None and np.any(arm < 0):
+            raise ValueError(f"robot extras armature must be >= 0 (kg m^2), got {arm.tolist()}")
+        if sign is not None and not np.all(np.isin(sign, (-1.0, 1.0))):
+            raise ValueError(f"robot extras torque_sign must be +1 or -1 per joint, got {sign.tolist()}")
+        if scale is not None and np.any(scale <= 0):
+            raise ValueError(f"robot extras torque_scale must be > 0 per joint (a sign goes in torque_sign), got "
+                             f"{scale.tolist()}")
         payload = None
         if "payload" in d:
-            payload = (float(d["payload"]["mass"]), tuple(d["payload"].get("com", (0.0, 0.0, 0.0))))
-        fr = friction_from_dict(d["friction"], n) if "friction" in d else None
-        return cls(d.get("robot", ""), vec("armature"), payload, vec("torque_sign"), vec("torque_scale"), fr)
+            pl = d["payload"]
+            if not isinstance(pl, dict) or "mass" not in pl or set(pl) - {"mass", "com"}:
+                raise ValueError(f"robot extras payload must be {{\"mass\": kg, \"com\": [x, y, z] m}}, got {pl!r}")
+            mass = check_positive("robot extras payload mass (kg)", as_float_array("payload mass", pl["mass"]))
+            com = check_finite("robot extras payload com (m)", pl.get("com", (0.0, 0.0, 0.0)))
+            if np.ndim(mass) != 0 or np.shape(com) != (3,):
+                raise ValueError(f"robot extras payload: mass must be one number and com three, got {pl!r}")
+            payload = (float(mass), tuple(float(c) for c in com))
+        try:
+            fr = friction_from_dict(d["friction"], n) if "friction" in d else None
+        except KeyError as exc:
+            raise ValueError(f"robot extras friction lacks {exc}") from None
+        if "robot" in d and not isinstance(d["robot"], str):
+            raise ValueError(f"robot extras robot must be a name (string), got {d['robot']!r}")
+        return cls(d.get("robot", ""), arm, payload, sign, scale, fr)
 
     def corrected_torque(self, tau):
         tau = np.asarray(tau, float)
@@ -183,11 +236,12 @@ class RobotExtras:
         return tau
 
 
-def accelerations(t, dq, cutoff_hz: float = 20.0, order: int = 4, causal: bool = False):
+def accelerations(t, dq, cutoff_hz: float | None = None, order: int = 4, causal: bool = False):
     """Joint accelerations for the TVDT regressor (rad/s²), at the log's time stamps.
 
     The velocities are resampled on a uniform grid at the median step, low-pass filtered by a
-    Butterworth filter (scipy ``butter``, second-order sections) and differentiated.
+    Butterworth filter (scipy ``butter``, second-order sections; cutoff 20 Hz, or a quarter of the sample
+    rate for logs slower than 80 Hz) and differentiated.
     ``causal=False``: zero-phase ``sosfiltfilt`` then central differences (offline, as the paper's
     ``filtfilt``). ``causal=True``: ``sosfilt`` then backward differences (what a controller can
     compute online; it lags by the filter's group delay, about ``order / (2 pi cutoff)`` s for ``order``
@@ -197,6 +251,9 @@ def accelerations(t, dq, cutoff_hz: float = 20.0, order: int = 4, causal: bool =
     dq = np.asarray(dq, float)
     h = float(np.median(np.diff(t)))
     fs = 1.0 / h
+    cutoff_hz = min(20.0, 0.25 * fs) if cutoff_hz is None else cutoff_hz  # 20 Hz, or fs/4 for slow logs
+    if t.size < 3 * (2 * order + 1):
+        raise ValueError(f"the log has {t.size} samples; accelerations need at least {3 * (2 * order + 1)}")
     if not 0 < cutoff_hz < fs / 2:
         raise ValueError(f"cutoff {cutoff_hz} Hz must lie in (0, {fs / 2:.1f}) Hz (half the sample rate)")
     tu = np.arange(t[0], t[-1] + 0.5 * h, h)
@@ -242,7 +299,10 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
            "ddq_online_vs_offline_rms": rms(ddq_on - ddq_off, axis=0).tolist()}
     n_id = int(round(identify_fraction * len(log.t)))
     for name, params in observers.items():
-        r = run_observer(observer_from_params(params, n), log.t, tau, p, beta, rho)
+        gaps = []
+        r = run_observer(observer_from_params(params, n), log.t, tau, p, beta, rho,
+                         max_step=2.5 * float(np.median(np.diff(log.t))), report=gaps)
+        out["notes"] += [g for g in gaps if g not in out["notes"]]
         out["estimates"][name] = r
         T = tvdt.get(name) if isinstance(tvdt, dict) else tvdt
         if identify:  # on the collision-free samples of the identification part only
@@ -255,15 +315,18 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
             lo, up = T.envelope(log.q, log.dq, ddq_off)
             flags = indicator(r, lo, up)
             out["tvdt"][name] = T
+            detection = "tvdt"
         elif threshold is not None:
             flags = fixed_indicator(r, np.broadcast_to(threshold, (n,)))
+            detection = "fixed"
         else:
             flags = np.zeros_like(r, bool)
+            detection = "off (no TVDT or threshold: no sample can be flagged)"
         out["flags"][name] = flags
         out["events"][name] = events(log.t, flags, r)
         out["isolated_link"] = {**out.get("isolated_link", {}), name: isolate(flags)}
         test = slice(n_id, None) if identify and identify_fraction < 1 else slice(None)
-        m = {"rms_residual_nm": rms(r[test], axis=0).tolist(),
+        m = {"detection": detection, "rms_residual_nm": rms(r[test], axis=0).tolist(),
              "alarm_samples": int(flags[test].any(axis=1).sum()),
              "alarm_events": len(events(log.t[test], flags[test]))}
         if log.label is not None:

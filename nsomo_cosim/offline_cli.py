@@ -34,13 +34,17 @@ def add_parser(sub):
                    help="fit viscous + Coulomb + offset friction by least squares on the (collision-free part of "
                    "the) log and write DIR/friction.json")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--tvdt", metavar="FILE.json", help="a TVDT threshold file (one for all observers)")
+    g.add_argument("--tvdt", metavar="FILE.json", help="a TVDT threshold file: used for the observer it names (its "
+                   "'observer' field), or for all when it names none")
     g.add_argument("--identify", action="store_true", help="identify a TVDT per observer from the log")
     p.add_argument("--identify-fraction", type=float, default=1.0, metavar="F",
                    help="identify on the first F of the log, evaluate on the rest (default 1)")
-    p.add_argument("--threshold", type=float, default=None, metavar="NM", help="fixed threshold without TVDT")
+    p.add_argument("--threshold", default=None, metavar="NM[,NM...]",
+                   help="fixed threshold without TVDT: one value (N·m) for all joints or one per joint")
     p.add_argument("--safety", type=float, default=1.2, help="TVDT margin safety factor (default 1.2)")
     p.add_argument("--sort", action="store_true", help="sort non-monotonic time stamps instead of refusing")
+    p.add_argument("--accept-implausible", action="store_true",
+                   help="accept a log that fails the plausibility check (units, steps, gaps; see the README)")
     p.add_argument("--robot", default="", help="robot name stored in / checked against TVDT files")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_cmd)
@@ -49,17 +53,29 @@ def add_parser(sub):
 def _cmd(args):
     from .detection import TVDT
     from .friction import friction_from_dict, identify_viscous_coulomb
-    from .offline import RobotExtras, accelerations, read_log, run_offline
+    from .offline import RobotExtras, accelerations, check_plausible, read_log, run_offline
     from .robot_model import URDFModel
 
     if not 0 < args.identify_fraction <= 1:
         raise ValueError(f"--identify-fraction must be in (0, 1], got {args.identify_fraction}")
+    if not (np.isfinite(args.safety) and args.safety >= 1):
+        raise ValueError(f"--safety must be a finite number >= 1, got {args.safety}")
     model = URDFModel(args.urdf)
+    threshold = None
+    if args.threshold is not None:
+        try:
+            threshold = np.array([float(x) for x in args.threshold.split(",")])
+        except ValueError:
+            raise ValueError(f"--threshold takes numbers (N·m) separated by commas, got {args.threshold!r}") from None
+        if threshold.size not in (1, model.n) or not np.all(np.isfinite(threshold)) or np.any(threshold <= 0):
+            raise ValueError(f"--threshold needs 1 or {model.n} finite values > 0 (N·m), got {args.threshold!r}")
     extras = RobotExtras.load(args.extras, model.n) if args.extras else RobotExtras()
     if extras.armature is not None or extras.payload is not None:  # what a URDF does not hold
         model = URDFModel(args.urdf, armature=extras.armature, payload=extras.payload)
     robot = args.robot or extras.robot
     log = read_log(args.log, n=model.n, sort=args.sort)
+    if not args.accept_implausible:
+        check_plausible(log, where=f"log {Path(args.log).name}")
     if args.friction:
         extras.friction = friction_from_dict(json.loads(Path(args.friction).read_text()), model.n)
     fitted = None
@@ -72,9 +88,13 @@ def _cmd(args):
         fitted = identify_viscous_coulomb(log.dq[:n_id][free], y[free])
         extras.friction = fitted
     tvdt = TVDT.load(args.tvdt, robot=robot or None, n=model.n) if args.tvdt else None
+    if tvdt is not None and tvdt.observer:  # a file names its observer: use it for that one only
+        tvdt = {tvdt.observer: tvdt}
+    if not (args.identify or tvdt is not None or threshold is not None):
+        print("note: detection is off (no --identify, --tvdt or --threshold): residuals only, no alarms")
     with result_folder(args.out, overwrite=args.overwrite) as tmp:
         r = run_offline(log, model, extras, tvdt=tvdt, identify=args.identify,
-                        identify_fraction=args.identify_fraction, safety=args.safety, threshold=args.threshold,
+                        identify_fraction=args.identify_fraction, safety=args.safety, threshold=threshold,
                         robot=robot)
         np.savez_compressed(tmp / "estimates.npz", t=log.t, **{f"{k}.tau_ext": v for k, v in r["estimates"].items()},
                             **{f"{k}.flags": v for k, v in r["flags"].items()}, ddq_offline=r["ddq_offline"],
@@ -113,6 +133,8 @@ def _common(p, log_help):
                    help="robot extras (armature, payload, torque sign/scale) of the --log before it; one per --log, "
                    "or one for all")
     p.add_argument("--sort", action="store_true", help="sort non-monotonic time stamps instead of refusing")
+    p.add_argument("--accept-implausible", action="store_true",
+                   help="accept a log that fails the plausibility check (units, steps, gaps; see the README)")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--overwrite", action="store_true")
 
@@ -164,7 +186,8 @@ def _pairs(args):
 def _sessions(urdf, args):
     from .detector_model import load_session
 
-    return [load_session(urdf, lg, ex, sort=args.sort) for lg, ex in _pairs(args)]
+    return [load_session(urdf, lg, ex, sort=args.sort, plausible=not args.accept_implausible)
+            for lg, ex in _pairs(args)]
 
 
 def _cmd_identify(args):

@@ -94,15 +94,25 @@ def detection_scores(t, flags, label) -> dict:
 
 
 def detection_scores_with_grace(t, flags, label, grace_s: float) -> dict:
-    """A lenient variant, named as such: flags up to ``grace_s`` after a labelled run count as part
-    of it (a late detection, not a false alarm). Equivalent to the standard metrics on a label
-    extended by ``grace_s`` after each run, with delays still measured from the original onsets."""
+    """A lenient variant, named as such: the events are the same label runs, but a run also counts as
+    detected by a flag up to ``grace_s`` after its last sample (a late detection, its delay measured from
+    the onset), and flags in that window are not false alarms."""
     if not grace_s >= 0:
         raise ValueError(f"grace_s must be >= 0, got {grace_s}")
     t, f, lab = _inputs(t, flags, label)
-    ext = lab.copy()
-    for a, b in runs(lab):
-        ext[a:np.searchsorted(t, t[b - 1] + grace_s, side="right")] = True
-    out = detection_scores(t, f, ext)
-    out["variant"] = f"grace {grace_s:g} s after each label (lenient)"
+    ev = runs(lab)
+    grace = np.zeros_like(lab)
+    ends = [int(np.searchsorted(t, t[b - 1] + grace_s, side="right")) for _, b in ev]
+    for (_, b), e in zip(ev, ends, strict=True):
+        grace[b:e] = True
+    detected, delays = 0, []
+    for (a, _), e in zip(ev, ends, strict=True):
+        hit = np.nonzero(f[a:e])[0]
+        if hit.size:
+            detected += 1
+            if a > 0:
+                delays.append(t[a + hit[0]] - t[a])
+    out = detection_scores(t, f & ~grace, lab)  # false alarms outside labels and grace windows
+    out.update({"variant": f"grace {grace_s:g} s after each label (lenient)", "detected": int(detected),
+                "missed": int(len(ev) - detected), **_stats_ms(delays), "flagged_samples": int(f.sum())})
     return out

@@ -41,6 +41,8 @@ from .observers import GMParams, NSOMOParams, SOMOParams
 __all__ = ["SweepConfig", "load_sweep", "points", "run_sweep", "evaluate_point", "pareto_front"]
 
 PARAMS = {"GM": GMParams, "SOMO": SOMOParams, "NSOMO": NSOMOParams}
+#: longest simulated horizon of one sweep point (s); each point records about 100 kB per simulated second
+MAX_T_FINAL = 3600.0
 
 
 @dataclass(frozen=True)
@@ -65,12 +67,19 @@ class SweepConfig:
                 raise ValueError(f"unknown {self.observer} parameter {k!r} in [space]; allowed: {sorted(allowed)}")
             if not isinstance(v, list) or len(v) == 0:
                 raise ValueError(f"[space] {k} must be a non-empty list, got {v!r}")
+            if not all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v):
+                raise ValueError(f"[space] {k} must hold finite numbers, got {v!r}")
+            if self.mode == "grid" and len(set(v)) != len(v):
+                raise ValueError(f"[space] {k} lists a value twice ({v!r}); each grid value once")
             if self.mode == "random" and (len(v) != 2 or not v[0] < v[1]):
                 raise ValueError(f"random mode: [space] {k} must be [lo, hi] with lo < hi, got {v!r}")
-        if not (isinstance(self.samples, int) and self.samples > 0):
+        if not (isinstance(self.samples, int) and not isinstance(self.samples, bool) and self.samples > 0):
             raise ValueError(f"samples must be a positive integer, got {self.samples!r}")
-        if not (self.t_final > 1.5):
-            raise ValueError(f"t_final must be > 1.5 s, got {self.t_final}")
+        if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0):
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not (isinstance(self.t_final, int | float) and not isinstance(self.t_final, bool)
+                and 1.5 < self.t_final <= MAX_T_FINAL):
+            raise ValueError(f"t_final must be a number of seconds in (1.5, {MAX_T_FINAL:g}], got {self.t_final!r}")
 
     def to_dict(self):
         return {"observer": self.observer, "space": self.space, "mode": self.mode, "samples": self.samples,
@@ -150,14 +159,49 @@ def pareto_front(results) -> list[int]:
 
 
 def _connect(address, timeout=10.0):
+    """A Dask client, or ConnectionError within about ``1.5 timeout + 1`` s: the whole handshake is bounded,
+    so a port that accepts connections but is no scheduler (a silent listener, an HTTP server such as a Dask
+    dashboard, which the client would read as a frame length of exabytes) fails with a message."""
+    import threading
+
     try:
         from dask.distributed import Client
     except ImportError as exc:
         raise ImportError("--scheduler needs dask.distributed: pip install dask distributed") from exc
-    try:
-        return Client(address, timeout=timeout)
-    except (OSError, TimeoutError) as exc:
-        raise ConnectionError(f"no Dask scheduler answered at {address} within {timeout:g} s: {exc}") from exc
+    if not isinstance(address, str) or ":" not in address:
+        raise ValueError(f"--scheduler must be an address such as tcp://host:8786, got {address!r}")
+    box = {}
+
+    def work():
+        try:
+            box["client"] = Client(address, timeout=timeout)
+        except BaseException as exc:  # noqa: BLE001 - reported below as a ConnectionError, whatever it was
+            box["error"] = exc
+
+    th = threading.Thread(target=work, daemon=True, name="dask-connect")
+    th.start()
+    deadline = 1.5 * timeout + 1.0
+    th.join(deadline)
+    if th.is_alive():
+        raise ConnectionError(f"{address} accepted a connection but gave no Dask scheduler handshake within "
+                              f"{deadline:g} s; is it a Dask scheduler (port 8786 by default)?")
+    if "error" in box:
+        exc = box["error"]
+        raise ConnectionError(f"no Dask scheduler at {address}: {type(exc).__name__}: {exc}"[:400]) from None
+    return box["client"]
+
+
+def _die_with_parent():
+    """Pool-worker initializer: on Linux the worker gets SIGKILL when its parent dies, even by SIGKILL."""
+    import ctypes
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except OSError:
+            pass
 
 
 def run_sweep(cfg: SweepConfig, out, scheduler=None, workers=None, max_points=None, progress=True) -> dict:
@@ -214,7 +258,7 @@ def run_sweep(cfg: SweepConfig, out, scheduler=None, workers=None, max_points=No
                 for p in todo:
                     record(evaluate_point(cfg.observer, p, cfg.t_final, cfg.seed))
             else:
-                with ProcessPoolExecutor(max_workers=n) as ex:
+                with ProcessPoolExecutor(max_workers=n, initializer=_die_with_parent) as ex:
                     futs = [ex.submit(evaluate_point, cfg.observer, p, cfg.t_final, cfg.seed) for p in todo]
                     for fut in as_completed(futs):
                         record(fut.result())

@@ -90,10 +90,22 @@ def test_identification_refuses_bad_data():
     assert np.count_nonzero(T.theta[0]) == 1 and T.theta[0, 3] == pytest.approx(r[:, 0].mean())
 
 
-def test_cross_validated_safety_at_least_one():
+def test_needed_safety_is_the_smallest_containing_factor():
+    """By definition: the envelope with margins x s contains every residual, and with a slightly smaller
+    factor it does not (data noisier than the identification data, so s > 1 is needed)."""
     t, q, dq, ddq, r, _ = _synthetic()
-    s = D.cross_validated_safety(r, q, dq, ddq, folds=3)
-    assert s >= 1.05
+    half = len(t) // 2
+    T = D.identify_tvdt(r[:half], q[:half], dq[:half], ddq[:half], safety=1.0)
+    rb = r[half:] + np.random.default_rng(5).normal(0, 0.05, r[half:].shape)
+    s = D.needed_safety(T, rb, q[half:], dq[half:], ddq[half:])
+    assert s > 1.01
+    inside = ~D.indicator(rb, *T.with_margins(s * (1 + 1e-9)).envelope(q[half:], dq[half:], ddq[half:]))
+    assert inside.all()
+    assert D.indicator(rb, *T.with_margins(s * 0.999).envelope(q[half:], dq[half:], ddq[half:])).any()
+    # cross-validation: no smaller than what any left-out fold needs, times the stated extra
+    cv = D.cross_validated_safety(r, q, dq, ddq, folds=2, extra=1.05)
+    T1 = D.identify_tvdt(r[half:], q[half:], dq[half:], ddq[half:], safety=1.0)
+    assert cv >= 1.05 * D.needed_safety(T1, r[:half], q[:half], dq[:half], ddq[:half]) - 1e-12
 
 
 def test_barely_moving_joint_gives_bounded_coefficients():

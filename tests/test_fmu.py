@@ -240,14 +240,26 @@ s = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(path), modelIdentifier=m
 s.instantiate(callbacks=cb)
 rng = random.Random(seed)
 vals = [0.0, 1.0, -1.0, 0.5, 1e300, -1e-300, float("nan"), float("inf"), 2.0, 3.0]
+inputs = [v.valueReference for v in md.modelVariables if v.causality == "input" and v.type == "Real"]
 t = 0.0
 calls = ["setupExperiment", "enterInitializationMode", "exitInitializationMode", "doStep", "setReal", "getReal",
          "setInteger", "getInteger", "setBoolean", "getBoolean", "reset", "terminate", "getFMUstate"]
-ok = err = 0
+ok = err = steps_ok = 0
+phase = "reset"
 for i in range(3000):
-    c = rng.choice(calls)
+    legal = rng.random() < 0.7  # mostly a legal sequence, so doStep succeeds; hostile calls in between
+    c = phase if legal else rng.choice(calls)
     try:
-        if c == "setupExperiment": s.setupExperiment(startTime=0.0); t = 0.0
+        if legal:
+            if phase == "reset": s.reset(); t = 0.0; phase = "setup"
+            elif phase == "setup": s.setupExperiment(startTime=0.0); phase = "enter"
+            elif phase == "enter": s.enterInitializationMode(); phase = "exit"
+            elif phase == "exit": s.exitInitializationMode(); phase = "step"
+            else:
+                if inputs:
+                    s.setReal([rng.choice(inputs)], [rng.uniform(-2.0, 2.0)])
+                s.doStep(currentCommunicationPoint=t, communicationStepSize=1e-3); t += 1e-3; steps_ok += 1
+        elif c == "setupExperiment": s.setupExperiment(startTime=0.0); t = 0.0
         elif c == "enterInitializationMode": s.enterInitializationMode()
         elif c == "exitInitializationMode": s.exitInitializationMode()
         elif c == "doStep":
@@ -259,15 +271,16 @@ for i in range(3000):
         elif c == "getInteger": s.getInteger([rng.choice(vrs)])
         elif c == "setBoolean": s.setBoolean([rng.choice(vrs)], [rng.choice([True, False])])
         elif c == "getBoolean": s.getBoolean([rng.choice(vrs)])
-        elif c == "reset": s.reset(); t = 0.0
+        elif c == "reset": s.reset(); t = 0.0; phase = "setup"
         elif c == "terminate": s.terminate()
         elif c == "getFMUstate": st = s.getFMUstate(); s.setFMUstate(st); s.freeFMUstate(st)
         ok += 1
     except Exception:
         err += 1
+        phase = "reset"  # start the legal sequence over
 s.freeInstance()
 assert all(isinstance(m[2], str) and m[2] for m in msgs)
-print("calls", ok + err, "ok", ok, "refused", err, "messages", len(msgs))
+print("calls", ok + err, "ok", ok, "refused", err, "messages", len(msgs), "doStep_ok", steps_ok)
 '''
 
 
@@ -279,7 +292,29 @@ def test_randomised_hostile_sequences_never_crash(fmus, tmp_path, seed):
         p = subprocess.run([sys.executable, str(script), str(fmus[key]), str(seed)], capture_output=True,
                            text=True, timeout=300)
         assert p.returncode == 0, p.stderr[-2000:]
-        assert "refused" in p.stdout
+        counts = dict(zip(p.stdout.split()[::2], map(int, p.stdout.split()[1::2]), strict=True))
+        assert counts["doStep_ok"] >= 300 and counts["refused"] >= 100, counts  # both states are exercised
+
+
+def test_unstable_step_is_discarded_and_the_state_kept(fmus):
+    """h K >= 2 makes explicit GM unstable: fmi2Discard with the bound named; the instance stays usable."""
+    d = Driver(fmus["obs2"])
+    s = d.s
+    s.setupExperiment(startTime=0.0)
+    s.setInteger([d.vr["observer"]], [1])  # GM, K = 7.5 1/s (default)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    p, out = d.vrs("p", 2), d.vrs("tau_ext", 2)
+    s.setReal(p, [0.3, -0.1])
+    with pytest.raises(FMICallException) as exc:
+        s.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.5)
+    assert exc.value.status == 2  # fmi2Discard
+    assert "unstable" in d.last() and "below 0.266667 s" in d.last()
+    s.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.2)  # h K = 1.5 < 2: accepted
+    s.setReal(p, [0.3, -0.1])
+    s.doStep(currentCommunicationPoint=0.2, communicationStepSize=0.2)
+    assert np.all(np.isfinite(s.getReal(out)))
+    d.close()
 
 
 def test_spec_refuses_bad_joint_count():

@@ -133,3 +133,29 @@ def test_bad_signals_named_and_state_untouched():
 def test_run_observer_refuses_non_monotonic_time():
     with pytest.raises(ValueError, match="strictly increasing"):
         run_observer(GM(n=1), [0.0, 0.002, 0.001], np.zeros((3, 1)), np.zeros((3, 1)), np.zeros((3, 1)))
+
+
+def test_gaps_are_sub_stepped_like_the_densely_sampled_log():
+    """A log with dropped samples, sub-stepped, equals the observer run on the full-rate log whose missing
+    samples carry held inputs and linearly interpolated momentum (a second implementation of the same thing)."""
+    rng = np.random.default_rng(1)
+    h = 0.01
+    t_full = np.arange(200) * h
+    keep = np.ones(200, bool)
+    keep[50:69] = False  # a 200 ms gap: 20 nominal steps
+    tk = t_full[keep]
+    p = rng.normal(size=(tk.size, 2)).cumsum(0)
+    tau, beta = rng.normal(size=(tk.size, 2)), rng.normal(size=(tk.size, 2))
+    notes = []
+    r = run_observer(NSOMO(NSOMOParams(), 2), tk, tau, p, beta, max_step=h, report=notes)
+    # the dense version: insert the missing samples explicitly
+    idx = np.searchsorted(tk, t_full, side="right") - 1
+    w = ((t_full - tk[idx]) / np.append(np.diff(tk), 1.0)[idx])[:, None]
+    nxt = np.minimum(idx + 1, tk.size - 1)
+    p_d = p[idx] + w * (p[nxt] - p[idx])
+    r_d = run_observer(NSOMO(NSOMOParams(), 2), t_full, tau[idx], p_d, beta[idx])
+    np.testing.assert_allclose(r, r_d[keep], atol=1e-12)
+    assert notes and "sub-stepped 1 gap" in notes[0] and "200.0 ms" in notes[0], notes
+    # without sub-stepping the one long explicit step is a different (and here much larger) answer
+    r1 = run_observer(NSOMO(NSOMOParams(), 2), tk, tau, p, beta)
+    assert np.abs(r1 - r).max() > 1.0

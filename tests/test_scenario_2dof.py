@@ -33,6 +33,19 @@ def test_table2_where_paper_is_unambiguous(full_run):
     assert m["GM"]["j2_settle_s"] == pytest.approx(np.log(200) / 7.5, abs=0.01)
     # and its lag on a 1 rad/s sine is atan(1/K)/1 rad/s
     assert m["GM"]["j1_delay_s"] == pytest.approx(np.arctan(1 / 7.5), abs=0.005)
+    # rise times and the NSOMO/SOMO delays against Table 2, within its printed precision (0.01 s) or 0.05 s
+    # where our reading of "rise time" is stated (README); NSOMO's settling against Table 2
+    for k, tol in (("GM", 0.02), ("SOMO", 0.05), ("NSOMO", 0.02)):
+        assert m[k]["j1_rise_s"] == pytest.approx(two_dof.PAPER_TABLE2[k]["j1_rise_s"], abs=tol), k
+    for k in ("SOMO", "NSOMO"):
+        assert m[k]["j1_delay_s"] == pytest.approx(two_dof.PAPER_TABLE2[k]["j1_delay_s"], abs=0.01), k
+    assert m["NSOMO"]["j2_settle_s"] == pytest.approx(0.10, abs=0.01)
+    # SOMO's sigma moves at most Q = 20 N·m/s: a 10 N·m jump cannot settle in less than 0.5 s (closed form;
+    # the paper's 0.24 s contradicts this, README), and its J1 IAE stays below the paper's 0.60 (README)
+    assert m["SOMO"]["j2_settle_s"] >= 10.0 / 20.0
+    assert m["SOMO"]["iae"][0] < 0.60
+    # the paper's chattering claim: NSOMO's estimate chatters far less than SOMO's (and than GM's)
+    assert m["NSOMO"]["j2_chatter_rms"] < 0.2 * min(m["SOMO"]["j2_chatter_rms"], m["GM"]["j2_chatter_rms"])
 
 
 def test_result_folder_contents(full_run):

@@ -60,7 +60,16 @@ def test_grace_variant_is_named_and_more_lenient():
     g = detection_scores_with_grace(T, FLAGS, LABEL, grace_s=0.015)
     assert "lenient" in g["variant"]
     # sample 7 lies 10 ms after the second event's last sample: inside the grace window, no longer a false alarm
-    assert g["false_alarm_samples"] == 3 and g["false_alarm_events"] == 2
+    assert g["false_alarm_samples"] == 3 and g["false_alarm_events"] == 2 and g["events"] == 4
+    # a flag 10 ms after the third event (sample 12) now detects it late, 20 ms after its onset
+    late = FLAGS.copy()
+    late[12] = True
+    g = detection_scores_with_grace(T, late, LABEL, grace_s=0.015)
+    assert g["detected"] == 3 and g["delay_ms"] == pytest.approx([20.0, 20.0])
+    # with 25 ms the flag at 19 (20 ms after the last event's end) detects the last event too, 30 ms after onset
+    g = detection_scores_with_grace(T, late, LABEL, grace_s=0.025)
+    assert g["detected"] == 4 and sorted(g["delay_ms"]) == pytest.approx([20.0, 20.0, 30.0])
+    assert g["false_alarm_samples"] == 1  # only 14: 7, 13 and 19 fall inside grace windows
     assert detection_scores_with_grace(T, FLAGS, LABEL, 0.0) | {"variant": "standard"} == detection_scores(
         T, FLAGS, LABEL)
 

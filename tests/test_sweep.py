@@ -69,7 +69,70 @@ def test_unreachable_scheduler_fails_fast(tmp_path, capsys):
     rc = main(["sweep", str(_cfg(tmp_path, GRID)), "--out", str(tmp_path / "x"), "--scheduler",
                "tcp://127.0.0.1:9", "--no-progress"])
     assert rc == 2
-    assert "no Dask scheduler answered" in capsys.readouterr().err
+    assert "no Dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("reply", [None, b"HTTP/1.1 200 OK\r\nContent-Length: 2\r\n\r\nok"])
+def test_a_port_that_is_no_scheduler_fails_within_the_bound(reply):
+    """A silent listener, and one that answers HTTP (a Dask dashboard): both used to hang or ask for exabytes."""
+    import socket
+    import threading
+    import time
+
+    from nsomo_cosim.sweep import _connect
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    conns = []
+
+    def serve():
+        while True:
+            try:
+                c, _ = srv.accept()
+            except OSError:
+                return
+            conns.append(c)
+            if reply:
+                c.sendall(reply)
+
+    threading.Thread(target=serve, daemon=True).start()
+    t0 = time.perf_counter()
+    with pytest.raises(ConnectionError, match="127.0.0.1"):
+        _connect(f"tcp://127.0.0.1:{srv.getsockname()[1]}", timeout=1.0)
+    assert time.perf_counter() - t0 < 5.0
+    srv.close()
+    for c in conns:
+        c.close()
+
+
+KILLED_SWEEP = """
+import sys
+from nsomo_cosim.cli import main
+sys.exit(main(["sweep", sys.argv[1], "--out", sys.argv[2], "--workers", "2", "--no-progress"]))
+"""
+
+
+def test_pool_workers_die_with_a_killed_sweep(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    cfg = _cfg(tmp_path, GRID.replace("t_final = 2.0", "t_final = 20.0").replace("[10.0, 20.0]", "[10.0, 20.0, 30.0]"))
+    p = subprocess.Popen([sys.executable, "-c", KILLED_SWEEP, str(cfg), str(tmp_path / "k")])
+    proc = psutil.Process(p.pid)
+    deadline = time.time() + 60
+    while time.time() < deadline and len(proc.children()) < 2:
+        time.sleep(0.2)
+    kids = proc.children(recursive=True)
+    assert len(kids) >= 2, "the pool did not start"
+    p.send_signal(signal.SIGKILL)
+    p.wait(timeout=10)
+    gone, alive = psutil.wait_procs(kids, timeout=10)
+    assert not alive, f"workers outlived their killed parent: {[k.pid for k in alive]}"
 
 
 def test_cli_seeds_100_batch(tmp_path):

@@ -419,6 +419,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     fmi2Status s = ensure_outputs(m);
     if (s != fmi2OK) return s;
     s = model_do_step(m, t, h);
+    if (s == fmi2Discard) return s; /* refused without a change of state: the master may retry a smaller step */
     if (s != fmi2OK) {
         m->state = ST_ERROR;
         return s;

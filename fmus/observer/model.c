@@ -11,6 +11,12 @@
  * range), envelope [delta - v_lower, delta + v_upper] (eq. 46),
  * collision[i] = r_i outside the envelope (eq. 49) or |r_i| > threshold_i without TVDT;
  * collided_link = the highest flagged joint (eq. 50), 0 for none.
+ *
+ * Step-size bound: the explicit update of GM is stable only for h K < 2 (its error obeys
+ * e+ = (1 - h K) e); for NSOMO the same bound is applied to the NRL's gain at |p~| = 1 N·m·s,
+ * h k (1 + k2) / mu < 2 (the gain is between k and k/mu, times |p~|^(-beta) + k2 |p~|^beta). A doStep
+ * beyond it returns fmi2Discard with a message and leaves the state as it was (retry with a smaller
+ * step). SOMO has no such bound (its square-root term has an unbounded slope at 0).
  * The operations are in the same order as the Python code, so the results agree to round-off.
  */
 #include <math.h>
@@ -113,6 +119,18 @@ fmi2Status model_update_outputs(ModelInstance *m) {
 
 fmi2Status model_do_step(ModelInstance *m, double t, double h) {
     (void)t;
+    const int obs = m->iv[IX_OBSERVER];
+    for (int i = 0; i < NJ && obs != OBS_SOMO; ++i) {
+        const double gain = obs == OBS_GM ? m->r[VR_GM_K + i]
+                                          : m->r[VR_NSOMO_K + i] * (1.0 + m->r[VR_NSOMO_K2 + i]) / m->r[VR_NSOMO_MU + i];
+        if (h * gain >= 2.0) {
+            glue_log(m, fmi2Discard, "logStatusWarning",
+                     "fmi2DoStep: step %g s times the %s gain %g on joint %d is %g >= 2: the explicit update is "
+                     "unstable; take steps below %g s",
+                     h, obs == OBS_GM ? "GM" : "NSOMO", gain, i + 1, h * gain, 2.0 / gain);
+            return fmi2Discard;
+        }
+    }
     if (!ST_INITIALISED) {
         for (int i = 0; i < NJ; ++i) {
             m->r[VR_P_HAT + i] = m->r[VR_P + i];

@@ -39,10 +39,22 @@ def scenario_names() -> list[str]:
 
 def _check_name(name):
     if name not in SCENARIOS:
-        raise KeyError(f"unknown scenario {name!r}; available: {', '.join(scenario_names())}")
+        raise ValueError(f"unknown scenario {name!r}; available: {', '.join(scenario_names())}")
 
 
-def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None, backend="python",
+#: the largest recorded signal set (bytes) a run starts without ``force=True`` (``--force``)
+WORK_LIMIT_BYTES = 2 * 1024**3
+
+
+def check_work(est: dict, force: bool) -> None:
+    """Refuse a run whose recorded signals would exceed :data:`WORK_LIMIT_BYTES`, unless forced."""
+    if est["bytes"] > WORK_LIMIT_BYTES and not force:
+        raise ValueError(f"this run would record {est['bytes'] / 1024**3:.1f} GiB ({est['steps']:,} steps x "
+                         f"{est['seeds']} seed(s)), over the {WORK_LIMIT_BYTES / 1024**3:.0f} GiB limit; shorten "
+                         "t_final, use fewer seeds, or pass --force")
+
+
+def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None, backend="python", force=False,
                  **overrides) -> dict:
     """Run scenario ``name`` and write its result folder ``out``.
 
@@ -59,12 +71,11 @@ def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None,
     """
     _check_name(name)
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"result folder {out} exists; pass --overwrite to replace it")
     if name == "paper-2dof":
         from . import two_dof
 
         cfg = two_dof.load_config(config, **overrides)
+        check_work(cfg.work_estimate(), force)
         with result_folder(out, overwrite=overwrite) as tmp:
             r = two_dof.run(cfg, progress=progress, backend=backend)
             table = two_dof.table_markdown(r["metrics"], seeds=cfg.seeds)
@@ -88,6 +99,11 @@ def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None,
             raise ValueError(f"{name} runs with the python backend, one seed and its built-in parameters")
         import importlib
 
+        tf = overrides.get("t_final")
+        if tf is not None and not (isinstance(tf, int | float) and 0 < tf < float("inf")):
+            raise ValueError(f"t_final must be a positive number of seconds, got {tf!r}")
+        check_work({"steps": int(1000 * (tf or 30.0)), "seeds": 1, "bytes": 8 * int(1000 * (tf or 30.0)) * 7 * 12},
+                   force)
         mod, _, fn = _EXTERNAL[name].partition(":")
         run = getattr(importlib.import_module(mod), fn)
         with result_folder(out, overwrite=overwrite) as tmp:

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._validation import check_nonnegative, check_positive
+from .._validation import check_joint_vector, check_nonnegative, check_positive
 from ..blocks import ModelTerms, ObserverBlock, PDGravityController, Sensor, SensorNoise, SineTrajectory
 from ..disturbances import SignOfSine, paper_2dof_disturbance
 from ..master import Master, Result
@@ -66,8 +66,8 @@ class ControllerConfig:
 
     def __post_init__(self):
         for k in ("Kp", "Kd"):
-            v = np.broadcast_to(check_positive(f"controller.{k}", getattr(self, k)), (2,))
-            object.__setattr__(self, k, tuple(v.tolist()))
+            v = check_positive(f"controller.{k}", check_joint_vector(f"controller.{k}", getattr(self, k), 2))
+            object.__setattr__(self, k, tuple(np.broadcast_to(v, (2,)).tolist()))
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,12 @@ class TrajectoryConfig:
     def __post_init__(self):
         check_nonnegative("trajectory.amplitude", self.amplitude)
         check_positive("trajectory.omega", self.omega)
+        if self.amplitude > 2 * np.pi:
+            raise ValueError(f"trajectory.amplitude is an angle (rad) of at most 2 pi, got {self.amplitude!r}")
+
+
+#: plant blocks a scenario file may name (nothing else is imported from a file's string)
+PLANTS = ("plants.two_link:TwoLinkPlant",)
 
 
 @dataclass(frozen=True)
@@ -103,11 +109,14 @@ class TwoDofConfig:
         check_positive("t_final", self.t_final)
         if self.t_final < 1.0 + 0.5 + self.h:
             raise ValueError(f"t_final must be at least 1.5 s for the delay metric, got {self.t_final}")
-        if not isinstance(self.seeds, int) or self.seeds < 1:
+        def integer(x):
+            return isinstance(x, int) and not isinstance(x, bool)
+
+        if not integer(self.seeds) or self.seeds < 1:
             raise ValueError(f"seeds must be a positive integer, got {self.seeds!r}")
-        if not isinstance(self.seed, int) or self.seed < 0:
+        if not integer(self.seed) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
-        if not isinstance(self.substeps, int) or self.substeps < 1:
+        if not integer(self.substeps) or self.substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
         check_nonnegative("noise_bound", self.noise_bound)
         if self.disturbance_coupling not in ("exact", "zoh"):
@@ -116,6 +125,20 @@ class TwoDofConfig:
         unknown = set(self.observers) - set(OBSERVERS)
         if unknown:
             raise ValueError(f"unknown observers {sorted(unknown)}; choose from {list(OBSERVERS)}")
+        if not self.observers:
+            raise ValueError(f"[observers] is empty; name at least one of {list(OBSERVERS)}")
+        if self.plant not in PLANTS:
+            raise ValueError(f"plant must be one of {list(PLANTS)}, got {self.plant!r} (a scenario file does not "
+                             "import arbitrary modules)")
+        for k in ("description", "disturbance_coupling"):
+            if not isinstance(getattr(self, k), str):
+                raise ValueError(f"{k} must be a string, got {getattr(self, k)!r}")
+
+    def work_estimate(self) -> dict:
+        """What a run will cost before it starts: steps, recorded bytes (float64 signals per seed)."""
+        steps = int(math.ceil(self.t_final / self.h))
+        signals = 6 + 2 * len(self.observers)
+        return {"steps": steps, "seeds": self.seeds, "bytes": 8 * steps * self.seeds * signals}
 
     def to_dict(self) -> dict:
         d = asdict(self)
