@@ -7,18 +7,15 @@ import time
 from dataclasses import replace
 
 import control as ct
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from nsomo_cosim.observers import PAPER_TABLE1
+from nsomo_cosim.results import result_folder, versions, write_json
+from nsomo_cosim.robot_model import TwoLinkArm
 
-from nsomo_cosim.observers import PAPER_TABLE1  # noqa: E402
-from nsomo_cosim.results import result_folder, versions, write_json  # noqa: E402
-from nsomo_cosim.robot_model import TwoLinkArm  # noqa: E402
-
-from . import bandwidth as bw  # noqa: E402
-from ._report import Report, fmt, save_axes  # noqa: E402
+from . import bandwidth as bw
+from ._report import Report, fmt, save_axes
 
 H = 1e-3
 NOISE_BOUND = 6.0e-4  # the paper's uniform noise bound: std = b / sqrt(3)
@@ -132,7 +129,7 @@ def df_section(R, folder, data):
 
 
 def tuner_section(R, folder, data, t_final):
-    from nsomo_cosim.scenarios import two_dof
+    from analysis.scenarios import two_dof
 
     a = 5.0
     w = bw.nsomo_equivalent_bandwidth(a, PAPER_TABLE1["NSOMO"])

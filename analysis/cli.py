@@ -1,115 +1,139 @@
-"""Subcommands that the analysis package adds to ``nsomo-cosim``: verify, bandwidth."""
+"""Command line: ``nsomo-cosim <command> ...`` (``nsomo-cosim --help`` lists every command).
+
+The CLI is the top of the layers: it composes the library (``nsomo_cosim``), the plants and the
+experiments of this package; nothing below imports it.
+"""
 
 from __future__ import annotations
 
+import argparse
+import os
+import sys
 
-def _verify(args):
-    from .verify import run_verify
+from nsomo_cosim import __version__
 
-    verdicts, wall = run_verify(args.out, quick=args.quick, overwrite=args.overwrite,
-                                progress=not args.no_progress)
-    n_false = sum(not v["holds"] for v in verdicts)
-    print(f"{len(verdicts)} verdicts, {n_false} find the claim false; wrote {args.out}/report.md, report.html, "
-          f"verdicts.json in {wall:.1f} s")
-    return 0
-
-
-def _bandwidth(args):
-    from .bandwidth_report import run_bandwidth
-
-    d = run_bandwidth(args.out, overwrite=args.overwrite, t_final=args.t_final, progress=not args.no_progress)
-    print(f"wrote {args.out}/report.md, report.html, bandwidth.json and figures in {d['wall_s']:.1f} s")
-    return 0
+EPILOG = """examples:
+  nsomo-cosim run paper-2dof --out runs/paper2dof
+  nsomo-cosim run paper-2dof --out runs/p5 --seeds 5 --t-final 10
+  nsomo-cosim scenarios
+  nsomo-cosim verify --out runs/verify
+  nsomo-cosim bandwidth --out runs/bandwidth
+"""
 
 
-def _panda_log(args):
-    from .panda_log import run_panda_log
+def _add_run(sub):
+    from .scenarios import SCENARIOS
 
-    summaries, meta = run_panda_log(args.out, data_dir=args.data, overwrite=args.overwrite)
-    for key, summary in summaries.items():
-        for k, s in summary.items():
-            p = s["pulses"]
-            print(f"{key:16s} {k:6s} safety {s['safety']:.2f}: held-out alarms {s['heldout_alarm_events']}, pulses "
-                  f"detected {p['detected']}/{p['events']}, mean delay {p['mean_delay_ms']:.1f} ms")
-    print(f"wrote {args.out}/report.md, report.html, metrics.json, panda_log.csv, figures in {meta['wall_s']:.1f} s")
-    return 0
-
-
-def _detect(args):
-    from .detect import run_detect
-
-    results, wall = run_detect(args.out, overwrite=args.overwrite, t_final=args.t_final)
-    for o, r in results.items():
-        fa = sum(v["alarm_events"] for v in r["tvdt"]["free"].values())
-        col = r["tvdt"]["collision"]
-        print(f"{o:6s} TVDT: false alarms on {len(r['tvdt']['free'])} collision-free runs: {fa}; "
-              + "; ".join(f"{n}: {d['detected']}/{d['events']} detected, {d['mean_delay_ms']:.1f} ms"
-                          for n, d in col.items()))
-    print(f"wrote {args.out}/report.md, table.md, metrics.json, tvdt_*.json, roc.png in {wall:.0f} s")
-    return 0
-
-
-def _isolability(args):
-    from .isolability import run_isolability
-
-    results, wall = run_isolability(args.out, forces=tuple(args.force), n_poses=args.poses, tvdt=args.tvdt,
-                                    seed=args.seed, overwrite=args.overwrite)
-    for f, per in results.items():
-        print(f"{f:>5s} push: eq. (50) names the touched link on " + ", ".join(
-            f"link {k[4:]} {100 * v['right']:.0f} %" for k, v in per.items()) + " of the surface")
-    print(f"wrote {args.out}/report.md, report.html, isolability.json, isolability.png in {wall:.1f} s")
-    return 0
-
-
-def register(sub):
-    from .m0609 import register as _m0609
-
-    _m0609(sub)
-    p = sub.add_parser("isolability", help="where on the Panda eq. (50) can name the touched link at all "
-                       "(exact torques of normal pushes on the collision meshes)",
-                       description="Apply eq. (50) to the exact external torque of a normal push at every "
-                       "triangle of every link's collision mesh, over random poses.")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--force", type=float, nargs="+", default=[10.0, 50.0], metavar="N", help="push forces (N)")
-    p.add_argument("--poses", type=int, default=100, help="random poses besides the home pose")
-    p.add_argument("--tvdt", metavar="FILE", help="thresholds = the half-widths of this TVDT (default: fixed)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--overwrite", action="store_true")
-    p.set_defaults(func=_isolability)
-
-    p = sub.add_parser("detect", help="identify TVDTs on collision-free Panda runs and evaluate detection on "
-                       "unseen runs (false alarms, misses, delays, isolation, ROC)",
-                       description="Threshold identification and detection evaluation on the simulated Panda.")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--t-final", type=float, default=30.0, metavar="S", help="length of the collision runs (s)")
-    p.add_argument("--overwrite", action="store_true")
-    p.set_defaults(func=_detect)
-
-    p = sub.add_parser("panda-log", help="observers, TVDT (identified on 60 %%, tested on 40 %%) and synthetic-pulse "
-                       "detection on the real Panda log", description="Run the detection pipeline on the real "
-                       "Panda log of Gaz et al. (2019) that the package carries (or a copy given by --data).")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--data", metavar="DIR", help="folder with the log's four exciting_traj_*.txt[.gz] files "
-                   "(default: the packaged copy)")
-    p.add_argument("--overwrite", action="store_true")
-    p.set_defaults(func=_panda_log)
-
-    p = sub.add_parser("verify", help="verify the paper's Theorems 1-3 and the discrete-time behaviour "
-                       "(casadi, scipy): DIR/report.md, report.html, verdicts.json",
-                       description="Decide every quantitative claim of Section 3.2 by computation, with "
-                       "counterexamples and corrected bounds that are verified the same way.")
-    p.add_argument("--out", required=True, metavar="DIR", help="report folder to create")
-    p.add_argument("--quick", action="store_true", help="a coarser parameter grid (for tests)")
-    p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists")
+    p = sub.add_parser(
+        "run",
+        help="run a scenario and write DIR/metrics.json, table.md, signals.npz and figures",
+        description="Run a named scenario. Scenarios: "
+        + "; ".join(f"{k}: {v}" for k, v in SCENARIOS.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("scenario", help="scenario name (see 'nsomo-cosim scenarios')")
+    p.add_argument("--out", required=True, metavar="DIR", help="result folder to create")
+    p.add_argument("--seed", type=int, default=None, help="first noise seed (default: the scenario's, 0)")
+    p.add_argument("--seeds", type=int, default=None,
+                   help="number of noise seeds run as one batch; tables then show mean ± std")
+    p.add_argument("--t-final", type=float, default=None, metavar="S", help="horizon in seconds")
+    p.add_argument("--config", default=None, metavar="FILE.toml",
+                   help="scenario file replacing the built-in one (same keys)")
+    p.add_argument("--backend", choices=("python", "fmu"), default="python",
+                   help="python blocks, or the observer and plant as FMUs (fmpy)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace DIR if it exists (only a folder nsomo-cosim wrote)")
+    p.add_argument("--force", action="store_true", help="start a run over the work limit (2 GiB of recorded signals)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    p.set_defaults(func=_verify)
+    p.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("bandwidth", help="GM bandwidth (python-control), SOMO/NSOMO describing functions, "
-                       "equal-bandwidth tuning: DIR/report.md, report.html, bandwidth.json",
-                       description="Observer bandwidth and noise analysis with python-control.")
-    p.add_argument("--out", required=True, metavar="DIR", help="report folder to create")
-    p.add_argument("--t-final", type=float, default=20.0, metavar="S",
-                   help="horizon of the paper-2dof reruns at equal bandwidth (s)")
-    p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    p.set_defaults(func=_bandwidth)
+
+def _cmd_run(args):
+    from .scenarios import run_scenario
+
+    r = run_scenario(args.scenario, args.out, config=args.config, overwrite=args.overwrite,
+                     progress=False if args.no_progress else None, backend=args.backend, force=args.force,
+                     seed=args.seed, seeds=args.seeds, t_final=args.t_final)
+    print(r["table"])
+    print(f"wrote {r['out']}/ (metrics.json, table.md, signals.npz, figures) in {r['wall_s']:.2f} s")
+    return 0
+
+
+def _cmd_scenarios(args):
+    from .scenarios import SCENARIOS
+
+    for k, v in SCENARIOS.items():
+        print(f"{k:20s} {v}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="nsomo-cosim",
+        description="Sensorless collision detection: GM, SOMO and NSOMO momentum observers, "
+        "TVDT thresholds, co-simulation and theorem checks.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"nsomo-cosim {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the full traceback of any error")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _add_run(sub)
+    p = sub.add_parser("scenarios", help="list the scenarios", description="List the scenarios.")
+    p.set_defaults(func=_cmd_scenarios)
+    from .bench import add_parser as _add_bench
+    from .offline_cli import add_parser as _add_offline
+
+    _add_offline(sub)
+    _add_bench(sub)
+    from .sweep import add_parser as _add_sweep
+
+    _add_sweep(sub)
+    from .fmu_cli import register as _add_fmu
+    from .report_cli import register as _add_reports
+
+    _add_fmu(sub)
+    _add_reports(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    os.environ.setdefault("MPLBACKEND", "Agg")  # the command line draws to files; a script keeps its own backend
+    from nsomo_cosim.results import Terminated
+
+    from .offline_cli import SUBCOMMANDS
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["offline"] and len(argv) > 1 and argv[1] not in (*SUBCOMMANDS, "-h", "--help"):
+        argv.insert(1, "run")  # 'offline --urdf ...' (the one-log command before subcommands) is 'offline run'
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except USER_ERRORS as exc:  # bad input or environment: one line (bugs raise on, with their traceback)
+        if args.debug:
+            raise
+        msg = exc
+        if isinstance(exc, ArithmeticError):
+            msg = f"the computation diverged ({type(exc).__name__}: {exc}); check the step size and gains"
+        elif isinstance(exc, OSError) and exc.filename and str(exc.filename) not in str(exc):
+            msg = f"{exc} ({exc.filename})"
+        print(f"nsomo-cosim: error: {' '.join(str(msg).split())}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("nsomo-cosim: interrupted; nothing was written", file=sys.stderr)
+        return 130
+    except Terminated:
+        print("nsomo-cosim: terminated (SIGTERM); nothing was written", file=sys.stderr)
+        return 143
+
+
+#: what a user can cause: bad values, files, folders, FMUs, compilers, connections, diverging runs
+USER_ERRORS = (ValueError, OSError, RuntimeError, ArithmeticError)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

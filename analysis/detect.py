@@ -18,13 +18,11 @@ from __future__ import annotations
 
 import time
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from nsomo_cosim.detection import (  # noqa: E402
+from analysis import panda_scenarios as S
+from nsomo_cosim.detection import (
     cross_validated_safety,
     events,
     fixed_indicator,
@@ -32,12 +30,11 @@ from nsomo_cosim.detection import (  # noqa: E402
     indicator,
     isolate,
 )
-from nsomo_cosim.offline import accelerations  # noqa: E402
-from nsomo_cosim.results import result_folder, versions, write_json  # noqa: E402
-from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace  # noqa: E402
-from plants.panda import scenarios as S  # noqa: E402
+from nsomo_cosim.offline import accelerations
+from nsomo_cosim.results import result_folder, versions, write_json
+from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace
 
-from ._report import Report  # noqa: E402
+from ._report import Report
 
 OBS = ("GM", "SOMO", "NSOMO")
 REC = S.REC + ["sensor.q_meas", "sensor.dq_meas", "plant.contact_link"]
@@ -60,7 +57,7 @@ def _signals(res):
 
 
 def _collision_runs(folder):
-    """(name, objects, trajectory) of the collision scenarios, exactly as plants.panda.scenarios builds them."""
+    """(name, objects, trajectory) of the collision scenarios, exactly as analysis.panda_scenarios builds them."""
     from nsomo_cosim.robot_model import URDFModel
 
     model = URDFModel(S._urdfs(folder)[1])

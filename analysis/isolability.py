@@ -82,10 +82,10 @@ def isolability(model, poses, thresholds, force):
 
 
 def run_isolability(out, forces=(10.0, 50.0), n_poses=100, tvdt=None, seed=0, overwrite=False):
+    from analysis import panda_scenarios as S
     from nsomo_cosim.detection import TVDT
     from nsomo_cosim.results import result_folder, versions, write_json
     from nsomo_cosim.robot_model import URDFModel
-    from plants.panda import scenarios as S
 
     t0 = time.perf_counter()
     if tvdt is not None:
@@ -119,9 +119,6 @@ def run_isolability(out, forces=(10.0, 50.0), n_poses=100, tvdt=None, seed=0, ov
             rows.append(row)
         head = ["link"] + [f"{f:g} N: {k}" for f in forces for k in ("names it", "names a lower link", "nothing")]
         R.table(head + ["median lever arm about its own joint (mm)"], rows)
-        import matplotlib
-
-        matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(7, 3.5))

@@ -21,22 +21,19 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from nsomo_cosim.friction import Sigmoid
+from nsomo_cosim.metrics import rms
+from nsomo_cosim.offline import LogData, RobotExtras, run_offline, write_log
+from nsomo_cosim.results import result_folder, versions, write_json
+from nsomo_cosim.robot_model import URDFModel
+from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace
+from plants.panda.gaz_log import gaz_dir, load_gaz_log
+from plants.panda.urdf import load_parameters, write_urdf
 
-from nsomo_cosim.friction import Sigmoid  # noqa: E402
-from nsomo_cosim.metrics import rms  # noqa: E402
-from nsomo_cosim.offline import LogData, RobotExtras, run_offline, write_log  # noqa: E402
-from nsomo_cosim.results import result_folder, versions, write_json  # noqa: E402
-from nsomo_cosim.robot_model import URDFModel  # noqa: E402
-from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace  # noqa: E402
-from plants.panda.gaz_log import gaz_dir, load_gaz_log  # noqa: E402
-from plants.panda.urdf import load_parameters, write_urdf  # noqa: E402
-
-from ._report import Report  # noqa: E402
+from ._report import Report
 
 
 def pulses(t, t0, t1, n_pulses, joints, amplitude, width, seed=0):

@@ -10,17 +10,14 @@ import itertools
 import math
 import time
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from tqdm import tqdm
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+from nsomo_cosim.results import result_folder, versions, write_json
 
-from nsomo_cosim.results import result_folder, versions, write_json  # noqa: E402
-
-from . import theorems as th  # noqa: E402
-from ._report import Report, fmt, save_axes  # noqa: E402
+from . import theorems as th
+from ._report import Report, fmt, save_axes
 
 GRID = {"mu": (0.2, 0.6, 0.9), "alpha": (1.0, 10.0, 100.0), "beta": (0.2, 0.4, 0.8), "k": (1.0, 15.0, 100.0)}
 DELTAS_MAIN = (1.0, 5.0, 20.0)

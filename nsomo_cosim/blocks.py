@@ -331,7 +331,7 @@ class PDGravityController(Block):
     Kp, Kd : float or array_like (n,)
         Gains (N·m/rad, N·m·s/rad). With a zero-order hold at step ``h`` the
         loop is stable only while ``Kd h / lambda_min(M)`` stays well below 2:
-        see :func:`nsomo_cosim.scenarios.two_dof.zoh_pd_spectral_radius`.
+        see ``zoh_pd_spectral_radius`` in the paper-2dof scenario (``analysis/scenarios/two_dof.py``).
     reaction : {"hold", "zero_gravity"}
         What the controller does once ``stop`` becomes 1.
     """

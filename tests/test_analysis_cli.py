@@ -1,6 +1,6 @@
 import json
 
-from nsomo_cosim.cli import main
+from analysis.cli import main
 
 
 def test_verify_quick_writes_report(tmp_path, capsys):

@@ -2,7 +2,7 @@
 
 import json
 
-from nsomo_cosim import bench
+from analysis import bench
 
 
 def test_observer_and_c_benchmarks_report(tmp_path):

@@ -125,7 +125,7 @@ def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number):
 
 
 def test_fmu_backend_reproduces_python_run():
-    from nsomo_cosim.scenarios import two_dof
+    from analysis.scenarios import two_dof
 
     cfg = two_dof.load_config()
     a = two_dof.run(cfg, progress=False)
@@ -139,7 +139,7 @@ def test_fmu_backend_reproduces_python_run():
 
 def test_libcosim_matches_project_master(tmp_path):
     pytest.importorskip("libcosimpy")
-    from nsomo_cosim.fmu import osp
+    from analysis import osp
 
     osp.write_system(tmp_path)
     assert (tmp_path / "OspSystemStructure.xml").is_file()

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from nsomo_cosim.cli import main
+from analysis.cli import main
 from nsomo_cosim.resources import data_path
 
 M0609 = data_path("doosan_m0609")
@@ -47,7 +47,9 @@ def test_bad_scenario_files(tmp_path, capsys, text, needle):
 
 
 def test_empty_observers_table(tmp_path, capsys):
-    base = (data_path().parent / "scenarios" / "paper-2dof.toml").read_text()
+    from analysis.scenarios import two_dof
+
+    base = (two_dof._CONFIG_DIR / "paper-2dof.toml").read_text()
     text = base[:base.index("[observers.GM]")] + "[observers]\n"
     assert "[observers] is empty" in _err(capsys, ["run", "paper-2dof", "--out", str(tmp_path / "o"), "--config",
                                                    _toml(tmp_path, text), "--no-progress"])

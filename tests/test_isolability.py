@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from analysis import isolability as I
+from analysis import panda_scenarios as S
 from nsomo_cosim.robot_model import URDFModel
-from plants.panda import scenarios as S
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +71,7 @@ def test_scenario_sites_load_the_touched_links_joint(model):
 
 
 def test_isolability_command_writes_report(tmp_path, capsys):
-    from nsomo_cosim.cli import main
+    from analysis.cli import main
 
     assert main(["isolability", "--out", str(tmp_path / "iso"), "--poses", "2"]) == 0
     assert "names the touched link" in capsys.readouterr().out

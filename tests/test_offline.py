@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
+from analysis.cli import main
 from nsomo_cosim import Master, TwoLinkArm
 from nsomo_cosim.blocks import PDGravityController, Sensor, SensorNoise, SineTrajectory, TorqueSource
-from nsomo_cosim.cli import main
 from nsomo_cosim.disturbances import JointProfiles, Profile, Pulse, Zero
 from nsomo_cosim.offline import read_log, write_log
 from nsomo_cosim.robot_model import URDFModel

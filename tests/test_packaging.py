@@ -116,7 +116,8 @@ def test_wheel_carries_data_and_c_sources(tmp_path):
     for name in ("fmus/common/fmi2_glue.c", "fmus/common/glue.h", "fmus/observer/model.c", "fmus/observer/config.h",
                  "fmus/plant2dof/model.c", "fmus/include/fmi2Functions.h", "fmus/bench/observer_bench.c",
                  "nsomo_cosim/data/MANIFEST.json", "nsomo_cosim/data/panda_gaz2019/README.md",
-                 "nsomo_cosim/scenarios/paper-2dof.toml", "plants/panda/gaz_log.py"):
+                 "analysis/scenarios/paper-2dof.toml", "analysis/scenarios/sweep-nsomo.toml",
+                 "plants/panda/gaz_log.py"):
         assert name in names, name
     assert not any(n.startswith(("tests/", "shared/")) for n in names)
 

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from plants.panda import scenarios as S
+from analysis import panda_scenarios as S
 from plants.panda.gaz_log import gaz_dir
 from plants.panda.plant import ContactObject, PandaPlant
 from plants.panda.urdf import load_parameters, panda_urdf, write_urdf
@@ -71,7 +71,7 @@ def test_momentum_identity_under_smooth_applied_force(tmp_path, params):
 
 
 def test_bottle_scenario_short(tmp_path):
-    from nsomo_cosim.scenarios import run_scenario
+    from analysis.scenarios import run_scenario
 
     r = run_scenario("panda-sine", tmp_path / "s", t_final=4.0, progress=False)
     m = json.loads((tmp_path / "s" / "metrics.json").read_text())

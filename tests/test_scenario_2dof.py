@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nsomo_cosim.cli import main
-from nsomo_cosim.scenarios import run_scenario, two_dof
+from analysis.cli import main
+from analysis.scenarios import run_scenario, two_dof
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -96,7 +96,7 @@ def test_failed_run_leaves_no_folder(tmp_path, monkeypatch):
         raise RuntimeError("simulated crash")
 
     monkeypatch.setattr(two_dof, "_figures_2dof", boom, raising=False)
-    from nsomo_cosim import scenarios
+    from analysis import scenarios
 
     monkeypatch.setattr(scenarios, "_figures_2dof", boom)
     with pytest.raises(RuntimeError):

@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from nsomo_cosim import sweep as S
-from nsomo_cosim.cli import main
+from analysis import sweep as S
+from analysis.cli import main
 
 
 def _cfg(tmp_path, text):
@@ -79,7 +79,7 @@ def test_a_port_that_is_no_scheduler_fails_within_the_bound(reply):
     import threading
     import time
 
-    from nsomo_cosim.sweep import _connect
+    from analysis.sweep import _connect
 
     srv = socket.socket()
     srv.bind(("127.0.0.1", 0))
@@ -108,7 +108,7 @@ def test_a_port_that_is_no_scheduler_fails_within_the_bound(reply):
 
 KILLED_SWEEP = """
 import sys
-from nsomo_cosim.cli import main
+from analysis.cli import main
 sys.exit(main(["sweep", sys.argv[1], "--out", sys.argv[2], "--workers", "2", "--no-progress"]))
 """
 

@@ -19,7 +19,6 @@ well the arm tracks; they see the same torques either way.
 
 from __future__ import annotations
 
-import importlib
 import math
 import time
 import tomllib
@@ -28,13 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .._validation import check_joint_vector, check_nonnegative, check_positive
-from ..blocks import ModelTerms, ObserverBlock, PDGravityController, Sensor, SensorNoise, SineTrajectory
-from ..disturbances import SignOfSine, paper_2dof_disturbance
-from ..master import Master, Result
-from ..metrics import hold_rms, iae, rise_time, settling_times, xcorr_delay
-from ..observers import GMParams, NSOMOParams, SOMOParams, observer_from_params
-from ..robot_model import TwoLinkArm
+from nsomo_cosim._validation import check_joint_vector, check_nonnegative, check_positive
+from nsomo_cosim.blocks import ModelTerms, ObserverBlock, PDGravityController, Sensor, SensorNoise, SineTrajectory
+from nsomo_cosim.disturbances import SignOfSine, paper_2dof_disturbance
+from nsomo_cosim.master import Master, Result
+from nsomo_cosim.metrics import hold_rms, iae, rise_time, settling_times, xcorr_delay
+from nsomo_cosim.observers import GMParams, NSOMOParams, SOMOParams, observer_from_params
+from nsomo_cosim.robot_model import TwoLinkArm
+from plants.two_link import TwoLinkPlant
 
 __all__ = [
     "TwoDofConfig",
@@ -83,7 +83,7 @@ class TrajectoryConfig:
 
 
 #: plant blocks a scenario file may name (nothing else is imported from a file's string)
-PLANTS = ("plants.two_link:TwoLinkPlant",)
+PLANTS = {"two_link": TwoLinkPlant}
 
 
 @dataclass(frozen=True)
@@ -95,7 +95,7 @@ class TwoDofConfig:
     t_final: float = 20.0
     seed: int = 0
     seeds: int = 1
-    plant: str = "plants.two_link:TwoLinkPlant"
+    plant: str = "two_link"
     substeps: int = 4
     noise_bound: float = 6.0e-4
     disturbance_coupling: str = "exact"
@@ -192,13 +192,6 @@ def load_config(path: str | Path | None = None, **overrides) -> TwoDofConfig:
     return config_from_dict(data)
 
 
-def _resolve(spec: str):
-    mod, _, attr = spec.partition(":")
-    if not attr:
-        raise ValueError(f"block type must be 'module:attribute', got {spec!r}")
-    return getattr(importlib.import_module(mod), attr)
-
-
 def build_master(cfg: TwoDofConfig, seeds=None, observers=None) -> Master:
     """Build the closed loop of the scenario as Python blocks.
 
@@ -214,7 +207,7 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None) -> Master:
     arm = TwoLinkArm()  # the observer's and controller's model: exact, as in the paper's Section 5
     dist = paper_2dof_disturbance()
     q0 = np.zeros((len(seeds), 2)) if batch else np.zeros(2)
-    plant_cls = _resolve(cfg.plant)
+    plant_cls = PLANTS[cfg.plant]
     plant = plant_cls("plant", disturbance=dist if cfg.disturbance_coupling == "exact" else None,
                       substeps=cfg.substeps, q0=q0, dq0=np.zeros_like(q0))
     traj = SineTrajectory(cfg.trajectory.amplitude, cfg.trajectory.omega)
@@ -225,7 +218,7 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None) -> Master:
     m = Master(cfg.h)
     m.add(plant, ctrl, sensor, model)
     if cfg.disturbance_coupling == "zoh":
-        from ..blocks import TorqueSource
+        from nsomo_cosim.blocks import TorqueSource
 
         m.add(TorqueSource("ext", dist))
         m.connect("ext.tau_ext", "plant.tau_ext_in")
@@ -294,7 +287,7 @@ def simulate(cfg: TwoDofConfig, progress=None, backend: str = "python") -> tuple
     if backend == "python":
         m = build_master(cfg, seeds=seeds)
     elif backend == "fmu":
-        from ..fmu.loop import build_fmu_master
+        from .fmu_loop import build_fmu_master
 
         m = build_fmu_master(cfg, seeds=seeds)
     else:

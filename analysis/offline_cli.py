@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .results import result_folder, versions, write_json
+from nsomo_cosim.results import result_folder, versions, write_json
 
 SUBCOMMANDS = ("run", "identify", "detect", "calibrate")
 
@@ -51,10 +51,10 @@ def add_parser(sub):
 
 
 def _cmd(args):
-    from .detection import TVDT
-    from .friction import friction_from_dict, identify_viscous_coulomb
-    from .offline import RobotExtras, accelerations, check_plausible, read_log, run_offline
-    from .robot_model import URDFModel
+    from nsomo_cosim.detection import TVDT
+    from nsomo_cosim.friction import friction_from_dict, identify_viscous_coulomb
+    from nsomo_cosim.offline import RobotExtras, accelerations, check_plausible, read_log, run_offline
+    from nsomo_cosim.robot_model import URDFModel
 
     if not 0 < args.identify_fraction <= 1:
         raise ValueError(f"--identify-fraction must be in (0, 1], got {args.identify_fraction}")
@@ -184,14 +184,14 @@ def _pairs(args):
 
 
 def _sessions(urdf, args):
-    from .detector_model import load_session
+    from nsomo_cosim.detector_model import load_session
 
     return [load_session(urdf, lg, ex, sort=args.sort, plausible=not args.accept_implausible)
             for lg, ex in _pairs(args)]
 
 
 def _cmd_identify(args):
-    from .detector_model import default_observers, identify, leave_one_out, load_observer_config
+    from nsomo_cosim.detector_model import default_observers, identify, leave_one_out, load_observer_config
 
     if not args.safety >= 1 or not np.isfinite(args.safety):
         raise ValueError(f"--safety must be a finite number >= 1, got {args.safety}")
@@ -219,7 +219,7 @@ def _cmd_identify(args):
 
 def _model_and_session(args, what):
     """The saved model, its URDF and the one --log as a session (refused for another robot)."""
-    from .detector_model import DetectorModel
+    from nsomo_cosim.detector_model import DetectorModel
 
     m = DetectorModel.load(args.model)
     urdf = Path(args.model) / "robot.urdf"
@@ -231,7 +231,7 @@ def _model_and_session(args, what):
 
 
 def _cmd_calibrate(args):
-    from .detector_model import calibrate
+    from nsomo_cosim.detector_model import calibrate
 
     m, urdf, s = _model_and_session(args, "a collision-free run of the deployment session")
     with result_folder(args.out, overwrite=args.overwrite) as tmp:
@@ -255,8 +255,8 @@ def _write_csv(path, t, cols: dict):
 
 
 def _cmd_detect(args):
-    from .detector_model import detect
-    from .scoring import detection_scores, detection_scores_with_grace
+    from nsomo_cosim.detector_model import detect
+    from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace
 
     m, urdf, s = _model_and_session(args, "the log to run the detector on")
     out = detect(m, s)

@@ -1,12 +1,10 @@
-"""Figures (matplotlib, Agg backend): estimates against truth, and errors."""
+"""Figures (matplotlib; the command line selects the Agg backend, a script keeps its own): estimates against
+truth, and a detector on a log."""
 
 from __future__ import annotations
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 __all__ = ["plot_estimates", "plot_detection"]
 
@@ -61,7 +59,7 @@ def plot_detection(t, residuals: dict, thresholds: dict, session, flags: dict, p
         if T.rule == "fixed":
             lo, hi = -np.broadcast_to(T.fixed, r.shape), np.broadcast_to(T.fixed, r.shape)
         else:
-            from .offline import accelerations
+            from nsomo_cosim.offline import accelerations
 
             lo, hi = T.tvdt.envelope(session.log.q, session.log.dq, accelerations(t, session.log.dq))
         for j in range(n):

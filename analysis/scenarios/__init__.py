@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..results import result_folder, versions, write_json
+from nsomo_cosim.results import result_folder, versions, write_json
 
 __all__ = ["SCENARIOS", "run_scenario", "scenario_names"]
 
@@ -28,9 +28,8 @@ SCENARIOS = {
     "panda-human": "Section 6.4: upper/lower arm, back, chest impacts; stop on detection; ISO/TS 15066 forces",
 }
 
-#: where the code of the scenarios that need a plant package lives (named, not imported: the core
-#: does not depend on plants/)
-_EXTERNAL = {k: "plants.panda.scenarios:run_panda" for k in SCENARIOS if k.startswith("panda-")}
+#: the Panda scenarios (analysis.panda_scenarios)
+_PANDA = tuple(k for k in SCENARIOS if k.startswith("panda-"))
 
 
 def scenario_names() -> list[str]:
@@ -94,22 +93,20 @@ def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None,
             res.save_npz(tmp / "signals.npz")
             _figures_2dof(res, cfg, tmp)
         return {"metrics": r["metrics"], "table": table, "wall_s": r["wall_s"], "out": out}
-    if name in _EXTERNAL:
+    if name in _PANDA:
         if backend != "python" or overrides.get("seeds") not in (None, 1) or config is not None:
             raise ValueError(f"{name} runs with the python backend, one seed and its built-in parameters")
-        import importlib
+        from ..panda_scenarios import run_panda as run
 
         tf = overrides.get("t_final")
         if tf is not None and not (isinstance(tf, int | float) and 0 < tf < float("inf")):
             raise ValueError(f"t_final must be a positive number of seconds, got {tf!r}")
         check_work({"steps": int(1000 * (tf or 30.0)), "seeds": 1, "bytes": 8 * int(1000 * (tf or 30.0)) * 7 * 12},
                    force)
-        mod, _, fn = _EXTERNAL[name].partition(":")
-        run = getattr(importlib.import_module(mod), fn)
         with result_folder(out, overwrite=overwrite) as tmp:
             metrics, table = run(name, tmp, t_final=overrides.get("t_final"), progress=progress)
             metrics["config"] = {"scenario": name, "t_final": overrides.get("t_final"), "backend": backend,
-                                 "module": _EXTERNAL[name], "sensors": metrics.get("sensors"), "versions": versions()}
+                                 "sensors": metrics.get("sensors"), "versions": versions()}
             write_json(tmp / "metrics.json", metrics)
             write_json(tmp / "config.json", metrics["config"])
             head = (f"# {name}\n\n{SCENARIOS[name]}\n\nwall {metrics['wall_s']:.1f} s for {metrics['sim_s']:g} s "

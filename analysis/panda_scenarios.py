@@ -54,10 +54,9 @@ from nsomo_cosim.metrics import rms, xcorr_delay
 from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params
 from nsomo_cosim.resources import data_path
 from nsomo_cosim.robot_model import URDFModel
-
-from .gaz_log import gaz_dir, load_gaz_log
-from .plant import ContactObject, PandaPlant
-from .urdf import load_parameters, write_urdf
+from plants.panda.gaz_log import gaz_dir, load_gaz_log
+from plants.panda.plant import ContactObject, PandaPlant
+from plants.panda.urdf import load_parameters, write_urdf
 
 Q_HOME = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 1.7, 0.8])
 KP = np.array([400.0, 400.0, 300.0, 300.0, 100.0, 60.0, 30.0])  # ZOH at 1 kHz: spectral radius 0.997 on the circle
@@ -276,7 +275,7 @@ def surface_point(model: URDFModel, q, link: int, direction) -> np.ndarray:
     """The point of link ``link``'s collision mesh farthest along ``direction`` at configuration ``q``
     (world, m): where an object coming from ``direction`` touches that link first (the mean of the
     mesh vertices within 3 mm of the extreme, so a flat face gives its middle)."""
-    from .urdf import collision_mesh
+    from plants.panda.urdf import collision_mesh
 
     R, o = model.placement(q, link)
     W = collision_mesh(link)[0] @ R.T + o
@@ -349,7 +348,7 @@ def _contact_metrics(res, joints, h):
 
 
 def _plot(res, joints, path, title):
-    from nsomo_cosim.plotting import plot_estimates
+    from analysis.plotting import plot_estimates
 
     ests = {k: res[f"{k.lower()}.tau_ext"] for k in ("GM", "SOMO", "NSOMO")}
     plot_estimates(res.t, res["plant.tau_ext"], ests, path, joints=[j - 1 for j in joints], title=title,

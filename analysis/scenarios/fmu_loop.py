@@ -7,64 +7,19 @@ Python plant does, so the two backends give the same signals to round-off.
 
 from __future__ import annotations
 
-import hashlib
-import os
-from pathlib import Path
-
 import numpy as np
 
-from ..resources import fmu_sources
-from .build import build_observer_fmu, build_plant2dof_fmu
-from .spec import modelDescription, observer_spec, plant2dof_spec
+from nsomo_cosim.fmu.cache import cached_fmu, observer_parameters
 
-__all__ = ["cached_fmu", "build_fmu_master", "OBSERVER_NUMBER"]
-
-OBSERVER_NUMBER = {"GM": 1, "SOMO": 2, "NSOMO": 3}
-
-
-def _cache_dir() -> Path:
-    d = Path(os.environ.get("NSOMO_FMU_CACHE", Path.home() / ".cache" / "nsomo-cosim" / "fmus"))
-    d.mkdir(parents=True, exist_ok=True)
-    return d
-
-
-def cached_fmu(kind: str, n: int = 2) -> Path:
-    """Build (once) and return the FMU ``kind`` ('observer' or 'plant2dof'); the cache key is
-    the hash of the C sources and of the model description."""
-    spec = observer_spec(n) if kind == "observer" else plant2dof_spec()
-    h = hashlib.sha256(modelDescription(spec).encode())
-    src = fmu_sources()
-    for f in sorted(src.rglob("*")):
-        if f.is_file() and f.suffix in (".c", ".h"):
-            h.update(f.read_bytes())
-    path = _cache_dir() / f"{spec.name}_{n}_{h.hexdigest()[:16]}.fmu"
-    if not path.exists():
-        if kind == "observer":
-            build_observer_fmu(n, path)
-        else:
-            build_plant2dof_fmu(path)
-    return path
-
-
-def observer_parameters(name: str, params) -> dict:
-    """FMU parameters of an observer from its Python parameter dataclass."""
-    d = {"observer": OBSERVER_NUMBER[name]}
-    if name == "GM":
-        d["gm.K"] = params.K
-    elif name == "SOMO":
-        d.update({"somo.T": params.T, "somo.Q": params.Q, "somo.full_residual": params.residual == "full"})
-    else:
-        d.update({"nsomo.k": params.k, "nsomo.mu": params.mu, "nsomo.alpha": params.alpha,
-                  "nsomo.beta": params.beta, "nsomo.k2": params.k2})
-    return {k: np.asarray(v, dtype=float) for k, v in d.items()}
+__all__ = ["build_fmu_master"]
 
 
 def build_fmu_master(cfg, seeds=None):
-    from ..blocks import ModelTerms, PDGravityController, Sensor, SensorNoise, SineTrajectory, TorqueSource
-    from ..disturbances import paper_2dof_disturbance
-    from ..master import Master
-    from ..robot_model import TwoLinkArm
-    from .block import FMUBlock
+    from nsomo_cosim.blocks import ModelTerms, PDGravityController, Sensor, SensorNoise, SineTrajectory, TorqueSource
+    from nsomo_cosim.disturbances import paper_2dof_disturbance
+    from nsomo_cosim.fmu.block import FMUBlock
+    from nsomo_cosim.master import Master
+    from nsomo_cosim.robot_model import TwoLinkArm
 
     seeds = [cfg.seed] if seeds is None else list(seeds)
     batch = len(seeds) if len(seeds) > 1 else None

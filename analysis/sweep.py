@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .observers import GMParams, NSOMOParams, SOMOParams
+from nsomo_cosim.observers import GMParams, NSOMOParams, SOMOParams
 
 __all__ = ["SweepConfig", "load_sweep", "points", "run_sweep", "evaluate_point", "pareto_front"]
 
@@ -276,9 +276,6 @@ def _summarise(cfg, results, out):
                "best": best, "pareto": [results[i] for i in front], "complete": len(results) >= len(points(cfg))}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if ok:
-        import matplotlib
-
-        matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(6.5, 4.5))

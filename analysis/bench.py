@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .observers import make_observer
-from .resources import fmu_sources
-from .results import versions
+from nsomo_cosim.observers import make_observer
+from nsomo_cosim.resources import fmu_sources
+from nsomo_cosim.results import versions
 
 TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_step_ns_n7": 200.0,
            "fmu_step_us_n7": 15.0, "rtf_paper2dof_python": 20.0, "rtf_panda": 3.0}
@@ -71,8 +71,8 @@ def bench_scaling(quick):
 
 
 def bench_c(quick):
-    from .fmu.build import _compiler
-    from .fmu.spec import c_header, observer_spec
+    from nsomo_cosim.fmu.build import _compiler
+    from nsomo_cosim.fmu.spec import c_header, observer_spec
 
     src = fmu_sources()
     with tempfile.TemporaryDirectory() as d:
@@ -95,8 +95,8 @@ def bench_c(quick):
 
 
 def bench_fmu(quick):
-    from .fmu.block import FMUBlock
-    from .fmu.loop import cached_fmu
+    from nsomo_cosim.fmu.block import FMUBlock
+    from nsomo_cosim.fmu.cache import cached_fmu
 
     b = FMUBlock("obs", cached_fmu("observer", 7), parameters={"observer": 3})
     b.setup(0.0)
@@ -137,7 +137,7 @@ def bench_rtf(quick):
     two_dof.run(cfg, progress=False)
     res["paper2dof_batch_seeds"] = {"seeds": cfg.seeds, "t_final_s": cfg.t_final,
                                     "wall_s": time.perf_counter() - t0}
-    from plants.panda.scenarios import build
+    from .panda_scenarios import build
 
     with tempfile.TemporaryDirectory() as d:
         m, _ = build("bench", d, bottle=True)
@@ -153,7 +153,7 @@ def bench_engines(quick):
         import libcosimpy  # noqa: F401 - optional (the [test] extra)
     except ImportError:
         return {"skipped": "libcosimpy is not installed (pip install 'nsomo-cosim[test]')"}
-    from .fmu import osp
+    from analysis import osp
 
     with tempfile.TemporaryDirectory() as d:
         osp.write_system(d)
@@ -171,9 +171,6 @@ def bench_engines(quick):
 
 
 def _plot(scaling, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))

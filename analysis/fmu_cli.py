@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 def _build(args):
-    from .build import build_observer_fmu, build_plant2dof_fmu
+    from nsomo_cosim.fmu.build import build_observer_fmu, build_plant2dof_fmu
 
     if args.model == "observer":
         path = build_observer_fmu(args.joints, args.out, overwrite=args.overwrite)

@@ -20,8 +20,8 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from ..observers import PAPER_TABLE1
-from .loop import cached_fmu, observer_parameters
+from nsomo_cosim.fmu.cache import cached_fmu, observer_parameters
+from nsomo_cosim.observers import PAPER_TABLE1
 
 __all__ = ["SYSTEM", "write_system", "run_libcosim", "run_master", "osp_xml"]
 
@@ -132,8 +132,8 @@ def run_libcosim(folder, t_final: float) -> dict:
 
 def run_master(folder, t_final: float, system: dict = SYSTEM) -> dict:
     """The same system on this project's master (fmpy); same layout as :func:`run_libcosim`."""
-    from ..master import Master
-    from .block import FMUBlock
+    from nsomo_cosim.fmu.block import FMUBlock
+    from nsomo_cosim.master import Master
 
     folder = Path(folder)
     m = Master(system["step"])

@@ -1,0 +1,91 @@
+"""The dependency rule (DESIGN.md): library ``nsomo_cosim`` <- plants ``plants`` <- experiments ``analysis``.
+
+No module imports a higher layer, and no module names another layer's module in a string (an
+``importlib.import_module`` target, a ``"module:attr"`` plugin spec, a config value). ``fmus`` is the
+C-source resource package, found only through ``nsomo_cosim.resources``.
+"""
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RANK = {"nsomo_cosim": 0, "plants": 1, "analysis": 2}
+MODULE_STRING = re.compile(r"^(nsomo_cosim|plants|analysis)(\.[A-Za-z_]\w*)*(:[A-Za-z_]\w*)?$")
+
+
+def _package_of(path: Path) -> str:
+    return path.relative_to(ROOT).parts[0]
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def violations(src: str, module: str, is_package: bool = False) -> list[str]:
+    """Upward imports and cross-layer module strings in one module's source."""
+    me = module.split(".")[0]
+    out = []
+    for node in ast.walk(ast.parse(src)):
+        targets = []
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = module.split(".")[: len(module.split(".")) - node.level + (1 if is_package else 0)]
+                targets = [".".join(base + ([node.module] if node.module else []))]
+            else:
+                targets = [node.module or ""]
+        for t in targets:
+            top = t.split(".")[0]
+            if top in RANK and RANK[top] > RANK[me]:
+                out.append(f"line {node.lineno}: imports {t} (a higher layer)")
+            if top == "fmus" and module != "nsomo_cosim.resources":
+                out.append(f"line {node.lineno}: imports fmus (only nsomo_cosim.resources finds the C sources)")
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and MODULE_STRING.match(node.value):
+            top = node.value.split(".")[0].split(":")[0]
+            if top != me:
+                out.append(f"line {node.lineno}: names {node.value!r} (a module of another layer) in a string")
+    return out
+
+
+def _sources():
+    for pkg in RANK:
+        yield from sorted((ROOT / pkg).rglob("*.py"))
+
+
+def test_no_upward_or_cross_layer_dependency():
+    bad = {}
+    for f in _sources():
+        v = violations(f.read_text(), _module_name(f), f.name == "__init__.py")
+        if v:
+            bad[str(f.relative_to(ROOT))] = v
+    assert not bad, bad
+
+
+def test_config_files_name_no_module():
+    for f in sorted(ROOT.glob("*/**/*.toml")):
+        if ".venv" in f.parts:
+            continue
+        for line in f.read_text().splitlines():
+            for value in re.findall(r'"([^"]*)"', line.split("#")[0]):
+                assert not MODULE_STRING.match(value), f"{f.relative_to(ROOT)} names module {value!r}"
+
+
+@pytest.mark.parametrize("src, module, bad", [
+    ("import analysis.cli", "nsomo_cosim.bench", True),
+    ("from plants.two_link import TwoLinkPlant", "nsomo_cosim.x", True),
+    ("from analysis.panda_log import load", "plants.panda.scenarios", True),
+    ("PLUGINS = ['analysis.cli:register']", "nsomo_cosim.cli", True),
+    ("x = importlib.import_module('plants.two_link')", "nsomo_cosim.y", True),
+    ("from ..panda_scenarios import run", "analysis.scenarios", False),
+    ("from nsomo_cosim.master import Master", "analysis.cli", False),
+    ("from plants.two_link import TwoLinkPlant", "analysis.scenarios.two_dof", False),
+    ("from .. import observers", "nsomo_cosim.fmu.cache", False),
+    ('"""Mentions plants in prose."""', "nsomo_cosim.z", False),
+])
+def test_the_rule_catches_what_it_names(src, module, bad):
+    assert bool(violations(src, module)) is bad
