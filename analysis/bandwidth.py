@@ -32,6 +32,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from nsomo_cosim.observers import GMParams, NSOMOParams, SOMOParams, observer_from_params, run_observer
+from nsomo_cosim.reaching_laws import nrl
 
 __all__ = [
     "gm_continuous",
@@ -112,9 +113,8 @@ def gm_noise_gains_closed_form(K: float, h: float) -> dict:
 def _nsomo_phi(P: NSOMOParams):
     k, mu, al, be, k2 = (float(np.asarray(v).reshape(-1)[0]) for v in (P.k, P.mu, P.alpha, P.beta, P.k2))
 
-    def phi(x):
-        a = np.abs(x)
-        return np.sign(x) * k / (mu + (1 - mu) * np.exp(-al * a)) * (a ** (1 - be) + k2 * a ** (1 + be))
+    def phi(x):  # the NSOMO correction -NRL(x), eq. (17)-(18)
+        return -nrl(x, k, mu, al, be, k2, validate=False)
 
     return phi
 

@@ -10,7 +10,7 @@ import control as ct
 import matplotlib.pyplot as plt
 import numpy as np
 
-from nsomo_cosim.observers import PAPER_TABLE1
+from nsomo_cosim.observers import OBSERVERS, PAPER_TABLE1
 from nsomo_cosim.results import result_folder, versions, write_json
 from nsomo_cosim.robot_model import TwoLinkArm
 
@@ -118,7 +118,7 @@ def df_section(R, folder, data):
         wb = {"GM": 7.5, "SOMO": bw.somo_equivalent_bandwidth(a, PAPER_TABLE1["SOMO"]),
               "NSOMO": bw.nsomo_equivalent_bandwidth(a, P)}
         sims = {k: bw.simulated_gain(PAPER_TABLE1[k], a, wb[k]) for k in wb}
-        rows.append([fmt(a)] + [f"{wb[k]:.3g} (sim gain {sims[k]:.3f})" for k in ("GM", "SOMO", "NSOMO")])
+        rows.append([fmt(a)] + [f"{wb[k]:.3g} (sim gain {sims[k]:.3f})" for k in OBSERVERS])
         data["table1_equivalent_bandwidth"].append({"a": a, "bandwidth": wb, "simulated_gain_at_bandwidth": sims})
     R.table(["a (N·m)", "GM (rad/s)", "SOMO (rad/s)", "NSOMO (rad/s)"], rows)
     R.p("Each bandwidth is checked by simulating the discrete observer on a sine of that amplitude and frequency "
@@ -147,7 +147,7 @@ def tuner_section(R, folder, data, t_final):
     cfg1 = replace(cfg0, observers=tuned)
     res1 = two_dof.run(cfg1, progress=False)["metrics"]
     rows = []
-    for k in ("GM", "SOMO", "NSOMO"):
+    for k in OBSERVERS:
         for tag, m in (("Table 1", res0), ("equal bandwidth", res1)):
             rows.append([k, tag, f"{m[k]['iae'][0]:.3f}", f"{m[k]['iae'][1]:.3f}", f"{m[k]['j2_settle_s']:.3f}",
                          f"{m[k]['j2_chatter_rms']:.4f}"])

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nsomo_cosim.observers import make_observer
+from nsomo_cosim.observers import OBSERVERS, make_observer
 from nsomo_cosim.resources import fmu_sources
 from nsomo_cosim.results import versions
 
@@ -50,7 +50,7 @@ def _time_observer(kind, n, batch=None, steps=2000, repeats=5):
 def bench_observers(quick):
     res = {}
     steps = 500 if quick else 3000
-    for kind in ("GM", "SOMO", "NSOMO"):
+    for kind in OBSERVERS:
         for n in (2, 7):
             res[f"{kind}_n{n}"] = _stats(_time_observer(kind, n, steps=steps), "us/step")
         for b in (1, 10, 100, 1000, 10000):

@@ -30,13 +30,13 @@ from nsomo_cosim.detection import (
     indicator,
     isolate,
 )
+from nsomo_cosim.observers import OBSERVERS
 from nsomo_cosim.offline import accelerations
 from nsomo_cosim.results import result_folder, versions, write_json
 from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace
 
 from ._report import Report
 
-OBS = ("GM", "SOMO", "NSOMO")
 REC = S.REC + ["sensor.q_meas", "sensor.dq_meas", "plant.contact_link"]
 
 
@@ -75,18 +75,18 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
         ident = {"static": S.HoldTrajectory(), "circle_x0.5": S.CircleTrajectory(0.5),
                  "circle_x1": S.CircleTrajectory(1.0), "circle_x1.5": S.CircleTrajectory(1.5)}
         data = {k: [] for k in ("r", "q", "dq", "ddq")}
-        rs = {o: [] for o in OBS}
+        rs = {o: [] for o in OBSERVERS}
         for traj in ident.values():
             res = _run(tmp, t_final / 3, progress, trajectory=traj)
             q, dq, ddq = _signals(res)
-            for o in OBS:
+            for o in OBSERVERS:
                 rs[o].append(res[f"{o.lower()}.tau_ext"])
             data["q"].append(q)
             data["dq"].append(dq)
             data["ddq"].append(ddq)
         Q, DQ, DDQ = (np.concatenate(data[k]) for k in ("q", "dq", "ddq"))
         tvdt, fixed, safety = {}, {}, {}
-        for o in OBS:
+        for o in OBSERVERS:
             R = np.concatenate(rs[o])
             safety[o] = cross_validated_safety(R, Q, DQ, DDQ, folds=3)
             tvdt[o] = identify_tvdt(R, Q, DQ, DDQ, safety=safety[o], robot="panda_sim", observer=o)
@@ -99,12 +99,13 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
                      "circle_amplitude_x0.6": Amplitude(1.0, 0.6),
                      "outside:circle_x2": S.CircleTrajectory(2.0),
                      "outside:hold_other_pose": S.HoldAt([0.3, 0.2, -0.2, 0.3, 0.1, -0.2, 0.4])}
-        results = {o: {"tvdt": {"free": {}, "collision": {}}, "fixed": {"free": {}, "collision": {}}} for o in OBS}
-        roc_data = {o: {"free": [], "coll": []} for o in OBS}
+        results = {o: {"tvdt": {"free": {}, "collision": {}}, "fixed": {"free": {}, "collision": {}}}
+                   for o in OBSERVERS}
+        roc_data = {o: {"free": [], "coll": []} for o in OBSERVERS}
         for name, traj in free_runs.items():
             res = _run(tmp, t_final / 3, progress, trajectory=traj)
             q, dq, ddq = _signals(res)
-            for o in OBS:
+            for o in OBSERVERS:
                 r = res[f"{o.lower()}.tau_ext"]
                 for kind, flags in (("tvdt", indicator(r, *tvdt[o].envelope(q, dq, ddq))),
                                     ("fixed", fixed_indicator(r, fixed[o]))):
@@ -117,7 +118,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
             q, dq, ddq = _signals(res)
             label = res["plant.f_contact"] > 1.0  # N
             link_true = res["plant.contact_link"]
-            for o in OBS:
+            for o in OBSERVERS:
                 r = res[f"{o.lower()}.tau_ext"]
                 for kind, flags in (("tvdt", indicator(r, *tvdt[o].envelope(q, dq, ddq))),
                                     ("fixed", fixed_indicator(r, fixed[o]))):
@@ -135,7 +136,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
         _roc(tmp, roc_data, tvdt, fixed)
         wall = time.perf_counter() - t0
         write_json(tmp / "metrics.json", {"results": results, "safety": safety,
-                                          "fixed_thresholds_nm": {o: fixed[o].tolist() for o in OBS},
+                                          "fixed_thresholds_nm": {o: fixed[o].tolist() for o in OBSERVERS},
                                           "wall_s": wall, "versions": versions()})
         _report(tmp, results, safety, fixed, wall)
     return results, wall
@@ -163,7 +164,7 @@ def _event_isolation(t, flags, label, link_true):
 def _roc(folder, roc_data, tvdt, fixed):
     scales = np.geomspace(0.3, 3.0, 15)
     fig, ax = plt.subplots(figsize=(7, 5))
-    for o, c in zip(OBS, ("tab:blue", "tab:orange", "tab:green"), strict=True):
+    for o, c in zip(OBSERVERS, ("tab:blue", "tab:orange", "tab:green"), strict=True):
         for kind, ls in (("tvdt", "-"), ("fixed", "--")):
             pts = []
             for s in scales:
@@ -199,10 +200,10 @@ def _report(folder, results, safety, fixed, wall):
         names = list(next(iter(results.values()))[kind]["free"])
         R.table(["observer"] + names, [[o] + [f"{results[o][kind]['free'][n]['alarm_events']} "
                                               f"({100 * results[o][kind]['free'][n]['alarm_fraction']:.2f} %)"
-                                              for n in names] for o in OBS])
+                                              for n in names] for o in OBSERVERS])
         R.h(f"{kind.upper()}: collision runs")
         rows = []
-        for o in OBS:
+        for o in OBSERVERS:
             for n, dm in results[o][kind]["collision"].items():
                 ev = ", ".join(f"{e['isolated']}/{e['touched']}" for e in dm["event_isolation"])
                 ev0 = ", ".join(f"{e['isolated_at_detection']}/{e['touched']}" for e in dm["event_isolation"])

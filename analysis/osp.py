@@ -21,7 +21,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from nsomo_cosim.fmu.cache import cached_fmu, observer_parameters
-from nsomo_cosim.observers import PAPER_TABLE1
+from nsomo_cosim.observers import OBSERVERS, PAPER_TABLE1
 
 __all__ = ["SYSTEM", "write_system", "run_libcosim", "run_master", "osp_xml"]
 
@@ -29,7 +29,6 @@ H = 1e-3
 N = 2
 PLANT_PARAMS = {"controller.enabled": True, "disturbance.paper": True, "substeps": 4,
                 "controller.Kp": [100.0, 50.0], "controller.Kd": [8.0, 1.3]}
-OBSERVERS = ("GM", "SOMO", "NSOMO")
 SIGNALS = (("tau_cmd", "tau"), ("p", "p"), ("beta", "beta"), ("q", "q"), ("dq", "dq"))
 
 SYSTEM = {

@@ -26,6 +26,7 @@ import numpy as np
 
 from nsomo_cosim.friction import Sigmoid
 from nsomo_cosim.metrics import rms
+from nsomo_cosim.observers import OBSERVERS
 from nsomo_cosim.offline import LogData, RobotExtras, run_offline, write_log
 from nsomo_cosim.results import result_folder, versions, write_json
 from nsomo_cosim.robot_model import URDFModel
@@ -77,14 +78,14 @@ def _evaluate(log, model, extras, fraction, safety, onsets, E, label, width):
     for k in base["estimates"]:
         flags = res["flags"][k]
         held = clean["flags"][k][test]
-        from nsomo_cosim.detection import events
+        from nsomo_cosim.detection import events, isolate
 
         dm = detection_scores(log.t[test], flags[test], label[test])
         dm["lenient_grace_0.5s"] = detection_scores_with_grace(log.t[test], flags[test], label[test], 0.5)
         iso = []
         for on in onsets:
             w = (log.t >= on) & (log.t < on + width)
-            iso.append(int(np.max(np.nonzero(flags[w].any(0))[0] + 1)) if flags[w].any() else 0)
+            iso.append(int(isolate(flags[w].any(0))))
         summary[k] = {
             "safety": used[k],
             "rms_residual_train_nm": rms(base["estimates"][k][:n_id], 0).tolist(),
@@ -158,7 +159,7 @@ def _figures(folder, log, base, res, n_id, E, label):
         for k, c in (("GM", "tab:blue"), ("SOMO", "tab:orange"), ("NSOMO", "tab:green")):
             ax.plot(t[sel], res["estimates"][k][sel, j], color=c, lw=0.6, label=k)
             f = res["flags"][k][sel, j]
-            ax.plot(t[sel][f], np.full(f.sum(), -7.0 - 0.6 * ("GM", "SOMO", "NSOMO").index(k)), "|", color=c, ms=4)
+            ax.plot(t[sel][f], np.full(f.sum(), -7.0 - 0.6 * OBSERVERS.index(k)), "|", color=c, ms=4)
         ax.set_ylabel(f"joint {j + 1} (N·m)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, ncol=4)

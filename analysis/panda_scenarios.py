@@ -51,7 +51,7 @@ from nsomo_cosim.blocks import (
 from nsomo_cosim.friction import Sigmoid
 from nsomo_cosim.master import Master
 from nsomo_cosim.metrics import rms, xcorr_delay
-from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params
+from nsomo_cosim.observers import OBSERVERS, PAPER_TABLE1, observer_from_params
 from nsomo_cosim.resources import data_path
 from nsomo_cosim.robot_model import URDFModel
 from plants.panda.gaz_log import gaz_dir, load_gaz_log
@@ -334,10 +334,10 @@ def _contact_metrics(res, joints, h):
     active = np.abs(truth).max(axis=1) > 0.05 * max(np.abs(truth).max(), 1e-9)
     idx = np.nonzero(active)[0]
     if idx.size == 0:
-        return {k: {"delay_s": {}, "rms_nm": {}} for k in ("GM", "SOMO", "NSOMO")}, (0, 0)
+        return {k: {"delay_s": {}, "rms_nm": {}} for k in OBSERVERS}, (0, 0)
     pad = int(0.5 / h)
     i0, i1 = max(idx[0] - pad, int(0.5 / h)), min(idx[-1] + pad, truth.shape[0] - int(0.5 / h))
-    for k in ("GM", "SOMO", "NSOMO"):
+    for k in OBSERVERS:
         est = res[f"{k.lower()}.tau_ext"]
         d, r = {}, {}
         for j in joints:
@@ -350,7 +350,7 @@ def _contact_metrics(res, joints, h):
 def _plot(res, joints, path, title):
     from analysis.plotting import plot_estimates
 
-    ests = {k: res[f"{k.lower()}.tau_ext"] for k in ("GM", "SOMO", "NSOMO")}
+    ests = {k: res[f"{k.lower()}.tau_ext"] for k in OBSERVERS}
     plot_estimates(res.t, res["plant.tau_ext"], ests, path, joints=[j - 1 for j in joints], title=title,
                    truth_label="ground truth Σ Jᵀ F")
 
@@ -376,16 +376,16 @@ def run_panda(name, out_dir, t_final=None, progress=None):
             res = m.run(per, record=REC + ["sensor.q_meas", "sensor.dq_meas"], progress=progress)
             np.savez_compressed(out_dir / f"identify_{rn}.npz", t=res.t, **{k: v for k, v in res.signals.items()})
             metrics[rn] = {k: {"rms_residual_nm": rms(res[f"{k.lower()}.tau_ext"]).tolist()}
-                           for k in ("GM", "SOMO", "NSOMO")}
+                           for k in OBSERVERS}
             if rn == "circle_x1":
                 _plot(res, REPORT_JOINTS[name], out_dir / "identify_circle.png",
                       "panda-identify: collision-free circle")
         wall = time.perf_counter() - wall0
-        rows = ["| run | " + " | ".join(f"{k} RMS residual joints 1-7 (N·m)" for k in ("GM", "SOMO", "NSOMO")) + " |",
+        rows = ["| run | " + " | ".join(f"{k} RMS residual joints 1-7 (N·m)" for k in OBSERVERS) + " |",
                 "|---|---|---|---|"]
         for rn, mm in metrics.items():
             rows.append(f"| {rn} | " + " | ".join(", ".join(f"{x:.3f}" for x in mm[k]["rms_residual_nm"])
-                                                  for k in ("GM", "SOMO", "NSOMO")) + " |")
+                                                  for k in OBSERVERS) + " |")
         return {"runs": metrics, "sensors": info, "wall_s": wall, "sim_s": per * len(runs)}, "\n".join(rows) + "\n"
     if name == "panda-human":
         return _run_human(out_dir, progress)
@@ -401,7 +401,7 @@ def run_panda(name, out_dir, t_final=None, progress=None):
     paper = PAPER_TABLE3.get(name)
     rows = ["| observer | " + " | ".join(f"delay j{j} (s) | RMS j{j} (N·m)" for j in joints) + " | paper delay (s) | "
             "paper RMS (N·m) |", "|---|" + "---|---|" * len(joints) + "---|---|"]
-    for k in ("GM", "SOMO", "NSOMO"):
+    for k in OBSERVERS:
         cells = " | ".join(f"{metrics[k]['delay_s'][f'joint{j}']:.3f} | {metrics[k]['rms_nm'][f'joint{j}']:.3f}"
                            for j in joints)
         pd, pr = paper[k] if paper else ("—", "—")

@@ -36,11 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-from nsomo_cosim.observers import GMParams, NSOMOParams, SOMOParams
+from nsomo_cosim.observers import PARAMS
 
 __all__ = ["SweepConfig", "load_sweep", "points", "run_sweep", "evaluate_point", "pareto_front"]
 
-PARAMS = {"GM": GMParams, "SOMO": SOMOParams, "NSOMO": NSOMOParams}
 #: longest simulated horizon of one sweep point (s); each point records about 100 kB per simulated second
 MAX_T_FINAL = 3600.0
 

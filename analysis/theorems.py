@@ -41,6 +41,8 @@ from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq, minimize_scalar
 from scipy.special import gamma as gamma_fn
 
+from nsomo_cosim.reaching_laws import nrl
+
 __all__ = [
     "NRLParams",
     "PAPER",
@@ -90,8 +92,8 @@ class NRLParams:
         return self.mu + (1 - self.mu) * np.exp(-self.alpha * S)
 
     def phi(self, x):
-        """The NRL's restoring term for ``x >= 0``: ``(k/D(x)) (x^(1-beta) + k2 x^(1+beta))``."""
-        return self.k / self.D(x) * (x ** (1 - self.beta) + self.k2 * x ** (1 + self.beta))
+        """The NRL's restoring term for ``x >= 0``: ``(k/D(x)) (x^(1-beta) + k2 x^(1+beta))`` (``-nrl(x)``)."""
+        return -nrl(x, self.k, self.mu, self.alpha, self.beta, self.k2, validate=False)
 
     def as_dict(self):
         return asdict(self)
@@ -143,8 +145,7 @@ def theorem1(p: NRLParams = PAPER, n_grid: int = 20001, s_max: float = 100.0, n_
     """
     pos = np.geomspace(1e-12, s_max, n_grid // 2)
     S = np.r_[-pos[::-1], 0.0, pos]
-    a = np.abs(S)
-    sdot = -p.k / p.D(a) * (a ** (1 - p.beta) + p.k2 * a ** (1 + p.beta)) * np.sign(S)
+    sdot = nrl(S, p.k, p.mu, p.alpha, p.beta, p.k2, validate=False)
     prod = S * sdot
     grid_ok = bool(np.all(prod[S != 0] < 0) and prod[S == 0][0] == 0
                    and np.allclose(prod + np.abs(S) * np.abs(sdot), 0, atol=1e-300))
@@ -416,8 +417,7 @@ def theorem3(delta: float, p: NRLParams = PAPER, tol: float = 1e-4):
 # Section 3.2.2 in discrete time
 # --------------------------------------------------------------------------------------------------
 def _phi_signed(x, p: NRLParams):
-    a = np.abs(x)
-    return np.sign(x) * p.k / p.D(a) * (a ** (1 - p.beta) + p.k2 * a ** (1 + p.beta))
+    return -nrl(x, p.k, p.mu, p.alpha, p.beta, p.k2, validate=False)
 
 
 def discrete_nsomo(h: float, p: NRLParams = PAPER, tau_ext: float = 0.0, x0=None, n_iter: int = 20000):

@@ -14,6 +14,7 @@ import numpy as np
 
 from ._validation import check_finite, check_nonnegative, check_positive
 from .block import Block
+from .detection import isolate
 from .disturbances import JointProfiles
 from .observers import MomentumObserver
 from .robot_model import RobotModel
@@ -292,7 +293,7 @@ class Detector(Block):
         if flags.any():
             self._stop = 1.0
         self.y["flags"] = flags.astype(float)
-        self.y["link"] = np.array(float(np.max(np.nonzero(flags)[0] + 1)) if flags.any() else 0.0)
+        self.y["link"] = np.array(float(isolate(flags)))
         self.y["stop"] = np.array(self._stop)
 
 

@@ -341,36 +341,28 @@ def events(t, flags, r=None, min_gap_s: float = 0.0) -> list[dict]:
     """Collision events from an any-joint flag series: onset, end, peak |r| and links.
 
     ``flags`` is (N, n); an event is a maximal run of samples with any joint flagged
-    (runs closer than ``min_gap_s`` are merged).
+    (:func:`nsomo_cosim.scoring.runs`); runs whose gap (from one's last sample to the next's first) is at
+    most ``min_gap_s`` are merged.
     """
+    from .scoring import runs
+
     t = np.asarray(t, float)
     f = np.asarray(flags, bool)
-    anyf = f.any(axis=-1)
+    spans = runs(f.any(axis=-1)).tolist()
+    merged = []
+    for a, b in spans:
+        if merged and min_gap_s > 0 and t[a] - t[merged[-1][1] - 1] <= min_gap_s:
+            merged[-1][1] = b
+        else:
+            merged.append([a, b])
     out = []
-    i, N = 0, len(t)
-    while i < N:
-        if not anyf[i]:
-            i += 1
-            continue
-        j = i
-        while j + 1 < N and (anyf[j + 1] or (min_gap_s > 0 and _next_within(anyf, t, j, min_gap_s))):
-            j += 1
-        sl = slice(i, j + 1)
-        ev = {"onset_s": float(t[i]), "end_s": float(t[j]), "joints": sorted(set(np.nonzero(f[sl].any(0))[0] + 1)),
+    for a, b in merged:
+        sl = slice(a, b)
+        ev = {"onset_s": float(t[a]), "end_s": float(t[b - 1]), "joints": sorted(set(np.nonzero(f[sl].any(0))[0] + 1)),
               "link": int(isolate(f[sl].any(0)))}
         if r is not None:
             ra = np.abs(np.asarray(r, float)[sl])
             ev["peak_nm"] = float(ra.max())
             ev["peak_joint"] = int(np.unravel_index(np.argmax(ra), ra.shape)[1] + 1)
         out.append(ev)
-        i = j + 1
     return out
-
-
-def _next_within(anyf, t, j, gap):
-    k = j + 1
-    while k < len(t) and t[k] - t[j] <= gap:
-        if anyf[k]:
-            return True
-        k += 1
-    return False

@@ -28,19 +28,18 @@ import hashlib
 import json
 import shutil
 import tomllib
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
 from .detection import TVDT, identify_tvdt, indicator
 from .drive_model import DriveModel, calibrate_drive_model, identify_drive_model
-from .observers import GMParams, NSOMOParams, SOMOParams, observer_from_params, run_observer
+from .observers import PARAMS, GMParams, NSOMOParams, SOMOParams, observer_from_params, params_to_dict, run_observer
 
 __all__ = ["Session", "load_session", "default_observers", "load_observer_config", "DetectorModel", "identify",
-           "calibrate", "detect", "synthetic_pulses", "OBSERVER_PARAMS"]
+           "calibrate", "detect", "synthetic_pulses"]
 
-OBSERVER_PARAMS = {"GM": GMParams, "SOMO": SOMOParams, "NSOMO": NSOMOParams}
 FORMAT = "nsomo-cosim detector model v1"
 
 
@@ -110,12 +109,12 @@ def load_observer_config(path) -> dict:
 
 
 def observers_from_dict(d: dict, where: str = "observers") -> dict:
-    unknown = set(d) - set(OBSERVER_PARAMS)
+    unknown = set(d) - set(PARAMS)
     if unknown or not d:
-        raise ValueError(f"{where}: tables must be among {list(OBSERVER_PARAMS)}, got {sorted(d) or 'none'}")
+        raise ValueError(f"{where}: tables must be among {list(PARAMS)}, got {sorted(d) or 'none'}")
     out = {}
     for name, kw in d.items():
-        cls = OBSERVER_PARAMS[name]
+        cls = PARAMS[name]
         allowed = {f.name for f in fields(cls)}
         if not isinstance(kw, dict) or set(kw) - allowed:
             got = sorted(kw) if isinstance(kw, dict) else kw
@@ -126,10 +125,6 @@ def observers_from_dict(d: dict, where: str = "observers") -> dict:
                 raise ValueError(f"{where}: [{name}] {k} must be a number or a list of numbers, got {v!r}")
         out[name] = cls(**kw)
     return out
-
-
-def _params_dict(params) -> dict:
-    return {k: (np.asarray(v).tolist() if not isinstance(v, str) else v) for k, v in asdict(params).items()}
 
 
 #: gaps longer than this many median steps are sub-stepped (:func:`nsomo_cosim.observers.run_observer`)
@@ -219,7 +214,7 @@ class DetectorModel:
                 T.tvdt.save(folder / f"tvdt_{k}.json")
                 th[k]["tvdt_file"] = f"tvdt_{k}.json"
         d = {"format": FORMAT, "robot": self.robot, "urdf_sha256": self.urdf_sha256, "joint_names": self.joint_names,
-             "drive": self.drive.to_dict(), "observers": {k: _params_dict(v) for k, v in self.observers.items()},
+             "drive": self.drive.to_dict(), "observers": {k: params_to_dict(v) for k, v in self.observers.items()},
              "thresholds": th, "provenance": self.provenance}
         from .results import write_json
 

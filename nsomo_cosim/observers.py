@@ -42,7 +42,7 @@ Interpretation notes (the paper is silent or ambiguous):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import ClassVar
 
 import numpy as np
@@ -66,6 +66,9 @@ __all__ = [
     "observer_from_params",
     "run_observer",
     "PAPER_TABLE1",
+    "PARAMS",
+    "OBSERVERS",
+    "params_to_dict",
 ]
 
 
@@ -355,6 +358,15 @@ class NSOMO(MomentumObserver):
 
 
 _CLASSES = {"GM": (GM, GMParams), "SOMO": (SOMO, SOMOParams), "NSOMO": (NSOMO, NSOMOParams)}
+#: the observers by name, in the paper's order, and their parameter dataclasses (the one registry)
+PARAMS = {k: pcls for k, (_, pcls) in _CLASSES.items()}
+OBSERVERS = tuple(PARAMS)
+
+
+def params_to_dict(params) -> dict:
+    """A parameter dataclass as plain JSON/TOML values (arrays as lists), e.g. for a result's config."""
+    return {f.name: (np.asarray(getattr(params, f.name)).tolist() if not isinstance(getattr(params, f.name), str)
+                     else getattr(params, f.name)) for f in fields(params)}
 
 
 def make_observer(kind: str, n: int, **params) -> MomentumObserver:

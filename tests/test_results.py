@@ -70,6 +70,7 @@ SLOW = """
 import signal, sys, time
 from nsomo_cosim.results import result_folder
 signal.signal(signal.SIGINT, signal.default_int_handler)  # a background job starts with SIGINT ignored
+signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})  # and may inherit them blocked
 with result_folder(sys.argv[1]) as tmp:
     (tmp / "a").write_text("x")
     print("started", flush=True)

@@ -103,3 +103,16 @@ def test_sqrt_integral_identity_used_in_corrected_bound():
     a, b = 10.0, 0.4
     v, _ = quad(lambda S: np.exp(-a * S) * S ** (b - 1), 0, np.inf, limit=200)
     assert v == pytest.approx(math.gamma(b) / a**b, rel=1e-6)
+
+
+def test_casadi_nrl_equals_the_library_nrl():
+    """The symbolic copy used by the casadi checks against the one NRL of nsomo_cosim.reaching_laws."""
+    import casadi as ca
+
+    from analysis.theorems import _nrl_casadi
+    from nsomo_cosim.reaching_laws import nrl
+
+    S = ca.SX.sym("S")
+    f = ca.Function("f", [S], [_nrl_casadi(S, 0.6, 10.0, 0.4, 15.0, 1.3)])
+    for s in np.r_[-np.geomspace(1e-6, 50, 20), 0.0, np.geomspace(1e-6, 50, 20)]:
+        assert float(f(s)) == pytest.approx(float(nrl(s, 15.0, 0.6, 10.0, 0.4, 1.3)), rel=1e-12, abs=1e-300)

@@ -32,7 +32,15 @@ from nsomo_cosim.blocks import ModelTerms, ObserverBlock, PDGravityController, S
 from nsomo_cosim.disturbances import SignOfSine, paper_2dof_disturbance
 from nsomo_cosim.master import Master, Result
 from nsomo_cosim.metrics import hold_rms, iae, rise_time, settling_times, xcorr_delay
-from nsomo_cosim.observers import GMParams, NSOMOParams, SOMOParams, observer_from_params
+from nsomo_cosim.observers import (
+    OBSERVERS,
+    PARAMS,
+    GMParams,
+    NSOMOParams,
+    SOMOParams,
+    observer_from_params,
+    params_to_dict,
+)
 from nsomo_cosim.robot_model import TwoLinkArm
 from plants.two_link import TwoLinkPlant
 
@@ -46,7 +54,6 @@ __all__ = [
     "zoh_pd_spectral_radius",
 ]
 
-OBSERVERS = ("GM", "SOMO", "NSOMO")
 
 #: Table 2 of the paper: J1 IAE, J2 IAE (printed "Nm"; N·m·s), J1 delay (s),
 #: J1 rise time (s), J2 regulation time (s).
@@ -142,16 +149,10 @@ class TwoDofConfig:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d["observers"] = {k: _params_dict(v) for k, v in self.observers.items()}
+        d["observers"] = {k: params_to_dict(v) for k, v in self.observers.items()}
         return d
 
 
-def _params_dict(p):
-    return {f.name: (np.asarray(getattr(p, f.name)).tolist() if isinstance(getattr(p, f.name), np.ndarray)
-                     else getattr(p, f.name)) for f in fields(p)}
-
-
-_PARAM_CLASSES = {"GM": GMParams, "SOMO": SOMOParams, "NSOMO": NSOMOParams}
 
 
 def _build(cls, data, where):
@@ -173,9 +174,9 @@ def config_from_dict(data: dict) -> TwoDofConfig:
     if "observers" in data:
         obs = {}
         for k, v in data["observers"].items():
-            if k not in _PARAM_CLASSES:
+            if k not in PARAMS:
                 raise ValueError(f"unknown observer [observers.{k}]; choose from {list(OBSERVERS)}")
-            obs[k] = _build(_PARAM_CLASSES[k], v, f"[observers.{k}]")
+            obs[k] = _build(PARAMS[k], v, f"[observers.{k}]")
         data["observers"] = obs
     return _build(TwoDofConfig, data, "the scenario file")
 
