@@ -40,15 +40,6 @@ SYSTEM = {
 }
 
 
-def _typed(value):
-    v = np.asarray(value)
-    if v.dtype == bool or isinstance(value, bool):
-        return "Boolean", "true" if bool(value) else "false"
-    if isinstance(value, int) or (v.dtype.kind in "iu"):
-        return "Integer", str(int(value))
-    return "Real", repr(float(value))
-
-
 def _scalar_params(params: dict, fmu_path: Path) -> list[tuple[str, object, str]]:
     """Expand vector parameters to scalar names with the FMU's declared type."""
     from fmpy import read_model_description
@@ -96,10 +87,6 @@ def write_system(folder, system: dict = SYSTEM) -> Path:
     path = folder / "OspSystemStructure.xml"
     path.write_text(osp_xml(system, folder), encoding="utf-8")
     return path
-
-
-def _outputs():
-    return [(o.lower(), f"tau_ext[{i + 1}]") for o in OBSERVERS for i in range(N)]
 
 
 def run_libcosim(folder, t_final: float) -> dict:

@@ -29,13 +29,13 @@ import json
 import math
 import os
 import time
-import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
+from nsomo_cosim._files import load_toml
 from nsomo_cosim.observers import PARAMS
 
 __all__ = ["SweepConfig", "load_sweep", "points", "run_sweep", "evaluate_point", "pareto_front"]
@@ -90,13 +90,7 @@ class SweepConfig:
 
 
 def load_sweep(path) -> SweepConfig:
-    try:
-        with open(path, "rb") as f:
-            d = tomllib.load(f)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"sweep config not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"malformed sweep config {path}: {exc}") from exc
+    d = load_toml(path, "sweep config")
     allowed = {f.name for f in fields(SweepConfig)}
     unknown = set(d) - allowed
     if unknown:

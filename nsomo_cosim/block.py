@@ -15,7 +15,7 @@ three calls that a :class:`~nsomo_cosim.master.Master` makes:
 
 Inputs are read from ``self.u[name]``, outputs are written to ``self.y[name]``.
 Signals are NumPy arrays; joint signals have shape ``(..., n)``.
-A Python block and an FMU block (:mod:`nsomo_cosim.fmu_block`) are
+A Python block and an FMU block (:mod:`nsomo_cosim.fmu.block`) are
 interchangeable: the master only uses this contract.
 """
 
@@ -63,18 +63,5 @@ class Block:
         """Release resources (files, FMU instances, physics servers)."""
 
     # -- helpers -----------------------------------------------------------------
-    def describe(self) -> dict:
-        """Names of the ports and the parameters, for a result's config."""
-        return {
-            "type": f"{type(self).__module__}.{type(self).__qualname__}",
-            "inputs": list(self.inputs),
-            "outputs": list(self.outputs),
-            "params": self.parameters(),
-        }
-
-    def parameters(self) -> dict:
-        """JSON-serialisable parameters (override)."""
-        return {}
-
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r}>"

@@ -8,7 +8,7 @@ Plants are blocks too; they live in the top-level ``plants`` package.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -48,9 +48,6 @@ class TorqueSource(Block):
 
     def evaluate(self, t):
         self.y["tau_ext"] = self.profile.value(t)
-
-    def parameters(self):
-        return {"profile": self.profile.describe()}
 
 
 @dataclass(frozen=True)
@@ -147,13 +144,6 @@ class Sensor(Block):
                 x = np.where(res > 0, np.round(x / np.where(res > 0, res, 1.0)) * res, x)
             self.y[dst] = x
 
-    def parameters(self):
-        return {
-            "noise": {k: {f: np.asarray(v).tolist() for f, v in vars(m).items()}
-                      for k, m in zip(self.inputs, self.models, strict=True)},
-            "seed": self.seeds if self.batch else self.seeds[0],
-        }
-
 
 class ModelTerms(Block):
     """Computes the observer's model terms from the measured state.
@@ -175,10 +165,6 @@ class ModelTerms(Block):
         q, dq = self.u["q"], self.u["dq"]
         self.y["p"] = self.model.momentum(q, dq)
         self.y["beta"] = self.model.beta(q, dq)
-
-    def parameters(self):
-        return {"model": type(self.model).__name__,
-                "model_params": vars(getattr(self.model, "params", None) or {})}
 
 
 class ObserverBlock(Block):
@@ -209,16 +195,6 @@ class ObserverBlock(Block):
         rho = self.u["rho"]
         no_rho = np.ndim(rho) == 0 and rho == 0
         self.observer.advance(self.u["tau"], self.u["beta"], h, None if no_rho else rho)
-
-    def parameters(self):
-        P = self.observer.params
-        return {"observer": P.name, **{f.name: _jsonable(getattr(P, f.name)) for f in fields(P)}}
-
-
-def _jsonable(v):
-    if isinstance(v, np.ndarray):
-        return v.item() if v.ndim == 0 else v.tolist()
-    return v
 
 
 class FrictionCompensation(Block):
@@ -368,12 +344,3 @@ class PDGravityController(Block):
         else:
             qd, dqd = self.trajectory(t)
         self.y["tau"] = self.model.gravity(q) + self.Kp * (qd - q) + self.Kd * (dqd - dq)
-
-    @property
-    def stopped_at(self):
-        return self._hold
-
-    def parameters(self):
-        return {"Kp": _jsonable(np.asarray(self.Kp)), "Kd": _jsonable(np.asarray(self.Kd)),
-                "reaction": self.reaction, "trajectory": repr(self.trajectory)}
-

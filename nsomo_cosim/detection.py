@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._files import load_json
 from ._validation import check_nonnegative, check_positive
 from .metrics import rms
 
@@ -149,10 +150,9 @@ class TVDT:
     @classmethod
     def load(cls, path, robot: str | None = None, n: int | None = None) -> TVDT:
         """Load a TVDT file; refuse one made for another robot or joint count."""
-        try:
-            d = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"cannot read TVDT file {path}: {exc}") from exc
+        d = load_json(path, "TVDT file")
+        if not isinstance(d, dict):
+            raise ValueError(f"{path} is not a nsomo-cosim TVDT file (a JSON object)")
         if d.get("format") not in ("nsomo-cosim TVDT v1", "nsomo-cosim TVDT v2"):
             raise ValueError(f"{path} is not a nsomo-cosim TVDT file (format {d.get('format')!r})")
         missing = {"theta", "v_upper", "v_lower", "gamma"} - set(d)

@@ -25,14 +25,13 @@ paper's 2-DOF ``Q = 20`` needs a second); NSOMO the paper's Table 1. A TOML file
 from __future__ import annotations
 
 import hashlib
-import json
 import shutil
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
+from ._files import load_json, load_toml
 from .detection import TVDT, identify_tvdt, indicator
 from .drive_model import DriveModel, calibrate_drive_model, identify_drive_model
 from .observers import PARAMS, GMParams, NSOMOParams, SOMOParams, observer_from_params, params_to_dict, run_observer
@@ -99,13 +98,7 @@ def default_observers(fs_hz: float) -> dict:
 
 def load_observer_config(path) -> dict:
     """Observers from a TOML file of tables ``[GM]``, ``[SOMO]``, ``[NSOMO]`` (keys: the parameter names)."""
-    try:
-        d = tomllib.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"observer config not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"malformed observer config {path}: {exc}") from None
-    return observers_from_dict(d, where=str(path))
+    return observers_from_dict(load_toml(path, "observer config"), where=str(path))
 
 
 def observers_from_dict(d: dict, where: str = "observers") -> dict:
@@ -224,13 +217,10 @@ class DetectorModel:
     def load(cls, folder) -> DetectorModel:
         folder = Path(folder)
         f = folder / "model.json"
-        try:
-            d = json.loads(f.read_text())
-        except FileNotFoundError:
+        if not f.is_file():
             raise FileNotFoundError(f"no detector model at {folder} (missing model.json; write one with "
-                                    "'nsomo-cosim offline identify')") from None
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"malformed detector model {f}: {exc}") from None
+                                    "'nsomo-cosim offline identify')")
+        d = load_json(f, "detector model")
         if d.get("format") != FORMAT:
             raise ValueError(f"{f} is not a {FORMAT!r} file (format {d.get('format')!r})")
         n = len(d["joint_names"])

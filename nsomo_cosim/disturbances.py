@@ -39,9 +39,6 @@ class Profile:
         """Discontinuity times in the open interval ``(t0, t1)``, sorted."""
         return []
 
-    def describe(self) -> dict:
-        return {"type": type(self).__name__, **self.__dict__}
-
 
 @dataclass
 class Zero(Profile):
@@ -150,9 +147,6 @@ class JointProfiles:
     def sample(self, t) -> np.ndarray:
         """Values at the sample times ``t`` (array), shape ``(len(t), n)``."""
         return np.array([self.value(float(tk)) for tk in np.asarray(t)])
-
-    def describe(self):
-        return [p.describe() for p in self.profiles]
 
 
 def paper_2dof_disturbance(amplitude: float = 5.0, omega: float = 1.0) -> JointProfiles:

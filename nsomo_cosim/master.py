@@ -62,12 +62,6 @@ class Result:
     def save_npz(self, path) -> None:
         np.savez_compressed(path, t=self.t, h=self.h, **self.signals)
 
-    @classmethod
-    def load_npz(cls, path) -> Result:
-        with np.load(path) as data:
-            sig = {k: data[k] for k in data.files if k not in ("t", "h")}
-            return cls(t=data["t"], signals=sig, h=float(data["h"]))
-
 
 class Master:
     """Fixed-step co-simulation master.
@@ -238,11 +232,3 @@ class Master:
             for b in blocks:
                 b.terminate()
         return Result(t=t, signals=buffers, h=self.h)
-
-    def describe(self) -> dict:
-        return {
-            "h": self.h,
-            "blocks": {n: b.describe() for n, b in self.blocks.items()},
-            "connections": self.connections,
-            "order": self.order(),
-        }

@@ -227,17 +227,6 @@ class MomentumObserver:
     def initialised(self) -> bool:
         return self.p_hat is not None
 
-    def get_state(self) -> dict:
-        """A copy of the internal state (for save/restore, like fmi2GetFMUstate)."""
-        if not self.initialised:
-            raise RuntimeError(f"{self.name} observer is not initialised: call reset(p0) first")
-        return {"p_hat": self.p_hat.copy(), "sigma": self.sigma.copy()}
-
-    def set_state(self, state: dict):
-        self.p_hat = np.array(state["p_hat"], dtype=float, copy=True)
-        self.sigma = np.array(state["sigma"], dtype=float, copy=True)
-        self._u = None
-
     # --- the update ---------------------------------------------------------------
     def _correction(self, ptilde):
         """Return ``(u_k, r_k)`` for the momentum error ``ptilde``."""

@@ -24,13 +24,13 @@ the known internal disturbance ``rho`` (eq. 4) the observers compensate.
 from __future__ import annotations
 
 import csv
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from scipy import signal as sps
 
+from ._files import load_json
 from ._validation import as_float_array, check_finite, check_positive
 from .detection import events, fixed_indicator, identify_tvdt, indicator, isolate
 from .friction import friction_from_dict
@@ -182,12 +182,9 @@ class RobotExtras:
 
     @classmethod
     def load(cls, path, n: int) -> RobotExtras:
-        try:
-            d = json.loads(Path(path).read_text())
-        except FileNotFoundError:
-            raise FileNotFoundError(f"robot extras file not found: {path}") from None
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"malformed robot extras file {path}: {exc}") from exc
+        d = load_json(path, "robot extras file")
+        if not isinstance(d, dict):
+            raise ValueError(f"robot extras file {path} must hold a JSON object, got {type(d).__name__}")
         allowed = {"robot", "armature", "payload", "torque_sign", "torque_scale", "friction", "comment"}
         unknown = set(d) - allowed
         if unknown:

@@ -151,12 +151,6 @@ class TwoLinkPlant(Block):
         det = m11 * m22 - m12 * m12
         return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
-    def parameters(self):
-        P = self.arm.params
-        return {"arm": vars(P) if not isinstance(P, TwoLinkParams) else P.__dict__,
-                "substeps": self.substeps, "q0": self.q0.tolist(), "dq0": self.dq0.tolist(),
-                "disturbance": None if self.disturbance is None else self.disturbance.describe()}
-
 
 def two_link_urdf(params: TwoLinkParams | None = None, name: str = "two_link_eq52") -> str:
     """The arm of eq. (52) as a URDF: point masses (inertia 1e-9 kg·m²) at ``rc1``, ``rc2``,

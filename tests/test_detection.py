@@ -63,8 +63,10 @@ def test_save_load_and_bad_files(tmp_path):
     with pytest.raises(ValueError, match="has 2 joints"):
         D.TVDT.load(tmp_path / "t.json", n=7)
     (tmp_path / "bad.json").write_text("{not json")
-    with pytest.raises(ValueError, match="cannot read"):
+    with pytest.raises(ValueError, match="malformed TVDT file"):
         D.TVDT.load(tmp_path / "bad.json")
+    with pytest.raises(FileNotFoundError, match="TVDT file not found"):
+        D.TVDT.load(tmp_path / "missing.json")
     (tmp_path / "other.json").write_text(json.dumps({"format": "x"}))
     with pytest.raises(ValueError, match="not a nsomo-cosim TVDT"):
         D.TVDT.load(tmp_path / "other.json")

@@ -65,7 +65,7 @@ def test_runaway_work_refused_before_it_starts(tmp_path, capsys, extra, needle):
 
 
 def test_config_that_is_a_folder_and_unwritable_out(tmp_path, capsys):
-    assert "Is a directory" in _err(capsys, ["run", "paper-2dof", "--out", str(tmp_path / "o"), "--config",
+    assert "is a folder, not a file" in _err(capsys, ["run", "paper-2dof", "--out", str(tmp_path / "o"), "--config",
                                              str(tmp_path)])
     assert "cannot" in _err(capsys, ["run", "paper-2dof", "--out", "/proc/nsomo/out"])
 

@@ -21,12 +21,12 @@ from __future__ import annotations
 
 import math
 import time
-import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 
+from nsomo_cosim._files import load_toml
 from nsomo_cosim._validation import check_joint_vector, check_nonnegative, check_positive
 from nsomo_cosim.blocks import ModelTerms, ObserverBlock, PDGravityController, Sensor, SensorNoise, SineTrajectory
 from nsomo_cosim.disturbances import SignOfSine, paper_2dof_disturbance
@@ -184,11 +184,7 @@ def config_from_dict(data: dict) -> TwoDofConfig:
 def load_config(path: str | Path | None = None, **overrides) -> TwoDofConfig:
     """Load ``paper-2dof.toml`` (or ``path``) and apply keyword overrides."""
     path = Path(path) if path is not None else _CONFIG_DIR / "paper-2dof.toml"
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"malformed scenario file {path}: {exc}") from exc
+    data = load_toml(path, "scenario file")
     data.update({k: v for k, v in overrides.items() if v is not None})
     return config_from_dict(data)
 

@@ -282,7 +282,3 @@ class FMUBlock(Block):
                 pass
             s.freeInstance()
         self._slaves = []
-
-    def parameters(self):
-        return {"fmu": self.path, "model": self.md.modelName, "guid": self.md.guid,
-                "parameters": {k: np.asarray(v).tolist() for k, v in self.params.items()}}

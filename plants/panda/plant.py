@@ -220,8 +220,3 @@ class PandaPlant(Block):
         self._f = float(np.linalg.norm(ftot))
         self.t = t + h
         self._read(tau_cmd, tau_link)
-
-    def parameters(self):
-        return {"urdf": self.urdf, "q0": self.q0.tolist(), "viscous": self.viscous.tolist(),
-                "friction": type(self.friction).__name__ if self.friction is not None else None,
-                "objects": [o.name for o in self.objects], "h": self.h}
