@@ -190,32 +190,21 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
                     seed=0)
     terms = ModelTerms("model", model)
     m.add(plant, ctrl, sensor, terms)
-    for a, b in (("plant.q", "ctrl.q"), ("plant.dq", "ctrl.dq"), ("ctrl.tau", "plant.tau"), ("plant.q", "sensor.q"),
-                 ("plant.dq", "sensor.dq"), ("ctrl.tau", "sensor.tau"), ("sensor.q_meas", "model.q"),
-                 ("sensor.dq_meas", "model.dq")):
-        m.connect(a, b)
+    wires = [("sensor.q_meas", "model.q"), ("sensor.dq_meas", "model.dq")]
     if fr is not None:
         m.add(FrictionCompensation("rho", fr))
-        m.connect("sensor.dq_meas", "rho.dq")
+        wires.append(("sensor.dq_meas", "rho.dq"))
     for k, prm in (observers or PAPER_TABLE1).items():
-        b = ObserverBlock(k.lower(), observer_from_params(prm, 7))
-        m.add(b)
-        m.connect("sensor.tau_meas", f"{b.name}.tau")
-        m.connect("model.p", f"{b.name}.p")
-        m.connect("model.beta", f"{b.name}.beta")
-        if fr is not None:
-            m.connect("rho.rho", f"{b.name}.rho")
+        m.add(ObserverBlock(k.lower(), observer_from_params(prm, 7)))
+        wires += [("sensor.tau_meas", f"{k.lower()}.tau"), ("model.p", f"{k.lower()}.p"),
+                  ("model.beta", f"{k.lower()}.beta")]
     if bottle:
         m.add(BottleSpring("bottle"))
-        m.connect("plant.flange_pos", "bottle.flange_pos")
-        m.connect("plant.flange_vel", "bottle.flange_vel")
-        m.connect("bottle.f_ext", "plant.f_ext")
     if detector is not None:
         m.add(detector)
-        m.connect("nsomo.tau_ext", f"{detector.name}.r")
-        m.connect("sensor.q_meas", f"{detector.name}.q")
-        m.connect("sensor.dq_meas", f"{detector.name}.dq")
-        m.connect(f"{detector.name}.stop", "ctrl.stop")
+        wires += [("nsomo.tau_ext", f"{detector.name}.r"), ("sensor.q_meas", f"{detector.name}.q"),
+                  ("sensor.dq_meas", f"{detector.name}.dq")]
+    m.interconnect(wires)  # by name: plant.q -> ctrl.q, rho.rho -> gm.rho, bottle.f_ext -> plant.f_ext ...
     return m, {"noise": how, "dq_noise_bound": np.asarray(dq_b).tolist(), "tau_noise_bound": np.asarray(tau_b).tolist(),
                "encoder_resolution_rad": enc, "torque_resolution_nm": np.asarray(tres).tolist(),
                "model_error": "plant masses and inertias x1.05" if model_error else "none"}

@@ -33,11 +33,11 @@ m.add(
     ModelTerms("model", arm),
     ObserverBlock("nsomo", make_observer("NSOMO", 2, k=15, mu=0.6, alpha=10, beta=0.4)),
 )
-for src, dst in [("plant.q", "ctrl.q"), ("plant.dq", "ctrl.dq"), ("ctrl.tau", "plant.tau"),
-                 ("plant.q", "sensor.q"), ("plant.dq", "sensor.dq"), ("ctrl.tau", "sensor.tau"),
-                 ("sensor.q_meas", "model.q"), ("sensor.dq_meas", "model.dq"),
-                 ("sensor.tau_meas", "nsomo.tau"), ("model.p", "nsomo.p"), ("model.beta", "nsomo.beta")]:
-    m.connect(src, dst)
+# the measured signals feed the model and the observer; the observer's p and beta come from the model (the
+# plant outputs a true p too: an input two blocks could feed is refused until it is named); the rest joins by
+# name: plant.q -> ctrl.q and sensor.q, plant.dq -> ctrl.dq and sensor.dq, ctrl.tau -> plant.tau and sensor.tau
+m.interconnect([("sensor.q_meas", "model.q"), ("sensor.dq_meas", "model.dq"), ("sensor.tau_meas", "nsomo.tau"),
+                ("model.p", "nsomo.p"), ("model.beta", "nsomo.beta")])
 
 res = m.run(t_final, record=["plant.tau_ext", "nsomo.tau_ext"])
 print("evaluation order:", m.order())

@@ -118,6 +118,41 @@ class Master:
         self._conn[d] = s
         return self
 
+    def interconnect(self, connections=(), auto: bool = True, keep_default=()) -> Master:
+        """Wire the blocks in one call, as python-control's ``interconnect`` does.
+
+        Parameters
+        ----------
+        connections : iterable of ``("block.output", "block.input")``
+            Made first, with :meth:`connect`.
+        auto : bool
+            Then join every input that is still unconnected to the output **of the same name** of the one
+            other block that has it (``plant.q -> ctrl.q``, ``model.p -> gm.p``). An input that two blocks
+            could feed is an error naming them (connect it explicitly); an input no block's output is named
+            after keeps its default.
+        keep_default : iterable of ``"block.input"``
+            Inputs that keep their default even where a same-named output exists.
+        """
+        for src, dst in connections:
+            self.connect(src, dst)
+        if auto:
+            producers: dict[str, list[str]] = {}
+            for bname, b in self.blocks.items():
+                for port in b.outputs:
+                    producers.setdefault(port, []).append(bname)
+            keep = {self._split(k, "input") for k in keep_default}
+            for bname, b in self.blocks.items():
+                for port in b.inputs:
+                    if (bname, port) in self._conn or (bname, port) in keep:
+                        continue
+                    src = [s for s in producers.get(port, []) if s != bname]
+                    if len(src) > 1:
+                        raise ValueError(f"input {bname}.{port} could come from "
+                                         f"{', '.join(f'{s}.{port}' for s in src)}; connect it explicitly")
+                    if src:
+                        self._conn[(bname, port)] = (src[0], port)
+        return self
+
     @property
     def connections(self) -> list[tuple[str, str]]:
         return [(".".join(s), ".".join(d)) for d, s in self._conn.items()]

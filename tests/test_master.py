@@ -96,3 +96,34 @@ def test_wiring_errors_named():
         m.run(0.1, record=["i.x"])["c.y"]
     with pytest.raises(ValueError, match="communication step"):
         Master(0.0)
+
+
+def test_interconnect_joins_same_named_ports_and_refuses_ambiguity():
+    """python-control's rule: explicit connections first, then an unconnected input takes the output of the
+    same name of the one other block that has it; two candidates are an error; keep_default opts out."""
+    from nsomo_cosim.block import Block
+
+    class B(Block):
+        def __init__(self, name, inputs, outputs):
+            self.inputs, self.outputs = tuple(inputs), tuple(outputs)
+            super().__init__(name)
+
+        def setup(self, t0):
+            for k in self.outputs:
+                self.y[k] = np.zeros(1)
+
+        def evaluate(self, t):
+            pass
+
+        def do_step(self, t, h):
+            pass
+
+    m = Master(1e-3)
+    m.add(B("plant", ["tau"], ["q", "dq"]), B("ctrl", ["q", "dq", "ref"], ["tau"]), B("obs", ["q", "x"], ["r"]))
+    m.interconnect([("plant.dq", "obs.x")], keep_default=["obs.q"])
+    assert set(m.connections) == {("plant.dq", "obs.x"), ("plant.q", "ctrl.q"), ("plant.dq", "ctrl.dq"),
+                                  ("ctrl.tau", "plant.tau")}  # ctrl.ref has no producer: default; obs.q kept
+    m2 = Master(1e-3)
+    m2.add(B("a", [], ["q"]), B("b", [], ["q"]), B("c", ["q"], []))
+    with pytest.raises(ValueError, match="c.q could come from a.q, b.q"):
+        m2.interconnect()

@@ -33,9 +33,7 @@ def arm_log(tmp_path_factory):
     nz = SensorNoise(1e-4)
     m.add(TwoLinkPlant("plant"), PDGravityController("ctrl", arm, SineTrajectory(0.8, 1.3), [100, 50], [8, 1.3]),
           TorqueSource("ext", ext), Sensor("s", 2, nz, nz, nz, seed=3))
-    for a, b in (("plant.q", "ctrl.q"), ("plant.dq", "ctrl.dq"), ("ctrl.tau", "plant.tau"), ("ext.tau_ext",
-                 "plant.tau_ext_in"), ("plant.q", "s.q"), ("plant.dq", "s.dq"), ("ctrl.tau", "s.tau")):
-        m.connect(a, b)
+    m.interconnect([("ext.tau_ext", "plant.tau_ext_in")])  # the rest by name: plant.q -> ctrl.q, s.q ...
     r = m.run(10.5, record=["s.q_meas", "s.dq_meas", "s.tau_meas", "ext.tau_ext"], progress=False)
     label = np.abs(r["ext.tau_ext"][:, 1]) > 1e-9
     write_log(d / "log.csv", r.t, r["s.q_meas"], r["s.dq_meas"], r["s.tau_meas"], label=label)

@@ -34,20 +34,16 @@ def build_fmu_master(cfg, seeds=None):
     model = ModelTerms("model", arm)
     m = Master(cfg.h)
     m.add(plant, ctrl, sensor, model)
+    wires = [("sensor.q_meas", "model.q"), ("sensor.dq_meas", "model.dq")]
     if not exact:
         m.add(TorqueSource("ext", paper_2dof_disturbance()))
-        m.connect("ext.tau_ext", "plant.tau_ext_applied")
-    for a, b in (("plant.q", "ctrl.q"), ("plant.dq", "ctrl.dq"), ("ctrl.tau", "plant.tau"),
-                 ("plant.q", "sensor.q"), ("plant.dq", "sensor.dq"), ("ctrl.tau", "sensor.tau"),
-                 ("sensor.q_meas", "model.q"), ("sensor.dq_meas", "model.dq")):
-        m.connect(a, b)
+        wires.append(("ext.tau_ext", "plant.tau_ext_in"))
     obs_fmu = cached_fmu("observer", 2)
     for name, p in cfg.observers.items():
         b = FMUBlock(name.lower(), obs_fmu, parameters=observer_parameters(name, p), batch=batch)
         m.add(b)
-        m.connect("sensor.tau_meas", f"{b.name}.tau")
-        m.connect("model.p", f"{b.name}.p")
-        m.connect("model.beta", f"{b.name}.beta")
-        m.connect("sensor.q_meas", f"{b.name}.q")
-        m.connect("sensor.dq_meas", f"{b.name}.dq")
-    return m
+        wires += [("sensor.tau_meas", f"{b.name}.tau"), ("model.p", f"{b.name}.p"), ("model.beta", f"{b.name}.beta"),
+                  ("sensor.q_meas", f"{b.name}.q"), ("sensor.dq_meas", f"{b.name}.dq")]
+    # the same-named rest by name (plant.q -> ctrl.q, ctrl.tau -> plant.tau ...); the observers' ddq input
+    # (TVDT only, which this loop does not use) keeps its default instead of the plant's true acceleration
+    return m.interconnect(wires, keep_default=[f"{k.lower()}.ddq" for k in cfg.observers])

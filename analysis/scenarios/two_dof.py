@@ -214,28 +214,19 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None) -> Master:
     model = ModelTerms("model", arm)
     m = Master(cfg.h)
     m.add(plant, ctrl, sensor, model)
+    wires = [("sensor.q_meas", "model.q"), ("sensor.dq_meas", "model.dq")]
     if cfg.disturbance_coupling == "zoh":
         from nsomo_cosim.blocks import TorqueSource
 
         m.add(TorqueSource("ext", dist))
-        m.connect("ext.tau_ext", "plant.tau_ext_in")
-    m.connect("plant.q", "ctrl.q")
-    m.connect("plant.dq", "ctrl.dq")
-    m.connect("ctrl.tau", "plant.tau")
-    m.connect("plant.q", "sensor.q")
-    m.connect("plant.dq", "sensor.dq")
-    m.connect("ctrl.tau", "sensor.tau")
-    m.connect("sensor.q_meas", "model.q")
-    m.connect("sensor.dq_meas", "model.dq")
+        wires.append(("ext.tau_ext", "plant.tau_ext_in"))
     if observers is None:
         observers = {k: observer_from_params(p, 2) for k, p in cfg.observers.items()}
     for name, obs in observers.items():
-        b = ObserverBlock(name.lower(), obs)
-        m.add(b)
-        m.connect("sensor.tau_meas", f"{b.name}.tau")
-        m.connect("model.p", f"{b.name}.p")
-        m.connect("model.beta", f"{b.name}.beta")
-    return m
+        m.add(ObserverBlock(name.lower(), obs))
+        wires += [("sensor.tau_meas", f"{name.lower()}.tau"), ("model.p", f"{name.lower()}.p"),
+                  ("model.beta", f"{name.lower()}.beta")]
+    return m.interconnect(wires)  # the same-named rest by name: plant.q -> ctrl.q, ctrl.tau -> plant.tau ...
 
 
 def truth_signal(t) -> np.ndarray:

@@ -125,7 +125,7 @@ fmi2Status model_do_step(ModelInstance *m, double t, double h) {
     const double tau1 = (S_CMD1 + m->r[VR_TAU + 0]) + m->r[VR_TAU_EXT_IN + 0];
     const double tau2 = (S_CMD2 + m->r[VR_TAU + 1]) + m->r[VR_TAU_EXT_IN + 1];
     if (!isfinite(tau1) || !isfinite(tau2)) {
-        glue_log(m, fmi2Error, "logStatusError", "input tau or tau_ext_applied is NaN or infinite at t = %g", t);
+        glue_log(m, fmi2Error, "logStatusError", "input tau or tau_ext_in is NaN or infinite at t = %g", t);
         return fmi2Error;
     }
     const int ns = m->iv[IX_SUBSTEPS];

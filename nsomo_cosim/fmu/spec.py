@@ -155,7 +155,7 @@ def plant2dof_spec() -> ModelSpec:
     n = 2
     v = []
     v += _vec("tau", "TAU", n, type=R, causality="input", unit="N.m", description="joint torque (held)")
-    v += _vec("tau_ext_applied", "TAU_EXT_IN", n, type=R, causality="input", unit="N.m",
+    v += _vec("tau_ext_in", "TAU_EXT_IN", n, type=R, causality="input", unit="N.m",
               description="external torque (held)")
     for name, grp, unit, desc in (("q", "Q", "rad", "joint position"), ("dq", "DQ", "rad/s", "joint velocity"),
                                   ("ddq", "DDQ", "rad/s2", "acceleration (left limit)"),
