@@ -22,18 +22,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from analysis import panda_scenarios as S
-from nsomo_cosim.detection import (
-    cross_validated_safety,
-    events,
-    fixed_indicator,
-    identify_tvdt,
-    indicator,
-    isolate,
-)
+from nsomo_cosim.detection import events, fixed_indicator, indicator, isolate
 from nsomo_cosim.observers import OBSERVERS
-from nsomo_cosim.offline import accelerations
 from nsomo_cosim.results import result_folder, versions, write_json
-from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace
+from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace, runs
+from nsomo_cosim.signals import accelerations
+from nsomo_cosim.thresholds import cross_validated_safety, identify_tvdt
 
 from ._report import Report
 
@@ -147,12 +141,8 @@ def _event_isolation(t, flags, label, link_true):
     by collision torque during the contact time interval"), eq. (50) at the first flagged sample of the
     contact (what a reaction at detection knows), and the highest link touched."""
     out = []
-    lab = np.asarray(label, bool)
-    on = np.nonzero(lab & ~np.r_[False, lab[:-1]])[0]
-    off = np.r_[np.nonzero(~lab & np.r_[False, lab[:-1]])[0], len(lab)]
     f = np.asarray(flags, bool)
-    for i in on:
-        j = off[off > i][0]
+    for i, j in runs(np.asarray(label, bool)):
         fc = f[i:j]
         anyf = fc.any(axis=1)
         first = int(isolate(fc[np.argmax(anyf)])) if anyf.any() else 0

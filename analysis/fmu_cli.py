@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 def _build(args):
     from nsomo_cosim.fmu.build import build_observer_fmu, build_plant2dof_fmu
@@ -13,6 +15,18 @@ def _build(args):
             raise ValueError("the plant2dof FMU has 2 joints; drop --joints or pass 2")
         path = build_plant2dof_fmu(args.out, overwrite=args.overwrite)
     print(f"built {path}")
+    return 0
+
+
+def _variables(args):
+    from nsomo_cosim.fmu.spec import observer_spec, plant2dof_spec, variables_markdown
+
+    text = "\n".join([variables_markdown(observer_spec(args.joints)), variables_markdown(plant2dof_spec())])
+    if args.out:
+        Path(args.out).write_text(text)
+        print(f"wrote {args.out}")
+    else:
+        print(text, end="")
     return 0
 
 
@@ -49,6 +63,11 @@ def register(sub):
     b.add_argument("--out", required=True, metavar="PATH.fmu")
     b.add_argument("--overwrite", action="store_true", help="replace PATH.fmu if it exists")
     b.set_defaults(func=lambda a: _build(_default_joints(a)))
+    v = fs.add_parser("variables", help="the FMUs' variable tables as Markdown (from the spec that writes "
+                      "modelDescription.xml)", description="Print or write the observer and plant FMU variables.")
+    v.add_argument("--joints", type=int, default=2, help="observer joints (default 2)")
+    v.add_argument("--out", metavar="FILE.md", help="write to a file instead of printing")
+    v.set_defaults(func=_variables)
     s = fs.add_parser("osp-system", help="write the closed loop (plant + GM, SOMO, NSOMO) as an OSP system "
                       "structure with its FMUs", description="Write DIR/OspSystemStructure.xml and the FMUs.")
     s.add_argument("--out", required=True, metavar="DIR")

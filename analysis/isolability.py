@@ -83,9 +83,9 @@ def isolability(model, poses, thresholds, force):
 
 def run_isolability(out, forces=(10.0, 50.0), n_poses=100, tvdt=None, seed=0, overwrite=False):
     from analysis import panda_scenarios as S
-    from nsomo_cosim.detection import TVDT
     from nsomo_cosim.results import result_folder, versions, write_json
     from nsomo_cosim.robot_model import URDFModel
+    from nsomo_cosim.thresholds import TVDT
 
     t0 = time.perf_counter()
     if tvdt is not None:

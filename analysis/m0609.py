@@ -26,7 +26,6 @@ import numpy as np
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim.resources import data_path, open_text
 from nsomo_cosim.results import result_folder, versions, write_json
-from nsomo_cosim.scoring import detection_scores
 
 from ._report import Report
 
@@ -44,20 +43,6 @@ def _slice(s: DM.Session, sel) -> DM.Session:
     log = replace(lg, t=lg.t[sel], q=lg.q[sel], dq=lg.dq[sel], tau=lg.tau[sel],
                   ddq=None if lg.ddq is None else lg.ddq[sel], label=None if lg.label is None else lg.label[sel])
     return replace(s, log=log, t=s.t[sel], ID=s.ID[sel], g=s.g[sel], p=s.p[sel], beta=s.beta[sel])
-
-
-def _score(model, s, amp):
-    free = DM.detect(model, s)
-    E, label, onsets = DM.synthetic_pulses(s.t, amp, n_pulses=min(12, int((s.t[-1] - s.t[0]) / 1.5)))
-    pul = DM.detect(model, DM.with_pulses(s, E, label))
-    out = {}
-    for k in model.observers:
-        fa = detection_scores(s.t, free["flags"][k], np.zeros(s.t.size))
-        pu = detection_scores(s.t, pul["flags"][k], label)
-        out[k] = {"false_alarm_fraction": fa["false_alarm_fraction"], "false_alarm_samples": fa["false_alarm_samples"],
-                  "pulses_detected": pu["detected"], "pulses": pu["events"], "median_delay_ms": pu["median_delay_ms"],
-                  "max_delay_ms": pu["max_delay_ms"], "thresholds_nm": model.thresholds[k].half_width().tolist()}
-    return out
 
 
 def controller_residual():
@@ -90,7 +75,7 @@ def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "t
         rest = _slice(fr, ~head)
         amp = np.max([t.half_width() for t in model.thresholds.values()], axis=0)
         cal.append({"calibration_s": T, "evaluated_s": float(rest.t[-1] - rest.t[0]),
-                    "calibrated": _score(m2, rest, amp), "uncalibrated": _score(model, rest, amp),
+                    "calibrated": DM.score_free_log(m2, rest, amp), "uncalibrated": DM.score_free_log(model, rest, amp),
                     "friction_level": m2.drive.level.tolist(), "offset_nm": m2.drive.offset.tolist()})
     ctrl = controller_residual()
     wall = time.perf_counter() - t0
@@ -138,9 +123,7 @@ def register(sub):
         r = run_study(args.out, overwrite=args.overwrite)
         for c in r["calibration"]:
             for k, v in c["calibrated"].items():
-                print(f"calibrated on {c['calibration_s']:>2} s: {k:6s} false alarms "
-                      f"{100 * v['false_alarm_fraction']:.2f} %, pulses {v['pulses_detected']}/{v['pulses']}, "
-                      f"median {v['median_delay_ms']:.0f} ms")
+                print(f"calibrated on {c['calibration_s']:>2} s: {k:6s} {DM.describe_score(v)}")
         print(f"wrote {args.out}/report.md, report.html, study.json in {r['wall_s']:.0f} s")
         return 0
 

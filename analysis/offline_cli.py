@@ -51,10 +51,12 @@ def add_parser(sub):
 
 
 def _cmd(args):
-    from nsomo_cosim.detection import TVDT
     from nsomo_cosim.friction import friction_from_dict, identify_viscous_coulomb
-    from nsomo_cosim.offline import RobotExtras, accelerations, check_plausible, read_log, run_offline
+    from nsomo_cosim.logs import RobotExtras, check_plausible, read_log
+    from nsomo_cosim.offline import run_offline
     from nsomo_cosim.robot_model import URDFModel
+    from nsomo_cosim.signals import accelerations
+    from nsomo_cosim.thresholds import TVDT
 
     if not 0 < args.identify_fraction <= 1:
         raise ValueError(f"--identify-fraction must be in (0, 1], got {args.identify_fraction}")
@@ -191,7 +193,13 @@ def _sessions(urdf, args):
 
 
 def _cmd_identify(args):
-    from nsomo_cosim.detector_model import default_observers, identify, leave_one_out, load_observer_config
+    from nsomo_cosim.detector_model import (
+        default_observers,
+        describe_score,
+        identify,
+        leave_one_out,
+        load_observer_config,
+    )
 
     if not args.safety >= 1 or not np.isfinite(args.safety):
         raise ValueError(f"--safety must be a finite number >= 1, got {args.safety}")
@@ -210,9 +218,7 @@ def _cmd_identify(args):
     print(f"torque scale {np.round(m.drive.scale, 3).tolist()}")
     for rec in loo:
         for k, v in rec["observers"].items():
-            print(f"left out {rec['left_out']}: {k:6s} false-alarm samples {v['false_alarm_samples']} "
-                  f"({100 * v['false_alarm_fraction']:.2f} %), pulses {v['pulses_detected']}/{v['pulses']}, delay "
-                  f"median {v['median_delay_ms']:.0f} / max {v['max_delay_ms']:.0f} ms")
+            print(f"left out {rec['left_out']}: {k:6s} {describe_score(v)}")
     print(f"wrote {args.out}/ (model.json, robot.urdf)")
     return 0
 

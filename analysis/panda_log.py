@@ -25,9 +25,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from nsomo_cosim.friction import Sigmoid
+from nsomo_cosim.logs import LogData, RobotExtras, write_log
 from nsomo_cosim.metrics import rms
 from nsomo_cosim.observers import OBSERVERS
-from nsomo_cosim.offline import LogData, RobotExtras, run_offline, write_log
+from nsomo_cosim.offline import run_offline
 from nsomo_cosim.results import result_folder, versions, write_json
 from nsomo_cosim.robot_model import URDFModel
 from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace
@@ -58,7 +59,7 @@ def pulses(t, t0, t1, n_pulses, joints, amplitude, width, seed=0):
 def _evaluate(log, model, extras, fraction, safety, onsets, E, label, width):
     """Identify per observer on the first ``fraction`` (``safety`` a factor or "cv"), count held-out alarms,
     then detect the pulses with the same thresholds."""
-    from nsomo_cosim.detection import cross_validated_safety, identify_tvdt
+    from nsomo_cosim.thresholds import cross_validated_safety, identify_tvdt
 
     n_id = int(round(fraction * len(log.t)))
     base = run_offline(log, model, extras)

@@ -59,7 +59,7 @@ def plot_detection(t, residuals: dict, thresholds: dict, session, flags: dict, p
         if T.rule == "fixed":
             lo, hi = -np.broadcast_to(T.fixed, r.shape), np.broadcast_to(T.fixed, r.shape)
         else:
-            from nsomo_cosim.offline import accelerations
+            from nsomo_cosim.signals import accelerations
 
             lo, hi = T.tvdt.envelope(session.log.q, session.log.dq, accelerations(t, session.log.dq))
         for j in range(n):

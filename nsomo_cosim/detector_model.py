@@ -32,12 +32,13 @@ from pathlib import Path
 import numpy as np
 
 from ._files import load_json, load_toml
-from .detection import TVDT, identify_tvdt, indicator
+from .detection import indicator
 from .drive_model import DriveModel, calibrate_drive_model, identify_drive_model
 from .observers import PARAMS, GMParams, NSOMOParams, SOMOParams, observer_from_params, params_to_dict, run_observer
+from .thresholds import TVDT, identify_tvdt
 
 __all__ = ["Session", "load_session", "default_observers", "load_observer_config", "DetectorModel", "identify",
-           "calibrate", "detect", "synthetic_pulses"]
+           "calibrate", "detect", "synthetic_pulses", "score_free_log", "describe_score", "leave_one_out"]
 
 FORMAT = "nsomo-cosim detector model v1"
 
@@ -69,9 +70,10 @@ class Session:
 
 def load_session(urdf, log_path, extras_path=None, sort: bool = False, plausible: bool = True) -> Session:
     """Read a log and compute what every later step needs (accelerations: zero-phase, offline); with
-    ``plausible`` the log must pass :func:`nsomo_cosim.offline.check_plausible`."""
-    from .offline import RobotExtras, accelerations, check_plausible, read_log
+    ``plausible`` the log must pass :func:`nsomo_cosim.logs.check_plausible`."""
+    from .logs import RobotExtras, check_plausible, read_log
     from .robot_model import URDFModel
+    from .signals import accelerations
 
     base = URDFModel(urdf)
     extras = RobotExtras.load(extras_path, base.n) if extras_path else RobotExtras()
@@ -151,7 +153,7 @@ class Threshold:
     def flags(self, r, session: Session, ddq=None) -> np.ndarray:
         if self.rule == "fixed":
             return np.abs(r) > self.fixed
-        from .offline import accelerations
+        from .signals import accelerations
 
         ddq = accelerations(session.t, session.log.dq) if ddq is None else ddq
         return indicator(r, *self.tvdt.envelope(session.log.q, session.log.dq, ddq))
@@ -177,7 +179,7 @@ def fit_thresholds(res_list, sessions, rule: str, safety: float, observer: str, 
     if rule == "fixed":
         peak = np.max([np.abs(r[s.free]).max(axis=0) for r, s in zip(res_list, sessions, strict=True)], axis=0)
         return Threshold("fixed", safety, safety * peak)
-    from .offline import accelerations
+    from .signals import accelerations
 
     st = [np.concatenate(x) for x in zip(*[(r[s.free], s.log.q[s.free], s.log.dq[s.free],
                                             accelerations(s.t, s.log.dq)[s.free])
@@ -305,7 +307,7 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float = 0.5)
         if T.rule == "fixed":
             need = T.safety * np.abs(r).max(axis=0) / T.fixed
         else:
-            from .offline import accelerations
+            from .signals import accelerations
 
             ddq = accelerations(session.t, session.log.dq)[free]
             c = T.tvdt.center(session.log.q[free], session.log.dq[free], ddq)
@@ -327,7 +329,7 @@ def detect(model: DetectorModel, session: Session) -> dict:
     if session.log.n != model.drive.n:
         raise ValueError(f"the log has {session.log.n} joints, the detector model {model.drive.n}")
     res = residuals(session, model.drive, model.observers)
-    from .offline import accelerations
+    from .signals import accelerations
 
     ddq = accelerations(session.t, session.log.dq)
     return {"residuals": res, "flags": {k: model.thresholds[k].flags(res[k], session, ddq) for k in res}}
@@ -340,34 +342,49 @@ def with_pulses(session: Session, E, label) -> Session:
     return replace(session, log=replace(session.log, tau=session.log.tau - E, label=np.asarray(label, bool)))
 
 
-def leave_one_out(urdf, sessions: list, observers: dict, rule: str = "fixed", safety: float = 1.2, robot: str = "",
-                  pulse_factor: float = 2.0, n_pulses: int = 12, **kw) -> list[dict]:
-    """For each session: identify on the others, then on the left-out one the false-alarm samples
-    (standard metrics, the whole log collision-free) and the detection of :func:`synthetic_pulses` whose
-    amplitude is ``pulse_factor`` × the largest threshold among the observers, per joint."""
+def score_free_log(model: DetectorModel, session: Session, amplitude_nm, pulse_factor: float = 2.0,
+                   n_pulses: int = 12) -> dict:
+    """A detector on a collision-free log: per observer its false-alarm samples there (standard metrics) and
+    its detection of :func:`synthetic_pulses` of ``pulse_factor × amplitude_nm`` (per joint) added to it."""
     from .scoring import detection_scores
 
+    s = session
+    free = detect(model, s)
+    k_pulses = min(n_pulses, max(1, int((s.t[-1] - s.t[0]) / 1.5)))  # at most one per 1.5 s of log
+    E, label, _ = synthetic_pulses(s.t, amplitude_nm, n_pulses=k_pulses, amplitude_factor=pulse_factor)
+    pulsed = detect(model, with_pulses(s, E, label))
+    out = {}
+    for k in model.observers:
+        fa = detection_scores(s.t, free["flags"][k], np.zeros(s.t.size))
+        pu = detection_scores(s.t, pulsed["flags"][k], label)
+        out[k] = {"false_alarm_fraction": fa["false_alarm_fraction"], "false_alarm_samples": fa["false_alarm_samples"],
+                  "false_alarm_events": fa["false_alarm_events"],
+                  "thresholds_nm": model.thresholds[k].half_width().tolist(),
+                  "pulses_detected": pu["detected"], "pulses": pu["events"], "median_delay_ms": pu["median_delay_ms"],
+                  "max_delay_ms": pu["max_delay_ms"], "pulse_false_alarm_fraction": pu["false_alarm_fraction"]}
+    return out
+
+
+def describe_score(v: dict) -> str:
+    """One line of :func:`score_free_log`'s figures for one observer."""
+    return (f"false-alarm samples {v['false_alarm_samples']} ({100 * v['false_alarm_fraction']:.2f} %), pulses "
+            f"{v['pulses_detected']}/{v['pulses']}, delay median {v['median_delay_ms']:.0f} / max "
+            f"{v['max_delay_ms']:.0f} ms")
+
+
+def leave_one_out(urdf, sessions: list, observers: dict, rule: str = "fixed", safety: float = 1.2, robot: str = "",
+                  pulse_factor: float = 2.0, n_pulses: int = 12, **kw) -> list[dict]:
+    """For each session: identify on the others, then :func:`score_free_log` on the left-out one, with pulses of
+    ``pulse_factor`` × the largest threshold among the observers, per joint."""
     if len(sessions) < 2:
         raise ValueError("leave-one-log-out needs at least two logs")
     out = []
     for i, s in enumerate(sessions):
-        m = identify(urdf, [x for j, x in enumerate(sessions) if j != i], observers, rule, safety, robot, **kw)
+        others = [x for j, x in enumerate(sessions) if j != i]
+        m = identify(urdf, others, observers, rule, safety, robot, **kw)
         amp = np.max([T.half_width() for T in m.thresholds.values()], axis=0)
-        free = detect(m, s)
-        E, label, onsets = synthetic_pulses(s.t, amp, n_pulses=min(n_pulses, max(1, int((s.t[-1] - s.t[0]) / 1.5))),
-                                            amplitude_factor=pulse_factor)
-        pulsed = detect(m, with_pulses(s, E, label))
-        rec = {"left_out": s.name, "identified_on": [x.name for j, x in enumerate(sessions) if j != i],
-               "pulse_amplitude_nm": (pulse_factor * amp).tolist(), "pulses": int(len(onsets)), "observers": {}}
-        for k in observers:
-            fa = detection_scores(s.t, free["flags"][k], np.zeros(s.t.size))
-            pu = detection_scores(s.t, pulsed["flags"][k], label)
-            rec["observers"][k] = {"false_alarm_fraction": fa["false_alarm_fraction"],
-                                   "false_alarm_samples": fa["false_alarm_samples"],
-                                   "false_alarm_events": fa["false_alarm_events"],
-                                   "thresholds_nm": m.thresholds[k].half_width().tolist(),
-                                   "pulses_detected": pu["detected"], "pulses": pu["events"],
-                                   "median_delay_ms": pu["median_delay_ms"], "max_delay_ms": pu["max_delay_ms"],
-                                   "pulse_false_alarm_fraction": pu["false_alarm_fraction"]}
-        out.append(rec)
+        scores = score_free_log(m, s, amp, pulse_factor, n_pulses)
+        out.append({"left_out": s.name, "identified_on": [x.name for x in others],
+                    "pulse_amplitude_nm": (pulse_factor * amp).tolist(),
+                    "pulses": next(iter(scores.values()))["pulses"], "observers": scores})
     return out

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ._validation import check_positive
-from .detection import fit_independent
+from .thresholds import fit_independent
 
 __all__ = ["FEATURES", "DriveModel", "drive_features", "identify_drive_model", "calibrate_drive_model"]
 
@@ -136,7 +136,7 @@ def identify_drive_model(sessions, eps: float = 0.02, load_min_nm: float = 5.0,
     load_min_nm : the load feature ``|g_j| s`` is used on joint j only where the RMS of ``g_j`` over the data
         is at least this (N·m).
     collinearity_tol : features within this RMS distance of the span of the others are left out
-        (:func:`nsomo_cosim.detection.fit_independent`).
+        (:func:`nsomo_cosim.thresholds.fit_independent`).
     scale_bounds : a fitted scale outside this range is not believed (a joint whose rigid-body torque is
         small next to its friction, such as a wrist joint, lets friction features absorb it): that joint is
         refitted with ``a = 1`` and the fit says so (``scale_fixed``).

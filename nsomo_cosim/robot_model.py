@@ -15,6 +15,7 @@ Panda model (Pinocchio, from a URDF) lives in :mod:`plants.panda`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -153,19 +154,26 @@ class TwoLinkArm:
         return np.stack([h1, h2], -1)
 
     def forward_dynamics(self, q, dq, tau) -> np.ndarray:
-        """``ddq = M^{-1} (tau - C dq - g)``, eq. (51), closed-form 2x2 inverse.
+        """``ddq = M^{-1} (tau - C dq - g)``, eq. (51), closed-form 2x2 inverse (:meth:`accelerations`).
 
         Not validated (hot path of the plant integrator).
         """
-        c2 = np.cos(q[..., 1])
+        dd1, dd2 = self.accelerations(q[..., 0], q[..., 1], dq[..., 0], dq[..., 1], tau[..., 0], tau[..., 1], np)
+        return np.stack([dd1, dd2], -1)
+
+    def accelerations(self, q1, q2, v1, v2, t1, t2, m=math):
+        """Eq. (51) in components, ``(ddq1, ddq2)``; ``m`` is ``math`` (scalars, the plant's RK4 stages) or
+        ``numpy`` (arrays, any leading shape)."""
+        c2, s2 = m.cos(q2), m.sin(q2)
         m11 = self._a + 2.0 * self._b * c2
         m12 = self._d + self._b * c2
         m22 = self._d
-        rhs = tau - self.nonlinear_terms(q, dq)
+        c0 = self._b * s2
+        g2 = self._g2 * m.cos(q1 + q2)
+        r1 = t1 + c0 * v2 * (2.0 * v1 + v2) - self._g1 * m.cos(q1) - g2
+        r2 = t2 - c0 * v1 * v1 - g2
         det = m11 * m22 - m12 * m12
-        dd1 = (m22 * rhs[..., 0] - m12 * rhs[..., 1]) / det
-        dd2 = (m11 * rhs[..., 1] - m12 * rhs[..., 0]) / det
-        return np.stack([dd1, dd2], -1)
+        return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
     def kinetic_energy(self, q, dq) -> np.ndarray:
         """``0.5 dq^T M dq`` (J)."""

@@ -102,7 +102,7 @@ class TwoLinkPlant(Block):
             self.q[..., 0], self.q[..., 1], self.dq[..., 0], self.dq[..., 1])
         tau1, tau2 = (float(tau[0]), float(tau[1])) if scalar and tau.ndim == 1 else (
             tau[..., 0], tau[..., 1])
-        f = self._rhs
+        f = self.arm.accelerations  # eq. (51) in components
         for a, b in zip(grid[:-1], grid[1:], strict=True):
             dt = b - a
             if dt <= 1e-15:
@@ -136,20 +136,6 @@ class TwoLinkPlant(Block):
         self.q, self.dq, self.t = q, dq, t_end
         self._last_tau = np.asarray(self.u["tau"], float) + np.asarray(self.u["tau_ext_in"], float)
         self._update_outputs()
-
-    def _rhs(self, q1, q2, v1, v2, t1, t2, m):
-        """Accelerations of eq. (51) in components; ``m`` is ``math`` or ``numpy``."""
-        arm = self.arm
-        c2, s2 = m.cos(q2), m.sin(q2)
-        m11 = arm._a + 2.0 * arm._b * c2
-        m12 = arm._d + arm._b * c2
-        m22 = arm._d
-        c0 = arm._b * s2
-        g2 = arm._g2 * m.cos(q1 + q2)
-        r1 = t1 + c0 * v2 * (2.0 * v1 + v2) - arm._g1 * m.cos(q1) - g2
-        r2 = t2 - c0 * v1 * v1 - g2
-        det = m11 * m22 - m12 * m12
-        return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
 
 def two_link_urdf(params: TwoLinkParams | None = None, name: str = "two_link_eq52") -> str:

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from nsomo_cosim import detection as D
+from nsomo_cosim import thresholds as Th
 
 
 def _synthetic(N=4000, n=2, seed=0, noise=0.05):
@@ -13,24 +14,24 @@ def _synthetic(N=4000, n=2, seed=0, noise=0.05):
     dq = np.cos(1.7 * t)[:, None] * np.array([1.0, 0.5])
     ddq = -q + 0.3 * np.sin(5 * t)[:, None]
     theta = np.array([[0.2, 1.5, -0.5, 0.8, 0.3], [0.0, 0.7, 0.4, -0.2, 0.1]])
-    W = D.regressor(q, dq, ddq, 0.5)
+    W = Th.regressor(q, dq, ddq, 0.5)
     r = np.einsum("kij,ij->ki", W, theta) + rng.uniform(-noise, noise, (N, n))
     return t, q, dq, ddq, r, theta
 
 
 def test_regressor_closed_form():
-    W = D.regressor(np.array([[-0.5]]), np.array([[2.0]]), np.array([[-3.0]]), 0.25)
+    W = Th.regressor(np.array([[-0.5]]), np.array([[2.0]]), np.array([[-3.0]]), 0.25)
     np.testing.assert_allclose(W[0, 0], [3.0, 4.0, 0.5, np.exp(-1.0), 1.0])
-    assert D.regressor(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), 1.0)[0, 0, 4] == 0.0
+    assert Th.regressor(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), 1.0)[0, 0, 4] == 0.0
 
 
 def test_identification_recovers_known_coefficients_and_contains_data():
     t, q, dq, ddq, r, theta = _synthetic(noise=0.0)
     # exact data: with no collinearity tolerance every feature is kept and the coefficients are recovered
-    T = D.identify_tvdt(r, q, dq, ddq, gammas=(0.5,), safety=1.0, collinearity_tol=0.0)
+    T = Th.identify_tvdt(r, q, dq, ddq, gammas=(0.5,), safety=1.0, collinearity_tol=0.0)
     np.testing.assert_allclose(T.theta, theta, atol=1e-7)
     t, q, dq, ddq, r, theta = _synthetic()
-    T = D.identify_tvdt(r, q, dq, ddq, gammas=(0.5,), safety=1.0)
+    T = Th.identify_tvdt(r, q, dq, ddq, gammas=(0.5,), safety=1.0)
     lo, up = T.envelope(q, dq, ddq)
     assert np.all((r >= lo - 1e-12) & (r <= up + 1e-12))
     assert np.all(T.v_upper <= 0.06) and np.all(T.v_lower <= 0.06)
@@ -39,7 +40,7 @@ def test_identification_recovers_known_coefficients_and_contains_data():
 
 def test_gamma_chosen_by_fit():
     t, q, dq, ddq, r, _ = _synthetic()
-    T = D.identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.5, 5.0))
+    T = Th.identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.5, 5.0))
     assert T.gamma == 0.5
 
 
@@ -54,41 +55,41 @@ def test_indicator_isolation_events_debounce():
 
 def test_save_load_and_bad_files(tmp_path):
     t, q, dq, ddq, r, _ = _synthetic()
-    T = D.identify_tvdt(r, q, dq, ddq, robot="arm2")
+    T = Th.identify_tvdt(r, q, dq, ddq, robot="arm2")
     T.save(tmp_path / "t.json")
-    U = D.TVDT.load(tmp_path / "t.json", robot="arm2", n=2)
+    U = Th.TVDT.load(tmp_path / "t.json", robot="arm2", n=2)
     np.testing.assert_array_equal(U.theta, T.theta)
     with pytest.raises(ValueError, match="for robot 'arm2', not 'panda'"):
-        D.TVDT.load(tmp_path / "t.json", robot="panda")
+        Th.TVDT.load(tmp_path / "t.json", robot="panda")
     with pytest.raises(ValueError, match="has 2 joints"):
-        D.TVDT.load(tmp_path / "t.json", n=7)
+        Th.TVDT.load(tmp_path / "t.json", n=7)
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(ValueError, match="malformed TVDT file"):
-        D.TVDT.load(tmp_path / "bad.json")
+        Th.TVDT.load(tmp_path / "bad.json")
     with pytest.raises(FileNotFoundError, match="TVDT file not found"):
-        D.TVDT.load(tmp_path / "missing.json")
+        Th.TVDT.load(tmp_path / "missing.json")
     (tmp_path / "other.json").write_text(json.dumps({"format": "x"}))
     with pytest.raises(ValueError, match="not a nsomo-cosim TVDT"):
-        D.TVDT.load(tmp_path / "other.json")
+        Th.TVDT.load(tmp_path / "other.json")
 
 
 def test_identification_refuses_bad_data():
     t, q, dq, ddq, r, _ = _synthetic()
     with pytest.raises(ValueError, match="too few"):
-        D.identify_tvdt(r[:20], q[:20], dq[:20], ddq[:20])
+        Th.identify_tvdt(r[:20], q[:20], dq[:20], ddq[:20])
     r2 = r.copy()
     r2[7, 1] = np.nan
     with pytest.raises(ValueError, match="row 7"):
-        D.identify_tvdt(r2, q, dq, ddq)
+        Th.identify_tvdt(r2, q, dq, ddq)
     with pytest.raises(ValueError, match="rank deficient"):  # |ddq| == |q|: two features collinear
-        D.identify_tvdt(r, q, dq, -q, strict=True)
-    T = D.identify_tvdt(r, q, dq, -q)  # by default one of the collinear pair is dropped and reported
+        Th.identify_tvdt(r, q, dq, -q, strict=True)
+    T = Th.identify_tvdt(r, q, dq, -q)  # by default one of the collinear pair is dropped and reported
     assert {"|ddq|", "|q|"} & set(T.fit["joint1"]["dropped"])
     assert not {"|ddq|", "|q|"} <= set(T.fit["joint1"]["dropped"])
     lo, up = T.envelope(q, dq, -q)
     assert np.all((r >= lo - 1e-12) & (r <= up + 1e-12))
     z = np.zeros_like(q)  # a static pose: only the constant term is identifiable, and that is what is fitted
-    T = D.identify_tvdt(r, z, z, z)
+    T = Th.identify_tvdt(r, z, z, z)
     assert np.count_nonzero(T.theta[0]) == 1 and T.theta[0, 3] == pytest.approx(r[:, 0].mean())
 
 
@@ -97,17 +98,17 @@ def test_needed_safety_is_the_smallest_containing_factor():
     factor it does not (data noisier than the identification data, so s > 1 is needed)."""
     t, q, dq, ddq, r, _ = _synthetic()
     half = len(t) // 2
-    T = D.identify_tvdt(r[:half], q[:half], dq[:half], ddq[:half], safety=1.0)
+    T = Th.identify_tvdt(r[:half], q[:half], dq[:half], ddq[:half], safety=1.0)
     rb = r[half:] + np.random.default_rng(5).normal(0, 0.05, r[half:].shape)
-    s = D.needed_safety(T, rb, q[half:], dq[half:], ddq[half:])
+    s = Th.needed_safety(T, rb, q[half:], dq[half:], ddq[half:])
     assert s > 1.01
     inside = ~D.indicator(rb, *T.with_margins(s * (1 + 1e-9)).envelope(q[half:], dq[half:], ddq[half:]))
     assert inside.all()
     assert D.indicator(rb, *T.with_margins(s * 0.999).envelope(q[half:], dq[half:], ddq[half:])).any()
     # cross-validation: no smaller than what any left-out fold needs, times the stated extra
-    cv = D.cross_validated_safety(r, q, dq, ddq, folds=2, extra=1.05)
-    T1 = D.identify_tvdt(r[half:], q[half:], dq[half:], ddq[half:], safety=1.0)
-    assert cv >= 1.05 * D.needed_safety(T1, r[:half], q[:half], dq[:half], ddq[:half]) - 1e-12
+    cv = Th.cross_validated_safety(r, q, dq, ddq, folds=2, extra=1.05)
+    T1 = Th.identify_tvdt(r[half:], q[half:], dq[half:], ddq[half:], safety=1.0)
+    assert cv >= 1.05 * Th.needed_safety(T1, r[:half], q[:half], dq[:half], ddq[:half]) - 1e-12
 
 
 def test_barely_moving_joint_gives_bounded_coefficients():
@@ -122,14 +123,14 @@ def test_barely_moving_joint_gives_bounded_coefficients():
     ddq = rng.normal(0, 0.05, (N, 1))
     r = rng.uniform(-0.05, 0.05, (N, 1))
     moving = np.linspace(-0.03, 0.03, 101)[:, None]
-    T = D.identify_tvdt(r, q, dq, ddq, gammas=(10.0,), safety=1.0)
+    T = Th.identify_tvdt(r, q, dq, ddq, gammas=(10.0,), safety=1.0)
     c = T.center(np.zeros_like(moving), moving, np.zeros_like(moving))
     assert np.abs(c).max() < 0.05  # N·m: within the noise bound
     assert T.fit["joint1"]["dropped"]
     # the unrestricted fit (no collinearity tolerance) on the same data is what this guards against
     # (and clipping the features to their identified range, which bounds even that fit)
-    U = D.identify_tvdt(r, q, dq, ddq, gammas=(10.0,), safety=1.0, collinearity_tol=0.0)
-    unclipped = D.TVDT(U.theta, U.v_upper, U.v_lower, U.gamma)
+    U = Th.identify_tvdt(r, q, dq, ddq, gammas=(10.0,), safety=1.0, collinearity_tol=0.0)
+    unclipped = Th.TVDT(U.theta, U.v_upper, U.v_lower, U.gamma)
     cu = unclipped.center(np.zeros_like(moving), moving, np.zeros_like(moving))
     assert np.abs(U.theta).max() > 1e3 and np.ptp(cu) > 0.5
     assert np.ptp(U.center(np.zeros_like(moving), moving, np.zeros_like(moving))) < 0.05
@@ -137,8 +138,8 @@ def test_barely_moving_joint_gives_bounded_coefficients():
 
 def test_envelope_never_extrapolates_beyond_identified_features(tmp_path):
     t, q, dq, ddq, r, _ = _synthetic()
-    T = D.identify_tvdt(r, q, dq, ddq, gammas=(0.5,))
-    W = D.regressor(q, dq, ddq, 0.5)
+    T = Th.identify_tvdt(r, q, dq, ddq, gammas=(0.5,))
+    W = Th.regressor(q, dq, ddq, 0.5)
     np.testing.assert_array_equal(T.w_min, W.min(axis=0))
     np.testing.assert_array_equal(T.w_max, W.max(axis=0))
     # a 10x larger acceleration than ever identified gives the centre of the largest one identified
@@ -147,20 +148,20 @@ def test_envelope_never_extrapolates_beyond_identified_features(tmp_path):
     z = np.zeros((1, 2))
     np.testing.assert_allclose(T.center(z, z, big), T.center(z, z, edge))
     # an unclipped copy extrapolates linearly (b0 times the excess)
-    U = D.TVDT(T.theta, T.v_upper, T.v_lower, T.gamma)
+    U = Th.TVDT(T.theta, T.v_upper, T.v_lower, T.gamma)
     np.testing.assert_allclose((U.center(z, z, big) - U.center(z, z, edge))[0], T.theta[:, 0] * (big - edge)[0])
     # the range survives the file; a v1 file (no range) loads without clipping
     T.save(tmp_path / "t.json")
-    L = D.TVDT.load(tmp_path / "t.json")
+    L = Th.TVDT.load(tmp_path / "t.json")
     np.testing.assert_array_equal(L.w_max, T.w_max)
     d = json.loads((tmp_path / "t.json").read_text())
     d["format"] = "nsomo-cosim TVDT v1"
     del d["w_min"], d["w_max"]
     (tmp_path / "v1.json").write_text(json.dumps(d))
-    assert np.all(np.isinf(D.TVDT.load(tmp_path / "v1.json").w_max))
+    assert np.all(np.isinf(Th.TVDT.load(tmp_path / "v1.json").w_max))
     with pytest.raises(ValueError, match="w_min > tvdt.w_max for joint 1"):
-        D.TVDT(T.theta, T.v_upper, T.v_lower, T.gamma, w_min=T.w_max + 1, w_max=T.w_max)
+        Th.TVDT(T.theta, T.v_upper, T.v_lower, T.gamma, w_min=T.w_max + 1, w_max=T.w_max)
     d["w_min"] = [[0.0] * 4] * 2
     (tmp_path / "bad.json").write_text(json.dumps(d))
     with pytest.raises(ValueError, match="w_min must be an"):
-        D.TVDT.load(tmp_path / "bad.json")
+        Th.TVDT.load(tmp_path / "bad.json")

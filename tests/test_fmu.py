@@ -11,7 +11,7 @@ from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
-from nsomo_cosim import detection  # noqa: E402
+from nsomo_cosim import detection, thresholds  # noqa: E402
 from nsomo_cosim.fmu.block import make_callbacks  # noqa: E402
 from nsomo_cosim.fmu.build import build_observer_fmu, build_plant2dof_fmu  # noqa: E402
 from nsomo_cosim.fmu.spec import observer_spec  # noqa: E402
@@ -88,8 +88,8 @@ def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number):
     p = np.cumsum(np.r_[np.zeros((1, n)), h * (tau - beta + ext)[:-1]], axis=0) + 0.1
     q, dq = np.sin(t)[:, None] * np.ones(n), np.cos(t)[:, None] * np.ones(n)
     ddq = -q
-    W = detection.regressor(q, dq, ddq, 0.7)  # a feature range narrower than the signals, so clipping acts
-    tvdt = detection.TVDT(rng.uniform(-0.5, 0.5, (n, 5)), np.full(n, 0.8), np.full(n, 1.1), 0.7,
+    W = thresholds.regressor(q, dq, ddq, 0.7)  # a feature range narrower than the signals, so clipping acts
+    tvdt = thresholds.TVDT(rng.uniform(-0.5, 0.5, (n, 5)), np.full(n, 0.8), np.full(n, 1.1), 0.7,
                           w_min=np.percentile(W, 20, axis=0), w_max=np.percentile(W, 80, axis=0))
     r_py, flags_py, link_py = _python_reference(kind, t, tau, p, beta, q, dq, ddq, tvdt)
     d = Driver(fmus["obs7"])
@@ -320,3 +320,14 @@ def test_unstable_step_is_discarded_and_the_state_kept(fmus):
 def test_spec_refuses_bad_joint_count():
     with pytest.raises(ValueError, match="number of joints"):
         observer_spec(0)
+
+
+def test_docs_variable_table_is_generated_from_the_spec():
+    """docs/fmu-variables.md is what 'nsomo-cosim fmu variables' writes: regenerate it when the spec changes."""
+    from pathlib import Path
+
+    from nsomo_cosim.fmu.spec import plant2dof_spec, variables_markdown
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "fmu-variables.md").read_text()
+    assert page == "\n".join([variables_markdown(observer_spec(2)), variables_markdown(plant2dof_spec())])
+    assert "| `nsomo.mu[i]` | Real | parameter |  | 0.6 |" in page and "`tau_ext_in[i]`" in page

@@ -9,7 +9,7 @@ from analysis.cli import main
 from nsomo_cosim import Master, TwoLinkArm
 from nsomo_cosim.blocks import PDGravityController, Sensor, SensorNoise, SineTrajectory, TorqueSource
 from nsomo_cosim.disturbances import JointProfiles, Profile, Pulse, Zero
-from nsomo_cosim.offline import read_log, write_log
+from nsomo_cosim.logs import read_log, write_log
 from nsomo_cosim.robot_model import URDFModel
 from plants.two_link import TwoLinkPlant, two_link_urdf
 

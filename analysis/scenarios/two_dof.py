@@ -28,7 +28,15 @@ import numpy as np
 
 from nsomo_cosim._files import load_toml
 from nsomo_cosim._validation import check_joint_vector, check_nonnegative, check_positive
-from nsomo_cosim.blocks import ModelTerms, ObserverBlock, PDGravityController, Sensor, SensorNoise, SineTrajectory
+from nsomo_cosim.blocks import (
+    ModelTerms,
+    ObserverBlock,
+    PDGravityController,
+    Sensor,
+    SensorNoise,
+    SineTrajectory,
+    TorqueSource,
+)
 from nsomo_cosim.disturbances import SignOfSine, paper_2dof_disturbance
 from nsomo_cosim.master import Master, Result
 from nsomo_cosim.metrics import hold_rms, iae, rise_time, settling_times, xcorr_delay
@@ -189,44 +197,64 @@ def load_config(path: str | Path | None = None, **overrides) -> TwoDofConfig:
     return config_from_dict(data)
 
 
-def build_master(cfg: TwoDofConfig, seeds=None, observers=None) -> Master:
-    """Build the closed loop of the scenario as Python blocks.
+def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "python") -> Master:
+    """Build the closed loop of the scenario: one wiring for both backends.
 
     Parameters
     ----------
     seeds : list of int, optional
         Noise seeds; more than one runs a batch (leading axis) in one pass.
     observers : dict name -> MomentumObserver, optional
-        Override the observers built from ``cfg.observers``.
+        Override the observers built from ``cfg.observers`` (Python backend).
+    backend : {"python", "fmu"}
+        The plant and the observers as Python blocks, or as the native FMUs (``--backend fmu``): the
+        controller, sensor and model-term blocks stay in Python; the plant FMU applies the Section 5
+        disturbance inside its integrator (``disturbance.paper``), exactly as the Python plant does, so
+        the two backends give the same signals to round-off.
     """
+    if backend not in ("python", "fmu"):
+        raise ValueError(f"unknown backend {backend!r}; choose 'python' or 'fmu'")
     seeds = [cfg.seed] if seeds is None else list(seeds)
     batch = len(seeds) > 1
+    exact = cfg.disturbance_coupling == "exact"
     arm = TwoLinkArm()  # the observer's and controller's model: exact, as in the paper's Section 5
     dist = paper_2dof_disturbance()
-    q0 = np.zeros((len(seeds), 2)) if batch else np.zeros(2)
-    plant_cls = PLANTS[cfg.plant]
-    plant = plant_cls("plant", disturbance=dist if cfg.disturbance_coupling == "exact" else None,
-                      substeps=cfg.substeps, q0=q0, dq0=np.zeros_like(q0))
+    if backend == "python":
+        q0 = np.zeros((len(seeds), 2)) if batch else np.zeros(2)
+        plant = PLANTS[cfg.plant]("plant", disturbance=dist if exact else None, substeps=cfg.substeps, q0=q0,
+                                  dq0=np.zeros_like(q0))
+    else:
+        from nsomo_cosim.fmu.block import FMUBlock
+        from nsomo_cosim.fmu.cache import cached_fmu, observer_parameters
+
+        plant = FMUBlock("plant", cached_fmu("plant2dof"), batch=len(seeds) if batch else None, feedthrough=False,
+                         parameters={"substeps": cfg.substeps, "disturbance.paper": exact})
     traj = SineTrajectory(cfg.trajectory.amplitude, cfg.trajectory.omega)
     ctrl = PDGravityController("ctrl", arm, traj, np.array(cfg.controller.Kp), np.array(cfg.controller.Kd))
     nz = SensorNoise(cfg.noise_bound)
     sensor = Sensor("sensor", 2, nz, nz, nz, seed=seeds if batch else seeds[0])
-    model = ModelTerms("model", arm)
     m = Master(cfg.h)
-    m.add(plant, ctrl, sensor, model)
+    m.add(plant, ctrl, sensor, ModelTerms("model", arm))
     wires = [("sensor.q_meas", "model.q"), ("sensor.dq_meas", "model.dq")]
-    if cfg.disturbance_coupling == "zoh":
-        from nsomo_cosim.blocks import TorqueSource
-
+    keep = []
+    if not exact:
         m.add(TorqueSource("ext", dist))
         wires.append(("ext.tau_ext", "plant.tau_ext_in"))
-    if observers is None:
-        observers = {k: observer_from_params(p, 2) for k, p in cfg.observers.items()}
-    for name, obs in observers.items():
-        m.add(ObserverBlock(name.lower(), obs))
-        wires += [("sensor.tau_meas", f"{name.lower()}.tau"), ("model.p", f"{name.lower()}.p"),
-                  ("model.beta", f"{name.lower()}.beta")]
-    return m.interconnect(wires)  # the same-named rest by name: plant.q -> ctrl.q, ctrl.tau -> plant.tau ...
+    if backend == "python":
+        if observers is None:
+            observers = {k: observer_from_params(p, 2) for k, p in cfg.observers.items()}
+        blocks = [ObserverBlock(name.lower(), obs) for name, obs in observers.items()]
+    else:
+        fmu = cached_fmu("observer", 2)
+        blocks = [FMUBlock(name.lower(), fmu, parameters=observer_parameters(name, p), batch=len(seeds) if batch
+                           else None) for name, p in cfg.observers.items()]
+    for b in blocks:
+        m.add(b)
+        wires += [("sensor.tau_meas", f"{b.name}.tau"), ("model.p", f"{b.name}.p"), ("model.beta", f"{b.name}.beta")]
+        if backend == "fmu":  # the FMU also takes the motion for its TVDT (unused here; ddq keeps its default)
+            wires += [("sensor.q_meas", f"{b.name}.q"), ("sensor.dq_meas", f"{b.name}.dq")]
+            keep.append(f"{b.name}.ddq")
+    return m.interconnect(wires, keep_default=keep)  # the same-named rest by name: plant.q -> ctrl.q ...
 
 
 def truth_signal(t) -> np.ndarray:
@@ -272,14 +300,7 @@ def _aggregate(per_seed: list[dict]) -> dict:
 
 def simulate(cfg: TwoDofConfig, progress=None, backend: str = "python") -> tuple[Result, list[int]]:
     seeds = list(range(cfg.seed, cfg.seed + cfg.seeds))
-    if backend == "python":
-        m = build_master(cfg, seeds=seeds)
-    elif backend == "fmu":
-        from .fmu_loop import build_fmu_master
-
-        m = build_fmu_master(cfg, seeds=seeds)
-    else:
-        raise ValueError(f"unknown backend {backend!r}; choose 'python' or 'fmu'")
+    m = build_master(cfg, seeds=seeds, backend=backend)
     rec = ["plant.q", "plant.dq", "ctrl.tau"] + [f"{k.lower()}.tau_ext" for k in cfg.observers]
     res = m.run(cfg.t_final, record=rec, progress=progress)
     return res, seeds

@@ -14,7 +14,7 @@ from xml.sax.saxutils import quoteattr
 
 from ..observers import PAPER_TABLE1
 
-__all__ = ["Var", "ModelSpec", "observer_spec", "plant2dof_spec", "modelDescription", "c_header"]
+__all__ = ["Var", "ModelSpec", "observer_spec", "plant2dof_spec", "modelDescription", "c_header", "variables_markdown"]
 
 RULES = {"finite": "RULE_FINITE", "positive": "RULE_POSITIVE", "open_unit": "RULE_OPEN_UNIT",
          "nonneg": "RULE_NONNEG", "range": "RULE_RANGE"}
@@ -302,3 +302,35 @@ def c_header(spec: ModelSpec) -> str:
     lines += table("Real", "REAL_VARS") + table("Integer", "INT_VARS") + table("Boolean", "BOOL_VARS")
     lines += ["#endif", ""]
     return "\n".join(lines)
+
+
+def variables_markdown(spec: ModelSpec) -> str:
+    """The variable table of an FMU as Markdown, one row per variable group (``tau[1..n]`` is one row),
+    generated from the same table as ``modelDescription.xml`` and ``variables.h``."""
+    import re
+
+    rows, seen = [], {}
+    for v in spec.vars:
+        base = re.sub(r"\[[\d,]+\]$", "", v.name)
+        idx = re.search(r"\[([\d,]+)\]$", v.name)
+        key = (base, v.type, v.causality)
+        if key in seen:
+            seen[key]["count"] += 1
+            continue
+        seen[key] = {"count": 1, "v": v, "base": base, "dims": idx.group(1).count(",") + 1 if idx else 0}
+        rows.append(key)
+    out = [f"Variables of `{spec.name}` (n = {spec.n}, i = 1..n, j = 1..5; generated from "
+           "`nsomo_cosim/fmu/spec.py` by `nsomo-cosim fmu variables`).", "",
+           "| variable | type | causality | unit | start | range | description |", "|---|---|---|---|---|---|---|"]
+    for key in rows:
+        d = seen[key]
+        v = d["v"]
+        name = d["base"] + {0: "", 1: "[i]", 2: "[i,j]"}[d["dims"]]
+        rng = "" if v.min is None and v.max is None else f"[{_fmt_num(v.min) if v.min is not None else ''}, " \
+              f"{_fmt_num(v.max) if v.max is not None else ''}]"
+        start = ("" if v.causality in ("input", "output") and v.start == 0 else
+                 str(bool(v.start)).lower() if v.type == "Boolean" else
+                 str(int(v.start)) if v.type == "Integer" else f"{v.start:g}")
+        desc = v.description.replace("|", "\\|")
+        out.append(f"| `{name}` | {v.type} | {v.causality} | {v.unit or ''} | {start} | {rng} | {desc} |")
+    return "\n".join(out) + "\n"

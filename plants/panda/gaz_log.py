@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nsomo_cosim.offline import LogData
+from nsomo_cosim.logs import LogData
 from nsomo_cosim.resources import data_path
 
 __all__ = ["gaz_dir", "load_gaz_log"]

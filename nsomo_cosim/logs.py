@@ -1,0 +1,228 @@
+"""Recorded logs of any robot: the CSV format, reading and writing it, plausibility, and robot extras.
+
+Log format (CSV with a header row; one row per sample; SI units)::
+
+    t, q1..qn, dq1..dqn, tau1..taun [, ddq1..ddqn] [, label]
+
+``t`` in s (irregular steps allowed: the observers use the actual step), ``q`` rad,
+``dq`` rad/s, ``tau`` the measured joint torque N·m, optional ``ddq`` rad/s² and
+``label`` (1 during a collision, 0 otherwise). Missing columns, NaN cells, and
+non-monotonic time stamps are refused with the row or column named (``sort=True``
+sorts instead, and says how many rows moved); nothing is dropped silently.
+
+Robot extras (JSON) hold what a URDF does not::
+
+    {"robot": "panda", "armature": [...n] kg m^2, "payload": {"mass": kg, "com": [x, y, z] m},
+     "torque_sign": [...n], "torque_scale": [...n],
+     "friction": {"model": "sigmoid", "phi1": [...], "phi2": [...], "phi3": [...]}
+               | {"model": "viscous_coulomb", "viscous": [...], "coulomb": [...], "offset": [...]}}
+
+The measured torque enters the observers as ``sign * scale * tau``; the friction model is
+the known internal disturbance ``rho`` (eq. 4) the observers compensate.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ._files import load_json
+from ._validation import as_float_array, check_finite, check_positive
+from .friction import friction_from_dict
+from .resources import open_text
+
+__all__ = ["LogData", "read_log", "write_log", "check_plausible", "PLAUSIBLE", "RobotExtras"]
+
+
+@dataclass
+class LogData:
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    tau: np.ndarray
+    ddq: np.ndarray | None = None
+    label: np.ndarray | None = None
+    notes: list = field(default_factory=list)
+
+    @property
+    def n(self):
+        return self.q.shape[1]
+
+
+#: what a plausible log of a robot arm stays within (SI units); beyond it :func:`check_plausible` refuses
+PLAUSIBLE = {"min_rows": 50, "q_abs_rad": 4 * np.pi, "dq_abs_rad_s": 20.0, "tau_abs_nm": 1e4,
+             "step_s": (1e-5, 1.0), "gap_steps": 100}
+
+
+def check_plausible(log: LogData, where: str = "log") -> None:
+    """Refuse a log that is probably in other units or broken (one line naming the problem): fewer than 50
+    rows; joint angles beyond ±4π rad (degrees?); speeds beyond 20 rad/s; torques beyond 10⁴ N·m; a median
+    step outside [10 µs, 1 s] (milliseconds for seconds?); a gap of more than 100 median steps. The CLI's
+    ``--accept-implausible`` skips this check."""
+    P = PLAUSIBLE
+    if log.t.size < P["min_rows"]:
+        raise ValueError(f"{where} has {log.t.size} rows; at least {P['min_rows']} are needed")
+    for name, x, lim, hint in (("q", log.q, P["q_abs_rad"], "angles in degrees?"),
+                               ("dq", log.dq, P["dq_abs_rad_s"], "speeds in deg/s?"),
+                               ("tau", log.tau, P["tau_abs_nm"], "torques in N·mm or raw units?")):
+        m = float(np.abs(x).max())
+        if m > lim:
+            j = int(np.unravel_index(np.argmax(np.abs(x)), x.shape)[1]) + 1
+            raise ValueError(f"{where}: |{name}{j}| reaches {m:.4g}, beyond {lim:.4g} ({hint}); pass "
+                             "--accept-implausible if it is right")
+    dt = np.diff(log.t)
+    h = float(np.median(dt))
+    if not P["step_s"][0] <= h <= P["step_s"][1]:
+        raise ValueError(f"{where}: median time step {h:.4g} s is outside [{P['step_s'][0]:g}, {P['step_s'][1]:g}] s "
+                         "(time in ms?); pass --accept-implausible if it is right")
+    k = int(np.argmax(dt))
+    if dt[k] > P["gap_steps"] * h:
+        raise ValueError(f"{where}: a gap of {dt[k]:.4g} s ({dt[k] / h:.0f} median steps) at t = {log.t[k]:.4g} s; "
+                         "split the log there, or pass --accept-implausible")
+
+
+def read_log(path, n: int | None = None, sort: bool = False) -> LogData:
+    """Read a CSV log (see the module docstring); ``n`` = expected joint count."""
+    path = Path(path)
+    try:
+        with open_text(path) as f:  # plain or gzipped CSV
+            reader = csv.reader(f)
+            header = [h.strip().lstrip("\ufeff") for h in next(reader)]  # a byte-order mark is not a name
+            rows = list(reader)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"log file not found: {path}") from None
+    except StopIteration:
+        raise ValueError(f"log file {path} is empty") from None
+    if "t" not in header:
+        raise ValueError(f"log {path}: missing column 't'")
+    nq = sum(1 for h in header if h.startswith("q") and h[1:].isdigit())
+    if nq == 0:
+        raise ValueError(f"log {path}: no q1..qn columns")
+    if n is not None and nq != n:
+        raise ValueError(f"log {path} has {nq} joints (q1..q{nq}) but the robot model has {n}")
+    need = [f"{p}{i}" for p in ("q", "dq", "tau") for i in range(1, nq + 1)]
+    missing = [c for c in need if c not in header]
+    if missing:
+        raise ValueError(f"log {path}: missing column(s) {missing}")
+    has_ddq = all(f"ddq{i}" in header for i in range(1, nq + 1))
+    idx = {h: i for i, h in enumerate(header)}
+    data = np.full((len(rows), len(header)), np.nan)
+    for r, row in enumerate(rows):
+        if len(row) != len(header):
+            raise ValueError(f"log {path}: row {r + 2} has {len(row)} cells, the header has {len(header)}")
+        try:
+            data[r] = [float(x) for x in row]
+        except ValueError:
+            raise ValueError(f"log {path}: row {r + 2} has a non-numeric cell") from None
+    bad = np.argwhere(~np.isfinite(data))
+    if bad.size:
+        r, c = bad[0]
+        raise ValueError(f"log {path}: NaN or inf at row {r + 2}, column {header[c]!r} "
+                         f"({len(np.unique(bad[:, 0]))} bad row(s) in all)")
+    if len(rows) < 2:
+        raise ValueError(f"log {path}: at least two samples are needed")
+    col = lambda p: data[:, [idx[f"{p}{i}"] for i in range(1, nq + 1)]]  # noqa: E731
+    t = data[:, idx["t"]]
+    notes = []
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        k = int(np.argmax(dt <= 0))
+        if not sort:
+            raise ValueError(f"log {path}: time stamps not strictly increasing at row {k + 3} "
+                             f"(t = {t[k + 1]} after {t[k]}); pass sort=True (--sort) to sort them")
+        order = np.argsort(t, kind="stable")
+        moved = int(np.sum(order != np.arange(len(t))))
+        data, t = data[order], t[order]
+        if np.any(np.diff(t) == 0):
+            dup = int(np.sum(np.diff(t) == 0))
+            raise ValueError(f"log {path}: {dup} duplicate time stamp(s) after sorting; refusing to guess")
+        notes.append(f"sorted: {moved} rows moved to make t increasing")
+    label = data[:, idx["label"]] if "label" in idx else None
+    if label is not None and not np.all(np.isin(label, (0.0, 1.0))):
+        raise ValueError(f"log {path}: the label column must hold 0 or 1")
+    return LogData(t, col("q"), col("dq"), col("tau"), col("ddq") if has_ddq else None,
+                   None if label is None else label.astype(bool), notes)
+
+
+def write_log(path, t, q, dq, tau, ddq=None, label=None) -> Path:
+    path = Path(path)
+    q = np.asarray(q)
+    n = q.shape[1]
+    header = ["t"] + [f"{p}{i}" for p in ("q", "dq", "tau") for i in range(1, n + 1)]
+    cols = [np.asarray(t)[:, None], q, dq, tau]
+    if ddq is not None:
+        header += [f"ddq{i}" for i in range(1, n + 1)]
+        cols.append(ddq)
+    if label is not None:
+        header.append("label")
+        cols.append(np.asarray(label, float)[:, None])
+    data = np.hstack(cols)
+    with open(path, "w", newline="") as f:
+        f.write(",".join(header) + "\n")
+        np.savetxt(f, data, delimiter=",", fmt="%.10g")
+    return path
+
+
+@dataclass
+class RobotExtras:
+    robot: str = ""
+    armature: np.ndarray | None = None
+    payload: tuple | None = None
+    torque_sign: np.ndarray | None = None
+    torque_scale: np.ndarray | None = None
+    friction: object = None
+
+    @classmethod
+    def load(cls, path, n: int) -> RobotExtras:
+        d = load_json(path, "robot extras file")
+        if not isinstance(d, dict):
+            raise ValueError(f"robot extras file {path} must hold a JSON object, got {type(d).__name__}")
+        allowed = {"robot", "armature", "payload", "torque_sign", "torque_scale", "friction", "comment"}
+        unknown = set(d) - allowed
+        if unknown:
+            raise ValueError(f"robot extras file {path}: unknown key(s) {sorted(unknown)}; allowed {sorted(allowed)}")
+
+        def vec(k):
+            if k not in d:
+                return None
+            v = as_float_array(f"robot extras {k}", d[k])
+            if v.size not in (1, n) or v.ndim > 1:
+                raise ValueError(f"robot extras {k} has {v.size} entries, the robot has {n} joints")
+            return check_finite(f"robot extras {k}", np.broadcast_to(v, (n,)).copy())
+
+        arm, sign, scale = vec("armature"), vec("torque_sign"), vec("torque_scale")
+        if arm is not None and np.any(arm < 0):
+            raise ValueError(f"robot extras armature must be >= 0 (kg m^2), got {arm.tolist()}")
+        if sign is not None and not np.all(np.isin(sign, (-1.0, 1.0))):
+            raise ValueError(f"robot extras torque_sign must be +1 or -1 per joint, got {sign.tolist()}")
+        if scale is not None and np.any(scale <= 0):
+            raise ValueError(f"robot extras torque_scale must be > 0 per joint (a sign goes in torque_sign), got "
+                             f"{scale.tolist()}")
+        payload = None
+        if "payload" in d:
+            pl = d["payload"]
+            if not isinstance(pl, dict) or "mass" not in pl or set(pl) - {"mass", "com"}:
+                raise ValueError(f"robot extras payload must be {{\"mass\": kg, \"com\": [x, y, z] m}}, got {pl!r}")
+            mass = check_positive("robot extras payload mass (kg)", as_float_array("payload mass", pl["mass"]))
+            com = check_finite("robot extras payload com (m)", pl.get("com", (0.0, 0.0, 0.0)))
+            if np.ndim(mass) != 0 or np.shape(com) != (3,):
+                raise ValueError(f"robot extras payload: mass must be one number and com three, got {pl!r}")
+            payload = (float(mass), tuple(float(c) for c in com))
+        try:
+            fr = friction_from_dict(d["friction"], n) if "friction" in d else None
+        except KeyError as exc:
+            raise ValueError(f"robot extras friction lacks {exc}") from None
+        if "robot" in d and not isinstance(d["robot"], str):
+            raise ValueError(f"robot extras robot must be a name (string), got {d['robot']!r}")
+        return cls(d.get("robot", ""), arm, payload, sign, scale, fr)
+
+    def corrected_torque(self, tau):
+        tau = np.asarray(tau, float)
+        if self.torque_sign is not None:
+            tau = tau * self.torque_sign
+        if self.torque_scale is not None:
+            tau = tau * self.torque_scale
+        return tau
