@@ -10,7 +10,8 @@ Both are vectorised over joints (last axis) and time.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import ClassVar
 
 import numpy as np
 
@@ -20,14 +21,28 @@ __all__ = ["ViscousCoulomb", "Sigmoid", "friction_from_dict", "identify_viscous_
 
 
 @dataclass(frozen=True)
-class ViscousCoulomb:
+class _FrictionModel:
+    """Per-joint coefficient arrays (every field), finite, at least 1-D; ``to_dict`` for files."""
+
+    model: ClassVar[str] = ""
+
+    def __post_init__(self):
+        for f in fields(self):
+            object.__setattr__(self, f.name, np.atleast_1d(check_finite(f"friction.{f.name}", getattr(self, f.name))))
+
+    def to_dict(self):
+        return {"model": self.model, **{f.name: getattr(self, f.name).tolist() for f in fields(self)}}
+
+
+@dataclass(frozen=True)
+class ViscousCoulomb(_FrictionModel):
     viscous: np.ndarray
     coulomb: np.ndarray
     offset: np.ndarray
+    model: ClassVar[str] = "viscous_coulomb"
 
     def __post_init__(self):
-        for k in ("viscous", "coulomb", "offset"):
-            object.__setattr__(self, k, np.atleast_1d(check_finite(f"friction.{k}", getattr(self, k))))
+        super().__post_init__()
         check_nonnegative("friction.viscous", self.viscous)
         check_nonnegative("friction.coulomb", self.coulomb)
 
@@ -35,28 +50,18 @@ class ViscousCoulomb:
         dq = np.asarray(dq, float)
         return self.viscous * dq + self.coulomb * np.sign(dq) + self.offset
 
-    def to_dict(self):
-        return {"model": "viscous_coulomb", "viscous": self.viscous.tolist(), "coulomb": self.coulomb.tolist(),
-                "offset": self.offset.tolist()}
-
 
 @dataclass(frozen=True)
-class Sigmoid:
+class Sigmoid(_FrictionModel):
     phi1: np.ndarray
     phi2: np.ndarray
     phi3: np.ndarray
-
-    def __post_init__(self):
-        for k in ("phi1", "phi2", "phi3"):
-            object.__setattr__(self, k, np.atleast_1d(check_finite(f"friction.{k}", getattr(self, k))))
+    model: ClassVar[str] = "sigmoid"
 
     def __call__(self, dq):
         dq = np.asarray(dq, float)
         at_zero = self.phi1 / (1 + np.exp(-self.phi2 * self.phi3))
         return self.phi1 / (1 + np.exp(-self.phi2 * (dq + self.phi3))) - at_zero
-
-    def to_dict(self):
-        return {"model": "sigmoid", "phi1": self.phi1.tolist(), "phi2": self.phi2.tolist(), "phi3": self.phi3.tolist()}
 
 
 def friction_from_dict(d: dict, n: int):
