@@ -127,8 +127,8 @@ def run_master(folder, t_final: float, system: dict = SYSTEM) -> dict:
         m.add(FMUBlock(name, folder / src, parameters=params))
     vector_links = dict.fromkeys((f"{s}.{sv.split('[')[0]}", f"{d}.{dv.split('[')[0]}")
                                  for (s, sv), (d, dv) in system["connections"])
-    for src, dst in vector_links:  # the scalar connections of OSP become vector port connections here
-        m.connect(src, dst)
+    # the scalar connections of OSP become vector port connections here, exactly those (no joining by name)
+    m.interconnect(vector_links, auto=False)
     steps = int(round(t_final / system["step"]))
     res = m.run(steps * system["step"], record=[f"{o.lower()}.tau_ext" for o in OBSERVERS], progress=False)
     out = {o.lower(): res[f"{o.lower()}.tau_ext"][:steps] for o in OBSERVERS}

@@ -74,7 +74,7 @@ class Master:
     Examples
     --------
     >>> m = Master(h=1e-3)                                   # doctest: +SKIP
-    >>> m.add(plant, ctrl); m.connect("plant.q", "ctrl.q")  # doctest: +SKIP
+    >>> m.add(plant, ctrl).interconnect()                    # doctest: +SKIP (plant.q -> ctrl.q ...)
     >>> res = m.run(t_final=1.0, record=["plant.q"])         # doctest: +SKIP
     """
 
