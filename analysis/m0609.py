@@ -19,7 +19,6 @@ Results: ``DIR/report.md``, ``report.html``, ``study.json``.
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 
 import numpy as np
 
@@ -36,13 +35,6 @@ def sessions():
     d = data_path("doosan_m0609")
     urdf = d / "m0609.urdf"
     return urdf, [DM.load_session(urdf, d / f"{n}.csv.gz", d / f"extras_{n}.json") for n in LOGS]
-
-
-def _slice(s: DM.Session, sel) -> DM.Session:
-    lg = s.log
-    log = replace(lg, t=lg.t[sel], q=lg.q[sel], dq=lg.dq[sel], tau=lg.tau[sel],
-                  ddq=None if lg.ddq is None else lg.ddq[sel], label=None if lg.label is None else lg.label[sel])
-    return replace(s, log=log, t=s.t[sel], ID=s.ID[sel], g=s.g[sel], p=s.p[sel], beta=s.beta[sel])
 
 
 def controller_residual():
@@ -71,8 +63,8 @@ def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "t
     cal = []
     for T in cal_seconds:
         head = fr.t < fr.t[0] + T
-        m2, _ = DM.calibrate(model, _slice(fr, head))
-        rest = _slice(fr, ~head)
+        m2, _ = DM.calibrate(model, fr.select(head))
+        rest = fr.select(~head)
         amp = np.max([t.half_width() for t in model.thresholds.values()], axis=0)
         cal.append({"calibration_s": T, "evaluated_s": float(rest.t[-1] - rest.t[0]),
                     "calibrated": DM.score_free_log(m2, rest, amp), "uncalibrated": DM.score_free_log(model, rest, amp),

@@ -168,18 +168,25 @@ def calibrate_noise():
     return out[0], out[1], "calibrated on the real Panda log"
 
 
-def _urdfs(folder, mass_error=1.05):
+def _urdfs(folder, mass_error=1.05, payload_kg=0.0):
+    """The observer's nominal URDF and the plant's: links ``mass_error`` heavier (and inertias), plus a payload
+    of ``payload_kg`` at the flange link's centre of mass."""
     P = load_parameters(gaz_dir() / "parameters.json")
     nominal = write_urdf(Path(folder) / "panda_nominal.urdf", P, collision="none")
-    true = write_urdf(Path(folder) / "panda_true.urdf", P.scaled(mass_error, mass_error), collision="mesh")
+    ms = np.full(7, mass_error)
+    ms[6] += payload_kg / P.mass[6]
+    true = write_urdf(Path(folder) / "panda_true.urdf", P.scaled(ms, mass_error), collision="mesh")
     return P, nominal, true
 
 
 def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None, model_error=True,
-          friction=True, noise=True, observers=None):
-    P, nominal, true = _urdfs(folder, 1.05 if model_error else 1.0)
-    fr = Sigmoid(P.phi1, P.phi2, P.phi3) if friction else None
-    plant = PandaPlant("plant", true, Q_HOME, friction=fr, viscous=0.05 if friction else 0.0, objects=objects)
+          friction=True, noise=True, observers=None, friction_scale=1.0, payload_kg=0.0):
+    """The simulated Panda loop. ``friction_scale`` multiplies the plant's joint friction (sigmoid and viscous)
+    and ``payload_kg`` adds a mass at the flange link: what changes between two sessions of a real arm."""
+    P, nominal, true = _urdfs(folder, 1.05 if model_error else 1.0, payload_kg)
+    fr = Sigmoid(friction_scale * P.phi1, P.phi2, P.phi3) if friction else None
+    plant = PandaPlant("plant", true, Q_HOME, friction=fr, viscous=0.05 * friction_scale if friction else 0.0,
+                       objects=objects)
     model = URDFModel(nominal)
     m = Master(1e-3)
     ctrl = PDGravityController("ctrl", model, trajectory or CircleTrajectory(), KP, KD)

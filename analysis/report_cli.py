@@ -63,8 +63,10 @@ def _isolability(args):
 
 def register(sub):
     from .m0609 import register as _m0609
+    from .panda_sessions import register as _panda_sessions
 
     _m0609(sub)
+    _panda_sessions(sub)
     p = sub.add_parser("isolability", help="where on the Panda eq. (50) can name the touched link at all "
                        "(exact torques of normal pushes on the collision meshes)",
                        description="Apply eq. (50) to the exact external torque of a normal push at every "

@@ -67,6 +67,17 @@ class Session:
         """Collision-free samples (all, unless the log has a label column)."""
         return np.ones(self.t.size, bool) if self.log.label is None else ~self.log.label
 
+    def select(self, sel) -> Session:
+        """The session restricted to the samples ``sel`` (a boolean mask or a slice), e.g. a calibration run."""
+        from dataclasses import replace
+
+        lg = self.log
+        log = replace(lg, t=lg.t[sel], q=lg.q[sel], dq=lg.dq[sel], tau=lg.tau[sel],
+                      ddq=None if lg.ddq is None else lg.ddq[sel], label=None if lg.label is None else lg.label[sel],
+                      notes=list(lg.notes))
+        return replace(self, log=log, t=self.t[sel], ID=self.ID[sel], g=self.g[sel], p=self.p[sel],
+                       beta=self.beta[sel])
+
 
 def load_session(urdf, log_path, extras_path=None, sort: bool = False, plausible: bool = True) -> Session:
     """Read a log and compute what every later step needs (accelerations: zero-phase, offline); with

@@ -124,8 +124,20 @@ def _stack(parts):
     return [np.concatenate([np.asarray(p[i], float) for p in parts]) for i in range(len(parts[0]))]
 
 
+def _scale_standard_error(A, e, col: int) -> float:
+    """Standard error of coefficient ``col`` of a least-squares fit with residual ``e``, inflated by the square
+    root of the residual's correlation length (lags until its autocorrelation falls below 1/e)."""
+    cov = np.linalg.pinv(A.T @ A) * float(e @ e) / max(1, len(e) - A.shape[1])
+    ec = e[:8192] - e[:8192].mean()
+    spec = np.fft.rfft(ec, 2 * ec.size)
+    ac = np.fft.irfft(spec * np.conj(spec))[: ec.size]
+    below = np.nonzero(ac < ac[0] / np.e)[0] if ac[0] > 0 else np.array([1])
+    lag = int(below[0]) if below.size else ec.size
+    return float(np.sqrt(max(cov[col, col], 0.0) * max(lag, 1)))
+
+
 def identify_drive_model(sessions, eps: float = 0.02, load_min_nm: float = 5.0,
-                         collinearity_tol: float = 1e-3, scale_bounds=(0.5, 2.0)) -> DriveModel:
+                         collinearity_tol: float = 1e-3, scale_bounds=(0.25, 4.0)) -> DriveModel:
     """Least squares over collision-free samples of any number of sessions.
 
     Parameters
@@ -140,6 +152,12 @@ def identify_drive_model(sessions, eps: float = 0.02, load_min_nm: float = 5.0,
     scale_bounds : a fitted scale outside this range is not believed (a joint whose rigid-body torque is
         small next to its friction, such as a wrist joint, lets friction features absorb it): that joint is
         refitted with ``a = 1`` and the fit says so (``scale_fixed``).
+
+    The fit reports each scale's standard error (``scale_standard_error``: the least-squares standard error
+    times the square root of the residual's correlation length in samples, since the residual of a time series
+    is not white). It is reported, not used to reject a scale: on the M0609, ``free_random`` alone pins joints
+    5 and 6 only to ±0.25 and ±0.53, yet its estimates (1.82, 1.16) transfer to the other session better than
+    the nominal 1 (leave-one-session-out false alarms 0.34 % against 2.0 % for GM when they are replaced by 1).
     """
     if not sessions:
         raise ValueError("identify_drive_model needs at least one session")
@@ -158,7 +176,8 @@ def identify_drive_model(sessions, eps: float = 0.02, load_min_nm: float = 5.0,
         use_load = float(np.sqrt(np.mean(g[:, j] ** 2))) >= load_min_nm
         A = np.column_stack([ID[:, j], phi[:, j, :] if use_load else phi[:, j, :-1]])
         x, kept, _, cond = fit_independent(A, tau[:, j], collinearity_tol)
-        fixed = 0 not in kept or not scale_bounds[0] <= x[0] <= scale_bounds[1]
+        se = _scale_standard_error(A[:, kept], tau[:, j] - A @ x, list(kept).index(0)) if 0 in kept else np.inf
+        fixed = not scale_bounds[0] <= x[0] <= scale_bounds[1]
         if fixed:  # the scale is not identifiable from this data: keep the nominal 1
             xf, kept_f, _, cond = fit_independent(A[:, 1:], tau[:, j] - ID[:, j], collinearity_tol)
             x, kept = np.concatenate([[1.0], xf]), np.concatenate([[0], kept_f + 1])
@@ -167,6 +186,7 @@ def identify_drive_model(sessions, eps: float = 0.02, load_min_nm: float = 5.0,
         e = tau[:, j] - A @ x
         fit[f"joint{j + 1}"] = {"rms_nm": float(np.sqrt(np.mean(e * e))), "max_abs_nm": float(np.abs(e).max()),
                                 "load_term": use_load, "condition_number": cond, "scale_fixed": bool(fixed),
+                                "scale_standard_error": float(se),
                                 "dropped": [(["ID"] + list(FEATURES))[c] for c in range(A.shape[1]) if c not in kept]}
     fit["samples"] = int(N)
     fit["sessions"] = len(sessions)

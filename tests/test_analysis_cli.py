@@ -35,3 +35,17 @@ def test_m0609_study_writes_report(tmp_path, capsys):
         assert cal20["calibrated"][k]["pulses_detected"] == cal20["calibrated"][k]["pulses"]
     assert len(d["controller"]["thresholds_nm"]) == 6 and (out / "report.md").is_file()
     assert "calibrated on 20 s" in capsys.readouterr().out
+
+
+def test_panda_sessions(tmp_path):
+    """Simulated sessions of different friction and payload through identify / leave-one-out / calibrate."""
+    from analysis.panda_sessions import run_sessions
+
+    st = run_sessions(tmp_path / "ps", t_final=20.0)  # 10 s sessions (under one circle period) leave 29 % (GM)
+    for r in st["leave_one_session_out"]:
+        for k in ("GM", "NSOMO"):
+            v = r["observers"][k]
+            assert v["false_alarm_fraction"] < 0.005 and v["pulses_detected"] == v["pulses"] >= 2, (r["left_out"], k)
+    assert (tmp_path / "ps" / "s2_rough_1kg.csv").is_file() and (tmp_path / "ps" / "report.md").is_file()
+    extras = json.loads((tmp_path / "ps" / "s2_rough_1kg.json").read_text())
+    assert extras["payload"]["mass"] == 1.0

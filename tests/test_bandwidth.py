@@ -60,3 +60,21 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="amplitude"):
         bw.nsomo_equivalent_bandwidth(0.0)
     assert np.isfinite(bw.nsomo_df(0.1))
+
+
+def test_gm_discrete_transfer_function_matches_the_observer_code():
+    """The module's discrete GM transfer function against the observer itself (nsomo_cosim.observers, not the
+    module): a sinusoidal external torque through run_observer, steady-state amplitude by projection. At
+    K h = 0.2 the discrete gain differs from the continuous K/(s+K) by 3.7 %, so this tells them apart."""
+    from nsomo_cosim.observers import GM, GMParams, run_observer
+
+    K, w, h = 200.0, 150.0, 1e-3
+    mag = abs(complex(bw.gm_discrete_euler(K, h)(np.exp(1j * w * h))))
+    t = np.arange(int(20 / h) + 1) * h
+    p = ((1 - np.cos(w * t)) / w)[:, None]  # momentum of tau_ext = sin(w t) with tau = beta = 0
+    z = np.zeros_like(p)
+    r = run_observer(GM(GMParams(K), 1), t, z, p, z)[:, 0]
+    tail = t > 5
+    amp = math.hypot(2 * np.mean(r[tail] * np.sin(w * t[tail])), 2 * np.mean(r[tail] * np.cos(w * t[tail])))
+    assert amp == pytest.approx(mag, rel=2e-3)
+    assert abs(amp - K / math.hypot(K, w)) > 0.03

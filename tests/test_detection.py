@@ -25,17 +25,19 @@ def test_regressor_closed_form():
     assert Th.regressor(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), 1.0)[0, 0, 4] == 0.0
 
 
-def test_identification_recovers_known_coefficients_and_contains_data():
+def test_identification_recovers_known_coefficients_and_the_noise_bound():
     t, q, dq, ddq, r, theta = _synthetic(noise=0.0)
     # exact data: with no collinearity tolerance every feature is kept and the coefficients are recovered
     T = Th.identify_tvdt(r, q, dq, ddq, gammas=(0.5,), safety=1.0, collinearity_tol=0.0)
     np.testing.assert_allclose(T.theta, theta, atol=1e-7)
     t, q, dq, ddq, r, theta = _synthetic()
     T = Th.identify_tvdt(r, q, dq, ddq, gammas=(0.5,), safety=1.0)
-    lo, up = T.envelope(q, dq, ddq)
-    assert np.all((r >= lo - 1e-12) & (r <= up + 1e-12))
-    assert np.all(T.v_upper <= 0.06) and np.all(T.v_lower <= 0.06)
+    # the margins are the largest excursions of uniform noise of bound 0.05 N·m: close to 0.05 (closed form)
+    assert np.all(np.abs(T.v_upper - 0.05) < 0.006) and np.all(np.abs(T.v_lower - 0.05) < 0.006)
     assert T.fit["joint1"]["r2"] > 0.99
+    # a fresh noise realisation (not the identification data) stays inside the envelope with a 1.2 margin
+    _, _, _, _, r2, _ = _synthetic(seed=7)
+    assert not D.indicator(r2, *T.with_margins(1.2).envelope(q, dq, ddq)).any()
 
 
 def test_gamma_chosen_by_fit():
