@@ -90,9 +90,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_sweep(sub)
     from .fmu_cli import register as _add_fmu
+    from .log_cli import register as _add_log
     from .report_cli import register as _add_reports
 
     _add_fmu(sub)
+    _add_log(sub)
     _add_reports(sub)
     return parser
 

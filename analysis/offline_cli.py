@@ -26,7 +26,8 @@ def add_parser(sub):
                         description="One log: observers, optional TVDT identification on its first fraction, "
                         "detection and scores.")
     p.add_argument("--urdf", required=True, metavar="FILE", help="robot description for the observer's model")
-    p.add_argument("--log", required=True, metavar="FILE.csv")
+    p.add_argument("--log", required=True, metavar="FILE.csv|BAG")
+    _bag_options(p)
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--extras", metavar="FILE.json", help="robot extras: armature, payload, torque sign/scale, friction")
     p.add_argument("--friction", metavar="FILE.json", help="a friction model (overrides the extras' friction)")
@@ -52,7 +53,7 @@ def add_parser(sub):
 
 def _cmd(args):
     from nsomo_cosim.friction import friction_from_dict, identify_viscous_coulomb
-    from nsomo_cosim.logs import RobotExtras, check_plausible, read_log
+    from nsomo_cosim.logs import RobotExtras, check_plausible, read_any
     from nsomo_cosim.offline import run_offline
     from nsomo_cosim.robot_model import URDFModel
     from nsomo_cosim.signals import accelerations
@@ -75,7 +76,8 @@ def _cmd(args):
     if extras.armature is not None or extras.payload is not None:  # what a URDF does not hold
         model = URDFModel(args.urdf, armature=extras.armature, payload=extras.payload)
     robot = args.robot or extras.robot
-    log = read_log(args.log, n=model.n, sort=args.sort)
+    log = read_any(args.log, model.joint_names, sort=args.sort, topic=args.topic, label_topic=args.label_topic,
+                   labels_csv=args.labels)
     if not args.accept_implausible:
         check_plausible(log, where=f"log {Path(args.log).name}")
     if args.friction:
@@ -129,8 +131,18 @@ def _cmd(args):
     return 0
 
 
+def _bag_options(p):
+    p.add_argument("--topic", default="/joint_states", metavar="TOPIC",
+                   help="for a bag (ROS 2 folder, .mcap, ROS 1 .bag): the sensor_msgs/JointState topic (default "
+                   "/joint_states)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--label-topic", metavar="TOPIC", help="for a bag: a std_msgs/Bool topic of collision labels")
+    g.add_argument("--labels", metavar="FILE.csv", help="collision labels as intervals start_s,end_s on the log's time")
+
+
 def _common(p, log_help):
-    p.add_argument("--log", action="append", required=True, metavar="FILE.csv", help=log_help)
+    p.add_argument("--log", action="append", required=True, metavar="FILE.csv|BAG", help=log_help)
+    _bag_options(p)
     p.add_argument("--extras", action="append", default=[], metavar="FILE.json",
                    help="robot extras (armature, payload, torque sign/scale) of the --log before it; one per --log, "
                    "or one for all")
@@ -163,6 +175,8 @@ def _add_detect(osub):
                         "metrics (README).")
     p.add_argument("--model", required=True, metavar="MODEL_DIR")
     _common(p, "the log to run the detector on")
+    p.add_argument("--write-bag", metavar="OUT", help="for a bag log: write OUT, the input bag plus per observer "
+                   "/nsomo/<obs>/residual, /threshold and /alarm, stamped like the input")
     p.set_defaults(func=_cmd_detect)
 
 
@@ -188,8 +202,8 @@ def _pairs(args):
 def _sessions(urdf, args):
     from nsomo_cosim.detector_model import load_session
 
-    return [load_session(urdf, lg, ex, sort=args.sort, plausible=not args.accept_implausible)
-            for lg, ex in _pairs(args)]
+    return [load_session(urdf, lg, ex, sort=args.sort, plausible=not args.accept_implausible, topic=args.topic,
+                         label_topic=args.label_topic, labels_csv=args.labels) for lg, ex in _pairs(args)]
 
 
 def _cmd_identify(args):
@@ -285,8 +299,16 @@ def _cmd_detect(args):
                                               "model": str(args.model), "versions": versions()})
         from .plotting import plot_detection
 
-        plot_detection(s.t, out["residuals"], {k: m.thresholds[k] for k in out["residuals"]}, s, out["flags"],
-                       tmp / "residuals.png", title=f"offline detect: {s.name}")
+        plot_detection(s.t, out["residuals"], out["bands"], s, out["flags"], tmp / "residuals.png",
+                       title=f"offline detect: {s.name}")
+        if args.write_bag:
+            from nsomo_cosim.bags import write_result_bag
+
+            if s.log.stamps_ns is None:
+                raise ValueError("--write-bag needs a bag as --log (this log is a CSV)")
+            write_result_bag(args.log[0], args.write_bag, s.log.stamps_ns, m.joint_names, out["residuals"],
+                             {k: np.hstack(b) for k, b in out["bands"].items()},
+                             {k: f.any(axis=1) for k, f in out["flags"].items()})
     for k, f in out["flags"].items():
         line = f"{k:6s} flagged samples {int(f.any(axis=1).sum())} of {s.t.size}"
         if metrics:

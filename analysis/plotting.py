@@ -47,7 +47,7 @@ def plot_estimates(t, truth, estimates: dict, path, joints=None, title="", truth
     plt.close(fig)
 
 
-def plot_detection(t, residuals: dict, thresholds: dict, session, flags: dict, path, title=""):
+def plot_detection(t, residuals: dict, bands: dict, session, flags: dict, path, title=""):
     """A detector on a log: one column per observer, one row per joint; the residual (N·m) with its
     threshold band (fixed ``±value`` or the TVDT envelope), flagged samples marked, labelled samples shaded."""
     obs = list(residuals)
@@ -55,19 +55,13 @@ def plot_detection(t, residuals: dict, thresholds: dict, session, flags: dict, p
     fig, axes = plt.subplots(n, len(obs), figsize=(5.0 * len(obs), 1.9 * n), squeeze=False, sharex=True)
     label = session.log.label
     for c, k in enumerate(obs):
-        r, T, f = residuals[k], thresholds[k], flags[k]
-        if T.rule == "fixed":
-            lo, hi = -np.broadcast_to(T.fixed, r.shape), np.broadcast_to(T.fixed, r.shape)
-        else:
-            from nsomo_cosim.signals import accelerations
-
-            lo, hi = T.tvdt.envelope(session.log.q, session.log.dq, accelerations(t, session.log.dq))
+        r, (lo, hi), f = residuals[k], bands[k], flags[k]
         for j in range(n):
             ax = axes[j, c]
             if label is not None and label.any():
                 ax.fill_between(t, 0, 1, where=label, transform=ax.get_xaxis_transform(), color="tab:red", alpha=0.15,
                                 lw=0, label="label = 1")
-            ax.fill_between(t, lo[:, j], hi[:, j], color="0.85", lw=0, label=f"threshold ({T.rule})")
+            ax.fill_between(t, lo[:, j], hi[:, j], color="0.85", lw=0, label="threshold band")
             ax.plot(t, r[:, j], color=COLORS.get(k), lw=0.7, label=f"{k} residual")
             if f[:, j].any():
                 ax.plot(t[f[:, j]], r[f[:, j], j], "k.", ms=2, label="flagged")

@@ -44,7 +44,14 @@ FORMAT = "nsomo-cosim detector model v1"
 
 
 def _sha256(path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    """Of a file, or of a folder (a ROS 2 bag): of its files' names and contents in sorted order."""
+    p = Path(path)
+    if not p.is_dir():
+        return hashlib.sha256(p.read_bytes()).hexdigest()
+    h = hashlib.sha256()
+    for f in sorted(x for x in p.rglob("*") if x.is_file()):
+        h.update(f.relative_to(p).as_posix().encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
 
 
 @dataclass
@@ -79,10 +86,11 @@ class Session:
                        beta=self.beta[sel])
 
 
-def load_session(urdf, log_path, extras_path=None, sort: bool = False, plausible: bool = True) -> Session:
-    """Read a log and compute what every later step needs (accelerations: zero-phase, offline); with
-    ``plausible`` the log must pass :func:`nsomo_cosim.logs.check_plausible`."""
-    from .logs import RobotExtras, check_plausible, read_log
+def load_session(urdf, log_path, extras_path=None, sort: bool = False, plausible: bool = True,
+                 topic: str = "/joint_states", label_topic: str | None = None, labels_csv=None) -> Session:
+    """Read a log (CSV, or a ROS bag's ``topic``) and compute what every later step needs (accelerations:
+    zero-phase, offline); with ``plausible`` the log must pass :func:`nsomo_cosim.logs.check_plausible`."""
+    from .logs import RobotExtras, check_plausible, read_any
     from .robot_model import URDFModel
     from .signals import accelerations
 
@@ -90,7 +98,8 @@ def load_session(urdf, log_path, extras_path=None, sort: bool = False, plausible
     extras = RobotExtras.load(extras_path, base.n) if extras_path else RobotExtras()
     model = URDFModel(urdf, armature=extras.armature, payload=extras.payload) if (
         extras.armature is not None or extras.payload is not None) else base
-    log = read_log(log_path, n=model.n, sort=sort)
+    log = read_any(log_path, model.joint_names, sort=sort, topic=topic, label_topic=label_topic,
+                   labels_csv=labels_csv)
     if plausible:
         check_plausible(log, where=f"log {Path(log_path).name}")
     log.tau = extras.corrected_torque(log.tau)
@@ -161,13 +170,20 @@ class Threshold:
     fixed: np.ndarray | None = None
     tvdt: TVDT | None = None
 
-    def flags(self, r, session: Session, ddq=None) -> np.ndarray:
+    def band(self, session: Session, ddq=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)`` of the residual per sample and joint, ``(N, n)`` each (N·m)."""
+        shape = session.log.q.shape
         if self.rule == "fixed":
-            return np.abs(r) > self.fixed
+            return -np.broadcast_to(self.fixed, shape), np.broadcast_to(self.fixed, shape)
         from .signals import accelerations
 
         ddq = accelerations(session.t, session.log.dq) if ddq is None else ddq
-        return indicator(r, *self.tvdt.envelope(session.log.q, session.log.dq, ddq))
+        return self.tvdt.envelope(session.log.q, session.log.dq, ddq)
+
+    def flags(self, r, session: Session, ddq=None) -> np.ndarray:
+        if self.rule == "fixed":
+            return np.abs(r) > self.fixed  # eq. (49) with a symmetric band
+        return indicator(r, *self.band(session, ddq))
 
     def scaled(self, factor) -> Threshold:
         f = np.asarray(factor, float)
@@ -336,14 +352,15 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float = 0.5)
 
 
 def detect(model: DetectorModel, session: Session) -> dict:
-    """Residuals and flags (N, n) per observer on a session."""
+    """Residuals, threshold bands ``(lower, upper)`` and flags, each (N, n), per observer on a session."""
     if session.log.n != model.drive.n:
         raise ValueError(f"the log has {session.log.n} joints, the detector model {model.drive.n}")
     res = residuals(session, model.drive, model.observers)
     from .signals import accelerations
 
     ddq = accelerations(session.t, session.log.dq)
-    return {"residuals": res, "flags": {k: model.thresholds[k].flags(res[k], session, ddq) for k in res}}
+    bands = {k: model.thresholds[k].band(session, ddq) for k in res}
+    return {"residuals": res, "bands": bands, "flags": {k: indicator(res[k], *bands[k]) for k in res}}
 
 
 def with_pulses(session: Session, E, label) -> Session:

@@ -34,7 +34,7 @@ from ._validation import as_float_array, check_finite, check_positive
 from .friction import friction_from_dict
 from .resources import open_text
 
-__all__ = ["LogData", "read_log", "write_log", "check_plausible", "PLAUSIBLE", "RobotExtras"]
+__all__ = ["LogData", "read_log", "read_any", "write_log", "check_plausible", "PLAUSIBLE", "RobotExtras"]
 
 
 @dataclass
@@ -46,6 +46,7 @@ class LogData:
     ddq: np.ndarray | None = None
     label: np.ndarray | None = None
     notes: list = field(default_factory=list)
+    stamps_ns: np.ndarray | None = None  # the recorder's own time stamps (int ns), for logs read from bags
 
     @property
     def n(self):
@@ -145,6 +146,26 @@ def read_log(path, n: int | None = None, sort: bool = False) -> LogData:
         raise ValueError(f"log {path}: the label column must hold 0 or 1")
     return LogData(t, col("q"), col("dq"), col("tau"), col("ddq") if has_ddq else None,
                    None if label is None else label.astype(bool), notes)
+
+
+def read_any(path, joint_names, sort: bool = False, topic: str = "/joint_states", label_topic: str | None = None,
+             labels_csv=None) -> LogData:
+    """A CSV log (:func:`read_log`) or a ROS bag of ``sensor_msgs/JointState`` (:mod:`nsomo_cosim.bags`), for the
+    robot whose joints are ``joint_names`` (a bag's joints are matched by name, a CSV's by column order)."""
+    from .bags import is_bag, read_joint_states
+
+    if is_bag(path):
+        if sort:
+            pass  # a bag is always put in stamp order (and says so)
+        return read_joint_states(path, joint_names, topic=topic, label_topic=label_topic, labels_csv=labels_csv)
+    if label_topic is not None:
+        raise ValueError(f"--label-topic is for bags; {path} is a CSV log (give it a label column)")
+    log = read_log(path, n=len(joint_names), sort=sort)
+    if labels_csv is not None:
+        from .bags import _labels_from_csv
+
+        log.label = _labels_from_csv(labels_csv, log.t)
+    return log
 
 
 def write_log(path, t, q, dq, tau, ddq=None, label=None) -> Path:

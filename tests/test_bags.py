@@ -1,0 +1,145 @@
+"""ROS bags in and out: the pipeline on a bag equals the pipeline on the equivalent CSV, to 1e-12."""
+
+import gzip
+import json
+
+import numpy as np
+import pytest
+
+from analysis.cli import main
+from nsomo_cosim import detector_model as DM
+from nsomo_cosim.bags import _BagWriter, _joint_state, read_joint_states
+from nsomo_cosim.logs import read_log, write_log
+from nsomo_cosim.resources import data_path
+
+M0609 = data_path("doosan_m0609")
+URDF = M0609 / "m0609.urdf"
+NAMES = [f"joint{i}" for i in range(1, 7)]
+T0 = 1_700_000_000_000_000_000  # ns, a realistic epoch stamp
+DROP, DUP = 300, 700  # one message dropped, one duplicated
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """The first 15 s of M0609 free_random as a CSV, and the same data as bags in three formats with the
+    joints in a different order in every message, an extra gripper joint, one message dropped (so the
+    equivalent CSV lacks that row) and one duplicated."""
+    d = tmp_path_factory.mktemp("bags")
+    lines = gzip.decompress((M0609 / "free_random.csv.gz").read_bytes()).decode().splitlines()[:1501]
+    (d / "full.csv").write_text("\n".join(lines) + "\n")
+    full = read_log(d / "full.csv", n=6)
+    keep = np.ones(full.t.size, bool)
+    keep[DROP] = False
+    write_log(d / "equiv.csv", full.t[keep], full.q[keep], full.dq[keep], full.tau[keep], label=full.label[keep])
+    label = np.zeros(full.t.size, bool)
+    label[900:950] = True  # a labelled interval, as a Bool topic
+    rng = np.random.default_rng(0)
+    for fmt, name in (("sqlite3", "r2"), ("mcap", "r2m"), ("ros1", "r1.bag")):
+        with _BagWriter(d / name, fmt) as bw:
+            c = bw.add("/joint_states", "sensor_msgs/msg/JointState")
+            cl = bw.add("/collision", "std_msgs/msg/Bool")
+            Bool = bw.ts.types["std_msgs/msg/Bool"]
+            for k in range(full.t.size):
+                if k == DROP:
+                    continue
+                st = T0 + int(round(full.t[k] * 1e9))
+                perm = rng.permutation(7)  # 6 arm joints and a gripper, shuffled
+                names = (NAMES + ["gripper_finger"])
+                pos, vel, eff = (np.r_[x[k], 0.04] for x in (full.q, full.dq, full.tau))
+                msg = _joint_state(bw.ts, bw.ros1, st, [names[i] for i in perm], pos[perm], vel[perm], eff[perm])
+                for _ in range(2 if k == DUP else 1):
+                    bw.write(c, st, msg)
+                bw.write(cl, st, Bool(data=bool(label[k])))
+    return d, label[keep]
+
+
+@pytest.mark.parametrize("bag", ["r2", "r2m", "r1.bag", "r2m/r2m.mcap"])
+def test_bag_reads_as_the_equivalent_csv(logs, bag):
+    d, _ = logs
+    a = read_log(d / "equiv.csv", n=6)
+    b = read_joint_states(d / bag, NAMES)
+    for k in ("t", "q", "dq", "tau"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+    assert any("gripper_finger" in n for n in b.notes)
+    assert any("duplicated stamp" in n for n in b.notes)
+    assert b.stamps_ns[0] == T0
+
+
+def test_pipeline_on_bag_equals_csv(logs):
+    d, label = logs
+    s_csv = DM.load_session(URDF, d / "equiv.csv", M0609 / "extras_free_random.json")
+    model = DM.identify(URDF, [s_csv], DM.default_observers(100.0), "fixed", 1.5)
+    ref = DM.detect(model, s_csv)
+    for bag in ("r2", "r2m", "r1.bag"):
+        s_bag = DM.load_session(URDF, d / bag, M0609 / "extras_free_random.json", label_topic="/collision")
+        out = DM.detect(model, s_bag)
+        for k in ref["residuals"]:
+            np.testing.assert_allclose(out["residuals"][k], ref["residuals"][k], rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(out["flags"][k], ref["flags"][k])
+        np.testing.assert_array_equal(s_bag.log.label, label)
+
+
+def test_detect_writes_a_bag_next_to_the_robots_topics(logs, tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    d, _ = logs
+    ex = str(M0609 / "extras_free_random.json")
+    assert main(["offline", "identify", "--urdf", str(URDF), "--log", str(d / "r2"), "--extras", ex,
+                 "--out", str(tmp_path / "m")]) == 0
+    assert main(["offline", "detect", "--model", str(tmp_path / "m"), "--log", str(d / "r2"), "--extras", ex,
+                 "--label-topic", "/collision", "--out", str(tmp_path / "o"),
+                 "--write-bag", str(tmp_path / "out")]) == 0
+    stamps_in = read_joint_states(d / "r2", NAMES).stamps_ns
+    with AnyReader([tmp_path / "out"]) as r:
+        topics = {c.topic: c for c in r.connections}
+        for obs in ("gm", "somo", "nsomo"):
+            for kind, n_fields in (("residual", 6), ("threshold", 12), ("alarm", None)):
+                conns = [topics[f"/nsomo/{obs}/{kind}"]]
+                got = [(t, r.deserialize(raw, c.msgtype)) for c, t, raw in r.messages(connections=conns)]
+                assert [t for t, _ in got] == stamps_in.tolist()
+                if kind == "residual":
+                    assert list(got[0][1].name) == NAMES and got[0][1].effort.size == n_fields
+                elif kind == "threshold":
+                    assert got[0][1].data.size == n_fields
+        assert "/joint_states" in topics and "/collision" in topics
+        n_in = sum(1 for _ in r.messages(connections=[topics["/joint_states"]]))
+    assert n_in == 1500  # the input's messages, duplicate included, copied unchanged
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())["metrics"]
+    assert m["NSOMO"]["standard"]["events"] == 1
+
+
+def test_bad_bags_named(logs, tmp_path, capsys):
+    d, _ = logs
+    with pytest.raises(ValueError, match=r"joint\(s\) \['wrist9'\] are missing"):
+        read_joint_states(d / "r2", NAMES[:5] + ["wrist9"])
+    with pytest.raises(ValueError, match="has no topic '/js'"):
+        read_joint_states(d / "r2", NAMES, topic="/js")
+    with pytest.raises(ValueError, match="not sensor_msgs/JointState"):
+        read_joint_states(d / "r2", NAMES, topic="/collision")
+    with pytest.raises(FileNotFoundError, match="bag not found"):
+        read_joint_states(tmp_path / "nope.bag", NAMES)
+    assert main(["offline", "detect", "--model", str(tmp_path), "--log", str(d / "equiv.csv"), "--out",
+                 str(tmp_path / "o")]) == 2
+
+
+def test_log_convert_both_ways(logs, tmp_path):
+    d, _ = logs
+    assert main(["log", "convert", str(d / "equiv.csv"), str(tmp_path / "b"), "--urdf", str(URDF), "--format",
+                 "mcap"]) == 0
+    assert main(["log", "convert", str(tmp_path / "b"), str(tmp_path / "back.csv"), "--urdf", str(URDF),
+                 "--label-topic", "/collision_label"]) == 0
+    a, b = np.loadtxt(d / "equiv.csv", delimiter=",", skiprows=1), np.loadtxt(tmp_path / "back.csv", delimiter=",",
+                                                                            skiprows=1)
+    np.testing.assert_array_equal(a, b)
+    assert main(["log", "convert", str(d / "equiv.csv"), str(tmp_path / "x.bag"), "--joints", "a,b"]) == 2
+
+
+def test_labels_from_intervals(logs, tmp_path):
+    d, _ = logs
+    f = tmp_path / "lab.csv"
+    f.write_text("start_s,end_s\n2.0,2.5\n10,10.2\n")
+    log = read_joint_states(d / "r2", NAMES, labels_csv=f)
+    assert log.label.any() and np.all(log.t[log.label] >= 2.0)
+    f.write_text("start_s,end_s\n3,2\n")
+    with pytest.raises(ValueError, match="start 3.0 after end 2.0"):
+        read_joint_states(d / "r2", NAMES, labels_csv=f)
