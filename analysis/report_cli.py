@@ -38,6 +38,8 @@ def _panda_log(args):
 def _detect(args):
     from .detect import run_detect
 
+    if not 5.0 <= args.t_final <= 600.0:  # also refuses nan
+        raise ValueError(f"--t-final must be between 5 and 600 s, got {args.t_final}")
     results, wall = run_detect(args.out, overwrite=args.overwrite, t_final=args.t_final)
     for o, r in results.items():
         fa = sum(v["alarm_events"] for v in r["tvdt"]["free"].values())

@@ -206,6 +206,15 @@ def test_duplicate_sweep_grid_values(tmp_path, capsys):
     assert "lists a value twice" in _err(capsys, ["sweep", cfg, "--out", str(tmp_path / "s")])
 
 
+@pytest.mark.parametrize("argv, needle", [
+    (["detect", "--t-final", "nan"], "--t-final must be between 5 and 600"),
+    (["panda-sessions", "--t-final", "1e6"], "--t-final must be between 2 and 600"),
+    (["run", "panda-impact", "--t-final", "-3"], "t_final must be a positive number"),
+])
+def test_bad_horizons(tmp_path, capsys, argv, needle):
+    assert needle in _err(capsys, [*argv, "--out", str(tmp_path / "o")])
+
+
 def test_debug_shows_the_traceback(tmp_path):
     with pytest.raises(ValueError, match="unknown scenario"):
         main(["--debug", "run", "nope", "--out", str(tmp_path / "o")])
