@@ -1,4 +1,5 @@
-"""``nsomo-cosim offline``: observers, TVDT and detection on a recorded log (any URDF robot)."""
+"""``nsomo-cosim offline``: detectors for recorded logs (CSV or ROS bags) of any URDF robot: identify, calibrate,
+detect, and the one-log ``run``."""
 
 from __future__ import annotations
 
@@ -14,10 +15,10 @@ SUBCOMMANDS = ("run", "identify", "detect", "calibrate")
 
 def add_parser(sub):
     top = sub.add_parser(
-        "offline", help="recorded CSV logs of any URDF robot: identify a detector on free-motion logs, calibrate "
-        "it, detect with it (or the one-log 'run')",
-        description="Log format: CSV with header t, q1..qn, dq1..dqn, tau1..taun [, ddq1..ddqn] [, label]. "
-        "'nsomo-cosim offline --urdf ...' without a subcommand is 'offline run'.")
+        "offline", help="recorded logs (CSV or ROS bags) of any URDF robot: identify a detector on free-motion "
+        "logs, calibrate it, detect with it (or the one-log 'run')",
+        description="Logs: CSV with header t, q1..qn, dq1..dqn, tau1..taun [, ddq1..ddqn] [, label], or a ROS bag "
+        "of sensor_msgs/JointState. 'nsomo-cosim offline --urdf ...' without a subcommand is 'offline run'.")
     osub = top.add_subparsers(dest="offline_command", metavar="SUBCOMMAND", required=True)
     _add_identify(osub)
     _add_detect(osub)
