@@ -54,6 +54,11 @@ def _detect(args):
 def _isolability(args):
     from .isolability import run_isolability
 
+    if not 0 <= args.poses <= 10000:
+        raise ValueError(f"--poses must be between 0 and 10000, got {args.poses}")
+    if not all(0 < f < 1e5 for f in args.force):  # also refuses nan
+        raise ValueError(f"--force takes push forces in (0, 1e5) N, got {args.force}")
+
     results, wall = run_isolability(args.out, forces=tuple(args.force), n_poses=args.poses, tvdt=args.tvdt,
                                     seed=args.seed, overwrite=args.overwrite)
     for f, per in results.items():

@@ -46,12 +46,16 @@ def test_equivalent_bandwidth_confirmed_by_simulation():
     assert bw.simulated_gain(PAPER_TABLE1["SOMO"], 5.0, ws) == pytest.approx(1 / math.sqrt(2), abs=0.02)
 
 
-def test_tuner_equal_bandwidth():
-    tuned = bw.tune_equal_bandwidth(20.0, 5.0)
-    assert float(tuned["GM"].K) == 20.0
-    for p in tuned.values():
-        assert bw.simulated_gain(p, 5.0, 20.0) == pytest.approx(1 / math.sqrt(2), abs=0.02)
-    assert float(tuned["SOMO"].T) == pytest.approx(1.6 * math.sqrt(float(tuned["SOMO"].Q)))
+@pytest.mark.parametrize("w, amplitude", [(20.0, 5.0), (8.0, 2.0)])
+def test_tuner_equal_bandwidth(w, amplitude):
+    """What the tuner promises, measured on the observers themselves (a simulation, not its own formulas):
+    every tuned observer passes a sine of that amplitude at the target frequency with gain 1/sqrt(2)."""
+    tuned = bw.tune_equal_bandwidth(w, amplitude)
+    assert set(tuned) == {"GM", "SOMO", "NSOMO"}
+    for k, p in tuned.items():
+        assert bw.simulated_gain(p, amplitude, w) == pytest.approx(1 / math.sqrt(2), abs=0.02), k
+        # and not at a frequency twice as high: the bandwidth is where it is said to be
+        assert bw.simulated_gain(p, amplitude, 2 * w) < 0.66, k
 
 
 def test_bad_arguments():

@@ -210,6 +210,8 @@ def test_duplicate_sweep_grid_values(tmp_path, capsys):
     (["detect", "--t-final", "nan"], "--t-final must be between 5 and 600"),
     (["panda-sessions", "--t-final", "1e6"], "--t-final must be between 2 and 600"),
     (["run", "panda-impact", "--t-final", "-3"], "t_final must be a positive number"),
+    (["isolability", "--poses", "-3"], "--poses must be between 0 and 10000"),
+    (["isolability", "--force", "nan"], "--force takes push forces"),
 ])
 def test_bad_horizons(tmp_path, capsys, argv, needle):
     assert needle in _err(capsys, [*argv, "--out", str(tmp_path / "o")])
