@@ -44,6 +44,8 @@ def add_parser(sub):
     p.add_argument("--threshold", default=None, metavar="NM[,NM...]",
                    help="fixed threshold without TVDT: one value (N·m) for all joints or one per joint")
     p.add_argument("--safety", type=float, default=1.2, help="TVDT margin safety factor (default 1.2)")
+    p.add_argument("--cutoff", type=float, default=None, metavar="HZ",
+                   help="low-pass cutoff of the accelerations (default 20 Hz, or a quarter of the sample rate)")
     p.add_argument("--sort", action="store_true", help="sort non-monotonic time stamps instead of refusing")
     p.add_argument("--accept-implausible", action="store_true",
                    help="accept a log that fails the plausibility check (units, steps, gaps; see the README)")
@@ -87,7 +89,7 @@ def _cmd(args):
     if args.identify_friction:
         n_id = int(round(args.identify_fraction * len(log.t)))
         free = slice(0, n_id) if log.label is None else ~log.label[:n_id]
-        ddq = log.ddq if log.ddq is not None else accelerations(log.t, log.dq)
+        ddq = log.ddq if log.ddq is not None else accelerations(log.t, log.dq, args.cutoff)
         rb = model.inverse_dynamics(log.q[:n_id], log.dq[:n_id], ddq[:n_id])
         y = extras.corrected_torque(log.tau[:n_id]) - rb
         fitted = identify_viscous_coulomb(log.dq[:n_id][free], y[free])
@@ -100,7 +102,7 @@ def _cmd(args):
     with result_folder(args.out, overwrite=args.overwrite) as tmp:
         r = run_offline(log, model, extras, tvdt=tvdt, identify=args.identify,
                         identify_fraction=args.identify_fraction, safety=args.safety, threshold=threshold,
-                        robot=robot)
+                        robot=robot, cutoff_hz=args.cutoff)
         np.savez_compressed(tmp / "estimates.npz", t=log.t, **{f"{k}.tau_ext": v for k, v in r["estimates"].items()},
                             **{f"{k}.flags": v for k, v in r["flags"].items()}, ddq_offline=r["ddq_offline"],
                             ddq_online=r["ddq_online"])

@@ -21,7 +21,7 @@ __all__ = ["run_offline"]
 
 def run_offline(log: LogData, model, extras: RobotExtras | None = None, observers=None, tvdt=None,
                 identify: bool = False, identify_fraction: float = 1.0, safety: float = 1.2,
-                threshold=None, robot: str = "") -> dict:
+                threshold=None, robot: str = "", cutoff_hz: float | None = None) -> dict:
     """Observers, TVDT and detection on a log.
 
     Parameters
@@ -31,6 +31,7 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
     tvdt : TVDT, a TVDT per observer (dict), or None.
     identify : identify a TVDT per observer on the first ``identify_fraction`` of the log.
     threshold : fixed per-joint threshold (N·m) used when there is no TVDT.
+    cutoff_hz : low-pass cutoff of the accelerations (default: :func:`nsomo_cosim.signals.accelerations`'s).
     """
     extras = extras or RobotExtras()
     observers = observers or PAPER_TABLE1
@@ -43,8 +44,8 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
         p, beta = model.momentum(log.q, log.dq), model.beta(log.q, log.dq)
     tau = extras.corrected_torque(log.tau)
     rho = extras.friction(log.dq) if extras.friction is not None else None
-    ddq_off = log.ddq if log.ddq is not None else accelerations(log.t, log.dq)
-    ddq_on = accelerations(log.t, log.dq, causal=True)
+    ddq_off = log.ddq if log.ddq is not None else accelerations(log.t, log.dq, cutoff_hz)
+    ddq_on = accelerations(log.t, log.dq, cutoff_hz, causal=True)
     out = {"t": log.t, "ddq_offline": ddq_off, "ddq_online": ddq_on, "estimates": {}, "flags": {},
            "events": {}, "tvdt": {}, "metrics": {}, "notes": list(log.notes),
            "ddq_online_vs_offline_rms": rms(ddq_on - ddq_off, axis=0).tolist()}

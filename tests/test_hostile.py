@@ -201,6 +201,15 @@ def test_bad_offline_model_inputs(good_log, tmp_path, capsys):
                                                      "a.json", "--extras", "b.json", "--out", str(tmp_path / "o")])
 
 
+def test_cutoff_option(good_log, tmp_path, capsys):
+    u = str(M0609 / "m0609.urdf")
+    assert "cutoff 80.0 Hz must lie in (0, 50.0) Hz" in _err(capsys, ["offline", "run", "--urdf", u, "--log",
+                                                                      str(good_log), "--out", str(tmp_path / "o"),
+                                                                      "--cutoff", "80"])
+    assert main(["offline", "run", "--urdf", u, "--log", str(good_log), "--out", str(tmp_path / "p"), "--cutoff", "5",
+                 "--identify"]) == 0
+
+
 def test_duplicate_sweep_grid_values(tmp_path, capsys):
     cfg = _toml(tmp_path, 'observer = "NSOMO"\nt_final = 2.0\n[space]\nk = [10.0, 10.0]\n', "s.toml")
     assert "lists a value twice" in _err(capsys, ["sweep", cfg, "--out", str(tmp_path / "s")])
