@@ -65,7 +65,7 @@ def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "t
         head = fr.t < fr.t[0] + T
         m2, _ = DM.calibrate(model, fr.select(head))
         rest = fr.select(~head)
-        amp = np.max([t.half_width() for t in model.thresholds.values()], axis=0)
+        amp = DM.pulse_amplitude(model)
         cal.append({"calibration_s": T, "evaluated_s": float(rest.t[-1] - rest.t[0]),
                     "calibrated": DM.score_free_log(m2, rest, amp), "uncalibrated": DM.score_free_log(model, rest, amp),
                     "friction_level": m2.drive.level.tolist(), "offset_nm": m2.drive.offset.tolist()})

@@ -69,7 +69,7 @@ def run_sessions(out, overwrite=False, t_final: float = 20.0, safety: float = 1.
         half = dep.t < dep.t[0] + 0.5 * (dep.t[-1] - dep.t[0])
         m2, _ = DM.calibrate(model, dep.select(half))
         rest = dep.select(~half)
-        amp = np.max([T.half_width() for T in model.thresholds.values()], axis=0)
+        amp = DM.pulse_amplitude(model)
         deployment = {"calibrated": DM.score_free_log(m2, rest, amp),
                       "uncalibrated": DM.score_free_log(model, rest, amp), "friction_level": m2.drive.level.tolist()}
         wall = time.perf_counter() - t0

@@ -29,7 +29,8 @@ import numpy as np
 
 from .logs import LogData
 
-__all__ = ["is_bag", "read_joint_states", "write_joint_states", "write_result_bag", "BAG_FORMATS"]
+__all__ = ["is_bag", "read_joint_states", "write_joint_states", "write_result_bag", "labels_from_intervals",
+           "BAG_FORMATS"]
 
 BAG_FORMATS = ("sqlite3", "mcap", "ros1")
 
@@ -122,7 +123,7 @@ def read_joint_states(path, joint_names, topic: str = "/joint_states", label_top
     if label_topic is not None:
         label = _labels_from_topic(path, label_topic, stamps)
     elif labels_csv is not None:
-        label = _labels_from_csv(labels_csv, t)
+        label = labels_from_intervals(labels_csv, t)
     return LogData(t, Q, DQ, TAU, None, label, notes, stamps)
 
 
@@ -142,7 +143,8 @@ def _labels_from_topic(path, topic, stamps):
     return np.where(i >= 0, lv[np.maximum(i, 0)], False)
 
 
-def _labels_from_csv(path, t):
+def labels_from_intervals(path, t):
+    """Labels on the time axis ``t`` from a CSV of intervals ``start_s,end_s`` (inclusive; a header row allowed)."""
     label = np.zeros(t.size, bool)
     try:
         with open(path, newline="") as f:

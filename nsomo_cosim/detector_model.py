@@ -38,7 +38,8 @@ from .observers import PARAMS, GMParams, NSOMOParams, SOMOParams, observer_from_
 from .thresholds import TVDT, identify_tvdt
 
 __all__ = ["Session", "load_session", "default_observers", "load_observer_config", "DetectorModel", "identify",
-           "calibrate", "detect", "synthetic_pulses", "score_free_log", "describe_score", "leave_one_out"]
+           "calibrate", "detect", "synthetic_pulses", "score_free_log", "describe_score", "leave_one_out",
+           "pulse_amplitude"]
 
 FORMAT = "nsomo-cosim detector model v1"
 
@@ -56,7 +57,8 @@ def _sha256(path) -> str:
 
 @dataclass
 class Session:
-    """One log, prepared: the log, the robot model with that log's extras, and the model terms."""
+    """One log, prepared: the log, the robot model with that log's extras, the model terms, and the zero-phase
+    filtered accelerations (``ddq``, for the TVDT regressor), each computed once."""
 
     name: str
     log: object
@@ -66,6 +68,7 @@ class Session:
     g: np.ndarray
     p: np.ndarray
     beta: np.ndarray
+    ddq: np.ndarray
     sha256: str
     extras_path: str | None
 
@@ -83,7 +86,7 @@ class Session:
                       ddq=None if lg.ddq is None else lg.ddq[sel], label=None if lg.label is None else lg.label[sel],
                       notes=list(lg.notes))
         return replace(self, log=log, t=self.t[sel], ID=self.ID[sel], g=self.g[sel], p=self.p[sel],
-                       beta=self.beta[sel])
+                       beta=self.beta[sel], ddq=self.ddq[sel])
 
 
 def load_session(urdf, log_path, extras_path=None, sort: bool = False, plausible: bool = True,
@@ -103,11 +106,11 @@ def load_session(urdf, log_path, extras_path=None, sort: bool = False, plausible
     if plausible:
         check_plausible(log, where=f"log {Path(log_path).name}")
     log.tau = extras.corrected_torque(log.tau)
-    ddq = log.ddq if log.ddq is not None else accelerations(log.t, log.dq)
-    ID = model.inverse_dynamics(log.q, log.dq, ddq)
+    ddq = accelerations(log.t, log.dq)
+    ID = model.inverse_dynamics(log.q, log.dq, log.ddq if log.ddq is not None else ddq)
     g = model.gravity(log.q)
     p, beta = model.terms(log.q, log.dq)
-    return Session(Path(log_path).name, log, extras, log.t, ID, g, p, beta, _sha256(log_path),
+    return Session(Path(log_path).name, log, extras, log.t, ID, g, p, beta, ddq, _sha256(log_path),
                    None if extras_path is None else str(extras_path))
 
 
@@ -170,20 +173,12 @@ class Threshold:
     fixed: np.ndarray | None = None
     tvdt: TVDT | None = None
 
-    def band(self, session: Session, ddq=None) -> tuple[np.ndarray, np.ndarray]:
+    def band(self, session: Session) -> tuple[np.ndarray, np.ndarray]:
         """``(lower, upper)`` of the residual per sample and joint, ``(N, n)`` each (N·m)."""
         shape = session.log.q.shape
         if self.rule == "fixed":
             return -np.broadcast_to(self.fixed, shape), np.broadcast_to(self.fixed, shape)
-        from .signals import accelerations
-
-        ddq = accelerations(session.t, session.log.dq) if ddq is None else ddq
-        return self.tvdt.envelope(session.log.q, session.log.dq, ddq)
-
-    def flags(self, r, session: Session, ddq=None) -> np.ndarray:
-        if self.rule == "fixed":
-            return np.abs(r) > self.fixed  # eq. (49) with a symmetric band
-        return indicator(r, *self.band(session, ddq))
+        return self.tvdt.envelope(session.log.q, session.log.dq, session.ddq)
 
     def scaled(self, factor) -> Threshold:
         f = np.asarray(factor, float)
@@ -206,10 +201,7 @@ def fit_thresholds(res_list, sessions, rule: str, safety: float, observer: str, 
     if rule == "fixed":
         peak = np.max([np.abs(r[s.free]).max(axis=0) for r, s in zip(res_list, sessions, strict=True)], axis=0)
         return Threshold("fixed", safety, safety * peak)
-    from .signals import accelerations
-
-    st = [np.concatenate(x) for x in zip(*[(r[s.free], s.log.q[s.free], s.log.dq[s.free],
-                                            accelerations(s.t, s.log.dq)[s.free])
+    st = [np.concatenate(x) for x in zip(*[(r[s.free], s.log.q[s.free], s.log.dq[s.free], s.ddq[s.free])
                                            for r, s in zip(res_list, sessions, strict=True)], strict=True)]
     return Threshold("tvdt", safety, None, identify_tvdt(*st, safety=safety, robot=robot, observer=observer))
 
@@ -334,10 +326,7 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float = 0.5)
         if T.rule == "fixed":
             need = T.safety * np.abs(r).max(axis=0) / T.fixed
         else:
-            from .signals import accelerations
-
-            ddq = accelerations(session.t, session.log.dq)[free]
-            c = T.tvdt.center(session.log.q[free], session.log.dq[free], ddq)
+            c = T.tvdt.center(session.log.q[free], session.log.dq[free], session.ddq[free])
             e = r - c
             need = T.safety * np.maximum(e.max(0) / np.maximum(T.tvdt.v_upper, 1e-12),
                                          -e.min(0) / np.maximum(T.tvdt.v_lower, 1e-12))
@@ -356,10 +345,7 @@ def detect(model: DetectorModel, session: Session) -> dict:
     if session.log.n != model.drive.n:
         raise ValueError(f"the log has {session.log.n} joints, the detector model {model.drive.n}")
     res = residuals(session, model.drive, model.observers)
-    from .signals import accelerations
-
-    ddq = accelerations(session.t, session.log.dq)
-    bands = {k: model.thresholds[k].band(session, ddq) for k in res}
+    bands = {k: model.thresholds[k].band(session) for k in res}
     return {"residuals": res, "bands": bands, "flags": {k: indicator(res[k], *bands[k]) for k in res}}
 
 
@@ -368,6 +354,12 @@ def with_pulses(session: Session, E, label) -> Session:
     from dataclasses import replace
 
     return replace(session, log=replace(session.log, tau=session.log.tau - E, label=np.asarray(label, bool)))
+
+
+def pulse_amplitude(model: DetectorModel) -> np.ndarray:
+    """The largest threshold half-width among the model's observers, per joint (N·m): the reference amplitude of
+    the synthetic pulses of :func:`score_free_log`, the same for every observer."""
+    return np.max([T.half_width() for T in model.thresholds.values()], axis=0)
 
 
 def score_free_log(model: DetectorModel, session: Session, amplitude_nm, pulse_factor: float = 2.0,
@@ -410,7 +402,7 @@ def leave_one_out(urdf, sessions: list, observers: dict, rule: str = "fixed", sa
     for i, s in enumerate(sessions):
         others = [x for j, x in enumerate(sessions) if j != i]
         m = identify(urdf, others, observers, rule, safety, robot, **kw)
-        amp = np.max([T.half_width() for T in m.thresholds.values()], axis=0)
+        amp = pulse_amplitude(m)
         scores = score_free_log(m, s, amp, pulse_factor, n_pulses)
         out.append({"left_out": s.name, "identified_on": [x.name for x in others],
                     "pulse_amplitude_nm": (pulse_factor * amp).tolist(),

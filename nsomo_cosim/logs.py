@@ -154,17 +154,15 @@ def read_any(path, joint_names, sort: bool = False, topic: str = "/joint_states"
     robot whose joints are ``joint_names`` (a bag's joints are matched by name, a CSV's by column order)."""
     from .bags import is_bag, read_joint_states
 
-    if is_bag(path):
-        if sort:
-            pass  # a bag is always put in stamp order (and says so)
+    if is_bag(path):  # a bag is always put in stamp order (and says so), whatever ``sort``
         return read_joint_states(path, joint_names, topic=topic, label_topic=label_topic, labels_csv=labels_csv)
     if label_topic is not None:
         raise ValueError(f"--label-topic is for bags; {path} is a CSV log (give it a label column)")
     log = read_log(path, n=len(joint_names), sort=sort)
     if labels_csv is not None:
-        from .bags import _labels_from_csv
+        from .bags import labels_from_intervals
 
-        log.label = _labels_from_csv(labels_csv, log.t)
+        log.label = labels_from_intervals(labels_csv, log.t)
     return log
 
 
