@@ -143,3 +143,15 @@ def test_labels_from_intervals(logs, tmp_path):
     f.write_text("start_s,end_s\n3,2\n")
     with pytest.raises(ValueError, match="start 3.0 after end 2.0"):
         read_joint_states(d / "r2", NAMES, labels_csv=f)
+
+
+def test_unset_stamps_take_the_receive_time(tmp_path):
+    """A recorder that leaves header.stamp at zero: time comes from the bag's receive times, and the log says so."""
+    with _BagWriter(tmp_path / "b", "sqlite3") as bw:
+        c = bw.add("/joint_states", "sensor_msgs/msg/JointState")
+        for k in range(60):
+            bw.write(c, 5_000_000_000 + 2_000_000 * k, _joint_state(bw.ts, bw.ros1, 0, NAMES, np.zeros(6),
+                                                                     np.zeros(6), np.zeros(6)))
+    log = read_joint_states(tmp_path / "b", NAMES)
+    np.testing.assert_allclose(log.t, np.arange(60) * 2e-3, rtol=0, atol=1e-15)
+    assert log.stamps_ns[0] == 5_000_000_000 and any("without a header stamp" in n for n in log.notes)
