@@ -12,6 +12,8 @@ import sys
 
 from nsomo_cosim import __version__
 
+from ._options import add_out_options
+
 EPILOG = """examples:
   nsomo-cosim run paper-2dof --out runs/paper2dof
   nsomo-cosim run paper-2dof --out runs/p5 --seeds 5 --t-final 10
@@ -32,7 +34,7 @@ def _add_run(sub):
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("scenario", help="scenario name (see 'nsomo-cosim scenarios')")
-    p.add_argument("--out", required=True, metavar="DIR", help="result folder to create")
+    add_out_options(p)
     p.add_argument("--seed", type=int, default=None, help="first noise seed (default: the scenario's, 0)")
     p.add_argument("--seeds", type=int, default=None,
                    help="number of noise seeds run as one batch; tables then show mean ± std")
@@ -41,8 +43,6 @@ def _add_run(sub):
                    help="scenario file replacing the built-in one (same keys)")
     p.add_argument("--backend", choices=("python", "fmu"), default="python",
                    help="python blocks, or the observer and plant as FMUs (fmpy)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace DIR if it exists (only a folder nsomo-cosim wrote)")
     p.add_argument("--force", action="store_true", help="start a run over the work limit (2 GiB of recorded signals)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_cmd_run)

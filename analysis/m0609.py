@@ -26,6 +26,7 @@ from nsomo_cosim import detector_model as DM
 from nsomo_cosim.resources import data_path, open_text
 from nsomo_cosim.results import result_folder, versions, write_json
 
+from ._options import add_out_options
 from ._report import Report
 
 LOGS = ("free_joint", "free_random")
@@ -108,8 +109,7 @@ def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "t
 def register(sub):
     p = sub.add_parser("m0609-study", help="Doosan M0609: leave-one-session-out detection and calibration length",
                        description="Detection across sessions on the packaged M0609 logs.")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--overwrite", action="store_true")
+    add_out_options(p)
 
     def _cmd(args):
         r = run_study(args.out, overwrite=args.overwrite)

@@ -10,6 +10,8 @@ import numpy as np
 
 from nsomo_cosim.results import result_folder, versions, write_json
 
+from ._options import add_out_options
+
 SUBCOMMANDS = ("run", "identify", "detect", "calibrate")
 
 
@@ -29,7 +31,7 @@ def add_parser(sub):
     p.add_argument("--urdf", required=True, metavar="FILE", help="robot description for the observer's model")
     p.add_argument("--log", required=True, metavar="FILE.csv|BAG")
     _bag_options(p)
-    p.add_argument("--out", required=True, metavar="DIR")
+    add_out_options(p)
     p.add_argument("--extras", metavar="FILE.json", help="robot extras: armature, payload, torque sign/scale, friction")
     p.add_argument("--friction", metavar="FILE.json", help="a friction model (overrides the extras' friction)")
     p.add_argument("--identify-friction", action="store_true",
@@ -50,7 +52,6 @@ def add_parser(sub):
     p.add_argument("--accept-implausible", action="store_true",
                    help="accept a log that fails the plausibility check (units, steps, gaps; see the README)")
     p.add_argument("--robot", default="", help="robot name stored in / checked against TVDT files")
-    p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_cmd)
 
 
@@ -152,8 +153,7 @@ def _common(p, log_help):
     p.add_argument("--sort", action="store_true", help="sort non-monotonic time stamps instead of refusing")
     p.add_argument("--accept-implausible", action="store_true",
                    help="accept a log that fails the plausibility check (units, steps, gaps; see the README)")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--overwrite", action="store_true")
+    add_out_options(p)
 
 
 def _add_identify(osub):

@@ -27,6 +27,7 @@ from nsomo_cosim import detector_model as DM
 from nsomo_cosim.logs import write_log
 from nsomo_cosim.results import result_folder, versions, write_json
 
+from ._options import add_out_options
 from ._report import Report
 
 SESSIONS = {"s1_nominal": (1.0, 0.0), "s2_rough_1kg": (1.3, 1.0), "s3_smooth_0.5kg": (0.8, 0.5)}
@@ -102,9 +103,8 @@ def register(sub):
     p = sub.add_parser("panda-sessions", help="simulated Panda sessions of known friction and payload: detection "
                        "across sessions (leave one out, calibration)",
                        description="Detection across simulated Panda sessions that differ in friction and payload.")
-    p.add_argument("--out", required=True, metavar="DIR")
+    add_out_options(p)
     p.add_argument("--t-final", type=float, default=20.0, metavar="S", help="length of each session (s)")
-    p.add_argument("--overwrite", action="store_true")
 
     def _cmd(args):
         if not 2.0 <= args.t_final <= 600.0:

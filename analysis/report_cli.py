@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from ._options import add_out_options
+
 
 def _verify(args):
     from .verify import run_verify
@@ -78,47 +80,42 @@ def register(sub):
                        "(exact torques of normal pushes on the collision meshes)",
                        description="Apply eq. (50) to the exact external torque of a normal push at every "
                        "triangle of every link's collision mesh, over random poses.")
-    p.add_argument("--out", required=True, metavar="DIR")
+    add_out_options(p)
     p.add_argument("--force", type=float, nargs="+", default=[10.0, 50.0], metavar="N", help="push forces (N)")
     p.add_argument("--poses", type=int, default=100, help="random poses besides the home pose")
     p.add_argument("--tvdt", metavar="FILE", help="thresholds = the half-widths of this TVDT (default: fixed)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_isolability)
 
     p = sub.add_parser("detect", help="identify TVDTs on collision-free Panda runs and evaluate detection on "
                        "unseen runs (false alarms, misses, delays, isolation, ROC)",
                        description="Threshold identification and detection evaluation on the simulated Panda.")
-    p.add_argument("--out", required=True, metavar="DIR")
+    add_out_options(p)
     p.add_argument("--t-final", type=float, default=30.0, metavar="S", help="length of the collision runs (s)")
-    p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_detect)
 
     p = sub.add_parser("panda-log", help="observers, TVDT (identified on 60 %%, tested on 40 %%) and synthetic-pulse "
                        "detection on the real Panda log", description="Run the detection pipeline on the real "
                        "Panda log of Gaz et al. (2019) that the package carries (or a copy given by --data).")
-    p.add_argument("--out", required=True, metavar="DIR")
+    add_out_options(p)
     p.add_argument("--data", metavar="DIR", help="folder with the log's four exciting_traj_*.txt[.gz] files "
                    "(default: the packaged copy)")
-    p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_panda_log)
 
     p = sub.add_parser("verify", help="verify the paper's Theorems 1-3 and the discrete-time behaviour "
                        "(casadi, scipy): DIR/report.md, report.html, verdicts.json",
                        description="Decide every quantitative claim of Section 3.2 by computation, with "
                        "counterexamples and corrected bounds that are verified the same way.")
-    p.add_argument("--out", required=True, metavar="DIR", help="report folder to create")
+    add_out_options(p, "report folder to create")
     p.add_argument("--quick", action="store_true", help="a coarser parameter grid (for tests)")
-    p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_verify)
 
     p = sub.add_parser("bandwidth", help="GM bandwidth (python-control), SOMO/NSOMO describing functions, "
                        "equal-bandwidth tuning: DIR/report.md, report.html, bandwidth.json",
                        description="Observer bandwidth and noise analysis with python-control.")
-    p.add_argument("--out", required=True, metavar="DIR", help="report folder to create")
+    add_out_options(p, "report folder to create")
     p.add_argument("--t-final", type=float, default=20.0, metavar="S",
                    help="horizon of the paper-2dof reruns at equal bandwidth (s)")
-    p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_bandwidth)

@@ -41,6 +41,7 @@ from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq, minimize_scalar
 from scipy.special import gamma as gamma_fn
 
+from nsomo_cosim.observers import NSOMOParams
 from nsomo_cosim.reaching_laws import nrl
 
 __all__ = [
@@ -62,15 +63,10 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class NRLParams:
-    """NRL parameters under the theorems' hypotheses: ``0 < mu < 1``, ``alpha > 0``,
-    ``0 < beta < 1``, ``k > 0``, ``k2 > 0``."""
-
-    mu: float = 0.6
-    alpha: float = 10.0
-    beta: float = 0.4
-    k: float = 15.0
-    k2: float = 1.0
+class NRLParams(NSOMOParams):
+    """The NSOMO's gains (fields and defaults of :class:`NSOMOParams`, Table 1) as scalar floats,
+    checked against the theorems' hypotheses: ``0 < mu < 1``, ``alpha > 0``, ``0 < beta < 1``,
+    ``k > 0``, ``k2 > 0``. Being NSOMO parameters, they also build the observer they describe."""
 
     def __post_init__(self):
         for name in ("mu", "alpha", "beta", "k", "k2"):

@@ -273,18 +273,20 @@ class Detector(Block):
         self.y["stop"] = np.array(self._stop)
 
 
-@dataclass(frozen=True)
 class SineTrajectory:
-    """Joint reference ``q_d = amplitude sin(omega t + phase) + offset`` (rad)."""
+    """Joint reference ``q_d = amplitude sin(omega t + phase) + offset`` (rad), and its rate.
 
-    amplitude: object = 1.0
-    omega: object = 1.0
-    phase: object = 0.0
-    offset: object = 0.0
+    Each parameter is a scalar or a per-joint array (finite); ``omega`` in rad/s.
+    """
 
-    def __post_init__(self):
-        for k in ("amplitude", "omega", "phase", "offset"):
-            object.__setattr__(self, k, check_finite(f"trajectory.{k}", getattr(self, k)))
+    def __init__(self, amplitude=1.0, omega=1.0, phase=0.0, offset=0.0):
+        given = {"amplitude": amplitude, "omega": omega, "phase": phase, "offset": offset}
+        self.amplitude, self.omega, self.phase, self.offset = (check_finite(f"trajectory.{k}", v)
+                                                               for k, v in given.items())
+
+    def __repr__(self):
+        return (f"SineTrajectory(amplitude={self.amplitude!r}, omega={self.omega!r}, phase={self.phase!r}, "
+                f"offset={self.offset!r})")
 
     def __call__(self, t):
         """Return ``(q_d, dq_d)`` at ``t``."""

@@ -25,10 +25,18 @@ class _FrictionModel:
     """Per-joint coefficient arrays (every field), finite, at least 1-D; ``to_dict`` for files."""
 
     model: ClassVar[str] = ""
+    #: the fields that must be ``>= 0``
+    nonnegative: ClassVar[tuple[str, ...]] = ()
 
     def __post_init__(self):
         for f in fields(self):
             object.__setattr__(self, f.name, np.atleast_1d(check_finite(f"friction.{f.name}", getattr(self, f.name))))
+        for name in self.nonnegative:
+            check_nonnegative(f"friction.{name}", getattr(self, name))
+
+    def __call__(self, dq):
+        """Friction torque (N·m, per joint) at the joint velocity ``dq`` (rad/s, shape ``(..., n)``)."""
+        return self._torque(np.asarray(dq, float))
 
     def to_dict(self):
         return {"model": self.model, **{f.name: getattr(self, f.name).tolist() for f in fields(self)}}
@@ -36,30 +44,29 @@ class _FrictionModel:
 
 @dataclass(frozen=True)
 class ViscousCoulomb(_FrictionModel):
+    """``viscous dq + coulomb sgn(dq) + offset`` (N·m): viscous in N·m·s/rad, coulomb >= 0."""
+
     viscous: np.ndarray
     coulomb: np.ndarray
     offset: np.ndarray
     model: ClassVar[str] = "viscous_coulomb"
+    nonnegative: ClassVar[tuple[str, ...]] = ("viscous", "coulomb")
 
-    def __post_init__(self):
-        super().__post_init__()
-        check_nonnegative("friction.viscous", self.viscous)
-        check_nonnegative("friction.coulomb", self.coulomb)
-
-    def __call__(self, dq):
-        dq = np.asarray(dq, float)
+    def _torque(self, dq):
         return self.viscous * dq + self.coulomb * np.sign(dq) + self.offset
 
 
 @dataclass(frozen=True)
 class Sigmoid(_FrictionModel):
+    """Gaz et al. (2019): ``phi1 / (1 + exp(-phi2 (dq + phi3))) - phi1 / (1 + exp(-phi2 phi3))`` (N·m),
+    shifted so that it is zero at rest."""
+
     phi1: np.ndarray
     phi2: np.ndarray
     phi3: np.ndarray
     model: ClassVar[str] = "sigmoid"
 
-    def __call__(self, dq):
-        dq = np.asarray(dq, float)
+    def _torque(self, dq):
         at_zero = self.phi1 / (1 + np.exp(-self.phi2 * self.phi3))
         return self.phi1 / (1 + np.exp(-self.phi2 * (dq + self.phi3))) - at_zero
 

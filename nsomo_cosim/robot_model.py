@@ -144,15 +144,6 @@ class TwoLinkArm:
         ctq2 = -c0 * dq[..., 0] * (dq[..., 0] + dq[..., 1])
         return np.stack([g[..., 0], g[..., 1] - ctq2], -1)
 
-    def nonlinear_terms(self, q, dq) -> np.ndarray:
-        """``C(q, dq) dq + g(q)`` (N·m): ``[-C0 dq2 (2 dq1 + dq2), C0 dq1²] + g``."""
-        c0 = self._b * np.sin(q[..., 1])
-        c12 = np.cos(q[..., 0] + q[..., 1])
-        g2 = self._g2 * c12
-        h1 = -c0 * dq[..., 1] * (2.0 * dq[..., 0] + dq[..., 1]) + self._g1 * np.cos(q[..., 0]) + g2
-        h2 = c0 * dq[..., 0] ** 2 + g2
-        return np.stack([h1, h2], -1)
-
     def forward_dynamics(self, q, dq, tau) -> np.ndarray:
         """``ddq = M^{-1} (tau - C dq - g)``, eq. (51), closed-form 2x2 inverse (:meth:`accelerations`).
 

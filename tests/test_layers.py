@@ -6,6 +6,7 @@ C-source resource package, found only through ``nsomo_cosim.resources``.
 """
 
 import ast
+import collections
 import re
 from pathlib import Path
 
@@ -89,3 +90,29 @@ def test_config_files_name_no_module():
 ])
 def test_the_rule_catches_what_it_names(src, module, bad):
     assert bool(violations(src, module)) is bad
+
+
+def test_every_function_and_class_is_referenced():
+    """Dead code check: every function, method and class defined in the three layers is named somewhere
+    else (code, tests, examples, scenario files or the C sources), not only at its definition or in
+    ``__all__``. Dunder methods are called by Python itself and are exempt."""
+    root = Path(__file__).resolve().parents[1]
+    layers = [p for d in ("nsomo_cosim", "plants", "analysis") for p in (root / d).rglob("*.py")]
+    readers = layers + list((root / "tests").rglob("*.py")) + list((root / "examples").rglob("*.py"))
+    extra = [*root.glob("*.toml"), *(root / "analysis").rglob("*.toml"), *(root / "fmus").rglob("*.c")]
+    words = collections.Counter()
+    quoted = collections.Counter()
+    for p in readers + extra:
+        s = p.read_text()
+        words.update(re.findall(r"[A-Za-z_]\w*", s))
+        quoted.update(re.findall(r"\"([A-Za-z_]\w*)\"", s))
+    defined = collections.Counter()
+    where = {}
+    for p in layers:
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                defined[node.name] += 1
+                where.setdefault(node.name, f"{p.relative_to(root)}:{node.lineno}")
+    dead = sorted(where[n] + " " + n for n in defined
+                  if not (n.startswith("__") and n.endswith("__")) and words[n] - defined[n] - quoted[n] <= 0)
+    assert not dead, "defined but never referenced: " + ", ".join(dead)

@@ -32,17 +32,14 @@ class Integrator(Block):
         self.x += h * float(self.u["u"])
 
 
-class Gain(Block):
+class Gain(Const):
+    """y = k u, with feedthrough (a Const whose constant multiplies its input)."""
+
     inputs = ("u",)
-    outputs = ("y",)
     feedthrough = True
 
-    def __init__(self, name, k):
-        super().__init__(name)
-        self.k = k
-
     def evaluate(self, t):
-        self.y["y"] = self.k * self.u["u"]
+        self.y["y"] = self.c * self.u["u"]
 
 
 def test_chain_integrates_constant_exactly():
