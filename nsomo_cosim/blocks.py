@@ -188,13 +188,16 @@ class ObserverBlock(Block):
     def setup(self, t0):
         self.observer.p_hat = None  # re-initialise from the first p
 
+    def _rho(self):
+        rho = self.u["rho"]
+        return None if np.ndim(rho) == 0 and rho == 0 else rho
+
     def evaluate(self, t):
-        self.y["tau_ext"] = self.observer.residual(self.u["p"])
+        u = self.u
+        self.y["tau_ext"] = self.observer.residual(u["p"], u["tau"], u["beta"], self._rho())
 
     def do_step(self, t, h):
-        rho = self.u["rho"]
-        no_rho = np.ndim(rho) == 0 and rho == 0
-        self.observer.advance(self.u["tau"], self.u["beta"], h, None if no_rho else rho)
+        self.observer.advance(self.u["tau"], self.u["beta"], h, self._rho())
 
 
 class FrictionCompensation(Block):

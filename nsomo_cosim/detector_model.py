@@ -139,7 +139,8 @@ def observers_from_dict(d: dict, where: str = "observers") -> dict:
             raise ValueError(f"{where}: [{name}] takes keys {sorted(allowed)}, got {got}")
         for k, v in kw.items():
             vals = v if isinstance(v, list) else [v]
-            if k != "residual" and not all(isinstance(x, int | float) and not isinstance(x, bool) for x in vals):
+            numeric = all(isinstance(x, int | float) and not isinstance(x, bool) for x in vals)
+            if k not in ("residual", "discretization") and not numeric:
                 raise ValueError(f"{where}: [{name}] {k} must be a number or a list of numbers, got {v!r}")
         out[name] = cls(**kw)
     return out

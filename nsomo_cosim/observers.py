@@ -53,6 +53,7 @@ from ._validation import (
     check_positive,
     check_signal,
 )
+from .reaching_laws import nrl_implicit
 
 __all__ = [
     "GMParams",
@@ -84,6 +85,13 @@ def _unit_gain(name, value):
     return arr
 
 
+def _check_discretization(params):
+    d = params.discretization
+    if not isinstance(d, str) or d not in params.discretizations:
+        raise ValueError(f"{params.name.lower()}.discretization must be one of "
+                         f"{', '.join(map(repr, params.discretizations))}, got {d!r}")
+
+
 def _freeze(arr):
     arr = np.array(arr, dtype=float)
     arr.setflags(write=False)
@@ -99,13 +107,22 @@ class GMParams:
     K : float or array_like, shape (n,)
         Observer gain, ``K > 0`` (1/s); the residual is a first-order filter
         ``r/tau_ext = K/(s + K)`` of bandwidth ``K`` rad/s.
+    discretization : {"euler", "exact", "tustin"}
+        ``"euler"``: eq. (14) by explicit Euler (the paper's; stable for ``h K < 2``).
+        ``"exact"``: the zero-order-hold equivalent of ``K/(s + K)``, i.e. Euler with the gain
+        ``(1 - exp(-K h))/h``: ``r_{k+1} = e^{-K h} r_k + (1 - e^{-K h}) tau_ext_k`` exactly.
+        ``"tustin"``: the trapezoidal rule on the momentum (bilinear ``K/(s + K)``; the residual
+        at sample k then also depends on ``tau_k`` and ``beta_k``).
     """
 
     K: object = 7.5
+    discretization: str = "euler"
     name: ClassVar[str] = "GM"
+    discretizations: ClassVar[tuple[str, ...]] = ("euler", "exact", "tustin")
 
     def __post_init__(self):
         object.__setattr__(self, "K", _freeze(_positive_gain("gm.K", self.K)))
+        _check_discretization(self)
 
 
 @dataclass(frozen=True)
@@ -120,14 +137,21 @@ class SOMOParams:
         Integral gain, ``Q > 0`` (N·m/s): the largest rate of change of ``sigma``.
     residual : {"sigma", "full"}
         ``"sigma"`` (paper: ``sigma ≈ tau_ext``) or ``"full"`` (``u_k``).
+    discretization : {"euler", "implicit"}
+        ``"euler"``: eq. (15) explicit (the paper's). ``"implicit"``: the super-twisting law
+        evaluated at the new error with the set-valued sign resolved exactly (Brogliato, Polyakov
+        & Efimov 2020), in closed form; see :class:`SOMO`.
     """
 
     T: object = 10.0
     Q: object = 20.0
     residual: str = "sigma"
+    discretization: str = "euler"
     name: ClassVar[str] = "SOMO"
+    discretizations: ClassVar[tuple[str, ...]] = ("euler", "implicit")
 
     def __post_init__(self):
+        _check_discretization(self)
         object.__setattr__(self, "T", _freeze(_positive_gain("somo.T", self.T)))
         object.__setattr__(self, "Q", _freeze(_positive_gain("somo.Q", self.Q)))
         if self.residual not in ("sigma", "full"):
@@ -150,6 +174,9 @@ class NSOMOParams:
         ``0 < beta < 1``.
     k2 : float or array_like, default 1
         Weight of the ``|p_tilde|^(1+beta)`` term; eq. (18) is ``k2 = 1``.
+    discretization : {"euler", "implicit"}
+        ``"euler"``: eq. (18) explicit (the paper's). ``"implicit"``: the NRL evaluated at the new
+        error, solved per joint from a monotone scalar equation; see :class:`NSOMO`.
     """
 
     k: object = 15.0
@@ -157,9 +184,12 @@ class NSOMOParams:
     alpha: object = 10.0
     beta: object = 0.4
     k2: object = 1.0
+    discretization: str = "euler"
     name: ClassVar[str] = "NSOMO"
+    discretizations: ClassVar[tuple[str, ...]] = ("euler", "implicit")
 
     def __post_init__(self):
+        _check_discretization(self)
         for fname in ("k", "alpha", "k2"):
             val = _positive_gain(f"nsomo.{fname}", getattr(self, fname))
             object.__setattr__(self, fname, _freeze(val))
@@ -185,6 +215,11 @@ class MomentumObserver:
     contract of :mod:`nsomo_cosim.blocks`: evaluate the output at ``t_k``,
     then advance to ``t_{k+1}``).
 
+    The discretisations other than ``"euler"`` need the step at the time of the output, before
+    :meth:`advance` is told it: they use the step ``h_{k-1}`` that led to sample ``k`` (the same
+    on a fixed-rate loop, where the scheme is then exactly the one named). Before the first
+    step ``p_tilde_0 = 0`` and every correction is 0, as for ``"euler"``.
+
     Parameters
     ----------
     params : GMParams, SOMOParams or NSOMOParams
@@ -198,6 +233,7 @@ class MomentumObserver:
     sigma: np.ndarray | None = field(default=None, init=False, repr=False)
     _u: np.ndarray | None = field(default=None, init=False, repr=False)
     _ptilde: np.ndarray | None = field(default=None, init=False, repr=False)
+    _h: float | None = field(default=None, init=False, repr=False)  # the last step taken (s)
 
     def __post_init__(self):
         if not isinstance(self.n, int | np.integer) or self.n < 1:
@@ -214,6 +250,10 @@ class MomentumObserver:
     def name(self) -> str:
         return self.params.name
 
+    @property
+    def discretization(self) -> str:
+        return self.params.discretization
+
     # --- state -----------------------------------------------------------------
     def reset(self, p0):
         """Initialise with the first measured momentum ``p0`` (shape ``(..., n)``)."""
@@ -221,6 +261,7 @@ class MomentumObserver:
         self.p_hat = np.array(p0, dtype=float, copy=True)
         self.sigma = np.zeros_like(self.p_hat)
         self._u = None
+        self._h = None
         return self
 
     @property
@@ -232,10 +273,16 @@ class MomentumObserver:
         """Return ``(u_k, r_k)`` for the momentum error ``ptilde``."""
         raise NotImplementedError
 
-    def residual(self, p):
+    def _prior(self, tau, beta, rho):
+        """The momentum estimate ``p_hat_k`` before this sample's correction (Tustin adds to it)."""
+        return self.p_hat
+
+    def residual(self, p, tau=None, beta=None, rho=None):
         """Residual ``r_k`` (N·m) for the momentum ``p_k``, without advancing.
 
-        Initialises ``p_hat = p`` on the first call if :meth:`reset` was not called.
+        ``tau``, ``beta`` and ``rho`` at the same sample are needed only by GM ``"tustin"`` (its
+        output depends on them directly). Initialises ``p_hat = p`` on the first call if
+        :meth:`reset` was not called.
         """
         if not self.initialised:
             self.reset(p)
@@ -243,7 +290,7 @@ class MomentumObserver:
             p = np.asarray(p, dtype=float)
         if p.shape[-1:] != (self.n,):
             raise ValueError(f"signal p must have shape (..., {self.n}), got {p.shape}")
-        ptilde = p - self.p_hat
+        ptilde = p - self._prior(tau, beta, rho)
         u, r = self._correction(ptilde)
         if not math.isfinite(u.sum()):  # one reduction: the sum is finite iff every entry is
             raise ValueError(
@@ -283,16 +330,20 @@ class MomentumObserver:
             if rho is not None:
                 _explain_bad("rho", rho, self.n)
             raise ValueError(f"{self.name}: inputs have incompatible shapes {rate.shape}")
-        self.p_hat = self.p_hat + h * rate  # eq. (14)/(15)/(18), explicit Euler
+        self.p_hat = self._advance_momentum(rate, h)
         self._advance_extra(h)
+        self._h = float(h)
         self._u = None
+
+    def _advance_momentum(self, rate, h):
+        return self.p_hat + h * rate  # eq. (14)/(15)/(18), explicit Euler
 
     def _advance_extra(self, h):
         pass
 
     def step(self, tau, p, beta, h, rho=None):
         """``r_k = residual(p_k)`` then ``advance(tau_k, beta_k, h)``; returns ``r_k``."""
-        r = self.residual(p)
+        r = self.residual(p, tau, beta, rho)
         self.advance(tau, beta, h, rho)
         return r
 
@@ -302,43 +353,128 @@ def _explain_bad(name, value, n):
 
 
 class GM(MomentumObserver):
-    """Generalized momentum observer, eq. (14): ``r = K (p - p_hat)``."""
+    """Generalized momentum observer, eq. (14): ``r = K (p - p_hat)``.
+
+    The error ``e = p - p_hat`` of a plant whose momentum integrates ``tau - beta + tau_ext``
+    over a zero-order-held step obeys, per discretisation (``E = exp(-K h)``):
+
+    * ``"euler"``:  ``e+ = (1 - K h) e + h tau_ext``, ``r = K e`` (stable for ``K h < 2``; the pole
+      ``1 - K h`` is not ``E``, so the bandwidth is off by ``ln(1 - K h)/(-K h)``);
+    * ``"exact"``:  ``r = ((1 - E)/h) e``, hence ``r+ = E r + (1 - E) tau_ext``: ``K/(s + K)`` sampled
+      with a zero-order hold, exactly;
+    * ``"tustin"``: ``p_hat_k = p_hat_{k-1} + (h/2)(w_{k-1} + u_{k-1} + w_k + u_k)`` with
+      ``w = tau - beta - rho`` and ``u_k = K (p_k - p_hat_k)``, solved for ``u_k`` (linear):
+      ``u_k = K (p_k - P_k)/(1 + K h/2)``, ``P_k`` the known part. On a trapezoidal momentum this
+      is the bilinear transform of ``K/(s + K)``.
+    """
 
     def __init__(self, params: GMParams | None = None, n: int = 2):
         super().__init__(params or GMParams(), n)
+        self._kind = self.params.discretization
+
+    def _prior(self, tau, beta, rho):
+        if self._kind != "tustin" or self._h is None:
+            return self.p_hat
+        if tau is None or beta is None:
+            raise ValueError("GM 'tustin': residual(p, tau, beta[, rho]) needs this sample's tau and beta")
+        w = np.asarray(tau, dtype=float) - np.asarray(beta, dtype=float)
+        if rho is not None:
+            w = w - np.asarray(rho, dtype=float)
+        self._P = self.p_hat + (0.5 * self._h) * w
+        return self._P
 
     def _correction(self, ptilde):
-        u = self.params.K * ptilde
+        K, h = self.params.K, self._h
+        if h is None or self._kind == "euler":
+            u = K * ptilde
+        elif self._kind == "exact":
+            u = (-np.expm1(-K * h) / h) * ptilde
+        else:
+            u = (K / (1.0 + 0.5 * h * K)) * ptilde
         return u, u
+
+    def residual(self, p, tau=None, beta=None, rho=None):
+        r = super().residual(p, tau, beta, rho)
+        if self._kind == "tustin":  # p_hat_k = P_k + (h/2) u_k, the state the trapezoid continues from
+            self._p_k = self.p_hat if self._h is None else self._P + (0.5 * self._h) * self._u
+        return r
+
+    def _advance_momentum(self, rate, h):
+        if self._kind != "tustin":
+            return self.p_hat + h * rate
+        return self._p_k + (0.5 * h) * rate  # the known part P_{k+1} - (h/2) w_{k+1}
 
 
 class SOMO(MomentumObserver):
-    """Super-twisting sliding-mode momentum observer, eq. (15)."""
+    """Super-twisting sliding-mode momentum observer, eq. (15).
+
+    ``"implicit"`` (Brogliato, Polyakov & Efimov 2020): with ``h`` the step, the new error
+    ``e+ = p_tilde - h u`` and ``sigma+ = sigma + h Q s`` satisfy ``u = T |e+|^(1/2) s + sigma+``
+    with ``s`` in the set-valued ``Sgn(e+)`` (``[-1, 1]`` at 0). With ``w = p_tilde - h sigma``:
+    if ``|w| <= h^2 Q`` then ``e+ = 0`` and ``s = w/(h^2 Q)`` (the sliding set is reached and held),
+    else ``s = sgn w`` and ``x = |e+|^(1/2)`` is the positive root of ``x^2 + h T x = |w| - h^2 Q``.
+    The residual is then ``sigma+`` (or ``u`` with ``residual="full"``): with a constant
+    ``tau_ext`` and no noise ``sigma`` equals it exactly once the sliding set is reached.
+    """
 
     def __init__(self, params: SOMOParams | None = None, n: int = 2):
         super().__init__(params or SOMOParams(), n)
+        self._implicit = self.params.discretization == "implicit"
 
     def _correction(self, ptilde):
-        s = np.sign(ptilde)
-        self._sgn = s
-        u = self.params.T * np.sqrt(np.abs(ptilde)) * s + self.sigma
-        r = self.sigma.copy() if self.params.residual == "sigma" else u
+        T, Q, h = self.params.T, self.params.Q, self._h
+        if not self._implicit or h is None:
+            s = np.sign(ptilde)
+            self._sigma_next = None
+            self._sgn = s
+            u = T * np.sqrt(np.abs(ptilde)) * s + self.sigma
+            r = self.sigma.copy() if self.params.residual == "sigma" else u
+            return u, r
+        w = ptilde - h * self.sigma
+        room = h * h * Q
+        excess = np.abs(w) - room
+        inside = excess <= 0.0
+        s = np.where(inside, w / room, np.sign(w))
+        ex = np.maximum(excess, 0.0)
+        x = 2.0 * ex / (h * T + np.sqrt((h * T) ** 2 + 4.0 * ex))  # root of x^2 + hT x = ex, no cancellation
+        sigma_next = self.sigma + h * Q * s
+        u = T * x * s + sigma_next
+        self._sigma_next = sigma_next
+        r = sigma_next.copy() if self.params.residual == "sigma" else u
         return u, r
 
     def _advance_extra(self, h):
-        self.sigma = self.sigma + h * self.params.Q * self._sgn  # eq. (15)
+        if self._sigma_next is not None:
+            self.sigma = self._sigma_next
+        else:
+            self.sigma = self.sigma + h * self.params.Q * self._sgn  # eq. (15)
 
 
 class NSOMO(MomentumObserver):
-    """Novel sliding-mode momentum observer, eq. (18), with general ``k2`` (eq. 17)."""
+    """Novel sliding-mode momentum observer, eq. (18), with general ``k2`` (eq. 17).
+
+    ``"implicit"``: the NRL evaluated at the new error, ``u = phi(e+) sgn e+`` with
+    ``e+ = p_tilde - h u``; since ``phi`` (``-nrl`` on ``|e| >= 0``) is positive and increasing,
+    ``|e+| + h phi(|e+|) = |p_tilde|`` has exactly one root in ``[0, |p_tilde|]`` and ``e+`` keeps the
+    sign of ``p_tilde``: no overshoot, hence no period-2 orbit. Solved by
+    :func:`nsomo_cosim.reaching_laws.nrl_implicit` (safeguarded Newton in ``ln |e+|``); the
+    iteration counts of the last call are in ``last_iterations``.
+    """
 
     def __init__(self, params: NSOMOParams | None = None, n: int = 2):
         super().__init__(params or NSOMOParams(), n)
         P = self.params
         # constants of eq. (17), precomputed for the hot path: u = g(|x|) |x|^(1-beta) (1 + k2 |x|^(2 beta)) sgn x
         self._c = (P.k, P.mu, 1.0 - P.mu, -P.alpha, 1.0 - P.beta, 2.0 * P.beta, P.k2)
+        self._implicit = P.discretization == "implicit"
+        self.last_iterations = None
 
     def _correction(self, ptilde):
+        if self._implicit and self._h is not None:
+            P = self.params
+            _, phi, self.last_iterations = nrl_implicit(np.abs(ptilde), self._h, P.k, P.mu, P.alpha, P.beta, P.k2)
+            u = phi * np.sign(ptilde)
+            return u, u
         k, mu, omu, nal, e1, e2, k2 = self._c
         a = np.abs(ptilde)
         low = a**e1
@@ -432,12 +568,12 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step
     out = np.empty_like(p)
     N = t.shape[0]
     for k in range(N):
-        out[k] = observer.residual(p[k])
+        r_k = None if rho is None else rho[k]
+        out[k] = observer.residual(p[k], tau[k], beta[k], r_k)
         if k + 1 < N:
-            r_k = None if rho is None else rho[k]
             m = subs[k]
             for i in range(1, m):  # only across gaps: hold the inputs, interpolate the momentum
                 observer.advance(tau[k], beta[k], dt[k] / m, r_k)
-                observer.residual(p[k] + (i / m) * (p[k + 1] - p[k]))
+                observer.residual(p[k] + (i / m) * (p[k + 1] - p[k]), tau[k], beta[k], r_k)
             observer.advance(tau[k], beta[k], dt[k] / m, r_k)
     return out

@@ -16,6 +16,8 @@ so that without external torque ``d p_tilde/dt = law(p_tilde)`` (see
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ._validation import check_open_unit, check_positive
@@ -27,6 +29,8 @@ __all__ = [
     "double_power_rate",
     "nrl_gain",
     "nrl",
+    "nrl_implicit",
+    "NRL_IMPLICIT_MAX_ITER",
 ]
 
 
@@ -125,3 +129,94 @@ def nrl(S, k, mu, alpha, beta, k2=1.0, *, validate=True):
     a = np.abs(S)
     g = k / (mu + (1.0 - mu) * np.exp(-alpha * a))
     return -g * (a ** (1.0 - beta) + k2 * a ** (1.0 + beta)) * np.sign(S)
+
+
+#: iteration cap of :func:`nrl_implicit` (Newton with bisection fallback; the C copy uses the same)
+NRL_IMPLICIT_MAX_ITER = 60
+#: :func:`nrl_implicit` stops once a Newton step in ``ln a`` is below this (the next error is its square)
+NRL_IMPLICIT_TOL = 1e-9
+
+
+def nrl_implicit(c, h, k, mu, alpha, beta, k2=1.0):
+    """One backward-Euler step of the NRL, eq. (17): the root ``a`` of ``a + h phi(a) = c``.
+
+    ``phi(a) = k/(mu + (1-mu) e^{-alpha a}) (a^(1-beta) + k2 a^(1+beta))`` is ``-nrl`` on ``a >= 0``:
+    positive and strictly increasing, so for ``c >= 0`` the left side is strictly increasing from 0
+    and the root in ``[0, c]`` is unique. For the sliding variable ``S`` with ``|S| = c``, the
+    implicit step is ``S+ = a sgn(S)`` and the correction ``phi(a) sgn(S)``.
+
+    Method: Newton on ``G(z) = ln(a + h phi(a)) - ln c`` in ``z = ln a`` (evaluated as
+    ``(1 - beta) z - ln c + ln(a^beta + h g (1 + k2 a^(2 beta)))``, which stays finite where ``a``
+    underflows). Each term of the sum is
+    a power of ``a`` times the bounded gain, so ``G`` is close to a log-sum-exp of lines (convex)
+    with slopes between ``1 - beta`` and ``1 + beta``. Each term alone gives an upper bound on
+    the root (``g >= k``); the largest term being at least ``c/3`` with ``g <= k/mu`` gives a lower
+    bound. Newton starts at the upper bound, and a step that leaves the bracket (kept up to date
+    from the sign of ``G``) is replaced by bisection. It stops when a Newton step is below
+    ``NRL_IMPLICIT_TOL`` in ``ln a`` (then the error is of the order of its square, below the
+    round-off) or after ``NRL_IMPLICIT_MAX_ITER`` iterations.
+
+    Parameters
+    ----------
+    c : array_like
+        ``|S|`` before the step, ``>= 0`` (N·m·s for NSOMO).
+    h : float
+        Step (s), ``> 0``.
+    k, mu, alpha, beta, k2 : float or array_like
+        The NRL's parameters (validated by the caller), broadcast against ``c``.
+
+    Returns
+    -------
+    a : ndarray
+        ``|S+|``, the root.
+    phi : ndarray
+        ``phi(a)``, the correction's magnitude (``(c - a)/h`` up to round-off).
+    iterations : ndarray of int
+        Newton/bisection iterations per entry (0 where ``c = 0``).
+    """
+    c = np.asarray(c, dtype=float)
+    shape = np.broadcast_shapes(c.shape, *(np.shape(x) for x in (k, mu, alpha, beta, k2)))
+    c = np.broadcast_to(c, shape)
+    k, mu, alpha, beta, k2 = (np.broadcast_to(np.asarray(x, dtype=float), shape) for x in (k, mu, alpha, beta, k2))
+    pos = c > 0.0
+    lc = np.log(np.where(pos, c, 1.0))
+    lhk = np.log(h * k)
+    lk2 = np.log(k2)
+    z_hi = np.minimum(lc, np.minimum((lc - lhk) / (1.0 - beta), (lc - lhk - lk2) / (1.0 + beta)))
+    l3 = lc - math.log(3.0)
+    lhkm = lhk - np.log(mu)
+    z_lo = np.minimum(l3, np.minimum((l3 - lhkm) / (1.0 - beta), (l3 - lhkm - lk2) / (1.0 + beta)))
+    z = z_hi.copy()
+    active = pos.copy()
+    iterations = np.zeros(shape, dtype=int)
+    # With ab = a^beta: a + h phi(a) = a^(1-beta) W, W = ab + h g (1 + k2 ab^2), so G = (1-beta) z - ln c + ln W:
+    # every quantity stays representable even where a itself underflows.
+    for _ in range(NRL_IMPLICIT_MAX_ITER):
+        if not active.any():
+            break
+        a = np.exp(z)
+        ab = np.exp(beta * z)
+        E = np.exp(-alpha * a)
+        D = mu + (1.0 - mu) * E
+        hg = h * k / D
+        ab2 = ab * ab
+        W = ab + hg * (1.0 + k2 * ab2)
+        G = (1.0 - beta) * z - lc + np.log(W)
+        dG = (1.0 - beta) + (beta * ab + hg * (a * (1.0 - mu) * alpha * E / D) * (1.0 + k2 * ab2)
+                             + 2.0 * beta * hg * k2 * ab2) / W
+        z_hi = np.where(active & (G > 0.0), z, z_hi)
+        z_lo = np.where(active & (G <= 0.0), z, z_lo)
+        zn = z - G / dG
+        zn = np.where((zn >= z_lo) & (zn <= z_hi), zn, 0.5 * (z_lo + z_hi))
+        step = np.abs(zn - z)
+        z = np.where(active, zn, z)
+        iterations += active
+        active &= (step > NRL_IMPLICIT_TOL) & (G != 0.0)
+    a = np.exp(z)
+    ab = np.exp(beta * z)
+    hg = h * k / (mu + (1.0 - mu) * np.exp(-alpha * a))
+    tail = hg * (1.0 + k2 * (ab * ab))
+    # phi(a) = g a^(1-beta) (1 + k2 ab^2) with a^(1-beta) = c / W at the root: no underflow for tiny c
+    phi = np.where(pos, (c / h) * (tail / (ab + tail)), 0.0)
+    a = np.where(pos, a, 0.0)
+    return a, phi, iterations

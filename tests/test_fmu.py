@@ -1,5 +1,6 @@
 """The native FMUs: validity, equality with the Python observers, a second FMI engine, hostile calls."""
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -14,6 +15,7 @@ from fmpy.validation import validate_fmu  # noqa: E402
 from nsomo_cosim import detection, thresholds  # noqa: E402
 from nsomo_cosim.fmu.block import make_callbacks  # noqa: E402
 from nsomo_cosim.fmu.build import build_observer_fmu, build_plant2dof_fmu  # noqa: E402
+from nsomo_cosim.fmu.cache import DISCRETIZATION_NUMBER
 from nsomo_cosim.fmu.spec import observer_spec  # noqa: E402
 from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params  # noqa: E402
 
@@ -64,12 +66,12 @@ class Driver:
         self.s.freeInstance()
 
 
-def _python_reference(kind, t, tau, p, beta, q, dq, ddq, tvdt):
-    obs = observer_from_params(PAPER_TABLE1[kind], p.shape[1])
+def _python_reference(kind, disc, t, tau, p, beta, q, dq, ddq, tvdt):
+    obs = observer_from_params(dataclasses.replace(PAPER_TABLE1[kind], discretization=disc), p.shape[1])
     r = np.empty_like(p)
     obs.reset(p[0])
     for k in range(len(t)):
-        r[k] = obs.residual(p[k])
+        r[k] = obs.residual(p[k], tau[k], beta[k])
         if k + 1 < len(t):
             obs.advance(tau[k], beta[k], 1e-3)  # the step the FMU is given
     lo, up = tvdt.envelope(q, dq, ddq)
@@ -77,8 +79,10 @@ def _python_reference(kind, t, tau, p, beta, q, dq, ddq, tvdt):
     return r, flags, detection.isolate(flags)
 
 
-@pytest.mark.parametrize("kind,number", [("GM", 1), ("SOMO", 2), ("NSOMO", 3)])
-def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number):
+@pytest.mark.parametrize("kind,number,disc", [("GM", 1, "euler"), ("GM", 1, "exact"), ("GM", 1, "tustin"),
+                                             ("SOMO", 2, "euler"), ("SOMO", 2, "implicit"),
+                                             ("NSOMO", 3, "euler"), ("NSOMO", 3, "implicit")])
+def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number, disc):
     n, N, h = 7, 3000, 1e-3
     rng = np.random.default_rng(number)
     t = h * np.arange(N)
@@ -91,12 +95,12 @@ def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number):
     W = thresholds.regressor(q, dq, ddq, 0.7)  # a feature range narrower than the signals, so clipping acts
     tvdt = thresholds.TVDT(rng.uniform(-0.5, 0.5, (n, 5)), np.full(n, 0.8), np.full(n, 1.1), 0.7,
                           w_min=np.percentile(W, 20, axis=0), w_max=np.percentile(W, 80, axis=0))
-    r_py, flags_py, link_py = _python_reference(kind, t, tau, p, beta, q, dq, ddq, tvdt)
+    r_py, flags_py, link_py = _python_reference(kind, disc, t, tau, p, beta, q, dq, ddq, tvdt)
     d = Driver(fmus["obs7"])
     s = d.s
     s.setupExperiment(startTime=0.0)
     s.enterInitializationMode()
-    s.setInteger([d.vr["observer"]], [number])
+    s.setInteger([d.vr["observer"], d.vr["discretization"]], [number, DISCRETIZATION_NUMBER[disc]])
     s.setBoolean([d.vr["tvdt.enabled"]], [True])
     s.setReal([d.vr[f"tvdt.theta[{i + 1},{j + 1}]"] for i in range(n) for j in range(5)], tvdt.theta.ravel().tolist())
     s.setReal(d.vrs("tvdt.v_upper", n), tvdt.v_upper.tolist())

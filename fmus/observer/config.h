@@ -10,6 +10,12 @@
 #define OBS_SOMO 2
 #define OBS_NSOMO 3
 
+/* the parameter 'discretization' */
+#define DISC_EULER 0
+#define DISC_IMPLICIT 1
+#define DISC_EXACT 2
+#define DISC_TUSTIN 3
+
 #define N_THETA 5 /* regressor W = [|ddq|, dq^2, |q|, exp(-gamma dq^2), sgn|dq|], eq. (44) */
 
 #endif

@@ -7,6 +7,16 @@
  *   NSOMO: u_k = k/(mu + (1-mu) e^{-alpha|p~|}) (|p~|^(1-beta) + k2 |p~|^(1+beta)) sgn p~   eqs. (17)-(18)
  *   p^_{k+1} = p^_k + h (tau_k - beta_k + u_k)
  *
+ * discretization (parameter): 0 "euler", the update above (the paper's); for GM 2 "exact" (the gain
+ * (1 - e^{-K h})/h: K/(s+K) with a zero-order hold) and 3 "tustin" (trapezoidal momentum, the
+ * correction solved linearly: u = K (p - P)/(1 + K h/2), P = p^ + (h/2)(tau - beta)); for SOMO and
+ * NSOMO 1 "implicit": the law at the new error e+ = p~ - h u (SOMO: the set-valued sign resolved in
+ * closed form; NSOMO: e+ + h phi(e+) = p~ solved by safeguarded Newton in ln|e+|, as
+ * nsomo_cosim.reaching_laws.nrl_implicit). The schemes other than "euler" need h when the outputs
+ * are computed, before fmi2DoStep tells it: they use the step that led to this time (0 before the
+ * first step, when p~ = 0 and every correction is 0). The state then holds, per joint, sigma+ (SOMO)
+ * or the corrected p^_k (GM tustin), and the last step.
+ *
  * Detection: delta = clip(W, w_min, w_max) theta (eq. 44; the features clipped to their identified
  * range), envelope [delta - v_lower, delta + v_upper] (eq. 46),
  * collision[i] = r_i outside the envelope (eq. 49) or |r_i| > threshold_i without TVDT;
@@ -26,13 +36,62 @@
 
 #define ST_U(i) (m->st[(i)])
 #define ST_SGN(i) (m->st[NJ + (i)])
-#define ST_INITIALISED (m->st[2 * NJ])
+#define ST_X(i) (m->st[2 * NJ + (i)]) /* SOMO implicit: sigma+; GM tustin: the corrected p^_k */
+#define ST_INITIALISED (m->st[3 * NJ])
+#define ST_H (m->st[3 * NJ + 1])        /* the last step taken (s), 0 before the first */
+#define ST_ITER_SUM (m->st[3 * NJ + 2]) /* NSOMO implicit: iterations over all joints at the last output */
+#define ST_ITER_MAX (m->st[3 * NJ + 3]) /* ... and the most on one joint */
+
+#define NRL_IMPLICIT_MAX_ITER 60 /* as in nsomo_cosim.reaching_laws */
+#define NRL_IMPLICIT_TOL 1e-9
 
 static double sgn(double x) { return (x > 0) - (x < 0); }
 
 void model_reset(ModelInstance *m) { (void)m; }
 
+/* |e+| = the root a of a + h phi(a) = c (c > 0), and phi(a): nsomo_cosim.reaching_laws.nrl_implicit, the same
+ * operations in the same order. */
+static double nrl_implicit(double c, double h, double k, double mu, double alpha, double beta, double k2,
+                           double *phi, int *iterations) {
+    const double lc = log(c), lhk = log(h * k), lk2 = log(k2);
+    double z_hi = fmin(lc, fmin((lc - lhk) / (1.0 - beta), (lc - lhk - lk2) / (1.0 + beta)));
+    const double l3 = lc - log(3.0), lhkm = lhk - log(mu);
+    double z_lo = fmin(l3, fmin((l3 - lhkm) / (1.0 - beta), (l3 - lhkm - lk2) / (1.0 + beta)));
+    double z = z_hi;
+    int it = 0;
+    /* with ab = a^beta: a + h phi(a) = a^(1-beta) W, W = ab + h g (1 + k2 ab^2); G = (1-beta) z - ln c + ln W */
+    while (it < NRL_IMPLICIT_MAX_ITER) {
+        const double a = exp(z), ab = exp(beta * z);
+        const double E = exp(-alpha * a), D = mu + (1.0 - mu) * E;
+        const double hg = h * k / D, ab2 = ab * ab;
+        const double W = ab + hg * (1.0 + k2 * ab2);
+        const double G = (1.0 - beta) * z - lc + log(W);
+        const double dG = (1.0 - beta) + (beta * ab + hg * (a * (1.0 - mu) * alpha * E / D) * (1.0 + k2 * ab2)
+                                          + 2.0 * beta * hg * k2 * ab2) / W;
+        if (G > 0.0) z_hi = z; else z_lo = z;
+        double zn = z - G / dG;
+        if (!(zn >= z_lo && zn <= z_hi)) zn = 0.5 * (z_lo + z_hi);
+        const double step = fabs(zn - z);
+        z = zn;
+        ++it;
+        if (!(step > NRL_IMPLICIT_TOL && G != 0.0)) break;
+    }
+    *iterations = it;
+    const double a = exp(z), ab = exp(beta * z);
+    const double tail = h * k / (mu + (1.0 - mu) * exp(-alpha * a)) * (1.0 + k2 * (ab * ab));
+    *phi = (c / h) * (tail / (ab + tail)); /* g a^(1-beta) (1 + k2 ab^2), a^(1-beta) = c/W at the root */
+    return a;
+}
+
 fmi2Status model_exit_init(ModelInstance *m) {
+    const int obs = m->iv[IX_OBSERVER], disc = m->iv[IX_DISCRETIZATION];
+    const int ok = disc == DISC_EULER || (obs == OBS_GM ? disc == DISC_EXACT || disc == DISC_TUSTIN : disc == DISC_IMPLICIT);
+    if (!ok) {
+        glue_log(m, fmi2Error, "logStatusError", "discretization %d is not one of %s's (%s)", disc,
+                 obs == OBS_GM ? "GM" : (obs == OBS_SOMO ? "SOMO" : "NSOMO"),
+                 obs == OBS_GM ? "0 euler, 2 exact, 3 tustin" : "0 euler, 1 implicit");
+        return fmi2Error;
+    }
     for (int k = 0; k < NJ * N_THETA; ++k)
         if (m->r[VR_W_MIN + k] > m->r[VR_W_MAX + k]) {
             glue_log(m, fmi2Error, "logStatusError", "%s > %s", REAL_VARS[VR_W_MIN + k].name,
@@ -63,20 +122,56 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     const int full = m->bv[BX_SOMO_FULL];
     const int tvdt = m->bv[BX_TVDT_ENABLED];
     const double gamma = m->r[VR_GAMMA];
-    int last = 0;
+    const int disc = m->iv[IX_DISCRETIZATION];
+    const double h = ST_H; /* the step that led here; 0 before the first */
+    int last = 0, iter_sum = 0, iter_max = 0;
     for (int i = 0; i < NJ; ++i) {
         const double p = m->r[VR_P + i];
         const double phat = ST_INITIALISED ? m->r[VR_P_HAT + i] : p; /* p^_0 = p_0 */
-        const double pt = p - phat;
-        const double s_ = sgn(pt);
+        double pt = p - phat;
+        double s_ = sgn(pt);
         double u, r;
         if (obs == OBS_GM) {
-            u = m->r[VR_GM_K + i] * pt;
+            const double K = m->r[VR_GM_K + i];
+            if (disc == DISC_TUSTIN && h > 0.0) {
+                const double prior = phat + (0.5 * h) * (m->r[VR_TAU + i] - m->r[VR_BETA + i]);
+                pt = p - prior;
+                u = (K / (1.0 + 0.5 * h * K)) * pt;
+                ST_X(i) = prior + (0.5 * h) * u;
+            } else if (disc == DISC_EXACT && h > 0.0) {
+                u = (-expm1(-K * h) / h) * pt;
+            } else {
+                u = K * pt;
+                ST_X(i) = phat;
+            }
             r = u;
         } else if (obs == OBS_SOMO) {
             const double sigma = m->r[VR_SIGMA + i];
-            u = m->r[VR_SOMO_T + i] * sqrt(fabs(pt)) * s_ + sigma;
-            r = full ? u : sigma;
+            const double T = m->r[VR_SOMO_T + i], Q = m->r[VR_SOMO_Q + i];
+            if (disc == DISC_IMPLICIT && h > 0.0) {
+                const double w = pt - h * sigma, room = h * h * Q, excess = fabs(w) - room;
+                const double ex = excess > 0.0 ? excess : 0.0;
+                s_ = excess <= 0.0 ? w / room : sgn(w);
+                const double x = 2.0 * ex / (h * T + sqrt((h * T) * (h * T) + 4.0 * ex));
+                const double sigma_next = sigma + h * Q * s_;
+                u = T * x * s_ + sigma_next;
+                ST_X(i) = sigma_next;
+                r = full ? u : sigma_next;
+            } else {
+                u = T * sqrt(fabs(pt)) * s_ + sigma;
+                ST_X(i) = sigma + h * Q * s_; /* unused by the explicit update */
+                r = full ? u : sigma;
+            }
+        } else if (disc == DISC_IMPLICIT && h > 0.0) {
+            double phi = 0.0;
+            int it = 0;
+            if (pt != 0.0)
+                nrl_implicit(fabs(pt), h, m->r[VR_NSOMO_K + i], m->r[VR_NSOMO_MU + i], m->r[VR_NSOMO_ALPHA + i],
+                             m->r[VR_NSOMO_BETA + i], m->r[VR_NSOMO_K2 + i], &phi, &it);
+            iter_sum += it;
+            if (it > iter_max) iter_max = it;
+            u = phi * s_;
+            r = u;
         } else {
             const double k = m->r[VR_NSOMO_K + i], mu = m->r[VR_NSOMO_MU + i];
             const double al = m->r[VR_NSOMO_ALPHA + i], be = m->r[VR_NSOMO_BETA + i], k2 = m->r[VR_NSOMO_K2 + i];
@@ -114,13 +209,15 @@ fmi2Status model_update_outputs(ModelInstance *m) {
         if (hit) last = i + 1;
     }
     m->iv[IX_COLLIDED_LINK] = last; /* eq. (50) */
+    ST_ITER_SUM = iter_sum;
+    ST_ITER_MAX = iter_max;
     return fmi2OK;
 }
 
 fmi2Status model_do_step(ModelInstance *m, double t, double h) {
     (void)t;
-    const int obs = m->iv[IX_OBSERVER];
-    for (int i = 0; i < NJ && obs != OBS_SOMO; ++i) {
+    const int obs = m->iv[IX_OBSERVER], disc = m->iv[IX_DISCRETIZATION];
+    for (int i = 0; i < NJ && obs != OBS_SOMO && disc == DISC_EULER; ++i) {
         const double gain = obs == OBS_GM ? m->r[VR_GM_K + i]
                                           : m->r[VR_NSOMO_K + i] * (1.0 + m->r[VR_NSOMO_K2 + i]) / m->r[VR_NSOMO_MU + i];
         if (h * gain >= 2.0) {
@@ -138,12 +235,14 @@ fmi2Status model_do_step(ModelInstance *m, double t, double h) {
         }
         ST_INITIALISED = 1.0;
     }
-    const int somo = m->iv[IX_OBSERVER] == OBS_SOMO;
+    const int somo = obs == OBS_SOMO, tustin = obs == OBS_GM && disc == DISC_TUSTIN;
     for (int i = 0; i < NJ; ++i) {
         const double rate = m->r[VR_TAU + i] - m->r[VR_BETA + i] + ST_U(i);
-        m->r[VR_P_HAT + i] = m->r[VR_P_HAT + i] + h * rate;
-        if (somo) m->r[VR_SIGMA + i] = m->r[VR_SIGMA + i] + h * m->r[VR_SOMO_Q + i] * ST_SGN(i);
+        m->r[VR_P_HAT + i] = tustin ? ST_X(i) + (0.5 * h) * rate : m->r[VR_P_HAT + i] + h * rate;
+        if (somo)
+            m->r[VR_SIGMA + i] = disc == DISC_IMPLICIT ? ST_X(i) : m->r[VR_SIGMA + i] + h * m->r[VR_SOMO_Q + i] * ST_SGN(i);
     }
+    ST_H = h;
     /* the outputs stay r_k (those of the sample just stepped) until an input is set again */
     return fmi2OK;
 }

@@ -95,7 +95,8 @@ def observer_spec(n: int) -> ModelSpec:
     v += _vec("ddq", "DDQ", n, type=R, causality="input", unit="rad/s2", description="joint acceleration (threshold)")
     for i in range(n):
         v.append(Var(f"tau_ext[{i + 1}]", R, "output", unit="N.m", group="TAU_EXT",
-                     description="estimated external torque r_k", deps=(f"p[{i + 1}]",)))
+                     description="estimated external torque r_k",
+                     deps=(f"p[{i + 1}]", f"tau[{i + 1}]", f"beta[{i + 1}]")))  # tau, beta: GM tustin
     v += _vec("gm.K", "GM_K", n, type=R, causality="parameter", start=_p(T1["GM"].K), unit="1/s",
               rule="positive", description="GM gain, eq. (14)")
     v += _vec("somo.T", "SOMO_T", n, type=R, causality="parameter", start=_p(T1["SOMO"].T), rule="positive",
@@ -130,10 +131,14 @@ def observer_spec(n: int) -> ModelSpec:
                  description="gamma of exp(-gamma dq^2), eq. (43)"))
     v += _vec("threshold", "THRESHOLD", n, type=R, causality="parameter", start=1.0, unit="N.m", rule="nonneg",
               description="fixed threshold on |r| when the TVDT is disabled")
-    v += _vec("p_hat", "P_HAT", n, type=R, causality="local", unit="N.m.s", description="momentum estimate")
+    v += _vec("p_hat", "P_HAT", n, type=R, causality="local", unit="N.m.s",
+              description="momentum estimate (GM tustin: its known part)")
     v += _vec("sigma", "SIGMA", n, type=R, causality="local", unit="N.m", description="SOMO integral state")
     v.append(Var("observer", "Integer", "parameter", start=3, rule="range", min=1, max=3, group="OBSERVER",
                  description="1 GM, 2 SOMO, 3 NSOMO"))
+    v.append(Var("discretization", "Integer", "parameter", start=0, rule="range", min=0, max=3,
+                 group="DISCRETIZATION", description="0 euler (eqs. 14-18 explicit), 1 implicit (SOMO, NSOMO), "
+                 "2 exact / 3 tustin (GM); see docs/fmu.md"))
     all_inputs = tuple(x.name for x in v if x.causality == "input" and x.group in ("P", "Q", "DQ", "DDQ"))
     v.append(Var("collided_link", "Integer", "output", group="COLLIDED_LINK", deps=all_inputs,
                  description="eq. (50): highest flagged joint, 0 = none"))
@@ -146,7 +151,7 @@ def observer_spec(n: int) -> ModelSpec:
                      deps=(f"p[{i + 1}]", f"q[{i + 1}]", f"dq[{i + 1}]", f"ddq[{i + 1}]"),
                      description="indicator eq. (49)"))
     return ModelSpec("nsomo_observer", f"GM/SOMO/NSOMO momentum observer with TVDT detection, {n} joints", n, v,
-                     n_state=2 * n + 1,
+                     n_state=3 * n + 4,
                      sources=("common/fmi2_glue.c", "observer/model.c"))
 
 

@@ -1,0 +1,178 @@
+"""The observers' discretisations: each checked against an independent reference (scipy's discretised
+filters, a bracketing root finder, the set-valued inclusion it solves, closed-form orbits)."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import scipy.signal as sig
+from scipy.optimize import brentq
+
+from nsomo_cosim.observers import PAPER_TABLE1, make_observer, observer_from_params, run_observer
+from nsomo_cosim.reaching_laws import NRL_IMPLICIT_MAX_ITER, nrl_implicit
+
+
+def _momentum(d, h, rule="zoh"):
+    """The momentum of a plant with tau = beta = 0 driven by ``d`` (N, n): held (``zoh``) or trapezoidal."""
+    inc = h * d[:-1] if rule == "zoh" else 0.5 * h * (d[:-1] + d[1:])
+    return np.concatenate([np.zeros((1, d.shape[1])), np.cumsum(inc, 0)])
+
+
+@pytest.mark.parametrize("fs,K", [(100, 7.5), (100, 50.0), (1000, 200.0)])
+@pytest.mark.parametrize("disc,method,rule", [("exact", "zoh", "zoh"), ("tustin", "bilinear", "trapezoid")])
+def test_gm_exact_and_tustin_are_the_sampled_first_order_filter(fs, K, disc, method, rule):
+    h = 1.0 / fs
+    t = h * np.arange(int(4 / h))
+    rng = np.random.default_rng(fs)
+    d = np.repeat(rng.normal(0, 2, (int(np.ceil(t.size / 7)), 2)), 7, 0)[:t.size]  # piecewise constant
+    d[:7] = 0.0  # no external torque at the start (the observers' r_0 = 0)
+    z = np.zeros_like(d)
+    r = run_observer(make_observer("GM", 2, K=K, discretization=disc), t, z, _momentum(d, h, rule), z)
+    num, den, _ = sig.cont2discrete(([K], [1.0, K]), h, method)
+    y = sig.lfilter(num.ravel(), den, d, axis=0)
+    assert np.max(np.abs(r - y)) <= 1e-12 * max(1.0, np.abs(y).max())
+    # explicit Euler is not that filter (its pole is 1 - K h, not exp(-K h))
+    r_e = run_observer(make_observer("GM", 2, K=K), t, z, _momentum(d, h, rule), z)
+    assert np.max(np.abs(r_e - y)) > 1e-3
+
+
+def _log_lhs(z, h, k, mu, alpha, beta, k2):
+    """ln(a + h phi(a)) at a = e^z, written as log-sum-exps (not the solver's form), finite for any z."""
+    g = k / (mu + (1 - mu) * math.exp(-alpha * math.exp(z)))
+    log_psi = np.logaddexp((1 - beta) * z, math.log(k2) + (1 + beta) * z)
+    return float(np.logaddexp(z, math.log(h * g) + log_psi))
+
+
+def test_nrl_implicit_root_to_machine_precision_within_the_cap():
+    worst = 0
+    for k, mu, alpha, beta, k2 in [(15, 0.6, 10, 0.4, 1), (500, 0.05, 1e4, 0.02, 50), (0.1, 0.99, 1e-3, 0.98, 1e-3)]:
+        for h in (1e-5, 1e-3, 1e-2, 1.0):
+            c = np.logspace(-300, 6, 400)
+            a, phi, it = nrl_implicit(c, h, k, mu, alpha, beta, k2)
+            worst = max(worst, int(it.max()))
+            for ci, ai in zip(c[::10], a[::10], strict=True):
+                # an independent bracketing solver on the same equation in ln a
+                lo = math.log(ci)
+                while _log_lhs(lo, h, k, mu, alpha, beta, k2) > math.log(ci):
+                    lo -= 50.0
+                z = brentq(lambda x, ci=ci: _log_lhs(x, h, k, mu, alpha, beta, k2) - math.log(ci), lo, math.log(ci),
+                           xtol=1e-14, rtol=4 * np.finfo(float).eps)
+                ref = math.exp(z)
+                if ref > 1e-290:  # representable with full precision
+                    assert ai == pytest.approx(ref, rel=1e-12 * max(1.0, abs(z)))
+                else:
+                    assert ai <= 1e-280
+            big = a > 1e-290
+            assert np.all(np.abs(a + h * phi - c)[big] <= 1e-13 * c[big])  # the equation holds to round-off
+            assert np.all((a >= 0) & (a <= c) & (phi > 0) & (h * phi <= c * (1 + 1e-15)))
+    assert worst < NRL_IMPLICIT_MAX_ITER  # never stopped by the cap
+    a, phi, it = nrl_implicit(np.zeros(3), 1e-3, 15, 0.6, 10, 0.4, 1)
+    assert not a.any() and not phi.any() and not it.any()
+
+
+def test_implicit_somo_solves_the_set_valued_inclusion():
+    """e+ = pt - h u, u = T |e+|^(1/2) s + sigma+, sigma+ = sigma + h Q s, s in Sgn(e+) (Brogliato et al. 2020)."""
+    rng = np.random.default_rng(3)
+    T, Q, h = 10.0, 20.0, 1e-2
+    obs = make_observer("SOMO", 1, T=T, Q=Q, discretization="implicit", residual="full")
+    hits_inside = 0
+    for _ in range(2000):
+        pt, sigma = rng.normal(0, 10.0 ** rng.uniform(-5, 1)), rng.normal(0, 3)
+        obs.reset(np.zeros(1))
+        obs.sigma, obs._h = np.array([sigma]), h
+        u = obs.residual(np.array([pt]))[0]
+        sn = obs._sigma_next[0]
+        s = (sn - sigma) / (h * Q)
+        x = (u - sn) / (T * s) if s != 0 else 0.0  # |e+|^(1/2) from u = T |e+|^(1/2) s + sigma+
+        assert abs(s) <= 1 + 1e-12 and x >= -1e-12
+        e_new = x * x * math.copysign(1.0, s)
+        assert e_new + h * u == pytest.approx(pt, abs=1e-12 * max(1.0, abs(pt)))  # e+ = pt - h u
+        if abs(x) > 1e-9:
+            assert abs(s) == pytest.approx(1.0, abs=1e-12)  # off the sliding set: s = sgn(e+)
+        else:  # on it: s is the multiplier in [-1, 1]
+            hits_inside += 1
+    assert 20 < hits_inside < 1980  # both branches exercised
+
+
+def _error_dynamics(fs, t_final=6.0):
+    h = 1.0 / fs
+    t = h * np.arange(int(round(t_final / h)))
+    d = np.where((t >= 1.0) & (t < 3.0), 0.5, 0.0)[:, None] * np.ones((1, 2))
+    return t, d, _momentum(d, h)
+
+
+@pytest.mark.parametrize("fs", [100, 1000])
+def test_implicit_removes_the_period_two_orbit_at_zero_torque(fs):
+    from analysis.theorems import PAPER, discrete_nsomo
+
+    t, d, p = _error_dynamics(fs)
+    z = np.zeros_like(p)
+    tail = t >= 4.0
+    band = {}
+    for name in ("SOMO", "NSOMO"):
+        for disc in ("euler", "implicit"):
+            obs = make_observer(name, 2, discretization=disc)
+            band[name, disc] = np.ptp(run_observer(obs, t, z, p, z)[tail], axis=0).max()
+    # the explicit NSOMO sits on the analytic period-2 orbit r = +-2 x_c / h (theorems.discrete_nsomo)
+    orbit = discrete_nsomo(1.0 / fs, PAPER)["analytic_period2_r"]
+    assert band["NSOMO", "euler"] == pytest.approx(2 * orbit, rel=1e-3)
+    assert band["NSOMO", "implicit"] <= band["NSOMO", "euler"] / 10
+    # the explicit SOMO's sigma moves in steps of Q h
+    assert band["SOMO", "euler"] >= 20.0 / fs * (1 - 1e-9)
+    assert band["SOMO", "implicit"] <= band["SOMO", "euler"] / 10
+
+
+def test_implicit_somo_holds_a_constant_torque_exactly_after_finitely_many_steps():
+    t, d, p = _error_dynamics(100)
+    z = np.zeros_like(p)
+    r = run_observer(make_observer("SOMO", 2, discretization="implicit"), t, z, p, z)
+    hold = (t > 2.0) & (t < 3.0)
+    assert np.max(np.abs(r[hold] - 0.5)) <= 1e-12
+    r_e = run_observer(make_observer("SOMO", 2), t, z, p, z)
+    assert np.max(np.abs(r_e[hold] - 0.5)) > 0.05
+
+
+@pytest.mark.parametrize("kind,disc", [("GM", "exact"), ("GM", "tustin"), ("SOMO", "implicit"), ("NSOMO", "implicit")])
+def test_batch_with_per_member_gains_equals_single_runs(kind, disc):
+    rng = np.random.default_rng(1)
+    B, n, N, h = 3, 2, 400, 1e-2
+    t = h * np.arange(N)
+    tau, beta = rng.normal(0, 1, (N, B, n)), rng.normal(0, 1, (N, B, n))
+    p = np.cumsum(h * (tau - beta + np.sin(t)[:, None, None]), 0)
+    base = dataclasses.replace(PAPER_TABLE1[kind], discretization=disc)
+    gain = {"GM": "K", "SOMO": "Q", "NSOMO": "k"}[kind]
+    vals = np.array([0.5, 1.0, 2.0])[:, None] * getattr(base, gain)
+    batch = run_observer(observer_from_params(dataclasses.replace(base, **{gain: vals}), n), t, tau, p, beta)
+    for b in range(B):
+        one = run_observer(observer_from_params(dataclasses.replace(base, **{gain: vals[b, 0]}), n), t, tau[:, b],
+                           p[:, b], beta[:, b])
+        np.testing.assert_allclose(batch[:, b], one, rtol=0, atol=1e-12)
+
+
+def test_discretization_is_validated_with_the_allowed_names():
+    with pytest.raises(ValueError, match="gm.discretization must be one of 'euler', 'exact', 'tustin'"):
+        make_observer("GM", 2, discretization="implicit")
+    with pytest.raises(ValueError, match="nsomo.discretization must be one of 'euler', 'implicit', got 'exact'"):
+        make_observer("NSOMO", 2, discretization="exact")
+    with pytest.raises(ValueError, match="somo.discretization"):
+        make_observer("SOMO", 2, discretization=1)
+    obs = make_observer("GM", 2, discretization="tustin")
+    obs.reset(np.zeros(2))
+    obs.step(np.zeros(2), np.zeros(2), np.zeros(2), 1e-3)
+    with pytest.raises(ValueError, match="needs this sample's tau and beta"):
+        obs.residual(np.ones(2))
+
+
+def test_the_key_works_in_scenario_and_observer_files(tmp_path):
+    from analysis.scenarios import two_dof
+    from nsomo_cosim import detector_model as DM
+
+    cfg = two_dof.config_from_dict({"observers": {"NSOMO": {"discretization": "implicit"},
+                                                  "GM": {"K": 7.5, "discretization": "exact"}}})
+    assert cfg.observers["NSOMO"].discretization == "implicit"
+    assert cfg.to_dict()["observers"]["GM"]["discretization"] == "exact"
+    obs = DM.observers_from_dict({"SOMO": {"T": 10.0, "Q": 200.0, "discretization": "implicit"}})
+    assert obs["SOMO"].discretization == "implicit"
+    with pytest.raises(ValueError, match="discretization"):
+        two_dof.config_from_dict({"observers": {"GM": {"discretization": "implicit"}}})
