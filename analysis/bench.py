@@ -23,6 +23,7 @@ from nsomo_cosim.resources import fmu_sources
 from nsomo_cosim.results import versions
 
 TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_step_ns_n7": 200.0,
+           "c_nsomo_implicit_step_ns_n7": 2000.0, "c_nsomo_implicit_wide_step_ns_n7": 2000.0,
            "fmu_step_us_n7": 15.0, "rtf_paper2dof_python": 20.0, "rtf_panda": 3.0}
 
 
@@ -31,9 +32,9 @@ def _stats(samples, unit):
             "unit": unit}
 
 
-def _time_observer(kind, n, batch=None, steps=2000, repeats=5):
+def _time_observer(kind, n, batch=None, steps=2000, repeats=5, discretization="euler"):
     shape = (n,) if batch is None else (batch, n)
-    o = make_observer(kind, n)
+    o = make_observer(kind, n, discretization=discretization)
     o.reset(np.zeros(shape))
     rng = np.random.default_rng(0)
     p, tau, beta = rng.random(shape), rng.random(shape), rng.random(shape)
@@ -41,7 +42,7 @@ def _time_observer(kind, n, batch=None, steps=2000, repeats=5):
     for _ in range(repeats):
         t0 = time.perf_counter()
         for _ in range(steps):
-            o.residual(p)
+            o.residual(p, tau, beta)
             o.advance(tau, beta, 1e-3)
         out.append((time.perf_counter() - t0) / steps * 1e6)
     return out
@@ -56,6 +57,11 @@ def bench_observers(quick):
         for b in (1, 10, 100, 1000, 10000):
             s = _time_observer(kind, 7, batch=b, steps=max(20, steps // max(1, b // 100)), repeats=3)
             res[f"{kind}_n7_batch{b}_per_instance"] = _stats([x / b for x in s], "us/step/instance")
+    for kind, disc in (("GM", "exact"), ("GM", "tustin"), ("SOMO", "implicit"), ("NSOMO", "implicit")):
+        res[f"{kind}_{disc}_n7"] = _stats(_time_observer(kind, 7, steps=steps, discretization=disc), "us/step")
+    res["NSOMO_implicit_n7_batch1000_per_instance"] = _stats(
+        [x / 1000 for x in _time_observer("NSOMO", 7, batch=1000, steps=20, repeats=3, discretization="implicit")],
+        "us/step/instance")
     return res
 
 
@@ -89,8 +95,12 @@ def bench_c(quick):
     res = {}
     for line in out.stdout.split("\n"):
         if line.strip():
-            k, *ns, _ = line.split()
-            res[f"{k}_n7"] = {**_stats([float(x) for x in ns], "ns/step"), "note": "5 repeats, -O2"}
+            obs, disc, inp, *ns, worst, iters, most, _ = line.split()
+            key = f"{obs}_n7" if disc == "euler" else f"{obs}_{disc}_{inp}_n7"
+            res[key] = {**_stats([float(x) for x in ns], "ns/step"), "note": "5 repeats, -O2",
+                        "worst_block_ns": float(worst), "input": inp}
+            if obs == "NSOMO" and disc == "implicit":
+                res[key].update(iterations_mean=float(iters), iterations_max=int(float(most)))
     return res
 
 
@@ -212,10 +222,13 @@ def run_bench(out, quick=False):
     measured = {"nsomo_step_us_n7": get("observer_step_us", "NSOMO_n7"),
                 "nsomo_per_instance_us_batch1000": get("observer_step_us", "NSOMO_n7_batch1000_per_instance"),
                 "c_step_ns_n7": get("c_step_ns", "NSOMO_n7"),
+                "c_nsomo_implicit_step_ns_n7": get("c_step_ns", "NSOMO_implicit_typical_n7"),
+                "c_nsomo_implicit_wide_step_ns_n7": get("c_step_ns", "NSOMO_implicit_wide_n7"),
                 "fmu_step_us_n7": get("fmu_step_us", "NSOMO_n7_exchange"),
                 "rtf_paper2dof_python": get("rtf", "paper2dof_python"),
                 "rtf_panda": get("rtf", "panda_sine_3_observers")}
-    lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7"}
+    lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
+                       "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7"}
     result["targets"] = {k: {"target": TARGETS[k], "measured": v,
                              "met": bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
                              "ratio_measured_to_target": v / TARGETS[k]} for k, v in measured.items()}

@@ -71,10 +71,12 @@ def _isolability(args):
 
 
 def register(sub):
+    from .discretization import register as _discretization
     from .m0609 import register as _m0609
     from .panda_sessions import register as _panda_sessions
 
     _m0609(sub)
+    _discretization(sub)
     _panda_sessions(sub)
     p = sub.add_parser("isolability", help="where on the Panda eq. (50) can name the touched link at all "
                        "(exact torques of normal pushes on the collision meshes)",

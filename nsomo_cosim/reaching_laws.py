@@ -191,6 +191,7 @@ def nrl_implicit(c, h, k, mu, alpha, beta, k2=1.0):
     iterations = np.zeros(shape, dtype=int)
     # With ab = a^beta: a + h phi(a) = a^(1-beta) W, W = ab + h g (1 + k2 ab^2), so G = (1-beta) z - ln c + ln W:
     # every quantity stays representable even where a itself underflows.
+    phi = np.zeros(shape)
     for _ in range(NRL_IMPLICIT_MAX_ITER):
         if not active.any():
             break
@@ -200,23 +201,23 @@ def nrl_implicit(c, h, k, mu, alpha, beta, k2=1.0):
         D = mu + (1.0 - mu) * E
         hg = h * k / D
         ab2 = ab * ab
-        W = ab + hg * (1.0 + k2 * ab2)
+        tail = hg * (1.0 + k2 * ab2)
+        W = ab + tail
         G = (1.0 - beta) * z - lc + np.log(W)
-        dG = (1.0 - beta) + (beta * ab + hg * (a * (1.0 - mu) * alpha * E / D) * (1.0 + k2 * ab2)
-                             + 2.0 * beta * hg * k2 * ab2) / W
+        dg = a * (1.0 - mu) * alpha * E / D  # d ln g / dz
+        dG = (1.0 - beta) + (beta * ab + hg * dg * (1.0 + k2 * ab2) + 2.0 * beta * hg * k2 * ab2) / W
         z_hi = np.where(active & (G > 0.0), z, z_hi)
         z_lo = np.where(active & (G <= 0.0), z, z_lo)
         zn = z - G / dG
         zn = np.where((zn >= z_lo) & (zn <= z_hi), zn, 0.5 * (z_lo + z_hi))
+        # phi at zn from this evaluation: phi(z) = (c/h) (tail/W) e^G, and d ln phi/dz = s; the step is below
+        # NRL_IMPLICIT_TOL when the loop ends, so exp(G + s dz) to second order is exact to round-off
+        s_ = (1.0 - beta) + dg + 2.0 * beta * k2 * ab2 / (1.0 + k2 * ab2)
+        x = G + s_ * (zn - z)
+        phi = np.where(active, (c / h) * (tail / W) * (1.0 + x + 0.5 * x * x), phi)
         step = np.abs(zn - z)
         z = np.where(active, zn, z)
         iterations += active
         active &= (step > NRL_IMPLICIT_TOL) & (G != 0.0)
-    a = np.exp(z)
-    ab = np.exp(beta * z)
-    hg = h * k / (mu + (1.0 - mu) * np.exp(-alpha * a))
-    tail = hg * (1.0 + k2 * (ab * ab))
-    # phi(a) = g a^(1-beta) (1 + k2 ab^2) with a^(1-beta) = c / W at the root: no underflow for tiny c
-    phi = np.where(pos, (c / h) * (tail / (ab + tail)), 0.0)
-    a = np.where(pos, a, 0.0)
+    a = np.where(pos, np.exp(z), 0.0)
     return a, phi, iterations

@@ -3,6 +3,7 @@
 import json
 
 from analysis import bench
+from nsomo_cosim.reaching_laws import NRL_IMPLICIT_MAX_ITER
 
 
 def test_observer_and_c_benchmarks_report(tmp_path):
@@ -12,6 +13,11 @@ def test_observer_and_c_benchmarks_report(tmp_path):
     c = bench.bench_c(quick=True)
     assert "error" not in c, c
     assert c["NSOMO_n7"]["unit"] == "ns/step" and c["NSOMO_n7"]["median"] > 0
+    for k in ("GM_exact_typical_n7", "GM_tustin_typical_n7", "SOMO_implicit_typical_n7", "NSOMO_implicit_wide_n7"):
+        assert c[k]["median"] > 0, k
+    wide = c["NSOMO_implicit_wide_n7"]
+    # the root finder's iterations, counted by the C code itself, stay far below the cap on every regime
+    assert 1.0 <= wide["iterations_mean"] <= wide["iterations_max"] < NRL_IMPLICIT_MAX_ITER
 
 
 def test_scaling_plot(tmp_path):

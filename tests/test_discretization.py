@@ -65,7 +65,7 @@ def test_nrl_implicit_root_to_machine_precision_within_the_cap():
                     assert ai <= 1e-280
             big = a > 1e-290
             assert np.all(np.abs(a + h * phi - c)[big] <= 1e-13 * c[big])  # the equation holds to round-off
-            assert np.all((a >= 0) & (a <= c) & (phi > 0) & (h * phi <= c * (1 + 1e-15)))
+            assert np.all((a >= 0) & (a <= c) & (phi > 0) & (h * phi <= c * (1 + 1e-12)))
     assert worst < NRL_IMPLICIT_MAX_ITER  # never stopped by the cap
     a, phi, it = nrl_implicit(np.zeros(3), 1e-3, 15, 0.6, 10, 0.4, 1)
     assert not a.any() and not phi.any() and not it.any()

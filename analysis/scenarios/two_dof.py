@@ -197,7 +197,7 @@ def load_config(path: str | Path | None = None, **overrides) -> TwoDofConfig:
     return config_from_dict(data)
 
 
-def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "python") -> Master:
+def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "python", disturbance=None) -> Master:
     """Build the closed loop of the scenario: one wiring for both backends.
 
     Parameters
@@ -206,6 +206,9 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "
         Noise seeds; more than one runs a batch (leading axis) in one pass.
     observers : dict name -> MomentumObserver, optional
         Override the observers built from ``cfg.observers`` (Python backend).
+    disturbance : JointProfiles, optional
+        The external torque (default: Section 5's), integrated exactly at its jumps by the Python plant
+        (``disturbance_coupling = "exact"``) or sampled and held; the FMU plant has only Section 5's.
     backend : {"python", "fmu"}
         The plant and the observers as Python blocks, or as the native FMUs (``--backend fmu``): the
         controller, sensor and model-term blocks stay in Python; the plant FMU applies the Section 5
@@ -218,7 +221,10 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "
     batch = len(seeds) > 1
     exact = cfg.disturbance_coupling == "exact"
     arm = TwoLinkArm()  # the observer's and controller's model: exact, as in the paper's Section 5
-    dist = paper_2dof_disturbance()
+    if disturbance is not None and backend != "python":
+        raise ValueError("a disturbance other than Section 5's needs backend='python' (the plant FMU has only "
+                         "that one)")
+    dist = paper_2dof_disturbance() if disturbance is None else disturbance
     if backend == "python":
         q0 = np.zeros((len(seeds), 2)) if batch else np.zeros(2)
         plant = PLANTS[cfg.plant]("plant", disturbance=dist if exact else None, substeps=cfg.substeps, q0=q0,

@@ -1,7 +1,11 @@
 /* The observer update alone (no FMI call): model_update_outputs + model_do_step of observer/model.c on a
- * ModelInstance, NJ joints. Prints one line per observer (GM, SOMO, NSOMO):
- * "<observer> <ns per step of repeat 1> ... <ns per step of repeat 5> <last output>".
+ * ModelInstance, NJ joints, for every observer and discretisation. Prints one line per pair:
+ * "<observer> <discretization> <input> <ns/step, repeat 1> ... <repeat 5> <max ns/step> <mean iterations per joint>
+ *  <most iterations on one joint> <last output>".
+ * Inputs: "typical" (a 97-sample sawtooth of the momentum, 1e-3 N.m.s steps) and, for the implicit NSOMO, "wide"
+ * (momentum errors log-uniform over 1e-12 .. 1e3 N.m.s, random signs: every regime of the root finder).
  * Built and run by `nsomo-cosim bench`. */
+#include <math.h>
 #include <stdio.h>
 #include <string.h>
 #include <time.h>
@@ -19,29 +23,59 @@ static double now(void) {
     return ts.tv_sec + 1e-9 * ts.tv_nsec;
 }
 
+#define N_WIDE 4096
+static double wide[N_WIDE];
+
+static void run(int obs, int disc, const char *oname, const char *dname, int use_wide, long steps) {
+    static ModelInstance m;
+    memset(&m, 0, sizeof m);
+    for (int i = 0; i < N_REAL; ++i) m.r[i] = REAL_VARS[i].start;
+    m.iv[IX_OBSERVER] = obs;
+    m.iv[IX_DISCRETIZATION] = disc;
+    double ns[5], worst = 0.0, iters = 0.0, most = 0.0;
+    const double h = 1e-3;
+    for (int rep = 0; rep < 5; ++rep) {
+        double t0 = now(), tk = t0;
+        for (long k = 0; k < steps; ++k) {
+            for (int i = 0; i < NJ; ++i) {
+                /* the wide input sets p so that p - p^ is the drawn error (p^ as it stands) */
+                m.r[VR_P + i] = use_wide ? m.r[VR_P_HAT + i] + wide[(k * NJ + i) % N_WIDE] : 1e-3 * (double)((k + i) % 97);
+                m.r[VR_TAU + i] = 0.5;
+                m.r[VR_BETA + i] = 0.2;
+            }
+            model_update_outputs(&m);
+            model_do_step(&m, 0.0, h);
+            if (rep == 4) {
+                iters += m.st[3 * NJ + 2];
+                if (m.st[3 * NJ + 3] > most) most = m.st[3 * NJ + 3];
+                if ((k & 1023) == 1023) { /* the slowest block of 1024 steps */
+                    const double t1 = now();
+                    if ((t1 - tk) / 1024 > worst) worst = (t1 - tk) / 1024;
+                    tk = t1;
+                }
+            }
+        }
+        ns[rep] = (now() - t0) / steps * 1e9;
+    }
+    printf("%s %s %s %.2f %.2f %.2f %.2f %.2f %.2f %.3f %.0f %.6g\n", oname, dname, use_wide ? "wide" : "typical",
+           ns[0], ns[1], ns[2], ns[3], ns[4], worst * 1e9, iters / ((double)steps * NJ), most, m.r[VR_TAU_EXT]);
+}
+
 int main(int argc, char **argv) {
     long steps = argc > 1 ? atol(argv[1]) : 2000000;
-    static ModelInstance m;
-    for (int obs = 1; obs <= 3; ++obs) {
-        memset(&m, 0, sizeof m);
-        for (int i = 0; i < N_REAL; ++i) m.r[i] = REAL_VARS[i].start;
-        m.iv[IX_OBSERVER] = obs;
-        double ns[5];
-        for (int rep = 0; rep < 5; ++rep) {
-            double t0 = now();
-            for (long k = 0; k < steps; ++k) {
-                for (int i = 0; i < NJ; ++i) {
-                    m.r[VR_P + i] = 1e-3 * (double)((k + i) % 97);
-                    m.r[VR_TAU + i] = 0.5;
-                    m.r[VR_BETA + i] = 0.2;
-                }
-                model_update_outputs(&m);
-                model_do_step(&m, 0.0, 1e-3);
-            }
-            ns[rep] = (now() - t0) / steps * 1e9;
-        }
-        printf("%s %.2f %.2f %.2f %.2f %.2f %.6g\n", obs == 1 ? "GM" : (obs == 2 ? "SOMO" : "NSOMO"), ns[0], ns[1],
-               ns[2], ns[3], ns[4], m.r[VR_TAU_EXT]);
+    unsigned long long s = 88172645463325252ull; /* xorshift64 */
+    for (int j = 0; j < N_WIDE; ++j) {
+        s ^= s << 13; s ^= s >> 7; s ^= s << 17;
+        const double u = (double)(s >> 11) / 9007199254740992.0;
+        wide[j] = ((s & 1) ? 1.0 : -1.0) * pow(10.0, -12.0 + 15.0 * u);
     }
+    run(OBS_GM, DISC_EULER, "GM", "euler", 0, steps);
+    run(OBS_GM, DISC_EXACT, "GM", "exact", 0, steps);
+    run(OBS_GM, DISC_TUSTIN, "GM", "tustin", 0, steps);
+    run(OBS_SOMO, DISC_EULER, "SOMO", "euler", 0, steps);
+    run(OBS_SOMO, DISC_IMPLICIT, "SOMO", "implicit", 0, steps);
+    run(OBS_NSOMO, DISC_EULER, "NSOMO", "euler", 0, steps);
+    run(OBS_NSOMO, DISC_IMPLICIT, "NSOMO", "implicit", 0, steps);
+    run(OBS_NSOMO, DISC_IMPLICIT, "NSOMO", "implicit", 1, steps);
     return 0;
 }

@@ -49,7 +49,7 @@ static double sgn(double x) { return (x > 0) - (x < 0); }
 
 void model_reset(ModelInstance *m) { (void)m; }
 
-/* |e+| = the root a of a + h phi(a) = c (c > 0), and phi(a): nsomo_cosim.reaching_laws.nrl_implicit, the same
+/* ln|e+| = ln of the root a of a + h phi(a) = c (c > 0), and phi(a): nsomo_cosim.reaching_laws.nrl_implicit, the same
  * operations in the same order. */
 static double nrl_implicit(double c, double h, double k, double mu, double alpha, double beta, double k2,
                            double *phi, int *iterations) {
@@ -60,27 +60,31 @@ static double nrl_implicit(double c, double h, double k, double mu, double alpha
     double z = z_hi;
     int it = 0;
     /* with ab = a^beta: a + h phi(a) = a^(1-beta) W, W = ab + h g (1 + k2 ab^2); G = (1-beta) z - ln c + ln W */
+    double ph = 0.0;
     while (it < NRL_IMPLICIT_MAX_ITER) {
         const double a = exp(z), ab = exp(beta * z);
         const double E = exp(-alpha * a), D = mu + (1.0 - mu) * E;
         const double hg = h * k / D, ab2 = ab * ab;
-        const double W = ab + hg * (1.0 + k2 * ab2);
+        const double tail = hg * (1.0 + k2 * ab2);
+        const double W = ab + tail;
         const double G = (1.0 - beta) * z - lc + log(W);
-        const double dG = (1.0 - beta) + (beta * ab + hg * (a * (1.0 - mu) * alpha * E / D) * (1.0 + k2 * ab2)
-                                          + 2.0 * beta * hg * k2 * ab2) / W;
+        const double dg = a * (1.0 - mu) * alpha * E / D;
+        const double dG = (1.0 - beta) + (beta * ab + hg * dg * (1.0 + k2 * ab2) + 2.0 * beta * hg * k2 * ab2) / W;
         if (G > 0.0) z_hi = z; else z_lo = z;
         double zn = z - G / dG;
         if (!(zn >= z_lo && zn <= z_hi)) zn = 0.5 * (z_lo + z_hi);
+        /* phi at zn from this evaluation (see reaching_laws.nrl_implicit) */
+        const double s_ = (1.0 - beta) + dg + 2.0 * beta * k2 * ab2 / (1.0 + k2 * ab2);
+        const double x = G + s_ * (zn - z);
+        ph = (c / h) * (tail / W) * (1.0 + x + 0.5 * x * x);
         const double step = fabs(zn - z);
         z = zn;
         ++it;
         if (!(step > NRL_IMPLICIT_TOL && G != 0.0)) break;
     }
     *iterations = it;
-    const double a = exp(z), ab = exp(beta * z);
-    const double tail = h * k / (mu + (1.0 - mu) * exp(-alpha * a)) * (1.0 + k2 * (ab * ab));
-    *phi = (c / h) * (tail / (ab + tail)); /* g a^(1-beta) (1 + k2 ab^2), a^(1-beta) = c/W at the root */
-    return a;
+    *phi = ph;
+    return z;
 }
 
 fmi2Status model_exit_init(ModelInstance *m) {

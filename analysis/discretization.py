@@ -1,0 +1,204 @@
+"""The observers' discretisations compared where robots run them: ``nsomo-cosim discretization --out DIR``.
+
+For GM (``euler``, ``exact``, ``tustin``), SOMO and NSOMO (``euler``, ``implicit``), at 100 Hz and 1 kHz:
+
+1. **2-link step test**: the 2-DOF arm of Section 5 under the paper's PD + gravity control, simulated at
+   1 kHz (RK4, jumps integrated exactly) with an external torque of 0.5 N·m on both joints on
+   ``[1, 3)`` s; the observers, with the paper's gains (Table 1), run on the log at the rate (every
+   sample at 1 kHz, every tenth at 100 Hz: the controller of a real arm runs faster than its log).
+   Noise-free, and with the paper's sensor noise (uniform, 6e-4 on q, dq and tau). Measured: the
+   chatter at zero torque (RMS and peak-to-peak of ``r`` on ``[4, 6)`` s, the worse joint), the hold
+   error on ``[2, 3)`` s (``mean(r) - 0.5`` and peak-to-peak), the step delay (the first sample at
+   or after 1 s with ``r_1 >= 0.45`` N·m, minus 1 s) and the IAE over the run (both joints summed).
+2. **paper-2dof** (Section 5: 20 s, paper's noise, the same log sampling): Table 2's metrics.
+3. **Real logs**: the residual RMS on the packaged Panda log (Gaz et al. 2019, 1 kHz, identified
+   model and friction, Table 1 gains) and on the two M0609 free logs (100 Hz, the detector's gains
+   for 100 Hz and its drive model); the M0609 leave-one-session-out false alarms and synthetic-pulse
+   detection (fixed thresholds, safety 1.5, standard metrics) for each discretisation.
+
+Writes ``DIR/report.md``, ``report.html`` and ``discretization.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from nsomo_cosim import detector_model as DM
+from nsomo_cosim.disturbances import JointProfiles, Pulse, paper_2dof_disturbance
+from nsomo_cosim.friction import Sigmoid
+from nsomo_cosim.logs import RobotExtras
+from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params, run_observer
+from nsomo_cosim.offline import run_offline
+from nsomo_cosim.results import result_folder, versions, write_json
+from nsomo_cosim.robot_model import URDFModel
+from plants.panda.gaz_log import gaz_dir, load_gaz_log
+from plants.panda.urdf import load_parameters, write_urdf
+
+from . import m0609
+from ._options import add_out_options
+from ._report import Report
+from .scenarios import two_dof
+
+#: every (observer, discretisation) pair the package ships
+VARIANTS = (("GM", "euler"), ("GM", "exact"), ("GM", "tustin"), ("SOMO", "euler"), ("SOMO", "implicit"),
+            ("NSOMO", "euler"), ("NSOMO", "implicit"))
+RATES_HZ = (100, 1000)
+STEP = 0.5  # N·m, the step test's external torque
+
+
+def variants(gains: dict) -> dict:
+    """``{"GM euler": GMParams(...), ...}``: the gains of ``gains`` (name -> parameters) in every discretisation."""
+    return {f"{k} {d}": dataclasses.replace(gains[k], discretization=d) for k, d in VARIANTS}
+
+
+def loop_log(t_final: float, noise_bound: float, disturbance=None, seed: int = 0) -> dict:
+    """The 2-DOF loop at 1 kHz (the paper's PD + gravity control, RK4): the observers' inputs as logged."""
+    cfg = two_dof.load_config(t_final=t_final, noise_bound=noise_bound, seed=seed)
+    m = two_dof.build_master(cfg, observers={}, disturbance=disturbance)
+    res = m.run(t_final, record=["sensor.tau_meas", "model.p", "model.beta"], progress=False)
+    truth = (disturbance or paper_2dof_disturbance()).sample(res.t)
+    return {"t": res.t, "tau": res["sensor.tau_meas"], "p": res["model.p"], "beta": res["model.beta"], "truth": truth}
+
+
+def observe(log: dict, rate_hz: int, params: dict) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Run every observer of ``params`` on ``log`` sampled at ``rate_hz``; returns ``(t, truth, residuals)``."""
+    every = int(round(1.0 / (rate_hz * float(log["t"][1] - log["t"][0]))))
+    sl = slice(None, None, every)
+    t, tau, p, beta = log["t"][sl], log["tau"][sl], log["p"][sl], log["beta"][sl]
+    res = {k: run_observer(observer_from_params(v, 2), t, tau, p, beta) for k, v in params.items()}
+    return t, log["truth"][sl], res
+
+
+def step_metrics(t, truth, r) -> dict:
+    zero, hold = t >= 4.0, (t >= 2.0) & (t < 3.0)
+    h = float(t[1] - t[0])
+    after = np.nonzero((t >= 1.0 - 1e-9) & (r[:, 0] >= 0.9 * STEP))[0]
+    return {
+        "chatter_rms_nm": float(np.sqrt(np.mean(r[zero] ** 2, axis=0)).max()),
+        "chatter_p2p_nm": float(np.ptp(r[zero], axis=0).max()),
+        "hold_bias_nm": float(np.abs(np.mean(r[hold] - STEP, axis=0)).max()),
+        "hold_p2p_nm": float(np.ptp(r[hold], axis=0).max()),
+        "step_delay_ms": 1e3 * (float(t[after[0]]) - 1.0) if after.size else float("nan"),
+        "iae_nms": float(np.sum(np.abs(r - truth)) * h),
+    }
+
+
+def step_test(t_final: float = 6.0) -> dict:
+    dist = JointProfiles([Pulse(1.0, 3.0, STEP), Pulse(1.0, 3.0, STEP)])
+    out = {}
+    for noise_name, nb in (("noise-free", 0.0), ("paper noise", 6e-4)):
+        log = loop_log(t_final, nb, dist)
+        for rate in RATES_HZ:
+            t, truth, res = observe(log, rate, variants(PAPER_TABLE1))
+            out[f"{noise_name} {rate} Hz"] = {k: step_metrics(t, truth, r) for k, r in res.items()}
+    return out
+
+
+def paper_2dof(t_final: float = 20.0) -> dict:
+    log = loop_log(t_final, 6e-4)
+    out = {}
+    for rate in RATES_HZ:
+        t, truth, res = observe(log, rate, variants(PAPER_TABLE1))
+        out[f"{rate} Hz"] = {k: two_dof.compute_metrics(t, 1.0 / rate, truth, r) for k, r in res.items()}
+    return out
+
+
+def panda_log_noise(tmp) -> dict:
+    """Residual RMS per joint (N·m) on the real Panda log for every discretisation (collision-free)."""
+    log = load_gaz_log(gaz_dir())
+    P = load_parameters(gaz_dir() / "parameters.json")
+    model = URDFModel(write_urdf(tmp / "panda_gaz2019.urdf", P, collision="none"))
+    extras = RobotExtras(robot="panda_gaz2019", friction=Sigmoid(P.phi1, P.phi2, P.phi3))
+    res = run_offline(log, model, extras, observers=variants(PAPER_TABLE1))
+    (tmp / "panda_gaz2019.urdf").unlink()
+    return {k: np.sqrt(np.mean(r ** 2, axis=0)).tolist() for k, r in res["estimates"].items()}
+
+
+def m0609_study(safety: float = 1.5) -> dict:
+    urdf, S = m0609.sessions()
+    obs = variants(DM.default_observers(100.0))
+    model = DM.identify(urdf, S, obs, "fixed", safety, "doosan_m0609")
+    noise = {s.name: {k: np.sqrt(np.mean(r ** 2, axis=0)).tolist()
+                      for k, r in DM.residuals(s, model.drive, obs).items()} for s in S}
+    loso = DM.leave_one_out(urdf, S, obs, rule="fixed", safety=safety)
+    return {"residual_rms_nm": noise, "leave_one_session_out": loso, "safety": safety}
+
+
+def run_report(out, overwrite: bool = False, quick: bool = False) -> dict:
+    t0 = time.perf_counter()
+    with result_folder(out, overwrite=overwrite) as tmp:
+        data = {"step_test": step_test(), "paper_2dof": paper_2dof(8.0 if quick else 20.0)}
+        if not quick:
+            data["panda_log_residual_rms_nm"] = panda_log_noise(tmp)
+            data["m0609"] = m0609_study()
+        data["wall_s"] = time.perf_counter() - t0
+        data["versions"] = versions()
+        write_json(tmp / "discretization.json", data)
+        _write_report(tmp, data, quick)
+    return data
+
+
+def _fmt(x, nd=3):
+    return "n/a" if x is None or not np.isfinite(x) else (f"{x:.{nd}g}" if abs(x) < 1e-3 and x != 0 else f"{x:.{nd}f}")
+
+
+def _write_report(tmp, data, quick):
+    R = Report("Observer discretisations: chatter, delay, accuracy and detection")
+    R.p("Regenerate with `nsomo-cosim discretization --out DIR`" + (" (this is the `--quick` run: paper-2dof over "
+        "8 s, no real logs)" if quick else "") + ". Definitions in `analysis/discretization.py`; the schemes in "
+        "`nsomo_cosim/observers.py` and docs/discretization.md.")
+    R.h("2-link step test (0.5 N·m on [1, 3) s, Table 1 gains)")
+    for cond, rows in data["step_test"].items():
+        R.p(f"**{cond}**")
+        R.table(["observer", "chatter at 0: RMS (N·m)", "peak-to-peak (N·m)", "hold bias (N·m)", "hold p-p (N·m)",
+                 "step delay (ms)", "IAE (N·m·s)"],
+                [[k, _fmt(v["chatter_rms_nm"]), _fmt(v["chatter_p2p_nm"]), _fmt(v["hold_bias_nm"]),
+                  _fmt(v["hold_p2p_nm"]), _fmt(v["step_delay_ms"], 1), _fmt(v["iae_nms"])] for k, v in rows.items()])
+    R.h("paper-2dof (Section 5, uniform noise 6e-4)")
+    for rate, rows in data["paper_2dof"].items():
+        R.p(f"**{rate}**")
+        R.table(["observer", "IAE j1 / j2 (N·m·s)", "j1 delay (s)", "j2 settle (s)", "j2 chatter RMS (N·m)"],
+                [[k, " / ".join(_fmt(x) for x in v["iae"]), _fmt(v["j1_delay_s"]), _fmt(v["j2_settle_s"]),
+                  _fmt(v["j2_chatter_rms"])] for k, v in rows.items()])
+    if "panda_log_residual_rms_nm" in data:
+        R.h("Residual RMS on the real Panda log (1 kHz, collision-free; N·m per joint)")
+        R.table(["observer", "RMS per joint (N·m)"],
+                [[k, np.round(v, 3).tolist()] for k, v in data["panda_log_residual_rms_nm"].items()])
+    if "m0609" in data:
+        M = data["m0609"]
+        R.h("Doosan M0609 (100 Hz): residual RMS and leave-one-session-out detection")
+        R.table(["observer"] + [f"RMS on {s} (N·m)" for s in M["residual_rms_nm"]],
+                [[k] + [np.round(M["residual_rms_nm"][s][k], 3).tolist() for s in M["residual_rms_nm"]]
+                 for k in next(iter(M["residual_rms_nm"].values()))])
+        R.p(f"Fixed thresholds, safety {M['safety']}, identified on the other session; standard metrics. Pulses: "
+            "the study's trapezoids, amplitude 2 × the largest threshold among all the observers below (the same "
+            "pulses for every discretisation).")
+        R.table(["left out", "observer", "false-alarm samples", "pulses", "delay median / max (ms)",
+                 "thresholds (N·m)"],
+                [[r["left_out"], k, f"{v['false_alarm_samples']} ({100 * v['false_alarm_fraction']:.2f} %)",
+                  f"{v['pulses_detected']}/{v['pulses']}", f"{v['median_delay_ms']:.0f} / {v['max_delay_ms']:.0f}",
+                  np.round(v["thresholds_nm"], 1).tolist()] for r in M["leave_one_session_out"]
+                 for k, v in r["observers"].items()])
+    R.write(tmp)
+
+
+def register(sub):
+    p = sub.add_parser("discretization", help="the observers' discretisations (euler, implicit, exact, tustin) "
+                       "at 100 Hz and 1 kHz: chatter, delay, IAE, real-log noise, M0609 detection",
+                       description="Compare every observer discretisation on the 2-link step test, paper-2dof and "
+                       "the packaged real logs.")
+    add_out_options(p, "report folder to create")
+    p.add_argument("--quick", action="store_true", help="paper-2dof over 8 s and no real logs (for tests)")
+
+    def _cmd(args):
+        d = run_report(args.out, overwrite=args.overwrite, quick=args.quick)
+        for k, v in d["step_test"]["noise-free 100 Hz"].items():
+            print(f"100 Hz, noise-free: {k:15s} chatter p-p {v['chatter_p2p_nm']:.3g} N·m, step delay "
+                  f"{v['step_delay_ms']:.0f} ms")
+        print(f"wrote {args.out}/report.md, report.html, discretization.json in {d['wall_s']:.0f} s")
+        return 0
+
+    p.set_defaults(func=_cmd)
