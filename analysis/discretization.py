@@ -22,6 +22,7 @@ Writes ``DIR/report.md``, ``report.html`` and ``discretization.json``.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -81,9 +82,38 @@ def step_metrics(t, truth, r) -> dict:
         "chatter_p2p_nm": float(np.ptp(r[zero], axis=0).max()),
         "hold_bias_nm": float(np.abs(np.mean(r[hold] - STEP, axis=0)).max()),
         "hold_p2p_nm": float(np.ptp(r[hold], axis=0).max()),
+        # the period-2 (sample-alternating) component: r_k - 2 r_(k-1) + r_(k-2) is 4A for an orbit +-A, ~0 for
+        # a smooth residual (the common floor of the sampled model, which GM has as well, does not count)
+        "period2_amplitude_nm": float(np.abs(np.diff(r[zero], 2, axis=0)).max() / 4.0),
         "step_delay_ms": 1e3 * (float(t[after[0]]) - 1.0) if after.size else float("nan"),
         "iae_nms": float(np.sum(np.abs(r - truth)) * h),
     }
+
+
+def gm_bandwidths(gains=(7.5, 50.0, 200.0)) -> list[dict]:
+    """GM's discrete transfer ``tau_ext -> r`` for a zero-order-held momentum, per discretisation (python-control):
+    the continuous-equivalent pole ``-ln(z_p)/h`` and the -3 dB frequency, both against ``K`` (rad/s)."""
+    import control as ct
+    from scipy.optimize import brentq
+
+    rows = []
+    for rate in RATES_HZ:
+        h = 1.0 / rate
+        for K in gains:
+            E = math.exp(-K * h)
+            systems = {"euler": ct.tf([K * h], [1.0, -(1.0 - K * h)], dt=h),
+                       "exact": ct.tf([1.0 - E], [1.0, -E], dt=h),
+                       "tustin": ct.tf([K * h], [1.0 + K * h / 2, -(1.0 - K * h / 2)], dt=h)}
+            for name, sys in systems.items():
+                zp = float(np.real(ct.poles(sys)[0]))
+                def gain(w, sys=sys, h=h):
+                    return abs(complex(sys(np.exp(1j * w * h)))) - 1.0 / math.sqrt(2.0)
+                w_n = math.pi / h * (1 - 1e-9)
+                w3 = brentq(gain, 1e-9, w_n) if gain(w_n) < 0 < gain(1e-9) else float("nan")
+                rows.append({"rate_hz": rate, "K": K, "discretization": name, "pole": zp,
+                             "pole_bandwidth_rad_s": -math.log(zp) / h if zp > 0 else float("nan"),
+                             "minus3db_rad_s": w3})
+    return rows
 
 
 def step_test(t_final: float = 6.0) -> dict:
@@ -130,7 +160,8 @@ def m0609_study(safety: float = 1.5) -> dict:
 def run_report(out, overwrite: bool = False, quick: bool = False) -> dict:
     t0 = time.perf_counter()
     with result_folder(out, overwrite=overwrite) as tmp:
-        data = {"step_test": step_test(), "paper_2dof": paper_2dof(8.0 if quick else 20.0)}
+        data = {"step_test": step_test(), "paper_2dof": paper_2dof(8.0 if quick else 20.0),
+                "gm_bandwidth": gm_bandwidths()}
         if not quick:
             data["panda_log_residual_rms_nm"] = panda_log_noise(tmp)
             data["m0609"] = m0609_study()
@@ -153,10 +184,19 @@ def _write_report(tmp, data, quick):
     R.h("2-link step test (0.5 N·m on [1, 3) s, Table 1 gains)")
     for cond, rows in data["step_test"].items():
         R.p(f"**{cond}**")
-        R.table(["observer", "chatter at 0: RMS (N·m)", "peak-to-peak (N·m)", "hold bias (N·m)", "hold p-p (N·m)",
-                 "step delay (ms)", "IAE (N·m·s)"],
-                [[k, _fmt(v["chatter_rms_nm"]), _fmt(v["chatter_p2p_nm"]), _fmt(v["hold_bias_nm"]),
-                  _fmt(v["hold_p2p_nm"]), _fmt(v["step_delay_ms"], 1), _fmt(v["iae_nms"])] for k, v in rows.items()])
+        R.table(["observer", "at 0: RMS (N·m)", "peak-to-peak (N·m)", "period-2 amplitude (N·m)",
+                 "hold bias (N·m)", "hold p-p (N·m)", "step delay (ms)", "IAE (N·m·s)"],
+                [[k, _fmt(v["chatter_rms_nm"]), _fmt(v["chatter_p2p_nm"]), _fmt(v["period2_amplitude_nm"]),
+                  _fmt(v["hold_bias_nm"]), _fmt(v["hold_p2p_nm"]), _fmt(v["step_delay_ms"], 1), _fmt(v["iae_nms"])]
+                 for k, v in rows.items()])
+    R.h("GM: effective bandwidth of each discretisation (zero-order-held momentum)")
+    R.p("The continuous-equivalent pole −ln(z_p)/h and the −3 dB frequency of the discrete transfer τ_ext → r "
+        "(python-control), against the gain K. Only 'exact' has the pole of K/(s + K).")
+    R.table(["rate", "K (rad/s)", "discretisation", "pole bandwidth (rad/s)", "vs K", "−3 dB (rad/s)"],
+            [[f"{b['rate_hz']} Hz", _fmt(b["K"], 1), b["discretization"], _fmt(b["pole_bandwidth_rad_s"], 2),
+              f"{100 * (b['pole_bandwidth_rad_s'] / b['K'] - 1):+.2f} %" if np.isfinite(b["pole_bandwidth_rad_s"])
+              else f"pole {b['pole']:.3g}", _fmt(b["minus3db_rad_s"], 2)]
+             for b in data["gm_bandwidth"]])
     R.h("paper-2dof (Section 5, uniform noise 6e-4)")
     for rate, rows in data["paper_2dof"].items():
         R.p(f"**{rate}**")

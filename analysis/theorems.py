@@ -486,3 +486,120 @@ def discrete_somo(h: float, T: float = 10.0, Q: float = 20.0, tau_ext: float = 1
     # large limit cycle (T too small for Q at this step), which we do not call convergence
     return {"h": h, "T": T, "Q": Q, "tau_ext": tau_ext, "converges": bool(bs <= 10 * Q * h),
             "band_ptilde": bx, "band_sigma": bs, "estimate_band_sigma_Qh": Q * h}
+
+
+# --------------------------------------------------------------------------------------------------
+# The implicit (backward-Euler) updates that ship: discrete counterparts of Theorems 2 and 3
+# --------------------------------------------------------------------------------------------------
+def implicit_nsomo_reaching(h: float, p: NRLParams = PAPER, e0s=None, eps: float = 1e-12, n_max: int = 100000):
+    """The implicit NSOMO error map without disturbance, ``e+ = a(e)`` with ``a + h phi(a) = |e|``
+    (:func:`nsomo_cosim.reaching_laws.nrl_implicit`, what the observer runs), from each ``|e0|``.
+
+    Counts the steps to ``|e| <= eps`` and checks that every step keeps the sign and decreases ``|e|``.
+    The bound it is compared with follows from ``phi(x) >= k x^(1-beta)`` and ``phi(x) >= k k2 x^(1+beta)``
+    (``g >= k``), with ``e_s = (h k)^(1/beta)``:
+
+    * steps with ``e+ >= 1``: ``e+ <= e/(1 + h k k2)``, so at most ``ceil(ln e0 / ln(1 + h k k2))``;
+    * steps with ``e_s/2 < e+ < 1``: ``e+ <= e/(1 + h k)``, so at most ``1 + ceil(ln(2/e_s)/ln(1 + h k))``
+      (``ceil(ln(2 e0/e_s)/ln(1 + h k))`` when ``e0 <= 1``);
+    * below: ``h k e+^(1-beta) <= e`` gives ``e+/e_s <= (e/e_s)^(1/(1-beta))`` (convergence of order
+      ``1/(1-beta)``), so ``ceil(ln(ln(e_s/eps)/ln 2)/ln(1/(1-beta)))`` more steps reach ``eps``.
+
+    In exact arithmetic ``e`` never reaches 0: the root of ``a + h phi(a) = c > 0`` is positive.
+    """
+    from nsomo_cosim.reaching_laws import nrl_implicit
+
+    e0s = np.geomspace(1e-9, 1e4, 27) if e0s is None else np.asarray(e0s, float)
+    es = (h * p.k) ** (1.0 / p.beta)
+    pexp = 1.0 / (1.0 - p.beta)
+    steps, bounds, monotone, positive_after = [], [], True, []
+    for e0 in e0s:
+        e, n = float(e0), 0
+        while e > eps and n < n_max:
+            a = float(nrl_implicit(e, h, p.k, p.mu, p.alpha, p.beta, p.k2)[0])
+            monotone &= 0.0 <= a < e
+            e, n = a, n + 1
+        steps.append(n)
+        lo = min(es / 2, 1.0)
+        n_far = math.ceil(math.log(e0) / math.log1p(h * p.k * p.k2)) if e0 > 1 else 0
+        if e0 > 1:
+            n_mid = 1 + math.ceil(math.log(1.0 / lo) / math.log1p(h * p.k))
+        else:
+            n_mid = math.ceil(math.log(e0 / lo) / math.log1p(h * p.k)) if e0 > lo else 0
+        n_tail = math.ceil(math.log(math.log(es / eps) / math.log(2.0)) / math.log(pexp)) if es / 2 > eps else 0
+        bounds.append(n_far + n_mid + max(n_tail, 0))
+        positive_after.append(e > 0.0)
+    return {"h": h, "eps": eps, "e0": e0s.tolist(), "steps": steps, "bound": bounds, "e_s": es,
+            "monotone_and_sign_kept": bool(monotone), "bound_holds": bool(all(s <= b for s, b in zip(steps, bounds,
+                                                                                                       strict=True))),
+            "still_positive_at_eps": sum(positive_after)}
+
+
+def implicit_nsomo_invariant(h: float, delta: float, p: NRLParams = PAPER, t_final: float = 2.0, seed: int = 0):
+    """Bounded disturbance: ``e_{k+1} = a(e_k) + h d_k``, ``|d_k| <= delta``. The smallest invariant interval
+    is ``|e| <= x* + h delta`` with ``phi(x*) = delta`` (then ``|a(e)| <= x*``): if ``|e| <= x* + h delta`` then
+    ``a(|e|) <= a(x* + h delta) = x*``. Checked from 0 (never left) and from ``|e0| = 1000`` (entered), under
+    a constant, an alternating and a random disturbance, over ``t_final`` s; the constant one attains it."""
+    from nsomo_cosim.reaching_laws import nrl_implicit
+
+    xs = ultimate_bound_exact(delta, p)
+    n_iter = int(round(t_final / h))
+    rng = np.random.default_rng(seed)
+    names = ("constant", "alternating", "random")
+    d = np.stack([np.full(n_iter, delta), delta * (-1.0) ** np.arange(n_iter), rng.uniform(-delta, delta, n_iter)], 1)
+    d = np.concatenate([d, d], 1)  # the same disturbances from the two starts
+    e = np.r_[np.zeros(3), np.full(3, 1e3)]
+    sup_e, sup_a = np.zeros(6), np.zeros(6)
+    for k in range(n_iter):
+        a = nrl_implicit(np.abs(e), h, p.k, p.mu, p.alpha, p.beta, p.k2)[0] * np.sign(e)
+        sup_e, sup_a = np.maximum(sup_e, np.abs(e)), np.maximum(sup_a, np.abs(a))
+        e = a + h * d[k]
+    return {"h": h, "Delta": delta, "x_star": xs, "bound_e": xs + h * delta,
+            "sup_e": dict(zip(names, sup_e[:3].tolist(), strict=True)),
+            "sup_e_plus": dict(zip(names, sup_a[:3].tolist(), strict=True)),
+            "final_from_1e3": dict(zip(names, np.abs(e[3:]).tolist(), strict=True))}
+
+
+def implicit_somo_finite_steps(h: float, T: float = 10.0, Q: float = 20.0, d: float = 1.0, n_max: int = 20000):
+    """Constant disturbance ``d``: the implicit super-twisting reaches the sliding set (``e+ = 0``) and
+    ``sigma = d`` exactly (to the round-off of ``p - p_hat`` over ``h``) in finitely many steps from every
+    start of a grid, and stays. Runs the shipped
+    observer on the momentum of a plant driven by ``d`` (``p_{k+1} = p_k + h d``)."""
+    from nsomo_cosim.observers import make_observer
+
+    e0s, s0s = np.array([-10.0, -1e-3, 0.0, 1e-3, 1.0, 10.0]), np.array([-5.0, 0.0, 0.7 * d, 5.0])
+    E0, S0 = np.meshgrid(e0s, s0s)
+    B = E0.size
+    obs = make_observer("SOMO", 1, T=T, Q=Q, discretization="implicit")
+    obs.reset(np.zeros((B, 1)))
+    obs.p_hat = -E0.reshape(B, 1)  # e_0 = p_0 - p_hat_0
+    obs.sigma = S0.reshape(B, 1).copy()
+    obs._h = h
+    p = np.zeros((B, 1))
+    last_off = np.full(B, -1)  # the last sample whose estimate is not d (to round-off)
+    for k in range(n_max):
+        r = obs.residual(p)[:, 0]
+        off = np.abs(r - d) > 1e-12 * max(1.0, abs(d)) + 16 * np.finfo(float).eps * (np.abs(p[:, 0]) + 1.0) / h
+        last_off[off] = k
+        obs.advance(np.zeros((B, 1)), np.zeros((B, 1)), h)
+        p = p + h * d
+    held = n_max - 1 - last_off.max()
+    return {"h": h, "T": T, "Q": Q, "d": d, "starts": B, "max_steps": int(last_off.max() + 1),
+            "samples_held_after": int(held), "all_reached_and_held": bool(held >= n_max // 2)}
+
+
+def implicit_somo_lipschitz(h: float, L: float, T: float = 10.0, Q: float = 20.0, t_final: float = 20.0):
+    """A disturbance of rate at most ``L`` (``d = (L/w) sin(w t)``, ``w = 1`` rad/s): once on the sliding set
+    the implicit super-twisting stays there iff ``L <= Q``, and then its estimate is the previous sample's
+    disturbance, ``r_k = d_{k-1}``, so ``|r_k - d_k| <= L h``. Runs the shipped observer."""
+    from nsomo_cosim.observers import make_observer, run_observer
+
+    t = h * np.arange(int(round(t_final / h)))
+    d = (L / 1.0) * np.sin(t)[:, None]
+    p = np.concatenate([[[0.0]], np.cumsum(h * d[:-1], 0)])
+    z = np.zeros_like(p)
+    r = run_observer(make_observer("SOMO", 1, T=T, Q=Q, discretization="implicit"), t, z, p, z)
+    late = t >= 2.0
+    err = float(np.max(np.abs(r[late] - d[late])))
+    lag = float(np.max(np.abs(r[late][1:] - d[late][:-1]))) if late.sum() > 1 else float("nan")
+    return {"h": h, "L": L, "Q": Q, "sup_error": err, "bound": L * h, "sup_error_vs_previous_sample": lag}

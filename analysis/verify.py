@@ -61,6 +61,11 @@ def build_verdicts(quick: bool = False, progress: bool = True):
     jobs += [("dn", th.NRLParams(k=k), h) for h in hs for k in (5.0, 15.0, 50.0)]
     jobs += [("ds", (T, Q), h) for h in hs for (T, Q) in ((10.0, 20.0), (1.6 * math.sqrt(200), 200.0),
                                                         (1.0, 2000.0))]
+    his = (1e-3, 1e-2) if quick else (1e-4, 1e-3, 1e-2)
+    jobs += [("din", th.NRLParams(k=k), h) for h in his for k in (5.0, 15.0, 50.0)]
+    jobs += [("dii", th.PAPER, (h, D)) for h in his for D in (1.0, 5.0)]
+    jobs += [("dsi", (T, Q), h) for h in his for (T, Q) in ((10.0, 20.0), (1.6 * math.sqrt(200), 200.0))]
+    jobs += [("dsl", (10.0, 20.0, L), h) for h in (1e-3, 1e-2) for L in (10.0, 19.0, 25.0)]
     for kind, p, extra in tqdm(jobs, desc="verify", disable=not progress, unit="case"):
         if kind == "t1":
             v = th.theorem1(p, n_starts=6 if quick else 12)
@@ -93,8 +98,71 @@ def build_verdicts(quick: bool = False, progress: bool = True):
                 method="iteration of the discrete super-twisting error map; claimed = the O(Q h) band",
                 tolerance="converges: band <= 10 Q h", discrete=d,
             )
+        elif kind == "din":
+            verdicts += _implicit_nsomo_reaching(p, extra)
+            continue
+        elif kind == "dii":
+            h, D = extra
+            d = th.implicit_nsomo_invariant(h, D, p)
+            worst = max(d["sup_e"].values())
+            entered = max(d["final_from_1e3"].values())
+            v = th._verdict(
+                "implicit_nsomo_invariant_set", {**p.as_dict(), "h": h, "Delta": D}, d["bound_e"], worst,
+                worst <= d["bound_e"] * (1 + 1e-9) and entered <= d["bound_e"] * (1 + 1e-9)
+                and max(d["sup_e_plus"].values()) <= d["x_star"] * (1 + 1e-9),
+                method="the shipped implicit update iterated under constant, alternating and random |d| <= Delta, "
+                       "from 0 and from |p~0| = 1000, over 2 s; claimed = x* + h Delta with phi(x*) = Delta",
+                tolerance="1e-9 relative", discrete=d,
+                corrected_bound=None,
+            )
+        elif kind == "dsi":
+            T, Q = p
+            d = th.implicit_somo_finite_steps(extra, T=T, Q=Q, n_max=int(round(4.0 / extra)))
+            v = th._verdict(
+                "implicit_somo_finite_steps", {"T": T, "Q": Q, "h": extra, "tau_ext": 1.0}, float(round(4.0 / extra)),
+                float(d["max_steps"]), d["all_reached_and_held"],
+                method="the shipped implicit SOMO on an exact momentum from 24 starts (p~0, sigma0); computed = the "
+                       "most steps until sigma = tau_ext exactly (then held for the rest of 4 s); claimed: within 4 s",
+                tolerance="round-off of p - p_hat over h", discrete=d,
+            )
+        elif kind == "dsl":
+            T, Q, L = p
+            d = th.implicit_somo_lipschitz(extra, L, T=T, Q=Q)
+            within = d["sup_error"] <= d["bound"] * (1 + 1e-6)
+            v = th._verdict(
+                "implicit_somo_rate_bound", {"T": T, "Q": Q, "L": L, "h": extra}, d["bound"], d["sup_error"],
+                within == (L <= Q),
+                method="the shipped implicit SOMO under tau_ext = L sin t (rate <= L); claim: |r_k - tau_ext_k| <= L h "
+                       "(r_k = tau_ext_{k-1}) if and only if L <= Q",
+                tolerance="1e-6 relative", discrete=d,
+                counterexample=None if within else {"L": L, "sup_error": d["sup_error"]},
+            )
         verdicts.append(v)
     return verdicts
+
+
+def _implicit_nsomo_reaching(p, h):
+    from nsomo_cosim.reaching_laws import nrl_implicit
+
+    d = th.implicit_nsomo_reaching(h, p)
+    params = {**p.as_dict(), "h": h}
+    e1 = float(nrl_implicit(1e-6, h, p.k, p.mu, p.alpha, p.beta, p.k2)[0])
+    return [
+        th._verdict(
+            "implicit_nsomo_reaches_zero", params, 0.0, e1, e1 == 0.0,
+            method="one implicit step from |p~| = 1e-6 N·m·s (tau_ext = 0): the root of a + h phi(a) = c > 0 is "
+                   "positive, so p~ = 0 is approached, never reached (the continuous NRL reaches it in finite time)",
+            tolerance="exact", counterexample={"p_tilde_0": 1e-6, "p_tilde_1": e1},
+            corrected_bound=max(d["bound"]), corrected_holds=d["bound_holds"] and d["monotone_and_sign_kept"],
+            discrete=d),
+        th._verdict(
+            "implicit_nsomo_reaching_steps", params, float(max(d["bound"])), float(max(d["steps"])),
+            d["bound_holds"] and d["monotone_and_sign_kept"],
+            method="the shipped implicit update iterated from 27 starts |p~0| in [1e-9, 1e4] to |p~| <= 1e-12; "
+                   "claimed = the step bound of theorems.implicit_nsomo_reaching; every step keeps the sign and "
+                   "decreases |p~|",
+            tolerance="exact step counts", discrete=d),
+    ]
 
 
 def _fig_reaching(folder):
@@ -218,6 +286,26 @@ def write_report(verdicts, folder, wall):
     R.table(["T", "Q", "h (s)", "Q h", "band of σ (N·m)", "converges (band ≤ 10 Q h)"],
             [[fmt(v["params"]["T"]), fmt(v["params"]["Q"]), fmt(v["params"]["h"]), fmt(v["claimed"]),
               fmt(v["computed"]), fmt(v["holds"])] for v in ds])
+    R.h("The implicit updates that ship (discretization = \"implicit\")")
+    R.p("Backward Euler of the error dynamics: the correction is the law at the new error, e+ = p~ − h u. For "
+        "the NSOMO, e+ + h φ(e+) = p~ has one root, of the sign of p~ and smaller in size: no overshoot, hence no "
+        "period-2 orbit. Its steps, with e_s = (hk)^(1/β): geometric by 1 + hk·k2 above 1, by 1 + hk down to "
+        "e_s/2, then of order 1/(1−β) (e+/e_s ≤ (e/e_s)^(1/(1−β))). Under |τ_ext| ≤ Δ the interval "
+        "|p~| ≤ x* + hΔ (φ(x*) = Δ, the continuous ultimate bound) is invariant and the corrected error stays "
+        "within x*. For the super-twisting SOMO the set-valued sign is resolved exactly: with a constant "
+        "τ_ext it reaches σ = τ_ext exactly in finitely many steps; under a rate bound L it then stays on the "
+        "sliding set with r_k = τ_ext(k−1) if and only if L ≤ Q.")
+    rows = []
+    for claim in ("implicit_nsomo_reaches_zero", "implicit_nsomo_reaching_steps", "implicit_nsomo_invariant_set",
+                  "implicit_somo_finite_steps", "implicit_somo_rate_bound"):
+        for v in (v for v in verdicts if v["claim"] == claim):
+            rows.append([claim, ", ".join(f"{k} = {fmt(x)}" for k, x in v["params"].items()
+                                          if k in ("k", "h", "Delta", "T", "Q", "L")),
+                         fmt(v["claimed"]), fmt(v["computed"]), fmt(v["holds"]),
+                         fmt(v["counterexample"]) if v["counterexample"] else "—",
+                         f"{fmt(v['corrected_bound'])} ({fmt(v.get('corrected_holds', True))})"
+                         if v["corrected_bound"] is not None else "—"])
+    R.table(["claim", "case", "claimed", "computed", "holds", "counterexample", "corrected (holds)"], rows)
     R.write(folder)
 
 

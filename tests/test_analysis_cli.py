@@ -1,4 +1,7 @@
 import json
+import math
+
+import pytest
 
 from analysis.cli import main
 
@@ -9,7 +12,14 @@ def test_verify_quick_writes_report(tmp_path, capsys):
     d = json.loads((out / "verdicts.json").read_text())["verdicts"]
     claims = {v["claim"] for v in d}
     assert {"theorem1_S_Sdot_nonpositive", "theorem2_reaching_time_bound", "theorem3_ultimate_bound",
-            "sec322_nrl_no_chattering_discrete"} <= claims
+            "sec322_nrl_no_chattering_discrete", "implicit_nsomo_reaches_zero", "implicit_nsomo_reaching_steps",
+            "implicit_nsomo_invariant_set", "implicit_somo_finite_steps", "implicit_somo_rate_bound"} <= claims
+    # the implicit updates' claims: the NRL's exact zero fails (with its corrected step bound), the rest hold
+    for v in d:
+        if v["claim"] == "implicit_nsomo_reaches_zero":
+            assert not v["holds"] and v["corrected_holds"] and v["counterexample"]["p_tilde_1"] > 0
+        elif v["claim"].startswith("implicit_"):
+            assert v["holds"], v
     for v in d:
         assert set(v) >= {"claim", "params", "claimed", "computed", "holds", "counterexample", "corrected_bound"}
     for f in ("report.md", "report.html", "theorem2_reaching_time.png"):
@@ -49,3 +59,26 @@ def test_panda_sessions(tmp_path):
     assert (tmp_path / "ps" / "s2_rough_1kg.csv").is_file() and (tmp_path / "ps" / "report.md").is_file()
     extras = json.loads((tmp_path / "ps" / "s2_rough_1kg.json").read_text())
     assert extras["payload"]["mass"] == 1.0
+
+
+def test_discretization_report_quick(tmp_path):
+    from analysis.theorems import PAPER, discrete_nsomo
+
+    out = tmp_path / "d"
+    assert main(["discretization", "--out", str(out), "--quick"]) == 0
+    d = json.loads((out / "discretization.json").read_text())
+    for rate in (100, 1000):
+        st = d["step_test"][f"noise-free {rate} Hz"]
+        for obs in ("SOMO", "NSOMO"):  # the implicit update removes the sample-alternating orbit at zero torque
+            assert st[f"{obs} implicit"]["period2_amplitude_nm"] <= st[f"{obs} euler"]["period2_amplitude_nm"] / 10
+        # the explicit NSOMO's orbit in the closed loop is the analytic period-2 orbit of the error map
+        assert st["NSOMO euler"]["period2_amplitude_nm"] == pytest.approx(
+            discrete_nsomo(1.0 / rate, PAPER)["analytic_period2_r"], rel=0.03)
+    st = d["step_test"]["noise-free 100 Hz"]
+    assert st["NSOMO implicit"]["chatter_p2p_nm"] <= st["NSOMO euler"]["chatter_p2p_nm"] / 10
+    for b in d["gm_bandwidth"]:  # 'exact' has the pole of K/(s + K): exp(-K h)
+        if b["discretization"] == "exact":
+            assert b["pole_bandwidth_rad_s"] == pytest.approx(b["K"], rel=1e-12)
+        if b["discretization"] == "euler" and b["K"] * 1e-3 * 1000 / b["rate_hz"] < 1:
+            assert b["pole_bandwidth_rad_s"] == pytest.approx(-math.log(1 - b["K"] / b["rate_hz"]) * b["rate_hz"])
+    assert (out / "report.md").is_file()

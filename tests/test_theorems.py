@@ -116,3 +116,34 @@ def test_casadi_nrl_equals_the_library_nrl():
     f = ca.Function("f", [S], [_nrl_casadi(S, 0.6, 10.0, 0.4, 15.0, 1.3)])
     for s in np.r_[-np.geomspace(1e-6, 50, 20), 0.0, np.geomspace(1e-6, 50, 20)]:
         assert float(f(s)) == pytest.approx(float(nrl(s, 15.0, 0.6, 10.0, 0.4, 1.3)), rel=1e-12, abs=1e-300)
+
+
+@pytest.mark.parametrize("h", [1e-3, 1e-2])
+def test_implicit_nsomo_invariant_interval_is_the_closed_form(h):
+    """Under a constant Delta the implicit error converges to x* + h Delta, x* the root of phi(x) = Delta
+    (found here by brentq on the NRL directly); no disturbance within +-Delta leaves it."""
+    from scipy.optimize import brentq
+
+    from nsomo_cosim.reaching_laws import nrl
+
+    D = 5.0
+    xs = brentq(lambda x: -nrl(x, 15.0, 0.6, 10.0, 0.4, 1.0) - D, 0.0, 10.0, xtol=1e-15)
+    v = th.implicit_nsomo_invariant(h, D)
+    assert v["sup_e"]["constant"] == pytest.approx(xs + h * D, rel=1e-9)
+    assert v["sup_e_plus"]["constant"] == pytest.approx(xs, rel=1e-9)
+    assert max(v["sup_e"].values()) <= (xs + h * D) * (1 + 1e-9)
+    assert max(v["final_from_1e3"].values()) <= (xs + h * D) * (1 + 1e-9)
+
+
+def test_implicit_nsomo_reaching_keeps_the_sign_and_meets_its_step_bound():
+    r = th.implicit_nsomo_reaching(1e-3)
+    assert r["monotone_and_sign_kept"] and r["bound_holds"]
+    assert all(0 < s <= b for s, b in zip(r["steps"], r["bound"], strict=True))
+
+
+def test_implicit_somo_estimate_is_the_previous_sample_under_a_rate_bound():
+    v = th.implicit_somo_lipschitz(1e-2, 10.0)  # L = 10 < Q = 20: r_k = tau_ext_{k-1} exactly
+    assert v["sup_error_vs_previous_sample"] <= 1e-9 and v["sup_error"] <= v["bound"] * (1 + 1e-6)
+    assert th.implicit_somo_lipschitz(1e-2, 25.0)["sup_error"] > 10 * 0.25  # L > Q: it leaves the sliding set
+    f = th.implicit_somo_finite_steps(1e-2)
+    assert f["all_reached_and_held"] and 0 < f["max_steps"] < 400
