@@ -54,7 +54,7 @@ def _collision_runs(folder):
     """(name, objects, trajectory) of the collision scenarios, exactly as analysis.panda_scenarios builds them."""
     from nsomo_cosim.robot_model import URDFModel
 
-    model = URDFModel(S._urdfs(folder)[1])
+    model = URDFModel(S.panda_urdfs(folder)[1])
     out = []
     for name in ("panda-impact", "panda-balloon", "panda-hand-squeeze"):
         objects, traj, _ = S.contact_setup(name, model)

@@ -10,7 +10,8 @@ For GM (``euler``, ``exact``, ``tustin``), SOMO and NSOMO (``euler``, ``implicit
    chatter at zero torque (RMS and peak-to-peak of ``r`` on ``[4, 6)`` s, the worse joint), the hold
    error on ``[2, 3)`` s (``mean(r) - 0.5`` and peak-to-peak), the step delay (the first sample at
    or after 1 s with ``r_1 >= 0.45`` N·m, minus 1 s) and the IAE over the run (both joints summed).
-2. **paper-2dof** (Section 5: 20 s, paper's noise, the same log sampling): Table 2's metrics.
+2. **paper-2dof** (Section 5: 20 s, paper's noise, the same log sampling): Table 2's metrics; and the simulated
+   Panda's ``panda-impact`` contact (14 s, first strike), the loop at 1 kHz and its log at both rates.
 3. **Real logs**: the residual RMS on the packaged Panda log (Gaz et al. 2019, 1 kHz, identified
    model and friction, Table 1 gains) and on the two M0609 free logs (100 Hz, the detector's gains
    for 100 Hz and its drive model); the M0609 leave-one-session-out false alarms and synthetic-pulse
@@ -136,6 +137,43 @@ def paper_2dof(t_final: float = 20.0) -> dict:
     return out
 
 
+def panda_impact(tmp, t_final: float = 14.0) -> dict:
+    """The simulated Panda's ``panda-impact`` contact (the cushion strikes the elbow at 9 s; Table 1 gains, the
+    scenario's sensors and model error): the loop at 1 kHz, every discretisation run on its log at 1 kHz and
+    100 Hz. Delay (cross-correlation) and RMS error against the ground truth on joint 2 over the contact window,
+    and the RMS residual over [1, 8] s (no contact) on the worst joint."""
+    from nsomo_cosim.metrics import rms, xcorr_delay
+
+    from .panda_scenarios import REPORT_JOINTS, build, contact_setup, panda_urdfs
+
+    name = "panda-impact"
+    objects, traj, bottle = contact_setup(name, URDFModel(panda_urdfs(tmp)[1]))
+    m, _ = build(name, tmp, objects=objects, trajectory=traj, bottle=bottle, observers={"GM": PAPER_TABLE1["GM"]})
+    res = m.run(t_final, record=["plant.tau_ext", "sensor.tau_meas", "model.p", "model.beta", "rho.rho"],
+                progress=False)
+    for f in ("panda_nominal.urdf", "panda_true.urdf"):
+        (tmp / f).unlink()
+    j = REPORT_JOINTS[name][0] - 1
+    out = {}
+    for rate in RATES_HZ:
+        every = int(round(1.0 / (rate * 1e-3)))
+        sl = slice(None, None, every)
+        t, truth = res.t[sl], res["plant.tau_ext"][sl]
+        h = 1.0 / rate
+        active = np.nonzero(np.abs(truth).max(axis=1) > 0.05 * np.abs(truth).max())[0]
+        i0, i1 = max(active[0] - int(0.5 / h), 0), min(active[-1] + int(0.5 / h), t.size - 1)
+        free = (t >= 1.0) & (t <= 8.0)
+        rows = {}
+        for k, par in variants(PAPER_TABLE1).items():
+            r = run_observer(observer_from_params(par, 7), t, res["sensor.tau_meas"][sl], res["model.p"][sl],
+                             res["model.beta"][sl], res["rho.rho"][sl])
+            rows[k] = {"delay_s": float(xcorr_delay(r[:, j], truth[:, j], h, i0, i1, max_lag_s=0.5)),
+                       "rms_error_nm": float(rms(r[i0:i1, j] - truth[i0:i1, j])),
+                       "rms_free_nm": float(rms(r[free], 0).max())}
+        out[f"{rate} Hz"] = rows
+    return out
+
+
 def panda_log_noise(tmp) -> dict:
     """Residual RMS per joint (N·m) on the real Panda log for every discretisation (collision-free)."""
     log = load_gaz_log(gaz_dir())
@@ -163,6 +201,7 @@ def run_report(out, overwrite: bool = False, quick: bool = False) -> dict:
         data = {"step_test": step_test(), "paper_2dof": paper_2dof(8.0 if quick else 20.0),
                 "gm_bandwidth": gm_bandwidths()}
         if not quick:
+            data["panda_impact"] = panda_impact(tmp)
             data["panda_log_residual_rms_nm"] = panda_log_noise(tmp)
             data["m0609"] = m0609_study()
         data["wall_s"] = time.perf_counter() - t0
@@ -203,6 +242,12 @@ def _write_report(tmp, data, quick):
         R.table(["observer", "IAE j1 / j2 (N·m·s)", "j1 delay (s)", "j2 settle (s)", "j2 chatter RMS (N·m)"],
                 [[k, " / ".join(_fmt(x) for x in v["iae"]), _fmt(v["j1_delay_s"]), _fmt(v["j2_settle_s"]),
                   _fmt(v["j2_chatter_rms"])] for k, v in rows.items()])
+    if "panda_impact" in data:
+        R.h("Simulated Panda, panda-impact (the cushion at 9 s; joint 2; Table 1 gains)")
+        for rate, rows in data["panda_impact"].items():
+            R.p(f"**{rate}**")
+            R.table(["observer", "delay (s)", "RMS error in contact (N·m)", "RMS residual without contact (N·m)"],
+                    [[k, _fmt(v["delay_s"]), _fmt(v["rms_error_nm"]), _fmt(v["rms_free_nm"])] for k, v in rows.items()])
     if "panda_log_residual_rms_nm" in data:
         R.h("Residual RMS on the real Panda log (1 kHz, collision-free; N·m per joint)")
         R.table(["observer", "RMS per joint (N·m)"],

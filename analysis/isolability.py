@@ -96,7 +96,7 @@ def run_isolability(out, forces=(10.0, 50.0), n_poses=100, tvdt=None, seed=0, ov
     rng = np.random.default_rng(seed)
     poses = [S.Q_HOME] + list(rng.uniform(Q_MIN, Q_MAX, (n_poses, 7)))
     with result_folder(out, overwrite=overwrite) as tmp:
-        model = URDFModel(S._urdfs(tmp)[2])  # the plant's geometry and kinematics
+        model = URDFModel(S.panda_urdfs(tmp)[2])  # the plant's geometry and kinematics
         results = {f"{f:g}N": isolability(model, poses, thr, f) for f in forces}
         wall = time.perf_counter() - t0
         write_json(tmp / "isolability.json", {"results": results, "thresholds_nm": thr.tolist(),

@@ -168,7 +168,7 @@ def calibrate_noise():
     return out[0], out[1], "calibrated on the real Panda log"
 
 
-def _urdfs(folder, mass_error=1.05, payload_kg=0.0):
+def panda_urdfs(folder, mass_error=1.05, payload_kg=0.0):
     """The observer's nominal URDF and the plant's: links ``mass_error`` heavier (and inertias), plus a payload
     of ``payload_kg`` at the flange link's centre of mass."""
     P = load_parameters(gaz_dir() / "parameters.json")
@@ -183,7 +183,7 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
           friction=True, noise=True, observers=None, friction_scale=1.0, payload_kg=0.0):
     """The simulated Panda loop. ``friction_scale`` multiplies the plant's joint friction (sigmoid and viscous)
     and ``payload_kg`` adds a mass at the flange link: what changes between two sessions of a real arm."""
-    P, nominal, true = _urdfs(folder, 1.05 if model_error else 1.0, payload_kg)
+    P, nominal, true = panda_urdfs(folder, 1.05 if model_error else 1.0, payload_kg)
     fr = Sigmoid(friction_scale * P.phi1, P.phi2, P.phi3) if friction else None
     plant = PandaPlant("plant", true, Q_HOME, friction=fr, viscous=0.05 * friction_scale if friction else 0.0,
                        objects=objects)
@@ -385,7 +385,7 @@ def run_panda(name, out_dir, t_final=None, progress=None):
         return {"runs": metrics, "sensors": info, "wall_s": wall, "sim_s": per * len(runs)}, "\n".join(rows) + "\n"
     if name == "panda-human":
         return _run_human(out_dir, progress)
-    model = URDFModel(_urdfs(out_dir)[1])
+    model = URDFModel(panda_urdfs(out_dir)[1])
     objects, traj, bottle = contact_setup(name, model)
     m, info = build(name, out_dir, objects=objects, trajectory=traj, bottle=bottle)
     res = m.run(t_final, record=REC, progress=progress)
@@ -411,7 +411,7 @@ def _run_human(out_dir, progress):
     limits = json.loads(data_path("iso_ts_15066_limits.json").read_text())
     wall0 = time.perf_counter()
     traj = CircleTrajectory(1.5)
-    model = URDFModel(_urdfs(out_dir)[1])
+    model = URDFModel(panda_urdfs(out_dir)[1])
     results = {}
     for i, (part, (mass, k)) in enumerate(BODY.items()):
         # the body part stands still where the moving flange will be at t_hit, the robot runs into it

@@ -188,6 +188,15 @@ def test_hostile_calls_are_refused_and_logged(fmus):
         s.setInteger([d.vr["observer"]], [4])
     assert "observer" in d.last()
     _restart(s)
+    with pytest.raises(FMICallException):
+        s.setInteger([d.vr["discretization"]], [4])
+    assert "discretization" in d.last()
+    _restart(s)
+    s.setInteger([d.vr["observer"], d.vr["discretization"]], [1, 1])  # GM has no implicit update
+    with pytest.raises(FMICallException):
+        s.exitInitializationMode()
+    assert "discretization 1 is not one of GM's (0 euler, 2 exact, 3 tustin)" in d.last()
+    _restart(s)
     s.setReal([d.vr["tvdt.w_min[1,3]"], d.vr["tvdt.w_max[1,3]"]], [0.5, 0.2])  # an empty feature range
     with pytest.raises(FMICallException):
         s.exitInitializationMode()
