@@ -24,6 +24,7 @@ from nsomo_cosim.results import versions
 
 TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_step_ns_n7": 200.0,
            "c_nsomo_implicit_step_ns_n7": 2000.0, "c_nsomo_implicit_wide_step_ns_n7": 2000.0,
+           "log_c_nsomo_ns_per_sample_n7": 300.0, "log_c_gm_ns_per_sample_n2": 60.0,
            "fmu_step_us_n7": 15.0, "rtf_paper2dof_python": 20.0, "rtf_panda": 3.0}
 
 
@@ -101,6 +102,30 @@ def bench_c(quick):
                         "worst_block_ns": float(worst), "input": inp}
             if obs == "NSOMO" and disc == "implicit":
                 res[key].update(iterations_mean=float(iters), iterations_max=int(float(most)))
+    return res
+
+
+def bench_log_c(quick):
+    """Whole-log runs through ``run_observer(..., backend="c")`` (end to end: validation, the call, the copy),
+    per sample, on a smooth synthetic log; beside it the C update alone (``c_step_ns``) is the floor."""
+    from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params, run_observer
+
+    rng = np.random.default_rng(0)
+    N = 100_000 if quick else 1_000_000
+    res = {}
+    for kind, n in (("GM", 2), ("SOMO", 7), ("NSOMO", 7)):
+        t = 1e-3 * np.arange(N)
+        tau = 0.5 + 0.01 * rng.normal(0, 1, (N, n))
+        beta = 0.2 + 0.01 * rng.normal(0, 1, (N, n))
+        p = np.cumsum(np.r_[np.zeros((1, n)), 1e-3 * (tau - beta + 0.5 * np.sin(3 * t)[:, None])[:-1]], 0)
+        obs = observer_from_params(PAPER_TABLE1[kind], n)
+        run_observer(obs, t[:10], tau[:10], p[:10], beta[:10], backend="c")  # build and load outside the timing
+        out = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            run_observer(obs, t, tau, p, beta, backend="c")
+            out.append((time.perf_counter() - t0) / N * 1e9)
+        res[f"{kind}_n{n}"] = {**_stats(out, "ns/sample"), "samples": N}
     return res
 
 
@@ -205,7 +230,8 @@ def run_bench(out, quick=False):
     result = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
                           "cpus": os.cpu_count(), "python": platform.python_version()},
               "versions": versions(), "quick": quick}
-    sections = {"observer_step_us": bench_observers, "c_step_ns": bench_c, "fmu_step_us": bench_fmu, "rtf": bench_rtf,
+    sections = {"observer_step_us": bench_observers, "c_step_ns": bench_c, "log_c_ns_per_sample": bench_log_c,
+                "fmu_step_us": bench_fmu, "rtf": bench_rtf,
                 "master_vs_engine": bench_engines, "scaling": bench_scaling}
     errors = {}
     for key, fn in sections.items():
@@ -224,11 +250,14 @@ def run_bench(out, quick=False):
                 "c_step_ns_n7": get("c_step_ns", "NSOMO_n7"),
                 "c_nsomo_implicit_step_ns_n7": get("c_step_ns", "NSOMO_implicit_typical_n7"),
                 "c_nsomo_implicit_wide_step_ns_n7": get("c_step_ns", "NSOMO_implicit_wide_n7"),
+                "log_c_nsomo_ns_per_sample_n7": get("log_c_ns_per_sample", "NSOMO_n7"),
+                "log_c_gm_ns_per_sample_n2": get("log_c_ns_per_sample", "GM_n2"),
                 "fmu_step_us_n7": get("fmu_step_us", "NSOMO_n7_exchange"),
                 "rtf_paper2dof_python": get("rtf", "paper2dof_python"),
                 "rtf_panda": get("rtf", "panda_sine_3_observers")}
     lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
-                       "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7"}
+                       "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",
+                       "log_c_nsomo_ns_per_sample_n7", "log_c_gm_ns_per_sample_n2"}
     result["targets"] = {k: {"target": TARGETS[k], "measured": v,
                              "met": bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
                              "ratio_measured_to_target": v / TARGETS[k]} for k, v in measured.items()}

@@ -92,7 +92,8 @@ class NRLParams(NSOMOParams):
         return -nrl(x, self.k, self.mu, self.alpha, self.beta, self.k2, validate=False)
 
     def as_dict(self):
-        return asdict(self)
+        """The NRL's parameters (the observer's ``discretization`` is no hypothesis of the theorems: left out)."""
+        return {k: v for k, v in asdict(self).items() if k != "discretization"}
 
 
 PAPER = NRLParams()

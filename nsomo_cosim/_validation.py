@@ -29,7 +29,7 @@ def check_finite(name, value):
     arr = as_float_array(name, value)
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))
-        raise ValueError(f"{name} contains NaN or inf (first at index {tuple(bad[0])})")
+        raise ValueError(f"{name} contains NaN or inf (first at index {tuple(int(i) for i in bad[0])})")
     return arr
 
 
@@ -73,5 +73,5 @@ def check_signal(name, value, n):
         raise ValueError(f"signal {name} must have shape (..., {n}), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))
-        raise ValueError(f"signal {name} contains NaN or inf (first at index {tuple(bad[0])})")
+        raise ValueError(f"signal {name} contains NaN or inf (first at index {tuple(int(i) for i in bad[0])})")
     return arr

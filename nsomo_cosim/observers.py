@@ -516,7 +516,7 @@ def observer_from_params(params, n: int) -> MomentumObserver:
 
 
 def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step: float | None = None,
-                 report: list | None = None) -> np.ndarray:
+                 report: list | None = None, backend: str = "python") -> np.ndarray:
     """Run an observer over a whole recorded series.
 
     Parameters
@@ -535,6 +535,12 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step
         update never takes one step the gains were not chosen for. Default: no sub-stepping.
     report : list, optional
         Gets one line appended describing the gaps that were sub-stepped, if any.
+    backend : {"python", "c", "auto"}
+        ``"c"``: the whole series (and every batch member) runs inside the FMU's compiled update
+        (:mod:`nsomo_cosim.fmu.native`, built on first use and cached), equal to ``"python"`` to
+        round-off; ``observer`` is then not advanced (its state stays as :meth:`~MomentumObserver.reset`
+        left it), and an explicit step beyond the update's stability bound is refused as the FMU refuses
+        it. Without a C compiler ``"c"`` raises ``FileNotFoundError``; ``"auto"`` then uses Python.
 
     Returns
     -------
@@ -564,7 +570,17 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step
         report.append(f"sub-stepped {gaps.size} gap(s) longer than {1e3 * max_step:.1f} ms (largest "
                       f"{1e3 * dt[gaps].max():.1f} ms at t = {t[gaps[np.argmax(dt[gaps])]]:.3f} s) in steps of at most "
                       f"{1e3 * max_step:.1f} ms")
+    if backend not in ("python", "c", "auto"):
+        raise ValueError(f"backend must be 'python', 'c' or 'auto', got {backend!r}")
     observer.reset(p[0])
+    if backend != "python":
+        from .fmu import native
+
+        if backend == "c" and not native.available():
+            raise FileNotFoundError("run_observer(backend='c') needs a C compiler (set CC, or install gcc); "
+                                    "backend='auto' falls back to Python")
+        if native.available():
+            return native.run_log(observer.params, dt, subs, tau, p, beta, rho)
     out = np.empty_like(p)
     N = t.shape[0]
     for k in range(N):

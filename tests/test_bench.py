@@ -20,6 +20,12 @@ def test_observer_and_c_benchmarks_report(tmp_path):
     assert 1.0 <= wide["iterations_mean"] <= wide["iterations_max"] < NRL_IMPLICIT_MAX_ITER
 
 
+def test_log_c_benchmark_reports_per_sample_costs():
+    r = bench.bench_log_c(quick=True)
+    assert {"GM_n2", "SOMO_n7", "NSOMO_n7"} <= set(r)
+    assert all(v["unit"] == "ns/sample" and v["median"] > 0 and v["samples"] == 100_000 for v in r.values())
+
+
 def test_scaling_plot(tmp_path):
     s = bench.bench_scaling(quick=True)
     assert len(s["NSOMO_us"]) == len(s["n"]) == 7

@@ -66,14 +66,14 @@ class Driver:
         self.s.freeInstance()
 
 
-def _python_reference(kind, disc, t, tau, p, beta, q, dq, ddq, tvdt):
+def _python_reference(kind, disc, t, tau, p, beta, rho, q, dq, ddq, tvdt):
     obs = observer_from_params(dataclasses.replace(PAPER_TABLE1[kind], discretization=disc), p.shape[1])
     r = np.empty_like(p)
     obs.reset(p[0])
     for k in range(len(t)):
-        r[k] = obs.residual(p[k], tau[k], beta[k])
+        r[k] = obs.residual(p[k], tau[k], beta[k], rho[k])
         if k + 1 < len(t):
-            obs.advance(tau[k], beta[k], 1e-3)  # the step the FMU is given
+            obs.advance(tau[k], beta[k], 1e-3, rho[k])  # the step the FMU is given
     lo, up = tvdt.envelope(q, dq, ddq)
     flags = detection.indicator(r, lo, up)
     return r, flags, detection.isolate(flags)
@@ -88,14 +88,15 @@ def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number, disc):
     t = h * np.arange(N)
     tau = rng.normal(0, 2, (N, n))
     beta = rng.normal(0, 2, (N, n))
+    rho = rng.normal(0, 0.3, (N, n))  # a known internal disturbance (friction compensation)
     ext = 3 * np.sin(3 * t)[:, None] * (np.arange(n) < 4)
-    p = np.cumsum(np.r_[np.zeros((1, n)), h * (tau - beta + ext)[:-1]], axis=0) + 0.1
+    p = np.cumsum(np.r_[np.zeros((1, n)), h * (tau - beta - rho + ext)[:-1]], axis=0) + 0.1
     q, dq = np.sin(t)[:, None] * np.ones(n), np.cos(t)[:, None] * np.ones(n)
     ddq = -q
     W = thresholds.regressor(q, dq, ddq, 0.7)  # a feature range narrower than the signals, so clipping acts
     tvdt = thresholds.TVDT(rng.uniform(-0.5, 0.5, (n, 5)), np.full(n, 0.8), np.full(n, 1.1), 0.7,
                           w_min=np.percentile(W, 20, axis=0), w_max=np.percentile(W, 80, axis=0))
-    r_py, flags_py, link_py = _python_reference(kind, disc, t, tau, p, beta, q, dq, ddq, tvdt)
+    r_py, flags_py, link_py = _python_reference(kind, disc, t, tau, p, beta, rho, q, dq, ddq, tvdt)
     d = Driver(fmus["obs7"])
     s = d.s
     s.setupExperiment(startTime=0.0)
@@ -109,13 +110,13 @@ def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number, disc):
     for nm, x in (("w_min", tvdt.w_min), ("w_max", tvdt.w_max)):
         s.setReal([d.vr[f"tvdt.{nm}[{i + 1},{j + 1}]"] for i in range(n) for j in range(5)], x.ravel().tolist())
     s.exitInitializationMode()
-    ins = {k: d.vrs(k, n) for k in ("tau", "p", "beta", "q", "dq", "ddq")}
+    ins = {k: d.vrs(k, n) for k in ("tau", "p", "beta", "rho", "q", "dq", "ddq")}
     out_r, out_c = d.vrs("tau_ext", n), d.vrs("collision", n)
     r_fmu = np.empty_like(p)
     flags_fmu = np.zeros_like(flags_py)
     link_fmu = np.zeros(N, int)
     for k in range(N):
-        for name, arr in (("tau", tau), ("p", p), ("beta", beta), ("q", q), ("dq", dq), ("ddq", ddq)):
+        for name, arr in (("tau", tau), ("p", p), ("beta", beta), ("rho", rho), ("q", q), ("dq", dq), ("ddq", ddq)):
             s.setReal(ins[name], arr[k].tolist())
         s.doStep(currentCommunicationPoint=t[k], communicationStepSize=h)
         r_fmu[k] = s.getReal(out_r)  # doStep outputs r_k of the sample just stepped

@@ -10,7 +10,7 @@ from nsomo_cosim.robot_model import URDFModel
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    return URDFModel(S._urdfs(tmp_path_factory.mktemp("urdf"))[2])
+    return URDFModel(S.panda_urdfs(tmp_path_factory.mktemp("urdf"))[2])
 
 
 def test_contact_torques_equal_virtual_work_by_finite_differences(model):

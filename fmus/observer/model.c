@@ -5,7 +5,7 @@
  *   SOMO:  u_k = T |p~_k|^(1/2) sgn p~_k + sigma_k,  r_k = sigma_k (or u_k)   eq. (15)
  *          sigma_{k+1} = sigma_k + h Q sgn p~_k
  *   NSOMO: u_k = k/(mu + (1-mu) e^{-alpha|p~|}) (|p~|^(1-beta) + k2 |p~|^(1+beta)) sgn p~   eqs. (17)-(18)
- *   p^_{k+1} = p^_k + h (tau_k - beta_k + u_k)
+ *   p^_{k+1} = p^_k + h (tau_k - beta_k + u_k - rho_k)      (rho: known internal disturbance, 0 by default)
  *
  * discretization (parameter): 0 "euler", the update above (the paper's); for GM 2 "exact" (the gain
  * (1 - e^{-K h})/h: K/(s+K) with a zero-order hold) and 3 "tustin" (trapezoidal momentum, the
@@ -106,8 +106,8 @@ fmi2Status model_exit_init(ModelInstance *m) {
 }
 
 static fmi2Status check_inputs(ModelInstance *m) {
-    static const int groups[6] = {VR_TAU, VR_P, VR_BETA, VR_Q, VR_DQ, VR_DDQ};
-    for (int g = 0; g < 6; ++g)
+    static const int groups[7] = {VR_TAU, VR_P, VR_BETA, VR_RHO, VR_Q, VR_DQ, VR_DDQ};
+    for (int g = 0; g < 7; ++g)
         for (int i = 0; i < NJ; ++i) {
             double x = m->r[groups[g] + i];
             if (!isfinite(x)) {
@@ -138,7 +138,7 @@ fmi2Status model_update_outputs(ModelInstance *m) {
         if (obs == OBS_GM) {
             const double K = m->r[VR_GM_K + i];
             if (disc == DISC_TUSTIN && h > 0.0) {
-                const double prior = phat + (0.5 * h) * (m->r[VR_TAU + i] - m->r[VR_BETA + i]);
+                const double prior = phat + (0.5 * h) * (m->r[VR_TAU + i] - m->r[VR_BETA + i] - m->r[VR_RHO + i]);
                 pt = p - prior;
                 u = (K / (1.0 + 0.5 * h * K)) * pt;
                 ST_X(i) = prior + (0.5 * h) * u;
@@ -241,7 +241,7 @@ fmi2Status model_do_step(ModelInstance *m, double t, double h) {
     }
     const int somo = obs == OBS_SOMO, tustin = obs == OBS_GM && disc == DISC_TUSTIN;
     for (int i = 0; i < NJ; ++i) {
-        const double rate = m->r[VR_TAU + i] - m->r[VR_BETA + i] + ST_U(i);
+        const double rate = m->r[VR_TAU + i] - m->r[VR_BETA + i] + ST_U(i) - m->r[VR_RHO + i];
         m->r[VR_P_HAT + i] = tustin ? ST_X(i) + (0.5 * h) * rate : m->r[VR_P_HAT + i] + h * rate;
         if (somo)
             m->r[VR_SIGMA + i] = disc == DISC_IMPLICIT ? ST_X(i) : m->r[VR_SIGMA + i] + h * m->r[VR_SOMO_Q + i] * ST_SGN(i);

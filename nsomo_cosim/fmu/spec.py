@@ -90,13 +90,15 @@ def observer_spec(n: int) -> ModelSpec:
     v += _vec("tau", "TAU", n, type=R, causality="input", unit="N.m", description="joint torque")
     v += _vec("p", "P", n, type=R, causality="input", unit="N.m.s", description="momentum M(q) dq")
     v += _vec("beta", "BETA", n, type=R, causality="input", unit="N.m", description="g(q) - C(q,dq)^T dq")
+    v += _vec("rho", "RHO", n, type=R, causality="input", unit="N.m",
+              description="known internal disturbance rho, e.g. friction compensation (eq. 4); 0 if unconnected")
     v += _vec("q", "Q", n, type=R, causality="input", unit="rad", description="joint position (threshold)")
     v += _vec("dq", "DQ", n, type=R, causality="input", unit="rad/s", description="joint velocity (threshold)")
     v += _vec("ddq", "DDQ", n, type=R, causality="input", unit="rad/s2", description="joint acceleration (threshold)")
     for i in range(n):
         v.append(Var(f"tau_ext[{i + 1}]", R, "output", unit="N.m", group="TAU_EXT",
                      description="estimated external torque r_k",
-                     deps=(f"p[{i + 1}]", f"tau[{i + 1}]", f"beta[{i + 1}]")))  # tau, beta: GM tustin
+                     deps=(f"p[{i + 1}]", f"tau[{i + 1}]", f"beta[{i + 1}]", f"rho[{i + 1}]")))  # GM tustin
     v += _vec("gm.K", "GM_K", n, type=R, causality="parameter", start=_p(T1["GM"].K), unit="1/s",
               rule="positive", description="GM gain, eq. (14)")
     v += _vec("somo.T", "SOMO_T", n, type=R, causality="parameter", start=_p(T1["SOMO"].T), rule="positive",

@@ -1,0 +1,97 @@
+/* Whole-log observer runs in compiled code: the FMU's own update (model.c) stepped over a recorded series
+ * for a batch of instances, without the FMI calls. Built as a shared library by nsomo_cosim.fmu.native and
+ * called through ctypes by nsomo_cosim.observers.run_observer(..., backend="c").
+ *
+ * Arrays are C-ordered float64: tau, p, beta and out are (N, B, NJ); gains is (B, 8, NJ) with the rows
+ * K, T, Q, k, k2, mu, alpha, beta; h and subs are (N - 1): the step to the next sample and the number of
+ * equal sub-steps it is crossed in (1, or more across a gap: the inputs held, p interpolated linearly,
+ * as run_observer does in Python). rho, the known internal disturbance, is (N, B, NJ) or NULL (zero).
+ *
+ * Returns 0, or 1 + the sample index at which the update refused (NaN or inf input, a diverged state, an
+ * unstable explicit step) with the model's message in err. */
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "config.h"
+#include "glue.h"
+
+static char *msg_buf;
+static long msg_len;
+
+void glue_log(ModelInstance *m, fmi2Status status, const char *category, const char *fmt, ...) {
+    (void)m; (void)status; (void)category;
+    if (!msg_buf || msg_len <= 0) return;
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(msg_buf, (size_t)msg_len, fmt, ap);
+    va_end(ap);
+}
+
+int nsomo_log_joints(void) { return NJ; }
+
+long nsomo_run_log(long N, long B, int observer, int discretization, int full_residual, const double *gains,
+                   const double *h, const int *subs, const double *tau, const double *p, const double *beta,
+                   const double *rho, double *out, char *err, long errlen) {
+    static const int rows[8] = {VR_GM_K, VR_SOMO_T, VR_SOMO_Q, VR_NSOMO_K, VR_NSOMO_K2, VR_NSOMO_MU,
+                                VR_NSOMO_ALPHA, VR_NSOMO_BETA};
+    msg_buf = err;
+    msg_len = errlen;
+    if (err && errlen > 0) err[0] = '\0';
+    ModelInstance *m = malloc(sizeof *m);
+    if (!m) {
+        snprintf(err, (size_t)errlen, "out of memory");
+        return 1;
+    }
+    for (long b = 0; b < B; ++b) {
+        memset(m, 0, sizeof *m);
+        for (int i = 0; i < N_REAL; ++i) m->r[i] = REAL_VARS[i].start;
+        for (int i = 0; i < N_INT; ++i) m->iv[i] = (int)INT_VARS[i].start;
+        for (int i = 0; i < N_BOOL; ++i) m->bv[i] = (int)BOOL_VARS[i].start;
+        m->iv[IX_OBSERVER] = observer;
+        m->iv[IX_DISCRETIZATION] = discretization;
+        m->bv[BX_SOMO_FULL] = full_residual;
+        for (int g = 0; g < 8; ++g)
+            for (int i = 0; i < NJ; ++i) m->r[rows[g] + i] = gains[(b * 8 + g) * NJ + i];
+        if (model_exit_init(m) != fmi2OK) {
+            free(m);
+            return 1;
+        }
+        for (long k = 0; k < N; ++k) {
+            const long o = (k * B + b) * NJ;
+            for (int i = 0; i < NJ; ++i) {
+                m->r[VR_TAU + i] = tau[o + i];
+                m->r[VR_P + i] = p[o + i];
+                m->r[VR_BETA + i] = beta[o + i];
+                m->r[VR_RHO + i] = rho ? rho[o + i] : 0.0;
+            }
+            if (model_update_outputs(m) != fmi2OK) {
+                free(m);
+                return k + 1;
+            }
+            for (int i = 0; i < NJ; ++i) out[o + i] = m->r[VR_TAU_EXT + i];
+            if (k + 1 == N) break;
+            const int ms = subs[k];
+            const double hs = h[k] / ms;
+            const long o1 = o + B * NJ;
+            for (int s = 1; s < ms; ++s) { /* only across gaps: hold the inputs, interpolate the momentum */
+                if (model_do_step(m, 0.0, hs) != fmi2OK) {
+                    free(m);
+                    return k + 1;
+                }
+                for (int i = 0; i < NJ; ++i) m->r[VR_P + i] = p[o + i] + ((double)s / ms) * (p[o1 + i] - p[o + i]);
+                if (model_update_outputs(m) != fmi2OK) {
+                    free(m);
+                    return k + 1;
+                }
+            }
+            if (model_do_step(m, 0.0, hs) != fmi2OK) {
+                free(m);
+                return k + 1;
+            }
+        }
+    }
+    free(m);
+    return 0;
+}

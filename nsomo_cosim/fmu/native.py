@@ -1,0 +1,110 @@
+"""The observer FMU's C update as a native library for whole logs (``run_observer(..., backend="c")``).
+
+``fmus/observer/log_run.c`` steps the FMU's own ``model.c`` over a recorded series and a batch of
+instances inside C, without FMI calls. The library is compiled on first use for each joint count and
+cached beside the FMUs (``$NSOMO_FMU_CACHE``), keyed by the hash of the C sources and the variable table.
+Without a C compiler :func:`available` is False and :func:`load` raises ``FileNotFoundError``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import subprocess
+import tempfile
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from ..resources import fmu_sources
+from .build import _compiler
+from .cache import DISCRETIZATION_NUMBER, OBSERVER_NUMBER, _cache_dir
+from .spec import c_header, observer_spec
+
+__all__ = ["available", "load", "run_log", "GAIN_ROWS"]
+
+#: the per-instance gain rows the library takes, in its order
+GAIN_ROWS = (("GM", "K"), ("SOMO", "T"), ("SOMO", "Q"), ("NSOMO", "k"), ("NSOMO", "k2"), ("NSOMO", "mu"),
+             ("NSOMO", "alpha"), ("NSOMO", "beta"))
+
+
+def available() -> bool:
+    """A C compiler is on the path (the library can be built)."""
+    try:
+        _compiler()
+    except FileNotFoundError:
+        return False
+    return True
+
+
+@cache
+def load(n: int) -> ctypes.CDLL:
+    """The library for ``n`` joints, built once and cached."""
+    src = fmu_sources()
+    header = c_header(observer_spec(n))
+    h = hashlib.sha256(header.encode())
+    files = [src / "observer" / "model.c", src / "observer" / "log_run.c", src / "observer" / "config.h",
+             src / "common" / "glue.h"]
+    for f in files:
+        h.update(f.read_bytes())
+    ext = {"Linux": ".so", "Darwin": ".dylib", "Windows": ".dll"}[platform.system()]
+    path = _cache_dir() / f"nsomo_log_{n}_{h.hexdigest()[:16]}{ext}"
+    if not path.exists():
+        with tempfile.TemporaryDirectory(prefix="nsomo-log-") as tmp:
+            (Path(tmp) / "variables.h").write_text(header)
+            part = Path(tmp) / f"lib{ext}"
+            cmd = [_compiler(), "-shared", "-fPIC", "-O2", "-std=c99", f"-I{tmp}", f"-I{src / 'include'}",
+                   f"-I{src / 'common'}", f"-I{src / 'observer'}", str(src / "observer" / "log_run.c"),
+                   str(src / "observer" / "model.c"), "-o", str(part), "-lm"]
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            if p.returncode != 0:
+                raise RuntimeError(f"compiling the observer log library failed:\n{p.stderr.strip()}")
+            fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
+            os.close(fd)
+            os.replace(part, tmp_name)
+            os.replace(tmp_name, path)  # atomic: concurrent first uses see a whole library or none
+    lib = ctypes.CDLL(str(path))
+    d = ctypes.POINTER(ctypes.c_double)
+    lib.nsomo_run_log.restype = ctypes.c_long
+    lib.nsomo_run_log.argtypes = [ctypes.c_long, ctypes.c_long, ctypes.c_int, ctypes.c_int, ctypes.c_int, d, d,
+                                  ctypes.POINTER(ctypes.c_int), d, d, d, d, d, ctypes.c_char_p, ctypes.c_long]
+    if lib.nsomo_log_joints() != n:
+        raise RuntimeError(f"{path} was built for {lib.nsomo_log_joints()} joints, not {n}")
+    return lib
+
+
+def _ptr(a):
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+def run_log(params, dt, subs, tau, p, beta, rho=None) -> np.ndarray:
+    """Residuals, shaped like ``p`` ``(N, ..., n)``, of the observer that ``params`` describes (gains broadcast to
+    the batch) on recorded ``tau``, ``p``, ``beta``; ``dt`` ``(N-1,)`` are the steps and ``subs`` their
+    sub-step counts; ``rho`` the known internal disturbance (or None)."""
+    shape = p.shape
+    N, n = shape[0], shape[-1]
+    batch = shape[1:-1]
+    B = int(np.prod(batch, dtype=int))
+    lib = load(n)
+    gains = np.empty((B, 8, n))
+    for row, (kind, name) in enumerate(GAIN_ROWS):
+        # the other observers' gains are unused by the update but must be valid (the model checks them)
+        value = getattr(params, name) if params.name == kind else (0.5 if name in ("mu", "beta") else 1.0)
+        gains[:, row, :] = np.broadcast_to(np.asarray(value, float), (*batch, n)).reshape(B, n)
+    arrays = [np.ascontiguousarray(np.asarray(x, float).reshape(N, B, n)) for x in (tau, p, beta)]
+    rho_arr = None if rho is None else np.ascontiguousarray(np.asarray(rho, float).reshape(N, B, n))
+    dt = np.ascontiguousarray(dt, dtype=float)
+    subs = np.ascontiguousarray(subs, dtype=np.intc)
+    out = np.empty((N, B, n))
+    err = ctypes.create_string_buffer(512)
+    full = int(getattr(params, "residual", "sigma") == "full")
+    rc = lib.nsomo_run_log(N, B, OBSERVER_NUMBER[params.name], DISCRETIZATION_NUMBER[params.discretization], full,
+                           _ptr(gains), _ptr(dt), subs.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+                           *(_ptr(a) for a in arrays), None if rho_arr is None else _ptr(rho_arr), _ptr(out), err,
+                           len(err))
+    if rc != 0:
+        raise ValueError(f"{params.name} (C): {err.value.decode(errors='replace')} (at sample {rc - 1})")
+    return out.reshape(shape)

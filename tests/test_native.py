@@ -1,0 +1,65 @@
+"""Whole-log observer runs in compiled code (run_observer(..., backend="c")): the FMU's C update over a series
+and a batch, checked against the Python observers (a second implementation) and for its refusals."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from nsomo_cosim.fmu import native
+from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params, run_observer
+
+PAIRS = [("GM", "euler"), ("GM", "exact"), ("GM", "tustin"), ("SOMO", "euler"), ("SOMO", "implicit"),
+         ("NSOMO", "euler"), ("NSOMO", "implicit")]
+
+
+def _log(N=3000, batch=(), n=3, seed=0, gaps=True):
+    rng = np.random.default_rng(seed)
+    dt = np.full(N - 1, 1e-3)
+    if gaps:
+        dt[[500, 1700]] = [4.2e-3, 9.9e-3]  # dropped samples: crossed in sub-steps
+    t = np.r_[0.0, np.cumsum(dt)]
+    shape = (N, *batch, n)
+    tau, beta, rho = rng.normal(0, 2, shape), rng.normal(0, 2, shape), rng.normal(0, 0.3, shape)
+    ext = 3 * np.sin(3 * t).reshape(N, *([1] * (len(batch) + 1)))
+    p = np.cumsum(np.concatenate([np.zeros((1, *batch, n)), dt.reshape(-1, *([1] * (len(batch) + 1)))
+                                  * (tau - beta - rho + ext)[:-1]]), 0)
+    return t, tau, p, beta, rho
+
+
+@pytest.mark.parametrize("kind,disc", PAIRS)
+def test_c_backend_equals_python_with_gaps_rho_and_a_batch_of_gains(kind, disc):
+    t, tau, p, beta, rho = _log(batch=(2, 2))
+    base = dataclasses.replace(PAPER_TABLE1[kind], discretization=disc)
+    gain = {"GM": "K", "SOMO": "Q", "NSOMO": "k"}[kind]
+    par = dataclasses.replace(base, **{gain: np.array([[0.5], [2.0]])[:, None] * getattr(base, gain)})  # (2,1,1)
+    kw = dict(rho=rho, max_step=2.5e-3)
+    r_py = run_observer(observer_from_params(par, 3), t, tau, p, beta, **kw)
+    r_c = run_observer(observer_from_params(par, 3), t, tau, p, beta, backend="c", **kw)
+    assert r_c.shape == r_py.shape == p.shape
+    assert np.max(np.abs(r_c - r_py)) <= 1e-12 * max(1.0, np.abs(r_py).max())
+    assert np.abs(r_py).max() > 0.1  # the residuals are not trivially zero
+
+
+def test_c_backend_refusals_are_one_line_errors():
+    t, tau, p, beta, _ = _log(N=200, gaps=False)
+    obs = observer_from_params(PAPER_TABLE1["NSOMO"], 3)
+    bad = p.copy()
+    bad[57, 1] = np.nan
+    with pytest.raises(ValueError, match=r"p contains NaN or inf \(first at index \(57, 1\)\)"):
+        run_observer(obs, t, tau, bad, beta, backend="c")
+    gm = observer_from_params(dataclasses.replace(PAPER_TABLE1["GM"], K=2500.0), 3)  # h K = 2.5: unstable
+    with pytest.raises(ValueError, match="unstable"):
+        run_observer(gm, t, tau, p, beta, backend="c")
+    with pytest.raises(ValueError, match="backend must be"):
+        run_observer(obs, t, tau, p, beta, backend="cuda")
+
+
+def test_without_a_compiler_c_says_so_and_auto_falls_back(monkeypatch):
+    t, tau, p, beta, _ = _log(N=300, gaps=False)
+    obs = observer_from_params(PAPER_TABLE1["SOMO"], 3)
+    ref = run_observer(obs, t, tau, p, beta)
+    monkeypatch.setattr(native, "available", lambda: False)
+    with pytest.raises(FileNotFoundError, match="needs a C compiler"):
+        run_observer(obs, t, tau, p, beta, backend="c")
+    np.testing.assert_array_equal(run_observer(obs, t, tau, p, beta, backend="auto"), ref)
