@@ -184,6 +184,7 @@ class ObserverBlock(Block):
     def __init__(self, name, observer: MomentumObserver):
         super().__init__(name)
         self.observer = observer
+        self._same_instant = observer.discretization == "tustin"  # r_k depends on tau_k, beta_k, rho_k too
 
     def setup(self, t0):
         self.observer.p_hat = None  # re-initialise from the first p
@@ -194,7 +195,10 @@ class ObserverBlock(Block):
 
     def evaluate(self, t):
         u = self.u
-        self.y["tau_ext"] = self.observer.residual(u["p"], u["tau"], u["beta"], self._rho())
+        if self._same_instant:
+            self.y["tau_ext"] = self.observer.residual(u["p"], u["tau"], u["beta"], self._rho())
+        else:
+            self.y["tau_ext"] = self.observer.residual(u["p"])
 
     def do_step(self, t, h):
         self.observer.advance(self.u["tau"], self.u["beta"], h, self._rho())

@@ -234,6 +234,8 @@ class MomentumObserver:
     _u: np.ndarray | None = field(default=None, init=False, repr=False)
     _ptilde: np.ndarray | None = field(default=None, init=False, repr=False)
     _h: float | None = field(default=None, init=False, repr=False)  # the last step taken (s)
+    #: the estimate before the correction is ``p_hat`` itself (False: GM tustin, see its ``_prior``)
+    _plain: ClassVar[bool] = True
 
     def __post_init__(self):
         if not isinstance(self.n, int | np.integer) or self.n < 1:
@@ -290,7 +292,7 @@ class MomentumObserver:
             p = np.asarray(p, dtype=float)
         if p.shape[-1:] != (self.n,):
             raise ValueError(f"signal p must have shape (..., {self.n}), got {p.shape}")
-        ptilde = p - self._prior(tau, beta, rho)
+        ptilde = p - (self.p_hat if self._plain else self._prior(tau, beta, rho))
         u, r = self._correction(ptilde)
         if not math.isfinite(u.sum()):  # one reduction: the sum is finite iff every entry is
             raise ValueError(
@@ -298,7 +300,12 @@ class MomentumObserver:
                 "no step was taken"
             )
         self._ptilde, self._u = ptilde, u
+        if not self._plain:
+            self._corrected(u)
         return r
+
+    def _corrected(self, u):
+        """Hook after the correction (GM tustin keeps its corrected estimate)."""
 
     def advance(self, tau, beta, h, rho=None):
         """Advance ``p_hat`` (and ``sigma``) from sample k to k+1.
@@ -330,13 +337,14 @@ class MomentumObserver:
             if rho is not None:
                 _explain_bad("rho", rho, self.n)
             raise ValueError(f"{self.name}: inputs have incompatible shapes {rate.shape}")
-        self.p_hat = self._advance_momentum(rate, h)
+        # eq. (14)/(15)/(18), explicit Euler (GM tustin: the trapezoid from its corrected estimate)
+        self.p_hat = self.p_hat + h * rate if self._plain else self._advance_momentum(rate, h)
         self._advance_extra(h)
-        self._h = float(h)
+        self._h = h
         self._u = None
 
     def _advance_momentum(self, rate, h):
-        return self.p_hat + h * rate  # eq. (14)/(15)/(18), explicit Euler
+        return self.p_hat + h * rate
 
     def _advance_extra(self, h):
         pass
@@ -371,9 +379,10 @@ class GM(MomentumObserver):
     def __init__(self, params: GMParams | None = None, n: int = 2):
         super().__init__(params or GMParams(), n)
         self._kind = self.params.discretization
+        self._plain = self._kind != "tustin"
 
     def _prior(self, tau, beta, rho):
-        if self._kind != "tustin" or self._h is None:
+        if self._h is None:
             return self.p_hat
         if tau is None or beta is None:
             raise ValueError("GM 'tustin': residual(p, tau, beta[, rho]) needs this sample's tau and beta")
@@ -385,7 +394,7 @@ class GM(MomentumObserver):
 
     def _correction(self, ptilde):
         K, h = self.params.K, self._h
-        if h is None or self._kind == "euler":
+        if self._kind == "euler" or h is None:
             u = K * ptilde
         elif self._kind == "exact":
             u = (-np.expm1(-K * h) / h) * ptilde
@@ -393,15 +402,10 @@ class GM(MomentumObserver):
             u = (K / (1.0 + 0.5 * h * K)) * ptilde
         return u, u
 
-    def residual(self, p, tau=None, beta=None, rho=None):
-        r = super().residual(p, tau, beta, rho)
-        if self._kind == "tustin":  # p_hat_k = P_k + (h/2) u_k, the state the trapezoid continues from
-            self._p_k = self.p_hat if self._h is None else self._P + (0.5 * self._h) * self._u
-        return r
+    def _corrected(self, u):  # p_hat_k = P_k + (h/2) u_k, the state the trapezoid continues from
+        self._p_k = self.p_hat if self._h is None else self._P + (0.5 * self._h) * u
 
     def _advance_momentum(self, rate, h):
-        if self._kind != "tustin":
-            return self.p_hat + h * rate
         return self._p_k + (0.5 * h) * rate  # the known part P_{k+1} - (h/2) w_{k+1}
 
 
