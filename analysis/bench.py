@@ -241,6 +241,10 @@ def run_bench(out, quick=False):
             result[key] = {"error": f"{type(exc).__name__}: {exc}"}
             errors[key] = result[key]["error"]
     result["errors"] = errors
+    for k in ("SOMO_n7", "NSOMO_n7"):  # a whole-log run against its floor measured in this run: the C update alone
+        log, c = result.get("log_c_ns_per_sample", {}).get(k), result.get("c_step_ns", {}).get(k)
+        if isinstance(log, dict) and isinstance(c, dict) and "median" in log and "median" in c:
+            log["ratio_to_c_update_alone"] = log["median"] / c["median"]
 
     def get(section, key):
         return result[section].get(key, {}).get("median", float("nan"))
