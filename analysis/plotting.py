@@ -6,9 +6,29 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["plot_estimates", "plot_detection"]
+__all__ = ["plot_estimates", "plot_detection", "envelope"]
 
 COLORS = {"GM": "tab:blue", "SOMO": "tab:orange", "NSOMO": "tab:green", "truth": "k"}
+#: a line of more samples is drawn as its min-max envelope over this many bins (what a figure can show)
+MAX_BINS = 1500
+
+
+def envelope(t, y, bins: int = MAX_BINS):
+    """``(t, y)`` thinned for drawing: per bin the smallest and the largest sample, in time order, so every peak
+    and every spike stays visible; short series are returned as they are."""
+    t, y = np.asarray(t), np.asarray(y)
+    if t.size <= 2 * bins:
+        return t, y
+    m = -(-t.size // bins)  # samples per bin
+    nb = t.size // m
+    head = y[: m * nb].reshape(nb, m)
+    idx = np.sort(np.stack([head.argmin(1), head.argmax(1)], 1), 1) + (m * np.arange(nb))[:, None]
+    idx = idx.ravel()
+    if m * nb < t.size:  # the last, partial bin
+        rest = y[m * nb:]
+        idx = np.r_[idx, np.sort([m * nb + rest.argmin(), m * nb + rest.argmax()])]
+    idx = idx[np.r_[True, np.diff(idx) > 0]]  # a bin whose min and max are one sample gives it once
+    return t[idx], y[idx]
 
 
 def plot_estimates(t, truth, estimates: dict, path, joints=None, title="", truth_label="true τ_ext"):
@@ -26,16 +46,16 @@ def plot_estimates(t, truth, estimates: dict, path, joints=None, title="", truth
                              sharex=True)
     for c, j in enumerate(joints):
         ax = axes[0, c]
-        ax.plot(t, truth[:, j], color=COLORS["truth"], lw=1.2, label=truth_label)
+        ax.plot(*envelope(t, truth[:, j]), color=COLORS["truth"], lw=1.2, label=truth_label)
         for name, est in estimates.items():
-            ax.plot(t, np.asarray(est)[:, j], color=COLORS.get(name), lw=0.9, label=name)
+            ax.plot(*envelope(t, np.asarray(est)[:, j]), color=COLORS.get(name), lw=0.9, label=name)
         ax.set_ylabel(f"τ_ext,{j + 1} (N·m)")
         ax.set_title(f"({'abcdefgh'[c]}) joint {j + 1}: estimate vs truth")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
         ax = axes[1, c]
         for name, est in estimates.items():
-            ax.plot(t, np.asarray(est)[:, j] - truth[:, j], color=COLORS.get(name), lw=0.8, label=name)
+            ax.plot(*envelope(t, np.asarray(est)[:, j] - truth[:, j]), color=COLORS.get(name), lw=0.8, label=name)
         ax.set_ylabel(f"error joint {j + 1} (N·m)")
         ax.set_xlabel("t (s)")
         ax.set_title(f"({'abcdefgh'[c + len(joints)]}) joint {j + 1}: estimation error")
@@ -62,7 +82,7 @@ def plot_detection(t, residuals: dict, bands: dict, session, flags: dict, path, 
                 ax.fill_between(t, 0, 1, where=label, transform=ax.get_xaxis_transform(), color="tab:red", alpha=0.15,
                                 lw=0, label="label = 1")
             ax.fill_between(t, lo[:, j], hi[:, j], color="0.85", lw=0, label="threshold band")
-            ax.plot(t, r[:, j], color=COLORS.get(k), lw=0.7, label=f"{k} residual")
+            ax.plot(*envelope(t, r[:, j]), color=COLORS.get(k), lw=0.7, label=f"{k} residual")
             if f[:, j].any():
                 ax.plot(t[f[:, j]], r[f[:, j], j], "k.", ms=2, label="flagged")
             ax.set_ylabel(f"joint {j + 1} (N·m)", fontsize=8)

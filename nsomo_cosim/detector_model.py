@@ -158,7 +158,7 @@ def residuals(session: Session, drive: DriveModel, observers: dict) -> dict:
     max_step = GAP_STEPS * float(np.median(np.diff(session.t)))
     notes: list = []
     out = {k: run_observer(observer_from_params(v, n), session.t, tau, session.p, session.beta, rho,
-                           max_step=max_step, report=notes) for k, v in observers.items()}
+                           max_step=max_step, report=notes, backend="auto") for k, v in observers.items()}
     for line in notes[:1]:
         if line not in session.log.notes:
             session.log.notes.append(line)

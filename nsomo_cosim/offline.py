@@ -53,7 +53,7 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
     for name, params in observers.items():
         gaps = []
         r = run_observer(observer_from_params(params, n), log.t, tau, p, beta, rho,
-                         max_step=2.5 * float(np.median(np.diff(log.t))), report=gaps)
+                         max_step=2.5 * float(np.median(np.diff(log.t))), report=gaps, backend="auto")
         out["notes"] += [g for g in gaps if g not in out["notes"]]
         out["estimates"][name] = r
         T = tvdt.get(name) if isinstance(tvdt, dict) else tvdt
