@@ -1,0 +1,112 @@
+within ;
+package NsomoCosim "Momentum observers of the external joint torque (GM, SOMO, NSOMO) and the paper's 2-DOF arm"
+
+  function nrl "New reaching law NRL, eq. (17): the rate dS/dt prescribed for the sliding variable S"
+    input Real S;
+    input Real k "gain, k > 0";
+    input Real mu "0 < mu < 1";
+    input Real alpha "alpha > 0";
+    input Real beta "0 < beta < 1";
+    input Real k2 "far-field weight, k2 > 0 (eq. 18: 1)";
+    output Real dS;
+  algorithm
+    dS := -k / (mu + (1 - mu) * exp(-alpha * abs(S))) * (abs(S) ^ (1 - beta) + k2 * abs(S) ^ (1 + beta)) * sign(S);
+  end nrl;
+
+  model GM "Generalized momentum observer, eq. (14): tau_ext = K (p - p_hat)"
+    parameter Integer n = 2 "joints";
+    parameter Real K[n] = fill(7.5, n) "gain (1/s), Table 1";
+    input Real tau[n] "joint torque (N.m)";
+    input Real p[n] "momentum M(q) dq (N.m.s)";
+    input Real beta[n] "g(q) - C(q, dq)^T dq (N.m)";
+    input Real rho[n] "known internal disturbance (N.m), eq. (4)";
+    output Real tau_ext[n] "estimated external torque r (N.m)";
+    Real p_hat[n](each start = 0) "momentum estimate (N.m.s); start at the first measured p";
+  equation
+    for i in 1:n loop
+      tau_ext[i] = K[i] * (p[i] - p_hat[i]);
+      der(p_hat[i]) = tau[i] - beta[i] + tau_ext[i] - rho[i];
+    end for;
+  end GM;
+
+  model SOMO "Super-twisting sliding-mode momentum observer, eq. (15); the estimate is sigma"
+    parameter Integer n = 2 "joints";
+    parameter Real T[n] = fill(10.0, n) "square-root gain, Table 1";
+    parameter Real Q[n] = fill(20.0, n) "integral gain (N.m/s), Table 1";
+    input Real tau[n] "joint torque (N.m)";
+    input Real p[n] "momentum M(q) dq (N.m.s)";
+    input Real beta[n] "g(q) - C(q, dq)^T dq (N.m)";
+    input Real rho[n] "known internal disturbance (N.m), eq. (4)";
+    output Real tau_ext[n] "estimated external torque sigma (N.m)";
+    output Real u[n] "full correction T |p~|^(1/2) sgn p~ + sigma (N.m)";
+    Real p_hat[n](each start = 0) "momentum estimate (N.m.s)";
+    Real sigma[n](each start = 0) "integral state (N.m)";
+  equation
+    for i in 1:n loop
+      u[i] = T[i] * sqrt(abs(p[i] - p_hat[i])) * sign(p[i] - p_hat[i]) + sigma[i];
+      der(p_hat[i]) = tau[i] - beta[i] + u[i] - rho[i];
+      der(sigma[i]) = Q[i] * sign(p[i] - p_hat[i]);
+      tau_ext[i] = sigma[i];
+    end for;
+  end SOMO;
+
+  model NSOMO "Novel sliding-mode momentum observer on the NRL, eqs. (17)-(18) (eq. 18: k2 = 1)"
+    parameter Integer n = 2 "joints";
+    parameter Real k[n] = fill(15.0, n) "gain, Table 1";
+    parameter Real mu[n] = fill(0.6, n) "Table 1";
+    parameter Real alpha[n] = fill(10.0, n) "1/(N.m.s), Table 1";
+    parameter Real beta_[n] = fill(0.4, n) "the NRL's beta (named beta_: beta is the input g - C^T dq)";
+    parameter Real k2[n] = fill(1.0, n) "far-field weight";
+    input Real tau[n] "joint torque (N.m)";
+    input Real p[n] "momentum M(q) dq (N.m.s)";
+    input Real beta[n] "g(q) - C(q, dq)^T dq (N.m)";
+    input Real rho[n] "known internal disturbance (N.m), eq. (4)";
+    output Real tau_ext[n] "estimated external torque r = -NRL(p~) (N.m)";
+    Real p_hat[n](each start = 0) "momentum estimate (N.m.s)";
+  equation
+    for i in 1:n loop
+      tau_ext[i] = -nrl(p[i] - p_hat[i], k[i], mu[i], alpha[i], beta_[i], k2[i]);
+      der(p_hat[i]) = tau[i] - beta[i] + tau_ext[i] - rho[i];
+    end for;
+  end NSOMO;
+
+  model TwoLinkArm "The paper's 2-DOF arm, eqs. (51)-(52) (point masses), with the Section 5 disturbance"
+    parameter Real m1 = 0.55 "kg";
+    parameter Real m2 = 0.55 "kg";
+    parameter Real rc1 = 0.18 "m";
+    parameter Real rc2 = 0.18 "m";
+    parameter Real r1 = 0.36 "m";
+    parameter Real g = 9.81 "m/s2";
+    parameter Real amplitude = 5.0 "disturbance amplitude (N.m)";
+    parameter Real omega = 1.0 "disturbance frequency (rad/s)";
+    parameter Boolean disturbance = true "apply tau_ext = [a sin(w t), a sgn(sin(w t))]";
+    input Real tau[2] "joint torque (N.m)";
+    output Real q[2](each start = 0) "joint position (rad)";
+    output Real dq[2](each start = 0) "joint velocity (rad/s)";
+    output Real tau_ext[2] "external torque applied (N.m)";
+  protected
+    Real ddq[2] "joint acceleration (rad/s2)";
+  equation
+    der(q[1]) = dq[1];
+    der(q[2]) = dq[2];
+    der(dq[1]) = ddq[1];
+    der(dq[2]) = ddq[2];
+    tau_ext[1] = if disturbance then amplitude * sin(omega * time) else 0;
+    tau_ext[2] = if disturbance then amplitude * sign(sin(omega * time)) else 0;
+    // eq. (51): M(q) ddq + C(q, dq) dq + g(q) = tau + tau_ext, with eq. (52)'s
+    // a = m1 rc1^2 + m2 (r1^2 + rc2^2), b = m2 r1 rc2, d = m2 rc2^2, g1 = (m1 rc1 + m2 r1) g, g2 = m2 rc2 g
+    (m1 * rc1 ^ 2 + m2 * (r1 ^ 2 + rc2 ^ 2) + 2 * m2 * r1 * rc2 * cos(q[2])) * ddq[1]
+      + (m2 * rc2 ^ 2 + m2 * r1 * rc2 * cos(q[2])) * ddq[2]
+      - m2 * r1 * rc2 * sin(q[2]) * dq[2] * (2 * dq[1] + dq[2])
+      + (m1 * rc1 + m2 * r1) * g * cos(q[1]) + m2 * rc2 * g * cos(q[1] + q[2]) = tau[1] + tau_ext[1];
+    (m2 * rc2 ^ 2 + m2 * r1 * rc2 * cos(q[2])) * ddq[1] + m2 * rc2 ^ 2 * ddq[2]
+      + m2 * r1 * rc2 * sin(q[2]) * dq[1] ^ 2 + m2 * rc2 * g * cos(q[1] + q[2]) = tau[2] + tau_ext[2];
+  end TwoLinkArm;
+  annotation(Documentation(info="<html><p>The continuous-time models of nsomo-cosim (equation numbers are those of
+  <i>A Novel Sliding Mode Momentum Observer for Collaborative Robot Collision Detection</i>). Signal names are the
+  observer FMU's: inputs <code>tau[n]</code>, <code>p[n]</code>, <code>beta[n]</code>, <code>rho[n]</code>,
+  output <code>tau_ext[n]</code>, with <code>beta = g(q) - C(q, dq)^T dq</code> and <code>p = M(q) dq</code>, so
+  that <code>der(p) = tau - beta + tau_ext</code> (eq. 13). Integrated by explicit Euler at the sample time, each
+  observer is the package's discrete update (discretization = \"euler\"); nsomo_cosim.modelica compiles these
+  models through pymoca to CasADi and tests that equality.</p></html>"));
+end NsomoCosim;

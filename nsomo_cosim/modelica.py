@@ -1,0 +1,142 @@
+"""The Modelica sources (``fmus/modelica/NsomoCosim.mo``) compiled here through pymoca to CasADi.
+
+``NsomoCosim`` holds the NRL as a function (eq. 17), GM, SOMO and NSOMO as blocks with the observer FMU's
+signal names (inputs ``tau``, ``p``, ``beta``, ``rho``; output ``tau_ext``) and the 2-DOF arm of
+eqs. (51)-(52) with the Section 5 disturbance. pymoca turns a model into a DAE residual
+``F(t, x, der(x), z, u, p) = 0``; every model here is affine in ``(der(x), z)``, so :class:`CompiledModel`
+solves that linear system symbolically once and gives the explicit right-hand side and outputs as one
+CasADi function. :meth:`CompiledModel.euler` integrates a model at a fixed or irregular step: for the
+observers that is the package's discrete update (``discretization="euler"``), which the tests check.
+
+Two defects of pymoca 0.12 are worked around here, not in the Modelica source (which stays to the
+specification): a ``/`` inside a ``for`` equation maps to Python 2's ``__div__``, and a function inside a
+package gets a dotted name that CasADi refuses.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import casadi as ca
+import numpy as np
+
+from .resources import fmu_sources
+
+__all__ = ["source_path", "compile_model", "CompiledModel", "MODELS"]
+
+#: the models of the package
+MODELS = ("GM", "SOMO", "NSOMO", "TwoLinkArm")
+
+
+def source_path():
+    """The package's Modelica source."""
+    return fmu_sources() / "modelica" / "NsomoCosim.mo"
+
+
+def _fix_pymoca():
+    from pymoca.backends.casadi import generator
+
+    generator.OP_MAP["/"] = "__truediv__"
+    if not getattr(generator.Generator.get_function, "_undotted", False):
+        original = generator.Generator.get_function
+
+        def get_function(self, function_name):
+            tree = self.root.classes.get(function_name)
+            if tree is not None:
+                tree.name = tree.name.replace(".", "_")
+            return original(self, function_name)
+
+        get_function._undotted = True
+        generator.Generator.get_function = get_function
+
+
+@cache
+def compile_model(name: str, n: int | None = None):
+    """``NsomoCosim.<name>`` as a pymoca CasADi model; ``n`` joints for the observers (default the source's 2)."""
+    import pymoca.parser
+    from pymoca.backends.casadi.generator import generate
+
+    if name not in MODELS:
+        raise ValueError(f"unknown Modelica model {name!r}; choose one of {list(MODELS)}")
+    text = source_path().read_text()
+    target = f"NsomoCosim.{name}"
+    if n is not None:
+        if name == "TwoLinkArm" or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n must be a positive integer for an observer model, got {n!r} for {name}")
+        text += f"\nmodel {name}_{n}\n  extends NsomoCosim.{name}(n = {n});\nend {name}_{n};\n"
+        target = f"{name}_{n}"
+    _fix_pymoca()
+    return generate(pymoca.parser.parse(text), target)
+
+
+class CompiledModel:
+    """A compiled model as ``(der(x), y) = f(t, x, u, p)``.
+
+    Parameters
+    ----------
+    name : one of :data:`MODELS`.
+    n : joints (observers).
+    **parameters : values replacing the source's defaults, by parameter name (arrays for per-joint ones).
+    """
+
+    def __init__(self, name: str, n: int | None = None, **parameters):
+        m = compile_model(name, n)
+        self.name = name
+        self.states = [str(s.symbol) for s in m.states]
+        self.inputs = [str(s.symbol) for s in m.inputs]
+        self.outputs = list(m.outputs)
+        # in SX (the residual expanded), so that the Jacobian in the unknowns is structural: no derivative of
+        # |x|^(1 - beta) or sqrt|x| at 0 is ever evaluated
+        F = m.dae_residual_function.expand()
+        sizes_in = [F.size_in(i) for i in range(F.n_in())]  # t, x, der(x), z, u, constants, parameters
+        t, x, _, _, u, const, pp = (ca.SX.sym(f"a{i}", *sz) for i, sz in enumerate(sizes_in))
+        nxd, nz = F.size_in(2)[0], F.size_in(3)[0]
+        W = ca.SX.sym("w", nxd + nz)  # the unknowns (der(x), z) as one symbol
+        res = F(t, x, W[:nxd], W[nxd:], u, const, pp)
+        J = ca.jacobian(res, W)
+        if ca.depends_on(J, W):
+            raise ValueError(f"{name}: the DAE is not affine in (der(x), z); not supported")
+        sol = -ca.solve(J, ca.substitute(res, W, ca.DM.zeros(nxd + nz)))  # affine: one exact solve
+        where, i, ix = {}, nxd, 0
+        for s in m.alg_states:
+            where[str(s.symbol)] = sol[i:i + int(s.symbol.numel())]
+            i += int(s.symbol.numel())
+        for s in m.states:
+            where[str(s.symbol)] = x[ix:ix + int(s.symbol.numel())]
+            ix += int(s.symbol.numel())
+        y = ca.vertcat(*[where[o] for o in self.outputs])
+        const_values = [float(c.value) for c in m.constants]
+        if const_values:
+            sol, y = (ca.substitute(e, const, ca.DM(const_values)) for e in (sol, y))
+        self._f = ca.Function(f"{name}_rhs", [t, x, u, pp], [sol[:nxd], y])
+        sizes = {str(s.symbol): int(s.symbol.numel()) for s in m.parameters}
+        values = []
+        for s in m.parameters:
+            key = str(s.symbol)
+            v = parameters.pop(key, s.value)
+            if isinstance(v, ca.DM):
+                v = v.full()
+            values.append(np.broadcast_to(np.asarray(v, float).ravel(), (sizes[key],)))
+        if parameters:
+            raise ValueError(f"{name} has no parameter(s) {sorted(parameters)}; it has {sorted(sizes)}")
+        self._p = np.concatenate(values)
+
+    def rhs(self, t, x, u):
+        """``(der(x), y)`` at time ``t`` for the state ``x`` and the input vector ``u`` (inputs concatenated
+        in :attr:`inputs` order)."""
+        xd, y = self._f(t, x, u, self._p)
+        return xd.full().ravel(), y.full().ravel()
+
+    def euler(self, t, u, x0):
+        """Explicit Euler over the samples ``t`` (N,) with inputs ``u`` (N, nu), held over each step; returns the
+        outputs at the samples, ``(N, ny)``, each from the state and inputs of its own sample."""
+        t = np.asarray(t, float)
+        u = np.asarray(u, float)
+        x = np.asarray(x0, float).ravel()
+        ys = []
+        for k in range(t.size):
+            xd, y = self._f(t[k], x, u[k], self._p)
+            ys.append(y.full().ravel())
+            if k + 1 < t.size:
+                x = x + (t[k + 1] - t[k]) * xd.full().ravel()
+        return np.array(ys)

@@ -1,0 +1,59 @@
+"""The Modelica package (fmus/modelica/NsomoCosim.mo), compiled through pymoca to CasADi, against the Python
+observers and the Python 2-DOF arm (second implementations of the same equations)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from nsomo_cosim.disturbances import paper_2dof_disturbance
+from nsomo_cosim.modelica import MODELS, CompiledModel, compile_model
+from nsomo_cosim.observers import make_observer, run_observer
+from nsomo_cosim.robot_model import TwoLinkArm
+
+
+def test_every_model_compiles():
+    for name in MODELS:
+        m = compile_model(name)
+        assert m.states and m.outputs
+    assert [str(s.symbol) for s in compile_model("NSOMO").inputs] == ["tau", "p", "beta", "rho"]
+
+
+@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("kind", ["GM", "SOMO", "NSOMO"])
+def test_observer_models_by_euler_are_the_discrete_observers(kind, n):
+    rng = np.random.default_rng(n)
+    N = 1500
+    dt = rng.uniform(0.5e-3, 2e-3, N - 1)  # irregular steps
+    t = np.r_[0.0, np.cumsum(dt)]
+    tau, beta, rho = rng.normal(0, 2, (N, n)), rng.normal(0, 2, (N, n)), rng.normal(0, 0.3, (N, n))
+    p = np.cumsum(np.r_[np.zeros((1, n)), dt[:, None] * (tau - beta - rho + 3 * np.sin(3 * t)[:, None])[:-1]], 0)
+    gains = {"GM": {"K": 40.0}, "SOMO": {"T": 8.0, "Q": 30.0}, "NSOMO": {"k": 12.0, "mu": 0.5}}[kind]
+    model = CompiledModel(kind, n=n, **gains)
+    x0 = p[0] if kind != "SOMO" else np.r_[p[0], np.zeros(n)]
+    y = model.euler(t, np.concatenate([tau, p, beta, rho], 1), x0)[:, :n]
+    r = run_observer(make_observer(kind, n, **gains), t, tau, p, beta, rho)
+    assert np.max(np.abs(y - r)) <= 1e-12 * max(1.0, np.abs(r).max())
+    assert np.abs(r).max() > 0.5
+
+
+def test_two_link_model_is_eq_51_with_the_section_5_disturbance():
+    arm = TwoLinkArm()
+    model = CompiledModel("TwoLinkArm")
+    dist = paper_2dof_disturbance()
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        t = rng.uniform(0, 20)
+        q, dq, tau = rng.uniform(-math.pi, math.pi, 2), rng.normal(0, 2, 2), rng.normal(0, 5, 2)
+        xd, y = model.rhs(t, np.r_[q, dq], tau)
+        ext = dist.value(t)
+        dd = arm.accelerations(*q, *dq, *(tau + ext))
+        np.testing.assert_allclose(xd, np.r_[dq, dd], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(y[4:], ext, rtol=1e-12, atol=1e-12)
+
+
+def test_unknown_parameters_and_models_are_refused():
+    with pytest.raises(ValueError, match="has no parameter"):
+        CompiledModel("GM", Kp=3.0)
+    with pytest.raises(ValueError, match="unknown Modelica model"):
+        compile_model("PID")
