@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from functools import cache
 
 import casadi as ca
 import numpy as np
@@ -41,6 +42,7 @@ from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq, minimize_scalar
 from scipy.special import gamma as gamma_fn
 
+from nsomo_cosim.modelica import CompiledModel
 from nsomo_cosim.observers import NSOMOParams
 from nsomo_cosim.reaching_laws import nrl
 
@@ -127,9 +129,18 @@ def _verdict(claim, params, claimed, computed, holds, method, tolerance, counter
 # --------------------------------------------------------------------------------------------------
 # Theorem 1: S dS/dt <= 0
 # --------------------------------------------------------------------------------------------------
+@cache
+def _nsomo_modelica():
+    return CompiledModel("NSOMO", n=1)
+
+
 def _nrl_casadi(S, mu, alpha, beta, k, k2):
-    a = ca.fabs(S)
-    return -k / (mu + (1 - mu) * ca.exp(-alpha * a)) * (a ** (1 - beta) + k2 * a ** (1 + beta)) * ca.sign(S)
+    """The NRL, eq. (17), as CasADi symbols, taken from the Modelica source (``NsomoCosim.NSOMO`` through
+    pymoca: with ``p_hat = 0`` and ``p = S`` its output is ``-nrl(S)``), not a hand-written copy."""
+    m = _nsomo_modelica()
+    values = {"n": 1, "k": k, "mu": mu, "alpha": alpha, "beta_": beta, "k2": k2}
+    _, y = m.function(0, 0, ca.vertcat(0, S, 0, 0), ca.vertcat(*[values[name] for name in m.parameter_names]))
+    return -y
 
 
 def theorem1(p: NRLParams = PAPER, n_grid: int = 20001, s_max: float = 100.0, n_starts: int = 12):

@@ -109,6 +109,7 @@ class CompiledModel:
         if const_values:
             sol, y = (ca.substitute(e, const, ca.DM(const_values)) for e in (sol, y))
         self._f = ca.Function(f"{name}_rhs", [t, x, u, pp], [sol[:nxd], y])
+        self.parameter_names = [str(s.symbol) for s in m.parameters]
         sizes = {str(s.symbol): int(s.symbol.numel()) for s in m.parameters}
         values = []
         for s in m.parameters:
@@ -120,6 +121,12 @@ class CompiledModel:
         if parameters:
             raise ValueError(f"{name} has no parameter(s) {sorted(parameters)}; it has {sorted(sizes)}")
         self._p = np.concatenate(values)
+
+    @property
+    def function(self) -> ca.Function:
+        """The CasADi function ``(t, x, u, p) -> (der(x), y)`` (SX inside; call it with numbers or symbols), the
+        parameters ``p`` in :attr:`parameter_names` order."""
+        return self._f
 
     def rhs(self, t, x, u):
         """``(der(x), y)`` at time ``t`` for the state ``x`` and the input vector ``u`` (inputs concatenated

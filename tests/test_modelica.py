@@ -57,3 +57,16 @@ def test_unknown_parameters_and_models_are_refused():
         CompiledModel("GM", Kp=3.0)
     with pytest.raises(ValueError, match="unknown Modelica model"):
         compile_model("PID")
+
+
+def test_verify_takes_the_nrl_from_the_modelica_source():
+    """Theorem 1's CasADi maximisation uses the NRL compiled from NsomoCosim.mo; it equals reaching_laws.nrl."""
+    import casadi as ca
+
+    from analysis import theorems as th
+    from nsomo_cosim.reaching_laws import nrl
+
+    S = ca.SX.sym("S")
+    f = ca.Function("f", [S], [th._nrl_casadi(S, 0.6, 10.0, 0.4, 15.0, 1.0)])
+    for s in np.r_[-np.geomspace(1e-9, 1e4, 30), 0.0, np.geomspace(1e-9, 1e4, 30)]:
+        assert float(f(s)) == pytest.approx(float(nrl(s, 15.0, 0.6, 10.0, 0.4, 1.0)), rel=1e-12, abs=1e-300)
