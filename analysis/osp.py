@@ -23,7 +23,7 @@ import numpy as np
 from nsomo_cosim.fmu.cache import cached_fmu, observer_parameters
 from nsomo_cosim.observers import OBSERVERS, PAPER_TABLE1
 
-__all__ = ["SYSTEM", "write_system", "run_libcosim", "run_master", "osp_xml"]
+__all__ = ["SYSTEM", "write_system", "run_libcosim", "run_master", "osp_xml", "collect_observers"]
 
 H = 1e-3
 N = 2
@@ -37,6 +37,7 @@ SYSTEM = {
                    **{o.lower(): ("observer.fmu", observer_parameters(o, PAPER_TABLE1[o])) for o in OBSERVERS}},
     "connections": [(("plant", f"{s}[{i + 1}]"), (o.lower(), f"{d}[{i + 1}]"))
                     for o in OBSERVERS for s, d in SIGNALS for i in range(N)],
+    "outputs": {o.lower(): [f"tau_ext[{i + 1}]" for i in range(N)] for o in OBSERVERS},
 }
 
 
@@ -92,17 +93,23 @@ def write_system(folder, system: dict = SYSTEM) -> Path:
 def run_libcosim(folder, t_final: float) -> dict:
     """Run the system with libcosim; returns ``{"t": (K,), "gm": (K, n), ...}`` where row k is
     the observers' output after the step from ``t_k`` (their ``r_k``), ``k = 0 .. K-1``."""
-    from fmpy import read_model_description
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimObserver import CosimObserver
 
     log_output_level(CosimLogLevel.ERROR)
     folder = Path(folder)
     ex = CosimExecution.from_osp_config_file(osp_path=str(folder / "OspSystemStructure.xml"))
+    return collect_observers(ex, folder / "observer.fmu", t_final)
+
+
+def collect_observers(ex, observer_fmu, t_final: float) -> dict:
+    """Step a libcosim execution of this system and read the observers' ``tau_ext`` after every step."""
+    from fmpy import read_model_description
+    from libcosimpy.CosimObserver import CosimObserver
+
     obs = CosimObserver.create_last_value()
     ex.add_observer(obs)
-    md = read_model_description(str(folder / "observer.fmu"))
+    md = read_model_description(str(observer_fmu))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     idx = {o.lower(): ex.slave_index_from_instance_name(o.lower()) for o in OBSERVERS}
     steps = int(round(t_final / H))

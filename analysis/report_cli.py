@@ -74,9 +74,11 @@ def register(sub):
     from .discretization import register as _discretization
     from .m0609 import register as _m0609
     from .panda_sessions import register as _panda_sessions
+    from .ssp import register as _ssp
 
     _m0609(sub)
     _discretization(sub)
+    _ssp(sub)
     _panda_sessions(sub)
     p = sub.add_parser("isolability", help="where on the Panda eq. (50) can name the touched link at all "
                        "(exact torques of normal pushes on the collision meshes)",

@@ -1,0 +1,166 @@
+"""The closed loop as an SSP 1.0 package (System Structure and Parameterization) that FMI tools open.
+
+``nsomo-cosim ssp build paper-2dof --out paper-2dof.ssp`` writes a zip with ``SystemStructure.ssd`` and the FMUs
+under ``resources/``: the 2-DOF plant FMU with its built-in PD + gravity controller and the Section 5
+disturbance, feeding the GM, SOMO and NSOMO observer FMUs (the system of :mod:`analysis.osp`, from the same
+description: ``osp.SYSTEM``). Parameter values are inline parameter sets (SSV) bound to each component.
+``nsomo-cosim ssp run FILE.ssp`` runs it in libcosim and in this project's master and compares.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from nsomo_cosim.fmu.cache import cached_fmu
+from nsomo_cosim.observers import OBSERVERS
+
+from . import osp
+
+__all__ = ["ssd_xml", "write_ssp", "run_libcosim_ssp", "run_master_ssp", "SYSTEMS"]
+
+#: the systems an SSP package can be built of
+SYSTEMS = {"paper-2dof": osp.SYSTEM}
+FMU_FILES = {"plant2dof.fmu": ("plant2dof", None), "observer.fmu": ("observer", osp.N)}
+
+
+def _connector_types(fmu_path: Path) -> dict:
+    from fmpy import read_model_description
+
+    md = read_model_description(str(fmu_path))
+    return {v.name: (v.causality, v.type) for v in md.modelVariables}
+
+
+def ssd_xml(system: dict, folder: Path, name: str) -> str:
+    """``SystemStructure.ssd`` (SSP 1.0) of ``system`` whose FMUs are in ``folder``."""
+    used: dict = {}
+    for (s, sv), (d, dv) in system["connections"]:
+        used.setdefault(s, []).append(sv)
+        used.setdefault(d, []).append(dv)
+    for comp, outs in system.get("outputs", {}).items():  # the system's results: connectors a tool records
+        used.setdefault(comp, []).extend(outs)
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             '<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"',
+             '    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"',
+             '    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"',
+             f'    version="1.0" name={quoteattr(name)} generationTool="nsomo-cosim">',
+             f'  <ssd:System name={quoteattr(name)}>', "    <ssd:Elements>"]
+    for comp, (src, params) in system["simulators"].items():
+        types = _connector_types(folder / src)
+        lines.append(f'      <ssd:Component name={quoteattr(comp)} type="application/x-fmu-sharedlibrary" '
+                     f'source="resources/{src}">')
+        lines.append("        <ssd:Connectors>")
+        for var in dict.fromkeys(used.get(comp, [])):
+            causality, typ = types[var]
+            lines.append(f'          <ssd:Connector name={quoteattr(var)} kind="{causality}"><ssc:{typ}/>'
+                         "</ssd:Connector>")
+        lines += ["        </ssd:Connectors>", "        <ssd:ParameterBindings>", "          <ssd:ParameterBinding>",
+                  "            <ssd:ParameterValues>",
+                  f'              <ssv:ParameterSet version="1.0" name={quoteattr(comp + "_parameters")}>',
+                  "                <ssv:Parameters>"]
+        for var, x, typ in osp._scalar_params(params, folder / src):
+            val = ("true" if x else "false") if typ == "Boolean" else (str(int(x)) if typ == "Integer" else repr(x))
+            lines.append(f'                  <ssv:Parameter name={quoteattr(var)}><ssv:{typ} value="{val}"/>'
+                         "</ssv:Parameter>")
+        lines += ["                </ssv:Parameters>", "              </ssv:ParameterSet>",
+                  "            </ssd:ParameterValues>", "          </ssd:ParameterBinding>",
+                  "        </ssd:ParameterBindings>", "      </ssd:Component>"]
+    lines += ["    </ssd:Elements>", "    <ssd:Connections>"]
+    for (s, sv), (d, dv) in system["connections"]:
+        lines.append(f'      <ssd:Connection startElement="{s}" startConnector={quoteattr(sv)} endElement="{d}" '
+                     f'endConnector={quoteattr(dv)}/>')
+    lines += ["    </ssd:Connections>", "  </ssd:System>",
+              '  <ssd:DefaultExperiment startTime="0.0" stopTime="20.0"/>', "</ssd:SystemStructureDescription>", ""]
+    return "\n".join(lines)
+
+
+def write_ssp(name: str, out, overwrite: bool = False) -> Path:
+    """Write the SSP package of the system ``name`` (see :data:`SYSTEMS`) to ``out`` (``.ssp``), atomically."""
+    if name not in SYSTEMS:
+        raise ValueError(f"unknown system {name!r}; choose one of {sorted(SYSTEMS)}")
+    out = Path(out)
+    if out.suffix != ".ssp":
+        raise ValueError(f"the SSP package must end in .ssp, got {out}")
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a folder; give a file name ending in .ssp")
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="nsomo-ssp-") as tmp:
+        res = Path(tmp) / "resources"
+        res.mkdir()
+        for f, (kind, n) in FMU_FILES.items():
+            shutil.copy(cached_fmu(kind, n) if n else cached_fmu(kind), res / f)
+        ssd = ssd_xml(SYSTEMS[name], res, name)
+        fd, part = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)
+        os.close(fd)
+        try:
+            with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+                z.writestr("SystemStructure.ssd", ssd)
+                for f in sorted(res.iterdir()):
+                    z.write(f, f"resources/{f.name}")
+            os.chmod(part, 0o644)
+            os.replace(part, out)
+        finally:
+            if os.path.exists(part):
+                os.unlink(part)
+    return out
+
+
+def run_libcosim_ssp(path, t_final: float) -> dict:
+    """Run the package in libcosim (``CosimExecution.from_ssp_file``); the layout of :func:`osp.run_libcosim`."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+
+    log_output_level(CosimLogLevel.ERROR)
+    with tempfile.TemporaryDirectory(prefix="nsomo-ssp-run-") as tmp:
+        with zipfile.ZipFile(path) as z:
+            z.extractall(tmp)
+        ex = CosimExecution.from_ssp_file(ssp_path=tmp, step_size=int(round(osp.H * 1e9)))  # integer ns
+        return osp.collect_observers(ex, Path(tmp) / "resources" / "observer.fmu", t_final)
+
+
+def run_master_ssp(path, t_final: float, name: str = "paper-2dof") -> dict:
+    """The same system on this project's master, from the package's FMUs."""
+    with tempfile.TemporaryDirectory(prefix="nsomo-ssp-run-") as tmp:
+        with zipfile.ZipFile(path) as z:
+            z.extractall(tmp)
+        return osp.run_master(Path(tmp) / "resources", t_final, SYSTEMS[name])
+
+
+def register(sub):
+    p = sub.add_parser("ssp", help="the closed loop as an SSP 1.0 package (SystemStructure.ssd + FMUs) for FMI tools",
+                       description="Build or run an SSP package of the closed loop.")
+    ssub = p.add_subparsers(dest="ssp_cmd", required=True)
+    b = ssub.add_parser("build", help="write SYSTEM.ssp", description="Write the SSP package of a system.")
+    b.add_argument("system", choices=sorted(SYSTEMS))
+    b.add_argument("--out", required=True, metavar="FILE.ssp")
+    b.add_argument("--overwrite", action="store_true", help="replace FILE.ssp if it exists")
+
+    def _build(args):
+        path = write_ssp(args.system, args.out, overwrite=args.overwrite)
+        print(f"wrote {path} (SystemStructure.ssd, resources/plant2dof.fmu, resources/observer.fmu); run it with "
+              f"'nsomo-cosim ssp run {path}' or open it in an SSP tool")
+        return 0
+
+    b.set_defaults(func=_build)
+    r = ssub.add_parser("run", help="run FILE.ssp in libcosim and in this master; compare",
+                        description="Run an SSP package of this project with libcosim and with this project's master.")
+    r.add_argument("package", metavar="FILE.ssp")
+    r.add_argument("--t-final", type=float, default=5.0, metavar="S")
+
+    def _run(args):
+        if not 0 < args.t_final <= 3600:
+            raise ValueError(f"--t-final must be in (0, 3600] s, got {args.t_final}")
+        a, b_ = run_libcosim_ssp(args.package, args.t_final), run_master_ssp(args.package, args.t_final)
+        diff = max(float(np.max(np.abs(a[o.lower()] - b_[o.lower()]))) for o in OBSERVERS)
+        print(f"libcosim vs this master over {args.t_final} s: largest difference of tau_ext {diff:.3g} N·m")
+        return 0
+
+    r.set_defaults(func=_run)
