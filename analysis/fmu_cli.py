@@ -6,9 +6,13 @@ from pathlib import Path
 
 
 def _build(args):
-    from nsomo_cosim.fmu.build import build_observer_fmu, build_plant2dof_fmu
+    from nsomo_cosim.fmu.build import build_modelica_fmu, build_observer_fmu, build_plant2dof_fmu
 
-    if args.model == "observer":
+    if args.from_modelica:
+        if args.model != "observer":
+            raise ValueError("--from-modelica builds an observer model; drop --model")
+        path = build_modelica_fmu(args.from_modelica, args.out, n=args.joints, overwrite=args.overwrite)
+    elif args.model == "observer":
         path = build_observer_fmu(args.joints, args.out, overwrite=args.overwrite)
     else:
         if args.joints not in (None, 2):
@@ -60,6 +64,9 @@ def register(sub):
                       "compile into binaries/<platform>/ and include sources/.")
     b.add_argument("--model", choices=("observer", "plant2dof"), default="observer")
     b.add_argument("--joints", type=int, default=None, help="number of joints of the observer FMU (default 7)")
+    b.add_argument("--from-modelica", choices=("GM", "SOMO", "NSOMO"), metavar="MODEL",
+                   help="generate the FMU from NsomoCosim.MODEL of the Modelica source (GM, SOMO or NSOMO; pymoca, "
+                   "CasADi C code, explicit Euler at the step) instead of the hand-written observer")
     b.add_argument("--out", required=True, metavar="PATH.fmu")
     b.add_argument("--overwrite", action="store_true", help="replace PATH.fmu if it exists")
     b.set_defaults(func=lambda a: _build(_default_joints(a)))

@@ -22,7 +22,7 @@ import numpy as np
 
 from .resources import fmu_sources
 
-__all__ = ["source_path", "compile_model", "CompiledModel", "MODELS"]
+__all__ = ["source_path", "compile_model", "CompiledModel", "MODELS", "fmu_parts", "X_FROM_INPUT"]
 
 #: the models of the package
 MODELS = ("GM", "SOMO", "NSOMO", "TwoLinkArm")
@@ -147,3 +147,38 @@ class CompiledModel:
             if k + 1 < t.size:
                 x = x + (t[k + 1] - t[k]) * xd.full().ravel()
         return np.array(ys)
+
+
+#: a state that starts at an input at the first evaluation (the observers' p_hat_0 = p_0); others start at 0
+X_FROM_INPUT = {"p_hat": "p"}
+
+
+def fmu_parts(name: str, n: int | None = None) -> dict:
+    """What an FMU of ``NsomoCosim.<name>`` needs: the variable layout (inputs, outputs, parameters with their
+    defaults, states) and CasADi's C code of the explicit model (``model_gen.c`` / ``.h``)."""
+    import tempfile
+    from pathlib import Path
+
+    cm = CompiledModel(name, n)
+    m = compile_model(name, n)
+    f = cm.function
+    size = lambda s: int(s.symbol.numel())  # noqa: E731
+    parts = {
+        "name": name, "n": n,
+        "inputs": [(str(s.symbol), size(s)) for s in m.inputs],
+        "outputs": [(o, next(size(s) for s in list(m.states) + list(m.alg_states) if str(s.symbol) == o))
+                    for o in cm.outputs],
+        "parameters": [(str(s.symbol), np.atleast_1d(np.asarray(s.value.full() if isinstance(s.value, ca.DM)
+                                                                 else s.value, float)).ravel().tolist())
+                       for s in m.parameters],
+        "states": [(str(s.symbol), size(s)) for s in m.states],
+        "work": {"arg": int(f.sz_arg()), "res": int(f.sz_res()), "iw": int(f.sz_iw()), "w": int(f.sz_w())},
+        "function": f.name(),
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator("model_gen.c", {"with_header": True, "casadi_real": "double"})
+        cg.add(f)
+        cg.generate(tmp + "/")
+        parts["c"] = (Path(tmp) / "model_gen.c").read_text()
+        parts["h"] = (Path(tmp) / "model_gen.h").read_text()
+    return parts

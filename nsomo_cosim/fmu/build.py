@@ -18,7 +18,7 @@ from pathlib import Path
 from ..resources import fmu_sources
 from .spec import ModelSpec, c_header, modelDescription, observer_spec, plant2dof_spec
 
-__all__ = ["build_fmu", "build_observer_fmu", "build_plant2dof_fmu", "platform_dir"]
+__all__ = ["build_fmu", "build_observer_fmu", "build_plant2dof_fmu", "build_modelica_fmu", "platform_dir"]
 
 
 def platform_dir() -> str:
@@ -40,7 +40,8 @@ def _compiler() -> str:
     raise FileNotFoundError("no C compiler found (set CC, or install gcc)")
 
 
-def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=(), overwrite: bool = True) -> Path:
+def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=(), overwrite: bool = True,
+              generated: dict | None = None) -> Path:
     """Build one FMU from ``fmus/<model_dir>/model.c`` and return its path.
 
     The archive is written under a unique temporary name beside ``out`` and renamed onto it, so
@@ -67,6 +68,8 @@ def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=(), overwrite: 
         for f in ("model.c", "config.h"):
             shutil.copy(src / model_dir / f, sources / f)
         (sources / "variables.h").write_text(c_header(spec))
+        for fname, text in (generated or {}).items():  # generated sources (the Modelica models' C code)
+            (sources / fname).write_text(text)
         (root / "modelDescription.xml").write_text(modelDescription(spec), encoding="utf-8")
         bindir = root / "binaries" / platform_dir()
         bindir.mkdir(parents=True)
@@ -74,7 +77,7 @@ def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=(), overwrite: 
         lib = bindir / f"{spec.name}{ext}"
         cmd = [_compiler(), "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-Wno-unused-parameter",
                f"-I{sources}", *extra_cflags, str(sources / "fmi2_glue.c"), str(sources / "model.c"),
-               "-o", str(lib), "-lm"]
+               *(str(sources / f) for f in (generated or {}) if f.endswith(".c")), "-o", str(lib), "-lm"]
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:
             raise RuntimeError(f"compiling {spec.name} failed:\n{' '.join(cmd)}\n{p.stderr}")
@@ -103,3 +106,20 @@ def build_observer_fmu(n: int, out, overwrite: bool = True) -> Path:
 def build_plant2dof_fmu(out, overwrite: bool = True) -> Path:
     """The 2-DOF plant FMU of eqs. (51)-(52)."""
     return build_fmu(plant2dof_spec(), "plant2dof", out, overwrite=overwrite)
+
+
+def build_modelica_fmu(name: str, out, n: int = 2, overwrite: bool = True) -> Path:
+    """An FMU of ``NsomoCosim.<name>`` generated from the Modelica source: pymoca -> CasADi -> C, behind the
+    shared FMI glue (``fmus/modelica/model.c``: explicit Euler at the communication step)."""
+    from ..modelica import fmu_parts
+    from .spec import modelica_map_header, modelica_spec
+
+    if name not in ("GM", "SOMO", "NSOMO"):
+        raise ValueError(f"an FMU is generated for the observer models GM, SOMO, NSOMO; got {name!r}")
+    if not isinstance(n, int) or not 1 <= n <= 512:
+        raise ValueError(f"number of joints must be an integer in [1, 512], got {n!r}")
+    parts = fmu_parts(name, n)
+    spec = modelica_spec(parts)
+    return build_fmu(spec, "modelica", out, overwrite=overwrite, extra_cflags=("-Wno-unused-function",),
+                     generated={"model_map.h": modelica_map_header(spec, parts), "model_gen.h": parts["h"],
+                                "model_gen.c": parts["c"]})
