@@ -1,8 +1,8 @@
 """The Modelica sources (``fmus/modelica/NsomoCosim.mo``) compiled here through pymoca to CasADi.
 
 ``NsomoCosim`` holds the NRL as a function (eq. 17), GM, SOMO and NSOMO as blocks with the observer FMU's
-signal names (inputs ``tau``, ``p``, ``beta``, ``rho``; output ``tau_ext``) and the 2-DOF arm of
-eqs. (51)-(52) with the Section 5 disturbance. pymoca turns a model into a DAE residual
+signal names (inputs ``tau``, ``p``, ``beta``, ``rho``; output ``tau_ext``), the TVDT envelope (eqs. 43-46)
+and the 2-DOF arm of eqs. (51)-(52) with the Section 5 disturbance. pymoca turns a model into a DAE residual
 ``F(t, x, der(x), z, u, p) = 0``; every model here is affine in ``(der(x), z)``, so :class:`CompiledModel`
 solves that linear system symbolically once and gives the explicit right-hand side and outputs as one
 CasADi function. :meth:`CompiledModel.euler` integrates a model at a fixed or irregular step: for the
@@ -25,7 +25,7 @@ from .resources import fmu_sources
 __all__ = ["source_path", "compile_model", "CompiledModel", "MODELS", "fmu_parts", "X_FROM_INPUT"]
 
 #: the models of the package
-MODELS = ("GM", "SOMO", "NSOMO", "TwoLinkArm")
+MODELS = ("GM", "SOMO", "NSOMO", "TVDT", "TwoLinkArm")
 
 
 def source_path():
@@ -117,7 +117,7 @@ class CompiledModel:
             v = parameters.pop(key, s.value)
             if isinstance(v, ca.DM):
                 v = v.full()
-            values.append(np.broadcast_to(np.asarray(v, float).ravel(), (sizes[key],)))
+            values.append(np.broadcast_to(np.asarray(v, float).ravel(order="F"), (sizes[key],)))  # CasADi: by column
         if parameters:
             raise ValueError(f"{name} has no parameter(s) {sorted(parameters)}; it has {sorted(sizes)}")
         self._p = np.concatenate(values)
@@ -169,8 +169,8 @@ def fmu_parts(name: str, n: int | None = None) -> dict:
         "outputs": [(o, next(size(s) for s in list(m.states) + list(m.alg_states) if str(s.symbol) == o))
                     for o in cm.outputs],
         "parameters": [(str(s.symbol), np.atleast_1d(np.asarray(s.value.full() if isinstance(s.value, ca.DM)
-                                                                 else s.value, float)).ravel().tolist())
-                       for s in m.parameters],
+                                                                 else s.value, float)).ravel(order="F").tolist())
+                       for s in m.parameters],  # CasADi's order: by column
         "states": [(str(s.symbol), size(s)) for s in m.states],
         "work": {"arg": int(f.sz_arg()), "res": int(f.sz_res()), "iw": int(f.sz_iw()), "w": int(f.sz_w())},
         "function": f.name(),

@@ -15,7 +15,7 @@ from nsomo_cosim.robot_model import TwoLinkArm
 def test_every_model_compiles():
     for name in MODELS:
         m = compile_model(name)
-        assert m.states and m.outputs
+        assert m.outputs and (m.states or name == "TVDT")  # the envelope is static
     assert [str(s.symbol) for s in compile_model("NSOMO").inputs] == ["tau", "p", "beta", "rho"]
 
 
@@ -70,3 +70,20 @@ def test_verify_takes_the_nrl_from_the_modelica_source():
     f = ca.Function("f", [S], [th._nrl_casadi(S, 0.6, 10.0, 0.4, 15.0, 1.0)])
     for s in np.r_[-np.geomspace(1e-9, 1e4, 30), 0.0, np.geomspace(1e-9, 1e4, 30)]:
         assert float(f(s)) == pytest.approx(float(nrl(s, 15.0, 0.6, 10.0, 0.4, 1.0)), rel=1e-12, abs=1e-300)
+
+
+def test_tvdt_model_is_the_envelope_of_eq_46():
+    from nsomo_cosim.thresholds import TVDT, regressor
+
+    rng = np.random.default_rng(0)
+    n = 3
+    q, dq, ddq = rng.normal(0, 1, (200, n)), rng.normal(0, 1, (200, n)), rng.normal(0, 3, (200, n))
+    dq[::7] = 0.0  # the sgn|dq| feature at rest
+    W = regressor(q, dq, ddq, 0.7)
+    T = TVDT(rng.uniform(-0.5, 0.5, (n, 5)), rng.uniform(0.5, 1, n), rng.uniform(0.5, 1, n), 0.7,
+             w_min=np.percentile(W, 20, axis=0), w_max=np.percentile(W, 80, axis=0))  # clipping acts
+    m = CompiledModel("TVDT", n=n, theta=T.theta, v_upper=T.v_upper, v_lower=T.v_lower, gamma=0.7, w_min=T.w_min,
+                      w_max=T.w_max)
+    lo, up = T.envelope(q, dq, ddq)
+    y = np.array([m.rhs(0.0, np.zeros(0), np.r_[q[k], dq[k], ddq[k]])[1] for k in range(200)])
+    np.testing.assert_allclose(y, np.c_[lo, up], rtol=1e-12, atol=1e-12)

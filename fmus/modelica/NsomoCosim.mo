@@ -70,6 +70,33 @@ package NsomoCosim "Momentum observers of the external joint torque (GM, SOMO, N
     end for;
   end NSOMO;
 
+  model TVDT "Time-varying dynamic threshold, eqs. (43)-(46): the envelope [delta - v_lower, delta + v_upper]"
+    parameter Integer n = 2 "joints";
+    parameter Real theta[n, 5] = zeros(n, 5) "coefficients b_0 .. b_4 of eq. (44) per joint (N.m per feature unit)";
+    parameter Real v_upper[n] = fill(1.0, n) "upper margin v_i1 (N.m), eq. (46)";
+    parameter Real v_lower[n] = fill(1.0, n) "lower margin v_i2 (N.m), eq. (46)";
+    parameter Real gamma = 0.5 "gamma of exp(-gamma dq^2), eq. (43) (s2/rad2)";
+    parameter Real w_min[n, 5] = fill(-1e300, n, 5) "lower end of each feature's identified range";
+    parameter Real w_max[n, 5] = fill(1e300, n, 5) "upper end of each feature's identified range";
+    input Real q[n] "joint position (rad)";
+    input Real dq[n] "joint velocity (rad/s)";
+    input Real ddq[n] "joint acceleration (rad/s2)";
+    output Real lower[n] "delta_L (N.m)";
+    output Real upper[n] "delta_U (N.m)";
+  protected
+    Real delta[n] "eq. (44): theta W, the features W = [|ddq|, dq^2, |q|, exp(-gamma dq^2), sgn|dq|] clipped";
+  equation
+    for i in 1:n loop
+      delta[i] = theta[i, 1] * min(max(abs(ddq[i]), w_min[i, 1]), w_max[i, 1])
+        + theta[i, 2] * min(max(dq[i] ^ 2, w_min[i, 2]), w_max[i, 2])
+        + theta[i, 3] * min(max(abs(q[i]), w_min[i, 3]), w_max[i, 3])
+        + theta[i, 4] * min(max(exp(-gamma * dq[i] ^ 2), w_min[i, 4]), w_max[i, 4])
+        + theta[i, 5] * min(max(abs(sign(dq[i])), w_min[i, 5]), w_max[i, 5]);
+      lower[i] = delta[i] - v_lower[i];
+      upper[i] = delta[i] + v_upper[i];
+    end for;
+  end TVDT;
+
   model TwoLinkArm "The paper's 2-DOF arm, eqs. (51)-(52) (point masses), with the Section 5 disturbance"
     parameter Real m1 = 0.55 "kg";
     parameter Real m2 = 0.55 "kg";
