@@ -31,7 +31,7 @@ import control as ct
 import numpy as np
 from scipy.optimize import brentq
 
-from nsomo_cosim.observers import GMParams, NSOMOParams, SOMOParams, observer_from_params, run_observer
+from nsomo_cosim.observers import GMParams, NSOMOParams, SOMOParams
 from nsomo_cosim.reaching_laws import nrl
 
 __all__ = [
@@ -198,14 +198,19 @@ def tune_equal_bandwidth(w_target: float, a: float, nsomo: NSOMOParams = NSOMOPa
 
 def simulated_gain(params, a: float, w: float, h: float = 1e-3, periods: int = 6) -> float:
     """Gain ``|r| / a`` at the fundamental, from the discrete observer fed the exact momentum of
-    ``tau_ext = a sin(w t)`` (last half of the run, projected on sin and cos)."""
+    ``tau_ext = a sin(w t)`` (last half of the run, projected on sin and cos). The observer is the Modelica
+    block of ``fmus/modelica/NsomoCosim.mo`` compiled through pymoca, integrated by explicit Euler (equal to the
+    Python observer to 1e-12, ``tests/test_modelica.py``)."""
+    from nsomo_cosim.modelica import observer_model
+
     T_end = periods * 2 * math.pi / w
     t = np.arange(0.0, T_end, h)
     tau_ext = a * np.sin(w * t)
     p = np.concatenate([[0.0], np.cumsum(h * tau_ext[:-1])])[:, None]
     z = np.zeros_like(p)
-    obs = observer_from_params(params, 1)
-    r = run_observer(obs, t, z, p, z)[:, 0]
+    model = observer_model(params, 1)
+    x0 = np.zeros(len(model.states))  # p_hat_0 = p_0 = 0 (and sigma_0 = 0)
+    r = model.euler(t, np.concatenate([z, p, z, z], 1), x0)[:, 0]
     sel = t >= T_end / 2
     c = 2 * np.mean(r[sel] * np.sin(w * t[sel]))
     s = 2 * np.mean(r[sel] * np.cos(w * t[sel]))

@@ -22,7 +22,7 @@ import numpy as np
 
 from .resources import fmu_sources
 
-__all__ = ["source_path", "compile_model", "CompiledModel", "MODELS", "fmu_parts", "X_FROM_INPUT"]
+__all__ = ["source_path", "compile_model", "CompiledModel", "MODELS", "fmu_parts", "X_FROM_INPUT", "observer_model"]
 
 #: the models of the package
 MODELS = ("GM", "SOMO", "NSOMO", "TVDT", "TwoLinkArm")
@@ -147,6 +147,19 @@ class CompiledModel:
             if k + 1 < t.size:
                 x = x + (t[k + 1] - t[k]) * xd.full().ravel()
         return np.array(ys)
+
+
+def observer_model(params, n: int) -> CompiledModel:
+    """The Modelica block of the observer that ``params`` (GM/SOMO/NSOMOParams, ``discretization="euler"``)
+    describes, with its gains; :meth:`CompiledModel.euler` then runs the package's discrete observer."""
+    if getattr(params, "discretization", "euler") != "euler":
+        raise ValueError("the Modelica blocks are the continuous observers: only discretization='euler' is theirs")
+    names = {"GM": ("K",), "SOMO": ("T", "Q"), "NSOMO": ("k", "mu", "alpha", "beta", "k2")}[params.name]
+    if params.name == "SOMO" and params.residual != "sigma":
+        raise ValueError("the Modelica SOMO's tau_ext is sigma (its output u is the full correction)")
+    gains = {("beta_" if k == "beta" else k): np.broadcast_to(np.asarray(getattr(params, k), float), (n,))
+             for k in names}
+    return CompiledModel(params.name, n=n, **gains)
 
 
 #: a state that starts at an input at the first evaluation (the observers' p_hat_0 = p_0); others start at 0
