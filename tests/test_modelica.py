@@ -87,3 +87,16 @@ def test_tvdt_model_is_the_envelope_of_eq_46():
     lo, up = T.envelope(q, dq, ddq)
     y = np.array([m.rhs(0.0, np.zeros(0), np.r_[q[k], dq[k], ddq[k]])[1] for k in range(200)])
     np.testing.assert_allclose(y, np.c_[lo, up], rtol=1e-12, atol=1e-12)
+
+
+def test_observer_model_takes_the_gains_and_refuses_what_it_is_not():
+    from nsomo_cosim.modelica import observer_model
+    from nsomo_cosim.observers import GMParams, NSOMOParams, SOMOParams
+
+    m = observer_model(NSOMOParams(k=12.0, beta=0.3), 2)
+    assert dict(zip(m.parameter_names, m._p[:1], strict=False)) == {"n": 2.0}
+    assert observer_model(GMParams(K=3.0), 1).rhs(0.0, np.zeros(1), np.array([0.0, 1.0, 0.0, 0.0]))[1][0] == 3.0
+    with pytest.raises(ValueError, match="only discretization='euler'"):
+        observer_model(NSOMOParams(discretization="implicit"), 2)
+    with pytest.raises(ValueError, match="sigma"):
+        observer_model(SOMOParams(residual="full"), 2)
