@@ -129,6 +129,33 @@ def bench_log_c(quick):
     return res
 
 
+def bench_terms(quick):
+    """Model terms ``p, beta`` of the 7-DOF Panda for a log: compiled in one call (``terms(backend="c")``) against
+    Pinocchio called per sample from Python, both measured here (the compile is outside the timing)."""
+    from nsomo_cosim.robot_model import URDFModel
+    from plants.panda.gaz_log import gaz_dir
+    from plants.panda.urdf import load_parameters, write_urdf
+
+    rng = np.random.default_rng(0)
+    N = 20_000 if quick else 100_000
+    with tempfile.TemporaryDirectory() as d:
+        model = URDFModel(write_urdf(Path(d) / "panda.urdf", load_parameters(gaz_dir() / "parameters.json"),
+                                     collision="none"), armature=[0.1] * 7)
+        q, dq = rng.uniform(-1, 1, (N, 7)), rng.normal(0, 1, (N, 7))
+        model.terms(q[:10], dq[:10], backend="c")
+        comp, pin = [], []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            model.terms(q, dq, backend="c")
+            comp.append((time.perf_counter() - t0) / N * 1e6)
+            t0 = time.perf_counter()
+            model.terms(q[:2000], dq[:2000])
+            pin.append((time.perf_counter() - t0) / 2000 * 1e6)
+    return {"compiled_us_per_sample": {**_stats(comp, "us/sample"), "samples": N},
+            "pinocchio_python_us_per_sample": _stats(pin, "us/sample"),
+            "ratio_compiled_to_pinocchio_python": statistics.median(comp) / statistics.median(pin)}
+
+
 def bench_fmu(quick):
     from nsomo_cosim.fmu.block import FMUBlock
     from nsomo_cosim.fmu.cache import cached_fmu
@@ -231,6 +258,7 @@ def run_bench(out, quick=False):
                           "cpus": os.cpu_count(), "python": platform.python_version()},
               "versions": versions(), "quick": quick}
     sections = {"observer_step_us": bench_observers, "c_step_ns": bench_c, "log_c_ns_per_sample": bench_log_c,
+                "model_terms": bench_terms,
                 "fmu_step_us": bench_fmu, "rtf": bench_rtf,
                 "master_vs_engine": bench_engines, "scaling": bench_scaling}
     errors = {}

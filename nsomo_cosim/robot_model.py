@@ -230,6 +230,8 @@ class URDFModel:
         self.data = self.model.createData()
         self._pin = pin
         self.params = {"urdf": self.urdf, "n": self.n}
+        self._compiled_key = None if payload is not None else (
+            self.urdf, tuple(self.joint_names), tuple(float(a) for a in self.model.armature), float(gravity))
 
     def _each(self, fn, *arrays):
         arrays = [check_signal(nm, a, self.n) for nm, a in zip(("q", "dq"), arrays, strict=False)]
@@ -253,8 +255,30 @@ class URDFModel:
     def coriolis_matrix(self, q, dq):
         return self._each(lambda a, b: self._pin.computeCoriolisMatrix(self.model, self.data, a, b).copy(), q, dq)
 
-    def terms(self, q, dq):
-        """``(p, beta)`` in one pass, each ``(..., n)``."""
+    def terms(self, q, dq, backend: str = "python"):
+        """``(p, beta)`` in one pass, each ``(..., n)``.
+
+        ``backend="c"``: all samples in one compiled call (:mod:`nsomo_cosim.compiled_terms`; built on first use
+        for this URDF and cached), equal to the Pinocchio path to 1e-10; not for a model with a payload (the
+        compiled terms come from the URDF alone). ``"auto"``: compiled where it applies and a compiler is there.
+        """
+        if backend not in ("python", "c", "auto"):
+            raise ValueError(f"backend must be 'python', 'c' or 'auto', got {backend!r}")
+        if backend != "python":
+            from .fmu.native import available
+
+            usable = self._compiled_key is not None and available()
+            if backend == "c" and not usable:
+                raise ValueError("terms(backend='c') needs a C compiler and a model without a payload; "
+                                 "backend='auto' falls back to Pinocchio")
+            if usable:
+                from .compiled_terms import compiled_terms
+
+                q, dq = check_signal("q", q, self.n), check_signal("dq", dq, self.n)
+                shape = np.broadcast_shapes(q.shape, dq.shape)
+                q2, dq2 = (np.ascontiguousarray(np.broadcast_to(a, shape).reshape(-1, self.n)) for a in (q, dq))
+                p, b = compiled_terms(*self._compiled_key)(q2, dq2)
+                return p.reshape(shape), b.reshape(shape)
         pin, m, d = self._pin, self.model, self.data
 
         def both(qk, vk):

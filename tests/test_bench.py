@@ -26,6 +26,12 @@ def test_log_c_benchmark_reports_per_sample_costs():
     assert all(v["unit"] == "ns/sample" and v["median"] > 0 and v["samples"] == 100_000 for v in r.values())
 
 
+def test_model_terms_benchmark_reports_both_paths():
+    r = bench.bench_terms(quick=True)
+    assert r["compiled_us_per_sample"]["median"] > 0 and r["pinocchio_python_us_per_sample"]["median"] > 0
+    assert r["compiled_us_per_sample"]["samples"] == 20_000
+
+
 def test_scaling_plot(tmp_path):
     s = bench.bench_scaling(quick=True)
     assert len(s["NSOMO_us"]) == len(s["n"]) == 7

@@ -1,0 +1,90 @@
+"""The observer's model terms of a URDF robot for a whole log in one compiled call.
+
+``p = M(q) dq`` and ``beta = g(q) - C(q, dq)^T dq`` over N samples: adam-robotics builds ``M``, ``g`` and
+``C dq`` from the URDF as CasADi symbols (fixed base: the joint block of its floating-base terms), and
+``C^T dq = dM/dt dq - C dq`` (from ``dM/dt = C + C^T``, which Pinocchio's Coriolis matrix satisfies too) with
+``dM/dt dq`` by forward differentiation of ``M dq`` along ``dq``. CasADi generates C code of the function mapped
+over the samples; it is compiled once per URDF, joint order, armature and gravity, and cached beside the FMUs.
+:meth:`nsomo_cosim.robot_model.URDFModel.terms` uses it with ``backend="c"`` (equal to the Pinocchio path to
+1e-10, ``tests/test_compiled_terms.py``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import subprocess
+import tempfile
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["compiled_terms", "BLOCK"]
+
+#: samples per call of the compiled, mapped function (a longer log is cut into blocks)
+BLOCK = 4096
+
+
+@cache
+def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: float):
+    """A function ``(q, dq) -> (p, beta)`` on ``(N, n)`` arrays for the URDF (compiled on first use, cached)."""
+    import casadi as ca
+
+    from .fmu.build import _compiler
+    from .fmu.cache import _cache_dir
+
+    text = Path(urdf).read_text()
+    key = hashlib.sha256("|".join([text, ",".join(joint_names), repr(armature), repr(gravity)]).encode())
+    key.update(Path(__file__).read_bytes())  # a change of the expressions here builds anew
+    ext = {"Linux": ".so", "Darwin": ".dylib", "Windows": ".dll"}[platform.system()]
+    path = _cache_dir() / f"nsomo_terms_{len(joint_names)}_{key.hexdigest()[:16]}{ext}"
+    name = "nsomo_terms_map"
+    if not path.exists():
+        try:
+            from adam.casadi import KinDynComputations
+        except ImportError as exc:  # pragma: no cover - a dependency
+            raise ImportError("compiled model terms need adam-robotics: pip install 'adam-robotics[casadi]'") from exc
+        kd = KinDynComputations.from_urdf(urdf, list(joint_names), gravity=np.array([0, 0, -gravity, 0, 0, 0.0]))
+        n = len(joint_names)
+        q, dq = ca.SX.sym("q", n), ca.SX.sym("dq", n)
+        Hb, vb = ca.SX.eye(4), ca.SX.zeros(6)
+        M = kd.mass_matrix(Hb, q)[6:, 6:] + ca.diag(ca.DM(armature))
+        g = kd.gravity_term(Hb, q)[6:]
+        c = kd.coriolis_term(Hb, q, vb, dq)[6:]
+        p = M @ dq
+        beta = g - (ca.jtimes(p, q, dq) - c)  # g - C^T dq, C^T dq = dM/dt dq - C dq
+        f = ca.Function("nsomo_terms", [q, dq], [p, beta], {"cse": True})
+        fm = f.map(BLOCK, "serial")
+        ins = fm.mx_in()
+        fm = ca.Function(name, ins, fm.call(ins))
+        with tempfile.TemporaryDirectory(prefix="nsomo-terms-") as tmp:
+            cg = ca.CodeGenerator("terms.c")
+            cg.add(fm)
+            cg.generate(tmp + "/")
+            part = Path(tmp) / f"lib{ext}"
+            cmd = [_compiler(), "-O2", "-shared", "-fPIC", str(Path(tmp) / "terms.c"), "-o", str(part), "-lm"]
+            r = subprocess.run(cmd, capture_output=True, text=True)
+            if r.returncode != 0:
+                raise RuntimeError(f"compiling the model terms failed:\n{r.stderr.strip()}")
+            fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
+            os.close(fd)
+            os.replace(part, tmp_name)
+            os.replace(tmp_name, path)  # atomic: a concurrent first use sees a whole library or none
+    F = ca.external(name, str(path))
+
+    def terms(q, dq):
+        N, n = q.shape
+        P, B = np.empty((N, n)), np.empty((N, n))
+        for i in range(0, N, BLOCK):
+            qb, vb_ = q[i:i + BLOCK], dq[i:i + BLOCK]
+            k = qb.shape[0]
+            if k < BLOCK:  # pad the last block (the padding's results are dropped)
+                qb = np.vstack([qb, np.zeros((BLOCK - k, n))])
+                vb_ = np.vstack([vb_, np.zeros((BLOCK - k, n))])
+            p, b = F(qb.T, vb_.T)
+            P[i:i + k], B[i:i + k] = p.full().T[:k], b.full().T[:k]
+        return P, B
+
+    return terms
