@@ -109,7 +109,7 @@ def load_session(urdf, log_path, extras_path=None, sort: bool = False, plausible
     ddq = accelerations(log.t, log.dq)
     ID = model.inverse_dynamics(log.q, log.dq, log.ddq if log.ddq is not None else ddq)
     g = model.gravity(log.q)
-    p, beta = model.terms(log.q, log.dq)
+    p, beta = model.terms(log.q, log.dq, backend="auto")
     return Session(Path(log_path).name, log, extras, log.t, ID, g, p, beta, ddq, _sha256(log_path),
                    None if extras_path is None else str(extras_path))
 

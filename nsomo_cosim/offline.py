@@ -39,7 +39,7 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
     if model.n != n:
         raise ValueError(f"the log has {n} joints but the model has {model.n}")
     if hasattr(model, "terms"):
-        p, beta = model.terms(log.q, log.dq)
+        p, beta = model.terms(log.q, log.dq, backend="auto")
     else:
         p, beta = model.momentum(log.q, log.dq), model.beta(log.q, log.dq)
     tau = extras.corrected_torque(log.tau)
