@@ -40,7 +40,7 @@ from plants.panda.gaz_log import gaz_dir, load_gaz_log
 from plants.panda.urdf import load_parameters, write_urdf
 
 from . import m0609
-from ._options import add_out_options
+from ._options import add_report_command
 from ._report import Report
 from .scenarios import two_dof
 
@@ -271,12 +271,10 @@ def _write_report(tmp, data, quick):
 
 
 def register(sub):
-    p = sub.add_parser("discretization", help="the observers' discretisations (euler, implicit, exact, tustin) "
-                       "at 100 Hz and 1 kHz: chatter, delay, IAE, real-log noise, M0609 detection",
-                       description="Compare every observer discretisation on the 2-link step test, paper-2dof and "
-                       "the packaged real logs.")
-    add_out_options(p, "report folder to create")
-    p.add_argument("--quick", action="store_true", help="paper-2dof over 8 s and no real logs (for tests)")
+    p = add_report_command(sub, "discretization", "the observers' discretisations (euler, implicit, exact, tustin) at "
+                           "100 Hz and 1 kHz: chatter, delay, IAE, real-log noise, M0609 detection",
+                           "Compare every observer discretisation on the 2-link step test, paper-2dof and the "
+                           "packaged real logs.", quick="paper-2dof over 8 s and no real logs (for tests)")
 
     def _cmd(args):
         d = run_report(args.out, overwrite=args.overwrite, quick=args.quick)

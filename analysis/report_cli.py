@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._options import add_out_options
+from ._options import add_out_options, add_report_command
 
 
 def _verify(args):
@@ -106,19 +106,17 @@ def register(sub):
                    "(default: the packaged copy)")
     p.set_defaults(func=_panda_log)
 
-    p = sub.add_parser("verify", help="verify the paper's Theorems 1-3 and the discrete-time behaviour "
-                       "(casadi, scipy): DIR/report.md, report.html, verdicts.json",
-                       description="Decide every quantitative claim of Section 3.2 by computation, with "
-                       "counterexamples and corrected bounds that are verified the same way.")
-    add_out_options(p, "report folder to create")
-    p.add_argument("--quick", action="store_true", help="a coarser parameter grid (for tests)")
+    p = add_report_command(sub, "verify", "verify the paper's Theorems 1-3 and the discrete-time behaviour (casadi, "
+                           "scipy): DIR/report.md, report.html, verdicts.json",
+                           "Decide every quantitative claim of Section 3.2 by computation, with counterexamples and "
+                           "corrected bounds that are verified the same way.",
+                           quick="a coarser parameter grid (for tests)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_verify)
 
-    p = sub.add_parser("bandwidth", help="GM bandwidth (python-control), SOMO/NSOMO describing functions, "
-                       "equal-bandwidth tuning: DIR/report.md, report.html, bandwidth.json",
-                       description="Observer bandwidth and noise analysis with python-control.")
-    add_out_options(p, "report folder to create")
+    p = add_report_command(sub, "bandwidth", "GM bandwidth (python-control), SOMO/NSOMO describing functions, "
+                           "equal-bandwidth tuning: DIR/report.md, report.html, bandwidth.json",
+                           "Observer bandwidth and noise analysis with python-control.")
     p.add_argument("--t-final", type=float, default=20.0, metavar="S",
                    help="horizon of the paper-2dof reruns at equal bandwidth (s)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")

@@ -9,7 +9,6 @@ description: ``osp.SYSTEM``). Parameter values are inline parameter sets (SSV) b
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 import zipfile
@@ -18,6 +17,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from nsomo_cosim._files import check_output_file, install_atomically
 from nsomo_cosim.fmu.cache import cached_fmu
 from nsomo_cosim.observers import OBSERVERS
 
@@ -84,32 +84,20 @@ def write_ssp(name: str, out, overwrite: bool = False) -> Path:
     """Write the SSP package of the system ``name`` (see :data:`SYSTEMS`) to ``out`` (``.ssp``), atomically."""
     if name not in SYSTEMS:
         raise ValueError(f"unknown system {name!r}; choose one of {sorted(SYSTEMS)}")
-    out = Path(out)
-    if out.suffix != ".ssp":
-        raise ValueError(f"the SSP package must end in .ssp, got {out}")
-    if out.is_dir():
-        raise ValueError(f"--out {out} is a folder; give a file name ending in .ssp")
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = check_output_file(out, ".ssp", overwrite)
     with tempfile.TemporaryDirectory(prefix="nsomo-ssp-") as tmp:
         res = Path(tmp) / "resources"
         res.mkdir()
         for f, (kind, n) in FMU_FILES.items():
             shutil.copy(cached_fmu(kind, n) if n else cached_fmu(kind), res / f)
         ssd = ssd_xml(SYSTEMS[name], res, name)
-        fd, part = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)
-        os.close(fd)
-        try:
-            with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+        def archive(name):
+            with zipfile.ZipFile(name, "w", zipfile.ZIP_DEFLATED) as z:
                 z.writestr("SystemStructure.ssd", ssd)
                 for f in sorted(res.iterdir()):
                     z.write(f, f"resources/{f.name}")
-            os.chmod(part, 0o644)
-            os.replace(part, out)
-        finally:
-            if os.path.exists(part):
-                os.unlink(part)
+
+        install_atomically(out, archive)
     return out
 
 

@@ -1,4 +1,5 @@
-"""Reading the package's JSON and TOML files with one-line errors that name the file and what it should be."""
+"""Reading the package's JSON and TOML files with one-line errors that name the file and what it should be;
+writing output files atomically."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import json
 import tomllib
 from pathlib import Path
 
-__all__ = ["load_json", "load_toml"]
+__all__ = ["load_json", "load_toml", "check_output_file", "install_atomically"]
 
 
 def _read(path, what: str, binary: bool = False):
@@ -35,3 +36,41 @@ def load_toml(path, what: str) -> dict:
         return tomllib.loads(_read(path, what))
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"malformed {what} {path}: {exc}") from None
+
+
+def check_output_file(out, suffix: str, overwrite: bool) -> Path:
+    """An output file path that ends in ``suffix``, is no folder, and exists only if ``overwrite``; its folder
+    is created."""
+    out = Path(out)
+    if out.suffix != suffix:
+        raise ValueError(f"the output file must end in {suffix}, got {out}")
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a folder; give a file name ending in {suffix}")
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def install_atomically(dest, write) -> Path:
+    """``write(tmp)`` a file under a unique temporary name beside ``dest``, then rename it onto ``dest``: a
+    concurrent reader or writer sees the whole file or none. ``write`` may also be a path to move in."""
+    import os
+    import shutil
+    import tempfile
+
+    dest = Path(dest)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".partial", dir=dest.parent)
+    os.close(fd)
+    try:
+        if callable(write):
+            write(tmp_name)
+        else:
+            shutil.move(str(write), tmp_name)
+        os.chmod(tmp_name, 0o644)
+        os.replace(tmp_name, dest)
+    finally:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+    return dest
+

@@ -12,7 +12,6 @@ over the samples; it is compiled once per URDF, joint order, armature and gravit
 from __future__ import annotations
 
 import hashlib
-import os
 import platform
 import subprocess
 import tempfile
@@ -20,6 +19,8 @@ from functools import cache
 from pathlib import Path
 
 import numpy as np
+
+from ._files import install_atomically
 
 __all__ = ["compiled_terms", "BLOCK"]
 
@@ -68,10 +69,7 @@ def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: floa
             r = subprocess.run(cmd, capture_output=True, text=True)
             if r.returncode != 0:
                 raise RuntimeError(f"compiling the model terms failed:\n{r.stderr.strip()}")
-            fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-            os.close(fd)
-            os.replace(part, tmp_name)
-            os.replace(tmp_name, path)  # atomic: a concurrent first use sees a whole library or none
+            install_atomically(path, part)  # a concurrent first use sees a whole library or none
     F = ca.external(name, str(path))
 
     def terms(q, dq):

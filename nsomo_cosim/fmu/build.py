@@ -15,6 +15,7 @@ import tempfile
 import zipfile
 from pathlib import Path
 
+from .._files import check_output_file, install_atomically
 from ..resources import fmu_sources
 from .spec import ModelSpec, c_header, modelDescription, observer_spec, plant2dof_spec
 
@@ -49,14 +50,7 @@ def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=(), overwrite: 
     refuses an existing ``out``.
     """
     src = fmu_sources()
-    out = Path(out)
-    if out.suffix != ".fmu":
-        raise ValueError(f"output file must end in .fmu, got {out}")
-    if out.is_dir():
-        raise ValueError(f"--out {out} is a folder; give a file name ending in .fmu")
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = check_output_file(out, ".fmu", overwrite)
     with tempfile.TemporaryDirectory(prefix="nsomo-fmu-") as tmp:
         root = Path(tmp)
         sources = root / "sources"
@@ -83,18 +77,13 @@ def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=(), overwrite: 
             raise RuntimeError(f"compiling {spec.name} failed:\n{' '.join(cmd)}\n{p.stderr}")
         if p.stderr.strip():
             raise RuntimeError(f"compiling {spec.name} gave warnings (treated as errors):\n{p.stderr}")
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)
-        os.close(fd)
-        try:
-            with zipfile.ZipFile(tmp_name, "w", zipfile.ZIP_DEFLATED) as z:
+        def archive(name):
+            with zipfile.ZipFile(name, "w", zipfile.ZIP_DEFLATED) as z:
                 for f in sorted(root.rglob("*")):
                     if f.is_file():
                         z.write(f, f.relative_to(root).as_posix())
-            os.chmod(tmp_name, 0o644)
-            os.replace(tmp_name, out)
-        finally:
-            if os.path.exists(tmp_name):
-                os.unlink(tmp_name)
+
+        install_atomically(out, archive)
     return out
 
 

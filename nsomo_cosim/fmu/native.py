@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import os
 import platform
 import subprocess
 import tempfile
@@ -19,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._files import install_atomically
 from ..resources import fmu_sources
 from .build import _compiler
 from .cache import DISCRETIZATION_NUMBER, OBSERVER_NUMBER, _cache_dir
@@ -62,10 +62,7 @@ def load(n: int) -> ctypes.CDLL:
             p = subprocess.run(cmd, capture_output=True, text=True)
             if p.returncode != 0:
                 raise RuntimeError(f"compiling the observer log library failed:\n{p.stderr.strip()}")
-            fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-            os.close(fd)
-            os.replace(part, tmp_name)
-            os.replace(tmp_name, path)  # atomic: concurrent first uses see a whole library or none
+            install_atomically(path, part)  # concurrent first uses see a whole library or none
     lib = ctypes.CDLL(str(path))
     d = ctypes.POINTER(ctypes.c_double)
     lib.nsomo_run_log.restype = ctypes.c_long
