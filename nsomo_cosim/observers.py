@@ -461,8 +461,7 @@ class NSOMO(MomentumObserver):
     ``e+ = p_tilde - h u``; since ``phi`` (``-nrl`` on ``|e| >= 0``) is positive and increasing,
     ``|e+| + h phi(|e+|) = |p_tilde|`` has exactly one root in ``[0, |p_tilde|]`` and ``e+`` keeps the
     sign of ``p_tilde``: no overshoot, hence no period-2 orbit. Solved by
-    :func:`nsomo_cosim.reaching_laws.nrl_implicit` (safeguarded Newton in ``ln |e+|``); the
-    iteration counts of the last call are in ``last_iterations``.
+    :func:`nsomo_cosim.reaching_laws.nrl_implicit` (safeguarded Newton in ``ln |e+|``).
     """
 
     def __init__(self, params: NSOMOParams | None = None, n: int = 2):
@@ -471,12 +470,11 @@ class NSOMO(MomentumObserver):
         # constants of eq. (17), precomputed for the hot path: u = g(|x|) |x|^(1-beta) (1 + k2 |x|^(2 beta)) sgn x
         self._c = (P.k, P.mu, 1.0 - P.mu, -P.alpha, 1.0 - P.beta, 2.0 * P.beta, P.k2)
         self._implicit = P.discretization == "implicit"
-        self.last_iterations = None
 
     def _correction(self, ptilde):
         if self._implicit and self._h is not None:
             P = self.params
-            _, phi, self.last_iterations = nrl_implicit(np.abs(ptilde), self._h, P.k, P.mu, P.alpha, P.beta, P.k2)
+            _, phi, _ = nrl_implicit(np.abs(ptilde), self._h, P.k, P.mu, P.alpha, P.beta, P.k2)
             u = phi * np.sign(ptilde)
             return u, u
         k, mu, omu, nal, e1, e2, k2 = self._c

@@ -146,7 +146,7 @@ fmi2Status model_update_outputs(ModelInstance *m) {
                 u = (-expm1(-K * h) / h) * pt;
             } else {
                 u = K * pt;
-                ST_X(i) = phat;
+                if (disc == DISC_TUSTIN) ST_X(i) = phat; /* before the first step: the trapezoid starts at p^_0 */
             }
             r = u;
         } else if (obs == OBS_SOMO) {
@@ -163,7 +163,6 @@ fmi2Status model_update_outputs(ModelInstance *m) {
                 r = full ? u : sigma_next;
             } else {
                 u = T * sqrt(fabs(pt)) * s_ + sigma;
-                ST_X(i) = sigma + h * Q * s_; /* unused by the explicit update */
                 r = full ? u : sigma;
             }
         } else if (disc == DISC_IMPLICIT && h > 0.0) {

@@ -86,11 +86,10 @@ def run_log(params, dt, subs, tau, p, beta, rho=None) -> np.ndarray:
     batch = shape[1:-1]
     B = int(np.prod(batch, dtype=int))
     lib = load(n)
-    gains = np.empty((B, 8, n))
+    gains = np.zeros((B, 8, n))  # the other observers' rows are never read by this observer's update
     for row, (kind, name) in enumerate(GAIN_ROWS):
-        # the other observers' gains are unused by the update but must be valid (the model checks them)
-        value = getattr(params, name) if params.name == kind else (0.5 if name in ("mu", "beta") else 1.0)
-        gains[:, row, :] = np.broadcast_to(np.asarray(value, float), (*batch, n)).reshape(B, n)
+        if params.name == kind:
+            gains[:, row, :] = np.broadcast_to(np.asarray(getattr(params, name), float), (*batch, n)).reshape(B, n)
     arrays = [np.ascontiguousarray(np.asarray(x, float).reshape(N, B, n)) for x in (tau, p, beta)]
     rho_arr = None if rho is None else np.ascontiguousarray(np.asarray(rho, float).reshape(N, B, n))
     dt = np.ascontiguousarray(dt, dtype=float)
