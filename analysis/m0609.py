@@ -10,8 +10,12 @@ by the package's own ``offline identify`` path (:mod:`nsomo_cosim.detector_model
    observer threshold per joint) added to its torque;
 2. **calibration length**: identify on both logs, calibrate on the first ``T`` s of ``free_random``,
    then false alarms and pulses on the rest of it (the deployment protocol, same day);
-3. the robot controller's own residual on the same logs with the issue's rule (1.1 × max over both
-   free logs), for reference.
+3. **margin after calibration** (same day): identify on both logs, calibrate on one half of
+   ``free_random`` with a safety factor, score the other half, both ways round: false alarms, and pulses
+   of 2 × the controller residual's own thresholds (collisions the robot's residual sees clearly);
+4. the robot controller's own residual on the same logs with the issue's rule (1.1 × max over both
+   free logs), for reference, and what it is made of: its correlation, per joint, with the link-side
+   torque sensor's reading minus the controller's model torque (``*_aux.csv``).
 
 Results: ``DIR/report.md``, ``report.html``, ``study.json``.
 """
@@ -50,6 +54,42 @@ def controller_residual():
             "false_alarm_fraction": {n: float((np.abs(r) > thr).any(1).mean()) for n, r in res.items()}}
 
 
+def controller_sources():
+    """Per log and joint: the correlation of the controller's residual with ``tau_sensor - tau_ctrl`` (the
+    link-side torque sensor minus the controller's model torque) and with ``tau - tau_ctrl`` (motor-current
+    torque minus the model torque)."""
+    d = data_path("doosan_m0609")
+    out = {}
+    for n in LOGS:
+        with open_text(d / f"{n}_ctrl_residual.csv.gz") as f:
+            res = np.loadtxt(f, delimiter=",", skiprows=1)[:, 1:7]
+        with open_text(d / f"{n}_aux.csv.gz") as f:
+            aux = np.loadtxt(f, delimiter=",", skiprows=1)
+        with open_text(d / f"{n}.csv.gz") as f:
+            tau = np.loadtxt(f, delimiter=",", skiprows=1)[:, 13:19]
+        sensor, model = aux[:, 13:19], aux[:, 19:25]
+        out[n] = {k: [float(np.corrcoef(a[:, j], res[:, j])[0, 1]) for j in range(6)]
+                  for k, a in (("sensor_minus_model", sensor - model), ("current_minus_model", tau - model))}
+    return out
+
+
+def calibration_margin(model, session, safeties=(1.1, 1.2, 1.3, 1.5), ctrl_thresholds=None):
+    """Calibrate on one half of ``session`` with each safety factor, score the other half, both ways round."""
+    n = session.t.size
+    halves = {"first half -> second": (slice(0, n // 2), slice(n // 2, n)),
+              "second half -> first": (slice(n // 2, n), slice(0, n // 2))}
+    out = []
+    for sf in safeties:
+        for name, (cal, test) in halves.items():
+            m2, _ = DM.calibrate(model, session.select(cal), safety=sf)
+            rest = session.select(test)
+            rec = {"safety": sf, "split": name, "own": DM.score_free_log(m2, rest, DM.pulse_amplitude(m2))}
+            if ctrl_thresholds is not None:
+                rec["controller_sized"] = DM.score_free_log(m2, rest, np.asarray(ctrl_thresholds))
+            out.append(rec)
+    return out
+
+
 def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "tvdt"), cal_seconds=(5, 10, 20)):
     t0 = time.perf_counter()
     urdf, S = sessions()
@@ -71,9 +111,16 @@ def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "t
                     "calibrated": DM.score_free_log(m2, rest, amp), "uncalibrated": DM.score_free_log(model, rest, amp),
                     "friction_level": m2.drive.level.tolist(), "offset_nm": m2.drive.offset.tolist()})
     ctrl = controller_residual()
+    ctrl["sources"] = controller_sources()
+    margin = calibration_margin(model, fr, ctrl_thresholds=ctrl["thresholds_nm"])
+    loso_ctrl = [{"left_out": S[i].name, "observers": DM.score_free_log(
+        DM.identify(urdf, [S[1 - i]], obs, "fixed", 1.5, "doosan_m0609"), S[i], np.asarray(ctrl["thresholds_nm"]))}
+        for i in range(2)]
     wall = time.perf_counter() - t0
     with result_folder(out, overwrite=overwrite) as tmp:
         write_json(tmp / "study.json", {"leave_one_session_out": loso, "calibration": cal, "controller": ctrl,
+                                        "calibration_margin": margin, "leave_one_session_out_controller_sized":
+                                        loso_ctrl,
                                         "torque_scale": model.drive.scale.tolist(), "wall_s": wall,
                                         "versions": versions()})
         R = Report("Doosan M0609: detection across sessions")
@@ -98,12 +145,38 @@ def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "t
                   np.round(v["thresholds_nm"], 1).tolist(),
                   f"{100 * c['uncalibrated'][k]['false_alarm_fraction']:.2f} %",
                   f"{c['uncalibrated'][k]['median_delay_ms']:.0f}"] for c in cal for k, v in c["calibrated"].items()])
+        R.h("Margin after calibration (same day)")
+        R.p("Identified on both logs (fixed, safety 1.5), calibrated on one half of free_random (about 20 s) with "
+            "the safety factor shown, scored on the other half. Own pulses: 2 × the calibrated observer's largest "
+            "threshold; controller-sized pulses: 2 × the controller residual's thresholds (below), the same "
+            "trapezoids. The smallest factor with under 0.5 % false-alarm samples for every observer in both "
+            "splits is the default of `offline calibrate --safety`.")
+        R.table(["safety", "split", "observer", "false-alarm samples", "own pulses", "delay median / max (ms)",
+                 "controller-sized pulses", "delay median / max (ms)"],
+                [[r["safety"], r["split"], k, f"{100 * v['false_alarm_fraction']:.2f} %",
+                  f"{v['pulses_detected']}/{v['pulses']}", f"{v['median_delay_ms']:.0f} / {v['max_delay_ms']:.0f}",
+                  f"{c['pulses_detected']}/{c['pulses']}", f"{c['median_delay_ms']:.0f} / {c['max_delay_ms']:.0f}"]
+                 for r in margin for (k, v), c in zip(r["own"].items(), r["controller_sized"].values(), strict=True)])
+        R.h("Leave one session out, controller-sized pulses")
+        R.p("Identified on the other session (fixed, safety 1.5); pulses of 2 × the controller residual's "
+            "thresholds on the left-out session.")
+        R.table(["left out", "observer", "pulses", "delay median / max (ms)"],
+                [[r["left_out"], k, f"{v['pulses_detected']}/{v['pulses']}",
+                  f"{v['median_delay_ms']:.0f} / {v['max_delay_ms']:.0f}"]
+                 for r in loso_ctrl for k, v in r["observers"].items()])
         R.h("The controller's own residual (reference)")
         R.p(f"Thresholds 1.1 × max over both free logs: {np.round(ctrl['thresholds_nm'], 2).tolist()} N·m; false-alarm "
             f"samples on the free logs: " + ", ".join(f"{k} {100 * v:.2f} %" for k, v in
                                                        ctrl["false_alarm_fraction"].items()) + " (in-sample).")
+        R.p("What it follows: per joint, the correlation of the controller's residual with the link-side torque "
+            "sensor minus the controller's model torque, and with the logs' motor-current torque minus the same "
+            "model torque.")
+        R.table(["log", "signal", *[f"joint {j + 1}" for j in range(6)]],
+                [[n, sig, *[f"{c:+.2f}" for c in v[sig]]] for n, v in ctrl["sources"].items()
+                 for sig in ("sensor_minus_model", "current_minus_model")])
         R.write(tmp)
-    return {"loso": loso, "calibration": cal, "controller": ctrl, "wall_s": wall}
+    return {"loso": loso, "calibration": cal, "controller": ctrl, "margin": margin, "loso_controller_sized": loso_ctrl,
+            "wall_s": wall}
 
 
 def register(sub):
@@ -122,4 +195,4 @@ def register(sub):
     p.set_defaults(func=_cmd)
 
 
-__all__ = ["run_study", "sessions", "controller_residual", "register"]
+__all__ = ["run_study", "sessions", "controller_residual", "controller_sources", "calibration_margin", "register"]

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import shutil
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +39,7 @@ from .thresholds import TVDT, identify_tvdt
 
 __all__ = ["Session", "load_session", "default_observers", "load_observer_config", "DetectorModel", "identify",
            "calibrate", "detect", "synthetic_pulses", "score_free_log", "describe_score", "leave_one_out",
-           "pulse_amplitude"]
+           "pulse_amplitude", "CALIBRATION_SAFETY"]
 
 FORMAT = "nsomo-cosim detector model v1"
 
@@ -79,8 +79,6 @@ class Session:
 
     def select(self, sel) -> Session:
         """The session restricted to the samples ``sel`` (a boolean mask or a slice), e.g. a calibration run."""
-        from dataclasses import replace
-
         lg = self.log
         log = replace(lg, t=lg.t[sel], q=lg.q[sel], dq=lg.dq[sel], tau=lg.tau[sel],
                       ddq=None if lg.ddq is None else lg.ddq[sel], label=None if lg.label is None else lg.label[sel],
@@ -145,6 +143,9 @@ def observers_from_dict(d: dict, where: str = "observers") -> dict:
         out[name] = cls(**kw)
     return out
 
+
+#: default margin of :func:`calibrate` over the calibration run's own residuals (see its docstring)
+CALIBRATION_SAFETY = 1.3
 
 #: gaps longer than this many median steps are sub-stepped (:func:`nsomo_cosim.observers.run_observer`)
 GAP_STEPS = 2.5
@@ -313,10 +314,19 @@ def identify(urdf, sessions: list, observers: dict, rule: str = "fixed", safety:
     return DetectorModel(robot, _sha256(urdf), m.joint_names, drive, observers, th, prov)
 
 
-def calibrate(model: DetectorModel, session: Session, min_fraction: float = 0.5) -> tuple[DetectorModel, dict]:
+def calibrate(model: DetectorModel, session: Session, min_fraction: float = 0.5,
+              safety: float | None = None) -> tuple[DetectorModel, dict]:
     """Re-estimate the session-dependent parts on a collision-free run of the deployment session: the
     drive model's friction level and offset, then each threshold's scale (per joint: the calibration run's
-    need, ``safety × max |r| / half-width``, never below ``min_fraction`` of the identified thresholds)."""
+    need, ``safety × max |r| / half-width``, never below ``min_fraction`` of the identified thresholds).
+
+    ``safety`` (>= 1) is the margin over the calibration run's own residuals; ``None`` keeps each identified
+    threshold's factor. A run of the deployment day needs less margin than a transfer between days
+    (``nsomo-cosim m0609-study``, section "Margin after calibration": 1.3 is the smallest factor with under
+    0.5 % false-alarm samples for every observer when half of ``free_random`` calibrates and the other half is
+    scored, in both directions)."""
+    if safety is not None and not (np.isfinite(safety) and safety >= 1):
+        raise ValueError(f"calibration safety factor must be a finite number >= 1, got {safety}")
     free = session.free
     drive = calibrate_drive_model(model.drive, session.ID[free], session.g[free], session.log.dq[free],
                                   session.log.tau[free])
@@ -324,16 +334,17 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float = 0.5)
     th, report = {}, {}
     for k, T in model.thresholds.items():
         r = res[k][free]
+        sf = T.safety if safety is None else float(safety)
         if T.rule == "fixed":
-            need = T.safety * np.abs(r).max(axis=0) / T.fixed
+            need = sf * np.abs(r).max(axis=0) / T.fixed
         else:
             c = T.tvdt.center(session.log.q[free], session.log.dq[free], session.ddq[free])
             e = r - c
-            need = T.safety * np.maximum(e.max(0) / np.maximum(T.tvdt.v_upper, 1e-12),
-                                         -e.min(0) / np.maximum(T.tvdt.v_lower, 1e-12))
+            need = sf * np.maximum(e.max(0) / np.maximum(T.tvdt.v_upper, 1e-12),
+                                   -e.min(0) / np.maximum(T.tvdt.v_lower, 1e-12))
         factor = np.maximum(need, min_fraction)
-        th[k] = T.scaled(factor)
-        report[k] = {"threshold_scale": factor.tolist()}
+        th[k] = replace(T.scaled(factor), safety=sf)
+        report[k] = {"threshold_scale": factor.tolist(), "safety": sf}
     prov = {**model.provenance, "calibration": {"log": session.name, "sha256": session.sha256,
                                                 "samples": int(session.t.size),
                                                 "duration_s": float(session.t[-1] - session.t[0]),
@@ -352,8 +363,6 @@ def detect(model: DetectorModel, session: Session) -> dict:
 
 def with_pulses(session: Session, E, label) -> Session:
     """The session with the external torque ``E`` injected (``tau - E``) and ``label`` as its label."""
-    from dataclasses import replace
-
     return replace(session, log=replace(session.log, tau=session.log.tau - E, label=np.asarray(label, bool)))
 
 

@@ -45,6 +45,16 @@ def test_m0609_study_writes_report(tmp_path, capsys):
         assert cal20["calibrated"][k]["pulses_detected"] == cal20["calibrated"][k]["pulses"]
     assert len(d["controller"]["thresholds_nm"]) == 6 and (out / "report.md").is_file()
     assert "calibrated on 20 s" in capsys.readouterr().out
+    # the calibration default is the smallest margin this study finds safe on the same day (both splits)
+    from nsomo_cosim.detector_model import CALIBRATION_SAFETY
+
+    ok = {sf for sf in {r["safety"] for r in d["calibration_margin"]}
+          if all(v["false_alarm_fraction"] < 0.005 for r in d["calibration_margin"] if r["safety"] == sf
+                 for v in r["own"].values())}
+    assert min(ok) == CALIBRATION_SAFETY
+    # the controller's residual follows the link-side torque sensor on the wrist joints (README finding)
+    for log in d["controller"]["sources"].values():
+        assert max(log["sensor_minus_model"][3:]) < -0.8
 
 
 def test_panda_sessions(tmp_path):

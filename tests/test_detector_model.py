@@ -151,6 +151,28 @@ def test_offline_identify_calibrate_detect_cli(tmp_path, capsys):
     assert "error" in capsys.readouterr().err
 
 
+def test_calibration_safety_sets_the_margin_over_the_calibration_run():
+    """Thresholds after calibration are ``safety x max |r|`` on the calibration run (where that is above the
+    floor): doubling the factor doubles them, the model records it, and a bad factor is refused."""
+    from analysis.m0609 import sessions
+
+    urdf, S = sessions()
+    m = DM.identify(urdf, S, DM.default_observers(100.0), "fixed", 1.5)
+    run = S[1].select(slice(0, 2000))
+    a, _ = DM.calibrate(m, run, safety=1.2, min_fraction=0.0)
+    b, rep = DM.calibrate(m, run, safety=2.4, min_fraction=0.0)
+    res = DM.residuals(run, a.drive, m.observers)
+    for k in m.thresholds:
+        np.testing.assert_allclose(a.thresholds[k].fixed, 1.2 * np.abs(res[k]).max(0), rtol=1e-12)
+        np.testing.assert_allclose(b.thresholds[k].fixed, 2 * a.thresholds[k].fixed, rtol=1e-12)
+        assert b.thresholds[k].safety == 2.4 and rep[k]["safety"] == 2.4
+    c, _ = DM.calibrate(m, run, min_fraction=0.0)  # None keeps the identified factor
+    np.testing.assert_allclose(c.thresholds["GM"].fixed, 1.25 * a.thresholds["GM"].fixed, rtol=1e-12)
+    for bad in (0.9, float("nan")):
+        with pytest.raises(ValueError, match="calibration safety factor"):
+            DM.calibrate(m, run, safety=bad)
+
+
 def test_unidentifiable_scale_is_kept_nominal():
     """A joint whose rigid-body torque is negligible next to its friction (the Panda's joint 7 on the real
     log fitted a = 0.02 before this rule): its scale stays 1 and the fit says so."""
