@@ -26,13 +26,14 @@ tuner's result is checked by simulating the discrete observers (reported beside 
 from __future__ import annotations
 
 import math
+from functools import cache
 
 import control as ct
 import numpy as np
 from scipy.optimize import brentq
 
+from nsomo_cosim.modelica import correction
 from nsomo_cosim.observers import GMParams, NSOMOParams, SOMOParams
-from nsomo_cosim.reaching_laws import nrl
 
 __all__ = [
     "gm_continuous",
@@ -110,11 +111,14 @@ def gm_noise_gains_closed_form(K: float, h: float) -> dict:
 
 
 # --- describing functions -------------------------------------------------------------------------
+# The nonlinearities are the corrections of the Modelica blocks (fmus/modelica/NsomoCosim.mo through pymoca,
+# nsomo_cosim.modelica.correction), not a copy written here.
 def _nsomo_phi(P: NSOMOParams):
-    k, mu, al, be, k2 = (float(np.asarray(v).reshape(-1)[0]) for v in (P.k, P.mu, P.alpha, P.beta, P.k2))
+    gains = [float(np.asarray(v).reshape(-1)[0]) for v in (P.k, P.mu, P.alpha, P.beta, P.k2)]
+    f = correction("NSOMO")
 
     def phi(x):  # the NSOMO correction -NRL(x), eq. (17)-(18)
-        return -nrl(x, k, mu, al, be, k2, validate=False)
+        return float(f(x, *gains))
 
     return phi
 
@@ -125,19 +129,21 @@ def nsomo_df(A, P: NSOMOParams = NSOMOParams()):
     return float(out[0]) if np.ndim(A) == 0 else out
 
 
-def _sqrt_sign(x):
-    return np.sign(x) * np.sqrt(np.abs(x))
-
-
-def _sign(x):
-    return np.sign(x)
+@cache
+def _somo_unit_df() -> tuple[float, float]:
+    """Describing functions at ``A = 1`` of the SOMO's two terms, ``|x|^(1/2) sgn x`` and ``sgn x`` (the
+    Modelica SOMO's ``u`` and ``der(sigma)`` with ``T = Q = 1``)."""
+    f = correction("SOMO")
+    return tuple(float(np.real(np.ravel(ct.describing_function(lambda x, i=i: float(f(x, 1.0, 1.0)[i]), 1.0))[0]))
+                 for i in (0, 1))
 
 
 def somo_df(A):
-    """``(N_sqrt(A), N_sgn(A))``: describing functions of ``|x|^(1/2) sgn x`` and ``sgn x``."""
-    A1 = np.atleast_1d(A)
-    ns = np.real(np.asarray(ct.describing_function(_sqrt_sign, A1)))
-    ng = np.real(np.asarray(ct.describing_function(_sign, A1)))
+    """``(N_sqrt(A), N_sgn(A))``: describing functions of ``|x|^(1/2) sgn x`` and ``sgn x``. Both are
+    homogeneous (``F(A x) = A^g F(x)``, g = 1/2 and 0), so ``N(A) = A^(g-1) N(1)``: one evaluation each."""
+    ns1, ng1 = _somo_unit_df()
+    A1 = np.atleast_1d(np.asarray(A, float))
+    ns, ng = ns1 * A1 ** -0.5, ng1 / A1
     return (float(ns[0]), float(ng[0])) if np.ndim(A) == 0 else (ns, ng)
 
 

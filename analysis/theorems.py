@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from functools import cache
 
 import casadi as ca
 import numpy as np
@@ -42,9 +41,9 @@ from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq, minimize_scalar
 from scipy.special import gamma as gamma_fn
 
-from nsomo_cosim.modelica import CompiledModel
+from nsomo_cosim.modelica import correction
 from nsomo_cosim.observers import NSOMOParams
-from nsomo_cosim.reaching_laws import nrl
+from nsomo_cosim.reaching_laws import nrl, nrl_gain
 
 __all__ = [
     "NRLParams",
@@ -57,6 +56,7 @@ __all__ = [
     "theorem2",
     "ultimate_bound_exact",
     "ultimate_bound_ocp",
+    "x_rate",
     "ultimate_bound_simulated",
     "theorem3",
     "discrete_nsomo",
@@ -85,9 +85,6 @@ class NRLParams(NSOMOParams):
             raise ValueError(f"hypothesis of eq. (17) violated: k > 0, got k = {self.k}")
         if not self.k2 > 0:
             raise ValueError(f"hypothesis of eq. (16) violated: k2 > 0, got k2 = {self.k2}")
-
-    def D(self, S):
-        return self.mu + (1 - self.mu) * np.exp(-self.alpha * S)
 
     def phi(self, x):
         """The NRL's restoring term for ``x >= 0``: ``(k/D(x)) (x^(1-beta) + k2 x^(1+beta))`` (``-nrl(x)``)."""
@@ -129,18 +126,10 @@ def _verdict(claim, params, claimed, computed, holds, method, tolerance, counter
 # --------------------------------------------------------------------------------------------------
 # Theorem 1: S dS/dt <= 0
 # --------------------------------------------------------------------------------------------------
-@cache
-def _nsomo_modelica():
-    return CompiledModel("NSOMO", n=1)
-
-
 def _nrl_casadi(S, mu, alpha, beta, k, k2):
     """The NRL, eq. (17), as CasADi symbols, taken from the Modelica source (``NsomoCosim.NSOMO`` through
-    pymoca: with ``p_hat = 0`` and ``p = S`` its output is ``-nrl(S)``), not a hand-written copy."""
-    m = _nsomo_modelica()
-    values = {"n": 1, "k": k, "mu": mu, "alpha": alpha, "beta_": beta, "k2": k2}
-    _, y = m.function(0, 0, ca.vertcat(0, S, 0, 0), ca.vertcat(*[values[name] for name in m.parameter_names]))
-    return -y
+    pymoca, :func:`nsomo_cosim.modelica.correction`: its output is ``-nrl(e)``), not a hand-written copy."""
+    return -correction("NSOMO")(S, k, mu, alpha, beta, k2)
 
 
 def theorem1(p: NRLParams = PAPER, n_grid: int = 20001, s_max: float = 100.0, n_starts: int = 12):
@@ -200,17 +189,28 @@ def reaching_time_quad(S0: float, p: NRLParams = PAPER) -> float:
     S0 = abs(float(S0))
     if S0 == 0:
         return 0.0
-    g = lambda S: p.D(S) / (p.k * (1 + p.k2 * S ** (2 * p.beta)))  # noqa: E731
+    g = lambda S: 1 / (nrl_gain(S, p.k, p.mu, p.alpha) * (1 + p.k2 * S ** (2 * p.beta)))  # noqa: E731
     v, _ = quad(g, 0.0, S0, weight="alg", wvar=(p.beta - 1, 0.0), limit=400, epsabs=1e-14, epsrel=1e-12)
     return v
 
 
+#: floor of S in :func:`x_rate` (the NRL's own expression is 0 * inf at S = 0; its limit is finite)
+_S_FLOOR = 1e-200
+
+
+def x_rate(x, p: NRLParams):
+    """casadi: ``dx/dt`` of ``x = |S|^beta`` under the NRL, ``beta |S|^(beta - 1) nrl(|S|)`` with ``nrl`` taken
+    from the Modelica source (:func:`_nrl_casadi`); it equals ``-beta k (1 + k2 x^2) / D(S)``, smooth through
+    ``x = 0`` (``S`` is floored at 1e-200 there, where the two forms agree to round-off)."""
+    S = ca.fmax(ca.fabs(x) ** (1 / p.beta), _S_FLOOR)
+    return p.beta * S ** (p.beta - 1) * _nrl_casadi(S, p.mu, p.alpha, p.beta, p.k, p.k2)
+
+
 def _x_ode(p: NRLParams):
-    """casadi: ``x = |S|^beta`` obeys the smooth ODE ``dx/dt = -beta k (1 + k2 x^2) / D(|x|^(1/beta))``."""
+    """casadi: the ODE of :func:`x_rate` over a horizon ``T`` (time scaled to [0, 1])."""
     x = ca.SX.sym("x")
     T = ca.SX.sym("T")
-    S = ca.fabs(x) ** (1 / p.beta)
-    ode = -T * p.beta * p.k * (1 + p.k2 * x * x) / (p.mu + (1 - p.mu) * ca.exp(-p.alpha * S))
+    ode = T * x_rate(x, p)
     return ca.integrator("nrl_x", "cvodes", {"x": x, "p": T, "ode": ode}, 0.0, 1.0,
                          {"abstol": 1e-13, "reltol": 1e-12, "max_num_steps": 200000})
 
@@ -235,7 +235,7 @@ def reaching_time_casadi(S0: float, p: NRLParams = PAPER, _F=None) -> float:
 
 def reaching_time_sup_quad(p: NRLParams = PAPER) -> float:
     """``sup_{S0} t(S0) = ∫_0^∞ D(x^(1/beta)) / (beta k (1 + k2 x^2)) dx`` (quadrature)."""
-    h = lambda x: p.D(x ** (1 / p.beta)) / (p.beta * p.k * (1 + p.k2 * x * x))  # noqa: E731
+    h = lambda x: 1 / (p.beta * nrl_gain(x ** (1 / p.beta), p.k, p.mu, p.alpha) * (1 + p.k2 * x * x))  # noqa: E731
     v, _ = quad(h, 0.0, np.inf, limit=400, epsabs=1e-14, epsrel=1e-12)
     return v
 
@@ -245,8 +245,8 @@ def reaching_time_sup_casadi(p: NRLParams = PAPER) -> float:
     ``theta = atan(sqrt(k2) x) in [0, pi/2)``, where the integrand is smooth and bounded."""
     th = ca.SX.sym("theta")
     q = ca.SX.sym("q")
-    S = (ca.tan(th) / math.sqrt(p.k2)) ** (1 / p.beta)
-    rate = (p.mu + (1 - p.mu) * ca.exp(-p.alpha * S)) / (p.beta * p.k * math.sqrt(p.k2))
+    x = ca.tan(th) / math.sqrt(p.k2)  # dt = dx / |dx/dt| = (1 + k2 x^2) dtheta / (sqrt(k2) |dx/dt|)
+    rate = (1 + p.k2 * x * x) / (math.sqrt(p.k2) * ca.fabs(x_rate(x, p)))
     # integrate in s in [0, 1], theta = s * (pi/2) * (1 - 1e-12)
     s = ca.SX.sym("s")
     scale = 0.5 * math.pi * (1 - 1e-12)
@@ -335,10 +335,9 @@ def ultimate_bound_ocp(delta: float, p: NRLParams = PAPER, horizon: float | None
     U = opti.variable(N)
     dt = horizon / N
 
-    def f(x, u):
+    def f(x, u):  # d p~/dt = tau_ext + nrl(p~), the NRL from the Modelica source with |x| -> sqrt(x^2 + eps^2)
         a = ca.sqrt(x * x + eps * eps)
-        gain = p.k / (p.mu + (1 - p.mu) * ca.exp(-p.alpha * a))
-        return u - gain * (a ** (-p.beta) + p.k2 * a ** p.beta) * x
+        return u + _nrl_casadi(a, p.mu, p.alpha, p.beta, p.k, p.k2) * x / a
 
     opti.subject_to(X[0] == 0)
     for i in range(N):

@@ -22,7 +22,8 @@ import numpy as np
 
 from .resources import fmu_sources
 
-__all__ = ["source_path", "compile_model", "CompiledModel", "MODELS", "fmu_parts", "X_FROM_INPUT", "observer_model"]
+__all__ = ["source_path", "compile_model", "CompiledModel", "MODELS", "fmu_parts", "X_FROM_INPUT", "observer_model",
+           "correction"]
 
 #: the models of the package
 MODELS = ("GM", "SOMO", "NSOMO", "TVDT", "TwoLinkArm")
@@ -160,6 +161,28 @@ def observer_model(params, n: int) -> CompiledModel:
     gains = {("beta_" if k == "beta" else k): np.broadcast_to(np.asarray(getattr(params, k), float), (n,))
              for k in names}
     return CompiledModel(params.name, n=n, **gains)
+
+
+@cache
+def correction(name: str) -> ca.Function:
+    """The correction of a one-joint observer block as a static function of the momentum error
+    ``e = p - p_hat`` (``p_hat = 0``, ``sigma = 0``, the other inputs 0), its gains as arguments, for analyses
+    that need the nonlinearity itself (the theorems, describing functions):
+
+    - ``"NSOMO"``: ``(e, k, mu, alpha, beta, k2) -> tau_ext = -nrl(e)`` (eq. 17-18);
+    - ``"SOMO"``: ``(e, T, Q) -> (T |e|^(1/2) sgn e, Q sgn e)``: the output ``u`` and ``der(sigma)`` (eq. 15).
+    """
+    gains = {"NSOMO": ("k", "mu", "alpha", "beta_", "k2"), "SOMO": ("T", "Q")}
+    if name not in gains:
+        raise ValueError(f"correction: {name!r} has no static correction; choose from {sorted(gains)}")
+    m = CompiledModel(name, n=1)
+    e = ca.SX.sym("e")
+    g = {k: ca.SX.sym(k) for k in gains[name]}
+    values = {"n": 1, **g}
+    xd, y = m.function(0, ca.DM.zeros(len(m.states)), ca.vertcat(0, e, 0, 0),
+                       ca.vertcat(*[values[k] for k in m.parameter_names]))
+    out = [y[0]] if name == "NSOMO" else [y[m.outputs.index("u")], xd[m.states.index("sigma")]]
+    return ca.Function(f"{name}_correction", [e, *g.values()], out)
 
 
 #: a state that starts at an input at the first evaluation (the observers' p_hat_0 = p_0); others start at 0

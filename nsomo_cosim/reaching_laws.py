@@ -127,8 +127,7 @@ def nrl(S, k, mu, alpha, beta, k2=1.0, *, validate=True):
         k2 = check_positive("k2", k2)
     S = np.asarray(S, dtype=float)
     a = np.abs(S)
-    g = k / (mu + (1.0 - mu) * np.exp(-alpha * a))
-    return -g * (a ** (1.0 - beta) + k2 * a ** (1.0 + beta)) * np.sign(S)
+    return -nrl_gain(a, k, mu, alpha) * (a ** (1.0 - beta) + k2 * a ** (1.0 + beta)) * np.sign(S)
 
 
 #: iteration cap of :func:`nrl_implicit` (Newton with bisection fallback; the C copy uses the same)

@@ -8,7 +8,7 @@ import pytest
 
 from nsomo_cosim.disturbances import paper_2dof_disturbance
 from nsomo_cosim.modelica import MODELS, CompiledModel, compile_model
-from nsomo_cosim.observers import make_observer, run_observer
+from nsomo_cosim.observers import NSOMOParams, make_observer, run_observer
 from nsomo_cosim.robot_model import TwoLinkArm
 
 
@@ -70,6 +70,43 @@ def test_verify_takes_the_nrl_from_the_modelica_source():
     f = ca.Function("f", [S], [th._nrl_casadi(S, 0.6, 10.0, 0.4, 15.0, 1.0)])
     for s in np.r_[-np.geomspace(1e-9, 1e4, 30), 0.0, np.geomspace(1e-9, 1e4, 30)]:
         assert float(f(s)) == pytest.approx(float(nrl(s, 15.0, 0.6, 10.0, 0.4, 1.0)), rel=1e-12, abs=1e-300)
+
+
+def test_theorem2_3_dynamics_come_from_the_modelica_source():
+    """The reaching-time ODE in x = |S|^beta (Theorem 2) is built from the Modelica NRL (as is Theorem 3's
+    OCP, checked through its result in tests/test_theorems.py); it equals -beta k (1 + k2 x^2) / D(S)."""
+    import casadi as ca
+
+    from analysis import theorems as th
+    p = th.NRLParams(k=15.0, mu=0.6, alpha=10.0, beta=0.4, k2=1.3)
+    x = ca.SX.sym("x")
+    f = ca.Function("f", [x], [th.x_rate(x, p)])
+    for v in np.r_[0.0, np.geomspace(1e-300, 1e6, 40), -np.geomspace(1e-12, 1e3, 10)]:
+        S = abs(v) ** (1 / p.beta)
+        closed = -p.beta * p.k * (1 + p.k2 * v * v) / (p.mu + (1 - p.mu) * np.exp(-p.alpha * S))
+        assert float(f(v)) == pytest.approx(closed, rel=1e-12)
+
+
+def test_static_corrections_for_the_describing_functions():
+    """The SOMO and NSOMO corrections taken from the Modelica blocks equal eq. (15)'s terms and eq. (17); the
+    NSOMO describing function built on them equals python-control's on reaching_laws.nrl."""
+    import control as ct
+
+    from analysis import bandwidth as bw
+    from nsomo_cosim.modelica import correction
+    from nsomo_cosim.reaching_laws import nrl
+
+    f = correction("SOMO")
+    for e in (-2.5, -1e-6, 0.0, 3e-4, 7.0):
+        u, ds = (float(v) for v in f(e, 1.7, 30.0))
+        assert u == pytest.approx(1.7 * np.sqrt(abs(e)) * np.sign(e), rel=1e-14, abs=0)
+        assert ds == 30.0 * np.sign(e)
+    P = NSOMOParams(k=12.0, mu=0.5, alpha=4.0, beta=0.3, k2=2.0)
+    A = np.array([1e-3, 0.2, 5.0])
+    ref = np.real(ct.describing_function(lambda x: -float(nrl(x, 12.0, 0.5, 4.0, 0.3, 2.0)), A))
+    np.testing.assert_allclose(bw.nsomo_df(A, P), ref, rtol=1e-12)
+    with pytest.raises(ValueError, match="no static correction"):
+        correction("GM")
 
 
 def test_tvdt_model_is_the_envelope_of_eq_46():
