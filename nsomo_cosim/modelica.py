@@ -26,7 +26,7 @@ __all__ = ["source_path", "compile_model", "CompiledModel", "MODELS", "fmu_parts
            "correction"]
 
 #: the models of the package
-MODELS = ("GM", "SOMO", "NSOMO", "TVDT", "TwoLinkArm")
+MODELS = ("ReachingLaws", "GM", "SOMO", "NSOMO", "TVDT", "TwoLinkArm")
 
 
 def source_path():

@@ -52,7 +52,7 @@ def test_m0609_study_writes_report(tmp_path, capsys):
           if all(v["false_alarm_fraction"] < 0.005 for r in d["calibration_margin"] if r["safety"] == sf
                  for v in r["own"].values())}
     assert min(ok) == CALIBRATION_SAFETY
-    # the controller's residual follows the link-side torque sensor on the wrist joints (README finding)
+    # the controller's residual follows the link-side torque sensor on the wrist joints (docs/detection.md)
     for log in d["controller"]["sources"].values():
         assert max(log["sensor_minus_model"][3:]) < -0.8
 

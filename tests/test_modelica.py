@@ -15,8 +15,21 @@ from nsomo_cosim.robot_model import TwoLinkArm
 def test_every_model_compiles():
     for name in MODELS:
         m = compile_model(name)
-        assert m.outputs and (m.states or name == "TVDT")  # the envelope is static
+        assert m.outputs and (m.states or name in ("TVDT", "ReachingLaws"))  # static models
     assert [str(s.symbol) for s in compile_model("NSOMO").inputs] == ["tau", "p", "beta", "rho"]
+
+
+def test_reaching_law_functions_are_the_library_laws():
+    """The Modelica functions of eqs. (9), (11), PRRL, (16), (17) equal nsomo_cosim.reaching_laws to 1e-12."""
+    from nsomo_cosim import reaching_laws as RL
+
+    g = {"k": 7.0, "eps": 0.8, "a": 0.35, "k1": 4.0, "k2": 1.7, "mu": 0.45, "alpha": 3.0, "beta_": 0.3}
+    m = CompiledModel("ReachingLaws", **g)
+    for S in np.r_[-np.geomspace(1e-8, 1e3, 12), 0.0, np.geomspace(1e-8, 1e3, 12)]:
+        y = m.rhs(0.0, np.zeros(0), np.array([S]))[1]
+        ref = [RL.constant_rate(S, 7.0), RL.exponential(S, 0.8, 7.0), RL.power_rate(S, 7.0, 0.35),
+               RL.double_power_rate(S, 4.0, 1.7, 0.3), RL.nrl(S, 7.0, 0.45, 3.0, 0.3, 1.7)]
+        np.testing.assert_allclose(y, np.array(ref, float), rtol=1e-12, atol=0)
 
 
 @pytest.mark.parametrize("n", [2, 3])

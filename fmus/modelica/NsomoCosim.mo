@@ -1,6 +1,42 @@
 within ;
 package NsomoCosim "Momentum observers of the external joint torque (GM, SOMO, NSOMO) and the paper's 2-DOF arm"
 
+  function constantRate "Constant-rate reaching law, eq. (9): dS/dt = -k sgn(S)"
+    input Real S;
+    input Real k "rate, k > 0";
+    output Real dS;
+  algorithm
+    dS := -k * sign(S);
+  end constantRate;
+
+  function exponentialRate "Exponential reaching law, eq. (11)/(20): dS/dt = -eps sgn(S) - k S"
+    input Real S;
+    input Real eps "switching gain, eps > 0";
+    input Real k "proportional gain, k > 0 (1/s)";
+    output Real dS;
+  algorithm
+    dS := -eps * sign(S) - k * S;
+  end exponentialRate;
+
+  function powerRate "Power-rate reaching law PRRL: dS/dt = -k |S|^a sgn(S), 0 < a < 1"
+    input Real S;
+    input Real k "k > 0";
+    input Real a "0 < a < 1";
+    output Real dS;
+  algorithm
+    dS := -k * abs(S) ^ a * sign(S);
+  end powerRate;
+
+  function doublePowerRate "Double power-rate reaching law DPRRL, eq. (16)"
+    input Real S;
+    input Real k1 "near-field gain, k1 > 0";
+    input Real k2 "far-field gain, k2 > 0";
+    input Real beta "0 < beta < 1";
+    output Real dS;
+  algorithm
+    dS := -(k1 * abs(S) ^ (1 - beta) + k2 * abs(S) ^ (1 + beta)) * sign(S);
+  end doublePowerRate;
+
   function nrl "New reaching law NRL, eq. (17): the rate dS/dt prescribed for the sliding variable S"
     input Real S;
     input Real k "gain, k > 0";
@@ -12,6 +48,29 @@ package NsomoCosim "Momentum observers of the external joint torque (GM, SOMO, N
   algorithm
     dS := -k / (mu + (1 - mu) * exp(-alpha * abs(S))) * (abs(S) ^ (1 - beta) + k2 * abs(S) ^ (1 + beta)) * sign(S);
   end nrl;
+
+  model ReachingLaws "The reaching laws of Section 3 side by side: each output is the rate dS/dt of its law at S"
+    parameter Real k = 15.0 "eq. (9), (11), PRRL and NRL gain";
+    parameter Real eps = 1.0 "eq. (11) switching gain";
+    parameter Real a = 0.5 "PRRL power";
+    parameter Real k1 = 15.0 "DPRRL near-field gain";
+    parameter Real k2 = 1.0 "DPRRL and NRL far-field weight";
+    parameter Real mu = 0.6 "NRL";
+    parameter Real alpha = 10.0 "NRL";
+    parameter Real beta_ = 0.4 "DPRRL and NRL power";
+    input Real S "sliding variable";
+    output Real constant_rate "eq. (9)";
+    output Real exponential "eq. (11)";
+    output Real power_rate "PRRL";
+    output Real double_power_rate "DPRRL, eq. (16)";
+    output Real nrl_rate "NRL, eq. (17)";
+  equation
+    constant_rate = constantRate(S, k);
+    exponential = exponentialRate(S, eps, k);
+    power_rate = powerRate(S, k, a);
+    double_power_rate = doublePowerRate(S, k1, k2, beta_);
+    nrl_rate = nrl(S, k, mu, alpha, beta_, k2);
+  end ReachingLaws;
 
   model GM "Generalized momentum observer, eq. (14): tau_ext = K (p - p_hat)"
     parameter Integer n = 2 "joints";
