@@ -25,7 +25,8 @@ from nsomo_cosim.results import versions
 TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_step_ns_n7": 200.0,
            "c_nsomo_implicit_step_ns_n7": 2000.0, "c_nsomo_implicit_wide_step_ns_n7": 2000.0,
            "log_c_nsomo_ns_per_sample_n7": 300.0, "log_c_gm_ns_per_sample_n2": 60.0,
-           "fmu_step_us_n7": 15.0, "rtf_paper2dof_python": 20.0, "rtf_panda": 3.0}
+           "fmu_step_us_n7": 15.0, "rtf_paper2dof_python": 20.0, "rtf_paper2dof_compiled": 100.0,
+           "rtf_panda": 3.0}
 
 
 def _stats(samples, unit):
@@ -211,25 +212,37 @@ def bench_rtf(quick):
 
 
 def bench_engines(quick):
+    """The FMU closed loop (plant FMU with its controller and disturbance, three observer FMUs, no noise) in
+    libcosim, in this project's master and in the compiled engine, same run: µs per step and real-time factor."""
     try:
         import libcosimpy  # noqa: F401 - optional (the [test] extra)
     except ImportError:
-        return {"skipped": "libcosimpy is not installed (pip install 'nsomo-cosim[test]')"}
+        libcosimpy = None
     from analysis import osp
 
+    tf = 1.0 if quick else 5.0
+    steps = tf / osp.H
+    runs = {"compiled_engine": osp.run_compiled, "project_master": osp.run_master}
+    if libcosimpy is not None:
+        runs["libcosim"] = osp.run_libcosim
+    res = {"system": "plant2dof FMU (controller, Section 5 disturbance) + 3 observer FMUs (n = 2), 1 kHz",
+           "note": "libcosim timing includes Python calls per step to read 6 outputs (last-value observer)"}
     with tempfile.TemporaryDirectory() as d:
         osp.write_system(d)
-        tf = 1.0 if quick else 5.0
-        t0 = time.perf_counter()
-        osp.run_libcosim(d, tf)
-        a = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        osp.run_master(d, tf)
-        b = time.perf_counter() - t0
-    steps = tf / osp.H
-    return {"libcosim_us_per_step": 1e6 * a / steps, "project_master_us_per_step": 1e6 * b / steps,
-            "system": "plant2dof FMU + 3 observer FMUs (n = 2)",
-            "note": "libcosim timing includes Python calls per step to read 6 outputs (last-value observer)"}
+        osp.run_compiled(d, 0.01)  # build and load the engine outside the timing
+        for name, run in runs.items():
+            walls = []
+            for _ in range(3 if name == "compiled_engine" else 1):
+                t0 = time.perf_counter()
+                run(d, tf)
+                walls.append(time.perf_counter() - t0)
+            res[f"{name}_us_per_step"] = _stats([1e6 * w / steps for w in walls], "us/step")
+    c = res["compiled_engine_us_per_step"]["median"]
+    res["compiled_engine_rtf"] = 1e6 * osp.H / c
+    for name in runs:
+        if name != "compiled_engine":
+            res[f"{name}_over_compiled"] = res[f"{name}_us_per_step"]["median"] / c
+    return res
 
 
 def _plot(scaling, path):
@@ -286,6 +299,7 @@ def run_bench(out, quick=False):
                 "log_c_gm_ns_per_sample_n2": get("log_c_ns_per_sample", "GM_n2"),
                 "fmu_step_us_n7": get("fmu_step_us", "NSOMO_n7_exchange"),
                 "rtf_paper2dof_python": get("rtf", "paper2dof_python"),
+                "rtf_paper2dof_compiled": result["master_vs_engine"].get("compiled_engine_rtf", float("nan")),
                 "rtf_panda": get("rtf", "panda_sine_3_observers")}
     lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
                        "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",

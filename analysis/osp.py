@@ -8,8 +8,9 @@ has no direct feedthrough and the observers are sinks, so a Jacobi master (libco
 fixed-step algorithm) and the project's Gauss-Seidel master see the same signals.
 
 ``write_system(folder)`` writes ``OspSystemStructure.xml`` beside copies of the FMUs;
-``run_libcosim(folder, t_final)`` and ``run_master(folder, t_final)`` return the
-observers' ``tau_ext`` at every communication point.
+``run_libcosim(folder, t_final)``, ``run_master(folder, t_final)`` and ``run_compiled(folder, t_final)`` (the
+package's compiled engine, :mod:`nsomo_cosim.fmu.engine`) return the observers' ``tau_ext`` at every
+communication point.
 """
 
 from __future__ import annotations
@@ -21,9 +22,10 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from nsomo_cosim.fmu.cache import cached_fmu, observer_parameters
+from nsomo_cosim.fmu.engine import run_system, scalar_parameters
 from nsomo_cosim.observers import OBSERVERS, PAPER_TABLE1
 
-__all__ = ["SYSTEM", "write_system", "run_libcosim", "run_master", "osp_xml", "collect_observers"]
+__all__ = ["SYSTEM", "write_system", "run_libcosim", "run_master", "run_compiled", "osp_xml", "collect_observers"]
 
 H = 1e-3
 N = 2
@@ -45,17 +47,7 @@ def _scalar_params(params: dict, fmu_path: Path) -> list[tuple[str, object, str]
     """Expand vector parameters to scalar names with the FMU's declared type."""
     from fmpy import read_model_description
 
-    md = read_model_description(str(fmu_path))
-    types = {v.name: v.type for v in md.modelVariables}
-    out = []
-    for k, val in params.items():
-        arr = np.asarray(val, dtype=float)
-        names = [k] if k in types else [f"{k}[{i + 1}]" for i in range(arr.size)]
-        for name, x in zip(names, np.broadcast_to(arr, (len(names),)), strict=True):
-            if name not in types:
-                raise KeyError(f"{fmu_path.name} has no variable {name}")
-            out.append((name, float(x), types[name]))
-    return out
+    return scalar_parameters(params, read_model_description(str(fmu_path)))
 
 
 def osp_xml(system: dict, folder: Path) -> str:
@@ -140,4 +132,16 @@ def run_master(folder, t_final: float, system: dict = SYSTEM) -> dict:
     res = m.run(steps * system["step"], record=[f"{o.lower()}.tau_ext" for o in OBSERVERS], progress=False)
     out = {o.lower(): res[f"{o.lower()}.tau_ext"][:steps] for o in OBSERVERS}
     out["t"] = res.t[:steps]
+    return out
+
+
+def run_compiled(folder, t_final: float, system: dict = SYSTEM) -> dict:
+    """The same system in the compiled engine (:func:`nsomo_cosim.fmu.engine.run_system`); same layout as
+    :func:`run_libcosim`."""
+    folder = Path(folder)
+    sims = {name: (folder / src, params) for name, (src, params) in system["simulators"].items()}
+    rec = [(inst, var) for inst, vars_ in system["outputs"].items() for var in vars_]
+    r = run_system(sims, system["connections"], rec, system["step"], t_final)
+    out = {inst: np.column_stack([r[(inst, var)] for var in vars_]) for inst, vars_ in system["outputs"].items()}
+    out["t"] = r["t"]
     return out

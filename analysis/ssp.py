@@ -114,12 +114,14 @@ def run_libcosim_ssp(path, t_final: float) -> dict:
         return osp.collect_observers(ex, Path(tmp) / "resources" / "observer.fmu", t_final)
 
 
-def run_master_ssp(path, t_final: float, name: str = "paper-2dof") -> dict:
-    """The same system on this project's master, from the package's FMUs."""
+def run_master_ssp(path, t_final: float, name: str = "paper-2dof", engine: str = "master") -> dict:
+    """The same system on this project's master (``engine="master"``) or in its compiled engine
+    (``"compiled"``, :mod:`nsomo_cosim.fmu.engine`), from the package's FMUs."""
+    run = {"master": osp.run_master, "compiled": osp.run_compiled}[engine]
     with tempfile.TemporaryDirectory(prefix="nsomo-ssp-run-") as tmp:
         with zipfile.ZipFile(path) as z:
             z.extractall(tmp)
-        return osp.run_master(Path(tmp) / "resources", t_final, SYSTEMS[name])
+        return run(Path(tmp) / "resources", t_final, SYSTEMS[name])
 
 
 def register(sub):
@@ -138,17 +140,21 @@ def register(sub):
         return 0
 
     b.set_defaults(func=_build)
-    r = ssub.add_parser("run", help="run FILE.ssp in libcosim and in this master; compare",
-                        description="Run an SSP package of this project with libcosim and with this project's master.")
+    r = ssub.add_parser("run", help="run FILE.ssp in libcosim, this master and the compiled engine; compare",
+                        description="Run an SSP package of this project with libcosim, with this project's master "
+                        "and with its compiled engine.")
     r.add_argument("package", metavar="FILE.ssp")
     r.add_argument("--t-final", type=float, default=5.0, metavar="S")
 
     def _run(args):
         if not 0 < args.t_final <= 3600:
             raise ValueError(f"--t-final must be in (0, 3600] s, got {args.t_final}")
-        a, b_ = run_libcosim_ssp(args.package, args.t_final), run_master_ssp(args.package, args.t_final)
-        diff = max(float(np.max(np.abs(a[o.lower()] - b_[o.lower()]))) for o in OBSERVERS)
-        print(f"libcosim vs this master over {args.t_final} s: largest difference of tau_ext {diff:.3g} N·m")
+        b_ = run_master_ssp(args.package, args.t_final)
+        runs = {"libcosim": run_libcosim_ssp(args.package, args.t_final),
+                "the compiled engine": run_master_ssp(args.package, args.t_final, engine="compiled")}
+        for label, a in runs.items():
+            diff = max(float(np.max(np.abs(a[o.lower()] - b_[o.lower()]))) for o in OBSERVERS)
+            print(f"{label} vs this master over {args.t_final} s: largest difference of tau_ext {diff:.3g} N·m")
         return 0
 
     r.set_defaults(func=_run)

@@ -32,6 +32,12 @@ def test_model_terms_benchmark_reports_both_paths():
     assert r["compiled_us_per_sample"]["samples"] == 20_000
 
 
+def test_engine_benchmark_reports_the_three_engines():
+    r = bench.bench_engines(quick=True)
+    assert r["compiled_engine_us_per_step"]["unit"] == "us/step" and r["compiled_engine_rtf"] > 0
+    assert {"project_master_over_compiled", "libcosim_over_compiled"} <= set(r)
+
+
 def test_scaling_plot(tmp_path):
     s = bench.bench_scaling(quick=True)
     assert len(s["NSOMO_us"]) == len(s["n"]) == 7

@@ -24,7 +24,7 @@ from .build import _compiler
 from .cache import DISCRETIZATION_NUMBER, OBSERVER_NUMBER, _cache_dir
 from .spec import c_header, observer_spec
 
-__all__ = ["available", "load", "run_log", "GAIN_ROWS"]
+__all__ = ["available", "load", "run_log", "GAIN_ROWS", "build_library"]
 
 #: the per-instance gain rows the library takes, in its order
 GAIN_ROWS = (("GM", "K"), ("SOMO", "T"), ("SOMO", "Q"), ("NSOMO", "k"), ("NSOMO", "k2"), ("NSOMO", "mu"),
@@ -40,29 +40,39 @@ def available() -> bool:
     return True
 
 
+def build_library(stem: str, sources: list, include_dirs: list, generated: dict | None = None) -> Path:
+    """A shared library of C ``sources`` (with ``generated`` headers, name -> text, written beside them),
+    compiled once with -O2 and cached as ``<stem>_<hash>`` (the hash of every source, header and generated text)."""
+    src = fmu_sources()
+    h = hashlib.sha256()
+    for text in (generated or {}).values():
+        h.update(text.encode())
+    for f in [*sources, *(p for d in include_dirs for p in sorted(Path(d).glob("*.h")))]:
+        h.update(Path(f).read_bytes())
+    ext = {"Linux": ".so", "Darwin": ".dylib", "Windows": ".dll"}[platform.system()]
+    path = _cache_dir() / f"{stem}_{h.hexdigest()[:16]}{ext}"
+    if not path.exists():
+        with tempfile.TemporaryDirectory(prefix=f"{stem}-") as tmp:
+            for name, text in (generated or {}).items():
+                (Path(tmp) / name).write_text(text)
+            part = Path(tmp) / f"lib{ext}"
+            cmd = [_compiler(), "-shared", "-fPIC", "-O2", "-std=c99", f"-I{tmp}", f"-I{src / 'include'}",
+                   *(f"-I{d}" for d in include_dirs), *(str(f) for f in sources), "-o", str(part), "-lm"]
+            if platform.system() == "Linux":
+                cmd.append("-ldl")
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            if p.returncode != 0:
+                raise RuntimeError(f"compiling {stem} failed:\n{p.stderr.strip()}")
+            install_atomically(path, part)  # concurrent first uses see a whole library or none
+    return path
+
+
 @cache
 def load(n: int) -> ctypes.CDLL:
     """The library for ``n`` joints, built once and cached."""
     src = fmu_sources()
-    header = c_header(observer_spec(n))
-    h = hashlib.sha256(header.encode())
-    files = [src / "observer" / "model.c", src / "observer" / "log_run.c", src / "observer" / "config.h",
-             src / "common" / "glue.h"]
-    for f in files:
-        h.update(f.read_bytes())
-    ext = {"Linux": ".so", "Darwin": ".dylib", "Windows": ".dll"}[platform.system()]
-    path = _cache_dir() / f"nsomo_log_{n}_{h.hexdigest()[:16]}{ext}"
-    if not path.exists():
-        with tempfile.TemporaryDirectory(prefix="nsomo-log-") as tmp:
-            (Path(tmp) / "variables.h").write_text(header)
-            part = Path(tmp) / f"lib{ext}"
-            cmd = [_compiler(), "-shared", "-fPIC", "-O2", "-std=c99", f"-I{tmp}", f"-I{src / 'include'}",
-                   f"-I{src / 'common'}", f"-I{src / 'observer'}", str(src / "observer" / "log_run.c"),
-                   str(src / "observer" / "model.c"), "-o", str(part), "-lm"]
-            p = subprocess.run(cmd, capture_output=True, text=True)
-            if p.returncode != 0:
-                raise RuntimeError(f"compiling the observer log library failed:\n{p.stderr.strip()}")
-            install_atomically(path, part)  # concurrent first uses see a whole library or none
+    path = build_library(f"nsomo_log_{n}", [src / "observer" / "log_run.c", src / "observer" / "model.c"],
+                         [src / "common", src / "observer"], {"variables.h": c_header(observer_spec(n))})
     lib = ctypes.CDLL(str(path))
     d = ctypes.POINTER(ctypes.c_double)
     lib.nsomo_run_log.restype = ctypes.c_long

@@ -1,0 +1,67 @@
+"""The compiled co-simulation engine (fmus/engine/engine.c) against this project's master (fmpy, Python) and
+libcosim on the same FMU system, and its refusals."""
+
+import numpy as np
+import pytest
+
+from analysis import osp, ssp
+from nsomo_cosim.fmu.cache import cached_fmu
+from nsomo_cosim.fmu.engine import run_system
+
+T = 2.0
+
+
+@pytest.fixture(scope="module")
+def system(tmp_path_factory):
+    d = tmp_path_factory.mktemp("osp")
+    osp.write_system(d)
+    return d
+
+
+def test_compiled_engine_equals_the_master_bitwise(system):
+    a = osp.run_compiled(system, T)
+    b = osp.run_master(system, T)
+    for k in ("gm", "somo", "nsomo"):
+        np.testing.assert_array_equal(a[k], b[k])
+        assert a[k].shape == (int(round(T / osp.H)), 2)
+    np.testing.assert_allclose(a["t"], b["t"], rtol=0, atol=1e-15)
+    assert np.abs(a["nsomo"]).max() > 1.0 and not np.allclose(a["gm"], a["nsomo"])  # the parameters act
+
+
+def test_compiled_engine_equals_libcosim_on_the_ssp_package(tmp_path):
+    pytest.importorskip("libcosimpy")
+    package = ssp.write_ssp("paper-2dof", tmp_path / "p.ssp")
+    a = ssp.run_master_ssp(package, 1.0, engine="compiled")
+    c = ssp.run_libcosim_ssp(package, 1.0)
+    for k in ("gm", "somo", "nsomo"):
+        np.testing.assert_array_equal(a[k], c[k])
+
+
+def test_plant_alone_matches_its_closed_form_at_rest():
+    """With the controller off, no disturbance and q0 = 0, the arm falls from rest: after one step of h the
+    velocity is ddq(0) h to first order (ddq(0) from eq. (51) with tau = 0), recorded every step."""
+    from nsomo_cosim.robot_model import TwoLinkArm
+
+    plant = cached_fmu("plant2dof")
+    r = run_system({"plant": (plant, {"controller.enabled": False, "disturbance.paper": False})}, [],
+                   [("plant", "dq[1]"), ("plant", "dq[2]")], 1e-4, 1e-3)
+    ddq0 = TwoLinkArm().forward_dynamics(np.zeros(2), np.zeros(2), np.zeros(2))
+    np.testing.assert_allclose([r[("plant", "dq[1]")][0], r[("plant", "dq[2]")][0]], ddq0 * 1e-4, rtol=1e-3)
+    assert r["t"].shape == (10,)
+
+
+def test_refusals_name_the_problem(system):
+    sims = {"plant": (system / "plant2dof.fmu", {}), "gm": (system / "observer.fmu", {})}
+    with pytest.raises(KeyError, match="gm has no variable 'tau_x"):
+        run_system(sims, [(("plant", "tau_cmd[1]"), ("gm", "tau_x[1]"))], [], 1e-3, 0.01)
+    with pytest.raises(KeyError, match="no instance 'nope'"):
+        run_system(sims, [], [("nope", "q[1]")], 1e-3, 0.01)
+    with pytest.raises(ValueError, match="is Integer"):
+        run_system(sims, [], [("gm", "observer")], 1e-3, 0.01)
+    with pytest.raises(KeyError, match="has no variable K_x"):
+        run_system({"gm": (system / "observer.fmu", {"K_x": 1.0})}, [], [], 1e-3, 0.01)
+    with pytest.raises(ValueError, match="step > 0"):
+        run_system(sims, [], [], 0.0, 1.0)
+    # an FMU that refuses a value: the FMU's own message, one line, at setup
+    with pytest.raises(RuntimeError, match="setting up the system.*gm.K"):
+        run_system({"gm": (system / "observer.fmu", {"gm.K": -1.0})}, [], [], 1e-3, 0.01)
