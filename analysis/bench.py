@@ -26,7 +26,7 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
            "c_nsomo_implicit_step_ns_n7": 2000.0, "c_nsomo_implicit_wide_step_ns_n7": 2000.0,
            "log_c_nsomo_ns_per_sample_n7": 300.0, "log_c_gm_ns_per_sample_n2": 60.0,
            "fmu_step_us_n7": 15.0, "rtf_paper2dof_python": 20.0, "rtf_paper2dof_compiled": 100.0,
-           "rtf_panda": 3.0}
+           "rtf_panda": 3.0, "memory_offline_1h_gb": 2.0}
 
 
 def _stats(samples, unit):
@@ -211,6 +211,39 @@ def bench_rtf(quick):
     return res
 
 
+def bench_memory(quick):
+    """Peak resident memory of ``nsomo-cosim offline run`` (three observers, figure and results) on a synthetic
+    7-DOF log at 1 kHz of one hour (``quick``: one minute), in a child process (its ``ru_maxrss``)."""
+    import sys
+
+    from nsomo_cosim.logs import write_log
+    from plants.panda.gaz_log import gaz_dir
+    from plants.panda.urdf import load_parameters, write_urdf
+
+    seconds = 60.0 if quick else 3600.0
+    with tempfile.TemporaryDirectory(prefix="nsomo-bench-mem-") as d:
+        d = Path(d)
+        urdf = write_urdf(d / "panda.urdf", load_parameters(gaz_dir() / "parameters.json"), collision="none")
+        t = np.arange(int(seconds * 1000)) / 1000.0
+        w = 2 * np.pi * np.array([0.1, 0.13, 0.17, 0.07, 0.21, 0.11, 0.19])  # rad/s: slow sines within the limits
+        q, dq = 0.5 * np.sin(np.outer(t, w)), 0.5 * w * np.cos(np.outer(t, w))
+        tau = 5 * np.sin(np.outer(t, 1.3 * w)) + 0.1 * np.random.default_rng(0).standard_normal(q.shape)
+        write_log(d / "log.csv", t, q, dq, tau)
+        del q, dq, tau
+        t0 = time.perf_counter()
+        with open(d / "stderr.txt", "w") as err:
+            p = subprocess.Popen([sys.executable, "-m", "analysis.cli", "offline", "run", "--urdf", str(urdf), "--log",
+                                  str(d / "log.csv"), "--out", str(d / "out")], stdout=subprocess.DEVNULL, stderr=err)
+            _, status, usage = os.wait4(p.pid, 0)  # this child's own peak resident set (ru_maxrss, KiB on Linux)
+        p.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - t0
+        if p.returncode != 0:
+            raise RuntimeError(f"offline run failed: {(d / 'stderr.txt').read_text().strip().splitlines()[-1:]}")
+        peak_kb = usage.ru_maxrss
+    return {"log_s": seconds, "samples": int(t.size), "joints": 7, "peak_rss_gb": peak_kb * 1024 / 1e9,
+            "wall_s": wall, "command": "nsomo-cosim offline run --urdf panda.urdf --log log.csv --out DIR"}
+
+
 def bench_engines(quick):
     """The FMU closed loop (plant FMU with its controller and disturbance, three observer FMUs, no noise) in
     libcosim, in this project's master and in the compiled engine, same run: µs per step and real-time factor."""
@@ -273,7 +306,7 @@ def run_bench(out, quick=False):
     sections = {"observer_step_us": bench_observers, "c_step_ns": bench_c, "log_c_ns_per_sample": bench_log_c,
                 "model_terms": bench_terms,
                 "fmu_step_us": bench_fmu, "rtf": bench_rtf,
-                "master_vs_engine": bench_engines, "scaling": bench_scaling}
+                "master_vs_engine": bench_engines, "scaling": bench_scaling, "memory_offline": bench_memory}
     errors = {}
     for key, fn in sections.items():
         try:  # one failing section is recorded and reported; the others still run and the JSON is written
@@ -300,10 +333,12 @@ def run_bench(out, quick=False):
                 "fmu_step_us_n7": get("fmu_step_us", "NSOMO_n7_exchange"),
                 "rtf_paper2dof_python": get("rtf", "paper2dof_python"),
                 "rtf_paper2dof_compiled": result["master_vs_engine"].get("compiled_engine_rtf", float("nan")),
-                "rtf_panda": get("rtf", "panda_sine_3_observers")}
+                "rtf_panda": get("rtf", "panda_sine_3_observers"),
+                "memory_offline_1h_gb": (result["memory_offline"].get("peak_rss_gb", float("nan"))
+                                         if not quick else float("nan"))}
     lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
                        "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",
-                       "log_c_nsomo_ns_per_sample_n7", "log_c_gm_ns_per_sample_n2"}
+                       "log_c_nsomo_ns_per_sample_n7", "log_c_gm_ns_per_sample_n2", "memory_offline_1h_gb"}
     result["targets"] = {k: {"target": TARGETS[k], "measured": v,
                              "met": bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
                              "ratio_measured_to_target": v / TARGETS[k]} for k, v in measured.items()}

@@ -106,8 +106,8 @@ def _cmd(args):
                         identify_fraction=args.identify_fraction, safety=args.safety, threshold=threshold,
                         robot=robot, cutoff_hz=args.cutoff)
         np.savez_compressed(tmp / "estimates.npz", t=log.t, **{f"{k}.tau_ext": v for k, v in r["estimates"].items()},
-                            **{f"{k}.flags": v for k, v in r["flags"].items()}, ddq_offline=r["ddq_offline"],
-                            ddq_online=r["ddq_online"])
+                            **{f"{k}.flags": v for k, v in r["flags"].items()},
+                            **({} if r["ddq_offline"] is None else {"ddq_offline": r["ddq_offline"]}))
         write_json(tmp / "events.json", r["events"])
         for k, T in r["tvdt"].items():
             if args.identify:
@@ -121,7 +121,9 @@ def _cmd(args):
         from .plotting import plot_estimates
 
         n = log.n
-        plot_estimates(log.t, np.zeros((len(log.t), n)) if log.label is None else log.label[:, None] * np.ones(n),
+        lab = np.zeros((1, 1)) if log.label is None else log.label.astype(float)[:, None]
+        truth = np.broadcast_to(lab, (len(log.t), n))  # a view: no (N, n) copy on long logs
+        plot_estimates(log.t, truth,
                        r["estimates"], tmp / "residuals.png", joints=list(range(min(n, 4))),
                        title=f"offline: {Path(args.log).name}", truth_label="label" if log.label is not None else "0")
     for k, m in r["metrics"].items():

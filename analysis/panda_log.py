@@ -32,6 +32,7 @@ from nsomo_cosim.offline import run_offline
 from nsomo_cosim.results import result_folder, versions, write_json
 from nsomo_cosim.robot_model import URDFModel
 from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace
+from nsomo_cosim.signals import accelerations
 from plants.panda.gaz_log import gaz_dir, load_gaz_log
 from plants.panda.urdf import load_parameters, write_urdf
 
@@ -63,9 +64,9 @@ def _evaluate(log, model, extras, fraction, safety, onsets, E, label, width):
 
     n_id = int(round(fraction * len(log.t)))
     base = run_offline(log, model, extras)
+    a = accelerations(log.t, log.dq)  # the zero-phase estimate run_offline would use for a TVDT
     tv, used = {}, {}
     for k, r in base["estimates"].items():
-        a = base["ddq_offline"]
         sf = cross_validated_safety(r[:n_id], log.q[:n_id], log.dq[:n_id], a[:n_id], folds=3) \
             if safety == "cv" else float(safety)
         used[k] = sf
@@ -138,11 +139,10 @@ def run_panda_log(out, data_dir=None, overwrite=False, fraction=0.6, amplitude=5
 def _figures(folder, log, base, res, n_id, E, label):
     t = log.t
     fig, axes = plt.subplots(4, 1, figsize=(11, 10), sharex=True)
+    lo, up = base["tvdt"]["NSOMO"].envelope(log.q, log.dq, accelerations(log.t, log.dq))  # the first safety's
     for j, ax in enumerate(axes):
         for k, c in (("NSOMO", "tab:green"), ("SOMO", "tab:orange"), ("GM", "tab:blue")):  # GM drawn last, on top
             ax.plot(t, base["estimates"][k][:, j], color=c, lw=0.6, label=k)
-        T = base["tvdt"]["NSOMO"]  # the first safety setting's
-        lo, up = T.envelope(log.q, log.dq, base["ddq_offline"])
         ax.fill_between(t, lo[:, j], up[:, j], color="tab:green", alpha=0.12, label="NSOMO TVDT envelope")
         ax.axvline(t[n_id], color="k", ls="--", lw=0.8)
         ax.set_ylabel(f"r_{j + 1} (N·m)")

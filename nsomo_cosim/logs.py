@@ -24,6 +24,8 @@ the known internal disturbance ``rho`` (eq. 4) the observers compensate.
 from __future__ import annotations
 
 import csv
+import itertools
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -85,18 +87,81 @@ def check_plausible(log: LogData, where: str = "log") -> None:
                          "split the log there, or pass --accept-implausible")
 
 
+#: rows parsed at a time by :func:`read_log` (numpy's C parser on each block; the columns are filled in place)
+CHUNK_ROWS = 65536
+
+
+def _malformed_row(path, ncols: int):
+    """Raise the error that names the first malformed row of a CSV log (a pass that streams the rows)."""
+    with open_text(path) as f:
+        reader = csv.reader(f)
+        next(reader)
+        for r, row in enumerate(reader):
+            if not row:
+                continue
+            if len(row) != ncols:
+                raise ValueError(f"log {path}: row {r + 2} has {len(row)} cells, the header has {ncols}")
+            try:
+                [float(x) for x in row]
+            except ValueError:
+                raise ValueError(f"log {path}: row {r + 2} has a non-numeric cell") from None
+    raise ValueError(f"log {path}: cannot be read as numbers (no row found at fault)")
+
+
+def _parse_rows(path, header: list, groups: dict) -> dict:
+    """The data rows of a CSV log into one array per group (``name -> column indices``), in two streaming passes
+    (count the rows, then parse blocks of :data:`CHUNK_ROWS` with numpy's C parser and copy each group's columns
+    into place): memory is the output arrays plus one block, whatever the log's length."""
+    ncols = len(header)
+    with open_text(path) as f:
+        f.readline()
+        N = sum(1 for line in f if line.strip())
+    out = {k: np.empty((N, len(c))) for k, c in groups.items()}
+    first_bad, bad_rows, i = None, 0, 0
+    with open_text(path) as f:
+        f.readline()
+        line_no = 1  # of the header
+        while True:
+            lines = [x for x in itertools.islice(f, CHUNK_ROWS)]
+            if not lines:
+                break
+            kept = [x for x in lines if x.strip()]
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", UserWarning)
+                    block = np.loadtxt(kept, delimiter=",", ndmin=2, dtype=float) if kept else np.empty((0, ncols))
+            except ValueError:
+                _malformed_row(path, ncols)
+            if block.shape[1] != ncols or i + len(block) > N:
+                _malformed_row(path, ncols)
+            fin = np.isfinite(block)
+            if not fin.all():
+                rows = np.nonzero(~fin.all(axis=1))[0]
+                bad_rows += rows.size
+                if first_bad is None:
+                    rows_in_file = [line_no + 1 + j for j, x in enumerate(lines) if x.strip()]
+                    first_bad = (rows_in_file[rows[0]], header[int(np.argmin(fin[rows[0]]))])
+            for k, c in groups.items():
+                out[k][i:i + len(block)] = block[:, c]
+            i += len(block)
+            line_no += len(lines)
+    if first_bad is not None:
+        raise ValueError(f"log {path}: NaN or inf at row {first_bad[0]}, column {first_bad[1]!r} "
+                         f"({bad_rows} bad row(s) in all)")
+    return {k: v[:i] for k, v in out.items()}
+
+
 def read_log(path, n: int | None = None, sort: bool = False) -> LogData:
-    """Read a CSV log (see the module docstring); ``n`` = expected joint count."""
+    """Read a CSV log (see the module docstring); ``n`` = expected joint count. Any length: the rows are parsed
+    in blocks straight into the output arrays."""
     path = Path(path)
     try:
         with open_text(path) as f:  # plain or gzipped CSV
-            reader = csv.reader(f)
-            header = [h.strip().lstrip("\ufeff") for h in next(reader)]  # a byte-order mark is not a name
-            rows = list(reader)
+            header = [h.strip().lstrip("\ufeff") for h in next(csv.reader([f.readline()]), [])]
     except FileNotFoundError:
         raise FileNotFoundError(f"log file not found: {path}") from None
-    except StopIteration:
-        raise ValueError(f"log file {path} is empty") from None
+    if not header or header == [""]:
+        raise ValueError(f"log file {path} is empty")
     if "t" not in header:
         raise ValueError(f"log {path}: missing column 't'")
     nq = sum(1 for h in header if h.startswith("q") and h[1:].isdigit())
@@ -110,23 +175,14 @@ def read_log(path, n: int | None = None, sort: bool = False) -> LogData:
         raise ValueError(f"log {path}: missing column(s) {missing}")
     has_ddq = all(f"ddq{i}" in header for i in range(1, nq + 1))
     idx = {h: i for i, h in enumerate(header)}
-    data = np.full((len(rows), len(header)), np.nan)
-    for r, row in enumerate(rows):
-        if len(row) != len(header):
-            raise ValueError(f"log {path}: row {r + 2} has {len(row)} cells, the header has {len(header)}")
-        try:
-            data[r] = [float(x) for x in row]
-        except ValueError:
-            raise ValueError(f"log {path}: row {r + 2} has a non-numeric cell") from None
-    bad = np.argwhere(~np.isfinite(data))
-    if bad.size:
-        r, c = bad[0]
-        raise ValueError(f"log {path}: NaN or inf at row {r + 2}, column {header[c]!r} "
-                         f"({len(np.unique(bad[:, 0]))} bad row(s) in all)")
-    if len(rows) < 2:
+    groups = {"t": [idx["t"]], **{p: [idx[f"{p}{i}"] for i in range(1, nq + 1)]
+                                   for p in ("q", "dq", "tau", *(("ddq",) if has_ddq else ()))}}
+    if "label" in idx:
+        groups["label"] = [idx["label"]]
+    data = _parse_rows(path, header, groups)
+    t = data["t"][:, 0]
+    if len(t) < 2:
         raise ValueError(f"log {path}: at least two samples are needed")
-    col = lambda p: data[:, [idx[f"{p}{i}"] for i in range(1, nq + 1)]]  # noqa: E731
-    t = data[:, idx["t"]]
     notes = []
     dt = np.diff(t)
     if np.any(dt <= 0):
@@ -136,15 +192,16 @@ def read_log(path, n: int | None = None, sort: bool = False) -> LogData:
                              f"(t = {t[k + 1]} after {t[k]}); pass sort=True (--sort) to sort them")
         order = np.argsort(t, kind="stable")
         moved = int(np.sum(order != np.arange(len(t))))
-        data, t = data[order], t[order]
+        data = {k: v[order] for k, v in data.items()}
+        t = data["t"][:, 0]
         if np.any(np.diff(t) == 0):
             dup = int(np.sum(np.diff(t) == 0))
             raise ValueError(f"log {path}: {dup} duplicate time stamp(s) after sorting; refusing to guess")
         notes.append(f"sorted: {moved} rows moved to make t increasing")
-    label = data[:, idx["label"]] if "label" in idx else None
+    label = data["label"][:, 0] if "label" in data else None
     if label is not None and not np.all(np.isin(label, (0.0, 1.0))):
         raise ValueError(f"log {path}: the label column must hold 0 or 1")
-    return LogData(t, col("q"), col("dq"), col("tau"), col("ddq") if has_ddq else None,
+    return LogData(np.ascontiguousarray(t), data["q"], data["dq"], data["tau"], data.get("ddq"),
                    None if label is None else label.astype(bool), notes)
 
 

@@ -36,7 +36,10 @@ def iae(est, truth, h):
 
 
 def rms(x, axis=0):
+    """Root mean square along ``axis`` (no temporary the size of ``x``: a long log's residuals are large)."""
     x = np.asarray(x, float)
+    if x.ndim == 2 and axis in (0, -2):
+        return np.sqrt(np.einsum("ij,ij->j", x, x) / x.shape[0])
     return np.sqrt(np.mean(x * x, axis=axis))
 
 

@@ -44,18 +44,26 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
         p, beta = model.momentum(log.q, log.dq), model.beta(log.q, log.dq)
     tau = extras.corrected_torque(log.tau)
     rho = extras.friction(log.dq) if extras.friction is not None else None
-    ddq_off = log.ddq if log.ddq is not None else accelerations(log.t, log.dq, cutoff_hz)
-    ddq_on = accelerations(log.t, log.dq, cutoff_hz, causal=True)
-    out = {"t": log.t, "ddq_offline": ddq_off, "ddq_online": ddq_on, "estimates": {}, "flags": {},
+    # accelerations: the zero-phase (offline) estimate, kept only where a TVDT needs it, and its RMS distance to
+    # the causal (online) one, computed a joint at a time (a 1-h 1 kHz log keeps no extra full-size array)
+    need_ddq = identify or tvdt is not None or log.ddq is not None
+    ddq_off = log.ddq if log.ddq is not None else (accelerations(log.t, log.dq, cutoff_hz) if need_ddq else None)
+    online_rms = []
+    for j in range(n):
+        a_off = ddq_off[:, j] if ddq_off is not None else accelerations(log.t, log.dq[:, j:j + 1], cutoff_hz)[:, 0]
+        online_rms.append(float(rms(accelerations(log.t, log.dq[:, j:j + 1], cutoff_hz, causal=True)[:, 0] - a_off)))
+    out = {"t": log.t, "ddq_offline": ddq_off, "estimates": {}, "flags": {},
            "events": {}, "tvdt": {}, "metrics": {}, "notes": list(log.notes),
-           "ddq_online_vs_offline_rms": rms(ddq_on - ddq_off, axis=0).tolist()}
+           "ddq_online_vs_offline_rms": online_rms}
     n_id = int(round(identify_fraction * len(log.t)))
     for name, params in observers.items():
         gaps = []
-        r = run_observer(observer_from_params(params, n), log.t, tau, p, beta, rho,
-                         max_step=2.5 * float(np.median(np.diff(log.t))), report=gaps, backend="auto")
+        out["estimates"][name] = run_observer(observer_from_params(params, n), log.t, tau, p, beta, rho,
+                                              max_step=2.5 * float(np.median(np.diff(log.t))), report=gaps,
+                                              backend="auto")
         out["notes"] += [g for g in gaps if g not in out["notes"]]
-        out["estimates"][name] = r
+    del p, beta, rho  # the model terms are done with: a long log's detection runs without them
+    for name, r in out["estimates"].items():
         T = tvdt.get(name) if isinstance(tvdt, dict) else tvdt
         if identify:  # on the collision-free samples of the identification part only
             fr = np.ones(n_id, bool) if log.label is None else ~log.label[:n_id]

@@ -29,12 +29,14 @@ def accelerations(t, dq, cutoff_hz: float | None = None, order: int = 4, causal:
     if not 0 < cutoff_hz < fs / 2:
         raise ValueError(f"cutoff {cutoff_hz} Hz must lie in (0, {fs / 2:.1f}) Hz (half the sample rate)")
     tu = np.arange(t[0], t[-1] + 0.5 * h, h)
-    vu = np.stack([np.interp(tu, t, dq[:, j]) for j in range(dq.shape[1])], axis=1)
     sos = sps.butter(order, cutoff_hz, fs=fs, output="sos")
-    if causal:
-        vf = sps.sosfilt(sos, vu - vu[0], axis=0) + vu[0]
-        au = np.vstack([np.zeros((1, vu.shape[1])), np.diff(vf, axis=0) / h])
-    else:
-        vf = sps.sosfiltfilt(sos, vu, axis=0)
-        au = np.gradient(vf, h, axis=0)
-    return np.stack([np.interp(t, tu, au[:, j]) for j in range(dq.shape[1])], axis=1)
+    out = np.empty_like(dq)
+    for j in range(dq.shape[1]):  # one joint at a time: the filters' work arrays stay one column long
+        vu = np.interp(tu, t, dq[:, j])
+        if causal:
+            vf = sps.sosfilt(sos, vu - vu[0]) + vu[0]
+            au = np.concatenate([[0.0], np.diff(vf) / h])
+        else:
+            au = np.gradient(sps.sosfiltfilt(sos, vu), h)
+        out[:, j] = np.interp(t, tu, au)
+    return out

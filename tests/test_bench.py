@@ -38,6 +38,11 @@ def test_engine_benchmark_reports_the_three_engines():
     assert {"project_master_over_compiled", "libcosim_over_compiled"} <= set(r)
 
 
+def test_memory_benchmark_measures_a_child_run():
+    r = bench.bench_memory(quick=True)
+    assert r["samples"] == 60_000 and 0.05 < r["peak_rss_gb"] < 2.0 and r["wall_s"] > 0
+
+
 def test_scaling_plot(tmp_path):
     s = bench.bench_scaling(quick=True)
     assert len(s["NSOMO_us"]) == len(s["n"]) == 7

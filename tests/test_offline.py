@@ -98,6 +98,30 @@ def test_bad_logs_named(arm_log, tmp_path):
         read_log(arm_log / "log.csv", n=7)
 
 
+def test_log_read_in_blocks_equals_one_parse(arm_log, tmp_path, monkeypatch):
+    """Blocks of 7 rows (a boundary inside the data, blank lines included) give what one np.loadtxt gives, and a
+    NaN in a later block is named by its row in the file."""
+    import nsomo_cosim.logs as L
+
+    ref = np.loadtxt(arm_log / "log.csv", delimiter=",", skiprows=1)
+    header = (arm_log / "log.csv").read_text().splitlines()[0].split(",")
+    monkeypatch.setattr(L, "CHUNK_ROWS", 7)
+    log = read_log(arm_log / "log.csv")
+    for name, arr in (("q", log.q), ("dq", log.dq), ("tau", log.tau)):
+        cols = [header.index(f"{name}{i + 1}") for i in range(arr.shape[1])]
+        np.testing.assert_array_equal(arr, ref[:, cols])
+    np.testing.assert_array_equal(log.t, ref[:, 0])
+    lines = (arm_log / "log.csv").read_text().splitlines()[:60]
+    lines.insert(20, "")
+    cells = lines[40].split(",")
+    cells[2] = "inf"
+    lines[40] = ",".join(cells)
+    bad = tmp_path / "blocks.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match=f"row 41, column {header[2]!r} \\(1 bad row"):
+        read_log(bad)
+
+
 def test_real_panda_log(tmp_path):
     from analysis.panda_log import run_panda_log
 
