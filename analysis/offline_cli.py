@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 
-from nsomo_cosim.detector_model import CALIBRATION_SAFETY
 from nsomo_cosim.results import result_folder, versions, write_json
 
 from ._options import add_out_options
@@ -194,9 +193,10 @@ def _add_calibrate(osub):
     _common(p, "a collision-free run of the deployment session")
     p.add_argument("--min-fraction", type=float, default=0.5,
                    help="thresholds never drop below this fraction of the identified ones (default 0.5)")
-    p.add_argument("--safety", type=float, default=CALIBRATION_SAFETY,
-                   help=f"margin over the calibration run's own residuals (default {CALIBRATION_SAFETY}: the smallest "
-                   "with under 0.5 %% false alarms in the M0609 same-day cross-validation, nsomo-cosim m0609-study)")
+    p.add_argument("--safety", type=float, default=None,
+                   help="margin over the calibration run's own residuals (default: "
+                   "nsomo_cosim.detector_model.CALIBRATION_SAFETY, 1.3, the smallest with under 0.5 %% false alarms "
+                   "in the M0609 same-day cross-validation of nsomo-cosim m0609-study)")
     p.set_defaults(func=_cmd_calibrate)
 
 
@@ -260,11 +260,12 @@ def _model_and_session(args, what):
 
 
 def _cmd_calibrate(args):
-    from nsomo_cosim.detector_model import calibrate
+    from nsomo_cosim.detector_model import CALIBRATION_SAFETY, calibrate
 
     m, urdf, s = _model_and_session(args, "a collision-free run of the deployment session")
     with result_folder(args.out, overwrite=args.overwrite) as tmp:
-        m2, rep = calibrate(m, s, min_fraction=args.min_fraction, safety=args.safety)
+        m2, rep = calibrate(m, s, min_fraction=args.min_fraction,
+                            safety=CALIBRATION_SAFETY if args.safety is None else args.safety)
         m2.save(tmp, urdf)
     print(f"calibrated on {s.name} ({s.t[-1] - s.t[0]:.1f} s): friction level {np.round(m2.drive.level, 2).tolist()}, "
           f"offset {np.round(m2.drive.offset, 2).tolist()} N·m")

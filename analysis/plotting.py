@@ -43,7 +43,7 @@ def plot_estimates(t, truth, estimates: dict, path, joints=None, title="", truth
     n = truth.shape[-1]
     joints = list(range(n)) if joints is None else list(joints)
     fig, axes = plt.subplots(2, len(joints), figsize=(5.5 * len(joints), 6.5), squeeze=False,
-                             sharex=True)
+                             sharex=True, layout="constrained")  # laid out in the one draw savefig makes
     for c, j in enumerate(joints):
         ax = axes[0, c]
         ax.plot(*envelope(t, truth[:, j]), color=COLORS["truth"], lw=1.2, label=truth_label)
@@ -62,7 +62,6 @@ def plot_estimates(t, truth, estimates: dict, path, joints=None, title="", truth
         ax.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -72,7 +71,8 @@ def plot_detection(t, residuals: dict, bands: dict, session, flags: dict, path, 
     threshold band (fixed ``±value`` or the TVDT envelope), flagged samples marked, labelled samples shaded."""
     obs = list(residuals)
     n = next(iter(residuals.values())).shape[1]
-    fig, axes = plt.subplots(n, len(obs), figsize=(5.0 * len(obs), 1.9 * n), squeeze=False, sharex=True)
+    fig, axes = plt.subplots(n, len(obs), figsize=(5.0 * len(obs), 1.9 * n), squeeze=False, sharex=True,
+                             layout="constrained")
     label = session.log.label
     for c, k in enumerate(obs):
         r, (lo, hi), f = residuals[k], bands[k], flags[k]
@@ -93,6 +93,5 @@ def plot_detection(t, residuals: dict, bands: dict, session, flags: dict, path, 
         axes[-1, c].set_xlabel("t (s)")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

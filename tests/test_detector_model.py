@@ -171,6 +171,14 @@ def test_calibration_safety_sets_the_margin_over_the_calibration_run():
     for bad in (0.9, float("nan")):
         with pytest.raises(ValueError, match="calibration safety factor"):
             DM.calibrate(m, run, safety=bad)
+    # the command's help names the default the library uses
+    import argparse
+
+    from analysis.offline_cli import _add_calibrate
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    _add_calibrate(sub)
+    assert f"{DM.CALIBRATION_SAFETY:g}," in sub.choices["calibrate"].format_help().replace("\n", " ")
 
 
 def test_unidentifiable_scale_is_kept_nominal():
