@@ -107,6 +107,15 @@ static int transfer_write(const Fmu *fmus, const int *inst_fmu, fmi2Component *c
     return 0;
 }
 
+/* fmi2EnterInitializationMode (which = 0) or fmi2ExitInitializationMode (1) on every instance */
+static int each_instance(const Fmu *fmus, const int *inst_fmu, fmi2Component *c, int n_inst, int which) {
+    for (int i = 0; i < n_inst; ++i) {
+        const Fmu *f = &fmus[inst_fmu[i]];
+        if ((which ? f->exit_init(c[i]) : f->enter_init(c[i])) > fmi2Warning) return 1;
+    }
+    return 0;
+}
+
 long nsomo_engine_run(int n_fmus, const char **libs, const char **guids, const char **resources, int n_inst,
                       const int *inst_fmu, const char **inst_names, int n_par, const int *par_inst,
                       const unsigned *par_vr, const int *par_type, const double *par_val, int n_conn,
@@ -160,23 +169,13 @@ long nsomo_engine_run(int n_fmus, const char **libs, const char **guids, const c
             goto done;
         }
     }
-    for (int i = 0; i < n_inst; ++i)
-        if (fmus[inst_fmu[i]].enter_init(c[i]) > fmi2Warning) {
-            rc = setup_failed;
-            goto done;
-        }
-    if (transfer_read(fmus, inst_fmu, c, n_conn, c_src, c_src_vr, buf) ||
-        transfer_write(fmus, inst_fmu, c, n_conn, c_dst, c_dst_vr, buf)) {
-        rc = setup_failed;
-        goto done;
-    }
-    for (int i = 0; i < n_inst; ++i)
-        if (fmus[inst_fmu[i]].exit_init(c[i]) > fmi2Warning) {
-            rc = setup_failed;
-            goto done;
-        }
-    /* outputs as initialisation left them (a model may compute them only when it exits initialisation) */
-    if (transfer_read(fmus, inst_fmu, c, n_conn, c_src, c_src_vr, buf)) {
+    /* enter initialisation, transfer once, exit; then the outputs as initialisation left them (a model may
+     * compute them only when it exits initialisation) */
+    if (each_instance(fmus, inst_fmu, c, n_inst, 0) ||
+        transfer_read(fmus, inst_fmu, c, n_conn, c_src, c_src_vr, buf) ||
+        transfer_write(fmus, inst_fmu, c, n_conn, c_dst, c_dst_vr, buf) ||
+        each_instance(fmus, inst_fmu, c, n_inst, 1) ||
+        transfer_read(fmus, inst_fmu, c, n_conn, c_src, c_src_vr, buf)) {
         rc = setup_failed;
         goto done;
     }
