@@ -26,7 +26,8 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
            "c_nsomo_implicit_step_ns_n7": 2000.0, "c_nsomo_implicit_wide_step_ns_n7": 2000.0,
            "log_c_nsomo_ns_per_sample_n7": 300.0, "log_c_gm_ns_per_sample_n2": 60.0,
            "fmu_step_us_n7": 15.0, "rtf_paper2dof_python": 20.0, "rtf_paper2dof_compiled": 100.0,
-           "rtf_panda": 3.0, "memory_offline_1h_gb": 2.0}
+           "rtf_panda": 3.0, "memory_offline_1h_gb": 2.0,
+           "model_terms_us_per_sample": 5.0, "model_terms_ratio_to_pinocchio_cpp": 2.0}
 
 
 def _stats(samples, unit):
@@ -130,6 +131,61 @@ def bench_log_c(quick):
     return res
 
 
+#: what Pinocchio's CMake package asks of its users (lib/cmake/pinocchio: INTERFACE_COMPILE_DEFINITIONS)
+PINOCCHIO_DEFINES = ("BOOST_MPL_LIMIT_LIST_SIZE=30", "BOOST_MPL_LIMIT_VECTOR_SIZE=30",
+                     "BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", "BOOST_FUSION_INVOKE_MAX_ARITY=12",
+                     "PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION")
+
+
+def _pinocchio_floor_exe() -> Path:
+    """``fmus/bench/pinocchio_floor.cpp`` built against the ``pin`` wheel's headers and libraries (Eigen from the
+    casadi wheel, which the ``pin`` wheel lacks), once (about a minute) and cached beside the FMUs."""
+    import hashlib
+    import shutil
+
+    import casadi
+    import pinocchio
+
+    from nsomo_cosim.fmu.cache import _cache_dir
+
+    prefix = next(p for p in Path(pinocchio.__file__).parents if p.name == "cmeel.prefix")
+    eigen = Path(casadi.__file__).parent / "include" / "eigen3"
+    src = fmu_sources() / "bench" / "pinocchio_floor.cpp"
+    cxx = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
+    if cxx is None or not (prefix / "include" / "pinocchio").is_dir() or not eigen.is_dir():
+        raise FileNotFoundError("the Pinocchio floor needs a C++ compiler, the pin wheel's headers and casadi's Eigen")
+    key = hashlib.sha256(src.read_bytes() + str(prefix).encode() + pinocchio.__version__.encode()).hexdigest()[:16]
+    exe = _cache_dir() / f"pinocchio_floor_{key}"
+    if not exe.exists():
+        part = exe.with_name(exe.name + f".{os.getpid()}.part")
+        cmd = [cxx, "-O2", "-DNDEBUG", "-std=c++17", *(f"-D{d}" for d in PINOCCHIO_DEFINES), f"-I{prefix / 'include'}",
+               f"-I{eigen}", str(src), "-o", str(part), f"-L{prefix / 'lib'}", "-lpinocchio_default",
+               "-lboost_serialization", f"-Wl,-rpath,{prefix / 'lib'}"]
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        if p.returncode != 0:
+            raise RuntimeError(f"compiling the Pinocchio floor failed: {p.stderr.strip()[-500:]}")
+        os.replace(part, exe)
+    return exe
+
+
+def pinocchio_floor(model, q, dq) -> dict:
+    """Pinocchio's C++ cost per sample for ``p`` and ``beta`` of ``model`` (a ``URDFModel``) on ``q, dq`` (N, n),
+    and the largest difference of its first sample's terms from ``model.terms`` (the same quantities?)."""
+    exe = _pinocchio_floor_exe()
+    with tempfile.TemporaryDirectory(prefix="nsomo-floor-") as d:
+        d = Path(d)
+        model.model.saveToText(str(d / "model.txt"))
+        np.ascontiguousarray(q, float).tofile(d / "q.bin")
+        np.ascontiguousarray(dq, float).tofile(d / "v.bin")
+        out = subprocess.run([str(exe), str(d / "model.txt"), str(len(q)), str(d / "q.bin"), str(d / "v.bin"),
+                              str(d / "first.bin")], capture_output=True, text=True, check=True)
+        first = np.fromfile(d / "first.bin")
+    p, beta = model.terms(q[:1], dq[:1])
+    n = q.shape[1]
+    return {"us_per_sample": float(out.stdout.split()[0]),
+            "first_sample_max_abs_diff": float(max(np.abs(first[:n] - p[0]).max(), np.abs(first[n:] - beta[0]).max()))}
+
+
 def bench_terms(quick):
     """Model terms ``p, beta`` of the 7-DOF Panda for a log: compiled in one call (``terms(backend="c")``) against
     Pinocchio called per sample from Python, both measured here (the compile is outside the timing)."""
@@ -152,9 +208,21 @@ def bench_terms(quick):
             t0 = time.perf_counter()
             model.terms(q[:2000], dq[:2000])
             pin.append((time.perf_counter() - t0) / 2000 * 1e6)
-    return {"compiled_us_per_sample": {**_stats(comp, "us/sample"), "samples": N},
-            "pinocchio_python_us_per_sample": _stats(pin, "us/sample"),
-            "ratio_compiled_to_pinocchio_python": statistics.median(comp) / statistics.median(pin)}
+        res = {"compiled_us_per_sample": {**_stats(comp, "us/sample"), "samples": N},
+               "pinocchio_python_us_per_sample": _stats(pin, "us/sample"),
+               "ratio_compiled_to_pinocchio_python": statistics.median(comp) / statistics.median(pin)}
+        if quick:
+            res["pinocchio_cpp_floor"] = {"skipped": "built in full mode only (about a minute to compile)"}
+            return res
+        try:
+            runs = [pinocchio_floor(model, q, dq) for _ in range(3)]
+        except (FileNotFoundError, RuntimeError) as exc:
+            res["pinocchio_cpp_floor"] = {"skipped": str(exc)}
+            return res
+        res["pinocchio_cpp_floor"] = {**_stats([r["us_per_sample"] for r in runs], "us/sample"), "samples": N,
+                                      "first_sample_max_abs_diff": runs[0]["first_sample_max_abs_diff"]}
+        res["ratio_compiled_to_pinocchio_cpp"] = statistics.median(comp) / res["pinocchio_cpp_floor"]["median"]
+    return res
 
 
 def bench_fmu(quick):
@@ -335,10 +403,14 @@ def run_bench(out, quick=False):
                 "rtf_paper2dof_compiled": result["master_vs_engine"].get("compiled_engine_rtf", float("nan")),
                 "rtf_panda": get("rtf", "panda_sine_3_observers"),
                 "memory_offline_1h_gb": (result["memory_offline"].get("peak_rss_gb", float("nan"))
-                                         if not quick else float("nan"))}
+                                         if not quick else float("nan")),
+                "model_terms_us_per_sample": get("model_terms", "compiled_us_per_sample"),
+                "model_terms_ratio_to_pinocchio_cpp": result["model_terms"].get("ratio_compiled_to_pinocchio_cpp",
+                                                                                float("nan"))}
     lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
                        "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",
-                       "log_c_nsomo_ns_per_sample_n7", "log_c_gm_ns_per_sample_n2", "memory_offline_1h_gb"}
+                       "log_c_nsomo_ns_per_sample_n7", "log_c_gm_ns_per_sample_n2", "memory_offline_1h_gb",
+                       "model_terms_us_per_sample", "model_terms_ratio_to_pinocchio_cpp"}
     result["targets"] = {k: {"target": TARGETS[k], "measured": v,
                              "met": bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
                              "ratio_measured_to_target": v / TARGETS[k]} for k, v in measured.items()}

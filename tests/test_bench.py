@@ -38,6 +38,22 @@ def test_engine_benchmark_reports_the_three_engines():
     assert {"project_master_over_compiled", "libcosim_over_compiled"} <= set(r)
 
 
+def test_pinocchio_floor_computes_the_same_terms(tmp_path):
+    """The C++ floor of the model-terms benchmark evaluates p and beta as the package does (a second
+    implementation, Pinocchio's C++ API against the Python path), so its time is a floor of the same work."""
+    import numpy as np
+
+    from nsomo_cosim.robot_model import URDFModel
+    from plants.panda.gaz_log import gaz_dir
+    from plants.panda.urdf import load_parameters, write_urdf
+
+    m = URDFModel(write_urdf(tmp_path / "p.urdf", load_parameters(gaz_dir() / "parameters.json"), collision="none"),
+                  armature=[0.1] * 7)
+    rng = np.random.default_rng(1)
+    r = bench.pinocchio_floor(m, rng.uniform(-1, 1, (500, 7)), rng.normal(0, 1, (500, 7)))
+    assert r["first_sample_max_abs_diff"] < 1e-10 and r["us_per_sample"] > 0
+
+
 def test_memory_benchmark_measures_a_child_run():
     r = bench.bench_memory(quick=True)
     assert r["samples"] == 60_000 and 0.05 < r["peak_rss_gb"] < 2.0 and r["wall_s"] > 0
