@@ -27,7 +27,8 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
            "log_c_nsomo_ns_per_sample_n7": 300.0, "log_c_gm_ns_per_sample_n2": 60.0,
            "fmu_step_us_n7": 15.0, "rtf_paper2dof_python": 20.0, "rtf_paper2dof_compiled": 100.0,
            "rtf_panda": 3.0, "memory_offline_1h_gb": 2.0,
-           "model_terms_us_per_sample": 5.0, "model_terms_ratio_to_pinocchio_cpp": 2.0}
+           "model_terms_us_per_sample": 5.0, "model_terms_ratio_to_pinocchio_cpp": 2.0,
+           "panda_step_ratio_to_pybullet": 3.0}
 
 
 def _stats(samples, unit):
@@ -244,9 +245,22 @@ def bench_fmu(quick):
         out.append((time.perf_counter() - t0) / steps * 1e6)
         b.terminate()
         b.setup(0.0)
+    # the floor: one raw ctypes fmi2DoStep on the same instance (no inputs set, no outputs read)
+    s = b._slaves[0]
+    do_step = s._functions["fmi2DoStep"]
+    raw = []
+    for r in range(5):
+        t0 = time.perf_counter()
+        for k in range(steps):
+            do_step(s.component, (r * steps + k) * 1e-3, 1e-3, 1)
+        raw.append((time.perf_counter() - t0) / steps * 1e6)
     b.terminate()
-    return {"NSOMO_n7_exchange": _stats(out, "us/step"),
-            "note": "through FMUBlock (fmpy): evaluate (setReal x6 ports, getReal/Boolean/Integer) + doStep"}
+    ex = _stats(out, "us/step")
+    floor = _stats(raw, "us/call")
+    return {"NSOMO_n7_exchange": ex, "raw_ctypes_doStep": floor,
+            "exchange_over_raw_call": ex["median"] / floor["median"],
+            "note": "through FMUBlock (fmpy): evaluate (setReal x6 ports, getReal/Boolean/Integer) + doStep; the floor "
+                    "is one fmi2DoStep called through ctypes on the same instance"}
 
 
 def bench_rtf(quick):
@@ -275,7 +289,31 @@ def bench_rtf(quick):
         tf = 3.0 if quick else 30.0
         t0 = time.perf_counter()
         m.run(tf, record=["nsomo.tau_ext", "plant.tau_ext"], progress=False)
-        res["panda_sine_3_observers"] = _stats([tf / (time.perf_counter() - t0)], "simulated s per wall s")
+        wall = time.perf_counter() - t0
+        res["panda_sine_3_observers"] = _stats([tf / wall], "simulated s per wall s")
+        # the floors, on the same world (arm from its start posture, the bottle): PyBullet's step alone, and the
+        # least a torque-driven loop calls per step (torques in, step, joint states and contacts out)
+        plant = m.blocks["plant"]
+        k = 500 if quick else 3000
+        floors = {}
+        for name in ("pybullet_step_us", "pybullet_torque_loop_us"):
+            plant.setup(0.0)
+            pb, cid, body, joints = plant.pb, plant.cid, plant.body, plant.joints
+            zero = [0.0] * len(joints)
+            t0 = time.perf_counter()
+            for _ in range(k):
+                if name == "pybullet_step_us":
+                    pb.stepSimulation(physicsClientId=cid)
+                else:
+                    pb.setJointMotorControlArray(body, joints, pb.TORQUE_CONTROL, forces=zero, physicsClientId=cid)
+                    pb.stepSimulation(physicsClientId=cid)
+                    pb.getJointStates(body, joints, physicsClientId=cid)
+                    pb.getContactPoints(bodyA=body, physicsClientId=cid)
+            floors[name] = (time.perf_counter() - t0) / k * 1e6
+            plant.terminate()
+        step_us = wall / (tf / m.h) * 1e6
+        res.update(panda_us_per_step=step_us, **floors, panda_over_pybullet_step=step_us / floors["pybullet_step_us"],
+                   panda_over_pybullet_torque_loop=step_us / floors["pybullet_torque_loop_us"])
     return res
 
 
@@ -406,11 +444,13 @@ def run_bench(out, quick=False):
                                          if not quick else float("nan")),
                 "model_terms_us_per_sample": get("model_terms", "compiled_us_per_sample"),
                 "model_terms_ratio_to_pinocchio_cpp": result["model_terms"].get("ratio_compiled_to_pinocchio_cpp",
-                                                                                float("nan"))}
+                                                                                float("nan")),
+                "panda_step_ratio_to_pybullet": result["rtf"].get("panda_over_pybullet_step", float("nan"))}
     lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
                        "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",
                        "log_c_nsomo_ns_per_sample_n7", "log_c_gm_ns_per_sample_n2", "memory_offline_1h_gb",
-                       "model_terms_us_per_sample", "model_terms_ratio_to_pinocchio_cpp"}
+                       "model_terms_us_per_sample", "model_terms_ratio_to_pinocchio_cpp",
+                       "panda_step_ratio_to_pybullet"}
     result["targets"] = {k: {"target": TARGETS[k], "measured": v,
                              "met": bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
                              "ratio_measured_to_target": v / TARGETS[k]} for k, v in measured.items()}
