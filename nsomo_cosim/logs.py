@@ -129,7 +129,8 @@ def _parse_rows(path, header: list, groups: dict) -> dict:
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", UserWarning)
-                    block = np.loadtxt(kept, delimiter=",", ndmin=2, dtype=float) if kept else np.empty((0, ncols))
+                    block = (np.loadtxt(kept, delimiter=",", ndmin=2, dtype=float, comments=None) if kept
+                             else np.empty((0, ncols)))
             except ValueError:
                 _malformed_row(path, ncols)
             if block.shape[1] != ncols or i + len(block) > N:
