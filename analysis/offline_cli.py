@@ -117,14 +117,18 @@ def _cmd(args):
                                           "ddq_online_vs_offline_rms": r["ddq_online_vs_offline_rms"],
                                           "config": {k: v for k, v in vars(args).items() if k != "func"},
                                           "versions": versions()})
-        from .plotting import plot_estimates
+        from .plotting import plot_detection, thin_band
 
-        n = log.n
-        lab = np.zeros((1, 1)) if log.label is None else log.label.astype(float)[:, None]
-        truth = np.broadcast_to(lab, (len(log.t), n))  # a view: no (N, n) copy on long logs
-        plot_estimates(log.t, truth,
-                       r["estimates"], tmp / "residuals.png", joints=list(range(min(n, 4))),
-                       title=f"offline: {Path(args.log).name}", truth_label="label" if log.label is not None else "0")
+        bands = {}  # per observer its threshold band, thinned at once (a long log's TVDT envelopes are large)
+        for k in r["estimates"]:
+            T = r["tvdt"].get(k)
+            if T is not None:
+                bands[k] = thin_band(log.t, *T.envelope(log.q, log.dq, r["ddq_offline"]))
+            elif threshold is not None:
+                th = np.broadcast_to(np.broadcast_to(threshold, (log.n,)), log.q.shape)
+                bands[k] = (-th, th)
+        plot_detection(log.t, r["estimates"], bands, log.label, r["flags"], tmp / "residuals.png",
+                       title=f"offline run: {Path(args.log).name}")
     for k, m in r["metrics"].items():
         extra = (f", detected {m['detected']}/{m['events']}, delay median {m['median_delay_ms']:.1f} / max "
                  f"{m['max_delay_ms']:.1f} ms, false-alarm samples {m['false_alarm_samples']} "
@@ -309,7 +313,7 @@ def _cmd_detect(args):
                                               "model": str(args.model), "versions": versions()})
         from .plotting import plot_detection
 
-        plot_detection(s.t, out["residuals"], out["bands"], s, out["flags"], tmp / "residuals.png",
+        plot_detection(s.t, out["residuals"], out["bands"], s.log.label, out["flags"], tmp / "residuals.png",
                        title=f"offline detect: {s.name}")
         if args.write_bag:
             from nsomo_cosim.bags import write_result_bag

@@ -6,7 +6,7 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["plot_estimates", "plot_detection", "envelope"]
+__all__ = ["plot_estimates", "plot_detection", "envelope", "band_envelope", "thin_band"]
 
 COLORS = {"GM": "tab:blue", "SOMO": "tab:orange", "NSOMO": "tab:green", "truth": "k"}
 #: a line of more samples is drawn as its min-max envelope over this many bins (what a figure can show)
@@ -66,25 +66,56 @@ def plot_estimates(t, truth, estimates: dict, path, joints=None, title="", truth
     plt.close(fig)
 
 
-def plot_detection(t, residuals: dict, bands: dict, session, flags: dict, path, title=""):
+def band_envelope(t, lo, hi, bins: int = MAX_BINS):
+    """``(t, lo, hi)`` of a threshold band thinned for drawing: per bin the lowest ``lo`` and the highest ``hi``,
+    held over the bin, so the band drawn contains every sample's band; short series are returned as they are."""
+    t, lo, hi = np.asarray(t), np.asarray(lo), np.asarray(hi)
+    if t.size <= 2 * bins:
+        return t, lo, hi
+    edges = np.linspace(0, t.size, bins + 1).astype(int)
+    lo_b, hi_b = np.minimum.reduceat(lo, edges[:-1]), np.maximum.reduceat(hi, edges[:-1])
+    tt = np.stack([t[edges[:-1]], t[edges[1:] - 1]], 1).ravel()
+    return tt, np.repeat(lo_b, 2), np.repeat(hi_b, 2)
+
+
+def thin_band(t, lo, hi, bins: int = MAX_BINS):
+    """``(t_band, lo, hi)`` of a band of (N, n) arrays thinned per joint by :func:`band_envelope`, to keep instead of
+    the full band (a long log's TVDT envelope for every observer would not fit in memory at once)."""
+    parts = [band_envelope(t, lo[:, j], hi[:, j], bins) for j in range(lo.shape[1])]
+    return parts[0][0], np.stack([p[1] for p in parts], 1), np.stack([p[2] for p in parts], 1)
+
+
+def _runs(mask):
+    """``(start, stop)`` index pairs of the maximal runs of True in ``mask``."""
+    d = np.diff(np.r_[0, np.asarray(mask, np.int8), 0])
+    return zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0], strict=True)
+
+
+def plot_detection(t, residuals: dict, bands: dict, label, flags: dict, path, title=""):
     """A detector on a log: one column per observer, one row per joint; the residual (N·m) with its
-    threshold band (fixed ``±value`` or the TVDT envelope), flagged samples marked, labelled samples shaded."""
+    threshold band (``bands[k]``: ``(lo, hi)``, each (N, n), or ``(t_band, lo, hi)`` thinned already by
+    :func:`thin_band`; None when detection is off), flagged
+    samples marked, labelled samples (``label``, or None) shaded. Long logs are drawn thinned (:func:`envelope`,
+    :func:`band_envelope`; at most 3000 flag marks per panel, evenly chosen)."""
     obs = list(residuals)
     n = next(iter(residuals.values())).shape[1]
     fig, axes = plt.subplots(n, len(obs), figsize=(5.0 * len(obs), 1.9 * n), squeeze=False, sharex=True,
                              layout="constrained")
-    label = session.log.label
+    spans = [] if label is None else [(t[a], t[b - 1]) for a, b in _runs(label)]
     for c, k in enumerate(obs):
-        r, (lo, hi), f = residuals[k], bands[k], flags[k]
+        r, band, f = residuals[k], bands.get(k), flags[k]
         for j in range(n):
             ax = axes[j, c]
-            if label is not None and label.any():
-                ax.fill_between(t, 0, 1, where=label, transform=ax.get_xaxis_transform(), color="tab:red", alpha=0.15,
-                                lw=0, label="label = 1")
-            ax.fill_between(t, lo[:, j], hi[:, j], color="0.85", lw=0, label="threshold band")
+            for i, (a, b) in enumerate(spans):
+                ax.axvspan(a, b, color="tab:red", alpha=0.15, lw=0, label="label = 1" if i == 0 else None)
+            if band is not None:
+                tb, lo, hi = (t, *band) if len(band) == 2 else band  # (lo, hi) of every sample, or thinned already
+                ax.fill_between(*band_envelope(tb, lo[:, j], hi[:, j]), color="0.85", lw=0, label="threshold band")
             ax.plot(*envelope(t, r[:, j]), color=COLORS.get(k), lw=0.7, label=f"{k} residual")
-            if f[:, j].any():
-                ax.plot(t[f[:, j]], r[f[:, j], j], "k.", ms=2, label="flagged")
+            idx = np.nonzero(f[:, j])[0]
+            if idx.size:
+                idx = idx[np.linspace(0, idx.size - 1, min(idx.size, 3000)).astype(int)]
+                ax.plot(t[idx], r[idx, j], "k.", ms=2, label="flagged")
             ax.set_ylabel(f"joint {j + 1} (N·m)", fontsize=8)
             ax.grid(alpha=0.3)
             if j == 0:

@@ -37,3 +37,26 @@ def test_plot_envelope_keeps_every_peak_and_thins_long_lines():
     assert np.all(np.isin(te, t))  # samples of the series, never interpolated
     short = envelope(t[:100], y[:100])
     assert short[0].size == 100
+
+
+def test_band_envelope_contains_every_samples_band():
+    """Each sample's band [lo, hi] lies inside the thinned band drawn over its time (the band's per-bin extremes,
+    a closed form checked sample by sample), and label runs are found exactly."""
+    import numpy as np
+
+    from analysis.plotting import _runs, band_envelope, thin_band
+
+    rng = np.random.default_rng(1)
+    t = np.arange(50_001) * 1e-3
+    lo = rng.normal(-2, 0.5, t.size)
+    hi = lo + rng.uniform(0.1, 3, t.size)
+    tb, lb, hb = band_envelope(t, lo, hi, bins=700)
+    assert tb.size == 1400 and np.all(np.diff(tb) >= 0)
+    k = np.searchsorted(tb[1::2], t)  # the bin of each sample: the first bin whose end is at or after it
+    assert np.all(lb[2 * k] <= lo) and np.all(hb[2 * k] >= hi)
+    assert lb.min() == lo.min() and hb.max() == hi.max()
+    tt, L, H = thin_band(t, np.c_[lo, lo - 1], np.c_[hi, hi + 1], bins=700)
+    np.testing.assert_array_equal(L[:, 1], lb - 1)
+    mask = np.zeros(20, bool)
+    mask[[0, 1, 5, 9, 10, 11, 19]] = True
+    assert list(_runs(mask)) == [(0, 2), (5, 6), (9, 12), (19, 20)]
