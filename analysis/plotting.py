@@ -99,8 +99,12 @@ def plot_detection(t, residuals: dict, bands: dict, label, flags: dict, path, ti
     :func:`band_envelope`; at most 3000 flag marks per panel, evenly chosen)."""
     obs = list(residuals)
     n = next(iter(residuals.values())).shape[1]
-    fig, axes = plt.subplots(n, len(obs), figsize=(5.0 * len(obs), 1.9 * n), squeeze=False, sharex=True,
-                             layout="constrained")
+    W, H = 5.0 * len(obs), 1.9 * n
+    # fixed margins (inches): a layout engine measures every tick label of every panel, a second on 21 panels
+    fig, axes = plt.subplots(n, len(obs), figsize=(W, H), squeeze=False, sharex=True,
+                             gridspec_kw={"left": 0.75 / W, "right": 1 - 0.15 / W, "bottom": 0.5 / H,
+                                          "top": 1 - (0.75 if title else 0.45) / H, "wspace": 0.9 / 5.0,
+                                          "hspace": 0.25})
     spans = [] if label is None else [(t[a], t[b - 1]) for a, b in _runs(label)]
     for c, k in enumerate(obs):
         r, band, f = residuals[k], bands.get(k), flags[k]
