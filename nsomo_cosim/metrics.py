@@ -24,7 +24,6 @@ stated in the README):
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal as sps
 
 __all__ = ["iae", "rms", "xcorr_delay", "rise_time", "settling_times", "hold_rms"]
 
@@ -63,6 +62,8 @@ def xcorr_delay(est, truth, h, i0, i1, max_lag_s=0.5):
         raise ValueError(
             f"window [{i0}, {i1}) with max lag {L} samples does not fit a record of {est.shape[0]}"
         )
+    from scipy import signal as sps  # here: importing scipy.signal costs 0.8 s, and most users of this module need none
+
     seg = est[i0 - L : i1 + L]
     c = sps.correlate(seg, truth[i0:i1], mode="valid", method="fft")  # c[j] <-> lag j - L
     j = int(np.argmax(c))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal as sps
 
 __all__ = ["accelerations"]
 
@@ -29,6 +28,8 @@ def accelerations(t, dq, cutoff_hz: float | None = None, order: int = 4, causal:
     if not 0 < cutoff_hz < fs / 2:
         raise ValueError(f"cutoff {cutoff_hz} Hz must lie in (0, {fs / 2:.1f}) Hz (half the sample rate)")
     tu = np.arange(t[0], t[-1] + 0.5 * h, h)
+    from scipy import signal as sps  # imported on use: 0.8 s, which a command that never filters should not pay
+
     sos = sps.butter(order, cutoff_hz, fs=fs, output="sos")
     out = np.empty_like(dq)
     for j in range(dq.shape[1]):  # one joint at a time: the filters' work arrays stay one column long
