@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+import time
 import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -20,8 +21,10 @@ import numpy as np
 from nsomo_cosim._files import check_output_file, install_atomically
 from nsomo_cosim.fmu.cache import cached_fmu
 from nsomo_cosim.observers import OBSERVERS
+from nsomo_cosim.results import result_folder
 
 from . import osp
+from ._options import add_out_options
 
 __all__ = ["ssd_xml", "write_ssp", "run_libcosim_ssp", "run_master_ssp", "SYSTEMS"]
 
@@ -158,3 +161,34 @@ def register(sub):
         return 0
 
     r.set_defaults(func=_run)
+    m = ssub.add_parser("simulate", help="run any SSP 1.0 package of FMI 2.0 co-simulation FMUs in the compiled "
+                        "engine: DIR/results.csv", description="Run an SSP package (a flat system of FMU components, "
+                        "inline parameter sets, Real connections) in the compiled fixed-step engine and write the "
+                        "system's output connectors (or every Real output) to DIR/results.csv: one row per step, "
+                        "the outputs after the step that ends at t.")
+    m.add_argument("package", metavar="FILE.ssp")
+    m.add_argument("--t-final", type=float, required=True, metavar="S")
+    m.add_argument("--step", type=float, required=True, metavar="S", help="communication step (s)")
+    add_out_options(m)
+
+    def _simulate(args):
+        from nsomo_cosim.fmu.ssp_run import run_ssp
+
+        if not (np.isfinite(args.t_final) and 0 < args.t_final <= 3600):
+            raise ValueError(f"--t-final must be in (0, 3600] s, got {args.t_final}")
+        if not (np.isfinite(args.step) and 0 < args.step <= args.t_final):
+            raise ValueError(f"--step must be in (0, --t-final], got {args.step}")
+        t0 = time.perf_counter()
+        r = run_ssp(args.package, args.t_final, args.step)
+        wall = time.perf_counter() - t0
+        keys = [k for k in r if k != "t"]
+        t_end = np.arange(1, r["t"].size + 1) * int(round(args.step * 1e9)) / 1e9  # the time the outputs hold at
+        with result_folder(args.out, overwrite=args.overwrite) as tmp:
+            with open(tmp / "results.csv", "w", newline="") as f:
+                f.write(",".join(["t"] + [f"{c}.{v}" for c, v in keys]) + "\n")
+                np.savetxt(f, np.column_stack([t_end] + [r[k] for k in keys]), delimiter=",", fmt="%.17g")
+        print(f"{len(keys)} signals, {r['t'].size} steps of {args.step:g} s in {wall:.2f} s wall "
+              f"({args.t_final / wall:.0f}x real time); wrote {args.out}/results.csv")
+        return 0
+
+    m.set_defaults(func=_simulate)

@@ -65,3 +65,31 @@ def test_refusals_name_the_problem(system):
     # an FMU that refuses a value: the FMU's own message, one line, at setup
     with pytest.raises(RuntimeError, match="setting up the system.*gm.K"):
         run_system({"gm": (system / "observer.fmu", {"gm.K": -1.0})}, [], [], 1e-3, 0.01)
+
+
+def test_any_ssp_package_runs_in_the_compiled_engine(tmp_path):
+    """The package read back through fmpy's SSD parser (components, inline parameter sets, connections) and run
+    in the compiled engine equals this master's run of the same system; refusals name the problem."""
+    import zipfile
+
+    from analysis.cli import main
+    from nsomo_cosim.fmu.ssp_run import run_ssp
+
+    package = ssp.write_ssp("paper-2dof", tmp_path / "p.ssp")
+    r = run_ssp(package, 1.0, osp.H)
+    b = ssp.run_master_ssp(package, 1.0)
+    for k in ("gm", "somo", "nsomo"):
+        np.testing.assert_array_equal(np.column_stack([r[(k, f"tau_ext[{i + 1}]")] for i in range(2)]), b[k])
+    assert main(["ssp", "simulate", str(package), "--t-final", "0.5", "--step", "1e-3", "--out",
+                 str(tmp_path / "sim")]) == 0
+    data = np.loadtxt(tmp_path / "sim" / "results.csv", delimiter=",", skiprows=1)
+    assert data.shape[0] == 500 and data[0, 0] == pytest.approx(1e-3) and data[-1, 0] == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="not an SSP package"):
+        run_ssp(tmp_path / "sim" / "results.csv", 1.0, 1e-3)
+    broken = tmp_path / "broken.ssp"  # the FMU the SSD names is missing
+    with zipfile.ZipFile(package) as z, zipfile.ZipFile(broken, "w") as out:
+        for name in z.namelist():
+            if name != "resources/observer.fmu":
+                out.writestr(name, z.read(name))
+    with pytest.raises(FileNotFoundError, match="resources/observer.fmu is not in the package"):
+        run_ssp(broken, 1.0, 1e-3)

@@ -1,0 +1,82 @@
+"""Any SSP 1.0 package of FMI 2.0 co-simulation FMUs, run in the compiled engine (:mod:`.engine`).
+
+The package is read with fmpy's SSD parser: the components of a flat system (their FMU under the package,
+their inline parameter sets), the connections between components, and the system's output connectors (the
+signals to record; without any, every Real output connector of every component). The compiled engine then
+steps the system with libcosim's fixed-step algorithm. What it does not take is refused by name: a nested
+system, a parameter set in a separate ``.ssv`` file, a connection through a system input, a non-Real
+connection.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import zipfile
+from pathlib import Path
+
+from .engine import run_system
+
+__all__ = ["read_ssp_system", "run_ssp"]
+
+
+def _value(p):
+    if p.type == "Boolean":
+        return 1.0 if str(p.value).strip().lower() in ("true", "1") else 0.0
+    return float(p.value)
+
+
+def read_ssp_system(package, folder) -> tuple[dict, list, list]:
+    """``(simulators, connections, record)`` of the SSP ``package`` extracted into ``folder``, in
+    :func:`.engine.run_system`'s terms."""
+    from fmpy import read_model_description
+    from fmpy.ssp.ssd import read_ssd
+
+    folder = Path(folder)
+    ssd = read_ssd(str(package))
+    system = ssd.system
+    simulators = {}
+    for c in system.elements:
+        if type(c).__name__ != "Component":
+            raise ValueError(f"SSP: element {c.name!r} is a {type(c).__name__}; only a flat system of FMU "
+                             "components is run")
+        params = {}
+        for b in c.parameterBindings:
+            if b.source:
+                raise ValueError(f"SSP: component {c.name!r} takes parameters from {b.source!r}; only inline "
+                                 "parameter sets are supported")
+            for ps in b.parameterValues:
+                for p in ps.parameters:
+                    params[(b.prefix or "") + p.name] = _value(p)
+        fmu = folder / c.source
+        if not fmu.is_file():
+            raise FileNotFoundError(f"SSP: component {c.name!r}: {c.source} is not in the package")
+        simulators[c.name] = (fmu, params)
+    connections, record = [], []
+    for con in system.connections:
+        if con.startElement is None:
+            raise ValueError(f"SSP: the connection into {con.endElement}.{con.endConnector} starts at a system "
+                             "input; give the value as a parameter instead")
+        if con.endElement is None:  # to a system output: a signal to record
+            record.append((con.startElement, con.startConnector))
+        else:
+            connections.append(((con.startElement, con.startConnector), (con.endElement, con.endConnector)))
+    if not record:  # every Real output the package declares
+        for c in system.elements:
+            types = {v.name: v.type for v in read_model_description(str(simulators[c.name][0])).modelVariables}
+            record += [(c.name, k.name) for k in c.connectors if k.kind == "output" and types.get(k.name) == "Real"]
+    return simulators, connections, record
+
+
+def run_ssp(path, t_final: float, step: float, t0: float = 0.0) -> dict:
+    """Run an SSP package (``.ssp`` file) in the compiled engine; returns :func:`.engine.run_system`'s result,
+    keyed by ``(component, connector)``, plus ``t``."""
+    path = Path(path)
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"{path} is not an SSP package (a zip file with SystemStructure.ssd)")
+    with tempfile.TemporaryDirectory(prefix="nsomo-ssp-") as tmp:
+        with zipfile.ZipFile(path) as z:
+            if "SystemStructure.ssd" not in z.namelist():
+                raise ValueError(f"{path} has no SystemStructure.ssd")
+            z.extractall(tmp)
+        simulators, connections, record = read_ssp_system(path, tmp)
+        return run_system(simulators, connections, record, step, t_final, t0)
