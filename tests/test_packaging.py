@@ -115,7 +115,8 @@ def test_wheel_carries_data_and_c_sources(tmp_path):
         assert f"nsomo_cosim/data/{rel}" in names, rel
     for name in ("fmus/common/fmi2_glue.c", "fmus/common/glue.h", "fmus/observer/model.c", "fmus/observer/config.h",
                  "fmus/plant2dof/model.c", "fmus/include/fmi2Functions.h", "fmus/bench/observer_bench.c",
-                 "fmus/observer/log_run.c", "fmus/modelica/NsomoCosim.mo",
+                 "fmus/observer/log_run.c", "fmus/modelica/NsomoCosim.mo", "fmus/engine/engine.c",
+                 "fmus/bench/pinocchio_floor.cpp",
                  "nsomo_cosim/data/MANIFEST.json", "nsomo_cosim/data/panda_gaz2019/README.md",
                  "analysis/scenarios/paper-2dof.toml", "analysis/scenarios/sweep-nsomo.toml",
                  "plants/panda/gaz_log.py"):
