@@ -8,7 +8,7 @@ import numpy as np
 
 from nsomo_cosim._validation import check_finite
 from nsomo_cosim.block import Block
-from nsomo_cosim.disturbances import JointProfiles
+from nsomo_cosim.disturbances import JointProfiles, SignOfSine, Sine
 from nsomo_cosim.robot_model import TwoLinkArm, TwoLinkParams
 
 __all__ = ["TwoLinkPlant", "two_link_urdf"]
@@ -39,6 +39,11 @@ class TwoLinkPlant(Block):
         RK4 substeps per communication step (default 4: 0.25 ms at 1 kHz).
     q0, dq0 : array_like, shape (2,) or (B, 2)
         Initial state; a leading batch axis runs B arms at once.
+    backend : {"auto", "python", "c"}
+        Who integrates: the Python RK4 below, or the plant FMU's ``model.c`` (the same RK4, substeps and
+        splitting at the jumps, equal to round-off; ``tests/test_plant_two_link.py``) through ctypes, which
+        takes no disturbance or the Section 5 one (``paper_2dof_disturbance``). ``"auto"``: C where it applies
+        and a compiler is present, else Python.
     """
 
     inputs = ("tau", "tau_ext_in")
@@ -47,8 +52,11 @@ class TwoLinkPlant(Block):
 
     def __init__(self, name="plant", params: TwoLinkParams | None = None,
                  disturbance: JointProfiles | None = None, substeps: int = 4,
-                 q0=(0.0, 0.0), dq0=(0.0, 0.0)):
+                 q0=(0.0, 0.0), dq0=(0.0, 0.0), backend: str = "auto"):
         super().__init__(name)
+        if backend not in ("auto", "python", "c"):
+            raise ValueError(f"backend must be 'auto', 'python' or 'c', got {backend!r}")
+        self.backend = backend
         self.arm = TwoLinkArm(params)
         if disturbance is not None and getattr(disturbance, "n", 2) != 2:
             raise ValueError(f"disturbance has {disturbance.n} joints, the 2-DOF plant has 2")
@@ -62,11 +70,33 @@ class TwoLinkPlant(Block):
             raise ValueError(
                 f"q0 and dq0 must both have shape (..., 2), got {self.q0.shape}, {self.dq0.shape}")
 
+    def _section5(self):
+        """``(amplitude, omega, applied)`` when the disturbance is none or Section 5's profile, else None."""
+        d = self.disturbance
+        if d is None:
+            return 5.0, 1.0, False
+        ps = getattr(d, "profiles", [])
+        if (len(ps) == 2 and type(ps[0]) is Sine and type(ps[1]) is SignOfSine and ps[0].phase == 0.0
+                and ps[0].offset == 0.0 and ps[0].amplitude == ps[1].amplitude and ps[0].omega == ps[1].omega):
+            return ps[0].amplitude, ps[0].omega, True
+        return None
+
     def setup(self, t0):
         self.t = float(t0)
         self.q = self.q0.astype(float).copy()
         self.dq = self.dq0.astype(float).copy()
         self._last_tau = np.zeros_like(self.q)
+        self._native = None
+        s5 = self._section5() if self.backend != "python" else None
+        if self.backend == "c" and s5 is None:
+            raise ValueError(f"{self.name}: backend 'c' takes no disturbance or Section 5's; use 'python' or 'auto'")
+        if s5 is not None:
+            from nsomo_cosim.fmu import native
+
+            if self.backend == "c" or native.available():
+                P = self.arm.params
+                self._native = native.PlantStepper([P.m1, P.m2, P.rc1, P.rc2, P.r1, P.g, s5[0], s5[1]],
+                                                   self.substeps, s5[2], self.q.reshape(-1, 2).shape[0])
         self._update_outputs()
 
     def _dist(self, t, tref):
@@ -92,6 +122,9 @@ class TwoLinkPlant(Block):
         if not np.all(np.isfinite(tau)):
             raise ValueError(f"{self.name}: input tau or tau_ext_in contains NaN or inf at t = {t}")
         t_end = t + h
+        if self._native is not None:
+            self._step_native(t, h, tau)
+            return
         # substep grid, with the disturbance's jumps inserted
         grid = list(np.linspace(t, t_end, self.substeps + 1))
         if self.disturbance is not None:
@@ -136,6 +169,21 @@ class TwoLinkPlant(Block):
         self.q, self.dq, self.t = q, dq, t_end
         self._last_tau = np.asarray(self.u["tau"], float) + np.asarray(self.u["tau_ext_in"], float)
         self._update_outputs()
+
+    def _step_native(self, t, h, tau):
+        st, shape = self._native, self.q.shape
+        st.x[:, :2], st.x[:, 2:] = self.q.reshape(-1, 2), self.dq.reshape(-1, 2)
+        st.tau[:] = np.broadcast_to(tau, shape).reshape(-1, 2)
+        try:
+            st.step(t, h)
+        except FloatingPointError as exc:
+            raise FloatingPointError(f"{self.name}: {exc}") from None
+        o = st.out
+        self.q, self.dq, self.t = o[:, 0:2].reshape(shape).copy(), o[:, 2:4].reshape(shape).copy(), t + h
+        self._last_tau = tau
+        y = self.y
+        y["q"], y["dq"] = self.q.copy(), self.dq.copy()
+        y["ddq"], y["p"], y["beta"], y["tau_ext"] = (o[:, a:a + 2].reshape(shape).copy() for a in (4, 6, 8, 10))
 
 
 def two_link_urdf(params: TwoLinkParams | None = None, name: str = "two_link_eq52") -> str:

@@ -86,3 +86,40 @@ def test_plant_refuses_bad_input():
         plant.do_step(0.0, 1e-3)
     with pytest.raises(ValueError, match="q0"):
         TwoLinkPlant("p", q0=[0.0, 0.0, 0.0], dq0=[0.0, 0.0, 0.0])
+
+
+def _drive(plant, steps=400, h=1e-3, seed=0):
+    """Step a plant under a random held torque; the outputs after every step."""
+    rng = np.random.default_rng(seed)
+    plant.setup(0.0)
+    out = []
+    for k in range(steps):
+        plant.u["tau"] = rng.normal(0, 2, plant.q.shape)
+        plant.u["tau_ext_in"] = 0.0
+        plant.do_step(k * h, h)
+        out.append(np.concatenate([plant.y[p].ravel() for p in ("q", "dq", "ddq", "p", "beta", "tau_ext")]))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("dist", [None, "paper"])
+def test_c_integrator_equals_the_python_one(dist):
+    """The plant FMU's model.c stepped through ctypes (backend 'c') gives the Python RK4's numbers bitwise, single
+    and batched, with and without the Section 5 disturbance integrated inside (split at its jumps)."""
+    from nsomo_cosim.disturbances import paper_2dof_disturbance
+
+    d = paper_2dof_disturbance() if dist else None
+    q0 = np.array([[0.1, -0.2], [0.0, 0.0], [1.0, 0.5]])
+    for kw in ({}, {"q0": q0, "dq0": 0.3 * q0}):
+        a = _drive(TwoLinkPlant(disturbance=d, backend="python", **kw), steps=3300 if dist else 400)
+        b = _drive(TwoLinkPlant(disturbance=d, backend="c", **kw), steps=3300 if dist else 400)
+        np.testing.assert_array_equal(a, b)
+
+
+def test_c_integrator_takes_only_what_it_models():
+    with pytest.raises(ValueError, match="backend 'c' takes no disturbance or Section 5's"):
+        TwoLinkPlant(disturbance=JointProfiles([Pulse(0.1, 0.2, 1.0), Zero()]), backend="c").setup(0.0)
+    p = TwoLinkPlant(disturbance=JointProfiles([Pulse(0.1, 0.2, 1.0), Zero()]))  # auto: falls back to Python
+    p.setup(0.0)
+    assert p._native is None
+    with pytest.raises(ValueError, match="backend must be"):
+        TwoLinkPlant(backend="fortran")

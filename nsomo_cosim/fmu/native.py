@@ -24,7 +24,7 @@ from .build import _compiler
 from .cache import DISCRETIZATION_NUMBER, OBSERVER_NUMBER, _cache_dir
 from .spec import c_header, observer_spec
 
-__all__ = ["available", "load", "run_log", "GAIN_ROWS", "build_library"]
+__all__ = ["available", "load", "run_log", "GAIN_ROWS", "build_library", "load_plant", "PlantStepper"]
 
 #: the per-instance gain rows the library takes, in its order
 GAIN_ROWS = (("GM", "K"), ("SOMO", "T"), ("SOMO", "Q"), ("NSOMO", "k"), ("NSOMO", "k2"), ("NSOMO", "mu"),
@@ -85,6 +85,46 @@ def load(n: int) -> ctypes.CDLL:
 
 def _ptr(a):
     return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+@cache
+def load_plant() -> ctypes.CDLL:
+    """The 2-DOF plant FMU's integrator as a library (``fmus/plant2dof/step_run.c`` + its ``model.c``), built once."""
+    from .spec import plant2dof_spec
+
+    src = fmu_sources()
+    path = build_library("nsomo_plant2dof_step", [src / "plant2dof" / "step_run.c", src / "plant2dof" / "model.c"],
+                         [src / "common", src / "plant2dof"], {"variables.h": c_header(plant2dof_spec())})
+    lib = ctypes.CDLL(str(path))
+    d = ctypes.POINTER(ctypes.c_double)
+    lib.nsomo_plant_step.restype = ctypes.c_long
+    lib.nsomo_plant_step.argtypes = [d, ctypes.c_int, ctypes.c_int, ctypes.c_long, ctypes.c_double,
+                                     ctypes.c_double, d, d, d, ctypes.c_char_p, ctypes.c_long]
+    return lib
+
+
+class PlantStepper:
+    """``B`` arms of eq. (51)-(52) stepped by the plant FMU's own RK4 (``model.c``) through ctypes, the buffers
+    bound once: set :attr:`x` (B, 4: q, dq) and :attr:`tau` (B, 2), call :meth:`step`, read :attr:`out`
+    (B, 12: q, dq, ddq, p, beta, tau_ext after the step).
+
+    ``params``: m1, m2, rc1, rc2, r1, g (eq. 52) and the Section 5 disturbance's amplitude and frequency, which
+    ``paper_disturbance`` applies inside the integrator (split at its jumps) as the FMU does."""
+
+    def __init__(self, params, substeps: int, paper_disturbance: bool, B: int):
+        self._lib = load_plant()
+        self._params = np.ascontiguousarray(params, float)
+        if self._params.shape != (8,) or not np.all(np.isfinite(self._params)):
+            raise ValueError(f"plant parameters: 8 finite values expected, got {params}")
+        self.x, self.tau, self.out = np.zeros((B, 4)), np.zeros((B, 2)), np.zeros((B, 12))
+        self._err = ctypes.create_string_buffer(256)
+        self._args = (_ptr(self._params), int(substeps), int(bool(paper_disturbance)), int(B))
+        self._bufs = (_ptr(self.tau), _ptr(self.x), _ptr(self.out), self._err, len(self._err))
+
+    def step(self, t: float, h: float) -> None:
+        rc = self._lib.nsomo_plant_step(*self._args, t, h, *self._bufs)
+        if rc != 0:
+            raise FloatingPointError(f"plant (C): {self._err.value.decode(errors='replace')} (arm {rc - 1})")
 
 
 def run_log(params, dt, subs, tau, p, beta, rho=None) -> np.ndarray:
