@@ -144,6 +144,19 @@ class TwoLinkArm:
         ctq2 = -c0 * dq[..., 0] * (dq[..., 0] + dq[..., 1])
         return np.stack([g[..., 0], g[..., 1] - ctq2], -1)
 
+    def momentum_and_beta(self, q, dq) -> tuple[np.ndarray, np.ndarray]:
+        """``(momentum(q, dq), beta(q, dq))`` with one validation and shared trigonometry: the same operations,
+        so the same numbers, at a third of the cost per step (the model-term block of a co-simulation)."""
+        q, dq = self._check(q, dq)
+        q1, q2, v1, v2 = q[..., 0], q[..., 1], dq[..., 0], dq[..., 1]
+        c2 = np.cos(q2)
+        m11 = self._a + 2.0 * self._b * c2
+        m12 = self._d + self._b * c2
+        g2 = self._g2 * np.cos(q1 + q2)
+        ctq2 = -(self._b * np.sin(q2)) * v1 * (v1 + v2)
+        return (np.stack([m11 * v1 + m12 * v2, m12 * v1 + self._d * v2], -1),
+                np.stack([self._g1 * np.cos(q1) + g2, g2 - ctq2], -1))
+
     def forward_dynamics(self, q, dq, tau) -> np.ndarray:
         """``ddq = M^{-1} (tau - C dq - g)``, eq. (51), closed-form 2x2 inverse (:meth:`accelerations`).
 

@@ -66,3 +66,17 @@ def test_bad_inputs(arm):
         arm.beta(np.zeros(3), np.zeros(3))
     with pytest.raises(ValueError, match="two_link.m1"):
         TwoLinkParams(m1=-1.0)
+
+
+def test_two_link_momentum_and_beta_is_momentum_then_beta():
+    """The fused model-term call of the co-simulation block gives momentum() and beta() bitwise, any batch shape."""
+    import numpy as np
+
+    from nsomo_cosim.robot_model import TwoLinkArm
+
+    arm, rng = TwoLinkArm(), np.random.default_rng(3)
+    for shape in ((2,), (5, 2), (3, 4, 2)):
+        q, dq = rng.normal(size=shape), rng.normal(size=shape)
+        p, b = arm.momentum_and_beta(q, dq)
+        np.testing.assert_array_equal(p, arm.momentum(q, dq))
+        np.testing.assert_array_equal(b, arm.beta(q, dq))
