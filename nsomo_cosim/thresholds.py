@@ -187,10 +187,12 @@ def fit_independent(A, y, tol):
     _, R, piv = qr(As, mode="economic", pivoting=True)
     d = np.abs(np.diag(R)) / np.sqrt(As.shape[0])  # RMS distance of each column from the span of those before it
     rank = int(np.sum(d > d[0] * max(As.shape) * np.finfo(float).eps))
-    cols = piv[: max(1, int(np.sum(d > tol)))]
+    k = max(1, int(np.sum(d > tol)))
+    cols = piv[:k]
     sol, *_ = np.linalg.lstsq(As[:, cols], y, rcond=None)
     x[live[cols]] = sol / scale[live[cols]]
-    return x, np.sort(live[cols]), rank, float(np.linalg.cond(As[:, cols]))
+    # As[:, piv[:k]] = Q R[:, :k] with Q orthonormal: its singular values are those of the k x k block of R
+    return x, np.sort(live[cols]), rank, float(np.linalg.cond(R[:k, :k]))
 
 
 def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0), safety: float = 1.2,
