@@ -45,6 +45,8 @@ typedef struct {
 
 /* logging, for models */
 void glue_log(ModelInstance *m, fmi2Status status, const char *category, const char *fmt, ...);
+/* the native libraries' glue_log (common/native_log.c, no FMI glue): the messages go into buf */
+void native_log_to(char *buf, long len);
 
 /* ---- the model's side (model.c) ---- */
 /* called after start values are set (instantiate, reset) */

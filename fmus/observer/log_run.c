@@ -9,25 +9,12 @@
  *
  * Returns 0, or 1 + the sample index at which the update refused (NaN or inf input, a diverged state, an
  * unstable explicit step) with the model's message in err. */
-#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "config.h"
 #include "glue.h"
-
-static char *msg_buf;
-static long msg_len;
-
-void glue_log(ModelInstance *m, fmi2Status status, const char *category, const char *fmt, ...) {
-    (void)m; (void)status; (void)category;
-    if (!msg_buf || msg_len <= 0) return;
-    va_list ap;
-    va_start(ap, fmt);
-    vsnprintf(msg_buf, (size_t)msg_len, fmt, ap);
-    va_end(ap);
-}
 
 int nsomo_log_joints(void) { return NJ; }
 
@@ -36,9 +23,7 @@ long nsomo_run_log(long N, long B, int observer, int discretization, int full_re
                    const double *rho, double *out, char *err, long errlen) {
     static const int rows[8] = {VR_GM_K, VR_SOMO_T, VR_SOMO_Q, VR_NSOMO_K, VR_NSOMO_K2, VR_NSOMO_MU,
                                 VR_NSOMO_ALPHA, VR_NSOMO_BETA};
-    msg_buf = err;
-    msg_len = errlen;
-    if (err && errlen > 0) err[0] = '\0';
+    native_log_to(err, errlen);
     ModelInstance *m = malloc(sizeof *m);
     if (!m) {
         snprintf(err, (size_t)errlen, "out of memory");

@@ -6,33 +6,17 @@
  * params: m1 m2 rc1 rc2 r1 g a w (eq. 52 and the disturbance); x (B, 4) = q1 q2 dq1 dq2, in and out; tau (B, 2)
  * held over the step (input tau plus tau_ext_in); out (B, 12) after the step = q dq ddq p beta tau_ext.
  * Returns 0, or 1 + the batch index that failed (non-finite input, diverged state) with the message in err. */
-#include <stdarg.h>
-#include <stdio.h>
 #include <string.h>
 
 #include "config.h"
 #include "glue.h"
-
-static char *msg_buf;
-static long msg_len;
-
-void glue_log(ModelInstance *m, fmi2Status status, const char *category, const char *fmt, ...) {
-    (void)m; (void)status; (void)category;
-    if (!msg_buf || msg_len <= 0) return;
-    va_list ap;
-    va_start(ap, fmt);
-    vsnprintf(msg_buf, (size_t)msg_len, fmt, ap);
-    va_end(ap);
-}
 
 long nsomo_plant_step(const double *params, int substeps, int dist_paper, long B, double t, double h,
                       const double *tau, double *x, double *out, char *err, long errlen) {
     static const int vr[8] = {VR_M1, VR_M2, VR_RC1, VR_RC2, VR_R1, VR_G, VR_DISTURBANCE_AMPLITUDE,
                               VR_DISTURBANCE_OMEGA};
     static const int outs[6] = {VR_Q, VR_DQ, VR_DDQ, VR_P, VR_BETA, VR_TAU_EXT};
-    msg_buf = err;
-    msg_len = errlen;
-    if (err && errlen > 0) err[0] = '\0';
+    native_log_to(err, errlen);
     ModelInstance m;
     memset(&m, 0, sizeof m);
     for (int i = 0; i < N_REAL; ++i) m.r[i] = REAL_VARS[i].start;

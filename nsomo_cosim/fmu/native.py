@@ -1,9 +1,13 @@
-"""The observer FMU's C update as a native library for whole logs (``run_observer(..., backend="c")``).
+"""The FMUs' own C models as native libraries, called through ctypes without the FMI glue.
 
-``fmus/observer/log_run.c`` steps the FMU's own ``model.c`` over a recorded series and a batch of
-instances inside C, without FMI calls. The library is compiled on first use for each joint count and
-cached beside the FMUs (``$NSOMO_FMU_CACHE``), keyed by the hash of the C sources and the variable table.
-Without a C compiler :func:`available` is False and :func:`load` raises ``FileNotFoundError``.
+- ``fmus/observer/log_run.c`` steps the observer FMU's ``model.c`` over a recorded series and a batch of
+  instances (:func:`run_log`, for ``run_observer(..., backend="c")``);
+- ``fmus/plant2dof/step_run.c`` steps the plant FMU's ``model.c`` one communication step for a batch of arms
+  (:class:`PlantStepper`, for ``TwoLinkPlant(backend="c")``).
+
+:func:`build_library` compiles a library on first use (the engine of :mod:`.engine` too) and caches it
+beside the FMUs (``$NSOMO_FMU_CACHE``), keyed by the hash of its C sources, headers and generated variable
+table. Without a C compiler :func:`available` is False and building raises ``FileNotFoundError``.
 """
 
 from __future__ import annotations
@@ -71,7 +75,8 @@ def build_library(stem: str, sources: list, include_dirs: list, generated: dict 
 def load(n: int) -> ctypes.CDLL:
     """The library for ``n`` joints, built once and cached."""
     src = fmu_sources()
-    path = build_library(f"nsomo_log_{n}", [src / "observer" / "log_run.c", src / "observer" / "model.c"],
+    path = build_library(f"nsomo_log_{n}", [src / "observer" / "log_run.c", src / "observer" / "model.c",
+                                                     src / "common" / "native_log.c"],
                          [src / "common", src / "observer"], {"variables.h": c_header(observer_spec(n))})
     lib = ctypes.CDLL(str(path))
     d = ctypes.POINTER(ctypes.c_double)
@@ -93,7 +98,8 @@ def load_plant() -> ctypes.CDLL:
     from .spec import plant2dof_spec
 
     src = fmu_sources()
-    path = build_library("nsomo_plant2dof_step", [src / "plant2dof" / "step_run.c", src / "plant2dof" / "model.c"],
+    path = build_library("nsomo_plant2dof_step", [src / "plant2dof" / "step_run.c", src / "plant2dof" / "model.c",
+                                                           src / "common" / "native_log.c"],
                          [src / "common", src / "plant2dof"], {"variables.h": c_header(plant2dof_spec())})
     lib = ctypes.CDLL(str(path))
     d = ctypes.POINTER(ctypes.c_double)
