@@ -22,7 +22,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from nsomo_cosim.fmu.cache import cached_fmu, observer_parameters
-from nsomo_cosim.fmu.engine import run_system, scalar_parameters
+from nsomo_cosim.fmu.engine import run_system, scalar_parameters, xml_value
 from nsomo_cosim.observers import OBSERVERS, PAPER_TABLE1
 
 __all__ = ["SYSTEM", "write_system", "run_libcosim", "run_master", "run_compiled", "osp_xml", "collect_observers"]
@@ -43,13 +43,6 @@ SYSTEM = {
 }
 
 
-def _scalar_params(params: dict, fmu_path: Path) -> list[tuple[str, object, str]]:
-    """Expand vector parameters to scalar names with the FMU's declared type."""
-    from fmpy import read_model_description
-
-    return scalar_parameters(params, read_model_description(str(fmu_path)))
-
-
 def osp_xml(system: dict, folder: Path) -> str:
     lines = ['<?xml version="1.0" encoding="utf-8"?>',
              '<OspSystemStructure xmlns="http://opensimulationplatform.com/MSMI/OSPSystemStructure" version="0.1">',
@@ -58,9 +51,9 @@ def osp_xml(system: dict, folder: Path) -> str:
     for name, (src, params) in system["simulators"].items():
         lines.append(f'    <Simulator name={quoteattr(name)} source={quoteattr(src)} stepSize="{system["step"]!r}">')
         lines.append("      <InitialValues>")
-        for var, x, typ in _scalar_params(params, folder / src):
-            val = ("true" if x else "false") if typ == "Boolean" else (str(int(x)) if typ == "Integer" else repr(x))
-            lines.append(f'        <InitialValue variable={quoteattr(var)}><{typ} value="{val}"/></InitialValue>')
+        for var, x, typ in scalar_parameters(params, folder / src):
+            lines.append(f'        <InitialValue variable={quoteattr(var)}><{typ} value="{xml_value(x, typ)}"/>'
+                         "</InitialValue>")
         lines.append("      </InitialValues>")
         lines.append("    </Simulator>")
     lines += ["  </Simulators>", "  <Connections>"]

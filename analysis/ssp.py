@@ -20,6 +20,8 @@ import numpy as np
 
 from nsomo_cosim._files import check_output_file, install_atomically
 from nsomo_cosim.fmu.cache import cached_fmu
+from nsomo_cosim.fmu.engine import scalar_parameters, xml_value
+from nsomo_cosim.fmu.ssp_run import extracted
 from nsomo_cosim.observers import OBSERVERS
 from nsomo_cosim.results import result_folder
 
@@ -31,13 +33,6 @@ __all__ = ["ssd_xml", "write_ssp", "run_libcosim_ssp", "run_master_ssp", "SYSTEM
 #: the systems an SSP package can be built of
 SYSTEMS = {"paper-2dof": osp.SYSTEM}
 FMU_FILES = {"plant2dof.fmu": ("plant2dof", None), "observer.fmu": ("observer", osp.N)}
-
-
-def _connector_types(fmu_path: Path) -> dict:
-    from fmpy import read_model_description
-
-    md = read_model_description(str(fmu_path))
-    return {v.name: (v.causality, v.type) for v in md.modelVariables}
 
 
 def ssd_xml(system: dict, folder: Path, name: str) -> str:
@@ -54,8 +49,11 @@ def ssd_xml(system: dict, folder: Path, name: str) -> str:
              '    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"',
              f'    version="1.0" name={quoteattr(name)} generationTool="nsomo-cosim">',
              f'  <ssd:System name={quoteattr(name)}>', "    <ssd:Elements>"]
+    from fmpy import read_model_description
+
     for comp, (src, params) in system["simulators"].items():
-        types = _connector_types(folder / src)
+        md = read_model_description(str(folder / src))
+        types = {v.name: (v.causality, v.type) for v in md.modelVariables}
         lines.append(f'      <ssd:Component name={quoteattr(comp)} type="application/x-fmu-sharedlibrary" '
                      f'source="resources/{src}">')
         lines.append("        <ssd:Connectors>")
@@ -67,10 +65,9 @@ def ssd_xml(system: dict, folder: Path, name: str) -> str:
                   "            <ssd:ParameterValues>",
                   f'              <ssv:ParameterSet version="1.0" name={quoteattr(comp + "_parameters")}>',
                   "                <ssv:Parameters>"]
-        for var, x, typ in osp._scalar_params(params, folder / src):
-            val = ("true" if x else "false") if typ == "Boolean" else (str(int(x)) if typ == "Integer" else repr(x))
-            lines.append(f'                  <ssv:Parameter name={quoteattr(var)}><ssv:{typ} value="{val}"/>'
-                         "</ssv:Parameter>")
+        for var, x, typ in scalar_parameters(params, md):
+            lines.append(f'                  <ssv:Parameter name={quoteattr(var)}><ssv:{typ} '
+                         f'value="{xml_value(x, typ)}"/></ssv:Parameter>')
         lines += ["                </ssv:Parameters>", "              </ssv:ParameterSet>",
                   "            </ssd:ParameterValues>", "          </ssd:ParameterBinding>",
                   "        </ssd:ParameterBindings>", "      </ssd:Component>"]
@@ -110,21 +107,17 @@ def run_libcosim_ssp(path, t_final: float) -> dict:
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 
     log_output_level(CosimLogLevel.ERROR)
-    with tempfile.TemporaryDirectory(prefix="nsomo-ssp-run-") as tmp:
-        with zipfile.ZipFile(path) as z:
-            z.extractall(tmp)
-        ex = CosimExecution.from_ssp_file(ssp_path=tmp, step_size=int(round(osp.H * 1e9)))  # integer ns
-        return osp.collect_observers(ex, Path(tmp) / "resources" / "observer.fmu", t_final)
+    with extracted(path) as tmp:
+        ex = CosimExecution.from_ssp_file(ssp_path=str(tmp), step_size=int(round(osp.H * 1e9)))  # integer ns
+        return osp.collect_observers(ex, tmp / "resources" / "observer.fmu", t_final)
 
 
 def run_master_ssp(path, t_final: float, name: str = "paper-2dof", engine: str = "master") -> dict:
     """The same system on this project's master (``engine="master"``) or in its compiled engine
     (``"compiled"``, :mod:`nsomo_cosim.fmu.engine`), from the package's FMUs."""
     run = {"master": osp.run_master, "compiled": osp.run_compiled}[engine]
-    with tempfile.TemporaryDirectory(prefix="nsomo-ssp-run-") as tmp:
-        with zipfile.ZipFile(path) as z:
-            z.extractall(tmp)
-        return run(Path(tmp) / "resources", t_final, SYSTEMS[name])
+    with extracted(path) as tmp:
+        return run(tmp / "resources", t_final, SYSTEMS[name])
 
 
 def register(sub):

@@ -162,13 +162,7 @@ class ModelTerms(Block):
         self.model = model
 
     def evaluate(self, t):
-        q, dq = self.u["q"], self.u["dq"]
-        both = getattr(self.model, "momentum_and_beta", None)  # one call where the model offers it
-        if both is not None:
-            self.y["p"], self.y["beta"] = both(q, dq)
-        else:
-            self.y["p"] = self.model.momentum(q, dq)
-            self.y["beta"] = self.model.beta(q, dq)
+        self.y["p"], self.y["beta"] = self.model.terms(self.u["q"], self.u["dq"])
 
 
 class ObserverBlock(Block):

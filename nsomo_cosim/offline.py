@@ -26,7 +26,7 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
 
     Parameters
     ----------
-    model : RobotModel with ``terms`` or ``momentum``/``beta``.
+    model : RobotModel (its ``terms``, compiled where it has such a path).
     observers : dict name -> parameter dataclass (default: Table 1).
     tvdt : TVDT, a TVDT per observer (dict), or None.
     identify : identify a TVDT per observer on the first ``identify_fraction`` of the log.
@@ -38,10 +38,7 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
     n = log.n
     if model.n != n:
         raise ValueError(f"the log has {n} joints but the model has {model.n}")
-    if hasattr(model, "terms"):
-        p, beta = model.terms(log.q, log.dq, backend="auto")
-    else:
-        p, beta = model.momentum(log.q, log.dq), model.beta(log.q, log.dq)
+    p, beta = model.terms(log.q, log.dq, backend="auto")
     tau = extras.corrected_torque(log.tau)
     rho = extras.friction(log.dq) if extras.friction is not None else None
     # accelerations: the zero-phase (offline) estimate, kept only where a TVDT needs it, and its RMS distance to

@@ -28,9 +28,12 @@ __all__ = ["RobotModel", "TwoLinkArm", "TwoLinkParams", "URDFModel"]
 
 @runtime_checkable
 class RobotModel(Protocol):
-    """What an observer needs of a robot: ``n``, ``momentum`` and ``beta``."""
+    """What an observer needs of a robot: ``n``, ``momentum`` and ``beta``, and both in one pass (``terms``)."""
 
     n: int
+
+    def terms(self, q, dq, backend: str = "python") -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+        """``(momentum(q, dq), beta(q, dq))``; ``backend`` ``"auto"`` takes a compiled path where the model has one."""
 
     def momentum(self, q, dq) -> np.ndarray:  # pragma: no cover - protocol
         """``p = M(q) dq``, shape ``(..., n)``."""
@@ -118,44 +121,38 @@ class TwoLinkArm:
         row2 = np.stack([c0 * dq[..., 0], z], -1)
         return np.stack([row1, row2], -2)
 
+    def _gravity(self, q):
+        """``(g1, g2)`` of eq. (52) for a validated ``q`` (N·m)."""
+        g2 = self._g2 * np.cos(q[..., 0] + q[..., 1])
+        return self._g1 * np.cos(q[..., 0]) + g2, g2
+
     def gravity(self, q) -> np.ndarray:
         """``g(q)``, eq. (52), shape ``(..., 2)`` (N·m)."""
-        q = self._check(q)
-        c12 = np.cos(q[..., 0] + q[..., 1])
-        g2 = self._g2 * c12
-        return np.stack([self._g1 * np.cos(q[..., 0]) + g2, g2], -1)
+        return np.stack(self._gravity(self._check(q)), -1)
 
-    def momentum(self, q, dq) -> np.ndarray:
-        """``p = M(q) dq`` (N·m·s)."""
+    def terms(self, q, dq, backend: str = "python") -> tuple[np.ndarray, np.ndarray]:
+        """``(p, beta)``: ``p = M(q) dq`` (N·m·s) and ``beta = g(q) - C^T(q, dq) dq`` (N·m), eq. (52), with one
+        validation and shared trigonometry. For eq. (51), ``C^T dq = [0, -C0 dq1 (dq1 + dq2)]``.
+
+        ``backend``: ``"python"`` or ``"auto"`` (the closed forms; there is no compiled path for this arm)."""
+        if backend not in ("python", "auto"):
+            raise ValueError(f"backend must be 'python' or 'auto' for the 2-DOF arm (closed forms), got {backend!r}")
         q, dq = self._check(q, dq)
-        c2 = np.cos(q[..., 1])
-        m11 = self._a + 2.0 * self._b * c2
-        m12 = self._d + self._b * c2
-        return np.stack([m11 * dq[..., 0] + m12 * dq[..., 1], m12 * dq[..., 0] + self._d * dq[..., 1]], -1)
-
-    def beta(self, q, dq) -> np.ndarray:
-        """``beta = g(q) - C^T(q, dq) dq`` (N·m).
-
-        For eq. (51), ``C^T dq = [0, -C0 dq1 (dq1 + dq2)]``.
-        """
-        q, dq = self._check(q, dq)
-        c0 = self._b * np.sin(q[..., 1])
-        g = self.gravity(q)
-        ctq2 = -c0 * dq[..., 0] * (dq[..., 0] + dq[..., 1])
-        return np.stack([g[..., 0], g[..., 1] - ctq2], -1)
-
-    def momentum_and_beta(self, q, dq) -> tuple[np.ndarray, np.ndarray]:
-        """``(momentum(q, dq), beta(q, dq))`` with one validation and shared trigonometry: the same operations,
-        so the same numbers, at a third of the cost per step (the model-term block of a co-simulation)."""
-        q, dq = self._check(q, dq)
-        q1, q2, v1, v2 = q[..., 0], q[..., 1], dq[..., 0], dq[..., 1]
+        q2, v1, v2 = q[..., 1], dq[..., 0], dq[..., 1]
         c2 = np.cos(q2)
         m11 = self._a + 2.0 * self._b * c2
         m12 = self._d + self._b * c2
-        g2 = self._g2 * np.cos(q1 + q2)
+        g1, g2 = self._gravity(q)
         ctq2 = -(self._b * np.sin(q2)) * v1 * (v1 + v2)
-        return (np.stack([m11 * v1 + m12 * v2, m12 * v1 + self._d * v2], -1),
-                np.stack([self._g1 * np.cos(q1) + g2, g2 - ctq2], -1))
+        return np.stack([m11 * v1 + m12 * v2, m12 * v1 + self._d * v2], -1), np.stack([g1, g2 - ctq2], -1)
+
+    def momentum(self, q, dq) -> np.ndarray:
+        """``p = M(q) dq`` (N·m·s)."""
+        return self.terms(q, dq)[0]
+
+    def beta(self, q, dq) -> np.ndarray:
+        """``beta = g(q) - C^T(q, dq) dq`` (N·m)."""
+        return self.terms(q, dq)[1]
 
     def forward_dynamics(self, q, dq, tau) -> np.ndarray:
         """``ddq = M^{-1} (tau - C dq - g)``, eq. (51), closed-form 2x2 inverse (:meth:`accelerations`).

@@ -108,8 +108,7 @@ class TwoLinkPlant(Block):
         q, dq, arm = self.q, self.dq, self.arm
         self.y["q"] = q.copy()
         self.y["dq"] = dq.copy()
-        self.y["p"] = arm.momentum(q, dq)
-        self.y["beta"] = arm.beta(q, dq)
+        self.y["p"], self.y["beta"] = arm.terms(q, dq)
         ext = self._dist(self.t, None)
         self.y["tau_ext"] = np.broadcast_to(np.asarray(ext, float), q.shape).copy()
         self.y["ddq"] = arm.forward_dynamics(q, dq, self._last_tau + ext)

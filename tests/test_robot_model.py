@@ -68,15 +68,21 @@ def test_bad_inputs(arm):
         TwoLinkParams(m1=-1.0)
 
 
-def test_two_link_momentum_and_beta_is_momentum_then_beta():
-    """The fused model-term call of the co-simulation block gives momentum() and beta() bitwise, any batch shape."""
+def test_two_link_terms_equal_the_matrices():
+    """p and beta from the closed forms of ``terms`` equal ``M(q) dq`` and ``g(q) - C(q, dq)^T dq`` built from
+    ``mass_matrix``, ``coriolis_matrix`` and ``gravity`` (a second implementation), any batch shape."""
     import numpy as np
+    import pytest
 
     from nsomo_cosim.robot_model import TwoLinkArm
 
     arm, rng = TwoLinkArm(), np.random.default_rng(3)
     for shape in ((2,), (5, 2), (3, 4, 2)):
         q, dq = rng.normal(size=shape), rng.normal(size=shape)
-        p, b = arm.momentum_and_beta(q, dq)
+        p, b = arm.terms(q, dq)
+        np.testing.assert_allclose(p, np.einsum("...ij,...j->...i", arm.mass_matrix(q), dq), rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(b, arm.gravity(q) - np.einsum("...ji,...j->...i", arm.coriolis_matrix(q, dq), dq),
+                                   rtol=1e-13, atol=1e-15)
         np.testing.assert_array_equal(p, arm.momentum(q, dq))
-        np.testing.assert_array_equal(b, arm.beta(q, dq))
+    with pytest.raises(ValueError, match="no compiled path|closed forms"):
+        arm.terms(q, dq, backend="c")

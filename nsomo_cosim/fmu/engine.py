@@ -24,7 +24,7 @@ import numpy as np
 from ..resources import fmu_sources
 from .native import build_library
 
-__all__ = ["run_system", "scalar_parameters"]
+__all__ = ["run_system", "scalar_parameters", "xml_value"]
 
 
 @cache
@@ -41,9 +41,13 @@ def _load() -> ctypes.CDLL:
 
 
 def scalar_parameters(params: dict, md) -> list[tuple[str, float, str]]:
-    """``(scalar name, value, FMI type)`` of ``params`` for the FMU of model description ``md``: a vector
-    parameter given by its base name is expanded to ``name[1]``, ``name[2]`` ... (one value or one per element;
-    an unknown name is refused)."""
+    """``(scalar name, value, FMI type)`` of ``params`` for an FMU (its model description, or the ``.fmu``
+    path): a vector parameter given by its base name is expanded to ``name[1]``, ``name[2]`` ... (one value or one
+    per element; an unknown name is refused)."""
+    if not hasattr(md, "modelVariables"):
+        from fmpy import read_model_description
+
+        md = read_model_description(str(md))
     types = {v.name: v.type for v in md.modelVariables}
     out = []
     for k, val in params.items():
@@ -59,6 +63,11 @@ def scalar_parameters(params: dict, md) -> list[tuple[str, float, str]]:
         for name, x in zip(names, np.broadcast_to(arr, (len(names),)), strict=True):
             out.append((name, float(x), types[name]))
     return out
+
+
+def xml_value(x: float, typ: str) -> str:
+    """A parameter value as FMI/SSP XML writes it for its type (``true``/``false``, an integer, a real)."""
+    return ("true" if x else "false") if typ == "Boolean" else (str(int(x)) if typ == "Integer" else repr(x))
 
 
 def _array(ctype, values):

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import tempfile
 import zipfile
+from contextlib import contextmanager
 from pathlib import Path
 
 from .engine import run_system
 
-__all__ = ["read_ssp_system", "run_ssp"]
+__all__ = ["read_ssp_system", "run_ssp", "extracted"]
 
 
 def _value(p):
@@ -67,9 +68,10 @@ def read_ssp_system(package, folder) -> tuple[dict, list, list]:
     return simulators, connections, record
 
 
-def run_ssp(path, t_final: float, step: float, t0: float = 0.0) -> dict:
-    """Run an SSP package (``.ssp`` file) in the compiled engine; returns :func:`.engine.run_system`'s result,
-    keyed by ``(component, connector)``, plus ``t``."""
+@contextmanager
+def extracted(path):
+    """The SSP package ``path`` extracted into a temporary folder (yielded as a Path; removed afterwards);
+    refused by name when it is not a zip with ``SystemStructure.ssd``."""
     path = Path(path)
     if not zipfile.is_zipfile(path):
         raise ValueError(f"{path} is not an SSP package (a zip file with SystemStructure.ssd)")
@@ -78,5 +80,12 @@ def run_ssp(path, t_final: float, step: float, t0: float = 0.0) -> dict:
             if "SystemStructure.ssd" not in z.namelist():
                 raise ValueError(f"{path} has no SystemStructure.ssd")
             z.extractall(tmp)
+        yield Path(tmp)
+
+
+def run_ssp(path, t_final: float, step: float, t0: float = 0.0) -> dict:
+    """Run an SSP package (``.ssp`` file) in the compiled engine; returns :func:`.engine.run_system`'s result,
+    keyed by ``(component, connector)``, plus ``t``."""
+    with extracted(path) as tmp:
         simulators, connections, record = read_ssp_system(path, tmp)
         return run_system(simulators, connections, record, step, t_final, t0)
