@@ -169,21 +169,23 @@ def _pinocchio_floor_exe() -> Path:
     return exe
 
 
-def pinocchio_floor(model, q, dq) -> dict:
+def pinocchio_floor(model, q, dq, repeats: int = 1) -> dict:
     """Pinocchio's C++ cost per sample for ``p`` and ``beta`` of ``model`` (a ``URDFModel``) on ``q, dq`` (N, n),
-    and the largest difference of its first sample's terms from ``model.terms`` (the same quantities?)."""
+    ``repeats`` runs on the same files, and the largest difference of its first sample's terms from
+    ``model.terms`` (the same quantities?)."""
     exe = _pinocchio_floor_exe()
     with tempfile.TemporaryDirectory(prefix="nsomo-floor-") as d:
         d = Path(d)
         model.model.saveToText(str(d / "model.txt"))
         np.ascontiguousarray(q, float).tofile(d / "q.bin")
         np.ascontiguousarray(dq, float).tofile(d / "v.bin")
-        out = subprocess.run([str(exe), str(d / "model.txt"), str(len(q)), str(d / "q.bin"), str(d / "v.bin"),
-                              str(d / "first.bin")], capture_output=True, text=True, check=True)
+        cmd = [str(exe), str(d / "model.txt"), str(len(q)), str(d / "q.bin"), str(d / "v.bin"), str(d / "first.bin")]
+        us = [float(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.split()[0])
+              for _ in range(repeats)]
         first = np.fromfile(d / "first.bin")
     p, beta = model.terms(q[:1], dq[:1])
     n = q.shape[1]
-    return {"us_per_sample": float(out.stdout.split()[0]),
+    return {"us_per_sample": us,
             "first_sample_max_abs_diff": float(max(np.abs(first[:n] - p[0]).max(), np.abs(first[n:] - beta[0]).max()))}
 
 
@@ -216,12 +218,12 @@ def bench_terms(quick):
             res["pinocchio_cpp_floor"] = {"skipped": "built in full mode only (about a minute to compile)"}
             return res
         try:
-            runs = [pinocchio_floor(model, q, dq) for _ in range(3)]
+            floor = pinocchio_floor(model, q, dq, repeats=3)
         except (FileNotFoundError, RuntimeError) as exc:
             res["pinocchio_cpp_floor"] = {"skipped": str(exc)}
             return res
-        res["pinocchio_cpp_floor"] = {**_stats([r["us_per_sample"] for r in runs], "us/sample"), "samples": N,
-                                      "first_sample_max_abs_diff": runs[0]["first_sample_max_abs_diff"]}
+        res["pinocchio_cpp_floor"] = {**_stats(floor["us_per_sample"], "us/sample"), "samples": N,
+                                      "first_sample_max_abs_diff": floor["first_sample_max_abs_diff"]}
         res["ratio_compiled_to_pinocchio_cpp"] = statistics.median(comp) / res["pinocchio_cpp_floor"]["median"]
     return res
 
@@ -246,13 +248,12 @@ def bench_fmu(quick):
         b.terminate()
         b.setup(0.0)
     # the floor: one raw ctypes fmi2DoStep on the same instance (no inputs set, no outputs read)
-    s = b._slaves[0]
-    do_step = s._functions["fmi2DoStep"]
+    do_step, component = b.c_function("fmi2DoStep")
     raw = []
     for r in range(5):
         t0 = time.perf_counter()
         for k in range(steps):
-            do_step(s.component, (r * steps + k) * 1e-3, 1e-3, 1)
+            do_step(component, (r * steps + k) * 1e-3, 1e-3, 1)
         raw.append((time.perf_counter() - t0) / steps * 1e6)
     b.terminate()
     ex = _stats(out, "us/step")

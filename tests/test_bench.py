@@ -51,7 +51,7 @@ def test_pinocchio_floor_computes_the_same_terms(tmp_path):
                   armature=[0.1] * 7)
     rng = np.random.default_rng(1)
     r = bench.pinocchio_floor(m, rng.uniform(-1, 1, (500, 7)), rng.normal(0, 1, (500, 7)))
-    assert r["first_sample_max_abs_diff"] < 1e-10 and r["us_per_sample"] > 0
+    assert r["first_sample_max_abs_diff"] < 1e-10 and len(r["us_per_sample"]) == 1 and r["us_per_sample"][0] > 0
 
 
 def test_memory_benchmark_measures_a_child_run():

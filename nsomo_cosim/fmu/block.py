@@ -204,6 +204,13 @@ class FMUBlock(Block):
             views = [np.ctypeslib.as_array(b) for b in bufs]
             self._io_out[typ] = (cvr, bufs, fn, views, [s._functions[fn] for s in self._slaves])
 
+    def c_function(self, fn: str, instance: int = 0):
+        """``(function, component)``: the FMU's C function ``fn`` as this block calls it on its hot path (fmpy's
+        ctypes function, no Python wrapper) and the component of batch member ``instance`` (after ``setup``),
+        for measuring that floor: ``function(component, *args)``."""
+        s = self._slaves[instance]
+        return s._functions[fn], s.component
+
     @staticmethod
     def _raw(s, fn, *args):
         """Call the FMU's C function directly (fmpy's ctypes function, without its Python wrapper) and check
