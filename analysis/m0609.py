@@ -42,34 +42,37 @@ def sessions():
     return urdf, [DM.load_session(urdf, d / f"{n}.csv.gz", d / f"extras_{n}.json") for n in LOGS]
 
 
-def controller_residual():
-    """The controller's own residual: thresholds 1.1 × max |res| over both free logs; its false alarms."""
+def controller_data():
+    """Per log, read once: the controller's own residual ``res`` (N, 6) N·m, its auxiliary signals ``aux``
+    (``qd, dqd, tau_sensor, tau_ctrl``) and the logged motor-current torque ``tau`` (N, 6) N·m."""
     d = data_path("doosan_m0609")
-    res = {}
+    out = {}
     for n in LOGS:
-        with open_text(d / f"{n}_ctrl_residual.csv.gz") as f:
-            res[n] = np.loadtxt(f, delimiter=",", skiprows=1)[:, 1:7]
+        tables = {}
+        for key, name in (("res", f"{n}_ctrl_residual"), ("aux", f"{n}_aux"), ("log", n)):
+            with open_text(d / f"{name}.csv.gz") as f:
+                tables[key] = np.loadtxt(f, delimiter=",", skiprows=1)
+        out[n] = {"res": tables["res"][:, 1:7], "aux": tables["aux"], "tau": tables["log"][:, 13:19]}
+    return out
+
+
+def controller_residual(data=None):
+    """The controller's own residual: thresholds 1.1 × max |res| over both free logs; its false alarms."""
+    res = {n: v["res"] for n, v in (data or controller_data()).items()}
     thr = 1.1 * np.max([np.abs(r).max(0) for r in res.values()], axis=0)
     return {"thresholds_nm": thr.tolist(),
             "false_alarm_fraction": {n: float((np.abs(r) > thr).any(1).mean()) for n, r in res.items()}}
 
 
-def controller_sources():
+def controller_sources(data=None):
     """Per log and joint: the correlation of the controller's residual with ``tau_sensor - tau_ctrl`` (the
     link-side torque sensor minus the controller's model torque) and with ``tau - tau_ctrl`` (motor-current
     torque minus the model torque)."""
-    d = data_path("doosan_m0609")
     out = {}
-    for n in LOGS:
-        with open_text(d / f"{n}_ctrl_residual.csv.gz") as f:
-            res = np.loadtxt(f, delimiter=",", skiprows=1)[:, 1:7]
-        with open_text(d / f"{n}_aux.csv.gz") as f:
-            aux = np.loadtxt(f, delimiter=",", skiprows=1)
-        with open_text(d / f"{n}.csv.gz") as f:
-            tau = np.loadtxt(f, delimiter=",", skiprows=1)[:, 13:19]
-        sensor, model = aux[:, 13:19], aux[:, 19:25]
+    for n, v in (data or controller_data()).items():
+        res, sensor, model = v["res"], v["aux"][:, 13:19], v["aux"][:, 19:25]
         out[n] = {k: [float(np.corrcoef(a[:, j], res[:, j])[0, 1]) for j in range(6)]
-                  for k, a in (("sensor_minus_model", sensor - model), ("current_minus_model", tau - model))}
+                  for k, a in (("sensor_minus_model", sensor - model), ("current_minus_model", v["tau"] - model))}
     return out
 
 
@@ -110,8 +113,9 @@ def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "t
         cal.append({"calibration_s": T, "evaluated_s": float(rest.t[-1] - rest.t[0]),
                     "calibrated": DM.score_free_log(m2, rest, amp), "uncalibrated": DM.score_free_log(model, rest, amp),
                     "friction_level": m2.drive.level.tolist(), "offset_nm": m2.drive.offset.tolist()})
-    ctrl = controller_residual()
-    ctrl["sources"] = controller_sources()
+    data = controller_data()
+    ctrl = controller_residual(data)
+    ctrl["sources"] = controller_sources(data)
     margin = calibration_margin(model, fr, ctrl_thresholds=ctrl["thresholds_nm"])
     loso_ctrl = [{"left_out": S[i].name, "observers": DM.score_free_log(
         DM.identify(urdf, [S[1 - i]], obs, "fixed", 1.5, "doosan_m0609"), S[i], np.asarray(ctrl["thresholds_nm"]))}
@@ -195,4 +199,5 @@ def register(sub):
     p.set_defaults(func=_cmd)
 
 
-__all__ = ["run_study", "sessions", "controller_residual", "controller_sources", "calibration_margin", "register"]
+__all__ = ["run_study", "sessions", "controller_data", "controller_residual", "controller_sources",
+           "calibration_margin", "register"]

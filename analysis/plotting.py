@@ -6,6 +6,8 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
+from nsomo_cosim.scoring import runs
+
 __all__ = ["plot_estimates", "plot_detection", "envelope", "band_envelope", "thin_band"]
 
 COLORS = {"GM": "tab:blue", "SOMO": "tab:orange", "NSOMO": "tab:green", "truth": "k"}
@@ -85,12 +87,6 @@ def thin_band(t, lo, hi, bins: int = MAX_BINS):
     return parts[0][0], np.stack([p[1] for p in parts], 1), np.stack([p[2] for p in parts], 1)
 
 
-def _runs(mask):
-    """``(start, stop)`` index pairs of the maximal runs of True in ``mask``."""
-    d = np.diff(np.r_[0, np.asarray(mask, np.int8), 0])
-    return zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0], strict=True)
-
-
 def plot_detection(t, residuals: dict, bands: dict, label, flags: dict, path, title=""):
     """A detector on a log: one column per observer, one row per joint; the residual (N·m) with its
     threshold band (``bands[k]``: ``(lo, hi)``, each (N, n), or ``(t_band, lo, hi)`` thinned already by
@@ -105,7 +101,7 @@ def plot_detection(t, residuals: dict, bands: dict, label, flags: dict, path, ti
                              gridspec_kw={"left": 0.75 / W, "right": 1 - 0.15 / W, "bottom": 0.5 / H,
                                           "top": 1 - (0.75 if title else 0.45) / H, "wspace": 0.9 / 5.0,
                                           "hspace": 0.25})
-    spans = [] if label is None else [(t[a], t[b - 1]) for a, b in _runs(label)]
+    spans = [] if label is None else [(t[a], t[b - 1]) for a, b in runs(label)]
     for c, k in enumerate(obs):
         r, band, f = residuals[k], bands.get(k), flags[k]
         for j in range(n):

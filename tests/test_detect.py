@@ -41,10 +41,11 @@ def test_plot_envelope_keeps_every_peak_and_thins_long_lines():
 
 def test_band_envelope_contains_every_samples_band():
     """Each sample's band [lo, hi] lies inside the thinned band drawn over its time (the band's per-bin extremes,
-    a closed form checked sample by sample), and label runs are found exactly."""
+    a closed form checked sample by sample), and the label runs it shades are found exactly."""
     import numpy as np
 
-    from analysis.plotting import _runs, band_envelope, thin_band
+    from analysis.plotting import band_envelope, thin_band
+    from nsomo_cosim.scoring import runs
 
     rng = np.random.default_rng(1)
     t = np.arange(50_001) * 1e-3
@@ -59,4 +60,4 @@ def test_band_envelope_contains_every_samples_band():
     np.testing.assert_array_equal(L[:, 1], lb - 1)
     mask = np.zeros(20, bool)
     mask[[0, 1, 5, 9, 10, 11, 19]] = True
-    assert list(_runs(mask)) == [(0, 2), (5, 6), (9, 12), (19, 20)]
+    assert runs(mask).tolist() == [[0, 2], [5, 6], [9, 12], [19, 20]]  # the label spans plot_detection shades
