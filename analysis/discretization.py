@@ -1,6 +1,7 @@
 """The observers' discretisations compared where robots run them: ``nsomo-cosim discretization --out DIR``.
 
-For GM (``euler``, ``exact``, ``tustin``), SOMO and NSOMO (``euler``, ``implicit``), at 100 Hz and 1 kHz:
+For GM (``euler``, ``exact``, ``tustin``), SOMO and NSOMO (``euler``, ``implicit``), at 100 Hz and 1 kHz, each with
+the inputs' three quadratures (``rectangle``, the paper's and unnamed in the keys; ``held-torque``; ``trapezoid``):
 
 1. **2-link step test**: the 2-DOF arm of Section 5 under the paper's PD + gravity control, simulated at
    1 kHz (RK4, jumps integrated exactly) with an external torque of 0.5 N·m on both joints on
@@ -17,6 +18,9 @@ For GM (``euler``, ``exact``, ``tustin``), SOMO and NSOMO (``euler``, ``implicit
    for 100 Hz and its drive model); the M0609 leave-one-session-out false alarms and synthetic-pulse
    detection (fixed thresholds, safety 1.5, standard metrics) for each discretisation.
 
+paper-2dof also gets joint 2's step delay (:func:`j2_step_delays`: 90 % of each 10 N·m jump), the one a
+"step delay" criterion reads; Table 2's settling time stays as it was.
+
 Writes ``DIR/report.md``, ``report.html`` and ``discretization.json``.
 """
 
@@ -29,7 +33,7 @@ import time
 import numpy as np
 
 from nsomo_cosim import detector_model as DM
-from nsomo_cosim.disturbances import JointProfiles, Pulse, paper_2dof_disturbance
+from nsomo_cosim.disturbances import JointProfiles, Pulse, SignOfSine, paper_2dof_disturbance
 from nsomo_cosim.friction import Sigmoid
 from nsomo_cosim.logs import RobotExtras
 from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params, run_observer
@@ -46,14 +50,21 @@ from .scenarios import two_dof
 
 #: every (observer, discretisation) pair the package ships
 VARIANTS = (("GM", "euler"), ("GM", "exact"), ("GM", "tustin"), ("SOMO", "euler"), ("SOMO", "implicit"),
-            ("NSOMO", "euler"), ("NSOMO", "implicit"))
+            ("NSOMO", "euler"), ("NSOMO", "implicit"), ("NSOMO", "exact"))
 RATES_HZ = (100, 1000)
 STEP = 0.5  # N·m, the step test's external torque
 
 
-def variants(gains: dict) -> dict:
-    """``{"GM euler": GMParams(...), ...}``: the gains of ``gains`` (name -> parameters) in every discretisation."""
-    return {f"{k} {d}": dataclasses.replace(gains[k], discretization=d) for k, d in VARIANTS}
+#: the inputs' quadratures (``nsomo_cosim.observers.QUADRATURES``); GM tustin is trapezoidal already
+QUADRATURES = ("rectangle", "held-torque", "trapezoid")
+
+
+def variants(gains: dict, quadratures=("rectangle",)) -> dict:
+    """``{"GM euler": GMParams(...), "GM euler held-torque": ...}``: the gains of ``gains`` (name -> parameters) in
+    every discretisation and each of ``quadratures`` (the rectangle unnamed; GM tustin only with it)."""
+    return {f"{k} {d}" + ("" if q == "rectangle" else f" {q}"): dataclasses.replace(gains[k], discretization=d,
+                                                                                   quadrature=q)
+            for q in quadratures for k, d in VARIANTS if q == "rectangle" or d != "tustin"}
 
 
 def loop_log(t_final: float, noise_bound: float, disturbance=None, seed: int = 0) -> dict:
@@ -70,7 +81,7 @@ def observe(log: dict, rate_hz: int, params: dict) -> tuple[np.ndarray, np.ndarr
     every = int(round(1.0 / (rate_hz * float(log["t"][1] - log["t"][0]))))
     sl = slice(None, None, every)
     t, tau, p, beta = log["t"][sl], log["tau"][sl], log["p"][sl], log["beta"][sl]
-    res = {k: run_observer(observer_from_params(v, 2), t, tau, p, beta) for k, v in params.items()}
+    res = {k: run_observer(observer_from_params(v, 2), t, tau, p, beta, backend="auto") for k, v in params.items()}
     return t, log["truth"][sl], res
 
 
@@ -123,8 +134,23 @@ def step_test(t_final: float = 6.0) -> dict:
     for noise_name, nb in (("noise-free", 0.0), ("paper noise", 6e-4)):
         log = loop_log(t_final, nb, dist)
         for rate in RATES_HZ:
-            t, truth, res = observe(log, rate, variants(PAPER_TABLE1))
+            t, truth, res = observe(log, rate, variants(PAPER_TABLE1, QUADRATURES))
             out[f"{noise_name} {rate} Hz"] = {k: step_metrics(t, truth, r) for k, r in res.items()}
+    return out
+
+
+def j2_step_delays(t, truth, r) -> list[float]:
+    """paper-2dof's joint-2 step delays (s): per jump of ``5 sgn(sin t)``, the first sample at or after it where
+    ``r_2`` has covered 90 % of the jump, minus the jump's time (nan if never)."""
+    h = float(t[1] - t[0])
+    out = []
+    for j in (x for x in SignOfSine(5.0, 1.0).step_times(0.0, float(t[-1])) if x > 0):
+        i0 = int(np.ceil(j / h - 1e-9))
+        if i0 + 1 >= t.size:
+            break
+        new = truth[i0 + 1, 1]
+        idx = np.nonzero((r[i0:, 1] - 0.8 * new) * np.sign(new) >= 0)[0]  # old + 0.9 (new - old), old = -new
+        out.append(float(t[i0 + idx[0]] - j) if idx.size else float("nan"))
     return out
 
 
@@ -132,8 +158,13 @@ def paper_2dof(t_final: float = 20.0) -> dict:
     log = loop_log(t_final, 6e-4)
     out = {}
     for rate in RATES_HZ:
-        t, truth, res = observe(log, rate, variants(PAPER_TABLE1))
-        out[f"{rate} Hz"] = {k: two_dof.compute_metrics(t, 1.0 / rate, truth, r) for k, r in res.items()}
+        t, truth, res = observe(log, rate, variants(PAPER_TABLE1, QUADRATURES))
+        rows = {}
+        for k, r in res.items():
+            rows[k] = two_dof.compute_metrics(t, 1.0 / rate, truth, r)
+            d = j2_step_delays(t, truth, r)
+            rows[k].update(j2_step_delay_s=float(np.mean(d)), j2_step_delay_max_s=float(np.max(d)))
+        out[f"{rate} Hz"] = rows
     return out
 
 
@@ -164,9 +195,9 @@ def panda_impact(tmp, t_final: float = 14.0) -> dict:
         i0, i1 = max(active[0] - int(0.5 / h), 0), min(active[-1] + int(0.5 / h), t.size - 1)
         free = (t >= 1.0) & (t <= 8.0)
         rows = {}
-        for k, par in variants(PAPER_TABLE1).items():
+        for k, par in variants(PAPER_TABLE1, QUADRATURES).items():
             r = run_observer(observer_from_params(par, 7), t, res["sensor.tau_meas"][sl], res["model.p"][sl],
-                             res["model.beta"][sl], res["rho.rho"][sl])
+                             res["model.beta"][sl], res["rho.rho"][sl], backend="auto")
             rows[k] = {"delay_s": float(xcorr_delay(r[:, j], truth[:, j], h, i0, i1, max_lag_s=0.5)),
                        "rms_error_nm": float(rms(r[i0:i1, j] - truth[i0:i1, j])),
                        "rms_free_nm": float(rms(r[free], 0).max())}
@@ -180,14 +211,14 @@ def panda_log_noise(tmp) -> dict:
     P = load_parameters(gaz_dir() / "parameters.json")
     model = URDFModel(write_urdf(tmp / "panda_gaz2019.urdf", P, collision="none"))
     extras = RobotExtras(robot="panda_gaz2019", friction=Sigmoid(P.phi1, P.phi2, P.phi3))
-    res = run_offline(log, model, extras, observers=variants(PAPER_TABLE1))
+    res = run_offline(log, model, extras, observers=variants(PAPER_TABLE1, QUADRATURES))
     (tmp / "panda_gaz2019.urdf").unlink()
     return {k: np.sqrt(np.mean(r ** 2, axis=0)).tolist() for k, r in res["estimates"].items()}
 
 
 def m0609_study(safety: float = 1.5) -> dict:
     urdf, S = m0609.sessions()
-    obs = variants(DM.default_observers(100.0))
+    obs = variants(DM.default_observers(100.0), QUADRATURES)
     model = DM.identify(urdf, S, obs, "fixed", safety, "doosan_m0609")
     noise = {s.name: {k: np.sqrt(np.mean(r ** 2, axis=0)).tolist()
                       for k, r in DM.residuals(s, model.drive, obs).items()} for s in S}
@@ -239,8 +270,10 @@ def _write_report(tmp, data, quick):
     R.h("paper-2dof (Section 5, uniform noise 6e-4)")
     for rate, rows in data["paper_2dof"].items():
         R.p(f"**{rate}**")
-        R.table(["observer", "IAE j1 / j2 (N·m·s)", "j1 delay (s)", "j2 settle (s)", "j2 chatter RMS (N·m)"],
-                [[k, " / ".join(_fmt(x) for x in v["iae"]), _fmt(v["j1_delay_s"]), _fmt(v["j2_settle_s"]),
+        R.table(["observer", "IAE j1 / j2 (N·m·s)", "j1 delay (s)", "j2 step delay, 90 %: mean / max (s)",
+                 "j2 settle (s)", "j2 chatter RMS (N·m)"],
+                [[k, " / ".join(_fmt(x) for x in v["iae"]), _fmt(v["j1_delay_s"]),
+                  f"{_fmt(v['j2_step_delay_s'])} / {_fmt(v['j2_step_delay_max_s'])}", _fmt(v["j2_settle_s"]),
                   _fmt(v["j2_chatter_rms"])] for k, v in rows.items()])
     if "panda_impact" in data:
         R.h("Simulated Panda, panda-impact (the cushion at 9 s; joint 2; Table 1 gains)")

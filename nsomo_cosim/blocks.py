@@ -182,7 +182,7 @@ class ObserverBlock(Block):
     def __init__(self, name, observer: MomentumObserver):
         super().__init__(name)
         self.observer = observer
-        self._same_instant = observer.discretization == "tustin"  # r_k depends on tau_k, beta_k, rho_k too
+        self._same_instant = observer.output_needs_inputs  # r_k depends on tau_k, beta_k, rho_k too
 
     def setup(self, t0):
         self.observer.p_hat = None  # re-initialise from the first p

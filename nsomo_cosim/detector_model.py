@@ -138,7 +138,7 @@ def observers_from_dict(d: dict, where: str = "observers") -> dict:
         for k, v in kw.items():
             vals = v if isinstance(v, list) else [v]
             numeric = all(isinstance(x, int | float) and not isinstance(x, bool) for x in vals)
-            if k not in ("residual", "discretization") and not numeric:
+            if k not in ("residual", "discretization", "quadrature") and not numeric:
                 raise ValueError(f"{where}: [{name}] {k} must be a number or a list of numbers, got {v!r}")
         out[name] = cls(**kw)
     return out

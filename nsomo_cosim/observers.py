@@ -20,6 +20,20 @@ NSOMO   ``u_k = -nrl(p_tilde_k)`` (eq. (17) with S = p_tilde)     ``r_k = u_k``
         eq. (18) is ``k2 = 1``
 ======  ===============================================  ==========================
 
+The inputs' quadrature over the step (``quadrature``, every observer and discretisation; GM
+``"tustin"`` is trapezoidal in all its inputs already and takes only the default):
+
+* ``"rectangle"`` (default, the paper's): ``tau_k - rho_k - beta_k`` held over the step, as above;
+* ``"held-torque"``: ``h_k (tau_k - (rho_k + beta_k + rho_{k+1} + beta_{k+1})/2)``: the torque held
+  (zero-order hold, as a drive holds the command over its control period) and ``beta``, ``rho``
+  (functions of the evolving state) by the trapezoid. Exact to ``O(h^3)`` per step for an observer
+  running at the rate its torque command is held; on the 2-DOF loop at 1 kHz it removes the
+  ``(h/2) d(beta)/dt`` floor every observer otherwise shares (see docs/discretization.md);
+* ``"trapezoid"``: ``tau`` by the trapezoid too, for a log sampled slower than the loop that held it.
+
+The ``k+1`` terms are known only at sample ``k+1``: ``advance`` adds the sample-``k`` part and
+``residual`` the rest, with the step that led to the sample, before forming ``p_tilde_{k+1}``.
+
 Initialisation: ``p_hat_0 = p_0`` (the first measured momentum), ``sigma_0 = 0``,
 and ``sgn(0) = 0``. The residual at sample ``k`` therefore uses only inputs up
 to sample ``k`` and ``r_0 = 0`` for GM and NSOMO. ``rho`` is an optional known
@@ -53,7 +67,7 @@ from ._validation import (
     check_positive,
     check_signal,
 )
-from .reaching_laws import nrl_implicit
+from .reaching_laws import nrl_exact, nrl_implicit
 
 __all__ = [
     "GMParams",
@@ -68,6 +82,7 @@ __all__ = [
     "run_observer",
     "PAPER_TABLE1",
     "PARAMS",
+    "QUADRATURES",
     "OBSERVERS",
     "params_to_dict",
 ]
@@ -92,6 +107,20 @@ def _check_discretization(params):
                          f"{', '.join(map(repr, params.discretizations))}, got {d!r}")
 
 
+#: ``quadrature`` -> (weight of ``tau_k``, weight of ``beta_k + rho_k``) in the step's sample-k part
+QUADRATURES = {"rectangle": (1.0, 1.0), "held-torque": (1.0, 0.5), "trapezoid": (0.5, 0.5)}
+
+
+def _check_quadrature(params):
+    q = params.quadrature
+    if not isinstance(q, str) or q not in QUADRATURES:
+        raise ValueError(f"{params.name.lower()}.quadrature must be one of {', '.join(map(repr, QUADRATURES))}, "
+                         f"got {q!r}")
+    if getattr(params, "discretization", None) == "tustin" and q != "rectangle":
+        raise ValueError(f"gm.quadrature: discretization 'tustin' is trapezoidal in every input already; "
+                         f"quadrature must be 'rectangle', got {q!r}")
+
+
 def _freeze(arr):
     arr = np.array(arr, dtype=float)
     arr.setflags(write=False)
@@ -113,16 +142,22 @@ class GMParams:
         ``(1 - exp(-K h))/h``: ``r_{k+1} = e^{-K h} r_k + (1 - e^{-K h}) tau_ext_k`` exactly.
         ``"tustin"``: the trapezoidal rule on the momentum (bilinear ``K/(s + K)``; the residual
         at sample k then also depends on ``tau_k`` and ``beta_k``).
+    quadrature : {"rectangle", "held-torque", "trapezoid"}
+        How ``tau``, ``beta`` and ``rho`` enter the momentum over a step (see the module docstring):
+        ``"rectangle"`` (the paper's), ``"held-torque"`` (an observer at the rate the torque is held) or
+        ``"trapezoid"`` (a log sampled slower than its loop).
     """
 
     K: object = 7.5
     discretization: str = "euler"
+    quadrature: str = "rectangle"
     name: ClassVar[str] = "GM"
     discretizations: ClassVar[tuple[str, ...]] = ("euler", "exact", "tustin")
 
     def __post_init__(self):
         object.__setattr__(self, "K", _freeze(_positive_gain("gm.K", self.K)))
         _check_discretization(self)
+        _check_quadrature(self)
 
 
 @dataclass(frozen=True)
@@ -141,17 +176,23 @@ class SOMOParams:
         ``"euler"``: eq. (15) explicit (the paper's). ``"implicit"``: the super-twisting law
         evaluated at the new error with the set-valued sign resolved exactly (Brogliato, Polyakov
         & Efimov 2020), in closed form; see :class:`SOMO`.
+    quadrature : {"rectangle", "held-torque", "trapezoid"}
+        How ``tau``, ``beta`` and ``rho`` enter the momentum over a step (see the module docstring):
+        ``"rectangle"`` (the paper's), ``"held-torque"`` (an observer at the rate the torque is held) or
+        ``"trapezoid"`` (a log sampled slower than its loop).
     """
 
     T: object = 10.0
     Q: object = 20.0
     residual: str = "sigma"
     discretization: str = "euler"
+    quadrature: str = "rectangle"
     name: ClassVar[str] = "SOMO"
     discretizations: ClassVar[tuple[str, ...]] = ("euler", "implicit")
 
     def __post_init__(self):
         _check_discretization(self)
+        _check_quadrature(self)
         object.__setattr__(self, "T", _freeze(_positive_gain("somo.T", self.T)))
         object.__setattr__(self, "Q", _freeze(_positive_gain("somo.Q", self.Q)))
         if self.residual not in ("sigma", "full"):
@@ -174,9 +215,14 @@ class NSOMOParams:
         ``0 < beta < 1``.
     k2 : float or array_like, default 1
         Weight of the ``|p_tilde|^(1+beta)`` term; eq. (18) is ``k2 = 1``.
-    discretization : {"euler", "implicit"}
+    discretization : {"euler", "implicit", "exact"}
         ``"euler"``: eq. (18) explicit (the paper's). ``"implicit"``: the NRL evaluated at the new
-        error, solved per joint from a monotone scalar equation; see :class:`NSOMO`.
+        error, solved per joint from a monotone scalar equation. ``"exact"``: the NRL's own flow over the
+        step (the error moved by the continuous law for ``h`` seconds); see :class:`NSOMO`.
+    quadrature : {"rectangle", "held-torque", "trapezoid"}
+        How ``tau``, ``beta`` and ``rho`` enter the momentum over a step (see the module docstring):
+        ``"rectangle"`` (the paper's), ``"held-torque"`` (an observer at the rate the torque is held) or
+        ``"trapezoid"`` (a log sampled slower than its loop).
     """
 
     k: object = 15.0
@@ -185,11 +231,13 @@ class NSOMOParams:
     beta: object = 0.4
     k2: object = 1.0
     discretization: str = "euler"
+    quadrature: str = "rectangle"
     name: ClassVar[str] = "NSOMO"
-    discretizations: ClassVar[tuple[str, ...]] = ("euler", "implicit")
+    discretizations: ClassVar[tuple[str, ...]] = ("euler", "implicit", "exact")
 
     def __post_init__(self):
         _check_discretization(self)
+        _check_quadrature(self)
         for fname in ("k", "alpha", "k2"):
             val = _positive_gain(f"nsomo.{fname}", getattr(self, fname))
             object.__setattr__(self, fname, _freeze(val))
@@ -234,10 +282,14 @@ class MomentumObserver:
     _u: np.ndarray | None = field(default=None, init=False, repr=False)
     _ptilde: np.ndarray | None = field(default=None, init=False, repr=False)
     _h: float | None = field(default=None, init=False, repr=False)  # the last step taken (s)
-    #: the estimate before the correction is ``p_hat`` itself (False: GM tustin, see its ``_prior``)
-    _plain: ClassVar[bool] = True
+    #: the estimate before the correction is ``p_hat`` itself (False: a quadrature other than the rectangle, or
+    #: GM tustin; see ``_prior``)
+    _plain: bool = field(default=True, init=False, repr=False)
 
     def __post_init__(self):
+        q = getattr(self.params, "quadrature", "rectangle")
+        self._wt, self._wb = QUADRATURES[q]
+        self._plain = q == "rectangle"
         if not isinstance(self.n, int | np.integer) or self.n < 1:
             raise ValueError(f"n (number of joints) must be a positive integer, got {self.n!r}")
         for fname in getattr(self.params, "__dataclass_fields__", {}):
@@ -255,6 +307,12 @@ class MomentumObserver:
     @property
     def discretization(self) -> str:
         return self.params.discretization
+
+    @property
+    def output_needs_inputs(self) -> bool:
+        """Whether ``r_k`` depends on ``tau_k``, ``beta_k`` and ``rho_k`` as well as ``p_k`` (a quadrature other
+        than ``"rectangle"``, or GM ``"tustin"``): then :meth:`residual` must be given them."""
+        return not self._plain
 
     # --- state -----------------------------------------------------------------
     def reset(self, p0):
@@ -276,8 +334,19 @@ class MomentumObserver:
         raise NotImplementedError
 
     def _prior(self, tau, beta, rho):
-        """The momentum estimate ``p_hat_k`` before this sample's correction (Tustin adds to it)."""
-        return self.p_hat
+        """The momentum estimate ``p_hat_k`` before this sample's correction: ``p_hat`` plus the sample-k part of
+        the last step's quadrature (kept as ``_p_k``, where the next step starts)."""
+        if self._h is None:
+            self._p_k = self.p_hat
+            return self.p_hat
+        if tau is None or beta is None:
+            raise ValueError(f"{self.name} quadrature {self.params.quadrature!r}: residual(p, tau, beta[, rho]) needs "
+                             "this sample's tau and beta")
+        rest = (1.0 - self._wt) * np.asarray(tau, dtype=float) - (1.0 - self._wb) * np.asarray(beta, dtype=float)
+        if rho is not None:
+            rest = rest - (1.0 - self._wb) * np.asarray(rho, dtype=float)
+        self._p_k = self.p_hat + self._h * rest
+        return self._p_k
 
     def residual(self, p, tau=None, beta=None, rho=None):
         """Residual ``r_k`` (N·m) for the momentum ``p_k``, without advancing.
@@ -337,14 +406,18 @@ class MomentumObserver:
             if rho is not None:
                 _explain_bad("rho", rho, self.n)
             raise ValueError(f"{self.name}: inputs have incompatible shapes {rate.shape}")
-        # eq. (14)/(15)/(18), explicit Euler (GM tustin: the trapezoid from its corrected estimate)
-        self.p_hat = self.p_hat + h * rate if self._plain else self._advance_momentum(rate, h)
+        # eq. (14)/(15)/(18), explicit Euler (another quadrature, GM tustin: from the estimate at sample k)
+        self.p_hat = self.p_hat + h * rate if self._plain else self._advance_momentum(tau, beta, rho, rate, h)
         self._advance_extra(h)
         self._h = h
         self._u = None
 
-    def _advance_momentum(self, rate, h):
-        return self.p_hat + h * rate
+    def _advance_momentum(self, tau, beta, rho, rate, h):
+        """``p_hat_k`` plus the sample-k part of the step's quadrature (the rest is added by :meth:`_prior`)."""
+        w = self._wt * np.asarray(tau, dtype=float) - self._wb * np.asarray(beta, dtype=float) + self._u
+        if rho is not None:
+            w = w - self._wb * np.asarray(rho, dtype=float)
+        return self._p_k + h * w
 
     def _advance_extra(self, h):
         pass
@@ -379,9 +452,11 @@ class GM(MomentumObserver):
     def __init__(self, params: GMParams | None = None, n: int = 2):
         super().__init__(params or GMParams(), n)
         self._kind = self.params.discretization
-        self._plain = self._kind != "tustin"
+        self._plain = self._plain and self._kind != "tustin"
 
     def _prior(self, tau, beta, rho):
+        if self._kind != "tustin":
+            return super()._prior(tau, beta, rho)
         if self._h is None:
             return self.p_hat
         if tau is None or beta is None:
@@ -402,10 +477,13 @@ class GM(MomentumObserver):
             u = (K / (1.0 + 0.5 * h * K)) * ptilde
         return u, u
 
-    def _corrected(self, u):  # p_hat_k = P_k + (h/2) u_k, the state the trapezoid continues from
-        self._p_k = self.p_hat if self._h is None else self._P + (0.5 * self._h) * u
+    def _corrected(self, u):  # tustin: p_hat_k = P_k + (h/2) u_k, the state the trapezoid continues from
+        if self._kind == "tustin":
+            self._p_k = self.p_hat if self._h is None else self._P + (0.5 * self._h) * u
 
-    def _advance_momentum(self, rate, h):
+    def _advance_momentum(self, tau, beta, rho, rate, h):
+        if self._kind != "tustin":
+            return super()._advance_momentum(tau, beta, rho, rate, h)
         return self._p_k + (0.5 * h) * rate  # the known part P_{k+1} - (h/2) w_{k+1}
 
 
@@ -462,6 +540,12 @@ class NSOMO(MomentumObserver):
     ``|e+| + h phi(|e+|) = |p_tilde|`` has exactly one root in ``[0, |p_tilde|]`` and ``e+`` keeps the
     sign of ``p_tilde``: no overshoot, hence no period-2 orbit. Solved by
     :func:`nsomo_cosim.reaching_laws.nrl_implicit` (safeguarded Newton in ``ln |e+|``).
+
+    ``"exact"``: ``|e+| = Phi_h(|p_tilde|)``, the flow of ``de/dt = -phi(e) sgn e`` over the step (the law's
+    reaching time ``T`` drops by ``h``: ``T(|p_tilde|) - T(|e+|) = h``, or ``e+ = 0`` once ``T(|p_tilde|) <= h``),
+    ``u = (p_tilde - e+)/h``: the mean correction over the step. Like the implicit update it never overshoots
+    (no period-2 orbit), and like the continuous observer it answers a step in the continuous law's time,
+    where backward Euler is slower (:func:`nsomo_cosim.reaching_laws.nrl_exact`; docs/discretization.md).
     """
 
     def __init__(self, params: NSOMOParams | None = None, n: int = 2):
@@ -469,12 +553,13 @@ class NSOMO(MomentumObserver):
         P = self.params
         # constants of eq. (17), precomputed for the hot path: u = g(|x|) |x|^(1-beta) (1 + k2 |x|^(2 beta)) sgn x
         self._c = (P.k, P.mu, 1.0 - P.mu, -P.alpha, 1.0 - P.beta, 2.0 * P.beta, P.k2)
-        self._implicit = P.discretization == "implicit"
+        self._implicit = P.discretization != "euler"
+        self._solve = nrl_exact if P.discretization == "exact" else nrl_implicit
 
     def _correction(self, ptilde):
         if self._implicit and self._h is not None:
             P = self.params
-            _, phi, _ = nrl_implicit(np.abs(ptilde), self._h, P.k, P.mu, P.alpha, P.beta, P.k2)
+            _, phi, _ = self._solve(np.abs(ptilde), self._h, P.k, P.mu, P.alpha, P.beta, P.k2)
             u = phi * np.sign(ptilde)
             return u, u
         k, mu, omu, nal, e1, e2, k2 = self._c

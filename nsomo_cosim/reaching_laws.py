@@ -31,6 +31,8 @@ __all__ = [
     "nrl",
     "nrl_implicit",
     "NRL_IMPLICIT_MAX_ITER",
+    "nrl_reaching_time",
+    "nrl_exact",
 ]
 
 
@@ -220,3 +222,85 @@ def nrl_implicit(c, h, k, mu, alpha, beta, k2=1.0):
         active &= (step > NRL_IMPLICIT_TOL) & (G != 0.0)
     a = np.where(pos, np.exp(z), 0.0)
     return a, phi, iterations
+
+
+#: Gauss-Legendre nodes of :func:`nrl_reaching_time` (the C copy computes the same rule)
+NRL_TIME_NODES = 32
+#: the NRL's gain term ``exp(-alpha |S|)`` is dropped beyond ``alpha |S| = NRL_TIME_CUT`` (below 4e-18 there)
+NRL_TIME_CUT = 40.0
+
+
+def _gauss_legendre_01(n=NRL_TIME_NODES):
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def _nrl_angle_integral(theta, alpha, beta, k2, nodes):
+    """``int_0^theta E`` with ``E(t) = exp(-alpha (tan t / sqrt k2)^(1/beta))`` (see :func:`nrl_reaching_time`)."""
+    v, w = nodes
+    r = np.sqrt(k2)
+    top = np.minimum(theta, np.arctan(r * (NRL_TIME_CUT / alpha) ** beta))
+    th = top[..., None] * v ** 3  # t = top v^3 smooths the t^(1/beta) behaviour of E at 0
+    E = np.exp(-alpha[..., None] * (np.tan(th) / r[..., None]) ** (1.0 / beta[..., None]))
+    return np.sum(w * E * 3.0 * v * v, axis=-1) * top
+
+
+def nrl_reaching_time(x, k, mu, alpha, beta, k2=1.0):
+    """The NRL's reaching time from ``|S| = x`` to 0, ``T(x) = int_0^x ds / phi(s)`` (s), eq. (17) / Theorem 2.
+
+    With ``u = s^beta`` and ``u = tan(t)/sqrt(k2)`` the integral is
+    ``T = (mu Th + (1 - mu) int_0^Th E(t) dt) / (k beta sqrt(k2))``, ``Th = arctan(sqrt(k2) x^beta)``,
+    ``E(t) = exp(-alpha (tan t / sqrt k2)^(1/beta))`` in ``(0, 1]``: the ``mu`` part in closed form, the rest by
+    ``NRL_TIME_NODES``-point Gauss-Legendre in ``v`` (``t = t_top v^3``, ``t_top`` where ``alpha s`` reaches
+    ``NRL_TIME_CUT``). Relative error against adaptive quadrature (``analysis.theorems.reaching_time_quad``,
+    ``x`` from 1e-9 to 1e4, ``beta`` 0.2-0.8): at most 1e-8 for ``k2 <= 1`` and ``alpha >= 1`` (1e-11 at
+    Table 1's ``alpha = 10``, ``beta = 0.4``); it grows where the cut nears ``t = pi/2``, ``alpha`` small and
+    ``k2`` large (2e-6 at ``alpha = 0.1``, ``k2 = 1``; 5e-5 at ``alpha = 0.1``, ``k2 = 10``, ``beta = 0.2``).
+    :func:`nrl_exact` is then the exact flow of this ``T``: still monotone, never overshooting.
+    """
+    x = np.asarray(x, dtype=float)
+    shape = np.broadcast_shapes(x.shape, *(np.shape(a) for a in (k, mu, alpha, beta, k2)))
+    x, k, mu, alpha, beta, k2 = (np.broadcast_to(np.asarray(a, dtype=float), shape)
+                                 for a in (x, k, mu, alpha, beta, k2))
+    r = np.sqrt(k2)
+    Th = np.arctan(r * x ** beta)
+    return (mu * Th + (1.0 - mu) * _nrl_angle_integral(Th, alpha, beta, k2, _gauss_legendre_01())) / (k * beta * r)
+
+
+def nrl_exact(c, h, k, mu, alpha, beta, k2=1.0):
+    """The NRL's own flow over a step: ``|S|`` from ``c`` after ``h`` seconds of ``dS/dt = nrl(S)`` (eq. 17).
+
+    The root ``a`` of ``T(c) - T(a) = h`` with the reaching time ``T`` of :func:`nrl_reaching_time`, or ``a = 0``
+    when ``T(c) <= h`` (the sliding set is reached inside the step and held). The flow never crosses 0, so
+    there is no overshoot and no period-2 orbit, and, unlike backward Euler, it keeps the continuous law's
+    speed: a step answer within one sample of the continuous observer's. Solved for ``Th_a = arctan(sqrt(k2)
+    a^beta)``: ``I(Th) = mu Th + (1 - mu) int_0^Th E`` is increasing and concave (``I' = mu + (1 - mu) E(Th)``
+    in ``[mu, 1]``, ``E`` decreasing), so Newton from the lower bound ``Th_c - h k beta sqrt(k2) / mu`` climbs
+    to the root without overshoot; it stops when a step is below 1e-15 rad, or after
+    ``NRL_IMPLICIT_MAX_ITER`` iterations.
+
+    Returns ``(a, phi, iterations)`` as :func:`nrl_implicit` does, ``phi = (c - a)/h`` the mean correction.
+    """
+    c = np.asarray(c, dtype=float)
+    shape = np.broadcast_shapes(c.shape, *(np.shape(x) for x in (k, mu, alpha, beta, k2)))
+    c, k, mu, alpha, beta, k2 = (np.broadcast_to(np.asarray(x, dtype=float), shape)
+                                 for x in (c, k, mu, alpha, beta, k2))
+    nodes = _gauss_legendre_01()
+    r = np.sqrt(k2)
+    H = h * k * beta * r  # the step in units of I
+    Tc = np.arctan(r * c ** beta)
+    target = mu * Tc + (1.0 - mu) * _nrl_angle_integral(Tc, alpha, beta, k2, nodes) - H
+    active = (c > 0.0) & (target > 0.0)
+    th = np.where(active, np.maximum(Tc - H / mu, 0.0), 0.0)
+    iterations = np.zeros(shape, dtype=int)
+    for _ in range(NRL_IMPLICIT_MAX_ITER):
+        if not active.any():
+            break
+        G = mu * th + (1.0 - mu) * _nrl_angle_integral(th, alpha, beta, k2, nodes) - target
+        dI = mu + (1.0 - mu) * np.exp(-alpha * (np.tan(th) / r) ** (1.0 / beta))
+        step = np.where(active, -G / dI, 0.0)
+        th = np.minimum(th + step, Tc)
+        iterations += active
+        active &= np.abs(step) > 1e-15
+    a = np.where((c > 0.0) & (target > 0.0), (np.tan(th) / r) ** (1.0 / beta), 0.0)
+    return a, (c - a) / h, iterations

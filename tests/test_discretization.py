@@ -153,8 +153,11 @@ def test_batch_with_per_member_gains_equals_single_runs(kind, disc):
 def test_discretization_is_validated_with_the_allowed_names():
     with pytest.raises(ValueError, match="gm.discretization must be one of 'euler', 'exact', 'tustin'"):
         make_observer("GM", 2, discretization="implicit")
-    with pytest.raises(ValueError, match="nsomo.discretization must be one of 'euler', 'implicit', got 'exact'"):
-        make_observer("NSOMO", 2, discretization="exact")
+    with pytest.raises(ValueError,
+                       match="nsomo.discretization must be one of 'euler', 'implicit', 'exact', got 'tustin'"):
+        make_observer("NSOMO", 2, discretization="tustin")
+    with pytest.raises(ValueError, match="somo.discretization must be one of 'euler', 'implicit', got 'exact'"):
+        make_observer("SOMO", 2, discretization="exact")
     with pytest.raises(ValueError, match="somo.discretization"):
         make_observer("SOMO", 2, discretization=1)
     obs = make_observer("GM", 2, discretization="tustin")
@@ -176,3 +179,138 @@ def test_the_key_works_in_scenario_and_observer_files(tmp_path):
     assert obs["SOMO"].discretization == "implicit"
     with pytest.raises(ValueError, match="discretization"):
         two_dof.config_from_dict({"observers": {"GM": {"discretization": "implicit"}}})
+
+
+def _held_torque_log(h, N=3000, trapezoid_tau=False, seed=3):
+    """A 2-joint momentum that integrates a torque and beta = c t exactly: the torque held over each step (or
+    linear between samples), beta linear, so the held-torque (or trapezoid) quadrature has no error at all."""
+    rng = np.random.default_rng(seed)
+    t = h * np.arange(N)
+    tau = np.repeat(rng.normal(0, 2, (N // 50 + 1, 2)), 50, axis=0)[:N]
+    c = np.array([40.0, -25.0])  # d(beta)/dt (N·m/s)
+    beta = c * t[:, None]
+    dtau = 0.5 * (tau[:-1] + tau[1:]) if trapezoid_tau else tau[:-1]
+    dp = h * dtau - c * 0.5 * (t[1:] ** 2 - t[:-1] ** 2)[:, None]
+    return t, tau, np.r_[np.zeros((1, 2)), np.cumsum(dp, 0)] + 0.3, beta, c
+
+
+@pytest.mark.parametrize("kind,disc", [("GM", "euler"), ("GM", "exact"), ("SOMO", "implicit"), ("NSOMO", "implicit")])
+@pytest.mark.parametrize("quad", ["held-torque", "trapezoid"])
+def test_quadrature_is_exact_where_its_input_model_holds(kind, disc, quad):
+    """Closed form: the momentum integrates exactly what the quadrature assumes, so every residual is 0 (round-off);
+    the rectangle has GM's residual converge to the per-step mismatch c h / 2 (beta's half-step lag). (Not the
+    explicit NSOMO: its period-2 orbit grows from round-off, the chatter the implicit update removes.)"""
+    h = 1e-3
+    t, tau, p, beta, c = _held_torque_log(h, trapezoid_tau=quad == "trapezoid")
+    par = dataclasses.replace(PAPER_TABLE1[kind], discretization=disc, quadrature=quad)
+    r = run_observer(observer_from_params(par, 2), t, tau, p, beta)
+    assert np.abs(r).max() <= 1e-9
+    rect = run_observer(make_observer("GM", 2), t, tau, p, beta)
+    if quad == "held-torque":
+        np.testing.assert_allclose(rect[-1], -c * h / 2, rtol=1e-3)
+    else:  # the rectangle also misses the torque's half-step jumps here
+        assert np.abs(rect).max() >= np.abs(c).min() * h / 2
+
+
+@pytest.mark.parametrize("quad,theta", [("held-torque", 0.0), ("trapezoid", 1.0)])
+def test_quadrature_equals_the_rectangle_on_shifted_momentum(quad, theta):
+    """A second implementation: on a fixed step, the trapezoid on beta (and tau) is the rectangle observer fed
+    p + (h/2)(beta - theta tau), since the shift telescopes through the Euler recursion."""
+    rng = np.random.default_rng(5)
+    N, h = 800, 1e-2
+    t = h * np.arange(N)
+    tau, beta = rng.normal(0, 1, (N, 3)), rng.normal(0, 1, (N, 3))
+    p = np.cumsum(h * (tau - beta + np.sin(t)[:, None]), 0)
+    for kind, disc in (("GM", "exact"), ("SOMO", "implicit"), ("NSOMO", "implicit"), ("NSOMO", "euler")):
+        base = dataclasses.replace(PAPER_TABLE1[kind], discretization=disc)
+        r = run_observer(observer_from_params(dataclasses.replace(base, quadrature=quad), 3), t, tau, p, beta)
+        ref = run_observer(observer_from_params(base, 3), t, tau, p + 0.5 * h * (beta - theta * tau), beta)
+        np.testing.assert_allclose(r, ref, rtol=0, atol=1e-10)
+
+
+def test_quadrature_is_validated_and_needs_the_sample_inputs():
+    with pytest.raises(ValueError, match="nsomo.quadrature must be one of 'rectangle', 'held-torque', 'trapezoid'"):
+        make_observer("NSOMO", 2, quadrature="simpson")
+    with pytest.raises(ValueError, match="tustin' is trapezoidal in every input already"):
+        make_observer("GM", 2, discretization="tustin", quadrature="held-torque")
+    obs = make_observer("SOMO", 2, quadrature="held-torque")
+    assert obs.output_needs_inputs and not make_observer("SOMO", 2).output_needs_inputs
+    obs.step(np.zeros(2), np.zeros(2), np.zeros(2), 1e-3)
+    with pytest.raises(ValueError, match="SOMO quadrature 'held-torque': residual\\(p, tau, beta"):
+        obs.residual(np.ones(2))
+
+
+_NRL_SETS = [dict(k=15.0, mu=0.6, alpha=10.0, beta=0.4, k2=1.0), dict(k=105.9, mu=0.167, alpha=4.2, beta=0.3, k2=1.0),
+             dict(k=3.0, mu=0.9, alpha=100.0, beta=0.6, k2=0.1), dict(k=15.0, mu=0.3, alpha=100.0, beta=0.5, k2=10.0)]
+
+
+@pytest.mark.parametrize("par", _NRL_SETS)
+def test_nrl_reaching_time_equals_adaptive_quadrature(par):
+    """The 32-point rule against scipy's adaptive quad with the algebraic weight (analysis.theorems, Theorem 2)."""
+    from analysis.theorems import NRLParams, reaching_time_quad
+    from nsomo_cosim.reaching_laws import nrl_reaching_time
+
+    p = NRLParams(**par)
+    for x in (1e-9, 1e-4, 0.01, 0.3, 3.0, 50.0, 1e4):
+        assert nrl_reaching_time(x, **par) == pytest.approx(reaching_time_quad(x, p), rel=1e-9)
+    hard = dict(k=15.0, mu=0.6, alpha=0.1, beta=0.2, k2=10.0)  # the documented worst corner: 5e-5
+    assert nrl_reaching_time(1e4, **hard) == pytest.approx(reaching_time_quad(1e4, NRLParams(**hard)), rel=1e-4)
+
+
+@pytest.mark.parametrize("par", _NRL_SETS)
+def test_nrl_exact_is_the_flow_of_the_law(par):
+    """The exact step moves the reaching time by h (or reaches 0), composes (two half steps = one step, the
+    semigroup property backward Euler lacks) and agrees with an ODE solver of dS/dt = nrl(S)."""
+    from scipy.integrate import solve_ivp
+
+    from nsomo_cosim.reaching_laws import nrl, nrl_exact, nrl_implicit, nrl_reaching_time
+
+    c = np.geomspace(1e-8, 1e3, 45)
+    for h in (1e-3, 1e-2):
+        a, phi, it = nrl_exact(c, h, **par)
+        moved = a > 0
+        assert moved.any() and (~moved).any()
+        T = nrl_reaching_time(c, **par)
+        np.testing.assert_allclose(T[moved] - nrl_reaching_time(a[moved], **par), h, rtol=1e-9)
+        assert np.all(T[~moved] <= h * (1 + 1e-12))
+        np.testing.assert_allclose(phi, (c - a) / h, rtol=1e-15)
+        assert it.max() <= 8
+        a1, _, _ = nrl_exact(c, h / 2, **par)
+        a2, _, _ = nrl_exact(a1, h / 2, **par)
+        np.testing.assert_allclose(a2, a, rtol=1e-9, atol=1e-300)
+        b1, _, _ = nrl_implicit(c, h / 2, **par)
+        b2, _, _ = nrl_implicit(b1, h / 2, **par)
+        assert np.abs(b2 - nrl_implicit(c, h, **par)[0]).max() > 1e-6  # backward Euler does not compose
+    for c0 in (0.05, 2.0):
+        sol = solve_ivp(lambda t, y: nrl(y, **par), (0, 1e-3), [c0], rtol=1e-12, atol=1e-15)
+        assert nrl_exact(c0, 1e-3, **par)[0] == pytest.approx(sol.y[0, -1], rel=1e-8)
+
+
+def test_exact_nsomo_answers_a_step_within_a_sample_of_the_continuous_law():
+    """Closed form: after a jump of the torque from -5 to +5 N·m (each scheme on its own equilibrium first), the
+    continuous law covers 90 % of it in t90; the exact update needs ceil(t90/h) samples (at most one more than
+    the explicit update's overshooting answer), backward Euler more, at 100 Hz and 1 kHz."""
+    from scipy.integrate import solve_ivp
+    from scipy.optimize import brentq
+
+    from nsomo_cosim.reaching_laws import nrl
+
+    par = _NRL_SETS[0]
+    phi = lambda e: -nrl(e, **par)  # noqa: E731
+    e0 = brentq(lambda e: phi(e) + 5.0, -10.0, 0.0)
+    hit = lambda t, y: phi(y[0]) - 4.0  # noqa: E731
+    hit.terminal = True
+    t90 = solve_ivp(lambda t, y: [5.0 - phi(y[0])], (0, 1), [e0], events=hit, rtol=1e-12, atol=1e-14).t_events[0][0]
+    for h in (1e-2, 1e-3):
+        N, j = 800, 600  # the torque jumps at sample j: it acts on the momentum from t_j on
+        ext = np.where(np.arange(N) >= j, 5.0, -5.0)
+        p = np.r_[0.0, np.cumsum(h * ext[:-1])][:, None]
+        z = np.zeros_like(p)
+        t = h * np.arange(N)
+        counts = {}
+        for disc in ("euler", "exact", "implicit"):
+            r = run_observer(make_observer("NSOMO", 1, discretization=disc), t, z, p, z)[:, 0]
+            assert r[j - 1] == pytest.approx(-5.0, abs=1e-6)  # settled at -5 N·m
+            counts[disc] = int(np.argmax(r[j:] >= 4.0))  # samples after the jump
+        assert counts["exact"] == math.ceil(t90 / h)
+        assert counts["exact"] <= counts["euler"] + 1 and counts["implicit"] > counts["exact"]

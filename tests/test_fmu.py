@@ -15,7 +15,7 @@ from fmpy.validation import validate_fmu  # noqa: E402
 from nsomo_cosim import detection, thresholds  # noqa: E402
 from nsomo_cosim.fmu.block import make_callbacks  # noqa: E402
 from nsomo_cosim.fmu.build import build_observer_fmu, build_plant2dof_fmu  # noqa: E402
-from nsomo_cosim.fmu.cache import DISCRETIZATION_NUMBER
+from nsomo_cosim.fmu.cache import DISCRETIZATION_NUMBER, QUADRATURE_NUMBER
 from nsomo_cosim.fmu.spec import observer_spec  # noqa: E402
 from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params  # noqa: E402
 
@@ -66,8 +66,9 @@ class Driver:
         self.s.freeInstance()
 
 
-def _python_reference(kind, disc, t, tau, p, beta, rho, q, dq, ddq, tvdt):
-    obs = observer_from_params(dataclasses.replace(PAPER_TABLE1[kind], discretization=disc), p.shape[1])
+def _python_reference(kind, disc, t, tau, p, beta, rho, q, dq, ddq, tvdt, quad="rectangle"):
+    obs = observer_from_params(dataclasses.replace(PAPER_TABLE1[kind], discretization=disc, quadrature=quad),
+                               p.shape[1])
     r = np.empty_like(p)
     obs.reset(p[0])
     for k in range(len(t)):
@@ -79,10 +80,14 @@ def _python_reference(kind, disc, t, tau, p, beta, rho, q, dq, ddq, tvdt):
     return r, flags, detection.isolate(flags)
 
 
-@pytest.mark.parametrize("kind,number,disc", [("GM", 1, "euler"), ("GM", 1, "exact"), ("GM", 1, "tustin"),
-                                             ("SOMO", 2, "euler"), ("SOMO", 2, "implicit"),
-                                             ("NSOMO", 3, "euler"), ("NSOMO", 3, "implicit")])
-def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number, disc):
+@pytest.mark.parametrize("kind,number,disc,quad", [
+    ("GM", 1, "euler", "rectangle"), ("GM", 1, "exact", "rectangle"), ("GM", 1, "tustin", "rectangle"),
+    ("SOMO", 2, "euler", "rectangle"), ("SOMO", 2, "implicit", "rectangle"),
+    ("NSOMO", 3, "euler", "rectangle"), ("NSOMO", 3, "implicit", "rectangle"), ("NSOMO", 3, "exact", "rectangle"),
+    ("NSOMO", 3, "exact", "held-torque"),
+    ("GM", 1, "exact", "held-torque"), ("SOMO", 2, "implicit", "held-torque"), ("NSOMO", 3, "implicit", "held-torque"),
+    ("GM", 1, "euler", "trapezoid"), ("SOMO", 2, "euler", "trapezoid"), ("NSOMO", 3, "euler", "trapezoid")])
+def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number, disc, quad):
     n, N, h = 7, 3000, 1e-3
     rng = np.random.default_rng(number)
     t = h * np.arange(N)
@@ -96,12 +101,13 @@ def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number, disc):
     W = thresholds.regressor(q, dq, ddq, 0.7)  # a feature range narrower than the signals, so clipping acts
     tvdt = thresholds.TVDT(rng.uniform(-0.5, 0.5, (n, 5)), np.full(n, 0.8), np.full(n, 1.1), 0.7,
                           w_min=np.percentile(W, 20, axis=0), w_max=np.percentile(W, 80, axis=0))
-    r_py, flags_py, link_py = _python_reference(kind, disc, t, tau, p, beta, rho, q, dq, ddq, tvdt)
+    r_py, flags_py, link_py = _python_reference(kind, disc, t, tau, p, beta, rho, q, dq, ddq, tvdt, quad)
     d = Driver(fmus["obs7"])
     s = d.s
     s.setupExperiment(startTime=0.0)
     s.enterInitializationMode()
-    s.setInteger([d.vr["observer"], d.vr["discretization"]], [number, DISCRETIZATION_NUMBER[disc]])
+    s.setInteger([d.vr["observer"], d.vr["discretization"], d.vr["quadrature"]],
+                 [number, DISCRETIZATION_NUMBER[disc], QUADRATURE_NUMBER[quad]])
     s.setBoolean([d.vr["tvdt.enabled"]], [True])
     s.setReal([d.vr[f"tvdt.theta[{i + 1},{j + 1}]"] for i in range(n) for j in range(5)], tvdt.theta.ravel().tolist())
     s.setReal(d.vrs("tvdt.v_upper", n), tvdt.v_upper.tolist())
@@ -197,6 +203,15 @@ def test_hostile_calls_are_refused_and_logged(fmus):
     with pytest.raises(FMICallException):
         s.exitInitializationMode()
     assert "discretization 1 is not one of GM's (0 euler, 2 exact, 3 tustin)" in d.last()
+    _restart(s)
+    with pytest.raises(FMICallException):
+        s.setInteger([d.vr["quadrature"]], [3])
+    assert "quadrature" in d.last()
+    _restart(s)
+    s.setInteger([d.vr["observer"], d.vr["discretization"], d.vr["quadrature"]], [1, 3, 1])  # tustin: no other
+    with pytest.raises(FMICallException):
+        s.exitInitializationMode()
+    assert "quadrature 1 is not one of GM tustin's" in d.last()
     _restart(s)
     s.setReal([d.vr["tvdt.w_min[1,3]"], d.vr["tvdt.w_max[1,3]"]], [0.5, 0.2])  # an empty feature range
     with pytest.raises(FMICallException):

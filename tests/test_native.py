@@ -10,7 +10,9 @@ from nsomo_cosim.fmu import native
 from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params, run_observer
 
 PAIRS = [("GM", "euler"), ("GM", "exact"), ("GM", "tustin"), ("SOMO", "euler"), ("SOMO", "implicit"),
-         ("NSOMO", "euler"), ("NSOMO", "implicit")]
+         ("NSOMO", "euler"), ("NSOMO", "implicit"), ("NSOMO", "exact")]
+#: every pair with the quadratures other than the rectangle (GM tustin takes none)
+QUAD_CASES = [(k, d, q) for k, d in PAIRS if d != "tustin" for q in ("held-torque", "trapezoid")]
 
 
 def _log(N=3000, batch=(), n=3, seed=0, gaps=True):
@@ -39,6 +41,19 @@ def test_c_backend_equals_python_with_gaps_rho_and_a_batch_of_gains(kind, disc):
     assert r_c.shape == r_py.shape == p.shape
     assert np.max(np.abs(r_c - r_py)) <= 1e-12 * max(1.0, np.abs(r_py).max())
     assert np.abs(r_py).max() > 0.1  # the residuals are not trivially zero
+
+
+@pytest.mark.parametrize("kind,disc,quad", QUAD_CASES)
+def test_c_backend_quadratures_equal_python_with_gaps_and_rho(kind, disc, quad):
+    t, tau, p, beta, rho = _log(batch=(2,))
+    par = dataclasses.replace(PAPER_TABLE1[kind], discretization=disc, quadrature=quad)
+    kw = dict(rho=rho, max_step=2.5e-3)
+    r_py = run_observer(observer_from_params(par, 3), t, tau, p, beta, **kw)
+    r_c = run_observer(observer_from_params(par, 3), t, tau, p, beta, backend="c", **kw)
+    r_rect = run_observer(observer_from_params(dataclasses.replace(par, quadrature="rectangle"), 3), t, tau, p, beta,
+                          **kw)
+    assert np.max(np.abs(r_c - r_py)) <= 1e-12 * max(1.0, np.abs(r_py).max())
+    assert np.abs(r_py - r_rect).max() > 1e-3  # the quadrature is in effect
 
 
 def test_c_backend_refusals_are_one_line_errors():

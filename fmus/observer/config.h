@@ -16,6 +16,11 @@
 #define DISC_EXACT 2
 #define DISC_TUSTIN 3
 
+/* the parameter 'quadrature': how tau, beta, rho enter the momentum over a step */
+#define QUAD_RECTANGLE 0
+#define QUAD_HELD_TORQUE 1 /* tau held, beta and rho trapezoidal */
+#define QUAD_TRAPEZOID 2
+
 #define N_THETA 5 /* regressor W = [|ddq|, dq^2, |q|, exp(-gamma dq^2), sgn|dq|], eq. (44) */
 
 #endif

@@ -18,7 +18,8 @@
 
 int nsomo_log_joints(void) { return NJ; }
 
-long nsomo_run_log(long N, long B, int observer, int discretization, int full_residual, const double *gains,
+long nsomo_run_log(long N, long B, int observer, int discretization, int quadrature, int full_residual,
+                   const double *gains,
                    const double *h, const int *subs, const double *tau, const double *p, const double *beta,
                    const double *rho, double *out, char *err, long errlen) {
     static const int rows[8] = {VR_GM_K, VR_SOMO_T, VR_SOMO_Q, VR_NSOMO_K, VR_NSOMO_K2, VR_NSOMO_MU,
@@ -36,6 +37,7 @@ long nsomo_run_log(long N, long B, int observer, int discretization, int full_re
         for (int i = 0; i < N_BOOL; ++i) m->bv[i] = (int)BOOL_VARS[i].start;
         m->iv[IX_OBSERVER] = observer;
         m->iv[IX_DISCRETIZATION] = discretization;
+        m->iv[IX_QUADRATURE] = quadrature;
         m->bv[BX_SOMO_FULL] = full_residual;
         for (int g = 0; g < 8; ++g)
             for (int i = 0; i < NJ; ++i) m->r[rows[g] + i] = gains[(b * 8 + g) * NJ + i];

@@ -12,7 +12,8 @@
  * correction solved linearly: u = K (p - P)/(1 + K h/2), P = p^ + (h/2)(tau - beta)); for SOMO and
  * NSOMO 1 "implicit": the law at the new error e+ = p~ - h u (SOMO: the set-valued sign resolved in
  * closed form; NSOMO: e+ + h phi(e+) = p~ solved by safeguarded Newton in ln|e+|, as
- * nsomo_cosim.reaching_laws.nrl_implicit). The schemes other than "euler" need h when the outputs
+ * nsomo_cosim.reaching_laws.nrl_implicit); for NSOMO 2 "exact": the NRL's flow over the step, T(p~) - T(e+) = h with
+ * the reaching time T by 32-point Gauss-Legendre (reaching_laws.nrl_exact). The schemes other than "euler" need h when the outputs
  * are computed, before fmi2DoStep tells it: they use the step that led to this time (0 before the
  * first step, when p~ = 0 and every correction is 0). The state then holds, per joint, sigma+ (SOMO)
  * or the corrected p^_k (GM tustin), and the last step.
@@ -27,6 +28,10 @@
  * h k (1 + k2) / mu < 2 (the gain is between k and k/mu, times |p~|^(-beta) + k2 |p~|^beta). A doStep
  * beyond it returns fmi2Discard with a message and leaves the state as it was (retry with a smaller
  * step). SOMO has no such bound (its square-root term has an unbounded slope at 0).
+ * quadrature (parameter): 0 rectangle, the update above; 1 held-torque and 2 trapezoid (GM tustin takes 0 only):
+ *   p^_{k+1} = p^_k + h (wt tau_k - wb (beta_k + rho_k) + u_k) + h ((1 - wt) tau_{k+1} - (1 - wb) (beta_{k+1} + rho_{k+1}))
+ * with (wt, wb) = (1, 1/2) for held-torque, (1/2, 1/2) for trapezoid. fmi2DoStep adds the first part into p_hat and
+ * the outputs at k+1 the second (they know its inputs), keeping p^_{k+1} in the state for the next step.
  * The operations are in the same order as the Python code, so the results agree to round-off.
  */
 #include <math.h>
@@ -37,10 +42,14 @@
 #define ST_U(i) (m->st[(i)])
 #define ST_SGN(i) (m->st[NJ + (i)])
 #define ST_X(i) (m->st[2 * NJ + (i)]) /* SOMO implicit: sigma+; GM tustin: the corrected p^_k */
-#define ST_INITIALISED (m->st[3 * NJ])
-#define ST_H (m->st[3 * NJ + 1])        /* the last step taken (s), 0 before the first */
-#define ST_ITER_SUM (m->st[3 * NJ + 2]) /* NSOMO implicit: iterations over all joints at the last output */
-#define ST_ITER_MAX (m->st[3 * NJ + 3]) /* ... and the most on one joint */
+#define ST_PK(i) (m->st[3 * NJ + (i)]) /* quadrature other than rectangle: p^_k, where the next step starts */
+#define ST_INITIALISED (m->st[4 * NJ])
+#define ST_H (m->st[4 * NJ + 1])        /* the last step taken (s), 0 before the first */
+#define ST_ITER_SUM (m->st[4 * NJ + 2]) /* NSOMO implicit: iterations over all joints at the last output */
+#define ST_ITER_MAX (m->st[4 * NJ + 3]) /* ... and the most on one joint */
+
+/* the weights of tau_k and of beta_k + rho_k in a step's sample-k part, per quadrature */
+static const double QUAD_WT[3] = {1.0, 1.0, 0.5}, QUAD_WB[3] = {1.0, 0.5, 0.5};
 
 #define NRL_IMPLICIT_MAX_ITER 60 /* as in nsomo_cosim.reaching_laws */
 #define NRL_IMPLICIT_TOL 1e-9
@@ -87,13 +96,88 @@ static double nrl_implicit(double c, double h, double k, double mu, double alpha
     return z;
 }
 
+/* Gauss-Legendre rule on [0, 1] with NRL_TIME_NODES points (numpy's leggauss to round-off): Newton on P_n from
+ * the Tricomi start, computed once. */
+#define NRL_TIME_NODES 32 /* as in nsomo_cosim.reaching_laws */
+#define NRL_TIME_CUT 40.0
+static double GL_V[NRL_TIME_NODES], GL_W[NRL_TIME_NODES];
+static int gl_ready = 0;
+
+static void gauss_legendre_01(void) {
+    const int n = NRL_TIME_NODES;
+    for (int i = 0; i < n; ++i) {
+        double x = cos(3.14159265358979323846 * (i + 0.75) / (n + 0.5)), dp = 1.0;
+        for (int it = 0; it < 100; ++it) {
+            double p0 = 1.0, p1 = x;
+            for (int j = 2; j <= n; ++j) {
+                const double p2 = ((2.0 * j - 1.0) * x * p1 - (j - 1.0) * p0) / j;
+                p0 = p1;
+                p1 = p2;
+            }
+            dp = n * (x * p1 - p0) / (x * x - 1.0);
+            const double dx = p1 / dp;
+            x -= dx;
+            if (fabs(dx) < 1e-16) break;
+        }
+        GL_V[n - 1 - i] = 0.5 * (x + 1.0);
+        GL_W[n - 1 - i] = 1.0 / ((1.0 - x * x) * dp * dp); /* 2/((1-x^2) P'^2), halved for [0, 1] */
+    }
+    gl_ready = 1;
+}
+
+/* int_0^theta exp(-alpha (tan t / r)^(1/beta)) dt: nsomo_cosim.reaching_laws._nrl_angle_integral */
+static double nrl_angle_integral(double theta, double alpha, double beta, double r) {
+    const double top = fmin(theta, atan(r * pow(NRL_TIME_CUT / alpha, beta)));
+    double s = 0.0;
+    for (int j = 0; j < NRL_TIME_NODES; ++j) {
+        const double v = GL_V[j], th = top * (v * v * v);
+        s += GL_W[j] * exp(-alpha * pow(tan(th) / r, 1.0 / beta)) * 3.0 * v * v;
+    }
+    return s * top;
+}
+
+/* |e+| after the NRL's flow over h from c > 0, and the mean correction (c - a)/h: reaching_laws.nrl_exact */
+static double nrl_exact(double c, double h, double k, double mu, double alpha, double beta, double k2, double *phi,
+                        int *iterations) {
+    if (!gl_ready) gauss_legendre_01();
+    const double r = sqrt(k2), H = h * k * beta * r;
+    const double Tc = atan(r * pow(c, beta));
+    const double target = mu * Tc + (1.0 - mu) * nrl_angle_integral(Tc, alpha, beta, r) - H;
+    int it = 0;
+    double a = 0.0;
+    if (target > 0.0) {
+        double th = fmax(Tc - H / mu, 0.0);
+        while (it < NRL_IMPLICIT_MAX_ITER) {
+            const double G = mu * th + (1.0 - mu) * nrl_angle_integral(th, alpha, beta, r) - target;
+            const double dI = mu + (1.0 - mu) * exp(-alpha * pow(tan(th) / r, 1.0 / beta));
+            const double step = -G / dI;
+            th = fmin(th + step, Tc);
+            ++it;
+            if (!(fabs(step) > 1e-15)) break;
+        }
+        a = pow(tan(th) / r, 1.0 / beta);
+    }
+    *iterations = it;
+    *phi = (c - a) / h;
+    return a;
+}
+
 fmi2Status model_exit_init(ModelInstance *m) {
     const int obs = m->iv[IX_OBSERVER], disc = m->iv[IX_DISCRETIZATION];
-    const int ok = disc == DISC_EULER || (obs == OBS_GM ? disc == DISC_EXACT || disc == DISC_TUSTIN : disc == DISC_IMPLICIT);
+    const int ok = disc == DISC_EULER || (obs == OBS_GM ? disc == DISC_EXACT || disc == DISC_TUSTIN
+                                          : (disc == DISC_IMPLICIT || (obs == OBS_NSOMO && disc == DISC_EXACT)));
     if (!ok) {
         glue_log(m, fmi2Error, "logStatusError", "discretization %d is not one of %s's (%s)", disc,
                  obs == OBS_GM ? "GM" : (obs == OBS_SOMO ? "SOMO" : "NSOMO"),
-                 obs == OBS_GM ? "0 euler, 2 exact, 3 tustin" : "0 euler, 1 implicit");
+                 obs == OBS_GM ? "0 euler, 2 exact, 3 tustin"
+                               : (obs == OBS_SOMO ? "0 euler, 1 implicit" : "0 euler, 1 implicit, 2 exact"));
+        return fmi2Error;
+    }
+    const int quad = m->iv[IX_QUADRATURE];
+    if (quad < QUAD_RECTANGLE || quad > QUAD_TRAPEZOID || (quad != QUAD_RECTANGLE && obs == OBS_GM && disc == DISC_TUSTIN)) {
+        glue_log(m, fmi2Error, "logStatusError", "quadrature %d is not one of %s", quad,
+                 disc == DISC_TUSTIN ? "GM tustin's (0 rectangle: it is trapezoidal in every input already)"
+                                     : "0 rectangle, 1 held-torque, 2 trapezoid");
         return fmi2Error;
     }
     for (int k = 0; k < NJ * N_THETA; ++k)
@@ -128,10 +212,17 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     const double gamma = m->r[VR_GAMMA];
     const int disc = m->iv[IX_DISCRETIZATION];
     const double h = ST_H; /* the step that led here; 0 before the first */
+    const int quad = m->iv[IX_QUADRATURE];
+    const double rt = 1.0 - QUAD_WT[quad], rb = 1.0 - QUAD_WB[quad];
     int last = 0, iter_sum = 0, iter_max = 0;
     for (int i = 0; i < NJ; ++i) {
         const double p = m->r[VR_P + i];
-        const double phat = ST_INITIALISED ? m->r[VR_P_HAT + i] : p; /* p^_0 = p_0 */
+        double phat = ST_INITIALISED ? m->r[VR_P_HAT + i] : p; /* p^_0 = p_0 */
+        if (quad != QUAD_RECTANGLE) { /* the rest of the step's quadrature, from this sample's inputs */
+            if (h > 0.0)
+                phat = phat + h * (rt * m->r[VR_TAU + i] - rb * m->r[VR_BETA + i] - rb * m->r[VR_RHO + i]);
+            ST_PK(i) = phat;
+        }
         double pt = p - phat;
         double s_ = sgn(pt);
         double u, r;
@@ -165,12 +256,13 @@ fmi2Status model_update_outputs(ModelInstance *m) {
                 u = T * sqrt(fabs(pt)) * s_ + sigma;
                 r = full ? u : sigma;
             }
-        } else if (disc == DISC_IMPLICIT && h > 0.0) {
+        } else if ((disc == DISC_IMPLICIT || disc == DISC_EXACT) && h > 0.0) {
             double phi = 0.0;
             int it = 0;
             if (pt != 0.0)
-                nrl_implicit(fabs(pt), h, m->r[VR_NSOMO_K + i], m->r[VR_NSOMO_MU + i], m->r[VR_NSOMO_ALPHA + i],
-                             m->r[VR_NSOMO_BETA + i], m->r[VR_NSOMO_K2 + i], &phi, &it);
+                (disc == DISC_EXACT ? nrl_exact : nrl_implicit)(fabs(pt), h, m->r[VR_NSOMO_K + i], m->r[VR_NSOMO_MU + i],
+                                                                m->r[VR_NSOMO_ALPHA + i], m->r[VR_NSOMO_BETA + i],
+                                                                m->r[VR_NSOMO_K2 + i], &phi, &it);
             iter_sum += it;
             if (it > iter_max) iter_max = it;
             u = phi * s_;
@@ -239,9 +331,16 @@ fmi2Status model_do_step(ModelInstance *m, double t, double h) {
         ST_INITIALISED = 1.0;
     }
     const int somo = obs == OBS_SOMO, tustin = obs == OBS_GM && disc == DISC_TUSTIN;
+    const int quad = m->iv[IX_QUADRATURE];
+    const double wt = QUAD_WT[quad], wb = QUAD_WB[quad];
     for (int i = 0; i < NJ; ++i) {
-        const double rate = m->r[VR_TAU + i] - m->r[VR_BETA + i] + ST_U(i) - m->r[VR_RHO + i];
-        m->r[VR_P_HAT + i] = tustin ? ST_X(i) + (0.5 * h) * rate : m->r[VR_P_HAT + i] + h * rate;
+        if (quad != QUAD_RECTANGLE) {
+            m->r[VR_P_HAT + i] = ST_PK(i) + h * (wt * m->r[VR_TAU + i] - wb * m->r[VR_BETA + i] + ST_U(i) -
+                                                 wb * m->r[VR_RHO + i]);
+        } else {
+            const double rate = m->r[VR_TAU + i] - m->r[VR_BETA + i] + ST_U(i) - m->r[VR_RHO + i];
+            m->r[VR_P_HAT + i] = tustin ? ST_X(i) + (0.5 * h) * rate : m->r[VR_P_HAT + i] + h * rate;
+        }
         if (somo)
             m->r[VR_SIGMA + i] = disc == DISC_IMPLICIT ? ST_X(i) : m->r[VR_SIGMA + i] + h * m->r[VR_SOMO_Q + i] * ST_SGN(i);
     }

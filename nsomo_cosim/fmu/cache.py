@@ -13,11 +13,13 @@ from ..resources import fmu_sources
 from .build import build_observer_fmu, build_plant2dof_fmu
 from .spec import modelDescription, observer_spec, plant2dof_spec
 
-__all__ = ["cached_fmu", "observer_parameters", "OBSERVER_NUMBER", "DISCRETIZATION_NUMBER"]
+__all__ = ["cached_fmu", "observer_parameters", "OBSERVER_NUMBER", "DISCRETIZATION_NUMBER", "QUADRATURE_NUMBER"]
 
 OBSERVER_NUMBER = {"GM": 1, "SOMO": 2, "NSOMO": 3}
 #: the FMU's ``discretization`` parameter (see ``fmus/observer/config.h``)
 DISCRETIZATION_NUMBER = {"euler": 0, "implicit": 1, "exact": 2, "tustin": 3}
+#: the FMU's ``quadrature`` parameter (``nsomo_cosim.observers.QUADRATURES``)
+QUADRATURE_NUMBER = {"rectangle": 0, "held-torque": 1, "trapezoid": 2}
 
 
 def _cache_dir() -> Path:
@@ -46,7 +48,8 @@ def cached_fmu(kind: str, n: int = 2) -> Path:
 
 def observer_parameters(name: str, params) -> dict:
     """FMU parameters of an observer from its Python parameter dataclass."""
-    d = {"observer": OBSERVER_NUMBER[name], "discretization": DISCRETIZATION_NUMBER[params.discretization]}
+    d = {"observer": OBSERVER_NUMBER[name], "discretization": DISCRETIZATION_NUMBER[params.discretization],
+         "quadrature": QUADRATURE_NUMBER[params.quadrature]}
     if name == "GM":
         d["gm.K"] = params.K
     elif name == "SOMO":

@@ -25,7 +25,7 @@ import numpy as np
 from .._files import install_atomically
 from ..resources import fmu_sources
 from .build import _compiler
-from .cache import DISCRETIZATION_NUMBER, OBSERVER_NUMBER, _cache_dir
+from .cache import DISCRETIZATION_NUMBER, OBSERVER_NUMBER, QUADRATURE_NUMBER, _cache_dir
 from .spec import c_header, observer_spec
 
 __all__ = ["available", "load", "run_log", "GAIN_ROWS", "build_library", "load_plant", "PlantStepper"]
@@ -81,7 +81,8 @@ def load(n: int) -> ctypes.CDLL:
     lib = ctypes.CDLL(str(path))
     d = ctypes.POINTER(ctypes.c_double)
     lib.nsomo_run_log.restype = ctypes.c_long
-    lib.nsomo_run_log.argtypes = [ctypes.c_long, ctypes.c_long, ctypes.c_int, ctypes.c_int, ctypes.c_int, d, d,
+    lib.nsomo_run_log.argtypes = [ctypes.c_long, ctypes.c_long, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int,
+                                  d, d,
                                   ctypes.POINTER(ctypes.c_int), d, d, d, d, d, ctypes.c_char_p, ctypes.c_long]
     if lib.nsomo_log_joints() != n:
         raise RuntimeError(f"{path} was built for {lib.nsomo_log_joints()} joints, not {n}")
@@ -153,7 +154,8 @@ def run_log(params, dt, subs, tau, p, beta, rho=None) -> np.ndarray:
     out = np.empty((N, B, n))
     err = ctypes.create_string_buffer(512)
     full = int(getattr(params, "residual", "sigma") == "full")
-    rc = lib.nsomo_run_log(N, B, OBSERVER_NUMBER[params.name], DISCRETIZATION_NUMBER[params.discretization], full,
+    rc = lib.nsomo_run_log(N, B, OBSERVER_NUMBER[params.name], DISCRETIZATION_NUMBER[params.discretization],
+                           QUADRATURE_NUMBER[params.quadrature], full,
                            _ptr(gains), _ptr(dt), subs.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
                            *(_ptr(a) for a in arrays), None if rho_arr is None else _ptr(rho_arr), _ptr(out), err,
                            len(err))

@@ -135,13 +135,17 @@ def observer_spec(n: int) -> ModelSpec:
     v += _vec("threshold", "THRESHOLD", n, type=R, causality="parameter", start=1.0, unit="N.m", rule="nonneg",
               description="fixed threshold on |r| when the TVDT is disabled")
     v += _vec("p_hat", "P_HAT", n, type=R, causality="local", unit="N.m.s",
-              description="momentum estimate (GM tustin: its known part)")
+              description="momentum estimate (GM tustin, a quadrature other than 0: its part known before the next "
+              "sample's inputs)")
     v += _vec("sigma", "SIGMA", n, type=R, causality="local", unit="N.m", description="SOMO integral state")
     v.append(Var("observer", "Integer", "parameter", start=3, rule="range", min=1, max=3, group="OBSERVER",
                  description="1 GM, 2 SOMO, 3 NSOMO"))
     v.append(Var("discretization", "Integer", "parameter", start=0, rule="range", min=0, max=3,
                  group="DISCRETIZATION", description="0 euler (eqs. 14-18 explicit), 1 implicit (SOMO, NSOMO), "
-                 "2 exact / 3 tustin (GM); see docs/fmu.md"))
+                 "2 exact (GM, NSOMO) / 3 tustin (GM); see docs/fmu.md"))
+    v.append(Var("quadrature", "Integer", "parameter", start=0, rule="range", min=0, max=2,
+                 group="QUADRATURE", description="how tau, beta, rho enter the momentum over a step: 0 rectangle "
+                 "(the paper's), 1 held-torque (tau held, beta and rho trapezoidal), 2 trapezoid; see docs/fmu.md"))
     all_inputs = tuple(x.name for x in v if x.causality == "input" and x.group in ("P", "Q", "DQ", "DDQ"))
     v.append(Var("collided_link", "Integer", "output", group="COLLIDED_LINK", deps=all_inputs,
                  description="eq. (50): highest flagged joint, 0 = none"))
@@ -154,7 +158,7 @@ def observer_spec(n: int) -> ModelSpec:
                      deps=(f"p[{i + 1}]", f"q[{i + 1}]", f"dq[{i + 1}]", f"ddq[{i + 1}]"),
                      description="indicator eq. (49)"))
     return ModelSpec("nsomo_observer", f"GM/SOMO/NSOMO momentum observer with TVDT detection, {n} joints", n, v,
-                     n_state=3 * n + 4,
+                     n_state=4 * n + 4,
                      sources=("common/fmi2_glue.c", "observer/model.c"))
 
 
