@@ -46,8 +46,8 @@ static void run(int obs, int disc, const char *oname, const char *dname, int use
             model_update_outputs(&m);
             model_do_step(&m, 0.0, h);
             if (rep == 4) {
-                iters += m.st[3 * NJ + 2];
-                if (m.st[3 * NJ + 3] > most) most = m.st[3 * NJ + 3];
+                iters += m.st[ST_INDEX_ITER_SUM];
+                if (m.st[ST_INDEX_ITER_MAX] > most) most = m.st[ST_INDEX_ITER_MAX];
                 if ((k & 1023) == 1023) { /* the slowest block of 1024 steps */
                     const double t1 = now();
                     if ((t1 - tk) / 1024 > worst) worst = (t1 - tk) / 1024;

@@ -21,6 +21,11 @@
 #define QUAD_HELD_TORQUE 1 /* tau held, beta and rho trapezoidal */
 #define QUAD_TRAPEZOID 2
 
+/* model-internal state slots read outside model.c (the bench harness): NSOMO implicit/exact iteration counts of the
+ * last output, over all joints and the most on one joint */
+#define ST_INDEX_ITER_SUM (4 * NJ + 2)
+#define ST_INDEX_ITER_MAX (4 * NJ + 3)
+
 #define N_THETA 5 /* regressor W = [|ddq|, dq^2, |q|, exp(-gamma dq^2), sgn|dq|], eq. (44) */
 
 #endif

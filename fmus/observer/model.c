@@ -45,8 +45,8 @@
 #define ST_PK(i) (m->st[3 * NJ + (i)]) /* quadrature other than rectangle: p^_k, where the next step starts */
 #define ST_INITIALISED (m->st[4 * NJ])
 #define ST_H (m->st[4 * NJ + 1])        /* the last step taken (s), 0 before the first */
-#define ST_ITER_SUM (m->st[4 * NJ + 2]) /* NSOMO implicit: iterations over all joints at the last output */
-#define ST_ITER_MAX (m->st[4 * NJ + 3]) /* ... and the most on one joint */
+#define ST_ITER_SUM (m->st[ST_INDEX_ITER_SUM]) /* NSOMO implicit: iterations over all joints at the last output */
+#define ST_ITER_MAX (m->st[ST_INDEX_ITER_MAX]) /* ... and the most on one joint */
 
 /* the weights of tau_k and of beta_k + rho_k in a step's sample-k part, per quadrature */
 static const double QUAD_WT[3] = {1.0, 1.0, 0.5}, QUAD_WB[3] = {1.0, 0.5, 0.5};
