@@ -155,6 +155,8 @@ def observer_model(params, n: int) -> CompiledModel:
     describes, with its gains; :meth:`CompiledModel.euler` then runs the package's discrete observer."""
     if getattr(params, "discretization", "euler") != "euler":
         raise ValueError("the Modelica blocks are the continuous observers: only discretization='euler' is theirs")
+    if getattr(params, "quadrature", "rectangle") != "rectangle":
+        raise ValueError("the Modelica blocks are the continuous observers: only quadrature='rectangle' is theirs")
     names = {"GM": ("K",), "SOMO": ("T", "Q"), "NSOMO": ("k", "mu", "alpha", "beta", "k2")}[params.name]
     if params.name == "SOMO" and params.residual != "sigma":
         raise ValueError("the Modelica SOMO's tau_ext is sigma (its output u is the full correction)")

@@ -148,5 +148,7 @@ def test_observer_model_takes_the_gains_and_refuses_what_it_is_not():
     assert observer_model(GMParams(K=3.0), 1).rhs(0.0, np.zeros(1), np.array([0.0, 1.0, 0.0, 0.0]))[1][0] == 3.0
     with pytest.raises(ValueError, match="only discretization='euler'"):
         observer_model(NSOMOParams(discretization="implicit"), 2)
+    with pytest.raises(ValueError, match="only quadrature='rectangle'"):
+        observer_model(GMParams(K=3.0, quadrature="held-torque"), 1)
     with pytest.raises(ValueError, match="sigma"):
         observer_model(SOMOParams(residual="full"), 2)
