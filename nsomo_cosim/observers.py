@@ -288,8 +288,12 @@ class MomentumObserver:
 
     def __post_init__(self):
         q = getattr(self.params, "quadrature", "rectangle")
+        # weights of tau_k, of beta_k + rho_k and of u_k in a step's sample-k part; the rest of each is added at
+        # sample k+1 (inputs, in _prior) or at sample k's own correction (u, in _corrected: GM tustin only)
         self._wt, self._wb = QUADRATURES[q]
+        self._wu = 1.0
         self._plain = q == "rectangle"
+        self._needs = f"quadrature {q!r}"  # what makes the output need the sample's inputs, for the message
         if not isinstance(self.n, int | np.integer) or self.n < 1:
             raise ValueError(f"n (number of joints) must be a positive integer, got {self.n!r}")
         for fname in getattr(self.params, "__dataclass_fields__", {}):
@@ -340,12 +344,9 @@ class MomentumObserver:
             self._p_k = self.p_hat
             return self.p_hat
         if tau is None or beta is None:
-            raise ValueError(f"{self.name} quadrature {self.params.quadrature!r}: residual(p, tau, beta[, rho]) needs "
-                             "this sample's tau and beta")
-        rest = (1.0 - self._wt) * np.asarray(tau, dtype=float) - (1.0 - self._wb) * np.asarray(beta, dtype=float)
-        if rho is not None:
-            rest = rest - (1.0 - self._wb) * np.asarray(rho, dtype=float)
-        self._p_k = self.p_hat + self._h * rest
+            raise ValueError(f"{self.name} {self._needs}: residual(p, tau, beta[, rho]) needs this sample's tau and "
+                             "beta")
+        self._p_k = self.p_hat + self._h * _weighted(tau, beta, rho, 1.0 - self._wt, 1.0 - self._wb)
         return self._p_k
 
     def residual(self, p, tau=None, beta=None, rho=None):
@@ -374,7 +375,9 @@ class MomentumObserver:
         return r
 
     def _corrected(self, u):
-        """Hook after the correction (GM tustin keeps its corrected estimate)."""
+        """After the correction: the part ``(1 - wu) h u_k`` of the step that led here (GM tustin's trapezoid)."""
+        if self._wu != 1.0 and self._h is not None:
+            self._p_k = self._p_k + ((1.0 - self._wu) * self._h) * u
 
     def advance(self, tau, beta, h, rho=None):
         """Advance ``p_hat`` (and ``sigma``) from sample k to k+1.
@@ -414,10 +417,7 @@ class MomentumObserver:
 
     def _advance_momentum(self, tau, beta, rho, rate, h):
         """``p_hat_k`` plus the sample-k part of the step's quadrature (the rest is added by :meth:`_prior`)."""
-        w = self._wt * np.asarray(tau, dtype=float) - self._wb * np.asarray(beta, dtype=float) + self._u
-        if rho is not None:
-            w = w - self._wb * np.asarray(rho, dtype=float)
-        return self._p_k + h * w
+        return self._p_k + h * (_weighted(tau, beta, rho, self._wt, self._wb) + self._wu * self._u)
 
     def _advance_extra(self, h):
         pass
@@ -431,6 +431,12 @@ class MomentumObserver:
 
 def _explain_bad(name, value, n):
     check_signal(name, value, n)
+
+
+def _weighted(tau, beta, rho, wt, wb):
+    """``wt tau - wb beta - wb rho`` (``rho`` None: no term): the inputs' share of a step's quadrature."""
+    w = wt * np.asarray(tau, dtype=float) - wb * np.asarray(beta, dtype=float)
+    return w if rho is None else w - wb * np.asarray(rho, dtype=float)
 
 
 class GM(MomentumObserver):
@@ -452,20 +458,10 @@ class GM(MomentumObserver):
     def __init__(self, params: GMParams | None = None, n: int = 2):
         super().__init__(params or GMParams(), n)
         self._kind = self.params.discretization
-        self._plain = self._plain and self._kind != "tustin"
-
-    def _prior(self, tau, beta, rho):
-        if self._kind != "tustin":
-            return super()._prior(tau, beta, rho)
-        if self._h is None:
-            return self.p_hat
-        if tau is None or beta is None:
-            raise ValueError("GM 'tustin': residual(p, tau, beta[, rho]) needs this sample's tau and beta")
-        w = np.asarray(tau, dtype=float) - np.asarray(beta, dtype=float)
-        if rho is not None:
-            w = w - np.asarray(rho, dtype=float)
-        self._P = self.p_hat + (0.5 * self._h) * w
-        return self._P
+        if self._kind == "tustin":  # the trapezoid on every input and on u (its quadrature is the rectangle)
+            self._wt = self._wb = self._wu = 0.5
+            self._plain = False
+            self._needs = "'tustin'"
 
     def _correction(self, ptilde):
         K, h = self.params.K, self._h
@@ -476,15 +472,6 @@ class GM(MomentumObserver):
         else:
             u = (K / (1.0 + 0.5 * h * K)) * ptilde
         return u, u
-
-    def _corrected(self, u):  # tustin: p_hat_k = P_k + (h/2) u_k, the state the trapezoid continues from
-        if self._kind == "tustin":
-            self._p_k = self.p_hat if self._h is None else self._P + (0.5 * self._h) * u
-
-    def _advance_momentum(self, tau, beta, rho, rate, h):
-        if self._kind != "tustin":
-            return super()._advance_momentum(tau, beta, rho, rate, h)
-        return self._p_k + (0.5 * h) * rate  # the known part P_{k+1} - (h/2) w_{k+1}
 
 
 class SOMO(MomentumObserver):

@@ -17,6 +17,7 @@ so that without external torque ``d p_tilde/dt = law(p_tilde)`` (see
 from __future__ import annotations
 
 import math
+from functools import cache
 
 import numpy as np
 
@@ -132,6 +133,12 @@ def nrl(S, k, mu, alpha, beta, k2=1.0, *, validate=True):
     return -nrl_gain(a, k, mu, alpha) * (a ** (1.0 - beta) + k2 * a ** (1.0 + beta)) * np.sign(S)
 
 
+def _broadcast(*arrays):
+    """The arguments as float arrays broadcast to one shape."""
+    shape = np.broadcast_shapes(*(np.shape(a) for a in arrays))
+    return tuple(np.broadcast_to(np.asarray(a, dtype=float), shape) for a in arrays)
+
+
 #: iteration cap of :func:`nrl_implicit` (Newton with bisection fallback; the C copy uses the same)
 NRL_IMPLICIT_MAX_ITER = 60
 #: :func:`nrl_implicit` stops once a Newton step in ``ln a`` is below this (the next error is its square)
@@ -175,10 +182,8 @@ def nrl_implicit(c, h, k, mu, alpha, beta, k2=1.0):
     iterations : ndarray of int
         Newton/bisection iterations per entry (0 where ``c = 0``).
     """
-    c = np.asarray(c, dtype=float)
-    shape = np.broadcast_shapes(c.shape, *(np.shape(x) for x in (k, mu, alpha, beta, k2)))
-    c = np.broadcast_to(c, shape)
-    k, mu, alpha, beta, k2 = (np.broadcast_to(np.asarray(x, dtype=float), shape) for x in (k, mu, alpha, beta, k2))
+    c, k, mu, alpha, beta, k2 = _broadcast(c, k, mu, alpha, beta, k2)
+    shape = c.shape
     pos = c > 0.0
     lc = np.log(np.where(pos, c, 1.0))
     lhk = np.log(h * k)
@@ -224,25 +229,31 @@ def nrl_implicit(c, h, k, mu, alpha, beta, k2=1.0):
     return a, phi, iterations
 
 
-#: Gauss-Legendre nodes of :func:`nrl_reaching_time` (the C copy computes the same rule)
+#: Gauss-Legendre nodes of :func:`nrl_reaching_time` (the C copy holds the same rule as a table)
 NRL_TIME_NODES = 32
 #: the NRL's gain term ``exp(-alpha |S|)`` is dropped beyond ``alpha |S| = NRL_TIME_CUT`` (below 4e-18 there)
 NRL_TIME_CUT = 40.0
 
 
+@cache
 def _gauss_legendre_01(n=NRL_TIME_NODES):
+    """The ``n``-point Gauss-Legendre rule on ``[0, 1]`` (nodes, weights), computed once."""
     x, w = np.polynomial.legendre.leggauss(n)
     return 0.5 * (x + 1.0), 0.5 * w
 
 
-def _nrl_angle_integral(theta, alpha, beta, k2, nodes):
-    """``int_0^theta E`` with ``E(t) = exp(-alpha (tan t / sqrt k2)^(1/beta))`` (see :func:`nrl_reaching_time`)."""
-    v, w = nodes
-    r = np.sqrt(k2)
+def _nrl_E(theta, alpha, beta, r):
+    """``E(t) = exp(-alpha (tan t / r)^(1/beta))``, ``r = sqrt(k2)`` (see :func:`nrl_reaching_time`)."""
+    return np.exp(-alpha * (np.tan(theta) / r) ** (1.0 / beta))
+
+
+def _nrl_I(theta, mu, alpha, beta, r):
+    """``I(t) = mu t + (1 - mu) int_0^t E``: the reaching time in units of ``1/(k beta r)``."""
+    v, w = _gauss_legendre_01()
     top = np.minimum(theta, np.arctan(r * (NRL_TIME_CUT / alpha) ** beta))
     th = top[..., None] * v ** 3  # t = top v^3 smooths the t^(1/beta) behaviour of E at 0
-    E = np.exp(-alpha[..., None] * (np.tan(th) / r[..., None]) ** (1.0 / beta[..., None]))
-    return np.sum(w * E * 3.0 * v * v, axis=-1) * top
+    E = _nrl_E(th, alpha[..., None], beta[..., None], r[..., None])
+    return mu * theta + (1.0 - mu) * np.sum(w * E * 3.0 * v * v, axis=-1) * top
 
 
 def nrl_reaching_time(x, k, mu, alpha, beta, k2=1.0):
@@ -258,13 +269,9 @@ def nrl_reaching_time(x, k, mu, alpha, beta, k2=1.0):
     ``k2`` large (2e-6 at ``alpha = 0.1``, ``k2 = 1``; 5e-5 at ``alpha = 0.1``, ``k2 = 10``, ``beta = 0.2``).
     :func:`nrl_exact` is then the exact flow of this ``T``: still monotone, never overshooting.
     """
-    x = np.asarray(x, dtype=float)
-    shape = np.broadcast_shapes(x.shape, *(np.shape(a) for a in (k, mu, alpha, beta, k2)))
-    x, k, mu, alpha, beta, k2 = (np.broadcast_to(np.asarray(a, dtype=float), shape)
-                                 for a in (x, k, mu, alpha, beta, k2))
+    x, k, mu, alpha, beta, k2 = _broadcast(x, k, mu, alpha, beta, k2)
     r = np.sqrt(k2)
-    Th = np.arctan(r * x ** beta)
-    return (mu * Th + (1.0 - mu) * _nrl_angle_integral(Th, alpha, beta, k2, _gauss_legendre_01())) / (k * beta * r)
+    return _nrl_I(np.arctan(r * x ** beta), mu, alpha, beta, r) / (k * beta * r)
 
 
 def nrl_exact(c, h, k, mu, alpha, beta, k2=1.0):
@@ -281,26 +288,22 @@ def nrl_exact(c, h, k, mu, alpha, beta, k2=1.0):
 
     Returns ``(a, phi, iterations)`` as :func:`nrl_implicit` does, ``phi = (c - a)/h`` the mean correction.
     """
-    c = np.asarray(c, dtype=float)
-    shape = np.broadcast_shapes(c.shape, *(np.shape(x) for x in (k, mu, alpha, beta, k2)))
-    c, k, mu, alpha, beta, k2 = (np.broadcast_to(np.asarray(x, dtype=float), shape)
-                                 for x in (c, k, mu, alpha, beta, k2))
-    nodes = _gauss_legendre_01()
+    c, k, mu, alpha, beta, k2 = _broadcast(c, k, mu, alpha, beta, k2)
     r = np.sqrt(k2)
     H = h * k * beta * r  # the step in units of I
     Tc = np.arctan(r * c ** beta)
-    target = mu * Tc + (1.0 - mu) * _nrl_angle_integral(Tc, alpha, beta, k2, nodes) - H
-    active = (c > 0.0) & (target > 0.0)
-    th = np.where(active, np.maximum(Tc - H / mu, 0.0), 0.0)
-    iterations = np.zeros(shape, dtype=int)
+    target = _nrl_I(Tc, mu, alpha, beta, r) - H
+    moving = (c > 0.0) & (target > 0.0)  # else the sliding set is reached inside the step
+    active = moving.copy()
+    th = np.where(moving, np.maximum(Tc - H / mu, 0.0), 0.0)
+    iterations = np.zeros(c.shape, dtype=int)
     for _ in range(NRL_IMPLICIT_MAX_ITER):
         if not active.any():
             break
-        G = mu * th + (1.0 - mu) * _nrl_angle_integral(th, alpha, beta, k2, nodes) - target
-        dI = mu + (1.0 - mu) * np.exp(-alpha * (np.tan(th) / r) ** (1.0 / beta))
-        step = np.where(active, -G / dI, 0.0)
+        G = _nrl_I(th, mu, alpha, beta, r) - target
+        step = np.where(active, -G / (mu + (1.0 - mu) * _nrl_E(th, alpha, beta, r)), 0.0)
         th = np.minimum(th + step, Tc)
         iterations += active
         active &= np.abs(step) > 1e-15
-    a = np.where((c > 0.0) & (target > 0.0), (np.tan(th) / r) ** (1.0 / beta), 0.0)
+    a = np.where(moving, (np.tan(th) / r) ** (1.0 / beta), 0.0)
     return a, (c - a) / h, iterations

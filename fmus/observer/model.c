@@ -16,7 +16,7 @@
  * the reaching time T by 32-point Gauss-Legendre (reaching_laws.nrl_exact). The schemes other than "euler" need h when the outputs
  * are computed, before fmi2DoStep tells it: they use the step that led to this time (0 before the
  * first step, when p~ = 0 and every correction is 0). The state then holds, per joint, sigma+ (SOMO)
- * or the corrected p^_k (GM tustin), and the last step.
+ * and, for a split step (a quadrature other than the rectangle, GM tustin), p^_k; and the last step.
  *
  * Detection: delta = clip(W, w_min, w_max) theta (eq. 44; the features clipped to their identified
  * range), envelope [delta - v_lower, delta + v_upper] (eq. 46),
@@ -41,15 +41,29 @@
 
 #define ST_U(i) (m->st[(i)])
 #define ST_SGN(i) (m->st[NJ + (i)])
-#define ST_X(i) (m->st[2 * NJ + (i)]) /* SOMO implicit: sigma+; GM tustin: the corrected p^_k */
-#define ST_PK(i) (m->st[3 * NJ + (i)]) /* quadrature other than rectangle: p^_k, where the next step starts */
+#define ST_X(i) (m->st[2 * NJ + (i)]) /* SOMO implicit: sigma+ */
+#define ST_PK(i) (m->st[3 * NJ + (i)]) /* a split step (quadrature, GM tustin): p^_k, where the next step starts */
 #define ST_INITIALISED (m->st[4 * NJ])
 #define ST_H (m->st[4 * NJ + 1])        /* the last step taken (s), 0 before the first */
 #define ST_ITER_SUM (m->st[ST_INDEX_ITER_SUM]) /* NSOMO implicit: iterations over all joints at the last output */
 #define ST_ITER_MAX (m->st[ST_INDEX_ITER_MAX]) /* ... and the most on one joint */
 
-/* the weights of tau_k and of beta_k + rho_k in a step's sample-k part, per quadrature */
+/* The weights of tau_k, of beta_k + rho_k and of u_k in a step's sample-k part (nsomo_cosim.observers): per
+ * quadrature, and GM tustin's trapezoid on every input and on u (whose quadrature is the rectangle). The rest of
+ * the inputs' share is added at the outputs of sample k+1, the rest of u's at sample k's own correction. Returns
+ * whether the step is split so (else p^ + h (tau - beta + u - rho), the rectangle). */
 static const double QUAD_WT[3] = {1.0, 1.0, 0.5}, QUAD_WB[3] = {1.0, 0.5, 0.5};
+static int step_weights(const ModelInstance *m, double *wt, double *wb, double *wu) {
+    const int quad = m->iv[IX_QUADRATURE];
+    if (m->iv[IX_OBSERVER] == OBS_GM && m->iv[IX_DISCRETIZATION] == DISC_TUSTIN) {
+        *wt = *wb = *wu = 0.5;
+        return 1;
+    }
+    *wt = QUAD_WT[quad];
+    *wb = QUAD_WB[quad];
+    *wu = 1.0;
+    return quad != QUAD_RECTANGLE;
+}
 
 #define NRL_IMPLICIT_MAX_ITER 60 /* as in nsomo_cosim.reaching_laws */
 #define NRL_IMPLICIT_TOL 1e-9
@@ -96,61 +110,58 @@ static double nrl_implicit(double c, double h, double k, double mu, double alpha
     return z;
 }
 
-/* Gauss-Legendre rule on [0, 1] with NRL_TIME_NODES points (numpy's leggauss to round-off): Newton on P_n from
- * the Tricomi start, computed once. */
+/* The 32-point Gauss-Legendre rule on [0, 1] of nsomo_cosim.reaching_laws (numpy's leggauss, to 17 digits): a
+ * constant table, so instances in several threads share nothing they write. */
 #define NRL_TIME_NODES 32 /* as in nsomo_cosim.reaching_laws */
 #define NRL_TIME_CUT 40.0
-static double GL_V[NRL_TIME_NODES], GL_W[NRL_TIME_NODES];
-static int gl_ready = 0;
+static const double GL_V[NRL_TIME_NODES] = {
+    0.0013680690752592151, 0.0071942442273658092, 0.017618872206246805, 0.032546962031130167,
+    0.051839422116973954, 0.075316193133715015, 0.10275810201602881, 0.13390894062985514,
+    0.16847786653489238, 0.20614212137961885, 0.24655004553388532, 0.28932436193468236,
+    0.33406569885893617, 0.38035631887393145, 0.42776401920860174, 0.47584616715613082,
+    0.52415383284386918, 0.57223598079139826, 0.61964368112606849, 0.66593430114106389,
+    0.71067563806531764, 0.75344995446611462, 0.79385787862038115, 0.83152213346510762,
+    0.86609105937014486, 0.89724189798397114, 0.92468380686628504, 0.94816057788302599,
+    0.96745303796886983, 0.98238112779375319, 0.99280575577263419, 0.99863193092474078};
+static const double GL_W[NRL_TIME_NODES] = {
+    0.0035093050047352529, 0.0081371973654528716, 0.012696032654631012, 0.017136931456510882,
+    0.021417949011113418, 0.025499029631188046, 0.029342046739267783, 0.032911111388180841,
+    0.036172897054424169, 0.039096947893535114, 0.041655962113473353, 0.043826046502201892,
+    0.04558693934788189, 0.046922199540402255, 0.047819360039637354, 0.04827004425736383,
+    0.04827004425736383, 0.047819360039637354, 0.046922199540402255, 0.04558693934788189,
+    0.043826046502201892, 0.041655962113473353, 0.039096947893535114, 0.036172897054424169,
+    0.032911111388180841, 0.029342046739267783, 0.025499029631188046, 0.021417949011113418,
+    0.017136931456510882, 0.012696032654631012, 0.0081371973654528716, 0.0035093050047352529};
 
-static void gauss_legendre_01(void) {
-    const int n = NRL_TIME_NODES;
-    for (int i = 0; i < n; ++i) {
-        double x = cos(3.14159265358979323846 * (i + 0.75) / (n + 0.5)), dp = 1.0;
-        for (int it = 0; it < 100; ++it) {
-            double p0 = 1.0, p1 = x;
-            for (int j = 2; j <= n; ++j) {
-                const double p2 = ((2.0 * j - 1.0) * x * p1 - (j - 1.0) * p0) / j;
-                p0 = p1;
-                p1 = p2;
-            }
-            dp = n * (x * p1 - p0) / (x * x - 1.0);
-            const double dx = p1 / dp;
-            x -= dx;
-            if (fabs(dx) < 1e-16) break;
-        }
-        GL_V[n - 1 - i] = 0.5 * (x + 1.0);
-        GL_W[n - 1 - i] = 1.0 / ((1.0 - x * x) * dp * dp); /* 2/((1-x^2) P'^2), halved for [0, 1] */
-    }
-    gl_ready = 1;
+/* E(t) = exp(-alpha (tan t / r)^(1/beta)), r = sqrt(k2): reaching_laws._nrl_E */
+static double nrl_E(double theta, double alpha, double beta, double r) {
+    return exp(-alpha * pow(tan(theta) / r, 1.0 / beta));
 }
 
-/* int_0^theta exp(-alpha (tan t / r)^(1/beta)) dt: nsomo_cosim.reaching_laws._nrl_angle_integral */
-static double nrl_angle_integral(double theta, double alpha, double beta, double r) {
+/* I(t) = mu t + (1 - mu) int_0^t E: reaching_laws._nrl_I */
+static double nrl_I(double theta, double mu, double alpha, double beta, double r) {
     const double top = fmin(theta, atan(r * pow(NRL_TIME_CUT / alpha, beta)));
     double s = 0.0;
     for (int j = 0; j < NRL_TIME_NODES; ++j) {
-        const double v = GL_V[j], th = top * (v * v * v);
-        s += GL_W[j] * exp(-alpha * pow(tan(th) / r, 1.0 / beta)) * 3.0 * v * v;
+        const double v = GL_V[j];
+        s += GL_W[j] * nrl_E(top * (v * v * v), alpha, beta, r) * 3.0 * v * v;
     }
-    return s * top;
+    return mu * theta + (1.0 - mu) * (s * top);
 }
 
 /* |e+| after the NRL's flow over h from c > 0, and the mean correction (c - a)/h: reaching_laws.nrl_exact */
 static double nrl_exact(double c, double h, double k, double mu, double alpha, double beta, double k2, double *phi,
                         int *iterations) {
-    if (!gl_ready) gauss_legendre_01();
     const double r = sqrt(k2), H = h * k * beta * r;
     const double Tc = atan(r * pow(c, beta));
-    const double target = mu * Tc + (1.0 - mu) * nrl_angle_integral(Tc, alpha, beta, r) - H;
+    const double target = nrl_I(Tc, mu, alpha, beta, r) - H;
     int it = 0;
     double a = 0.0;
     if (target > 0.0) {
         double th = fmax(Tc - H / mu, 0.0);
         while (it < NRL_IMPLICIT_MAX_ITER) {
-            const double G = mu * th + (1.0 - mu) * nrl_angle_integral(th, alpha, beta, r) - target;
-            const double dI = mu + (1.0 - mu) * exp(-alpha * pow(tan(th) / r, 1.0 / beta));
-            const double step = -G / dI;
+            const double G = nrl_I(th, mu, alpha, beta, r) - target;
+            const double step = -G / (mu + (1.0 - mu) * nrl_E(th, alpha, beta, r));
             th = fmin(th + step, Tc);
             ++it;
             if (!(fabs(step) > 1e-15)) break;
@@ -212,33 +223,29 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     const double gamma = m->r[VR_GAMMA];
     const int disc = m->iv[IX_DISCRETIZATION];
     const double h = ST_H; /* the step that led here; 0 before the first */
-    const int quad = m->iv[IX_QUADRATURE];
-    const double rt = 1.0 - QUAD_WT[quad], rb = 1.0 - QUAD_WB[quad];
+    double wt, wb, wu;
+    const int split = step_weights(m, &wt, &wb, &wu);
     int last = 0, iter_sum = 0, iter_max = 0;
     for (int i = 0; i < NJ; ++i) {
         const double p = m->r[VR_P + i];
         double phat = ST_INITIALISED ? m->r[VR_P_HAT + i] : p; /* p^_0 = p_0 */
-        if (quad != QUAD_RECTANGLE) { /* the rest of the step's quadrature, from this sample's inputs */
+        if (split) { /* the rest of the inputs' share of the step, from this sample's inputs */
             if (h > 0.0)
-                phat = phat + h * (rt * m->r[VR_TAU + i] - rb * m->r[VR_BETA + i] - rb * m->r[VR_RHO + i]);
+                phat = phat + h * ((1.0 - wt) * m->r[VR_TAU + i] - (1.0 - wb) * m->r[VR_BETA + i] -
+                                   (1.0 - wb) * m->r[VR_RHO + i]);
             ST_PK(i) = phat;
         }
-        double pt = p - phat;
+        const double pt = p - phat;
         double s_ = sgn(pt);
         double u, r;
         if (obs == OBS_GM) {
             const double K = m->r[VR_GM_K + i];
-            if (disc == DISC_TUSTIN && h > 0.0) {
-                const double prior = phat + (0.5 * h) * (m->r[VR_TAU + i] - m->r[VR_BETA + i] - m->r[VR_RHO + i]);
-                pt = p - prior;
+            if (disc == DISC_TUSTIN && h > 0.0)
                 u = (K / (1.0 + 0.5 * h * K)) * pt;
-                ST_X(i) = prior + (0.5 * h) * u;
-            } else if (disc == DISC_EXACT && h > 0.0) {
+            else if (disc == DISC_EXACT && h > 0.0)
                 u = (-expm1(-K * h) / h) * pt;
-            } else {
+            else
                 u = K * pt;
-                if (disc == DISC_TUSTIN) ST_X(i) = phat; /* before the first step: the trapezoid starts at p^_0 */
-            }
             r = u;
         } else if (obs == OBS_SOMO) {
             const double sigma = m->r[VR_SIGMA + i];
@@ -286,6 +293,7 @@ fmi2Status model_update_outputs(ModelInstance *m) {
         }
         ST_U(i) = u;
         ST_SGN(i) = s_;
+        if (split && wu != 1.0 && h > 0.0) ST_PK(i) = ST_PK(i) + ((1.0 - wu) * h) * u; /* GM tustin's u at sample k */
         m->r[VR_TAU_EXT + i] = r;
         /* detection, eq. (49) */
         int hit;
@@ -330,17 +338,16 @@ fmi2Status model_do_step(ModelInstance *m, double t, double h) {
         }
         ST_INITIALISED = 1.0;
     }
-    const int somo = obs == OBS_SOMO, tustin = obs == OBS_GM && disc == DISC_TUSTIN;
-    const int quad = m->iv[IX_QUADRATURE];
-    const double wt = QUAD_WT[quad], wb = QUAD_WB[quad];
+    const int somo = obs == OBS_SOMO;
+    double wt, wb, wu;
+    const int split = step_weights(m, &wt, &wb, &wu);
     for (int i = 0; i < NJ; ++i) {
-        if (quad != QUAD_RECTANGLE) {
-            m->r[VR_P_HAT + i] = ST_PK(i) + h * (wt * m->r[VR_TAU + i] - wb * m->r[VR_BETA + i] + ST_U(i) -
-                                                 wb * m->r[VR_RHO + i]);
-        } else {
-            const double rate = m->r[VR_TAU + i] - m->r[VR_BETA + i] + ST_U(i) - m->r[VR_RHO + i];
-            m->r[VR_P_HAT + i] = tustin ? ST_X(i) + (0.5 * h) * rate : m->r[VR_P_HAT + i] + h * rate;
-        }
+        if (split)
+            m->r[VR_P_HAT + i] = ST_PK(i) + h * ((wt * m->r[VR_TAU + i] - wb * m->r[VR_BETA + i] -
+                                                  wb * m->r[VR_RHO + i]) + wu * ST_U(i));
+        else
+            m->r[VR_P_HAT + i] = m->r[VR_P_HAT + i] + h * (m->r[VR_TAU + i] - m->r[VR_BETA + i] + ST_U(i) -
+                                                           m->r[VR_RHO + i]);
         if (somo)
             m->r[VR_SIGMA + i] = disc == DISC_IMPLICIT ? ST_X(i) : m->r[VR_SIGMA + i] + h * m->r[VR_SOMO_Q + i] * ST_SGN(i);
     }
