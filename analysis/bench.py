@@ -28,7 +28,8 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
            "fmu_step_us_n7": 15.0, "rtf_paper2dof_python": 20.0, "rtf_paper2dof_compiled": 100.0,
            "rtf_panda": 3.0, "memory_offline_1h_gb": 2.0,
            "model_terms_us_per_sample": 5.0, "model_terms_ratio_to_pinocchio_cpp": 2.0,
-           "panda_step_ratio_to_pybullet": 3.0}
+           "panda_step_ratio_to_pybullet": 3.0, "panda_step_ratio_to_pybullet_in_run": 3.0,
+           "offline_panda_log_wall_s": 3.0}
 
 
 def _stats(samples, unit):
@@ -277,6 +278,15 @@ def bench_rtf(quick):
             two_dof.simulate(cfg, progress=False, backend=backend)
             walls.append(time.perf_counter() - t0)
         res[f"paper2dof_{backend}"] = _stats([t_final / w for w in walls], "simulated s per wall s")
+    walls = []  # the same loop with every block stepped (no open-loop tail run after the loop): the difference
+    for _ in range(1 if quick else 3):
+        cfg = two_dof.load_config(t_final=t_final)
+        m = two_dof.build_master(cfg)
+        t0 = time.perf_counter()
+        m.run(cfg.t_final, record=["plant.q", "gm.tau_ext", "somo.tau_ext", "nsomo.tau_ext"], progress=False,
+              defer=False)
+        walls.append(time.perf_counter() - t0)
+    res["paper2dof_python_every_block_stepped"] = _stats([t_final / w for w in walls], "simulated s per wall s")
     # 100 seeds in one batch
     cfg = two_dof.load_config(t_final=2.0 if quick else 20.0, seeds=10 if quick else 100)
     t0 = time.perf_counter()
@@ -292,6 +302,7 @@ def bench_rtf(quick):
         m.run(tf, record=["nsomo.tau_ext", "plant.tau_ext"], progress=False)
         wall = time.perf_counter() - t0
         res["panda_sine_3_observers"] = _stats([tf / wall], "simulated s per wall s")
+        own = m.blocks["plant"].physics_s / m.blocks["plant"].steps * 1e6  # its stepSimulation calls, this run
         # the floors, on the same world (arm from its start posture, the bottle): PyBullet's step alone, and the
         # least a torque-driven loop calls per step (torques in, step, joint states and contacts out)
         plant = m.blocks["plant"]
@@ -314,7 +325,8 @@ def bench_rtf(quick):
             plant.terminate()
         step_us = wall / (tf / m.h) * 1e6
         res.update(panda_us_per_step=step_us, **floors, panda_over_pybullet_step=step_us / floors["pybullet_step_us"],
-                   panda_over_pybullet_torque_loop=step_us / floors["pybullet_torque_loop_us"])
+                   panda_over_pybullet_torque_loop=step_us / floors["pybullet_torque_loop_us"],
+                   pybullet_step_in_run_us=own, panda_over_pybullet_step_in_run=step_us / own)
     return res
 
 
@@ -349,6 +361,35 @@ def bench_memory(quick):
         peak_kb = usage.ru_maxrss
     return {"log_s": seconds, "samples": int(t.size), "joints": 7, "peak_rss_gb": peak_kb * 1024 / 1e9,
             "wall_s": wall, "command": "nsomo-cosim offline run --urdf panda.urdf --log log.csv --out DIR"}
+
+
+def bench_offline_panda_log(quick):
+    """``nsomo-cosim offline run --identify`` on the packaged real Panda log (20 544 samples, 7 joints, three
+    observers, TVDT identification, figure), as a user runs it: a fresh process each time, wall time from
+    start to exit (imports included)."""
+    import sys
+
+    from nsomo_cosim.logs import write_log
+    from plants.panda.gaz_log import gaz_dir, load_gaz_log
+    from plants.panda.urdf import load_parameters, write_urdf
+
+    log = load_gaz_log()
+    walls = []
+    with tempfile.TemporaryDirectory(prefix="nsomo-bench-offline-") as d:
+        d = Path(d)
+        write_log(d / "log.csv", log.t, log.q, log.dq, log.tau)
+        urdf = write_urdf(d / "panda.urdf", load_parameters(gaz_dir() / "parameters.json"), collision="none")
+        code = "from analysis.cli import console; console()"  # what the nsomo-cosim executable runs
+        for i in range(1 if quick else 5):
+            t0 = time.perf_counter()
+            p = subprocess.run([sys.executable, "-c", code, "offline", "run", "--urdf", str(urdf), "--log",
+                                str(d / "log.csv"), "--out", str(d / f"out{i}"), "--identify"],
+                               capture_output=True, text=True)
+            walls.append(time.perf_counter() - t0)
+            if p.returncode != 0:
+                raise RuntimeError(f"offline run failed: {p.stderr.strip().splitlines()[-1:]}")
+    return {"wall_s": _stats(walls, "s"), "samples": int(log.t.size), "joints": 7,
+            "command": "nsomo-cosim offline run --urdf panda.urdf --log log.csv --out DIR --identify"}
 
 
 def bench_engines(quick):
@@ -413,7 +454,8 @@ def run_bench(out, quick=False):
     sections = {"observer_step_us": bench_observers, "c_step_ns": bench_c, "log_c_ns_per_sample": bench_log_c,
                 "model_terms": bench_terms,
                 "fmu_step_us": bench_fmu, "rtf": bench_rtf,
-                "master_vs_engine": bench_engines, "scaling": bench_scaling, "memory_offline": bench_memory}
+                "master_vs_engine": bench_engines, "scaling": bench_scaling, "memory_offline": bench_memory,
+                "offline_panda_log": bench_offline_panda_log}
     errors = {}
     for key, fn in sections.items():
         try:  # one failing section is recorded and reported; the others still run and the JSON is written
@@ -446,12 +488,16 @@ def run_bench(out, quick=False):
                 "model_terms_us_per_sample": get("model_terms", "compiled_us_per_sample"),
                 "model_terms_ratio_to_pinocchio_cpp": result["model_terms"].get("ratio_compiled_to_pinocchio_cpp",
                                                                                 float("nan")),
-                "panda_step_ratio_to_pybullet": result["rtf"].get("panda_over_pybullet_step", float("nan"))}
+                "panda_step_ratio_to_pybullet": result["rtf"].get("panda_over_pybullet_step", float("nan")),
+                "panda_step_ratio_to_pybullet_in_run": result["rtf"].get("panda_over_pybullet_step_in_run",
+                                                                         float("nan")),
+                "offline_panda_log_wall_s": get("offline_panda_log", "wall_s")}
     lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
                        "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",
                        "log_c_nsomo_ns_per_sample_n7", "log_c_gm_ns_per_sample_n2", "memory_offline_1h_gb",
                        "model_terms_us_per_sample", "model_terms_ratio_to_pinocchio_cpp",
-                       "panda_step_ratio_to_pybullet"}
+                       "panda_step_ratio_to_pybullet", "panda_step_ratio_to_pybullet_in_run",
+                       "offline_panda_log_wall_s"}
     result["targets"] = {k: {"target": TARGETS[k], "measured": v,
                              "met": bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
                              "ratio_measured_to_target": v / TARGETS[k]} for k, v in measured.items()}

@@ -137,5 +137,19 @@ def main(argv=None) -> int:
 USER_ERRORS = (ValueError, OSError, RuntimeError, ArithmeticError)
 
 
+def console() -> None:  # pragma: no cover - the executable; tests call main()
+    """The ``nsomo-cosim`` executable: :func:`main`, then the exit handlers, the streams flushed, and an
+    immediate exit. Every file a command writes is closed by then; what is skipped is the interpreter's
+    teardown of every loaded module (scipy, matplotlib, Pinocchio, casadi), about 0.3 s of a short
+    command's wall time on this project's 2-core machine."""
+    import atexit
+
+    code = main()
+    atexit._run_exitfuncs()  # what the interpreter runs at exit: temporary folders' finalizers, tqdm, logging
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console()

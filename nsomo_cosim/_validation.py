@@ -68,10 +68,11 @@ def check_joint_vector(name, value, n=None):
 
 def check_signal(name, value, n):
     """Check a joint signal of shape ``(..., n)`` with finite entries."""
-    arr = as_float_array(name, value)
+    # a float64 array (the usual case, on every step of a block) skips the conversion
+    arr = value if type(value) is np.ndarray and value.dtype.char == "d" else as_float_array(name, value)
     if arr.ndim == 0 or arr.shape[-1] != n:
         raise ValueError(f"signal {name} must have shape (..., {n}), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))
         raise ValueError(f"signal {name} contains NaN or inf (first at index {tuple(int(i) for i in bad[0])})")
     return arr

@@ -62,6 +62,28 @@ class Block:
     def terminate(self) -> None:
         """Release resources (files, FMU instances, physics servers)."""
 
+    def run_trajectory(self, t: np.ndarray, u: dict) -> dict | None:
+        """The outputs over a whole run from the inputs' whole trajectories, or ``None`` (the default).
+
+        A block that overrides this may be run once, after the loop, instead of being stepped: the
+        :class:`~nsomo_cosim.master.Master` does so for a block none of whose outputs reaches a stepped block
+        (an observer, its model terms, a sensor that feeds only them). ``setup`` has been called before.
+
+        Parameters
+        ----------
+        t : ndarray, shape (N + 1,)
+            The communication points (s).
+        u : dict[str, ndarray]
+            Every input, shape ``(N + 1, ...)``: row ``k`` is the value set at ``t_k``.
+
+        Returns
+        -------
+        dict[str, ndarray]
+            Every output, shape ``(N + 1, ...)``: row ``k`` is what ``evaluate(t_k)`` gives when the block is
+            stepped through the same inputs (to round-off where a compiled path is used).
+        """
+        return None
+
     # -- helpers -----------------------------------------------------------------
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r}>"

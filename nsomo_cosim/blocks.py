@@ -8,6 +8,7 @@ Plants are blocks too; they live in the top-level ``plants`` package.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ from ._validation import check_finite, check_nonnegative, check_positive
 from .block import Block
 from .detection import isolate
 from .disturbances import JointProfiles
-from .observers import MomentumObserver
+from .observers import MomentumObserver, run_observer
 from .robot_model import RobotModel
 
 __all__ = [
@@ -85,13 +86,15 @@ class _NoiseStream:
         self._buf = None
         self._i = chunk
 
+    def next_chunk(self) -> np.ndarray:
+        """The next ``chunk`` draws at once, shape ``(chunk, B, n_signals, n)``."""
+        return np.stack([r.uniform(-1.0, 1.0, size=(self.chunk, self.n_signals, self.n)) for r in self.rngs],
+                        axis=1)
+
     def next(self) -> np.ndarray:
         """Unit-bound noise, shape ``(B, n_signals, n)``."""
         if self._i >= self.chunk:
-            self._buf = np.stack(
-                [r.uniform(-1.0, 1.0, size=(self.chunk, self.n_signals, self.n)) for r in self.rngs],
-                axis=1,
-            )
+            self._buf = self.next_chunk()
             self._i = 0
         out = self._buf[self._i]
         self._i += 1
@@ -138,11 +141,22 @@ class Sensor(Block):
         if not self.batch:
             e = e[0]
         for i, (src, dst) in enumerate(zip(self.inputs, self.outputs, strict=True)):
-            x = self.u[src] + e[..., i, :]
-            res = self._res[i]
-            if np.any(res > 0):
-                x = np.where(res > 0, np.round(x / np.where(res > 0, res, 1.0)) * res, x)
-            self.y[dst] = x
+            self.y[dst] = self._measure(i, self.u[src] + e[..., i, :])
+
+    def _measure(self, i, x):
+        res = self._res[i]
+        if np.any(res > 0):
+            x = np.where(res > 0, np.round(x / np.where(res > 0, res, 1.0)) * res, x)
+        return x
+
+    def run_trajectory(self, t, u):
+        """The whole run at once: the same draws as stepping (chunk by chunk), so bitwise the same signals."""
+        e = np.concatenate([self._noise.next_chunk() for _ in range(-(-t.shape[0] // self._noise.chunk))])
+        e = e[:t.shape[0]] * self._bounds  # (N + 1, B, 3, n)
+        if not self.batch:
+            e = e[:, 0]
+        return {dst: self._measure(i, u[src] + e[..., i, :])
+                for i, (src, dst) in enumerate(zip(self.inputs, self.outputs, strict=True))}
 
 
 class ModelTerms(Block):
@@ -157,12 +171,21 @@ class ModelTerms(Block):
     outputs = ("p", "beta")
     feedthrough = True
 
-    def __init__(self, name, model: RobotModel):
+    def __init__(self, name, model: RobotModel, backend: str = "auto"):
         super().__init__(name)
+        if backend not in ("python", "c", "auto"):
+            raise ValueError(f"{name}: backend must be 'python', 'c' or 'auto', got {backend!r}")
         self.model = model
+        self.backend = backend
 
     def evaluate(self, t):
         self.y["p"], self.y["beta"] = self.model.terms(self.u["q"], self.u["dq"])
+
+    def run_trajectory(self, t, u):
+        """Every sample in one call of the model's terms with this block's ``backend`` (``"auto"``: the
+        compiled terms of a URDF where they apply, equal to the per-sample Pinocchio path to 1e-10)."""
+        p, beta = self.model.terms(u["q"], u["dq"], backend=self.backend)
+        return {"p": p, "beta": beta}
 
 
 class ObserverBlock(Block):
@@ -179,9 +202,12 @@ class ObserverBlock(Block):
     feedthrough = True
     input_defaults = {"rho": 0.0}
 
-    def __init__(self, name, observer: MomentumObserver):
+    def __init__(self, name, observer: MomentumObserver, backend: str = "auto"):
         super().__init__(name)
+        if backend not in ("python", "c", "auto"):
+            raise ValueError(f"{name}: backend must be 'python', 'c' or 'auto', got {backend!r}")
         self.observer = observer
+        self.backend = backend
         self._same_instant = observer.output_needs_inputs  # r_k depends on tau_k, beta_k, rho_k too
 
     def setup(self, t0):
@@ -201,6 +227,14 @@ class ObserverBlock(Block):
     def do_step(self, t, h):
         self.observer.advance(self.u["tau"], self.u["beta"], h, self._rho())
 
+    def run_trajectory(self, t, u):
+        """The whole run through :func:`~nsomo_cosim.observers.run_observer` with this block's ``backend``
+        (``"auto"``: the C update where there is a compiler, equal to stepping to round-off; the observer
+        object is then left as its reset left it)."""
+        rho = u["rho"]
+        rho = None if not np.any(rho) else rho
+        return {"tau_ext": run_observer(self.observer, t, u["tau"], u["p"], u["beta"], rho, backend=self.backend)}
+
 
 class FrictionCompensation(Block):
     """The known internal disturbance ``rho`` (eq. 4) from a friction model of the measured velocity.
@@ -218,6 +252,10 @@ class FrictionCompensation(Block):
 
     def evaluate(self, t):
         self.y["rho"] = self.friction(self.u["dq"])
+
+    def run_trajectory(self, t, u):
+        """Every sample in one call of the (vectorised) friction model."""
+        return {"rho": self.friction(u["dq"])}
 
 
 class Detector(Block):
@@ -288,6 +326,10 @@ class SineTrajectory:
         given = {"amplitude": amplitude, "omega": omega, "phase": phase, "offset": offset}
         self.amplitude, self.omega, self.phase, self.offset = (check_finite(f"trajectory.{k}", v)
                                                                for k, v in given.items())
+        self._scalar = all(np.ndim(v) == 0 for v in (self.amplitude, self.omega, self.phase, self.offset))
+        if self._scalar:
+            self.amplitude, self.omega, self.phase, self.offset = (
+                float(v) for v in (self.amplitude, self.omega, self.phase, self.offset))
 
     def __repr__(self):
         return (f"SineTrajectory(amplitude={self.amplitude!r}, omega={self.omega!r}, phase={self.phase!r}, "
@@ -296,6 +338,8 @@ class SineTrajectory:
     def __call__(self, t):
         """Return ``(q_d, dq_d)`` at ``t``."""
         a = self.omega * t + self.phase
+        if self._scalar and np.ndim(t) == 0:  # the controller's call at every step: floats, no array overhead
+            return self.amplitude * math.sin(a) + self.offset, self.amplitude * self.omega * math.cos(a)
         return self.amplitude * np.sin(a) + self.offset, self.amplitude * self.omega * np.cos(a)
 
 
@@ -340,7 +384,7 @@ class PDGravityController(Block):
 
     def evaluate(self, t):
         q, dq = self.u["q"], self.u["dq"]
-        stop = np.any(np.asarray(self.u["stop"]) > 0.5)
+        stop = (np.asarray(self.u["stop"]) > 0.5).any()
         if stop and self._hold is None:
             self._hold = np.array(q, copy=True)
         if self._hold is not None:

@@ -21,12 +21,22 @@ exactly in ns and converted once, and each ``do_step`` gets ``t_{k+1} - t_k``.
 This is the usual fixed-step Gauss–Seidel order of an FMI master for a loop
 whose algebraic part is acyclic; an algebraic loop (a cycle of feedthrough
 blocks) is refused with the blocks named.
+
+**The open-loop tail runs after the loop.** A block whose outputs reach no
+stepped block (observers, their model terms, a sensor that feeds only them)
+cannot change what the loop computes, so when it can evaluate a whole trajectory
+(:meth:`~nsomo_cosim.block.Block.run_trajectory`) the master records its inputs
+during the loop and runs it once afterwards, in dependency order (see
+:meth:`Master.deferred`). The recorded signals are the stepped ones: bitwise for
+the blocks run in Python, to round-off where the tail uses compiled code (the
+observers' C update). ``run(..., defer=False)`` steps every block.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from graphlib import CycleError, TopologicalSorter
 
 import numpy as np
 
@@ -185,6 +195,31 @@ class Master:
             visit(n)
         return order
 
+    def deferred(self) -> list[str]:
+        """The blocks run after the loop from recorded inputs, in the order they run.
+
+        The largest set of blocks that each override :meth:`~nsomo_cosim.block.Block.run_trajectory` and
+        whose outputs feed only blocks of the set (or nothing but the recorder); a cycle inside the set (a
+        feedback loop, even through blocks without feedthrough) is stepped instead.
+        """
+        consumers = {name: set() for name in self.blocks}
+        for (dname, _), (sname, _) in self._conn.items():
+            consumers[sname].add(dname)
+        tail = {name for name, b in self.blocks.items()
+                if type(b).run_trajectory is not Block.run_trajectory}
+        while True:
+            changed = True
+            while changed:  # drop a block that feeds a stepped one, until none does
+                drop = {n for n in tail if consumers[n] - tail}
+                tail -= drop
+                changed = bool(drop)
+            graph = {n: [s for (d, _), (s, _) in self._conn.items() if d == n and s in tail]
+                     for n in self.blocks if n in tail}  # insertion order, so the order is reproducible
+            try:
+                return list(TopologicalSorter(graph).static_order())
+            except CycleError as exc:  # a loop among tail blocks: step it, and re-check what it feeds
+                tail -= set(exc.args[1])
+
     def _check_inputs(self):
         for b in self.blocks.values():
             for port in b.inputs:
@@ -192,7 +227,8 @@ class Master:
                     raise ValueError(f"input {b.name}.{port} is not connected and has no default")
 
     # -- running -----------------------------------------------------------------
-    def run(self, t_final: float, record=(), t0: float = 0.0, progress: bool | None = None) -> Result:
+    def run(self, t_final: float, record=(), t0: float = 0.0, progress: bool | None = None,
+            defer: bool = True) -> Result:
         """Run from ``t0`` to ``t_final`` and return the recorded signals.
 
         Parameters
@@ -203,6 +239,9 @@ class Master:
             Output signals ``"block.port"`` to record at every point.
         progress : bool, optional
             Show a progress bar (default: when the run has more than 5000 steps).
+        defer : bool
+            Run the open-loop tail (:meth:`deferred`) after the loop from its recorded inputs (default), or
+            step every block (``False``).
         """
         if not (math.isfinite(t_final) and t_final > t0):
             raise ValueError(f"t_final must be finite and > t0 = {t0}, got {t_final!r}")
@@ -212,17 +251,27 @@ class Master:
         record = list(record)
         rec_keys = [self._split(r, "output") for r in record]
         self._check_inputs()
-        order = [self.blocks[n] for n in self.order()]
-        blocks = list(self.blocks.values())
+        tail = self.deferred() if defer else []
+        tail_set = set(tail)
+        order = [self.blocks[n] for n in self.order() if n not in tail_set]
+        blocks = [b for n, b in self.blocks.items() if n not in tail_set]
         # per block: list of (input port, source block, source port)
-        wiring = {b.name: [] for b in blocks}
+        wiring = {b.name: [] for b in self.blocks.values()}
         for (dname, dport), (sname, sport) in self._conn.items():
             wiring[dname].append((dport, self.blocks[sname], sport))
-        for b in blocks:
+        for b in self.blocks.values():
             for port, val in b.input_defaults.items():
                 b.u.setdefault(port, np.asarray(val, dtype=float))
-        for b in blocks:
+        for b in self.blocks.values():
             b.setup(t0)
+        # the loop records what it shows and what the tail reads from it
+        stepped_keys = [(".".join(k), k) for k in rec_keys if k[0] not in tail_set]
+        for name in tail:
+            for (dname, _), (sname, sport) in self._conn.items():
+                if dname == name and sname not in tail_set and (sname, sport) not in [k for _, k in stepped_keys]:
+                    stepped_keys.append((f"{sname}.{sport}", (sname, sport)))
+        loop_record = [key for key, _ in stepped_keys]
+        loop_keys = [k for _, k in stepped_keys]
         # integer-nanosecond clock (as libcosim keeps it): t_k = (t0_ns + k h_ns) / 1e9 exactly, and each
         # step is t_{k+1} - t_k, so no drift accumulates and another engine's time stamps are reproduced
         t0_ns = int(round(t0 * 1e9))
@@ -243,7 +292,7 @@ class Master:
                         for port, src, sport in wiring[b.name]:
                             u[port] = src.y[sport]
                     b.evaluate(tk)
-                for key, (bn, port) in zip(record, rec_keys, strict=True):  # phase 2
+                for key, (bn, port) in zip(loop_record, loop_keys, strict=True):  # phase 2
                     val = self.blocks[bn].y[port]
                     buf = buffers.get(key)
                     if buf is None:
@@ -260,10 +309,32 @@ class Master:
                     b.do_step(tk, float(t[k + 1]) - tk)
                 if bar is not None and k % 200 == 0:
                     bar.update(min(200, n_steps - bar.n))
+            self._run_tail(tail, t, buffers)
         finally:
             if bar is not None:
                 bar.update(n_steps - bar.n)
                 bar.close()
-            for b in blocks:
+            for b in self.blocks.values():
                 b.terminate()
-        return Result(t=t, signals=buffers, h=self.h)
+        return Result(t=t, signals={key: buffers[key] for key in dict.fromkeys(record)}, h=self.h)
+
+    def _run_tail(self, tail: list[str], t: np.ndarray, signals: dict) -> None:
+        """Run the deferred blocks in order on the recorded trajectories; their outputs join ``signals``."""
+        n_points = t.shape[0]
+        for name in tail:
+            b = self.blocks[name]
+            u = {}
+            for port in b.inputs:
+                src = self._conn.get((name, port))
+                if src is not None:
+                    u[port] = signals[".".join(src)]
+                else:
+                    val = np.asarray(b.u[port], dtype=float)
+                    u[port] = np.broadcast_to(val, (n_points,) + val.shape)
+            y = b.run_trajectory(t, u)
+            for port in b.outputs:
+                val = None if y is None else y.get(port)
+                if val is None or np.shape(val)[:1] != (n_points,):
+                    raise ValueError(f"block {name!r}: run_trajectory must give output {port!r} with "
+                                     f"{n_points} rows, got {None if val is None else np.shape(val)}")
+                signals[f"{name}.{port}"] = val

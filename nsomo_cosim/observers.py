@@ -560,6 +560,8 @@ _CLASSES = {"GM": (GM, GMParams), "SOMO": (SOMO, SOMOParams), "NSOMO": (NSOMO, N
 #: the observers by name, in the paper's order, and their parameter dataclasses (the one registry)
 PARAMS = {k: pcls for k, (_, pcls) in _CLASSES.items()}
 OBSERVERS = tuple(PARAMS)
+#: the classes whose update the compiled code (the FMU's model.c) implements
+_COMPILED = (GM, SOMO, NSOMO)
 
 
 def params_to_dict(params) -> dict:
@@ -615,6 +617,8 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step
         round-off; ``observer`` is then not advanced (its state stays as :meth:`~MomentumObserver.reset`
         left it), and an explicit step beyond the update's stability bound is refused as the FMU refuses
         it. Without a C compiler ``"c"`` raises ``FileNotFoundError``; ``"auto"`` then uses Python.
+        A subclass of GM, SOMO or NSOMO is not the compiled update: ``"auto"`` runs it in Python and
+        ``"c"`` refuses it.
 
     Returns
     -------
@@ -647,6 +651,11 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step
     if backend not in ("python", "c", "auto"):
         raise ValueError(f"backend must be 'python', 'c' or 'auto', got {backend!r}")
     observer.reset(p[0])
+    if backend != "python" and type(observer) not in _COMPILED:  # the C update would not be this subclass's
+        if backend == "c":
+            raise ValueError(f"backend='c' runs the package's own {', '.join(OBSERVERS)}; "
+                             f"{type(observer).__name__} is a subclass (use backend='python' or 'auto')")
+        backend = "python"
     if backend != "python":
         from .fmu import native
 

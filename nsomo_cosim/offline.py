@@ -14,7 +14,7 @@ from .metrics import rms
 from .observers import PAPER_TABLE1, observer_from_params, run_observer
 from .scoring import detection_scores
 from .signals import accelerations
-from .thresholds import identify_tvdt
+from .thresholds import identify_tvdts
 
 __all__ = ["run_offline"]
 
@@ -60,12 +60,12 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
                                               backend="auto")
         out["notes"] += [g for g in gaps if g not in out["notes"]]
     del p, beta, rho  # the model terms are done with: a long log's detection runs without them
+    if identify:  # on the collision-free samples of the identification part only; one regressor for all observers
+        fr = np.ones(n_id, bool) if log.label is None else ~log.label[:n_id]
+        identified = identify_tvdts({name: r[:n_id][fr] for name, r in out["estimates"].items()}, log.q[:n_id][fr],
+                                    log.dq[:n_id][fr], ddq_off[:n_id][fr], safety=safety, robot=robot)
     for name, r in out["estimates"].items():
-        T = tvdt.get(name) if isinstance(tvdt, dict) else tvdt
-        if identify:  # on the collision-free samples of the identification part only
-            fr = np.ones(n_id, bool) if log.label is None else ~log.label[:n_id]
-            T = identify_tvdt(r[:n_id][fr], log.q[:n_id][fr], log.dq[:n_id][fr], ddq_off[:n_id][fr], safety=safety,
-                              robot=robot, observer=name)
+        T = identified[name] if identify else (tvdt.get(name) if isinstance(tvdt, dict) else tvdt)
         if T is not None:
             if T.n != n:
                 raise ValueError(f"the TVDT has {T.n} joints, the log {n}")

@@ -246,6 +246,8 @@ class URDFModel:
     def _each(self, fn, *arrays):
         arrays = [check_signal(nm, a, self.n) for nm, a in zip(("q", "dq"), arrays, strict=False)]
         shape = arrays[0].shape
+        if len(shape) == 1:  # one sample (a controller's call at every step)
+            return np.asarray(fn(*arrays))
         flat = [a.reshape(-1, self.n) for a in arrays]
         out = np.array([fn(*(f[k] for f in flat)) for k in range(flat[0].shape[0])])
         return out.reshape(shape[:-1] + out.shape[1:])

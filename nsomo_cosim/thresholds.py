@@ -33,8 +33,8 @@ from ._files import load_json
 from ._validation import check_nonnegative, check_positive
 from .metrics import rms
 
-__all__ = ["regressor", "fit_independent", "TVDT", "identify_tvdt", "needed_safety", "cross_validated_safety",
-           "N_THETA", "FEATURES"]
+__all__ = ["regressor", "fit_independent", "TVDT", "identify_tvdt", "identify_tvdts", "needed_safety",
+           "cross_validated_safety", "N_THETA", "FEATURES"]
 
 N_THETA = 5
 FEATURES = ("|ddq|", "dq^2", "|q|", "exp(-gamma dq^2)", "sgn|dq|")
@@ -172,7 +172,8 @@ class TVDT:
 def fit_independent(A, y, tol):
     """Least squares ``y ≈ A x`` on an independent subset of the columns of ``A`` (see :func:`identify_tvdt`):
     columns scaled to unit RMS, ordered by QR with column pivoting, those within ``tol`` (RMS) of the span of
-    the ones before them left out (zero coefficient).
+    the ones before them left out (zero coefficient). ``y`` is ``(N,)`` or ``(N, m)``: ``m`` right-hand sides
+    share the choice of columns (it depends on ``A`` alone) and one factorisation; ``x`` is then ``(k, m)``.
 
     Returns ``(x, kept column indices, exact rank, condition number of the kept scaled columns)``.
     """
@@ -180,7 +181,7 @@ def fit_independent(A, y, tol):
 
     scale = rms(A, axis=0)
     live = np.nonzero(scale > 0)[0]  # an all-zero feature (e.g. |ddq| at rest) carries nothing
-    x = np.zeros(A.shape[1])
+    x = np.zeros((A.shape[1],) + np.shape(y)[1:])
     if live.size == 0:
         return x, live, 0, 1.0
     As = A[:, live] / scale[live]  # unit-RMS columns
@@ -190,7 +191,7 @@ def fit_independent(A, y, tol):
     k = max(1, int(np.sum(d > tol)))
     cols = piv[:k]
     sol, *_ = np.linalg.lstsq(As[:, cols], y, rcond=None)
-    x[live[cols]] = sol / scale[live[cols]]
+    x[live[cols]] = sol / scale[live[cols]].reshape((-1,) + (1,) * (x.ndim - 1))
     # As[:, piv[:k]] = Q R[:, :k] with Q orthonormal: its singular values are those of the k x k block of R
     return x, np.sort(live[cols]), rank, float(np.linalg.cond(R[:k, :k]))
 
@@ -224,54 +225,87 @@ def identify_tvdt(r, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.
         Too few samples or NaN; with ``strict=True`` also an exactly rank-deficient regressor
         (collinear non-zero features: the data does not excite the threshold model).
     """
-    r, q, dq, ddq = (np.asarray(x, float) for x in (r, q, dq, ddq))
-    if r.ndim != 2 or not (r.shape == q.shape == dq.shape == ddq.shape):
-        raise ValueError(f"r, q, dq, ddq must all be (N, n); got {r.shape}, {q.shape}, {dq.shape}, {ddq.shape}")
-    N, n = r.shape
+    return identify_tvdts({observer: r}, q, dq, ddq, gammas, safety, robot, strict, collinearity_tol)[observer]
+
+
+def identify_tvdts(residuals: dict, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0),
+                   safety: float = 1.2, robot: str = "", strict: bool = False,
+                   collinearity_tol: float = 1e-3) -> dict:
+    """:func:`identify_tvdt` for several observers' residuals on the same motion at once: ``residuals`` maps an
+    observer's name to its ``(N, n)`` residual, and the result maps it to its TVDT. The regressor of each gamma
+    and each joint's choice of features and factorisation (they depend on the motion alone) are made once and
+    shared; every observer keeps its own gamma. Equal to one :func:`identify_tvdt` per observer to round-off.
+    """
+    if not isinstance(residuals, dict) or not residuals:
+        raise ValueError("residuals must be a non-empty mapping observer name -> (N, n) residual")
+    names = list(residuals)
+    rs = [np.asarray(residuals[k], float) for k in names]
+    q, dq, ddq = (np.asarray(x, float) for x in (q, dq, ddq))
+    for k, r in zip(names, rs, strict=True):
+        if r.ndim != 2 or not (r.shape == q.shape == dq.shape == ddq.shape):
+            raise ValueError(f"r{f' ({k})' if k else ''}, q, dq, ddq must all be (N, n); got {r.shape}, "
+                             f"{q.shape}, {dq.shape}, {ddq.shape}")
+    N, n = q.shape
     if N < 10 * N_THETA:
         raise ValueError(f"too few collision-free samples to identify a TVDT: {N} < {10 * N_THETA}")
-    for name, x in (("r", r), ("q", q), ("dq", dq), ("ddq", ddq)):
+    for name, x in [(f"r ({k})" if k and len(names) > 1 else "r", r) for k, r in zip(names, rs, strict=True)] + [
+            ("q", q), ("dq", dq), ("ddq", ddq)]:
         if not np.all(np.isfinite(x)):
             row = int(np.argwhere(~np.isfinite(x))[0, 0])
             raise ValueError(f"{name} has NaN or inf at row {row}")
     if not safety >= 1:
         raise ValueError(f"safety factor must be >= 1, got {safety}")
     check_nonnegative("collinearity_tol", collinearity_tol)
-    best = None
+    R = np.ascontiguousarray(np.stack(rs, -1).transpose(1, 0, 2))  # (n, N, m): one joint's residuals contiguous
+    m = len(names)
+    best = [None] * m
     for g in gammas:
         check_positive("tvdt.gamma", g)
-        W = regressor(q, dq, ddq, g)  # (N, n, 5)
-        theta = np.empty((n, N_THETA))
-        vu = np.empty(n)
-        vl = np.empty(n)
-        fit = {}
-        for i in range(n):  # n small least-squares problems (one per joint), not a hot path
-            A = W[:, i, :]
-            sol, cols, rank, cond = fit_independent(A, r[:, i], collinearity_tol)
+        W = np.ascontiguousarray(regressor(q, dq, ddq, g).transpose(1, 0, 2))  # (n, N, 5)
+        theta = np.empty((m, n, N_THETA))
+        vu = np.empty((m, n))
+        vl = np.empty((m, n))
+        fits = [{} for _ in range(m)]
+        for i in range(n):  # n small least-squares problems (one per joint), each with m right-hand sides
+            A, Ri = W[i], R[i]
+            sol, cols, rank, cond = fit_independent(A, Ri, collinearity_tol)
             varies = np.ptp(A, axis=0) > 0
             nonzero = int(np.count_nonzero(varies) + np.any(~varies & (A[0] != 0)))  # constant ones count once
             if strict and rank < nonzero:
                 raise ValueError(f"joint {i + 1}: the TVDT regressor is rank deficient ({rank} < {nonzero}); "
                                  "the data does not excite the threshold model")
-            theta[i] = sol
-            e = r[:, i] - A @ sol
-            vu[i] = max(0.0, float(e.max())) * safety
-            vl[i] = max(0.0, float(-e.min())) * safety
-            ss = float(np.sum((r[:, i] - r[:, i].mean()) ** 2))
-            fit[f"joint{i + 1}"] = {"rms_fit_nm": float(rms(e)),
-                                    "r2": float(1 - np.sum(e * e) / ss) if ss > 0 else float("nan"),
-                                    "max_above_nm": float(e.max()), "max_below_nm": float(-e.min()),
-                                    "dropped": [FEATURES[c] for c in range(N_THETA) if c not in set(cols.tolist())],
-                                    "condition_number": cond}
-        width = float(np.sum(vu + vl))
-        if best is None or width < best[0]:
-            best = (width, g, theta, vu, vl, fit, W.min(axis=0), W.max(axis=0))
-    _, g, theta, vu, vl, fit, w_min, w_max = best
-    fit["gamma_candidates"] = list(map(float, gammas))
-    fit["samples"] = int(N)
-    fit["safety"] = float(safety)
-    fit["collinearity_tol"] = float(collinearity_tol)
-    return TVDT(theta, vu, vl, g, robot, observer, fit, w_min, w_max)
+            E = Ri - A @ sol  # (N, m) fit errors
+            emax, emin, e_rms = E.max(axis=0), E.min(axis=0), rms(E, axis=0)
+            ss = np.sum((Ri - Ri.mean(axis=0)) ** 2, axis=0)
+            sse = np.sum(E * E, axis=0)
+            theta[:, i] = sol.T
+            vu[:, i] = np.maximum(0.0, emax) * safety
+            vl[:, i] = np.maximum(0.0, -emin) * safety
+            dropped = [FEATURES[c] for c in range(N_THETA) if c not in set(cols.tolist())]
+            for o in range(m):
+                fits[o][f"joint{i + 1}"] = {"rms_fit_nm": float(e_rms[o]),
+                                            "r2": float(1 - sse[o] / ss[o]) if ss[o] > 0 else float("nan"),
+                                            "max_above_nm": float(emax[o]), "max_below_nm": float(-emin[o]),
+                                            "dropped": dropped, "condition_number": cond}
+        for o in range(m):
+            width = float(np.sum(vu[o] + vl[o]))
+            if best[o] is None or width < best[o][0]:
+                best[o] = (width, g, theta[o], vu[o], vl[o], fits[o])
+    ranges = {}  # the feature ranges of each chosen gamma (only exp(-gamma dq^2) depends on it)
+    for b in best:
+        if b[1] not in ranges:
+            Wb = regressor(q, dq, ddq, b[1])
+            ranges[b[1]] = (Wb.min(axis=0), Wb.max(axis=0))
+    out = {}
+    for o, name in enumerate(names):
+        _, g, theta, vu, vl, fit = best[o]
+        w_min, w_max = ranges[g]
+        fit["gamma_candidates"] = list(map(float, gammas))
+        fit["samples"] = int(N)
+        fit["safety"] = float(safety)
+        fit["collinearity_tol"] = float(collinearity_tol)
+        out[name] = TVDT(theta, vu, vl, g, robot, name, fit, w_min, w_max)
+    return out
 
 
 def needed_safety(T: TVDT, r, q, dq, ddq) -> float:

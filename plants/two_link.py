@@ -97,6 +97,7 @@ class TwoLinkPlant(Block):
                 P = self.arm.params
                 self._native = native.PlantStepper([P.m1, P.m2, P.rc1, P.rc2, P.r1, P.g, s5[0], s5[1]],
                                                    self.substeps, s5[2], self.q.reshape(-1, 2).shape[0])
+                self._native.x[:, :2], self._native.x[:, 2:] = self.q.reshape(-1, 2), self.dq.reshape(-1, 2)
         self._update_outputs()
 
     def _dist(self, t, tref):
@@ -118,7 +119,7 @@ class TwoLinkPlant(Block):
 
     def do_step(self, t, h):
         tau = np.asarray(self.u["tau"], float) + np.asarray(self.u["tau_ext_in"], float)
-        if not np.all(np.isfinite(tau)):
+        if not np.isfinite(tau).all():
             raise ValueError(f"{self.name}: input tau or tau_ext_in contains NaN or inf at t = {t}")
         t_end = t + h
         if self._native is not None:
@@ -170,19 +171,19 @@ class TwoLinkPlant(Block):
         self._update_outputs()
 
     def _step_native(self, t, h, tau):
+        # the stepper holds the state (st.x, set at setup); one copy of its outputs per step, which every
+        # output and self.q, self.dq view
         st, shape = self._native, self.q.shape
-        st.x[:, :2], st.x[:, 2:] = self.q.reshape(-1, 2), self.dq.reshape(-1, 2)
         st.tau[:] = np.broadcast_to(tau, shape).reshape(-1, 2)
         try:
             st.step(t, h)
         except FloatingPointError as exc:
             raise FloatingPointError(f"{self.name}: {exc}") from None
-        o = st.out
-        self.q, self.dq, self.t = o[:, 0:2].reshape(shape).copy(), o[:, 2:4].reshape(shape).copy(), t + h
-        self._last_tau = tau
+        o = st.out.reshape(shape[:-1] + (12,)).copy()
+        self.t, self._last_tau = t + h, tau
         y = self.y
-        y["q"], y["dq"] = self.q.copy(), self.dq.copy()
-        y["ddq"], y["p"], y["beta"], y["tau_ext"] = (o[:, a:a + 2].reshape(shape).copy() for a in (4, 6, 8, 10))
+        y["q"], y["dq"], y["ddq"], y["p"], y["beta"], y["tau_ext"] = (o[..., a:a + 2] for a in range(0, 12, 2))
+        self.q, self.dq = y["q"], y["dq"]
 
 
 def two_link_urdf(params: TwoLinkParams | None = None, name: str = "two_link_eq52") -> str:

@@ -167,3 +167,26 @@ def test_envelope_never_extrapolates_beyond_identified_features(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps(d))
     with pytest.raises(ValueError, match="w_min must be an"):
         Th.TVDT.load(tmp_path / "bad.json")
+
+
+def test_several_observers_at_once_equal_one_at_a_time():
+    """identify_tvdts shares the regressor and the factorisation but not the fits: each observer's TVDT (its
+    own gamma, coefficients, margins, fit report) equals identifying it alone, and a known theta is recovered
+    for the noise-free one."""
+    t, q, dq, ddq, r0, theta = _synthetic(noise=0.0)
+    r1 = _synthetic(noise=0.2, seed=3)[4] + 0.3 * np.sin(40 * t)[:, None]
+    both = Th.identify_tvdts({"a": r0, "b": r1}, q, dq, ddq, collinearity_tol=0.0)
+    for name, r in (("a", r0), ("b", r1)):
+        alone = Th.identify_tvdt(r, q, dq, ddq, collinearity_tol=0.0, observer=name)
+        assert both[name].gamma == alone.gamma and both[name].observer == name
+        for f in ("theta", "v_upper", "v_lower", "w_min", "w_max"):
+            np.testing.assert_allclose(getattr(both[name], f), getattr(alone, f), rtol=1e-10, atol=1e-12, err_msg=f)
+        assert both[name].fit["joint2"]["dropped"] == alone.fit["joint2"]["dropped"]
+        np.testing.assert_allclose(both[name].fit["joint1"]["rms_fit_nm"], alone.fit["joint1"]["rms_fit_nm"],
+                                   rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(both["a"].theta, theta, atol=1e-8)
+    assert both["a"].gamma == 0.5
+    with pytest.raises(ValueError, match=r"r \(b\) has NaN or inf at row 9"):
+        bad = r1.copy()
+        bad[9, 0] = np.nan
+        Th.identify_tvdts({"a": r0, "b": bad}, q, dq, ddq)

@@ -124,3 +124,115 @@ def test_interconnect_joins_same_named_ports_and_refuses_ambiguity():
     m2.add(B("a", [], ["q"]), B("b", [], ["q"]), B("c", ["q"], []))
     with pytest.raises(ValueError, match="c.q could come from a.q, b.q"):
         m2.interconnect()
+
+
+class TrajGain(Gain):
+    """A gain that can also run a whole trajectory at once (y_k = c u_k): a deferrable block."""
+
+    calls = 0
+
+    def run_trajectory(self, t, u):
+        TrajGain.calls += 1
+        return {"y": self.c * u["u"]}
+
+
+class TrajIntegrator(Integrator):
+    """The integrator with its whole-trajectory form: x_k = h * sum_{i<k} u_i."""
+
+    def run_trajectory(self, t, u):
+        x = np.concatenate([[0.0], np.cumsum(np.diff(t) * u["u"][:-1])])
+        return {"x": x}
+
+
+def _ramp_master():
+    class Ramp(Integrator):  # x' = 1: the loop's own state, stepped
+        inputs = ()
+
+        def do_step(self, t, h):
+            self.x += h
+
+    m = Master(0.01)
+    m.add(Ramp("r"), TrajGain("g", 3.0), TrajIntegrator("i"), TrajGain("unused", 0.5))
+    m.connect("r.x", "g.u")
+    m.connect("g.y", "i.u")
+    m.connect("r.x", "unused.u")
+    return m
+
+
+def test_open_loop_tail_runs_after_the_loop_and_equals_stepping():
+    """Blocks whose outputs reach no stepped block run once from their recorded inputs, in dependency order;
+    the signals equal stepping every block (here exactly: the same float operations), and a closed form:
+    g = 3 t, i = sum of 3 t_k h = 3 h^2 k (k - 1) / 2."""
+    m = _ramp_master()
+    tail = m.deferred()
+    assert sorted(tail) == ["g", "i", "unused"] and tail.index("g") < tail.index("i")  # i reads g's output
+    TrajGain.calls = 0
+    a = m.run(1.0, record=["r.x", "g.y", "i.x"])
+    assert TrajGain.calls == 2  # g and unused, once each: not stepped
+    b = _ramp_master().run(1.0, record=["r.x", "g.y", "i.x"], defer=False)
+    k = np.arange(101)
+    np.testing.assert_allclose(a["i.x"], 3 * 1e-4 * k * (k - 1) / 2, atol=1e-12)
+    for key in ("r.x", "g.y", "i.x"):
+        np.testing.assert_allclose(a[key], b[key], rtol=0, atol=1e-15)
+    assert set(a.signals) == {"r.x", "g.y", "i.x"}  # only what was asked for
+
+
+def test_a_block_that_feeds_the_loop_is_stepped():
+    """Feedback: a deferrable block whose output drives a stepped block (or another block of a cycle) is
+    stepped, and so is a cycle made only of deferrable blocks."""
+    class Init(Integrator):
+        def setup(self, t0):
+            self.x = 1.0
+
+    m = Master(0.01)
+    m.add(TrajGain("g", -3.0), Init("i"), TrajGain("tail", 2.0))
+    m.connect("i.x", "g.u")
+    m.connect("g.y", "i.u")
+    m.connect("g.y", "tail.u")
+    assert m.deferred() == ["tail"]
+    r = m.run(1.0, record=["i.x", "tail.y"])
+    np.testing.assert_allclose(r["i.x"], (1 - 0.03) ** np.arange(101), rtol=1e-12)
+    np.testing.assert_allclose(r["tail.y"], 2 * -3.0 * r["i.x"], rtol=1e-15)
+    loop = Master(0.01)  # integrator -> gain -> integrator, all deferrable: a feedback loop, stepped
+    loop.add(TrajGain("g", -3.0), TrajIntegrator("i"))
+    loop.connect("i.x", "g.u")
+    loop.connect("g.y", "i.u")
+    assert loop.deferred() == []
+
+
+def test_run_trajectory_must_give_every_output_row():
+    class Bad(TrajGain):
+        def run_trajectory(self, t, u):
+            return {"y": u["u"][:-1]}
+
+    m = Master(0.01)
+    m.add(Const("c", 1.0), Bad("bad", 1.0))
+    m.connect("c.y", "bad.u")
+    with pytest.raises(ValueError, match="block 'bad': run_trajectory must give output 'y' with 11 rows"):
+        m.run(0.1, record=["bad.y"])
+
+
+@pytest.mark.parametrize("seed", [7, [3, 4, 5]])
+def test_sensor_trajectory_is_bitwise_the_stepped_noise(seed):
+    """The sensor run at once draws the same numbers as stepped (chunks of 1024 across the boundary: 2600 points),
+    single and batched, with quantisation."""
+    from nsomo_cosim.blocks import Sensor, SensorNoise
+
+    batch = not np.isscalar(seed)
+    N = 2600
+    rng = np.random.default_rng(0)
+    u = {k: rng.normal(size=(N, 3, 2) if batch else (N, 2)) for k in ("q", "dq", "tau")}
+    s = Sensor("s", 2, q=SensorNoise(1e-3, 2e-3), dq=SensorNoise(np.array([1e-2, 2e-2])), tau=SensorNoise(0.1, 0.05),
+               seed=seed)
+    s.setup(0.0)
+    stepped = {k: [] for k in s.outputs}
+    for i in range(N):
+        s.u = {k: v[i] for k, v in u.items()}
+        s.evaluate(i * 1e-3)
+        for k in s.outputs:
+            stepped[k].append(s.y[k])
+    s.setup(0.0)
+    whole = s.run_trajectory(np.arange(N) * 1e-3, u)
+    for k in s.outputs:
+        np.testing.assert_array_equal(whole[k], np.array(stepped[k]), err_msg=k)
+    assert np.all(np.abs(whole["dq_meas"] - u["dq"]) <= np.array([1e-2, 2e-2]))  # the noise bound holds

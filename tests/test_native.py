@@ -78,3 +78,20 @@ def test_without_a_compiler_c_says_so_and_auto_falls_back(monkeypatch):
     with pytest.raises(FileNotFoundError, match="needs a C compiler"):
         run_observer(obs, t, tau, p, beta, backend="c")
     np.testing.assert_array_equal(run_observer(obs, t, tau, p, beta, backend="auto"), ref)
+
+
+def test_a_subclass_is_not_run_as_the_compiled_update():
+    """A user's subclass of NSOMO (here one that adds a fixed bias to the residual) is not what the C update
+    computes: backend 'auto' runs it in Python (its override shows), 'c' refuses it."""
+    from nsomo_cosim.observers import NSOMO
+
+    class Biased(NSOMO):
+        def residual(self, p, tau=None, beta=None, rho=None):
+            return super().residual(p, tau, beta, rho) + 0.25
+
+    t, tau, p, beta, _ = _log(N=300, gaps=False)
+    plain = run_observer(observer_from_params(PAPER_TABLE1["NSOMO"], 3), t, tau, p, beta, backend="c")
+    biased = Biased(PAPER_TABLE1["NSOMO"], 3)
+    np.testing.assert_allclose(run_observer(biased, t, tau, p, beta, backend="auto"), plain + 0.25, atol=1e-9)
+    with pytest.raises(ValueError, match="Biased is a subclass"):
+        run_observer(biased, t, tau, p, beta, backend="c")

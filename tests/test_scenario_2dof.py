@@ -128,3 +128,20 @@ def test_examples_run(script, args, expect, tmp_path):
                        capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stderr
     assert expect in p.stdout
+
+
+def test_open_loop_tail_equals_stepping_every_block():
+    """paper-2dof with the sensor, model terms and observers run after the loop (the default) against every
+    block stepped: the loop's signals, the noise and the model terms bitwise, the observers (C update on the
+    recorded inputs) to 1e-12 N·m."""
+    cfg = two_dof.load_config(t_final=2.0)
+    m = two_dof.build_master(cfg)
+    assert m.deferred() == ["sensor", "model", "gm", "somo", "nsomo"]
+    rec = ["plant.q", "ctrl.tau", "sensor.tau_meas", "sensor.q_meas", "model.p", "model.beta",
+           "gm.tau_ext", "somo.tau_ext", "nsomo.tau_ext"]
+    a = m.run(cfg.t_final, record=rec, progress=False)
+    b = two_dof.build_master(cfg).run(cfg.t_final, record=rec, progress=False, defer=False)
+    for k in rec[:6]:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    for k in rec[6:]:
+        np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-12, err_msg=k)

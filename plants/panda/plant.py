@@ -25,6 +25,8 @@ the link: the link receives ``tau_cmd - tau_f(dq)``, the sensor reads ``tau_cmd`
 
 from __future__ import annotations
 
+from time import perf_counter
+
 import numpy as np
 
 from nsomo_cosim.block import Block
@@ -67,10 +69,14 @@ class ContactObject:
         self.cons = pb.createConstraint(self.body, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], pos,
                                         physicsClientId=cid)
         pb.changeConstraint(self.cons, pos, maxForce=self.max_force, physicsClientId=cid)
+        self._pos = pos
         return self.body
 
     def move(self, pb, cid, t):
-        pb.changeConstraint(self.cons, self.path(t), maxForce=self.max_force, physicsClientId=cid)
+        pos = self.path(t)
+        if pos != self._pos:  # a constraint re-set to the same pivot changes nothing; skip the call
+            pb.changeConstraint(self.cons, pos, maxForce=self.max_force, physicsClientId=cid)
+            self._pos = pos
 
 
 class PandaPlant(Block):
@@ -154,6 +160,8 @@ class PandaPlant(Block):
         self._tau_ext = np.zeros(7)
         self._f = 0.0
         self._link = 0
+        self.physics_s = 0.0  # wall time inside stepSimulation: PyBullet's own cost of this run
+        self.steps = 0
         self._read(np.zeros(7), np.zeros(7))
 
     def terminate(self):
@@ -172,9 +180,9 @@ class PandaPlant(Block):
         self.dq = np.array([s[1] for s in st])
         ls = pb.getLinkState(self.body, self.flange, computeLinkVelocity=1, computeForwardKinematics=1,
                              physicsClientId=cid)
-        self.y.update(q=self.q.copy(), dq=self.dq.copy(), tau_meas=np.array(tau_meas, float),
-                      tau_link=np.array(tau_link, float), tau_ext=self._tau_ext.copy(), f_contact=np.array(self._f),
-                      contact_link=np.array(float(self._link)),
+        # fresh arrays every step (the recorder and other blocks may keep them); self.q, self.dq are read-only here
+        self.y.update(q=self.q, dq=self.dq, tau_meas=tau_meas, tau_link=tau_link, tau_ext=self._tau_ext,
+                      f_contact=np.array(self._f), contact_link=np.array(float(self._link)),
                       flange_pos=np.array(ls[4]), flange_vel=np.array(ls[6]))
 
     def evaluate(self, t):
@@ -188,17 +196,17 @@ class PandaPlant(Block):
 
     def do_step(self, t, h):
         pb, cid = self.pb, self.cid
-        tau_cmd = np.asarray(self.u["tau"], float)
-        if tau_cmd.shape != (7,) or not np.all(np.isfinite(tau_cmd)):
+        tau_cmd = np.array(self.u["tau"], float)  # a copy: it is the output tau_meas
+        if tau_cmd.shape != (7,) or not np.isfinite(tau_cmd).all():
             raise ValueError(f"{self.name}: input tau must be 7 finite torques, got {tau_cmd}")
         fr = self.viscous * self.dq + (self.friction(self.dq) if self.friction is not None else 0.0)
         tau_link = tau_cmd - fr
         for obj in self.objects:
             obj.move(pb, cid, t + h)
-        q_before = self.q.copy()
+        q_before = self.q
         f_ext = np.asarray(self.u["f_ext"], float)
         ext = np.zeros(7)
-        if np.any(f_ext != 0):
+        if f_ext.any():
             ls = pb.getLinkState(self.body, self.flange, computeForwardKinematics=1, physicsClientId=cid)
             pw = np.array(ls[4])
             pb.applyExternalForce(self.body, self.flange, f_ext.tolist(), pw.tolist(), pb.WORLD_FRAME,
@@ -206,7 +214,10 @@ class PandaPlant(Block):
             ext += self._joint_torques(q_before, self.flange, pw, f_ext)
         pb.setJointMotorControlArray(self.body, self.joints, pb.TORQUE_CONTROL, forces=tau_link.tolist(),
                                      physicsClientId=cid)
+        t0 = perf_counter()
         pb.stepSimulation(physicsClientId=cid)
+        self.physics_s += perf_counter() - t0
+        self.steps += 1
         # contact forces of this step (PyBullet reports those it applied while stepping)
         ftot = np.zeros(3)
         self._link = 0
