@@ -66,9 +66,12 @@ class Sigmoid(_FrictionModel):
     phi3: np.ndarray
     model: ClassVar[str] = "sigmoid"
 
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "_at_zero", self.phi1 / (1 + np.exp(-self.phi2 * self.phi3)))  # once, not per call
+
     def _torque(self, dq):
-        at_zero = self.phi1 / (1 + np.exp(-self.phi2 * self.phi3))
-        return self.phi1 / (1 + np.exp(-self.phi2 * (dq + self.phi3))) - at_zero
+        return self.phi1 / (1 + np.exp(-self.phi2 * (dq + self.phi3))) - self._at_zero
 
 
 def friction_from_dict(d: dict, n: int):

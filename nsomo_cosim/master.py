@@ -10,10 +10,11 @@ One communication point ``t_k = t0 + k h`` runs in three phases:
    feedthrough comes after the blocks that feed it); each block's inputs are
    set from the outputs already computed at ``t_k``;
 2. **record** the chosen signals at ``t_k``;
-3. **step**: set every input again from the outputs at ``t_k`` (so blocks without
-   feedthrough also see them), and only then call ``do_step(t_k, h)`` on every block
-   (a block's ``do_step`` may update its outputs to ``t_{k+1}``; no block sees those
-   before the next communication point).
+3. **step**: set the inputs of the blocks without feedthrough from the outputs at
+   ``t_k`` (the others have them from phase 1, where their sources were evaluated
+   before them), and only then call ``do_step(t_k, h)`` on every block (a block's
+   ``do_step`` may update its outputs to ``t_{k+1}``; no block sees those before the
+   next communication point).
 
 The clock counts integer nanoseconds, like libcosim's: ``t_k = (t0 + k h)`` computed
 exactly in ns and converted once, and each ``do_step`` gets ``t_{k+1} - t_k``.
@@ -270,6 +271,10 @@ class Master:
             for (dname, _), (sname, sport) in self._conn.items():
                 if dname == name and sname not in tail_set and (sname, sport) not in [k for _, k in stepped_keys]:
                     stepped_keys.append((f"{sname}.{sport}", (sname, sport)))
+        # a feedthrough block got its inputs at t_k in phase 1 (its sources are evaluated before it), so phase 3
+        # sets only the others'; a block that does not override do_step is not called
+        later = [(b.u, wiring[b.name]) for b in blocks if not b.feedthrough and wiring[b.name]]
+        steps = [b.do_step for b in blocks if type(b).do_step is not Block.do_step]
         loop_record = [key for key, _ in stepped_keys]
         loop_keys = [k for _, k in stepped_keys]
         # integer-nanosecond clock (as libcosim keeps it): t_k = (t0_ns + k h_ns) / 1e9 exactly, and each
@@ -301,12 +306,12 @@ class Master:
                     buf[k] = val
                 if k == n_steps:
                     break
-                for b in blocks:  # phase 3: every input from the outputs at t_k, then step all
-                    u = b.u
-                    for port, src, sport in wiring[b.name]:
+                for u, wires in later:  # phase 3: the inputs of blocks without feedthrough, then step all
+                    for port, src, sport in wires:
                         u[port] = src.y[sport]
-                for b in blocks:
-                    b.do_step(tk, float(t[k + 1]) - tk)
+                hk = float(t[k + 1]) - tk
+                for step in steps:
+                    step(tk, hk)
                 if bar is not None and k % 200 == 0:
                     bar.update(min(200, n_steps - bar.n))
             self._run_tail(tail, t, buffers)

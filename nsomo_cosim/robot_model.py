@@ -327,7 +327,9 @@ class URDFModel:
         J = pin.getJointJacobian(m, d, joint_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         r = np.asarray(points, float) - d.oMi[joint_id].translation
         F = np.asarray(forces, float)
-        return F @ J[:3] + np.cross(r, F) @ J[3:]
+        r0, r1, r2, f0, f1, f2 = r[..., 0], r[..., 1], r[..., 2], F[..., 0], F[..., 1], F[..., 2]
+        rxF = np.stack([r1 * f2 - r2 * f1, r2 * f0 - r0 * f2, r0 * f1 - r1 * f0], -1)  # np.cross, without its cost
+        return F @ J[:3] + rxF @ J[3:]
 
     def inverse_dynamics(self, q, dq, ddq):
         """``M ddq + C dq + g`` (N·m), Pinocchio's RNEA (armature included)."""

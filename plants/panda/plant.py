@@ -207,8 +207,7 @@ class PandaPlant(Block):
         f_ext = np.asarray(self.u["f_ext"], float)
         ext = np.zeros(7)
         if f_ext.any():
-            ls = pb.getLinkState(self.body, self.flange, computeForwardKinematics=1, physicsClientId=cid)
-            pw = np.array(ls[4])
+            pw = self.y["flange_pos"]  # read with forward kinematics at the end of the last step: the current pose
             pb.applyExternalForce(self.body, self.flange, f_ext.tolist(), pw.tolist(), pb.WORLD_FRAME,
                                   physicsClientId=cid)
             ext += self._joint_torques(q_before, self.flange, pw, f_ext)
