@@ -4,17 +4,23 @@
 ``C dq`` from the URDF as CasADi symbols (fixed base: the joint block of its floating-base terms), and
 ``C^T dq = dM/dt dq - C dq`` (from ``dM/dt = C + C^T``, which Pinocchio's Coriolis matrix satisfies too) with
 ``dM/dt dq`` by forward differentiation of ``M dq`` along ``dq``. CasADi generates C code of the function mapped
-over the samples; it is compiled once per URDF, joint order, armature and gravity, and cached beside the FMUs.
+over the samples, each block of samples split over the cores by OpenMP (``OMP_NUM_THREADS`` bounds it; one
+thread where the compiler has no OpenMP); it is compiled once per URDF, joint order, armature and gravity, and
+cached beside the FMUs.
 :meth:`nsomo_cosim.robot_model.URDFModel.terms` uses it with ``backend="c"`` (equal to the Pinocchio path to
 1e-10, ``tests/test_compiled_terms.py``).
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
+import os
 import platform
 import subprocess
+import sys
 import tempfile
+from contextlib import contextmanager
 from functools import cache
 from pathlib import Path
 
@@ -26,6 +32,20 @@ __all__ = ["compiled_terms", "BLOCK"]
 
 #: samples per call of the compiled, mapped function (a longer log is cut into blocks)
 BLOCK = 4096
+
+
+@contextmanager
+def _quiet_stderr():
+    """Silence the C++ side's standard error (file descriptor 2) for the block."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 @cache
@@ -57,7 +77,8 @@ def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: floa
         p = M @ dq
         beta = g - (ca.jtimes(p, q, dq) - c)  # g - C^T dq, C^T dq = dM/dt dq - C dq
         f = ca.Function("nsomo_terms", [q, dq], [p, beta], {"cse": True})
-        fm = f.map(BLOCK, "serial")
+        with _quiet_stderr():  # casadi's own evaluator has no OpenMP and says so; the generated C has it
+            fm = f.map(BLOCK, "openmp")  # the samples of a block split over the cores (OpenMP in the generated C)
         ins = fm.mx_in()
         fm = ca.Function(name, ins, fm.call(ins))
         with tempfile.TemporaryDirectory(prefix="nsomo-terms-") as tmp:
@@ -66,12 +87,52 @@ def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: floa
             cg.generate(tmp + "/")
             part = Path(tmp) / f"lib{ext}"
             cmd = [_compiler(), "-O2", "-shared", "-fPIC", str(Path(tmp) / "terms.c"), "-o", str(part), "-lm"]
-            r = subprocess.run(cmd, capture_output=True, text=True)
+            r = subprocess.run(cmd[:2] + ["-fopenmp"] + cmd[2:], capture_output=True, text=True)
+            if r.returncode != 0:  # a compiler without OpenMP: the same code, one thread (the pragmas are ignored)
+                r = subprocess.run(cmd, capture_output=True, text=True)
             if r.returncode != 0:
                 raise RuntimeError(f"compiling the model terms failed:\n{r.stderr.strip()}")
             install_atomically(path, part)  # a concurrent first use sees a whole library or none
     F = ca.external(name, str(path))
+    if not all(F.sparsity_in(i).is_dense() and F.sparsity_out(i).is_dense() for i in range(2)):  # pragma: no cover
+        return _through_casadi(F)  # a structurally zero term: casadi's own calling convention
+    lib = ctypes.CDLL(str(path))
+    fn = getattr(lib, name)
+    fn.restype = ctypes.c_int
+    fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
+    sizes = [ctypes.c_longlong() for _ in range(4)]
+    getattr(lib, name + "_work")(*(ctypes.byref(x) for x in sizes))
+    n_arg, n_res, n_iw, n_w = (max(1, int(x.value)) for x in sizes)
 
+    def terms(q, dq):
+        """Each block in place: an (N, n) row-major array is the (n, N) column-major matrix the C code takes,
+        so the blocks go in and come out without a copy (only the last, padded block is copied)."""
+        N, n = q.shape
+        q, dq = np.ascontiguousarray(q, float), np.ascontiguousarray(dq, float)
+        P, B = np.empty((N, n)), np.empty((N, n))
+        arg, res = (ctypes.c_void_p * n_arg)(), (ctypes.c_void_p * n_res)()
+        iw, w = np.zeros(n_iw, np.int64), np.zeros(n_w)
+        pad = None
+        for i in range(0, N, BLOCK):
+            k = min(BLOCK, N - i)
+            if k == BLOCK:
+                bufs = (q[i:i + k], dq[i:i + k], P[i:i + k], B[i:i + k])
+            else:  # the last block, padded (the padding's results are dropped)
+                pad = [np.zeros((BLOCK, n)) for _ in range(4)]
+                pad[0][:k], pad[1][:k] = q[i:], dq[i:]
+                bufs = pad
+            arg[0], arg[1] = bufs[0].ctypes.data, bufs[1].ctypes.data
+            res[0], res[1] = bufs[2].ctypes.data, bufs[3].ctypes.data
+            if fn(arg, res, iw.ctypes.data, w.ctypes.data, 0) != 0:
+                raise RuntimeError(f"the compiled model terms failed on samples {i}..{i + k - 1}")
+            if k < BLOCK:
+                P[i:], B[i:] = pad[2][:k], pad[3][:k]
+        return P, B
+
+    return terms
+
+
+def _through_casadi(F):  # pragma: no cover - the fallback for sparse terms
     def terms(q, dq):
         N, n = q.shape
         P, B = np.empty((N, n)), np.empty((N, n))
