@@ -297,12 +297,17 @@ def bench_rtf(quick):
 
     with tempfile.TemporaryDirectory() as d:
         m, _ = build("bench", d, bottle=True)
-        tf = 3.0 if quick else 30.0
-        t0 = time.perf_counter()
-        m.run(tf, record=["nsomo.tau_ext", "plant.tau_ext"], progress=False)
-        wall = time.perf_counter() - t0
-        res["panda_sine_3_observers"] = _stats([tf / wall], "simulated s per wall s")
-        own = m.blocks["plant"].physics_s / m.blocks["plant"].steps * 1e6  # its stepSimulation calls, this run
+        tf = 3.0 if quick else 10.0
+        walls, own = [], []
+        for i in range(1 if quick else 3):  # three runs of 10 s: one 30-s run is at the mercy of the machine's moods
+            if i:
+                m, _ = build("bench", d, bottle=True)
+            t0 = time.perf_counter()
+            m.run(tf, record=["nsomo.tau_ext", "plant.tau_ext"], progress=False)
+            walls.append(time.perf_counter() - t0)
+            own.append(m.blocks["plant"].physics_s / m.blocks["plant"].steps * 1e6)  # its stepSimulation, this run
+        res["panda_sine_3_observers"] = _stats([tf / w for w in walls], "simulated s per wall s")
+        wall, own = statistics.median(walls), statistics.median(own)
         # the floors, on the same world (arm from its start posture, the bottle): PyBullet's step alone, and the
         # least a torque-driven loop calls per step (torques in, step, joint states and contacts out)
         plant = m.blocks["plant"]
