@@ -135,7 +135,7 @@ class BottleSpring(Block):
 
     def _force(self, xf, vf):
         d = self.x - xf
-        L = float(np.linalg.norm(d))
+        L = math.sqrt(float(d @ d))  # np.linalg.norm's own formula for a vector, without its call overhead
         u = d / L if L > 0 else np.array([0, 0, -1.0])
         stretch = max(L - self.rest, 0.0)
         rate = float(np.dot(self.v - vf, u))

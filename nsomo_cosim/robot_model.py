@@ -327,6 +327,9 @@ class URDFModel:
         J = pin.getJointJacobian(m, d, joint_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         r = np.asarray(points, float) - d.oMi[joint_id].translation
         F = np.asarray(forces, float)
+        if r.shape == F.shape == (1, 3):  # one force (a plant's step): the wrench (F, r x F) in floats, one product
+            (r0, r1, r2), (f0, f1, f2) = r[0].tolist(), F[0].tolist()
+            return (np.array([f0, f1, f2, r1 * f2 - r2 * f1, r2 * f0 - r0 * f2, r0 * f1 - r1 * f0]) @ J)[None]
         r0, r1, r2, f0, f1, f2 = r[..., 0], r[..., 1], r[..., 2], F[..., 0], F[..., 1], F[..., 2]
         rxF = np.stack([r1 * f2 - r2 * f1, r2 * f0 - r0 * f2, r0 * f1 - r1 * f0], -1)  # np.cross, without its cost
         return F @ J[:3] + rxF @ J[3:]

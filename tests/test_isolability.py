@@ -37,6 +37,10 @@ def test_contact_torques_equal_virtual_work_by_finite_differences(model):
             fd[j] = F @ (xs[0] - xs[1]) / 2e-6
         np.testing.assert_allclose(tau, fd, atol=1e-6)
         assert np.all(tau[link:] == 0.0)  # a push on link i never loads joints beyond i
+        # several forces at once (the vectorised path) equal one at a time (the single-force path)
+        both = model.contact_torques(q, link, np.stack([p, 2 * p]), np.stack([F, -F]))
+        np.testing.assert_allclose(both, [tau, model.contact_torques(q, link, 2 * p[None], -F[None])[0]],
+                                   rtol=1e-12, atol=1e-12)
 
 
 def test_named_fraction_is_pose_invariant(model):

@@ -150,9 +150,11 @@ class TwoDofConfig:
                 raise ValueError(f"{k} must be a string, got {getattr(self, k)!r}")
 
     def work_estimate(self) -> dict:
-        """What a run will cost before it starts: steps, recorded bytes (float64 signals per seed)."""
+        """What a run will cost before it starts: steps, recorded bytes (float64 values per step and seed): the
+        recorded signals, and what the open-loop tail holds while it runs after the loop (the sensor's inputs,
+        noise and outputs, 18 values; the model terms, 4; see :meth:`nsomo_cosim.master.Master.deferred`)."""
         steps = int(math.ceil(self.t_final / self.h))
-        signals = 6 + 2 * len(self.observers)
+        signals = 6 + 2 * len(self.observers) + 18 + 4
         return {"steps": steps, "seeds": self.seeds, "bytes": 8 * steps * self.seeds * signals}
 
     def to_dict(self) -> dict:
