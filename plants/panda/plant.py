@@ -25,6 +25,7 @@ the link: the link receives ``tau_cmd - tau_f(dq)``, the sensor reads ``tau_cmd`
 
 from __future__ import annotations
 
+import math
 from time import perf_counter
 
 import numpy as np
@@ -227,6 +228,6 @@ class PandaPlant(Block):
             ext += self._joint_torques(q_before, link, pos_a, F)
             ftot += F
         self._tau_ext = ext
-        self._f = float(np.linalg.norm(ftot))
+        self._f = math.sqrt(float(ftot @ ftot))  # np.linalg.norm of a vector, without its overhead
         self.t = t + h
         self._read(tau_cmd, tau_link)
