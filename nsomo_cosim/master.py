@@ -336,7 +336,10 @@ class Master:
                 else:
                     val = np.asarray(b.u[port], dtype=float)
                     u[port] = np.broadcast_to(val, (n_points,) + val.shape)
-            y = b.run_trajectory(t, u)
+            try:
+                y = b.run_trajectory(t, u)
+            except (ValueError, ArithmeticError) as exc:  # name the block, as a stepped one's error would show
+                raise type(exc)(f"block {name!r} (run after the loop): {exc}") from exc
             for port in b.outputs:
                 val = None if y is None else y.get(port)
                 if val is None or np.shape(val)[:1] != (n_points,):

@@ -246,6 +246,8 @@ class URDFModel:
     def _each(self, fn, *arrays):
         arrays = [check_signal(nm, a, self.n) for nm, a in zip(("q", "dq"), arrays, strict=False)]
         shape = arrays[0].shape
+        if any(a.shape != shape for a in arrays[1:]):  # else a longer dq would be cut to q's rows without a word
+            raise ValueError(f"q {shape} and dq {arrays[1].shape} do not match (one sample each per row)")
         if len(shape) == 1:  # one sample (a controller's call at every step)
             return np.asarray(fn(*arrays))
         flat = [a.reshape(-1, self.n) for a in arrays]
@@ -287,7 +289,10 @@ class URDFModel:
                 from .compiled_terms import compiled_terms
 
                 q, dq = check_signal("q", q, self.n), check_signal("dq", dq, self.n)
-                shape = np.broadcast_shapes(q.shape, dq.shape)
+                try:
+                    shape = np.broadcast_shapes(q.shape, dq.shape)
+                except ValueError:
+                    raise ValueError(f"q {q.shape} and dq {dq.shape} do not match (one sample each per row)") from None
                 q2, dq2 = (np.ascontiguousarray(np.broadcast_to(a, shape).reshape(-1, self.n)) for a in (q, dq))
                 p, b = compiled_terms(*self._compiled_key)(q2, dq2)
                 return p.reshape(shape), b.reshape(shape)
@@ -340,6 +345,8 @@ class URDFModel:
         q = check_signal("q", q, self.n)
         dq = check_signal("dq", dq, self.n)
         ddq = check_signal("ddq", ddq, self.n)
+        if not q.shape == dq.shape == ddq.shape:
+            raise ValueError(f"q {q.shape}, dq {dq.shape} and ddq {ddq.shape} do not match (one sample each per row)")
         fl = [x.reshape(-1, self.n) for x in (q, dq, ddq)]
         out = np.array([pin.rnea(m, d, fl[0][k], fl[1][k], fl[2][k]) for k in range(fl[0].shape[0])])
         return out.reshape(q.shape)

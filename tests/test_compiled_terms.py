@@ -41,3 +41,14 @@ def test_a_payload_keeps_the_pinocchio_path(panda_urdf):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="backend must be"):
         model.terms(q, dq, backend="gpu")
+
+
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_samples_that_do_not_pair_are_refused(panda_urdf, backend):
+    """q and dq of different lengths are one line naming both shapes: never truncated to the shorter (the
+    per-sample path had cut a longer dq to q's rows), on every path that takes a log."""
+    model = URDFModel(panda_urdf)
+    with pytest.raises(ValueError, match=r"q \(9, 7\) and dq \(10, 7\) do not match"):
+        model.terms(np.zeros((9, 7)), np.zeros((10, 7)), backend=backend)
+    with pytest.raises(ValueError, match=r"q \(9, 7\), dq \(10, 7\) and ddq \(9, 7\) do not match"):
+        model.inverse_dynamics(np.zeros((9, 7)), np.zeros((10, 7)), np.zeros((9, 7)))

@@ -236,3 +236,21 @@ def test_sensor_trajectory_is_bitwise_the_stepped_noise(seed):
     for k in s.outputs:
         np.testing.assert_array_equal(whole[k], np.array(stepped[k]), err_msg=k)
     assert np.all(np.abs(whole["dq_meas"] - u["dq"]) <= np.array([1e-2, 2e-2]))  # the noise bound holds
+
+
+def test_an_error_after_the_loop_names_its_block():
+    """An observer's refusal of a NaN, raised from the tail, names the block as a stepped block's error would."""
+    from nsomo_cosim.blocks import ObserverBlock
+    from nsomo_cosim.observers import make_observer
+
+    class NanAt5(Const):
+        def evaluate(self, t):
+            self.y["y"] = np.array([np.nan, 0.0]) if abs(t - 0.05) < 1e-9 else np.zeros(2)
+
+    m = Master(0.01)
+    m.add(NanAt5("src", 0.0), ObserverBlock("nsomo", make_observer("NSOMO", 2)))
+    m.interconnect([("src.y", "nsomo.p"), ("src.y", "nsomo.tau"), ("src.y", "nsomo.beta")])
+    assert m.deferred() == ["nsomo"]
+    with pytest.raises(ValueError, match=r"block 'nsomo' \(run after the loop\): signal tau contains NaN or inf "
+                                         r"\(first at index \(5, 0\)\)"):
+        m.run(0.1, record=["nsomo.tau_ext"])
