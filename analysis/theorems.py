@@ -571,6 +571,68 @@ def implicit_nsomo_invariant(h: float, delta: float, p: NRLParams = PAPER, t_fin
             "final_from_1e3": dict(zip(names, np.abs(e[3:]).tolist(), strict=True))}
 
 
+def exact_nsomo_reaching(h: float, p: NRLParams = PAPER, e0s=None, n_max: int = 1_000_000):
+    """The exact NSOMO error map without disturbance, ``e+ = Phi_h(e)``: the NRL's own flow over a step
+    (:func:`nsomo_cosim.reaching_laws.nrl_exact`, what the observer runs with ``discretization = "exact"``),
+    from each ``|e0|``.
+
+    Counts the steps until ``e = 0`` exactly (the flow reaches the sliding set inside a step and holds it), and
+    checks that every step keeps the sign and decreases ``|e|``. The claim compared with is the continuous law's
+    own: ``n = ceil(T(|e0|) / h)``, with ``T`` from adaptive quadrature (:func:`reaching_time_quad`, a second
+    implementation of eq. 22); where ``T / h`` lies within 1e-6 of an integer either neighbour counts.
+    """
+    from nsomo_cosim.reaching_laws import nrl_exact
+
+    e0s = np.geomspace(1e-9, 1e4, 27) if e0s is None else np.asarray(e0s, float)
+    steps, claims, monotone = [], [], True
+    for e0 in e0s:
+        e, n = float(e0), 0
+        while e > 0.0 and n < n_max:
+            a = float(nrl_exact(e, h, p.k, p.mu, p.alpha, p.beta, p.k2)[0])
+            monotone &= 0.0 <= a < e
+            e, n = a, n + 1
+        steps.append(n)
+        claims.append(reaching_time_quad(e0, p) / h)
+    agree = [n == math.ceil(c) or (abs(c - round(c)) <= 1e-6 * max(1.0, c) and abs(n - round(c)) <= 1)
+             for n, c in zip(steps, claims, strict=True)]
+    return {"h": h, "e0": e0s.tolist(), "steps": steps, "T_over_h": claims,
+            "claimed_steps": [math.ceil(c) for c in claims], "agree": bool(all(agree)),
+            "monotone_and_sign_kept": bool(monotone)}
+
+
+def exact_nsomo_invariant(h: float, delta: float, p: NRLParams = PAPER, t_final: float = 2.0, seed: int = 0):
+    """Bounded disturbance under the exact update: ``e_{k+1} = Phi_h(e_k + h d_k)``, ``|d_k| <= delta`` (the
+    disturbance enters the prediction, the flow corrects it). The smallest invariant interval of the corrected
+    error is ``|e| <= x_h`` with ``Phi_h(x_h + h delta) = x_h`` (``Phi_h`` is increasing: from ``|e| <= x_h`` the
+    prediction stays within ``x_h + h delta`` and the flow brings it back within ``x_h``). Checked from 0 (never
+    left) and from ``|e0| = 1000`` (entered) under a constant, an alternating and a random disturbance over
+    ``t_final`` s; the constant one attains it. ``x_h`` is below the continuous ultimate bound ``x*``
+    (``phi(x*) = delta``): over the step the flow runs from ``x_h + h delta`` down to ``x_h``, where the mean of
+    ``phi`` is ``delta``."""
+    from nsomo_cosim.reaching_laws import nrl_exact
+
+    def flow(x):
+        return float(nrl_exact(x, h, p.k, p.mu, p.alpha, p.beta, p.k2)[0])
+
+    xs = ultimate_bound_exact(delta, p)
+    hi = 2.0 * xs + h * delta  # flow(hi + h delta) < hi: phi > delta all along
+    xh = brentq(lambda x: flow(x + h * delta) - x, 0.0, hi, xtol=1e-15, rtol=1e-14)
+    n_iter = int(round(t_final / h))
+    rng = np.random.default_rng(seed)
+    names = ("constant", "alternating", "random")
+    d = np.stack([np.full(n_iter, delta), delta * (-1.0) ** np.arange(n_iter), rng.uniform(-delta, delta, n_iter)], 1)
+    d = np.concatenate([d, d], 1)
+    e = np.r_[np.zeros(3), np.full(3, 1e3)]
+    sup_e = np.zeros(6)
+    for k in range(n_iter):
+        c = e + h * d[k]
+        e = nrl_exact(np.abs(c), h, p.k, p.mu, p.alpha, p.beta, p.k2)[0] * np.sign(c)
+        sup_e = np.maximum(sup_e, np.abs(e))
+    return {"h": h, "Delta": delta, "x_h": xh, "x_star_continuous": xs,
+            "sup_e": dict(zip(names, sup_e[:3].tolist(), strict=True)),
+            "final_from_1e3": dict(zip(names, np.abs(e[3:]).tolist(), strict=True))}
+
+
 def implicit_somo_finite_steps(h: float, T: float = 10.0, Q: float = 20.0, d: float = 1.0, n_max: int = 20000):
     """Constant disturbance ``d``: the implicit super-twisting reaches the sliding set (``e+ = 0``) and
     ``sigma = d`` exactly (to the round-off of ``p - p_hat`` over ``h``) in finitely many steps from every

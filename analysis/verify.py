@@ -66,6 +66,8 @@ def build_verdicts(quick: bool = False, progress: bool = True):
     jobs += [("dii", th.PAPER, (h, D)) for h in his for D in (1.0, 5.0)]
     jobs += [("dsi", (T, Q), h) for h in his for (T, Q) in ((10.0, 20.0), (1.6 * math.sqrt(200), 200.0))]
     jobs += [("dsl", (10.0, 20.0, L), h) for h in (1e-3, 1e-2) for L in (10.0, 19.0, 25.0)]
+    jobs += [("dex", th.PAPER, h) for h in his]
+    jobs += [("dxi", th.PAPER, (h, D)) for h in his for D in (1.0, 5.0)]
     for kind, p, extra in tqdm(jobs, desc="verify", disable=not progress, unit="case"):
         if kind == "t1":
             v = th.theorem1(p, n_starts=6 if quick else 12)
@@ -137,6 +139,27 @@ def build_verdicts(quick: bool = False, progress: bool = True):
                 tolerance="1e-6 relative", discrete=d,
                 counterexample=None if within else {"L": L, "sup_error": d["sup_error"]},
             )
+        elif kind == "dex":
+            d = th.exact_nsomo_reaching(extra, p)
+            v = th._verdict(
+                "exact_nsomo_reaching_steps", {**p.as_dict(), "h": extra}, float(max(d["claimed_steps"])),
+                float(max(d["steps"])), d["agree"] and d["monotone_and_sign_kept"],
+                method="the shipped exact update (the NRL's flow over each step) iterated from 27 starts |p~0| in "
+                       "[1e-9, 1e4] until p~ = 0 exactly; claimed: ceil(T(|p~0|)/h) steps at every start, T the "
+                       "continuous reaching time by adaptive quadrature; every step keeps the sign and decreases |p~|",
+                tolerance="exact step counts (either neighbour where T/h is within 1e-6 of an integer)", discrete=d)
+        elif kind == "dxi":
+            h, D = extra
+            d = th.exact_nsomo_invariant(h, D, p)
+            worst = max(d["sup_e"].values())
+            entered = max(d["final_from_1e3"].values())
+            v = th._verdict(
+                "exact_nsomo_invariant_set", {**p.as_dict(), "h": h, "Delta": D}, d["x_h"], worst,
+                worst <= d["x_h"] * (1 + 1e-9) and entered <= d["x_h"] * (1 + 1e-9),
+                method="the shipped exact update iterated under constant, alternating and random |d| <= Delta, from 0 "
+                       "and from |p~0| = 1000, over 2 s; claimed = x_h with Phi_h(x_h + h Delta) = x_h (below the "
+                       "continuous ultimate bound x*, phi(x*) = Delta)",
+                tolerance="1e-9 relative", discrete=d, corrected_bound=None)
         verdicts.append(v)
     return verdicts
 
@@ -306,6 +329,17 @@ def write_report(verdicts, folder, wall):
                          f"{fmt(v['corrected_bound'])} ({fmt(v.get('corrected_holds', True))})"
                          if v["corrected_bound"] is not None else "—"])
     R.table(["claim", "case", "claimed", "computed", "holds", "counterexample", "corrected (holds)"], rows)
+    R.h("The exact NSOMO update that ships (discretization = \"exact\")")
+    R.p("The NRL's own flow over each step: the corrected error is where dS/dt = nrl(S) takes the predicted error "
+        "in h seconds, from the reaching time T of eq. (22). It reaches p~ = 0 exactly, in ceil(T(|p~0|)/h) steps: "
+        "the continuous law's reaching time rounded up to the sample. Under |τ_ext| ≤ Δ the corrected error stays "
+        "within x_h, the fixed point of Φ_h(x + hΔ) = x, which lies below the continuous ultimate bound x* "
+        "(φ(x*) = Δ, Theorem 3's exact bound).")
+    rows = [[v["claim"], ", ".join(f"{k} = {fmt(x)}" for k, x in v["params"].items() if k in ("k", "h", "Delta")),
+             fmt(v["claimed"]), fmt(v["computed"]), fmt(v["holds"]),
+             fmt(v["discrete"]["x_star_continuous"]) if "x_star_continuous" in v["discrete"] else "—"]
+            for v in verdicts if v["claim"] in ("exact_nsomo_reaching_steps", "exact_nsomo_invariant_set")]
+    R.table(["claim", "case", "claimed", "computed", "holds", "continuous x* (N·m·s)"], rows)
     R.write(folder)
 
 

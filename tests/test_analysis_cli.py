@@ -13,12 +13,13 @@ def test_verify_quick_writes_report(tmp_path, capsys):
     claims = {v["claim"] for v in d}
     assert {"theorem1_S_Sdot_nonpositive", "theorem2_reaching_time_bound", "theorem3_ultimate_bound",
             "sec322_nrl_no_chattering_discrete", "implicit_nsomo_reaches_zero", "implicit_nsomo_reaching_steps",
-            "implicit_nsomo_invariant_set", "implicit_somo_finite_steps", "implicit_somo_rate_bound"} <= claims
+            "implicit_nsomo_invariant_set", "implicit_somo_finite_steps", "implicit_somo_rate_bound",
+            "exact_nsomo_reaching_steps", "exact_nsomo_invariant_set"} <= claims
     # the implicit updates' claims: the NRL's exact zero fails (with its corrected step bound), the rest hold
     for v in d:
         if v["claim"] == "implicit_nsomo_reaches_zero":
             assert not v["holds"] and v["corrected_holds"] and v["counterexample"]["p_tilde_1"] > 0
-        elif v["claim"].startswith("implicit_"):
+        elif v["claim"].startswith(("implicit_", "exact_")):
             assert v["holds"], v
     for v in d:
         assert set(v) >= {"claim", "params", "claimed", "computed", "holds", "counterexample", "corrected_bound"}

@@ -147,3 +147,25 @@ def test_implicit_somo_estimate_is_the_previous_sample_under_a_rate_bound():
     assert th.implicit_somo_lipschitz(1e-2, 25.0)["sup_error"] > 10 * 0.25  # L > Q: it leaves the sliding set
     f = th.implicit_somo_finite_steps(1e-2)
     assert f["all_reached_and_held"] and 0 < f["max_steps"] < 400
+
+
+@pytest.mark.parametrize("h", [1e-3, 1e-2])
+def test_exact_nsomo_reaches_zero_in_the_continuous_time_and_its_invariant_is_the_flow(h):
+    """The exact update's step count is the continuous reaching time (adaptive quadrature) rounded up, at every
+    start; under a constant Delta its corrected error settles at x_h, and the continuous flow (solve_ivp on
+    dS/dt = nrl(S), a second implementation) takes x_h + h Delta to x_h in h seconds; x_h is below Theorem 3's x*."""
+    from scipy.integrate import solve_ivp
+
+    from nsomo_cosim.reaching_laws import nrl
+
+    r = th.exact_nsomo_reaching(h)
+    assert r["agree"] and r["monotone_and_sign_kept"]
+    assert r["steps"][-1] == math.ceil(th.reaching_time_quad(1e4) / h)
+    D = 5.0
+    v = th.exact_nsomo_invariant(h, D)
+    assert v["sup_e"]["constant"] == pytest.approx(v["x_h"], rel=1e-9)
+    assert max(v["sup_e"].values()) <= v["x_h"] * (1 + 1e-9) and max(v["final_from_1e3"].values()) <= v["x_h"] * 1.001
+    sol = solve_ivp(lambda t, s: nrl(s, 15.0, 0.6, 10.0, 0.4, 1.0), (0.0, h), [v["x_h"] + h * D], rtol=1e-12,
+                    atol=1e-14)
+    assert sol.y[0, -1] == pytest.approx(v["x_h"], rel=1e-8)
+    assert v["x_h"] < v["x_star_continuous"]
