@@ -146,8 +146,11 @@ def console() -> None:  # pragma: no cover - the executable; tests call main()
 
     code = main()
     atexit._run_exitfuncs()  # what the interpreter runs at exit: temporary folders' finalizers, tqdm, logging
-    sys.stdout.flush()
-    sys.stderr.flush()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (BrokenPipeError, OSError):  # a reader that has gone (| head): nothing left to tell it
+            pass
     os._exit(code)
 
 

@@ -360,3 +360,29 @@ def test_docs_variable_table_is_generated_from_the_spec():
     page = (Path(__file__).resolve().parents[1] / "docs" / "fmu-variables.md").read_text()
     assert page == "\n".join([variables_markdown(observer_spec(2)), variables_markdown(plant2dof_spec())])
     assert "| `nsomo.mu[i]` | Real | parameter |  | 0.6 |" in page and "`tau_ext_in[i]`" in page
+
+
+def test_fmu_block_errors_name_the_call_and_the_time():
+    """FMUBlock turns an FMU's refusal into one FMUError naming the block, the call, the time and the FMU's
+    own message; a feedthrough block's do_step resends inputs changed after evaluate (here a NaN, refused)."""
+    from nsomo_cosim.fmu.block import FMUBlock, FMUError
+    from nsomo_cosim.fmu.cache import cached_fmu
+
+    b = FMUBlock("obs", cached_fmu("observer", 2), parameters={"observer": 3})
+    b.setup(0.0)
+    for k in b.inputs:
+        b.u[k] = np.zeros(2)
+    b.evaluate(0.0)
+    b.do_step(0.0, 1e-3)
+    b.u["p"] = np.array([np.nan, 0.0])
+    with pytest.raises(FMUError, match=r"FMU block 'obs' \(nsomo_observer\) failed in evaluate at t = 0.5 s: .*"
+                                       r"p\[1\] = nan is NaN or infinite"):
+        b.evaluate(0.5)
+    b.setup(0.0)
+    for k in b.inputs:
+        b.u[k] = np.zeros(2)
+    b.evaluate(0.001)
+    b.u["tau"] = np.array([0.0, np.inf])  # changed after evaluate: do_step must send it
+    with pytest.raises(FMUError, match=r"failed in doStep at t = 0.001 s: .*tau\[2\] = inf is NaN or infinite"):
+        b.do_step(0.001, 1e-3)
+    b.terminate()

@@ -167,6 +167,7 @@ class FMUBlock(Block):
         self._scalar_out = {k: not vec for k, (vec, _) in self._out.items()}
         self._prepare_io()
         self._io_in = None
+        self._sent = None  # what evaluate last sent (a feedthrough block's do_step resends only changed inputs)
         self._read_outputs()
 
     def _explained(self, what):
@@ -186,7 +187,7 @@ class FMUBlock(Block):
 
             if typ is not None and issubclass(typ, FMICallException):
                 b = self.block
-                what = b._what(b) if callable(b._what) else b._what
+                what = b._what if isinstance(b._what, str) else f"{b._what[0]} at t = {b._what[1]:.6g} s"
                 logged = "; ".join(m for st, _, m in b.messages[-3:] if st >= 3) or "no message logged"
                 raise FMUError(f"FMU block {b.name!r} ({b.md.modelName}) failed in {what}: {exc}: {logged}") from exc
             return False
@@ -202,7 +203,9 @@ class FMUBlock(Block):
             bufs = [(ctype[typ] * len(vrs))() for _ in self._slaves]
             fn = {"Real": "fmi2GetReal", "Integer": "fmi2GetInteger", "Boolean": "fmi2GetBoolean"}[typ]
             views = [np.ctypeslib.as_array(b) for b in bufs]
-            self._io_out[typ] = (cvr, bufs, fn, views, [s._functions[fn] for s in self._slaves])
+            # per port: a scalar output is its one column, a vector one its slice (made once, not per step)
+            ports = [(k, a if self._scalar_out[k] else slice(a, b)) for k, a, b in self._out_by_type[typ][1]]
+            self._io_out[typ] = (cvr, bufs, fn, views, [s._functions[fn] for s in self._slaves], ports)
 
     def c_function(self, fn: str, instance: int = 0):
         """``(function, component)``: the FMU's C function ``fn`` as this block calls it on its hot path (fmpy's
@@ -222,18 +225,17 @@ class FMUBlock(Block):
             raise FMICallException(function=fn, status=res)
 
     def _read_outputs(self):
-        for typ, (vrs, ports) in self._out_by_type.items():
-            cvr, bufs, fn, views, fns = self._io_out[typ]
-            nv = len(vrs)
+        y = self.y
+        for cvr, bufs, fn, views, fns, ports in self._io_out.values():
+            nv = len(cvr)
             vals = []
             for s, f, buf, view in zip(self._slaves, fns, bufs, views, strict=True):
                 if f(s.component, cvr, nv, buf) > 1:
                     self._raw(s, fn, s.component, cvr, nv, buf)  # raises with the status
-                vals.append(view.astype(float))
+                vals.append(view.astype(float))  # a fresh array each step (the recorder keeps them)
             allv = vals[0] if self.batch is None else np.stack(vals)
-            for k, a, b in ports:
-                y = allv[..., a:b]
-                self.y[k] = y[..., 0] if self._scalar_out[k] else y
+            for k, sel in ports:
+                y[k] = allv[..., sel]
 
     def _write_inputs(self):
         """All Real inputs in one fmi2SetReal per instance, written straight into a preallocated buffer."""
@@ -266,15 +268,18 @@ class FMUBlock(Block):
 
     def evaluate(self, t):
         if self.feedthrough:
-            with self._explained(lambda b, t=t: f"evaluate at t = {t:.6g} s"):
+            with self._explained(("evaluate", t)):  # formatted only if a call fails
                 self._write_inputs()
                 self._read_outputs()
-                self._sent = {k: self.u.get(k) for k in self._in_vrs}
+                u = self.u
+                self._sent = [u.get(k) for k in self._in_vrs]
 
     def do_step(self, t, h):
-        with self._explained(lambda b, t=t: f"doStep at t = {t:.6g} s"):
+        with self._explained(("doStep", t)):
             # a feedthrough FMU got its inputs at evaluate: send again only if the master changed them since
-            if not self.feedthrough or any(self.u.get(k) is not v for k, v in getattr(self, "_sent", {}).items()):
+            u, sent = self.u, getattr(self, "_sent", None)
+            if not self.feedthrough or sent is None or any(
+                    u.get(k) is not v for k, v in zip(self._in_vrs, sent, strict=True)):
                 self._write_inputs()
             for s in self._slaves:
                 self._raw(s, "fmi2DoStep", s.component, t, h, 1)
