@@ -279,11 +279,11 @@ fmi2Status model_update_outputs(ModelInstance *m) {
             const double al = m->r[VR_NSOMO_ALPHA + i], be = m->r[VR_NSOMO_BETA + i], k2 = m->r[VR_NSOMO_K2 + i];
             const double a = fabs(pt);
             const double g = k / (mu + (1.0 - mu) * exp(-al * a));
-            /* |p~|^(1-beta) (1 + k2 |p~|^(2 beta)) with one log and two exp (cheaper than two pow; equal to
-               round-off; a = 0 gives log = -inf and both powers 0) */
-            const double la = log(a);
-            const double low = exp((1.0 - be) * la);
-            u = g * (low + k2 * (low * exp(2.0 * be * la))) * s_; /* eq. (17)-(18): u = -NRL(p~) */
+            /* |p~|^(1-beta) + k2 |p~|^(1+beta) = a/ab + k2 a ab with ab = |p~|^beta: one log and one exp (cheaper
+               than two pow; equal to round-off). ab > 0 for every a > 0 (beta ln a >= -744.5 beta > -745), and
+               a = 0 gives u = 0 (the limit). */
+            const double ab = a > 0.0 ? exp(be * log(a)) : 1.0;
+            u = g * (a / ab + k2 * (a * ab)) * s_; /* eq. (17)-(18): u = -NRL(p~) */
             r = u;
         }
         if (!isfinite(u)) {
