@@ -256,35 +256,37 @@ def identify_tvdts(residuals: dict, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0
     if not safety >= 1:
         raise ValueError(f"safety factor must be >= 1, got {safety}")
     check_nonnegative("collinearity_tol", collinearity_tol)
-    R = np.ascontiguousarray(np.stack(rs, -1).transpose(1, 0, 2))  # (n, N, m): one joint's residuals contiguous
+    # one joint's data as contiguous rows, (n, m, N) and (n, 5, N): every reduction below runs along memory
+    Rt = np.ascontiguousarray(np.stack(rs, -1).transpose(1, 2, 0))
+    ss = np.einsum("imk,imk->im", Rt - Rt.mean(axis=2, keepdims=True), Rt - Rt.mean(axis=2, keepdims=True))
     m = len(names)
     best = [None] * m
     for g in gammas:
         check_positive("tvdt.gamma", g)
-        W = np.ascontiguousarray(regressor(q, dq, ddq, g).transpose(1, 0, 2))  # (n, N, 5)
+        Wt = np.ascontiguousarray(regressor(q, dq, ddq, g).transpose(1, 2, 0))  # (n, 5, N)
         theta = np.empty((m, n, N_THETA))
         vu = np.empty((m, n))
         vl = np.empty((m, n))
         fits = [{} for _ in range(m)]
         for i in range(n):  # n small least-squares problems (one per joint), each with m right-hand sides
-            A, Ri = W[i], R[i]
-            sol, cols, rank, cond = fit_independent(A, Ri, collinearity_tol)
-            varies = np.ptp(A, axis=0) > 0
-            nonzero = int(np.count_nonzero(varies) + np.any(~varies & (A[0] != 0)))  # constant ones count once
+            At, Rti = Wt[i], Rt[i]
+            sol, cols, rank, cond = fit_independent(At.T, Rti.T, collinearity_tol)
+            varies = At.max(axis=1) > At.min(axis=1)
+            nonzero = int(np.count_nonzero(varies) + np.any(~varies & (At[:, 0] != 0)))  # constant ones count once
             if strict and rank < nonzero:
                 raise ValueError(f"joint {i + 1}: the TVDT regressor is rank deficient ({rank} < {nonzero}); "
                                  "the data does not excite the threshold model")
-            E = Ri - A @ sol  # (N, m) fit errors
-            emax, emin, e_rms = E.max(axis=0), E.min(axis=0), rms(E, axis=0)
-            ss = np.sum((Ri - Ri.mean(axis=0)) ** 2, axis=0)
-            sse = np.sum(E * E, axis=0)
+            Et = Rti - sol.T @ At  # (m, N) fit errors
+            emax, emin = Et.max(axis=1), Et.min(axis=1)
+            sse = np.einsum("mk,mk->m", Et, Et)
+            e_rms = np.sqrt(sse / N)
             theta[:, i] = sol.T
             vu[:, i] = np.maximum(0.0, emax) * safety
             vl[:, i] = np.maximum(0.0, -emin) * safety
             dropped = [FEATURES[c] for c in range(N_THETA) if c not in set(cols.tolist())]
             for o in range(m):
                 fits[o][f"joint{i + 1}"] = {"rms_fit_nm": float(e_rms[o]),
-                                            "r2": float(1 - sse[o] / ss[o]) if ss[o] > 0 else float("nan"),
+                                            "r2": float(1 - sse[o] / ss[i, o]) if ss[i, o] > 0 else float("nan"),
                                             "max_above_nm": float(emax[o]), "max_below_nm": float(-emin[o]),
                                             "dropped": dropped, "condition_number": cond}
         for o in range(m):
