@@ -249,18 +249,21 @@ class FMUBlock(Block):
                 layout.append((k, len(vrs), len(vrs) + len(kvrs)))
                 vrs.extend(kvrs)
             bufs = [(fmi2Real * len(vrs))() for _ in self._slaves]
-            self._io_in = (layout, (fmi2ValueReference * len(vrs))(*vrs), bufs,
-                           [np.ctypeslib.as_array(b) for b in bufs], len(vrs))
-        layout, cvr, bufs, views, nv = self._io_in
+            views = [np.ctypeslib.as_array(b) for b in bufs]
+            slots = [(k, views[0][a:b]) for k, a, b in layout]  # one instance: each port's slice, made once
+            self._io_in = (layout, (fmi2ValueReference * len(vrs))(*vrs), bufs, views, len(vrs), slots)
+        layout, cvr, bufs, views, nv, slots = self._io_in
         if nv == 0:
             return
-        for k, a, b in layout:
-            if k in self.u:
-                u = self.u[k]
-                if self.batch is None:
-                    views[0][a:b] = u
-                else:
-                    u = np.broadcast_to(np.asarray(u, float), (len(self._slaves), b - a))
+        u_all = self.u
+        if self.batch is None:
+            for k, slot in slots:
+                if k in u_all:
+                    slot[...] = u_all[k]
+        else:
+            for k, a, b in layout:
+                if k in u_all:
+                    u = np.broadcast_to(np.asarray(u_all[k], float), (len(self._slaves), b - a))
                     for v, ub in zip(views, u, strict=True):
                         v[a:b] = ub
         for s, buf in zip(self._slaves, bufs, strict=True):
