@@ -242,7 +242,8 @@ class Master:
             Show a progress bar (default: when the run has more than 5000 steps).
         defer : bool
             Run the open-loop tail (:meth:`deferred`) after the loop from its recorded inputs (default), or
-            step every block (``False``).
+            step every block (``False``). The tail's inputs and outputs are held for the whole run, as recorded
+            signals are (memory in proportion to the steps); ``False`` holds only what ``record`` names.
         """
         if not (math.isfinite(t_final) and t_final > t0):
             raise ValueError(f"t_final must be finite and > t0 = {t0}, got {t_final!r}")
