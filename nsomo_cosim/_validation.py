@@ -76,3 +76,14 @@ def check_signal(name, value, n):
         bad = np.argwhere(~np.isfinite(arr))
         raise ValueError(f"signal {name} contains NaN or inf (first at index {tuple(int(i) for i in bad[0])})")
     return arr
+
+
+#: where a computation may run: ``"python"``, the compiled code (``"c"``), or the compiled code where it applies
+BACKENDS = ("python", "c", "auto")
+
+
+def check_backend(backend, where: str = "") -> str:
+    """Check a ``backend`` choice (:data:`BACKENDS`); ``where`` prefixes the message (e.g. a block's name)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"{where + ': ' if where else ''}backend must be 'python', 'c' or 'auto', got {backend!r}")
+    return backend

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import check_finite, check_nonnegative, check_positive
+from ._validation import check_backend, check_finite, check_nonnegative, check_positive
 from .block import Block
 from .detection import isolate
 from .disturbances import JointProfiles
@@ -173,10 +173,8 @@ class ModelTerms(Block):
 
     def __init__(self, name, model: RobotModel, backend: str = "auto"):
         super().__init__(name)
-        if backend not in ("python", "c", "auto"):
-            raise ValueError(f"{name}: backend must be 'python', 'c' or 'auto', got {backend!r}")
         self.model = model
-        self.backend = backend
+        self.backend = check_backend(backend, name)
 
     def evaluate(self, t):
         self.y["p"], self.y["beta"] = self.model.terms(self.u["q"], self.u["dq"])
@@ -204,10 +202,8 @@ class ObserverBlock(Block):
 
     def __init__(self, name, observer: MomentumObserver, backend: str = "auto"):
         super().__init__(name)
-        if backend not in ("python", "c", "auto"):
-            raise ValueError(f"{name}: backend must be 'python', 'c' or 'auto', got {backend!r}")
         self.observer = observer
-        self.backend = backend
+        self.backend = check_backend(backend, name)
         self._same_instant = observer.output_needs_inputs  # r_k depends on tau_k, beta_k, rho_k too
 
     def setup(self, t0):

@@ -62,6 +62,7 @@ from typing import ClassVar
 import numpy as np
 
 from ._validation import (
+    check_backend,
     check_joint_vector,
     check_open_unit,
     check_positive,
@@ -648,8 +649,7 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step
         report.append(f"sub-stepped {gaps.size} gap(s) longer than {1e3 * max_step:.1f} ms (largest "
                       f"{1e3 * dt[gaps].max():.1f} ms at t = {t[gaps[np.argmax(dt[gaps])]]:.3f} s) in steps of at most "
                       f"{1e3 * max_step:.1f} ms")
-    if backend not in ("python", "c", "auto"):
-        raise ValueError(f"backend must be 'python', 'c' or 'auto', got {backend!r}")
+    check_backend(backend)
     observer.reset(p[0])
     if backend != "python" and type(observer) not in _COMPILED:  # the C update would not be this subclass's
         if backend == "c":

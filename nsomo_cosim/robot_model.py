@@ -21,7 +21,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from ._validation import check_positive, check_signal
+from ._validation import check_backend, check_positive, check_signal
 
 __all__ = ["RobotModel", "TwoLinkArm", "TwoLinkParams", "URDFModel"]
 
@@ -276,8 +276,7 @@ class URDFModel:
         for this URDF and cached), equal to the Pinocchio path to 1e-10; not for a model with a payload (the
         compiled terms come from the URDF alone). ``"auto"``: compiled where it applies and a compiler is there.
         """
-        if backend not in ("python", "c", "auto"):
-            raise ValueError(f"backend must be 'python', 'c' or 'auto', got {backend!r}")
+        check_backend(backend)
         if backend != "python":
             from .fmu.native import available
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from nsomo_cosim._validation import check_finite
+from nsomo_cosim._validation import check_backend, check_finite
 from nsomo_cosim.block import Block
 from nsomo_cosim.disturbances import JointProfiles, SignOfSine, Sine
 from nsomo_cosim.robot_model import TwoLinkArm, TwoLinkParams
@@ -54,9 +54,7 @@ class TwoLinkPlant(Block):
                  disturbance: JointProfiles | None = None, substeps: int = 4,
                  q0=(0.0, 0.0), dq0=(0.0, 0.0), backend: str = "auto"):
         super().__init__(name)
-        if backend not in ("auto", "python", "c"):
-            raise ValueError(f"backend must be 'auto', 'python' or 'c', got {backend!r}")
-        self.backend = backend
+        self.backend = check_backend(backend, name)
         self.arm = TwoLinkArm(params)
         if disturbance is not None and getattr(disturbance, "n", 2) != 2:
             raise ValueError(f"disturbance has {disturbance.n} joints, the 2-DOF plant has 2")

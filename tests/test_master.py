@@ -254,3 +254,14 @@ def test_an_error_after_the_loop_names_its_block():
     with pytest.raises(ValueError, match=r"block 'nsomo' \(run after the loop\): signal tau contains NaN or inf "
                                          r"\(first at index \(5, 0\)\)"):
         m.run(0.1, record=["nsomo.tau_ext"])
+
+
+def test_a_block_refuses_an_unknown_backend_by_name():
+    from nsomo_cosim.blocks import ModelTerms, ObserverBlock
+    from nsomo_cosim.observers import make_observer
+    from nsomo_cosim.robot_model import TwoLinkArm
+
+    with pytest.raises(ValueError, match="nsomo: backend must be 'python', 'c' or 'auto', got 'gpu'"):
+        ObserverBlock("nsomo", make_observer("NSOMO", 2), backend="gpu")
+    with pytest.raises(ValueError, match="model: backend must be 'python', 'c' or 'auto', got 'cuda'"):
+        ModelTerms("model", TwoLinkArm(), backend="cuda")
