@@ -267,17 +267,14 @@ class Master:
         for b in self.blocks.values():
             b.setup(t0)
         # the loop records what it shows and what the tail reads from it
-        stepped_keys = [(".".join(k), k) for k in rec_keys if k[0] not in tail_set]
-        for name in tail:
-            for (dname, _), (sname, sport) in self._conn.items():
-                if dname == name and sname not in tail_set and (sname, sport) not in [k for _, k in stepped_keys]:
-                    stepped_keys.append((f"{sname}.{sport}", (sname, sport)))
+        loop_keys = {".".join(k): k for k in rec_keys if k[0] not in tail_set}
+        for (dname, _), src in self._conn.items():
+            if dname in tail_set and src[0] not in tail_set:
+                loop_keys.setdefault(".".join(src), src)
         # a feedthrough block got its inputs at t_k in phase 1 (its sources are evaluated before it), so phase 3
         # sets only the others'; a block that does not override do_step is not called
         later = [(b.u, wiring[b.name]) for b in blocks if not b.feedthrough and wiring[b.name]]
         steps = [b.do_step for b in blocks if type(b).do_step is not Block.do_step]
-        loop_record = [key for key, _ in stepped_keys]
-        loop_keys = [k for _, k in stepped_keys]
         # integer-nanosecond clock (as libcosim keeps it): t_k = (t0_ns + k h_ns) / 1e9 exactly, and each
         # step is t_{k+1} - t_k, so no drift accumulates and another engine's time stamps are reproduced
         t0_ns = int(round(t0 * 1e9))
@@ -298,7 +295,7 @@ class Master:
                         for port, src, sport in wiring[b.name]:
                             u[port] = src.y[sport]
                     b.evaluate(tk)
-                for key, (bn, port) in zip(loop_record, loop_keys, strict=True):  # phase 2
+                for key, (bn, port) in loop_keys.items():  # phase 2
                     val = self.blocks[bn].y[port]
                     buf = buffers.get(key)
                     if buf is None:
