@@ -257,8 +257,10 @@ def identify_tvdts(residuals: dict, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0
         raise ValueError(f"safety factor must be >= 1, got {safety}")
     check_nonnegative("collinearity_tol", collinearity_tol)
     # one joint's data as contiguous rows, (n, m, N) and (n, 5, N): every reduction below runs along memory
-    Rt = np.ascontiguousarray(np.stack(rs, -1).transpose(1, 2, 0))
-    ss = np.einsum("imk,imk->im", Rt - Rt.mean(axis=2, keepdims=True), Rt - Rt.mean(axis=2, keepdims=True))
+    Rt = np.stack([r.T for r in rs], axis=1)  # (n, m, N), one copy
+    dev = Rt - Rt.mean(axis=2, keepdims=True)
+    ss = np.einsum("imk,imk->im", dev, dev)  # each residual's spread about its mean, for R^2
+    del dev
     m = len(names)
     best = [None] * m
     for g in gammas:
