@@ -546,6 +546,24 @@ def implicit_nsomo_reaching(h: float, p: NRLParams = PAPER, e0s=None, eps: float
             "still_positive_at_eps": sum(positive_after)}
 
 
+#: the bounded disturbances the discrete invariant-set claims are checked under, each from two starts
+DISTURBANCES = ("constant", "alternating", "random")
+
+
+def _disturbed_runs(h: float, delta: float, t_final: float, seed: int):
+    """``(d, e0)`` for the invariant-set checks: ``d`` (steps, 6) the constant, alternating and random
+    disturbances ``|d_k| <= delta`` over ``t_final`` s (:data:`DISTURBANCES`), each twice; ``e0`` the starts
+    0 (the first three columns) and 1000 (the last three)."""
+    n_iter = int(round(t_final / h))
+    rng = np.random.default_rng(seed)
+    d = np.stack([np.full(n_iter, delta), delta * (-1.0) ** np.arange(n_iter), rng.uniform(-delta, delta, n_iter)], 1)
+    return np.concatenate([d, d], 1), np.r_[np.zeros(3), np.full(3, 1e3)]
+
+
+def _by_disturbance(x) -> dict:
+    return dict(zip(DISTURBANCES, np.asarray(x).tolist(), strict=True))
+
+
 def implicit_nsomo_invariant(h: float, delta: float, p: NRLParams = PAPER, t_final: float = 2.0, seed: int = 0):
     """Bounded disturbance: ``e_{k+1} = a(e_k) + h d_k``, ``|d_k| <= delta``. The smallest invariant interval
     is ``|e| <= x* + h delta`` with ``phi(x*) = delta`` (then ``|a(e)| <= x*``): if ``|e| <= x* + h delta`` then
@@ -554,21 +572,14 @@ def implicit_nsomo_invariant(h: float, delta: float, p: NRLParams = PAPER, t_fin
     from nsomo_cosim.reaching_laws import nrl_implicit
 
     xs = ultimate_bound_exact(delta, p)
-    n_iter = int(round(t_final / h))
-    rng = np.random.default_rng(seed)
-    names = ("constant", "alternating", "random")
-    d = np.stack([np.full(n_iter, delta), delta * (-1.0) ** np.arange(n_iter), rng.uniform(-delta, delta, n_iter)], 1)
-    d = np.concatenate([d, d], 1)  # the same disturbances from the two starts
-    e = np.r_[np.zeros(3), np.full(3, 1e3)]
+    d, e = _disturbed_runs(h, delta, t_final, seed)
     sup_e, sup_a = np.zeros(6), np.zeros(6)
-    for k in range(n_iter):
+    for dk in d:
         a = nrl_implicit(np.abs(e), h, p.k, p.mu, p.alpha, p.beta, p.k2)[0] * np.sign(e)
         sup_e, sup_a = np.maximum(sup_e, np.abs(e)), np.maximum(sup_a, np.abs(a))
-        e = a + h * d[k]
-    return {"h": h, "Delta": delta, "x_star": xs, "bound_e": xs + h * delta,
-            "sup_e": dict(zip(names, sup_e[:3].tolist(), strict=True)),
-            "sup_e_plus": dict(zip(names, sup_a[:3].tolist(), strict=True)),
-            "final_from_1e3": dict(zip(names, np.abs(e[3:]).tolist(), strict=True))}
+        e = a + h * dk
+    return {"h": h, "Delta": delta, "x_star": xs, "bound_e": xs + h * delta, "sup_e": _by_disturbance(sup_e[:3]),
+            "sup_e_plus": _by_disturbance(sup_a[:3]), "final_from_1e3": _by_disturbance(np.abs(e[3:]))}
 
 
 def exact_nsomo_reaching(h: float, p: NRLParams = PAPER, e0s=None, n_max: int = 1_000_000):
@@ -617,20 +628,14 @@ def exact_nsomo_invariant(h: float, delta: float, p: NRLParams = PAPER, t_final:
     xs = ultimate_bound_exact(delta, p)
     hi = 2.0 * xs + h * delta  # flow(hi + h delta) < hi: phi > delta all along
     xh = brentq(lambda x: flow(x + h * delta) - x, 0.0, hi, xtol=1e-15, rtol=1e-14)
-    n_iter = int(round(t_final / h))
-    rng = np.random.default_rng(seed)
-    names = ("constant", "alternating", "random")
-    d = np.stack([np.full(n_iter, delta), delta * (-1.0) ** np.arange(n_iter), rng.uniform(-delta, delta, n_iter)], 1)
-    d = np.concatenate([d, d], 1)
-    e = np.r_[np.zeros(3), np.full(3, 1e3)]
+    d, e = _disturbed_runs(h, delta, t_final, seed)
     sup_e = np.zeros(6)
-    for k in range(n_iter):
-        c = e + h * d[k]
+    for dk in d:
+        c = e + h * dk
         e = nrl_exact(np.abs(c), h, p.k, p.mu, p.alpha, p.beta, p.k2)[0] * np.sign(c)
         sup_e = np.maximum(sup_e, np.abs(e))
-    return {"h": h, "Delta": delta, "x_h": xh, "x_star_continuous": xs,
-            "sup_e": dict(zip(names, sup_e[:3].tolist(), strict=True)),
-            "final_from_1e3": dict(zip(names, np.abs(e[3:]).tolist(), strict=True))}
+    return {"h": h, "Delta": delta, "x_h": xh, "x_star_continuous": xs, "sup_e": _by_disturbance(sup_e[:3]),
+            "final_from_1e3": _by_disturbance(np.abs(e[3:]))}
 
 
 def implicit_somo_finite_steps(h: float, T: float = 10.0, Q: float = 20.0, d: float = 1.0, n_max: int = 20000):
