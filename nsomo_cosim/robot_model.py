@@ -335,8 +335,7 @@ class URDFModel:
             (r0, r1, r2), (f0, f1, f2) = r[0].tolist(), F[0].tolist()
             return (np.array([f0, f1, f2, r1 * f2 - r2 * f1, r2 * f0 - r0 * f2, r0 * f1 - r1 * f0]) @ J)[None]
         r0, r1, r2, f0, f1, f2 = r[..., 0], r[..., 1], r[..., 2], F[..., 0], F[..., 1], F[..., 2]
-        rxF = np.stack([r1 * f2 - r2 * f1, r2 * f0 - r0 * f2, r0 * f1 - r1 * f0], -1)  # np.cross, without its cost
-        return F @ J[:3] + rxF @ J[3:]
+        return np.stack([f0, f1, f2, r1 * f2 - r2 * f1, r2 * f0 - r0 * f2, r0 * f1 - r1 * f0], -1) @ J  # (F, r x F)
 
     def inverse_dynamics(self, q, dq, ddq):
         """``M ddq + C dq + g`` (N·m), Pinocchio's RNEA (armature included)."""
