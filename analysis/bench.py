@@ -384,10 +384,9 @@ def bench_offline_panda_log(quick):
         d = Path(d)
         write_log(d / "log.csv", log.t, log.q, log.dq, log.tau)
         urdf = write_urdf(d / "panda.urdf", load_parameters(gaz_dir() / "parameters.json"), collision="none")
-        code = "from analysis.cli import console; console()"  # what the nsomo-cosim executable runs
-        for i in range(1 if quick else 5):
+        for i in range(1 if quick else 5):  # python -m analysis.cli runs what the nsomo-cosim executable runs
             t0 = time.perf_counter()
-            p = subprocess.run([sys.executable, "-c", code, "offline", "run", "--urdf", str(urdf), "--log",
+            p = subprocess.run([sys.executable, "-m", "analysis.cli", "offline", "run", "--urdf", str(urdf), "--log",
                                 str(d / "log.csv"), "--out", str(d / f"out{i}"), "--identify"],
                                capture_output=True, text=True)
             walls.append(time.perf_counter() - t0)
