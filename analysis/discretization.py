@@ -36,6 +36,7 @@ from nsomo_cosim import detector_model as DM
 from nsomo_cosim.disturbances import JointProfiles, Pulse, SignOfSine, paper_2dof_disturbance
 from nsomo_cosim.friction import Sigmoid
 from nsomo_cosim.logs import RobotExtras
+from nsomo_cosim.metrics import rms
 from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params, run_observer
 from nsomo_cosim.offline import run_offline
 from nsomo_cosim.results import result_folder, versions, write_json
@@ -90,7 +91,7 @@ def step_metrics(t, truth, r) -> dict:
     h = float(t[1] - t[0])
     after = np.nonzero((t >= 1.0 - 1e-9) & (r[:, 0] >= 0.9 * STEP))[0]
     return {
-        "chatter_rms_nm": float(np.sqrt(np.mean(r[zero] ** 2, axis=0)).max()),
+        "chatter_rms_nm": float(rms(r[zero], axis=0).max()),
         "chatter_p2p_nm": float(np.ptp(r[zero], axis=0).max()),
         "hold_bias_nm": float(np.abs(np.mean(r[hold] - STEP, axis=0)).max()),
         "hold_p2p_nm": float(np.ptp(r[hold], axis=0).max()),
@@ -173,7 +174,7 @@ def panda_impact(tmp, t_final: float = 14.0) -> dict:
     scenario's sensors and model error): the loop at 1 kHz, every discretisation run on its log at 1 kHz and
     100 Hz. Delay (cross-correlation) and RMS error against the ground truth on joint 2 over the contact window,
     and the RMS residual over [1, 8] s (no contact) on the worst joint."""
-    from nsomo_cosim.metrics import rms, xcorr_delay
+    from nsomo_cosim.metrics import xcorr_delay
 
     from .panda_scenarios import REPORT_JOINTS, build, contact_setup, panda_urdfs
 
@@ -213,14 +214,14 @@ def panda_log_noise(tmp) -> dict:
     extras = RobotExtras(robot="panda_gaz2019", friction=Sigmoid(P.phi1, P.phi2, P.phi3))
     res = run_offline(log, model, extras, observers=variants(PAPER_TABLE1, QUADRATURES))
     (tmp / "panda_gaz2019.urdf").unlink()
-    return {k: np.sqrt(np.mean(r ** 2, axis=0)).tolist() for k, r in res["estimates"].items()}
+    return {k: rms(r, axis=0).tolist() for k, r in res["estimates"].items()}
 
 
 def m0609_study(safety: float = 1.5) -> dict:
     urdf, S = m0609.sessions()
     obs = variants(DM.default_observers(100.0), QUADRATURES)
     model = DM.identify(urdf, S, obs, "fixed", safety, "doosan_m0609")
-    noise = {s.name: {k: np.sqrt(np.mean(r ** 2, axis=0)).tolist()
+    noise = {s.name: {k: rms(r, axis=0).tolist()
                       for k, r in DM.residuals(s, model.drive, obs).items()} for s in S}
     loso = DM.leave_one_out(urdf, S, obs, rule="fixed", safety=safety)
     return {"residual_rms_nm": noise, "leave_one_session_out": loso, "safety": safety}
