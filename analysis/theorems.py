@@ -681,3 +681,57 @@ def implicit_somo_lipschitz(h: float, L: float, T: float = 10.0, Q: float = 20.0
     err = float(np.max(np.abs(r[late] - d[late])))
     lag = float(np.max(np.abs(r[late][1:] - d[late][:-1]))) if late.sum() > 1 else float("nan")
     return {"h": h, "L": L, "Q": Q, "sup_error": err, "bound": L * h, "sup_error_vs_previous_sample": lag}
+
+
+def nsomo_answer_delays(h: float, p: NRLParams = PAPER, operating=(1.0, 5.0), t_final: float = 20.0):
+    """How many samples later the implicit (and the exact) NSOMO answers than the explicit one, eq. (18).
+
+    **Linearised** about ``|tau_ext| = d`` (``lambda = phi'(x*)``, ``phi(x*) = d``; ``g = h lambda``), the
+    residual's maps from the external torque are, explicit ``r+ = (1 - g) r + g d`` and implicit
+    ``r+ = (r + g d)/(1 + g)``; their group delays at zero frequency are ``1/g`` and ``1 + 1/g`` samples
+    (``a/(1 - a)`` for the pole ``a``, plus the one-sample input delay both share): backward Euler answers
+    **exactly one sample later** at every rate and operating point. Checked against
+    ``scipy.signal.group_delay`` at 1 rad/s (the paper-2dof sine) and the filters' impulse-response centroids.
+
+    **The shipped observers** (``run_observer``) on an exact momentum, ``tau = beta = 0``: ``tau_ext = 5 sin t``
+    (paper-2dof's joint 1; the cross-correlation delay of Table 2) and a jump from -5 to +5 N·m at a sample
+    (joint 2's square wave; samples until 90 % of the jump), the excess over the explicit update in samples.
+    The sine's delay is taken over its second and third periods (``t_final`` must leave 0.5 s beyond them).
+    """
+    from scipy import signal as sps
+
+    from nsomo_cosim.metrics import xcorr_delay
+    from nsomo_cosim.observers import make_observer, run_observer
+
+    S = ca.SX.sym("S")
+    dphi = ca.Function("dphi", [S], [-ca.jacobian(_nrl_casadi(S, p.mu, p.alpha, p.beta, p.k, p.k2), S)])
+    linear = []
+    for d in operating:
+        g = h * float(dphi(ultimate_bound_exact(d, p)))
+        filters = {"euler": ([0.0, g], [1.0, g - 1.0]), "implicit": ([0.0, g / (1 + g)], [1.0, -1.0 / (1 + g)])}
+        row = {"tau_ext": d, "h_lambda": g, "closed_form": {"euler": 1.0 / g, "implicit": 1.0 + 1.0 / g}}
+        for name, (b, a) in filters.items():
+            row[f"{name}_group_delay_1rad_s"] = float(sps.group_delay((b, a), w=[h])[1][0])
+            imp = sps.lfilter(b, a, np.r_[1.0, np.zeros(int(60 / min(g, 1.0)) + 200)])
+            row[f"{name}_centroid"] = float(np.arange(imp.size) @ imp / imp.sum())
+        row["excess_samples"] = row["closed_form"]["implicit"] - row["closed_form"]["euler"]
+        linear.append(row)
+    par = {k: getattr(p, k) for k in ("k", "mu", "alpha", "beta", "k2")}
+    runs = {}
+    t = h * np.arange(int(round(t_final / h)) + 1)
+    mom = (5.0 * (1.0 - np.cos(t)))[:, None]  # the exact momentum of tau_ext = 5 sin t
+    N, j = int(round(0.8 / h)) + 600, 600  # a jump at sample j acts on the momentum from t_j on
+    ext = np.where(np.arange(N) >= j, 5.0, -5.0)
+    pj = np.r_[0.0, np.cumsum(h * ext[:-1])][:, None]
+    period = int(round(2 * math.pi / h))
+    for disc in ("euler", "implicit", "exact"):
+        r = run_observer(make_observer("NSOMO", 1, discretization=disc, **par), t, np.zeros_like(mom), mom,
+                         np.zeros_like(mom), backend="auto")[:, 0]
+        delay = xcorr_delay(r, 5.0 * np.sin(t), h, period, 3 * period)  # two whole periods after the first
+        rj = run_observer(make_observer("NSOMO", 1, discretization=disc, **par), h * np.arange(N),
+                          np.zeros_like(pj), pj, np.zeros_like(pj), backend="auto")[:, 0]
+        runs[disc] = {"sine_delay_s": float(delay), "jump_samples_to_90pct": int(np.argmax(rj[j:] >= 4.0))}
+    excess = {disc: {"sine": (runs[disc]["sine_delay_s"] - runs["euler"]["sine_delay_s"]) / h,
+                     "jump": runs[disc]["jump_samples_to_90pct"] - runs["euler"]["jump_samples_to_90pct"]}
+              for disc in ("implicit", "exact")}
+    return {"h": h, "linear": linear, "runs": runs, "excess_samples": excess}

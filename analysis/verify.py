@@ -68,6 +68,7 @@ def build_verdicts(quick: bool = False, progress: bool = True):
     jobs += [("dsl", (10.0, 20.0, L), h) for h in (1e-3, 1e-2) for L in (10.0, 19.0, 25.0)]
     jobs += [("dex", th.PAPER, h) for h in his]
     jobs += [("dxi", th.PAPER, (h, D)) for h in his for D in (1.0, 5.0)]
+    jobs += [("dld", th.PAPER, h) for h in (1e-3, 1e-2)]
     for kind, p, extra in tqdm(jobs, desc="verify", disable=not progress, unit="case"):
         if kind == "t1":
             v = th.theorem1(p, n_starts=6 if quick else 12)
@@ -160,8 +161,45 @@ def build_verdicts(quick: bool = False, progress: bool = True):
                        "and from |p~0| = 1000, over 2 s; claimed = x_h with Phi_h(x_h + h Delta) = x_h (below the "
                        "continuous ultimate bound x*, phi(x*) = Delta)",
                 tolerance="1e-9 relative", discrete=d, corrected_bound=None)
+        elif kind == "dld":
+            verdicts += _answer_delay(p, extra)
+            continue
         verdicts.append(v)
     return verdicts
+
+
+def _answer_delay(p, h):
+    """Two verdicts on how much later the implicit NSOMO answers than the explicit one (issue 15's "no more than
+    one sample"): linearised (closed form), and the shipped observers on a sine and on a jump."""
+    d = th.nsomo_answer_delays(h, p)
+    for row in d["linear"]:
+        for name in ("euler", "implicit"):  # the closed form against the impulse response and scipy's group delay
+            cf = row["closed_form"][name]
+            if abs(row[f"{name}_centroid"] - cf) > 1e-9 * cf or abs(row[f"{name}_group_delay_1rad_s"] - cf) > 2e-3 * cf:
+                raise AssertionError(f"answer delay, {name} at h = {h}: closed form {cf} vs {row}")
+    lin = max(abs(r["excess_samples"] - 1.0) for r in d["linear"])
+    ex = d["excess_samples"]
+    worst = max(ex["implicit"].values())
+    return [
+        th._verdict(
+            "implicit_nsomo_one_sample_later_linearised", {**p.as_dict(), "h": h}, 1.0,
+            1.0 + lin, lin <= 1e-9,
+            method="the error maps linearised at |tau_ext| = 1 and 5 N·m (lambda = phi'(x*) by CasADi): group delay "
+                   "at zero frequency 1/(h lambda) samples explicit, 1 + 1/(h lambda) implicit; checked against the "
+                   "impulse responses' centroids (1e-9) and scipy.signal.group_delay at 1 rad/s (2e-3)",
+            tolerance="1e-9 samples", discrete=d["linear"]),
+        th._verdict(
+            "implicit_nsomo_delay_within_one_sample", {**p.as_dict(), "h": h}, 1.0, float(worst),
+            worst <= 1.0 + 1e-9,
+            method="the shipped euler, implicit and exact observers on an exact momentum: tau_ext = 5 sin t "
+                   "(cross-correlation delay over two whole periods) and a jump -5 -> +5 N·m at a sample (samples "
+                   "to 90 %); computed = the implicit update's larger excess over the explicit one, in samples",
+            tolerance="exact sample counts; the sine's delay to 1e-3 samples",
+            counterexample=None if worst <= 1.0 + 1e-9 else {"input": "jump -5 -> +5 N·m", **d["runs"]["implicit"],
+                                                             "explicit_samples": d["runs"]["euler"][
+                                                                 "jump_samples_to_90pct"]},
+            corrected_bound=None, discrete=d),
+    ]
 
 
 def _implicit_nsomo_reaching(p, h):
@@ -340,6 +378,29 @@ def write_report(verdicts, folder, wall):
              fmt(v["discrete"]["x_star_continuous"]) if "x_star_continuous" in v["discrete"] else "—"]
             for v in verdicts if v["claim"] in ("exact_nsomo_reaching_steps", "exact_nsomo_invariant_set")]
     R.table(["claim", "case", "claimed", "computed", "holds", "continuous x* (N·m·s)"], rows)
+    R.h("How much later the non-explicit NSOMO answers")
+    late = [v["discrete"]["excess_samples"] for v in verdicts if v["claim"] == "implicit_nsomo_delay_within_one_sample"]
+    span = lambda xs: fmt(min(xs)) if min(xs) == max(xs) else f"{fmt(min(xs))}–{fmt(max(xs))}"  # noqa: E731
+    R.p("Linearised about an operating torque (λ = φ'(x*), g = hλ), the residual follows r+ = (1 − g)r + g·τ_ext "
+        "explicit and r+ = (r + g·τ_ext)/(1 + g) implicit: group delays 1/g and 1 + 1/g samples at zero frequency. "
+        "Backward Euler therefore answers exactly one sample later on slow inputs, at every rate: the edge of a "
+        "\"no more than one sample longer\" allowance (the shipped observers on the sine: "
+        f"{span([x['implicit']['sine'] for x in late])} samples). A jump through zero crosses the law's stiff region "
+        "(φ' → ∞ at 0), where the explicit update overshoots and backward Euler takes its smallest steps: "
+        f"{span([x['implicit']['jump'] for x in late])} samples more. The exact flow (the continuous law) is "
+        f"{span([x['exact']['sine'] for x in late])} samples later on the sine and "
+        f"{span([x['exact']['jump'] for x in late])} on the jump, and backward Euler never contracts faster than it "
+        "(e+ + hφ(e+) = p~ against e(h) = p~ − ∫φ(e) with e(s) ≥ e(h)).")
+    rows = []
+    for v in (v for v in verdicts if v["claim"] == "implicit_nsomo_delay_within_one_sample"):
+        d = v["discrete"]
+        rows.append([fmt(v["params"]["h"]), *(fmt(d["runs"][k]["sine_delay_s"] * 1e3) for k in ("euler", "implicit",
+                                                                                              "exact")),
+                     *(fmt(d["runs"][k]["jump_samples_to_90pct"]) for k in ("euler", "implicit", "exact")),
+                     fmt(d["excess_samples"]["implicit"]["sine"]), fmt(d["excess_samples"]["implicit"]["jump"]),
+                     fmt(v["holds"])])
+    R.table(["h (s)", "sine delay euler (ms)", "implicit", "exact", "jump samples euler", "implicit", "exact",
+             "implicit excess, sine (samples)", "jump", "within one sample"], rows)
     R.write(folder)
 
 

@@ -54,6 +54,12 @@ def xcorr_delay(est, truth, h, i0, i1, max_lag_s=0.5):
         Window ``truth[i0:i1]``; ``est`` is read over ``[i0 - L, i1 + L)``.
     max_lag_s : float
         Largest lag searched, both signs (s).
+
+    Notes
+    -----
+    The correlation is not normalised, so for a periodic ``truth`` the window must hold a whole number of
+    periods: over a part period the segments at different lags differ in energy and the peak moves (a sine
+    delayed by 20 ms reads -20 ms over a 14.5-s window, 20.0 ms over two periods; ``tests/test_metrics.py``).
     """
     est = np.asarray(est, float)
     truth = np.asarray(truth, float)

@@ -14,11 +14,15 @@ def test_verify_quick_writes_report(tmp_path, capsys):
     assert {"theorem1_S_Sdot_nonpositive", "theorem2_reaching_time_bound", "theorem3_ultimate_bound",
             "sec322_nrl_no_chattering_discrete", "implicit_nsomo_reaches_zero", "implicit_nsomo_reaching_steps",
             "implicit_nsomo_invariant_set", "implicit_somo_finite_steps", "implicit_somo_rate_bound",
-            "exact_nsomo_reaching_steps", "exact_nsomo_invariant_set"} <= claims
-    # the implicit updates' claims: the NRL's exact zero fails (with its corrected step bound), the rest hold
+            "exact_nsomo_reaching_steps", "exact_nsomo_invariant_set", "implicit_nsomo_one_sample_later_linearised",
+            "implicit_nsomo_delay_within_one_sample"} <= claims
+    # the implicit updates' claims: the NRL's exact zero fails (with its corrected step bound), and so does "no more
+    # than one sample later" (a jump through zero costs two), the rest hold
     for v in d:
         if v["claim"] == "implicit_nsomo_reaches_zero":
             assert not v["holds"] and v["corrected_holds"] and v["counterexample"]["p_tilde_1"] > 0
+        elif v["claim"] == "implicit_nsomo_delay_within_one_sample":
+            assert not v["holds"] and v["computed"] == 2.0 and v["counterexample"]["input"].startswith("jump")
         elif v["claim"].startswith(("implicit_", "exact_")):
             assert v["holds"], v
     for v in d:

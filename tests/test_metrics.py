@@ -30,3 +30,12 @@ def test_hold_rms_uses_second_half():
     truth = np.zeros_like(t)
     est = np.where((t % 1.0) < 0.5, 100.0, 0.1)
     assert M.hold_rms(est, truth, t, [0.0, 1.0], t_end=2.0) == pytest.approx(0.1)
+
+
+def test_xcorr_delay_needs_whole_periods_of_a_sine():
+    """The documented pitfall of the unnormalised correlation: a part period moves the peak (here past the sign)."""
+    h = 1e-3
+    t = h * np.arange(20001)
+    est, truth = np.sin(t - 0.02), np.sin(t)
+    assert M.xcorr_delay(est, truth, h, 5000, 19500) == pytest.approx(-0.020, abs=1e-3)
+    assert M.xcorr_delay(est, truth, h, 5000, 5000 + int(round(4 * np.pi / h))) == pytest.approx(0.020, abs=1e-4)

@@ -169,3 +169,31 @@ def test_exact_nsomo_reaches_zero_in_the_continuous_time_and_its_invariant_is_th
                     atol=1e-14)
     assert sol.y[0, -1] == pytest.approx(v["x_h"], rel=1e-8)
     assert v["x_h"] < v["x_star_continuous"]
+
+
+def test_backward_euler_never_contracts_faster_than_the_flow():
+    """Per step, e+ + h phi(e+) = p~ (implicit) against e(h) = p~ - integral of phi(e(s)) with e(s) >= e(h) (the
+    flow): the implicit error is never the smaller, on a grid of errors and steps (two implementations)."""
+    from nsomo_cosim.reaching_laws import nrl_exact, nrl_implicit
+
+    P = th.PAPER
+    e = np.geomspace(1e-9, 1e4, 200)
+    for h in (1e-4, 1e-3, 1e-2, 0.1):
+        imp = nrl_implicit(e, h, P.k, P.mu, P.alpha, P.beta, P.k2)[0]
+        flow = nrl_exact(e, h, P.k, P.mu, P.alpha, P.beta, P.k2)[0]
+        assert np.all(imp >= flow * (1 - 1e-12)) and np.any(imp > 1.01 * flow)
+
+
+@pytest.mark.parametrize("h", [1e-3, 1e-2])
+def test_implicit_nsomo_answers_one_sample_later_on_a_sine_and_two_on_a_jump(h):
+    """Closed form (linearised): the implicit group delay is the explicit one plus exactly one sample, here against
+    the impulse responses; the shipped observers on a sine agree with it to 0.01 sample, and a jump through zero
+    costs two samples (the verification report's counterexample to "no more than one sample")."""
+    d = th.nsomo_answer_delays(h)
+    for row in d["linear"]:
+        g = row["h_lambda"]
+        assert row["euler_centroid"] == pytest.approx(1 / g, rel=1e-9)
+        assert row["implicit_centroid"] == pytest.approx(1 + 1 / g, rel=1e-9)
+    assert d["excess_samples"]["implicit"]["sine"] == pytest.approx(1.0, abs=0.01)
+    assert d["excess_samples"]["implicit"]["jump"] == 2
+    assert d["excess_samples"]["exact"]["jump"] == 1 and 0.45 < d["excess_samples"]["exact"]["sine"] < 0.6
