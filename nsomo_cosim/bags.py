@@ -160,7 +160,11 @@ def labels_from_intervals(path, t):
             raise ValueError(f"label intervals {path}, row {i + 1}: expected start_s,end_s, got {r}") from None
         if not a <= b:
             raise ValueError(f"label intervals {path}, row {i + 1}: start {a} after end {b}")
-        label |= (t >= a) & (t <= b)
+        inside = (t >= a) & (t <= b)
+        if not inside.any():  # an event no sample can show would vanish from the scores without a word
+            raise ValueError(f"label intervals {path}, row {i + 1}: [{a}, {b}] s holds no sample of the log "
+                             f"(t from {t[0]} to {t[-1]} s; the intervals are on the log's own time axis)")
+        label |= inside
     return label
 
 

@@ -24,8 +24,10 @@ the known internal disturbance ``rho`` (eq. 4) the observers compensate.
 from __future__ import annotations
 
 import csv
+import gzip
 import itertools
 import warnings
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -91,8 +93,9 @@ def check_plausible(log: LogData, where: str = "log") -> None:
 CHUNK_ROWS = 65536
 
 
-def _malformed_row(path, ncols: int):
+def _malformed_row(path, header: list):
     """Raise the error that names the first malformed row of a CSV log (a pass that streams the rows)."""
+    ncols = len(header)
     with open_text(path) as f:
         reader = csv.reader(f)
         next(reader)
@@ -101,10 +104,11 @@ def _malformed_row(path, ncols: int):
                 continue
             if len(row) != ncols:
                 raise ValueError(f"log {path}: row {r + 2} has {len(row)} cells, the header has {ncols}")
-            try:
-                [float(x) for x in row]
-            except ValueError:
-                raise ValueError(f"log {path}: row {r + 2} has a non-numeric cell") from None
+            for name, cell in zip(header, row, strict=True):
+                try:
+                    float(cell)
+                except ValueError:
+                    raise ValueError(f"log {path}: row {r + 2}, column {name!r}: {cell!r} is not a number") from None
     raise ValueError(f"log {path}: cannot be read as numbers (no row found at fault)")
 
 
@@ -132,9 +136,9 @@ def _parse_rows(path, header: list, groups: dict) -> dict:
                     block = (np.loadtxt(kept, delimiter=",", ndmin=2, dtype=float, comments=None) if kept
                              else np.empty((0, ncols)))
             except ValueError:
-                _malformed_row(path, ncols)
+                _malformed_row(path, header)
             if block.shape[1] != ncols or i + len(block) > N:
-                _malformed_row(path, ncols)
+                _malformed_row(path, header)
             fin = np.isfinite(block)
             if not fin.all():
                 rows = np.nonzero(~fin.all(axis=1))[0]
@@ -154,8 +158,17 @@ def _parse_rows(path, header: list, groups: dict) -> dict:
 
 def read_log(path, n: int | None = None, sort: bool = False) -> LogData:
     """Read a CSV log (see the module docstring); ``n`` = expected joint count. Any length: the rows are parsed
-    in blocks straight into the output arrays."""
+    in blocks straight into the output arrays. A file that is not UTF-8 text, or a damaged or cut ``.gz``, is
+    refused with its name (a ValueError)."""
     path = Path(path)
+    try:
+        return _read_log(path, n, sort)
+    except (UnicodeDecodeError, EOFError, gzip.BadGzipFile, zlib.error) as exc:
+        what = "a damaged or truncated gzip file" if path.suffix == ".gz" else "not a UTF-8 text file"
+        raise ValueError(f"log {path}: {what} ({type(exc).__name__}: {exc})") from None
+
+
+def _read_log(path: Path, n, sort) -> LogData:
     try:
         with open_text(path) as f:  # plain or gzipped CSV
             header = [h.strip().lstrip("\ufeff") for h in next(csv.reader([f.readline()]), [])]

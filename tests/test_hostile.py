@@ -166,6 +166,51 @@ def test_byte_order_mark_and_accept_implausible(good_log, tmp_path, capsys):
                  str(tmp_path / "d"), "--accept-implausible"]) == 0
 
 
+def _cut_gzip(path, tmp_path):
+    import gzip
+
+    out = tmp_path / "cut.csv.gz"
+    out.write_bytes(gzip.compress(path.read_bytes())[:400])
+    return out
+
+
+def _binary(path, tmp_path):
+    out = tmp_path / "binary.csv"
+    out.write_bytes(b"t,q1\n" + bytes(range(128, 256)) * 4)
+    return out
+
+
+def _word(path, tmp_path):
+    head, *rows = path.read_text().splitlines()
+    cells = rows[40].split(",")
+    cells[8] = "n/a"  # dq2
+    rows[40] = ",".join(cells)
+    out = tmp_path / "word.csv"
+    out.write_text("\n".join([head, *rows]) + "\n")
+    return out
+
+
+@pytest.mark.parametrize("fn, needle", [(_cut_gzip, "a damaged or truncated gzip file"),
+                                        (_binary, "not a UTF-8 text file"),
+                                        (_word, "row 42, column 'dq2': 'n/a' is not a number")])
+def test_unreadable_logs_are_named(good_log, tmp_path, capsys, fn, needle):
+    bad = fn(good_log, tmp_path)
+    err = _err(capsys, ["offline", "run", "--urdf", str(M0609 / "m0609.urdf"), "--log", str(bad), "--out",
+                        str(tmp_path / "o")])
+    assert needle in err and str(bad) in err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("interval", ["1000,2000", "2.001,2.002"])
+def test_label_intervals_that_hold_no_sample(good_log, tmp_path, capsys, interval):
+    """An event outside the log, or between two samples, would drop out of the scores without a word."""
+    lab = tmp_path / "labels.csv"
+    lab.write_text("start_s,end_s\n1,2\n" + interval + "\n")
+    err = _err(capsys, ["offline", "run", "--urdf", str(M0609 / "m0609.urdf"), "--log", str(good_log), "--out",
+                        str(tmp_path / "o"), "--labels", str(lab), "--threshold", "20"])
+    assert "row 3" in err and "holds no sample of the log" in err
+
+
 @pytest.mark.parametrize("value, needle", [("-1", "finite values > 0"), ("nan", "finite values > 0"),
                                            ("1,2", "1 or 6 finite values"), ("abc", "separated by commas")])
 def test_bad_thresholds(good_log, tmp_path, capsys, value, needle):
