@@ -409,6 +409,9 @@ class MomentumObserver:
             _explain_bad("beta", beta, self.n)
             if rho is not None:
                 _explain_bad("rho", rho, self.n)
+            if rate.shape == self._u.shape:  # each input finite, their sum not: it overflowed
+                raise ValueError(f"{self.name}: tau - beta + the correction overflows (largest |tau| "
+                                 f"{np.max(np.abs(tau)):.3g} N·m); no step was taken")
             raise ValueError(f"{self.name}: inputs have incompatible shapes {rate.shape}")
         # eq. (14)/(15)/(18), explicit Euler (another quadrature, GM tustin: from the estimate at sample k)
         self.p_hat = self.p_hat + h * rate if self._plain else self._advance_momentum(tau, beta, rho, rate, h)
@@ -666,13 +669,17 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step
             return native.run_log(observer.params, dt, subs, tau, p, beta, rho)
     out = np.empty_like(p)
     N = t.shape[0]
-    for k in range(N):
-        r_k = None if rho is None else rho[k]
-        out[k] = observer.residual(p[k], tau[k], beta[k], r_k)
-        if k + 1 < N:
-            m = subs[k]
-            for i in range(1, m):  # only across gaps: hold the inputs, interpolate the momentum
+    k = 0
+    try:
+        for k in range(N):
+            r_k = None if rho is None else rho[k]
+            out[k] = observer.residual(p[k], tau[k], beta[k], r_k)
+            if k + 1 < N:
+                m = subs[k]
+                for i in range(1, m):  # only across gaps: hold the inputs, interpolate the momentum
+                    observer.advance(tau[k], beta[k], dt[k] / m, r_k)
+                    observer.residual(p[k] + (i / m) * (p[k + 1] - p[k]), tau[k], beta[k], r_k)
                 observer.advance(tau[k], beta[k], dt[k] / m, r_k)
-                observer.residual(p[k] + (i / m) * (p[k + 1] - p[k]), tau[k], beta[k], r_k)
-            observer.advance(tau[k], beta[k], dt[k] / m, r_k)
+    except ValueError as exc:  # name the sample, as the compiled path does
+        raise ValueError(f"{exc} (at sample {k})") from None
     return out

@@ -159,3 +159,17 @@ def test_gaps_are_sub_stepped_like_the_densely_sampled_log():
     # without sub-stepping the one long explicit step is a different (and here much larger) answer
     r1 = run_observer(NSOMO(NSOMOParams(), 2), tk, tau, p, beta)
     assert np.abs(r1 - r).max() > 1.0
+
+
+def test_an_overflowing_step_is_named_with_its_sample():
+    """Every input finite, their sum not: the refusal says so and names the sample (it said 'incompatible shapes')."""
+    import warnings
+
+    t = np.arange(20) * 1e-3
+    z = np.zeros((20, 2))
+    tau = z.copy()
+    tau[7] = 1e308
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        with pytest.raises(ValueError, match=r"overflows .* no step was taken \(at sample 7\)"):
+            run_observer(make_observer("GM", 2), t, tau, z, -tau)
