@@ -23,6 +23,7 @@ beside ``/joint_states``.
 from __future__ import annotations
 
 import csv
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -47,13 +48,22 @@ def _typestore(ros1: bool):
     return get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
 
 
+@contextmanager
 def _reader(path):
-    from rosbags.highlevel import AnyReader
+    """An open ``AnyReader`` of the bag; what rosbags cannot read (a damaged, empty or foreign file) is a ValueError
+    naming the bag."""
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.rosbag1 import ReaderError as Ros1Error
+    from rosbags.rosbag2 import ReaderError as Ros2Error
 
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"bag not found: {p}")
-    return AnyReader([p], default_typestore=_typestore(False))
+    try:
+        with AnyReader([p], default_typestore=_typestore(False)) as reader:
+            yield reader
+    except (AnyReaderError, Ros1Error, Ros2Error, UnicodeDecodeError, EOFError) as exc:
+        raise ValueError(f"bag {p}: unreadable ({type(exc).__name__}: {exc})") from None
 
 
 def _topic_conns(reader, topic, path):

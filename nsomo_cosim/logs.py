@@ -161,6 +161,8 @@ def read_log(path, n: int | None = None, sort: bool = False) -> LogData:
     in blocks straight into the output arrays. A file that is not UTF-8 text, or a damaged or cut ``.gz``, is
     refused with its name (a ValueError)."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"log {path} is a folder without metadata.yaml: neither a CSV log nor a ROS 2 bag")
     try:
         return _read_log(path, n, sort)
     except (UnicodeDecodeError, EOFError, gzip.BadGzipFile, zlib.error) as exc:

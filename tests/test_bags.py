@@ -9,7 +9,7 @@ import pytest
 from analysis.cli import main
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim.bags import _BagWriter, _joint_state, read_joint_states
-from nsomo_cosim.logs import read_log, write_log
+from nsomo_cosim.logs import read_any, read_log, write_log
 from nsomo_cosim.resources import data_path
 
 M0609 = data_path("doosan_m0609")
@@ -120,6 +120,34 @@ def test_bad_bags_named(logs, tmp_path, capsys):
         read_joint_states(tmp_path / "nope.bag", NAMES)
     assert main(["offline", "detect", "--model", str(tmp_path), "--log", str(d / "equiv.csv"), "--out",
                  str(tmp_path / "o")]) == 2
+
+
+@pytest.mark.parametrize("damage", ["cut ros1", "cut mcap", "foreign mcap", "empty ros1", "folder"])
+def test_damaged_bags_are_refused_by_name(logs, tmp_path, damage):
+    """What rosbags cannot read is one ValueError naming the bag (it was rosbags' own exception, or a codec
+    error), and a folder that is no bag is named as such."""
+    import shutil
+
+    d, _ = logs
+    if damage == "cut ros1":
+        bad = tmp_path / "cut.bag"
+        bad.write_bytes((d / "r1.bag").read_bytes()[:200_000])
+    elif damage == "cut mcap":
+        bad = tmp_path / "cut"
+        shutil.copytree(d / "r2m", bad)
+        (bad / "r2m.mcap").write_bytes((d / "r2m" / "r2m.mcap").read_bytes()[:200_000])
+    elif damage == "foreign mcap":
+        bad = tmp_path / "x.mcap"
+        bad.write_bytes(bytes(range(256)) * 8)
+    elif damage == "empty ros1":
+        bad = tmp_path / "empty.bag"
+        bad.write_bytes(b"")
+    else:
+        bad = tmp_path / "notabag"
+        bad.mkdir()
+    with pytest.raises(ValueError, match="unreadable|neither a CSV log nor a ROS 2 bag") as err:
+        read_any(bad, NAMES)
+    assert str(bad) in str(err.value)
 
 
 def test_log_convert_both_ways(logs, tmp_path):
