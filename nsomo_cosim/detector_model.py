@@ -25,6 +25,7 @@ paper's 2-DOF ``Q = 20`` needs a second); NSOMO the paper's Table 1. A TOML file
 from __future__ import annotations
 
 import hashlib
+import math
 import shutil
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -175,6 +176,18 @@ class Threshold:
     fixed: np.ndarray | None = None
     tvdt: TVDT | None = None
 
+    def __post_init__(self):
+        if self.rule not in ("fixed", "tvdt"):
+            raise ValueError(f"threshold rule must be 'fixed' or 'tvdt', got {self.rule!r}")
+        if not (isinstance(self.safety, int | float) and math.isfinite(self.safety) and self.safety >= 1):
+            raise ValueError(f"threshold safety factor must be a finite number >= 1, got {self.safety!r}")
+        if self.rule == "fixed":
+            fx = np.asarray(self.fixed, float) if self.fixed is not None else np.empty(0)
+            if fx.ndim != 1 or fx.size == 0 or not np.all(np.isfinite(fx) & (fx > 0)):
+                raise ValueError(f"fixed thresholds must be finite values > 0 (N·m), one per joint, got {self.fixed!r}")
+        elif self.tvdt is None:
+            raise ValueError("a 'tvdt' threshold needs its TVDT")
+
     def band(self, session: Session) -> tuple[np.ndarray, np.ndarray]:
         """``(lower, upper)`` of the residual per sample and joint, ``(N, n)`` each (N·m)."""
         shape = session.log.q.shape
@@ -246,16 +259,34 @@ class DetectorModel:
         d = load_json(f, "detector model")
         if d.get("format") != FORMAT:
             raise ValueError(f"{f} is not a {FORMAT!r} file (format {d.get('format')!r})")
-        n = len(d["joint_names"])
-        obs = observers_from_dict({k: {kk: vv for kk, vv in v.items()} for k, v in d["observers"].items()}, str(f))
-        th = {}
-        for k, v in d["thresholds"].items():
-            if v["rule"] == "fixed":
-                th[k] = Threshold("fixed", v["safety"], np.array(v["fixed_nm"], float))
-            else:
-                th[k] = Threshold("tvdt", v["safety"], None, TVDT.load(folder / v["tvdt_file"], n=n))
-        return cls(d["robot"], d["urdf_sha256"], d["joint_names"], DriveModel.from_dict(d["drive"], n), obs, th,
-                   d["provenance"])
+        try:
+            names = d["joint_names"]
+            if not (isinstance(names, list) and names and all(isinstance(x, str) for x in names)):
+                raise ValueError(f"joint_names must be a list of names, got {names!r}")
+            n = len(names)
+            obs = observers_from_dict({k: dict(v) for k, v in d["observers"].items()}, str(f))
+            th = {}
+            for k, v in d["thresholds"].items():
+                if k not in obs:
+                    raise ValueError(f"thresholds for {k!r}, an observer the model does not have ({list(obs)})")
+                if v["rule"] not in ("fixed", "tvdt"):
+                    raise ValueError(f"{k}: threshold rule must be 'fixed' or 'tvdt', got {v['rule']!r}")
+                if v["rule"] == "fixed":
+                    th[k] = Threshold("fixed", v["safety"], np.array(v["fixed_nm"], float))
+                    if th[k].fixed.shape != (n,):
+                        raise ValueError(f"{k}: {th[k].fixed.size} fixed thresholds for {n} joints")
+                else:
+                    th[k] = Threshold(v["rule"], v["safety"], None, TVDT.load(folder / v["tvdt_file"], n=n))
+            return cls(d["robot"], d["urdf_sha256"], names, DriveModel.from_dict(d["drive"], n), obs, th,
+                       d["provenance"])
+        except KeyError as exc:
+            raise ValueError(f"detector model {f}: missing key {exc}") from None
+        except (TypeError, AttributeError) as exc:
+            raise ValueError(f"detector model {f}: malformed ({exc})") from None
+        except ValueError as exc:
+            if str(f) in str(exc):
+                raise
+            raise ValueError(f"detector model {f}: {exc}") from None
 
     def check_robot(self, urdf) -> None:
         """Refuse a URDF with other joints than the model's."""

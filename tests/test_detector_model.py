@@ -115,6 +115,31 @@ def test_model_round_trip_and_refusals(m0609, tmp_path):
         DM.DetectorModel.load(tmp_path)
 
 
+@pytest.mark.parametrize("tamper, needle", [
+    (lambda d: d.pop("robot"), "missing key 'robot'"),
+    (lambda d: d["thresholds"]["NSOMO"].update(safety=-1), "safety factor must be a finite number >= 1"),
+    (lambda d: d["thresholds"]["NSOMO"].update(fixed_nm=[1.0, 2.0]), "2 fixed thresholds for 6 joints"),
+    (lambda d: d["thresholds"]["NSOMO"].update(fixed_nm=[0.0] * 6), "finite values > 0"),
+    (lambda d: d["thresholds"]["NSOMO"].update(fixed_nm=[float("nan")] * 6), "finite values > 0"),
+    (lambda d: d["thresholds"]["NSOMO"].update(rule="magic"), "rule must be 'fixed' or 'tvdt', got 'magic'"),
+    (lambda d: d["thresholds"].update(FOO=d["thresholds"]["NSOMO"]), "'FOO', an observer the model does not have"),
+    (lambda d: d.update(joint_names="abc"), "joint_names must be a list of names"),
+    (lambda d: d.update(observers=[1, 2]), "malformed"),
+])
+def test_a_tampered_model_is_refused_with_the_file_and_the_fault(m0609, tmp_path, tamper, needle):
+    """An edited model.json gives one ValueError naming it and what is wrong (it was a KeyError, or a model whose
+    negative safety or zero thresholds flagged every sample)."""
+    urdf, S = m0609
+    m = DM.identify(urdf, S, {"NSOMO": DM.default_observers(100.0)["NSOMO"]}, "fixed", 1.5, "doosan_m0609")
+    m.save(tmp_path, urdf)
+    d = json.loads((tmp_path / "model.json").read_text())
+    tamper(d)
+    (tmp_path / "model.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="model.json") as err:
+        DM.DetectorModel.load(tmp_path)
+    assert needle in str(err.value)
+
+
 def test_observer_config_validated(tmp_path):
     f = tmp_path / "o.toml"
     f.write_text("[GM]\nK = 30\n[NSOMO]\nk = 20.0\n")
