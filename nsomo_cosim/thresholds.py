@@ -83,8 +83,11 @@ class TVDT:
         if th.ndim != 2 or th.shape[1] != N_THETA or not np.all(np.isfinite(th)):
             raise ValueError(f"tvdt.theta must be a finite (n, 5) array, got shape {th.shape}")
         n = th.shape[0]
-        vu = np.broadcast_to(np.asarray(self.v_upper, float), (n,)).copy()
-        vl = np.broadcast_to(np.asarray(self.v_lower, float), (n,)).copy()
+        vu, vl = (np.asarray(v, float) for v in (self.v_upper, self.v_lower))
+        for nm, v in (("v_upper", vu), ("v_lower", vl)):
+            if v.ndim > 1 or v.size not in (1, n):
+                raise ValueError(f"tvdt.{nm} must hold one value or one per joint ({n}), got shape {v.shape}")
+        vu, vl = (np.broadcast_to(v, (n,)).copy() for v in (vu, vl))
         check_nonnegative("tvdt.v_upper", vu)
         check_nonnegative("tvdt.v_lower", vl)
         check_positive("tvdt.gamma", self.gamma)

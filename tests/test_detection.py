@@ -167,6 +167,8 @@ def test_envelope_never_extrapolates_beyond_identified_features(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps(d))
     with pytest.raises(ValueError, match="w_min must be an"):
         Th.TVDT.load(tmp_path / "bad.json")
+    with pytest.raises(ValueError, match=r"v_lower must hold one value or one per joint \(2\), got shape \(3,\)"):
+        Th.TVDT(T.theta, T.v_upper, [0.1, 0.2, 0.3], T.gamma)
 
 
 def test_several_observers_at_once_equal_one_at_a_time():
