@@ -29,7 +29,7 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
            "rtf_panda": 3.0, "memory_offline_1h_gb": 2.0,
            "model_terms_us_per_sample": 5.0, "model_terms_ratio_to_pinocchio_cpp": 2.0,
            "panda_step_ratio_to_pybullet": 3.0, "panda_step_ratio_to_pybullet_in_run": 3.0,
-           "offline_panda_log_wall_s": 3.0}
+           "panda_contact_ratio_to_pybullet_in_run": 3.0, "offline_panda_log_wall_s": 3.0}
 
 
 def _stats(samples, unit):
@@ -332,7 +332,38 @@ def bench_rtf(quick):
         res.update(panda_us_per_step=step_us, **floors, panda_over_pybullet_step=step_us / floors["pybullet_step_us"],
                    panda_over_pybullet_torque_loop=step_us / floors["pybullet_torque_loop_us"],
                    pybullet_step_in_run_us=own, panda_over_pybullet_step_in_run=step_us / own)
+        res["panda_contact_scenarios"] = bench_panda_contact(quick, d)
     return res
+
+
+def bench_panda_contact(quick, folder):
+    """The contact scenarios as ``nsomo-cosim run`` builds them (objects, trajectory, sensors, 3 observers, ground
+    truth) over their whole 30 s (``quick``: 2 s), 3 runs each: the wall per step of ``Master.run`` (set-up and
+    the tail included) against the same run's own ``stepSimulation`` (the plant block times it). PyBullet's step
+    costs more with objects in the world (contact pairs), so this ratio is lower than panda-sine's."""
+    from nsomo_cosim.robot_model import URDFModel
+
+    from .panda_scenarios import REC, build, contact_setup, panda_urdfs
+
+    tf = 2.0 if quick else 30.0
+    model = URDFModel(panda_urdfs(folder)[1])
+    out = {}
+    for name in ("panda-impact", "panda-balloon", "panda-hand-squeeze"):
+        per, own, ratio = [], [], []
+        for _ in range(1 if quick else 3):
+            objects, traj, bottle = contact_setup(name, model)
+            m, _ = build(name, folder, objects=objects, trajectory=traj, bottle=bottle)
+            t0 = time.perf_counter()
+            m.run(tf, record=REC, progress=False)
+            wall = time.perf_counter() - t0
+            plant = m.blocks["plant"]
+            per.append(wall / plant.steps * 1e6)
+            own.append(plant.physics_s / plant.steps * 1e6)
+            ratio.append(per[-1] / own[-1])
+        out[name] = {"us_per_step": _stats(per, "us/step"), "pybullet_step_in_run_us": _stats(own, "us/step"),
+                     "ratio_in_run": _stats(ratio, "x its own stepSimulation"), "t_final_s": tf}
+    out["worst_ratio_in_run"] = max(v["ratio_in_run"]["median"] for v in out.values())
+    return out
 
 
 def bench_memory(quick):
@@ -495,13 +526,15 @@ def run_bench(out, quick=False):
                 "panda_step_ratio_to_pybullet": result["rtf"].get("panda_over_pybullet_step", float("nan")),
                 "panda_step_ratio_to_pybullet_in_run": result["rtf"].get("panda_over_pybullet_step_in_run",
                                                                          float("nan")),
+                "panda_contact_ratio_to_pybullet_in_run": result["rtf"].get("panda_contact_scenarios", {}).get(
+                    "worst_ratio_in_run", float("nan")),
                 "offline_panda_log_wall_s": get("offline_panda_log", "wall_s")}
     lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
                        "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",
                        "log_c_nsomo_ns_per_sample_n7", "log_c_gm_ns_per_sample_n2", "memory_offline_1h_gb",
                        "model_terms_us_per_sample", "model_terms_ratio_to_pinocchio_cpp",
                        "panda_step_ratio_to_pybullet", "panda_step_ratio_to_pybullet_in_run",
-                       "offline_panda_log_wall_s"}
+                       "panda_contact_ratio_to_pybullet_in_run", "offline_panda_log_wall_s"}
     result["targets"] = {k: {"target": TARGETS[k], "measured": v,
                              "met": bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
                              "ratio_measured_to_target": v / TARGETS[k]} for k, v in measured.items()}

@@ -81,17 +81,22 @@ class CircleTrajectory:
         self.w = 0.4 / 1.02 * speed
         self.A = np.array([0.0, 0.25, 0.0, 0.35, 0.0, 0.3, 1.02]) * (0.0 if static else 1.0)
         self.phase = np.array([0.0, 0.0, 0.0, 0.5 * np.pi, 0.0, 0.0, 0.0])
+        # sin(w t + phase) = sin(w t) cos(phase) + cos(w t) sin(phase): two scalar sines per call, not two of arrays
+        self._Ac, self._As = self.A * np.cos(self.phase), self.A * np.sin(self.phase)
 
     ramp = 2.0  # s: the amplitude rises as 0.5 (1 - cos(pi t / ramp)), so the motion starts at rest
 
     def __call__(self, t):
-        a = self.w * t + self.phase
+        """``(q_d, dq_d)``: ``Q_HOME + s(t) A sin(w t + phase)`` and its time derivative."""
         if t < self.ramp:
             s, ds = 0.5 * (1 - math.cos(math.pi * t / self.ramp)), 0.5 * math.pi / self.ramp * math.sin(
                 math.pi * t / self.ramp)
         else:
             s, ds = 1.0, 0.0
-        return Q_HOME + s * self.A * np.sin(a), ds * self.A * np.sin(a) + s * self.A * self.w * np.cos(a)
+        sw, cw = math.sin(self.w * t), math.cos(self.w * t)
+        sww = s * self.w
+        return (Q_HOME + (s * sw) * self._Ac + (s * cw) * self._As,
+                (ds * sw + sww * cw) * self._Ac + (ds * cw - sww * sw) * self._As)
 
     def __repr__(self):
         return f"CircleTrajectory(w={self.w:.4f} rad/s, A={self.A.tolist()}, ramp={self.ramp} s)"
@@ -226,19 +231,18 @@ def strike_path(target, direction, t_hit, approach=0.25, depth=0.03, speed=0.5, 
     m into ``target``, stays ``dwell`` s, moves back."""
     target, u = np.asarray(target, float), np.asarray(direction, float) / np.linalg.norm(direction)
     travel = (approach + depth) / speed
+    rest = tuple(target + u * approach)  # where it waits: the same tuple every step (the plant skips re-setting it)
 
     def path(t):
         t1 = t_hit - travel
-        if t < t1:
-            s = 0.0
-        elif t < t_hit:
+        if t < t1 or t >= t_hit + dwell + travel:
+            return rest
+        if t < t_hit:
             s = (t - t1) / travel
         elif t < t_hit + dwell:
             s = 1.0
-        elif t < t_hit + dwell + travel:
-            s = 1.0 - (t - t_hit - dwell) / travel
         else:
-            s = 0.0
+            s = 1.0 - (t - t_hit - dwell) / travel
         return tuple(target + u * (approach - s * (approach + depth)))
 
     return path
@@ -250,18 +254,18 @@ def squeeze_path(target, direction, t_on, radius, ramp=4.0, hold=3.0, depth=0.03
     target, u = np.asarray(target, float), np.asarray(direction, float) / np.linalg.norm(direction)
     start = 0.3
 
+    rest = tuple(target + u * (radius + start))  # where it waits: the same tuple every step
+
     def path(t):
         dt = t - t_on
-        if dt < 0:
-            s = 0.0
-        elif dt < ramp:
+        if dt < 0 or dt >= 2 * ramp + hold:
+            return rest
+        if dt < ramp:
             s = 0.5 * (1 - math.cos(math.pi * dt / ramp))
         elif dt < ramp + hold:
             s = 1.0
-        elif dt < 2 * ramp + hold:
-            s = 0.5 * (1 + math.cos(math.pi * (dt - ramp - hold) / ramp))
         else:
-            s = 0.0
+            s = 0.5 * (1 + math.cos(math.pi * (dt - ramp - hold) / ramp))
         return tuple(target + u * (radius + start - s * (start + depth)))
 
     return path

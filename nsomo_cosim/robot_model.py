@@ -244,6 +244,10 @@ class URDFModel:
             self.urdf, tuple(self.joint_names), tuple(float(a) for a in self.model.armature), float(gravity))
 
     def _each(self, fn, *arrays):
+        a = arrays[0]
+        if len(arrays) == 1 and type(a) is np.ndarray and a.shape == (self.n,) and a.dtype.char == "d" and np.isfinite(
+                a).all():  # one float64 sample (a controller's call at every step): straight to the algorithm
+            return np.asarray(fn(a))
         arrays = [check_signal(nm, a, self.n) for nm, a in zip(("q", "dq"), arrays, strict=False)]
         shape = arrays[0].shape
         if any(a.shape != shape for a in arrays[1:]):  # else a longer dq would be cut to q's rows without a word

@@ -65,3 +65,12 @@ def test_scaling_plot(tmp_path):
     bench._plot(s, tmp_path / "scaling.png")
     assert (tmp_path / "scaling.png").stat().st_size > 1000
     json.dumps(s)
+
+
+def test_panda_contact_benchmark_reports_its_own_floor(tmp_path):
+    r = bench.bench_panda_contact(quick=True, folder=tmp_path)
+    for name in ("panda-impact", "panda-balloon", "panda-hand-squeeze"):
+        v = r[name]
+        assert v["us_per_step"]["median"] > v["pybullet_step_in_run_us"]["median"] > 0
+        assert v["ratio_in_run"]["median"] == v["us_per_step"]["median"] / v["pybullet_step_in_run_us"]["median"]
+    assert r["worst_ratio_in_run"] == max(r[k]["ratio_in_run"]["median"] for k in r if k != "worst_ratio_in_run")

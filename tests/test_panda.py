@@ -96,3 +96,26 @@ def test_bad_inputs(tmp_path, params):
     with pytest.raises(ValueError, match="lacks the key"):
         load_parameters(tmp_path / "bad.json")
     assert "panda_link7" in panda_urdf(params, collision="none")
+
+
+def test_reference_and_object_paths():
+    """The circle reference: its velocity is the central difference of its position (a second computation, to
+    O(h^2)), it starts at rest at Q_HOME; an object waiting before and after its strike or squeeze is at one fixed
+    place (the same tuple, so the plant skips re-setting it) and the path is continuous into and out of its motion."""
+    c = S.CircleTrajectory(1.3)
+    q0, dq0 = c(0.0)
+    np.testing.assert_array_equal(q0, S.Q_HOME)
+    np.testing.assert_array_equal(dq0, np.zeros(7))
+    h = 1e-6
+    for t in (0.4, 1.9, 2.0, 3.7, 25.0):
+        q, dq = c(t)
+        fd = (c(t + h)[0] - c(t - h)[0]) / (2 * h)
+        np.testing.assert_allclose(dq, fd, atol=1e-6)  # 1e-10 where smooth, 3e-7 at the ramp's end (t = 2)
+    assert np.abs(c(3.7)[0] - S.Q_HOME).max() > 0.1
+    target, u = np.array([0.4, 0.1, 0.6]), np.array([0.0, 0.0, -1.0])
+    for path, (t_a, t_b) in ((S.strike_path(target, u, 9.0, 0.25, 0.03, 0.78), (8.5, 9.6)),
+                             (S.squeeze_path(target, u, 4.0, 0.1), (4.0, 15.0))):
+        assert path(0.0) is path(1.0) and path(100.0) is path(0.0)
+        pts = np.array([path(t) for t in np.arange(t_a - 0.5, t_b + 0.5, 1e-3)])
+        assert np.abs(np.diff(pts, axis=0)).max() < 2e-3  # continuous (at most 0.78 m/s over 1 ms)
+        assert np.min(pts @ -u) < np.max(pts @ -u) - 0.02  # and it does move in
