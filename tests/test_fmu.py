@@ -386,3 +386,42 @@ def test_fmu_block_errors_name_the_call_and_the_time():
     with pytest.raises(FMUError, match=r"failed in doStep at t = 0.001 s: .*tau\[2\] = inf is NaN or infinite"):
         b.do_step(0.001, 1e-3)
     b.terminate()
+
+
+@pytest.mark.parametrize("params, needle", [
+    ({"observer": "GM"}, "parameter observer must be a number, got 'GM'"),
+    ({"observer": 1.5}, "parameter observer is an Integer, got 1.5"),  # fmi2SetInteger would take it as 1
+    ({"observer": True}, "not booleans"),
+    ({"gm.K": float("nan")}, "parameter gm.K must be finite numbers"),
+])
+def test_fmu_block_refuses_parameter_values_the_variable_cannot_hold(params, needle):
+    from nsomo_cosim.fmu.block import FMUBlock
+    from nsomo_cosim.fmu.cache import cached_fmu
+
+    with pytest.raises(ValueError, match="FMU block 'obs'") as err:
+        FMUBlock("obs", cached_fmu("observer", 2), parameters=params)
+    assert needle in str(err.value)
+
+
+def test_fmu_block_refuses_what_is_not_an_fmu_and_inputs_of_the_wrong_size(tmp_path):
+    import zipfile
+
+    from nsomo_cosim.fmu.block import FMUBlock
+    from nsomo_cosim.fmu.cache import cached_fmu
+
+    (tmp_path / "junk.fmu").write_bytes(b"not a zip")
+    with zipfile.ZipFile(tmp_path / "empty.fmu", "w") as z:
+        z.writestr("a.txt", "x")
+    for f in ("junk.fmu", "empty.fmu"):
+        with pytest.raises(ValueError, match="is not an FMU"):
+            FMUBlock("x", tmp_path / f)
+    with pytest.raises(FileNotFoundError, match="FMU not found"):
+        FMUBlock("x", tmp_path / "none.fmu")
+    b = FMUBlock("obs", cached_fmu("observer", 2))
+    b.setup(0.0)
+    for k in b.inputs:
+        b.u[k] = np.zeros(2)
+    b.u["tau"] = np.zeros(3)
+    with pytest.raises(ValueError, match=r"FMU block 'obs': input tau must have 2 value\(s\), got shape \(3,\)"):
+        b.evaluate(0.0)
+    b.terminate()

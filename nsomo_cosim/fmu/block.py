@@ -10,7 +10,9 @@ batch axis, like the Python blocks.
 from __future__ import annotations
 
 import re
+import zipfile
 from collections import OrderedDict
+from pathlib import Path
 
 import numpy as np
 
@@ -87,7 +89,12 @@ class FMUBlock(Block):
         from fmpy import extract, read_model_description
 
         self.path = str(path)
-        self.md = read_model_description(self.path, validate=True)
+        if not Path(self.path).is_file():
+            raise FileNotFoundError(f"FMU not found: {self.path}")
+        try:
+            self.md = read_model_description(self.path, validate=True)
+        except (zipfile.BadZipFile, KeyError) as exc:  # not a zip, or a zip without modelDescription.xml
+            raise ValueError(f"{self.path} is not an FMU ({exc})") from None
         if self.md.coSimulation is None:
             raise ValueError(f"{self.path} is not a co-simulation FMU")
         self.unzipdir = extract(self.path)
@@ -104,9 +111,10 @@ class FMUBlock(Block):
             feedthrough = any(u.dependencies for u in self.md.outputs)
         self.feedthrough = bool(feedthrough)
         self.params = dict(parameters or {})
-        for k in self.params:
+        for k, val in self.params.items():
             if k not in self._par:
                 raise KeyError(f"FMU {self.md.modelName} has no parameter {k!r}; parameters: {list(self._par)}")
+            self._check_parameter(k, val)
         self.batch = batch
         self._slaves = []
         # value-reference arrays per (type, port)
@@ -118,6 +126,21 @@ class FMUBlock(Block):
             lst = self._out_by_type.setdefault(typ, ([], []))
             lst[1].append((k, len(lst[0]), len(lst[0]) + len(vrs)))
             lst[0].extend(vrs)
+
+    def _check_parameter(self, k, val):
+        """Refuse a value the FMU's variable cannot hold, by name: not a number (or a bool), not finite, or not a
+        whole number for an Integer (the FMI call would truncate 1.5 to 1 without a word)."""
+        typ = self._vrs(self._par[k][1])[0]
+        try:
+            v = np.asarray(val, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"FMU block {self.name!r}: parameter {k} must be a number, got {val!r}") from None
+        kind = np.asarray(val).dtype.kind
+        if kind not in ("iuf" if typ != "Boolean" else "biuf") or not np.all(np.isfinite(v)):
+            raise ValueError(f"FMU block {self.name!r}: parameter {k} must be finite numbers (not booleans), "
+                             f"got {val!r}")
+        if typ == "Integer" and not np.all(v == np.round(v)):
+            raise ValueError(f"FMU block {self.name!r}: parameter {k} is an Integer, got {val!r}")
 
     @staticmethod
     def _vrs(vs):
@@ -259,7 +282,11 @@ class FMUBlock(Block):
         if self.batch is None:
             for k, slot in slots:
                 if k in u_all:
-                    slot[...] = u_all[k]
+                    try:
+                        slot[...] = u_all[k]
+                    except (ValueError, TypeError):
+                        raise ValueError(f"FMU block {self.name!r}: input {k} must have {slot.size} value(s), got "
+                                         f"shape {np.shape(u_all[k])}") from None
         else:
             for k, a, b in layout:
                 if k in u_all:
