@@ -54,7 +54,7 @@ class Block:
 
     def evaluate(self, t: float) -> None:
         """Write ``self.y`` for the communication point ``t``."""
-        raise NotImplementedError
+        raise NotImplementedError(f"block {self.name!r} ({type(self).__name__}) does not define evaluate(t)")
 
     def do_step(self, t: float, h: float) -> None:
         """Advance from ``t`` to ``t + h`` (s) with the inputs set at ``t``."""

@@ -106,6 +106,9 @@ class Master:
                 raise TypeError(f"{b!r} is not a Block")
             if b.name in self.blocks:
                 raise ValueError(f"a block named {b.name!r} is already in the master")
+            if type(b).evaluate is Block.evaluate:
+                raise TypeError(f"block {b.name!r} ({type(b).__name__}) does not define evaluate(t), which writes "
+                                "its outputs at each communication point")
             self.blocks[b.name] = b
         return self
 

@@ -94,6 +94,12 @@ def test_wiring_errors_named():
     with pytest.raises(ValueError, match="communication step"):
         Master(0.0)
 
+    class NoOutputs(Block):  # a user's block that forgot evaluate: refused when added, not mid-run
+        outputs = ("y",)
+
+    with pytest.raises(TypeError, match=r"block 'x' \(NoOutputs\) does not define evaluate"):
+        m.add(NoOutputs("x"))
+
 
 def test_interconnect_joins_same_named_ports_and_refuses_ambiguity():
     """python-control's rule: explicit connections first, then an unconnected input takes the output of the
