@@ -58,7 +58,9 @@ class SweepConfig:
             raise ValueError(f"sweep observer must be one of {list(PARAMS)}, got {self.observer!r}")
         if self.mode not in ("grid", "random"):
             raise ValueError(f"sweep mode must be 'grid' or 'random', got {self.mode!r}")
-        allowed = {f.name for f in fields(PARAMS[self.observer])} - {"residual"}
+        pcls = PARAMS[self.observer]
+        # the numeric parameters (discretization and quadrature are names, not a space to search)
+        allowed = {f.name for f in fields(pcls) if not isinstance(getattr(pcls(), f.name), str)} - {"residual"}
         if not self.space:
             raise ValueError("the sweep [space] is empty")
         for k, v in self.space.items():
@@ -72,6 +74,11 @@ class SweepConfig:
                 raise ValueError(f"[space] {k} lists a value twice ({v!r}); each grid value once")
             if self.mode == "random" and (len(v) != 2 or not v[0] < v[1]):
                 raise ValueError(f"random mode: [space] {k} must be [lo, hi] with lo < hi, got {v!r}")
+            for x in v:  # every grid value, or both ends of a random interval, inside the parameter's own domain
+                try:
+                    pcls(**{k: x})
+                except ValueError as exc:
+                    raise ValueError(f"[space] {k} = {x!r} is outside the parameter's domain: {exc}") from None
         if not (isinstance(self.samples, int) and not isinstance(self.samples, bool) and self.samples > 0):
             raise ValueError(f"samples must be a positive integer, got {self.samples!r}")
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0):

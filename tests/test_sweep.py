@@ -26,6 +26,13 @@ def test_bad_configs_named(tmp_path):
         S.load_sweep(_cfg(tmp_path, 'observer = "NSOMO"\n[space]\nk = []\n'))
     with pytest.raises(ValueError, match=r"\[lo, hi\]"):
         S.load_sweep(_cfg(tmp_path, 'observer = "GM"\nmode = "random"\n[space]\nK = [5.0, 1.0]\n'))
+    # values outside a parameter's domain are refused before any point runs, in both modes
+    with pytest.raises(ValueError, match=r"mu = 1.5 is outside the parameter's domain: nsomo.mu must lie in"):
+        S.load_sweep(_cfg(tmp_path, 'observer = "NSOMO"\nmode = "random"\n[space]\nmu = [0.5, 1.5]\n'))
+    with pytest.raises(ValueError, match=r"T = -1.0 is outside the parameter's domain"):
+        S.load_sweep(_cfg(tmp_path, 'observer = "SOMO"\n[space]\nT = [-1.0, 5.0]\n'))
+    with pytest.raises(ValueError, match="unknown NSOMO parameter 'discretization'"):
+        S.load_sweep(_cfg(tmp_path, 'observer = "NSOMO"\n[space]\ndiscretization = [1.0]\n'))
 
 
 def test_interrupted_sweep_resumes_without_duplicates(tmp_path):
@@ -47,9 +54,11 @@ def test_interrupted_sweep_resumes_without_duplicates(tmp_path):
 
 
 def test_invalid_point_is_recorded_not_fatal(tmp_path):
-    cfg = S.load_sweep(_cfg(tmp_path, 'observer = "NSOMO"\nt_final = 2.0\n[space]\nmu = [0.5, 1.5]\n'))
+    """A point only its run can find wrong (GM K = 2000 at 1 kHz: K h = 2, the explicit update unstable) is
+    recorded with its reason and the sweep goes on."""
+    cfg = S.load_sweep(_cfg(tmp_path, 'observer = "GM"\nt_final = 2.0\n[space]\nK = [2000.0, 7.5]\n'))
     s = S.run_sweep(cfg, tmp_path / "r", workers=1, progress=False)
-    assert s["failed"] == 1 and "nsomo.mu" in [r for r in
+    assert s["failed"] == 1 and "unstable" in [r for r in
                                                map(json.loads, (tmp_path / "r" / "results.jsonl").read_text()
                                                    .splitlines()) if "error" in r][0]["error"]
 
