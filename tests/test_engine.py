@@ -93,3 +93,13 @@ def test_any_ssp_package_runs_in_the_compiled_engine(tmp_path):
                 out.writestr(name, z.read(name))
     with pytest.raises(FileNotFoundError, match="resources/observer.fmu is not in the package"):
         run_ssp(broken, 1.0, 1e-3)
+    ns = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+    for ssd, needle in (("<not xml", "is not valid SSP 1.0 (Specification mandates"),
+                        (f'<ssd:SystemStructureDescription xmlns:ssd="{ns}" version="1.0" name="x"><ssd:Bogus/>'
+                         "</ssd:SystemStructureDescription>", "is not valid SSP 1.0: ERROR (line 1")):
+        bad = tmp_path / "bad.ssp"
+        with zipfile.ZipFile(bad, "w") as out:
+            out.writestr("SystemStructure.ssd", ssd)
+        with pytest.raises(ValueError, match="SystemStructure.ssd") as err:
+            run_ssp(bad, 1.0, 1e-3)
+        assert needle in str(err.value) and "\n" not in str(err.value)

@@ -31,9 +31,18 @@ def read_ssp_system(package, folder) -> tuple[dict, list, list]:
     :func:`.engine.run_system`'s terms."""
     from fmpy import read_model_description
     from fmpy.ssp.ssd import read_ssd
+    from lxml.etree import DocumentInvalid, XMLSyntaxError
 
     folder = Path(folder)
-    ssd = read_ssd(str(package))
+    try:
+        ssd = read_ssd(str(package))
+    except (XMLSyntaxError, DocumentInvalid) as exc:  # not XML
+        raise ValueError(f"{package}: SystemStructure.ssd is not valid SSP 1.0 ({exc})") from None
+    except Exception as exc:  # fmpy's schema check raises a bare Exception, its findings on several lines
+        if not str(exc).startswith("Failed to validate"):
+            raise
+        found = "; ".join(line.strip() for line in str(exc).splitlines()[1:])
+        raise ValueError(f"{package}: SystemStructure.ssd is not valid SSP 1.0: {found}") from None
     system = ssd.system
     simulators = {}
     for c in system.elements:
