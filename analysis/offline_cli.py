@@ -201,6 +201,8 @@ def _add_calibrate(osub):
                    help="margin over the calibration run's own residuals (default: "
                    "nsomo_cosim.detector_model.CALIBRATION_SAFETY, 1.3, the smallest with under 0.5 %% false alarms "
                    "in the M0609 same-day cross-validation of nsomo-cosim m0609-study)")
+    p.add_argument("--accept-short", action="store_true",
+                   help="calibrate on a run shorter than nsomo_cosim.detector_model.MIN_CALIBRATION_S (20 s)")
     p.set_defaults(func=_cmd_calibrate)
 
 
@@ -264,9 +266,14 @@ def _model_and_session(args, what):
 
 
 def _cmd_calibrate(args):
-    from nsomo_cosim.detector_model import CALIBRATION_SAFETY, calibrate
+    from nsomo_cosim.detector_model import CALIBRATION_SAFETY, MIN_CALIBRATION_S, calibrate
 
     m, urdf, s = _model_and_session(args, "a collision-free run of the deployment session")
+    span = float(s.t[-1] - s.t[0])
+    if span < MIN_CALIBRATION_S and not args.accept_short:
+        raise ValueError(f"the calibration run {s.name} is {span:.1f} s long; calibrate on at least "
+                         f"{MIN_CALIBRATION_S:g} s of free motion covering the working range (shorter runs shrink "
+                         "the thresholds too far: docs/detection.md), or pass --accept-short")
     with result_folder(args.out, overwrite=args.overwrite) as tmp:
         m2, rep = calibrate(m, s, min_fraction=args.min_fraction,
                             safety=CALIBRATION_SAFETY if args.safety is None else args.safety)

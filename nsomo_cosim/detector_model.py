@@ -148,6 +148,10 @@ def observers_from_dict(d: dict, where: str = "observers") -> dict:
 #: default margin of :func:`calibrate` over the calibration run's own residuals (see its docstring)
 CALIBRATION_SAFETY = 1.3
 
+#: shortest calibration run ``offline calibrate`` takes without ``--accept-short`` (s): in the M0609 study runs
+#: of 5 or 10 s shrink the thresholds too far (2.2-5.4 % false-alarm samples), 20 s leaves none
+MIN_CALIBRATION_S = 20.0
+
 #: gaps longer than this many median steps are sub-stepped (:func:`nsomo_cosim.observers.run_observer`)
 GAP_STEPS = 2.5
 

@@ -1,5 +1,6 @@
 """Drive model, saved detector model and the offline identify / calibrate / detect commands."""
 
+import gzip
 import json
 
 import numpy as np
@@ -168,6 +169,16 @@ def test_offline_identify_calibrate_detect_cli(tmp_path, capsys):
     assert (tmp_path / "d" / "residuals.csv").is_file() and (tmp_path / "d" / "residuals.png").is_file()
     flags = np.loadtxt(tmp_path / "d" / "flags.csv", delimiter=",", skiprows=1)
     assert flags[:, 3].mean() < 0.005  # NSOMO on its calibration run
+    # a calibration run shorter than MIN_CALIBRATION_S is refused (it would shrink the thresholds too far)
+    short = tmp_path / "short.csv"
+    short.write_text("\n".join(gzip.decompress((M0609 / "free_random.csv.gz").read_bytes()).decode()
+                                .splitlines()[:1001]) + "\n")  # about 10 s
+    cal = ["offline", "calibrate", "--model", str(tmp_path / "m"), "--log", str(short), "--extras",
+           str(M0609 / "extras_free_random.json")]
+    capsys.readouterr()
+    assert main([*cal, "--out", str(tmp_path / "s")]) == 2
+    assert "s long; calibrate on at least 20 s" in capsys.readouterr().err and not (tmp_path / "s").exists()
+    assert main([*cal, "--out", str(tmp_path / "s"), "--accept-short"]) == 0
     # a model for another robot is refused, naming the joints
     from plants.two_link import two_link_urdf
 
