@@ -4,6 +4,7 @@ detect, and the one-log ``run``."""
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,8 @@ from nsomo_cosim.results import result_folder, versions, write_json
 from ._options import add_out_options
 
 SUBCOMMANDS = ("run", "identify", "detect", "calibrate")
+#: a leave-one-log-out false-alarm fraction above this makes `identify` warn (the M0609 study's criterion, 0.5 %)
+LOO_WARN_FRACTION = 0.005
 
 
 def add_parser(sub):
@@ -249,6 +252,13 @@ def _cmd_identify(args):
         for k, v in rec["observers"].items():
             print(f"left out {rec['left_out']}: {k:6s} {describe_score(v)}")
     print(f"wrote {args.out}/ (model.json, robot.urdf)")
+    worst = max(((v["false_alarm_fraction"], k, rec["left_out"]) for rec in loo for k, v in rec["observers"].items()),
+                default=None)
+    if worst is not None and worst[0] > LOO_WARN_FRACTION:
+        print(f"nsomo-cosim: warning: thresholds from the other logs raise false alarms on {100 * worst[0]:.2f} % of "
+              f"{worst[2]}'s samples ({worst[1]}): the sessions differ more than the drive model follows. Check each "
+              "log's --extras (armature, payload, torque sign and scale), or calibrate on the deployment day "
+              "(offline calibrate)", file=sys.stderr)
     return 0
 
 

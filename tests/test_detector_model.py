@@ -159,6 +159,12 @@ def test_offline_identify_calibrate_detect_cli(tmp_path, capsys):
     for n in ("free_joint", "free_random"):
         logs += ["--log", str(M0609 / f"{n}.csv.gz"), "--extras", str(M0609 / f"extras_{n}.json")]
     assert main(["offline", "identify", "--urdf", u, *logs, "--out", str(tmp_path / "m")]) == 0
+    assert "warning" not in capsys.readouterr().err  # leave-one-log-out false alarms under 0.5 %
+    # without the extras (armature, payload) the sessions do not transfer, and identify says so
+    bare = [x for x in logs if not x.endswith(".json") and x != "--extras"]
+    assert main(["offline", "identify", "--urdf", u, *bare, "--out", str(tmp_path / "bare")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: thresholds from the other logs raise false alarms on" in err and "--extras" in err
     d = json.loads((tmp_path / "m" / "model.json").read_text())
     assert d["provenance"]["leave_one_log_out"] and d["thresholds"]["GM"]["rule"] == "fixed"
     fr = ["--log", str(M0609 / "free_random.csv.gz"), "--extras", str(M0609 / "extras_free_random.json")]
