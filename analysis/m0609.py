@@ -125,7 +125,10 @@ def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "t
         write_json(tmp / "study.json", {"leave_one_session_out": loso, "calibration": cal, "controller": ctrl,
                                         "calibration_margin": margin, "leave_one_session_out_controller_sized":
                                         loso_ctrl,
-                                        "torque_scale": model.drive.scale.tolist(), "wall_s": wall,
+                                        "torque_scale": model.drive.scale.tolist(),
+                                        "thresholds_both_logs_nm": {k: T.half_width().tolist()
+                                                                    for k, T in model.thresholds.items()},
+                                        "wall_s": wall,
                                         "versions": versions()})
         R = Report("Doosan M0609: detection across sessions")
         R.p("Regenerate with `nsomo-cosim m0609-study --out DIR`. Two real collision-free logs (100 Hz, 6 joints), "
@@ -142,6 +145,8 @@ def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "t
                   f"{v['median_delay_ms']:.0f} / {v['max_delay_ms']:.0f}", np.round(v["thresholds_nm"], 1).tolist()]
                  for r in loso for k, v in r["observers"].items()])
         R.h("Calibration on the first T s of free_random (identified on both logs, fixed, safety 1.5)")
+        R.p("Identified on both logs: " + "; ".join(
+            f"{k} {np.round(T.half_width(), 1).tolist()} N·m" for k, T in model.thresholds.items()) + ".")
         R.table(["T (s)", "observer", "calibrated: false alarms", "pulses", "delay median / max (ms)",
                  "thresholds (N·m)", "uncalibrated: false alarms", "delay median (ms)"],
                 [[c["calibration_s"], k, f"{100 * v['false_alarm_fraction']:.2f} %",

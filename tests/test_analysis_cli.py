@@ -49,6 +49,12 @@ def test_m0609_study_writes_report(tmp_path, capsys):
         assert cal20["calibrated"][k]["false_alarm_fraction"] < 0.005
         assert cal20["calibrated"][k]["pulses_detected"] == cal20["calibrated"][k]["pulses"]
     assert len(d["controller"]["thresholds_nm"]) == 6 and (out / "report.md").is_file()
+    # offline calibrate's shortest accepted run is the shortest this study finds safe (5 and 10 s are not)
+    from nsomo_cosim.detector_model import MIN_CALIBRATION_S
+
+    assert min(c["calibration_s"] for c in d["calibration"] if all(
+        c["calibrated"][k]["false_alarm_fraction"] < 0.005 for k in ("GM", "NSOMO"))) == MIN_CALIBRATION_S
+    assert len(d["thresholds_both_logs_nm"]["NSOMO"]) == 6
     assert "calibrated on 20 s" in capsys.readouterr().out
     # the calibration default is the smallest margin this study finds safe on the same day (both splits)
     from nsomo_cosim.detector_model import CALIBRATION_SAFETY
