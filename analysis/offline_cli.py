@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from nsomo_cosim.results import result_folder, versions, write_json
+from nsomo_cosim.scoring import describe_delay
 
 from ._options import add_out_options
 
@@ -133,8 +134,8 @@ def _cmd(args):
         plot_detection(log.t, r["estimates"], bands, log.label, r["flags"], tmp / "residuals.png",
                        title=f"offline run: {Path(args.log).name}")
     for k, m in r["metrics"].items():
-        extra = (f", detected {m['detected']}/{m['events']}, delay median {m['median_delay_ms']:.1f} / max "
-                 f"{m['max_delay_ms']:.1f} ms, false-alarm samples {m['false_alarm_samples']} "
+        delay = describe_delay(m["median_delay_ms"], m["max_delay_ms"], 1) if "events" in m else ""
+        extra = (f", detected {m['detected']}/{m['events']}, {delay}, false-alarm samples {m['false_alarm_samples']} "
                  f"({100 * m['false_alarm_fraction']:.2f} % of label-0 samples)") if "events" in m else ""
         print(f"{k:6s} RMS residual {np.round(m['rms_residual_nm'], 3).tolist()} N·m, alarm events "
               f"{m['alarm_events']}{extra}")
@@ -344,9 +345,9 @@ def _cmd_detect(args):
         line = f"{k:6s} flagged samples {int(f.any(axis=1).sum())} of {s.t.size}"
         if metrics:
             d = metrics[k]["standard"]
-            line += (f"; detected {d['detected']}/{d['events']}, delay median {d['median_delay_ms']:.0f} / max "
-                     f"{d['max_delay_ms']:.0f} ms, false-alarm samples {d['false_alarm_samples']} "
-                     f"({100 * d['false_alarm_fraction']:.2f} %)")
+            delay = describe_delay(d["median_delay_ms"], d["max_delay_ms"])
+            line += (f"; detected {d['detected']}/{d['events']}, {delay}, false-alarm samples "
+                     f"{d['false_alarm_samples']} ({100 * d['false_alarm_fraction']:.2f} %)")
         print(line)
     print(f"wrote {args.out}/ (flags.csv, residuals.csv{', metrics.json' if metrics else ''}, residuals.png)")
     return 0

@@ -432,9 +432,10 @@ def score_free_log(model: DetectorModel, session: Session, amplitude_nm, pulse_f
 
 def describe_score(v: dict) -> str:
     """One line of :func:`score_free_log`'s figures for one observer."""
+    from .scoring import describe_delay
+
     return (f"false-alarm samples {v['false_alarm_samples']} ({100 * v['false_alarm_fraction']:.2f} %), pulses "
-            f"{v['pulses_detected']}/{v['pulses']}, delay median {v['median_delay_ms']:.0f} / max "
-            f"{v['max_delay_ms']:.0f} ms")
+            f"{v['pulses_detected']}/{v['pulses']}, {describe_delay(v['median_delay_ms'], v['max_delay_ms'])}")
 
 
 def leave_one_out(urdf, sessions: list, observers: dict, rule: str = "fixed", safety: float = 1.2, robot: str = "",

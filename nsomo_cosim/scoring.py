@@ -18,9 +18,11 @@ alarms nor, if the run had none, as a late detection) is a separately named vari
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["runs", "detection_scores", "detection_scores_with_grace"]
+__all__ = ["runs", "detection_scores", "detection_scores_with_grace", "describe_delay"]
 
 
 def runs(mask) -> np.ndarray:
@@ -116,3 +118,11 @@ def detection_scores_with_grace(t, flags, label, grace_s: float) -> dict:
     out.update({"variant": f"grace {grace_s:g} s after each label (lenient)", "detected": int(detected),
                 "missed": int(len(ev) - detected), **_stats_ms(delays), "flagged_samples": int(f.sum())})
     return out
+
+
+def describe_delay(median_ms: float, max_ms: float, digits: int = 0) -> str:
+    """``"delay median 15 / max 40 ms"``, or ``"no delay (nothing detected)"`` when no event was detected (the
+    statistics are NaN then)."""
+    if not (math.isfinite(median_ms) and math.isfinite(max_ms)):
+        return "no delay (nothing detected)"
+    return f"delay median {median_ms:.{digits}f} / max {max_ms:.{digits}f} ms"

@@ -81,3 +81,12 @@ def test_grace_variant_is_named_and_more_lenient():
 def test_bad_inputs(t, flags, label, match):
     with pytest.raises(ValueError, match=match):
         detection_scores(t, flags, label)
+
+
+def test_describe_delay_says_when_nothing_was_detected():
+    from nsomo_cosim.scoring import describe_delay
+
+    assert describe_delay(15.0, 40.0) == "delay median 15 / max 40 ms"
+    assert describe_delay(15.04, 40.0, 1) == "delay median 15.0 / max 40.0 ms"
+    s = detection_scores(np.arange(10) * 0.01, np.zeros(10, bool), np.r_[np.zeros(5), np.ones(5)].astype(bool))
+    assert describe_delay(s["median_delay_ms"], s["max_delay_ms"]) == "no delay (nothing detected)"
