@@ -33,8 +33,12 @@ def _convert(args):
         write_log(dst, log.t, log.q, log.dq, log.tau, label=log.label)
         what = f"{log.t.size} samples of {log.n} joints"
     else:
+        if dst.suffix == ".csv":
+            raise ValueError(f"a CSV log converts to a bag; {dst} ends in .csv")
+        fmt = args.format or {".bag": "ros1", ".mcap": "mcap"}.get(dst.suffix, "sqlite3")
+        if (dst.suffix == ".bag") != (fmt == "ros1"):  # else the bag is not recognised as one when read back
+            raise ValueError(f"{dst}: a ROS 1 bag is written as NAME.bag, and NAME.bag only as ROS 1 (--format {fmt})")
         log = read_log(src)
-        fmt = args.format or ("ros1" if dst.suffix == ".bag" else "sqlite3")
         write_joint_states(dst, log, _joint_names(args, log.n), topic=args.topic, fmt=fmt,
                            label_topic=(args.label_topic or "/collision_label") if log.label is not None else None)
         what = f"{log.t.size} messages on {args.topic} ({fmt})"
@@ -58,5 +62,5 @@ def register(sub):
     c.add_argument("--label-topic", metavar="TOPIC", help="std_msgs/Bool labels: read from / written to this topic "
                    "(CSV -> bag default /collision_label when the CSV has a label column)")
     c.add_argument("--format", choices=("sqlite3", "mcap", "ros1"), help="bag format for CSV -> bag (default "
-                   "ros1 for OUT.bag, else sqlite3)")
+                   "ros1 for OUT.bag, mcap for OUT.mcap, else sqlite3)")
     c.set_defaults(func=_convert)

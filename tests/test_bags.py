@@ -160,6 +160,13 @@ def test_log_convert_both_ways(logs, tmp_path):
                                                                             skiprows=1)
     np.testing.assert_array_equal(a, b)
     assert main(["log", "convert", str(d / "equiv.csv"), str(tmp_path / "x.bag"), "--joints", "a,b"]) == 2
+    # an output the reader would not take back as what was asked is refused before anything is written
+    for out, extra in (("c.csv", []), ("c", ["--format", "ros1"]), ("c.bag", ["--format", "mcap"])):
+        assert main(["log", "convert", str(d / "equiv.csv"), str(tmp_path / out), "--urdf", str(URDF), *extra]) == 2
+        assert not (tmp_path / out).exists()
+    assert main(["log", "convert", str(d / "equiv.csv"), str(tmp_path / "m.mcap"), "--urdf", str(URDF)]) == 0
+    assert (tmp_path / "m.mcap" / "metadata.yaml").is_file()  # MCAP for OUT.mcap without --format
+    np.testing.assert_array_equal(read_joint_states(tmp_path / "m.mcap", NAMES).q, read_log(d / "equiv.csv", n=6).q)
 
 
 def test_labels_from_intervals(logs, tmp_path):
