@@ -28,6 +28,8 @@ def as_float_array(name, value):
 def check_finite(name, value):
     arr = as_float_array(name, value)
     if not np.all(np.isfinite(arr)):
+        if arr.ndim == 0:
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
         bad = np.argwhere(~np.isfinite(arr))
         raise ValueError(f"{name} contains NaN or inf (first at index {tuple(int(i) for i in bad[0])})")
     return arr

@@ -264,6 +264,7 @@ def test_duplicate_sweep_grid_values(tmp_path, capsys):
     (["detect", "--t-final", "nan"], "--t-final must be between 5 and 600"),
     (["panda-sessions", "--t-final", "1e6"], "--t-final must be between 2 and 600"),
     (["run", "panda-impact", "--t-final", "-3"], "t_final must be a positive number"),
+    (["run", "paper-2dof", "--t-final", "nan"], "t_final must be a finite number, got nan"),
     (["isolability", "--poses", "-3"], "--poses must be between 0 and 10000"),
     (["isolability", "--force", "nan"], "--force takes push forces"),
 ])
