@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nsomo_cosim._validation import check_safety
 from nsomo_cosim.results import result_folder, versions, write_json
 from nsomo_cosim.scoring import describe_delay
 
@@ -69,8 +70,7 @@ def _cmd(args):
 
     if not 0 < args.identify_fraction <= 1:
         raise ValueError(f"--identify-fraction must be in (0, 1], got {args.identify_fraction}")
-    if not (np.isfinite(args.safety) and args.safety >= 1):
-        raise ValueError(f"--safety must be a finite number >= 1, got {args.safety}")
+    check_safety("--safety", args.safety)
     model = URDFModel(args.urdf)
     threshold = None
     if args.threshold is not None:
@@ -234,8 +234,7 @@ def _cmd_identify(args):
         load_observer_config,
     )
 
-    if not args.safety >= 1 or not np.isfinite(args.safety):
-        raise ValueError(f"--safety must be a finite number >= 1, got {args.safety}")
+    check_safety("--safety", args.safety)
     sessions = _sessions(args.urdf, args)
     fs = 1.0 / float(np.median(np.concatenate([np.diff(s.t) for s in sessions])))
     observers = load_observer_config(args.config) if args.config else default_observers(fs)

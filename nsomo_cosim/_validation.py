@@ -7,6 +7,8 @@ not read as 1 or parsed).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -23,6 +25,14 @@ def as_float_array(name, value):
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be numeric, got {value!r}") from exc
     return arr
+
+
+def check_safety(name, value) -> float:
+    """A safety (margin) factor: a finite real number >= 1 (a boolean is none)."""
+    ok = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool | np.bool_)
+    if not (ok and math.isfinite(value) and value >= 1):
+        raise ValueError(f"{name} must be a finite number >= 1, got {value!r}")
+    return float(value)
 
 
 def check_finite(name, value):

@@ -25,7 +25,6 @@ paper's 2-DOF ``Q = 20`` needs a second); NSOMO the paper's Table 1. A TOML file
 from __future__ import annotations
 
 import hashlib
-import math
 import shutil
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -33,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ._files import load_json, load_toml
+from ._validation import check_safety
 from .detection import indicator
 from .drive_model import DriveModel, calibrate_drive_model, identify_drive_model
 from .observers import PARAMS, GMParams, NSOMOParams, SOMOParams, observer_from_params, params_to_dict, run_observer
@@ -171,6 +171,15 @@ def residuals(session: Session, drive: DriveModel, observers: dict) -> dict:
     return out
 
 
+#: the threshold rules: ``|r| >`` a fixed value per joint, or a TVDT envelope (eq. 43-46)
+RULES = ("fixed", "tvdt")
+
+
+def _check_rule(rule, where: str = "") -> None:
+    if rule not in RULES:
+        raise ValueError(f"{where}threshold rule must be 'fixed' or 'tvdt', got {rule!r}")
+
+
 @dataclass
 class Threshold:
     """Per-joint detection threshold of one observer: fixed ``|r| > value`` or a TVDT envelope."""
@@ -181,10 +190,8 @@ class Threshold:
     tvdt: TVDT | None = None
 
     def __post_init__(self):
-        if self.rule not in ("fixed", "tvdt"):
-            raise ValueError(f"threshold rule must be 'fixed' or 'tvdt', got {self.rule!r}")
-        if not (isinstance(self.safety, int | float) and math.isfinite(self.safety) and self.safety >= 1):
-            raise ValueError(f"threshold safety factor must be a finite number >= 1, got {self.safety!r}")
+        _check_rule(self.rule)
+        check_safety("threshold safety factor", self.safety)
         if self.rule == "fixed":
             fx = np.asarray(self.fixed, float) if self.fixed is not None else np.empty(0)
             if fx.ndim != 1 or fx.size == 0 or not np.all(np.isfinite(fx) & (fx > 0)):
@@ -213,10 +220,8 @@ class Threshold:
 
 def fit_thresholds(res_list, sessions, rule: str, safety: float, observer: str, robot: str) -> Threshold:
     """Thresholds of one observer from its residuals on the collision-free samples of several sessions."""
-    if rule not in ("fixed", "tvdt"):
-        raise ValueError(f"threshold rule must be 'fixed' or 'tvdt', got {rule!r}")
-    if not safety >= 1:
-        raise ValueError(f"safety factor must be >= 1, got {safety}")
+    _check_rule(rule)
+    check_safety("safety factor", safety)
     if rule == "fixed":
         peak = np.max([np.abs(r[s.free]).max(axis=0) for r, s in zip(res_list, sessions, strict=True)], axis=0)
         return Threshold("fixed", safety, safety * peak)
@@ -273,8 +278,7 @@ class DetectorModel:
             for k, v in d["thresholds"].items():
                 if k not in obs:
                     raise ValueError(f"thresholds for {k!r}, an observer the model does not have ({list(obs)})")
-                if v["rule"] not in ("fixed", "tvdt"):
-                    raise ValueError(f"{k}: threshold rule must be 'fixed' or 'tvdt', got {v['rule']!r}")
+                _check_rule(v["rule"], f"{k}: ")
                 if v["rule"] == "fixed":
                     th[k] = Threshold("fixed", v["safety"], np.array(v["fixed_nm"], float))
                     if th[k].fixed.shape != (n,):
@@ -360,8 +364,8 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float = 0.5,
     (``nsomo-cosim m0609-study``, section "Margin after calibration": 1.3 is the smallest factor with under
     0.5 % false-alarm samples for every observer when half of ``free_random`` calibrates and the other half is
     scored, in both directions)."""
-    if safety is not None and not (np.isfinite(safety) and safety >= 1):
-        raise ValueError(f"calibration safety factor must be a finite number >= 1, got {safety}")
+    if safety is not None:
+        check_safety("calibration safety factor", safety)
     free = session.free
     drive = calibrate_drive_model(model.drive, session.ID[free], session.g[free], session.log.dq[free],
                                   session.log.tau[free])

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ._files import load_json
-from ._validation import check_nonnegative, check_positive
+from ._validation import check_nonnegative, check_positive, check_safety
 from .metrics import rms
 
 __all__ = ["regressor", "fit_independent", "TVDT", "identify_tvdt", "identify_tvdts", "needed_safety",
@@ -256,8 +256,7 @@ def identify_tvdts(residuals: dict, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0
         if not np.all(np.isfinite(x)):
             row = int(np.argwhere(~np.isfinite(x))[0, 0])
             raise ValueError(f"{name} has NaN or inf at row {row}")
-    if not safety >= 1:
-        raise ValueError(f"safety factor must be >= 1, got {safety}")
+    check_safety("safety factor", safety)
     check_nonnegative("collinearity_tol", collinearity_tol)
     # one joint's data as contiguous rows, (n, m, N) and (n, 5, N): every reduction below runs along memory
     Rt = np.stack([r.T for r in rs], axis=1)  # (n, m, N), one copy
