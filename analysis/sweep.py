@@ -60,7 +60,8 @@ class SweepConfig:
             raise ValueError(f"sweep mode must be 'grid' or 'random', got {self.mode!r}")
         pcls = PARAMS[self.observer]
         # the numeric parameters (discretization and quadrature are names, not a space to search)
-        allowed = {f.name for f in fields(pcls) if not isinstance(getattr(pcls(), f.name), str)} - {"residual"}
+        defaults = pcls()
+        allowed = {f.name for f in fields(pcls) if not isinstance(getattr(defaults, f.name), str)} - {"residual"}
         if not self.space:
             raise ValueError("the sweep [space] is empty")
         for k, v in self.space.items():

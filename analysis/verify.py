@@ -107,17 +107,11 @@ def build_verdicts(quick: bool = False, progress: bool = True):
         elif kind == "dii":
             h, D = extra
             d = th.implicit_nsomo_invariant(h, D, p)
-            worst = max(d["sup_e"].values())
-            entered = max(d["final_from_1e3"].values())
-            v = th._verdict(
-                "implicit_nsomo_invariant_set", {**p.as_dict(), "h": h, "Delta": D}, d["bound_e"], worst,
-                worst <= d["bound_e"] * (1 + 1e-9) and entered <= d["bound_e"] * (1 + 1e-9)
-                and max(d["sup_e_plus"].values()) <= d["x_star"] * (1 + 1e-9),
+            v = _invariant_verdict(
+                "implicit_nsomo_invariant_set", p, h, D, d, d["bound_e"],
+                max(d["sup_e_plus"].values()) <= d["x_star"] * (1 + 1e-9),
                 method="the shipped implicit update iterated under constant, alternating and random |d| <= Delta, "
-                       "from 0 and from |p~0| = 1000, over 2 s; claimed = x* + h Delta with phi(x*) = Delta",
-                tolerance="1e-9 relative", discrete=d,
-                corrected_bound=None,
-            )
+                       "from 0 and from |p~0| = 1000, over 2 s; claimed = x* + h Delta with phi(x*) = Delta")
         elif kind == "dsi":
             T, Q = p
             d = th.implicit_somo_finite_steps(extra, T=T, Q=Q, n_max=int(round(4.0 / extra)))
@@ -152,20 +146,26 @@ def build_verdicts(quick: bool = False, progress: bool = True):
         elif kind == "dxi":
             h, D = extra
             d = th.exact_nsomo_invariant(h, D, p)
-            worst = max(d["sup_e"].values())
-            entered = max(d["final_from_1e3"].values())
-            v = th._verdict(
-                "exact_nsomo_invariant_set", {**p.as_dict(), "h": h, "Delta": D}, d["x_h"], worst,
-                worst <= d["x_h"] * (1 + 1e-9) and entered <= d["x_h"] * (1 + 1e-9),
+            v = _invariant_verdict(
+                "exact_nsomo_invariant_set", p, h, D, d, d["x_h"], True,
                 method="the shipped exact update iterated under constant, alternating and random |d| <= Delta, from 0 "
                        "and from |p~0| = 1000, over 2 s; claimed = x_h with Phi_h(x_h + h Delta) = x_h (below the "
-                       "continuous ultimate bound x*, phi(x*) = Delta)",
-                tolerance="1e-9 relative", discrete=d, corrected_bound=None)
+                       "continuous ultimate bound x*, phi(x*) = Delta)")
         elif kind == "dld":
             verdicts += _answer_delay(p, extra)
             continue
         verdicts.append(v)
     return verdicts
+
+
+def _invariant_verdict(claim, p, h, delta, d, bound, also, method):
+    """An invariant-set verdict of a shipped update under ``|d| <= delta`` (:func:`theorems._disturbed_runs`): the
+    largest error from 0 and the error reached from 1000 stay within ``bound``, and ``also`` holds."""
+    worst = max(d["sup_e"].values())
+    entered = max(d["final_from_1e3"].values())
+    return th._verdict(claim, {**p.as_dict(), "h": h, "Delta": delta}, bound, worst,
+                       worst <= bound * (1 + 1e-9) and entered <= bound * (1 + 1e-9) and also, method=method,
+                       tolerance="1e-9 relative", discrete=d, corrected_bound=None)
 
 
 def _answer_delay(p, h):
