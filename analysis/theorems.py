@@ -716,7 +716,7 @@ def nsomo_answer_delays(h: float, p: NRLParams = PAPER, operating=(1.0, 5.0), t_
             row[f"{name}_centroid"] = float(np.arange(imp.size) @ imp / imp.sum())
         row["excess_samples"] = row["closed_form"]["implicit"] - row["closed_form"]["euler"]
         linear.append(row)
-    par = {k: getattr(p, k) for k in ("k", "mu", "alpha", "beta", "k2")}
+    par = p.as_dict()
     runs = {}
     t = h * np.arange(int(round(t_final / h)) + 1)
     mom = (5.0 * (1.0 - np.cos(t)))[:, None]  # the exact momentum of tau_ext = 5 sin t
