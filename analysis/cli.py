@@ -41,8 +41,9 @@ def _add_run(sub):
     p.add_argument("--t-final", type=float, default=None, metavar="S", help="horizon in seconds")
     p.add_argument("--config", default=None, metavar="FILE.toml",
                    help="scenario file replacing the built-in one (same keys)")
-    p.add_argument("--backend", choices=("python", "fmu"), default="python",
-                   help="python blocks, or the observer and plant as FMUs (fmpy)")
+    p.add_argument("--backend", choices=("python", "fmu", "compiled"), default="python",
+                   help="python blocks; paper-2dof: the observer and plant as FMUs (fmu); the Panda scenarios "
+                        "without contact objects: the plant, controller and bottle as one compiled loop (compiled)")
     p.add_argument("--force", action="store_true", help="start a run over the work limit (2 GiB of recorded signals)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_cmd_run)

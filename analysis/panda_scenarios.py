@@ -38,7 +38,6 @@ from pathlib import Path
 import numpy as np
 from scipy import signal as sps
 
-from nsomo_cosim.block import Block
 from nsomo_cosim.blocks import (
     Detector,
     FrictionCompensation,
@@ -54,7 +53,9 @@ from nsomo_cosim.metrics import rms, xcorr_delay
 from nsomo_cosim.observers import OBSERVERS, PAPER_TABLE1, observer_from_params
 from nsomo_cosim.resources import data_path
 from nsomo_cosim.robot_model import URDFModel
+from plants.panda.bottle import BottleSpring
 from plants.panda.gaz_log import gaz_dir, load_gaz_log
+from plants.panda.loop import PandaLoop
 from plants.panda.plant import ContactObject, PandaPlant
 from plants.panda.urdf import load_parameters, write_urdf
 
@@ -98,6 +99,18 @@ class CircleTrajectory:
         return (Q_HOME + (s * sw) * self._Ac + (s * cw) * self._As,
                 (ds * sw + sww * cw) * self._Ac + (ds * cw - sww * sw) * self._As)
 
+    def sample(self, t):
+        """``(q_d, dq_d)`` at every time of the array ``t``, rows (the formula of ``__call__``, vectorised)."""
+        t = np.asarray(t, float)[:, None]
+        x = np.pi * t / self.ramp
+        ramping = t < self.ramp
+        s = np.where(ramping, 0.5 * (1 - np.cos(x)), 1.0)
+        ds = np.where(ramping, 0.5 * np.pi / self.ramp * np.sin(x), 0.0)
+        sw, cw = np.sin(self.w * t), np.cos(self.w * t)
+        sww = s * self.w
+        return (Q_HOME + (s * sw) * self._Ac + (s * cw) * self._As,
+                (ds * sw + sww * cw) * self._Ac + (ds * cw - sww * sw) * self._As)
+
     def __repr__(self):
         return f"CircleTrajectory(w={self.w:.4f} rad/s, A={self.A.tolist()}, ramp={self.ramp} s)"
 
@@ -105,6 +118,11 @@ class CircleTrajectory:
 class HoldTrajectory:
     def __call__(self, t):
         return Q_HOME.copy(), np.zeros(7)
+
+    def sample(self, t):
+        """``(q_d, dq_d)`` at every time of the array ``t``, rows."""
+        q, dq = self(0.0)
+        return np.tile(q, (len(t), 1)), np.tile(dq, (len(t), 1))
 
     def __repr__(self):
         return "HoldTrajectory(Q_HOME)"
@@ -121,43 +139,6 @@ class HoldAt(HoldTrajectory):
 
     def __repr__(self):
         return f"HoldAt({self.q.round(3).tolist()})"
-
-
-class BottleSpring(Block):
-    """A bottle (point mass) on an elastic string from the flange; output ``f_ext`` on the flange (N, world)."""
-
-    inputs = ("flange_pos", "flange_vel")
-    outputs = ("f_ext",)
-    feedthrough = True  # the string force depends on the flange position at the same instant
-
-    def __init__(self, name, mass=0.5, k=40.0, c=0.4, rest=0.2, pull=0.08):
-        super().__init__(name)
-        self.m, self.k, self.c, self.rest, self.pull = mass, k, c, rest, pull
-
-    def setup(self, t0):
-        self.x = None
-        self.y["f_ext"] = np.zeros(3)
-
-    def _force(self, xf, vf):
-        d = self.x - xf
-        L = math.sqrt(float(d @ d))  # np.linalg.norm's own formula for a vector, without its call overhead
-        u = d / L if L > 0 else np.array([0, 0, -1.0])
-        stretch = max(L - self.rest, 0.0)
-        rate = float(np.dot(self.v - vf, u))
-        return (self.k * stretch + (self.c * rate if stretch > 0 else 0.0)) * u  # string pulls the flange
-
-    def evaluate(self, t):
-        xf, vf = np.asarray(self.u["flange_pos"]), np.asarray(self.u["flange_vel"])
-        if self.x is None:
-            self.x = xf + np.array([0.0, 0.0, -(self.rest + self.m * 9.81 / self.k + self.pull)])
-            self.v = np.zeros(3)
-        self.y["f_ext"] = self._force(xf, vf)
-
-    def do_step(self, t, h):
-        F = self.y["f_ext"]
-        acc = -F / self.m + np.array([0.0, 0.0, -9.81])
-        self.v = self.v + h * acc
-        self.x = self.x + h * self.v
 
 
 def calibrate_noise():
@@ -185,9 +166,21 @@ def panda_urdfs(folder, mass_error=1.05, payload_kg=0.0):
 
 
 def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None, model_error=True,
-          friction=True, noise=True, observers=None, friction_scale=1.0, payload_kg=0.0):
+          friction=True, noise=True, observers=None, friction_scale=1.0, payload_kg=0.0, backend="python"):
     """The simulated Panda loop. ``friction_scale`` multiplies the plant's joint friction (sigmoid and viscous)
-    and ``payload_kg`` adds a mass at the flange link: what changes between two sessions of a real arm."""
+    and ``payload_kg`` adds a mass at the flange link: what changes between two sessions of a real arm.
+
+    ``backend="compiled"``: the plant, its controller and the bottle run as one compiled loop
+    (:class:`plants.panda.loop.PandaLoop`, block ``plant``; the same signals to round-off), for worlds
+    without contact objects; the sensors, model terms and observers are the same blocks."""
+    if backend not in ("python", "compiled"):
+        raise ValueError(f"the Panda scenarios run with backend 'python' or 'compiled', got {backend!r}")
+    if backend == "compiled" and detector is not None:
+        raise ValueError(f"{name}: backend 'compiled' has no reaction input (the detector's stop would reach no "
+                         "controller); use backend 'python'")
+    if backend == "compiled" and objects:
+        raise ValueError(f"{name}: backend 'compiled' steps a world without contact objects (this one has "
+                         f"{len(objects)}); use backend 'python'")
     P, nominal, true = panda_urdfs(folder, 1.05 if model_error else 1.0, payload_kg)
     fr = Sigmoid(friction_scale * P.phi1, P.phi2, P.phi3) if friction else None
     plant = PandaPlant("plant", true, Q_HOME, friction=fr, viscous=0.05 * friction_scale if friction else 0.0,
@@ -201,7 +194,12 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
     sensor = Sensor("sensor", 7, q=SensorNoise(0.0, enc), dq=SensorNoise(dq_b, 0.0), tau=SensorNoise(tau_b, tres),
                     seed=0)
     terms = ModelTerms("model", model)
-    m.add(plant, ctrl, sensor, terms)
+    string = BottleSpring("bottle") if bottle else None
+    if backend == "compiled":  # the closed loop's blocks as one, under the plant's name
+        m.add(PandaLoop("plant", plant, ctrl, string))
+    else:
+        m.add(plant, ctrl, *([string] if string else []))
+    m.add(sensor, terms)
     wires = [("sensor.q_meas", "model.q"), ("sensor.dq_meas", "model.dq")]
     if fr is not None:
         m.add(FrictionCompensation("rho", fr))
@@ -210,8 +208,6 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
         m.add(ObserverBlock(k.lower(), observer_from_params(prm, 7)))
         wires += [("sensor.tau_meas", f"{k.lower()}.tau"), ("model.p", f"{k.lower()}.p"),
                   ("model.beta", f"{k.lower()}.beta")]
-    if bottle:
-        m.add(BottleSpring("bottle"))
     if detector is not None:
         m.add(detector)
         wires += [("nsomo.tau_ext", f"{detector.name}.r"), ("sensor.q_meas", f"{detector.name}.q"),
@@ -358,7 +354,7 @@ def _plot(res, joints, path, title):
 REC = ["plant.tau_ext", "plant.f_contact", "plant.q", "plant.dq", "gm.tau_ext", "somo.tau_ext", "nsomo.tau_ext"]
 
 
-def run_panda(name, out_dir, t_final=None, progress=None):
+def run_panda(name, out_dir, t_final=None, progress=None, backend="python"):
     """Run one Panda scenario into ``out_dir`` (already created, temporary); returns (metrics, table_md)."""
     out_dir = Path(out_dir)
     h = 1e-3
@@ -372,7 +368,7 @@ def run_panda(name, out_dir, t_final=None, progress=None):
         metrics = {}
         per = max(t_final / len(runs), 2.0)
         for rn, traj in runs.items():
-            m, info = build(name, out_dir, trajectory=traj)
+            m, info = build(name, out_dir, trajectory=traj, backend=backend)
             res = m.run(per, record=REC + ["sensor.q_meas", "sensor.dq_meas"], progress=progress)
             np.savez_compressed(out_dir / f"identify_{rn}.npz", t=res.t, **{k: v for k, v in res.signals.items()})
             metrics[rn] = {k: {"rms_residual_nm": rms(res[f"{k.lower()}.tau_ext"]).tolist()}
@@ -388,10 +384,13 @@ def run_panda(name, out_dir, t_final=None, progress=None):
                                                   for k in OBSERVERS) + " |")
         return {"runs": metrics, "sensors": info, "wall_s": wall, "sim_s": per * len(runs)}, "\n".join(rows) + "\n"
     if name == "panda-human":
+        if backend != "python":
+            raise ValueError("panda-human stops the robot on detection: it runs with backend 'python' (the compiled "
+                             "loop has no reaction input)")
         return _run_human(out_dir, progress)
     model = URDFModel(panda_urdfs(out_dir)[1])
     objects, traj, bottle = contact_setup(name, model)
-    m, info = build(name, out_dir, objects=objects, trajectory=traj, bottle=bottle)
+    m, info = build(name, out_dir, objects=objects, trajectory=traj, bottle=bottle, backend=backend)
     res = m.run(t_final, record=REC, progress=progress)
     wall = time.perf_counter() - wall0
     joints = REPORT_JOINTS[name]

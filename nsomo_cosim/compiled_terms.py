@@ -9,6 +9,9 @@ thread where the compiler has no OpenMP); it is compiled once per URDF, joint or
 cached beside the FMUs.
 :meth:`nsomo_cosim.robot_model.URDFModel.terms` uses it with ``backend="c"`` (equal to the Pinocchio path to
 1e-10, ``tests/test_compiled_terms.py``).
+
+:func:`compiled_gravity` generates ``g(q)`` alone for one sample, for a compiled control loop to call through a
+function pointer (the simulated Panda's loop, ``plants.panda.loop``).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import numpy as np
 
 from ._files import install_atomically
 
-__all__ = ["compiled_terms", "BLOCK"]
+__all__ = ["compiled_terms", "compiled_gravity", "BLOCK"]
 
 #: samples per call of the compiled, mapped function (a longer log is cut into blocks)
 BLOCK = 4096
@@ -48,40 +51,28 @@ def _quiet_stderr():
         os.close(saved)
 
 
-@cache
-def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: float):
-    """A function ``(q, dq) -> (p, beta)`` on ``(N, n)`` arrays for the URDF (compiled on first use, cached)."""
+def _library(stem: str, key_parts: list, make):
+    """The shared library of the CasADi function ``make(ca, kd, n)`` (a ``ca.Function`` of the URDF's dynamics,
+    ``kd`` adam's KinDynComputations), generated as C, compiled with OpenMP where the compiler has it and cached
+    beside the FMUs under ``stem`` and the hash of ``key_parts`` (urdf, joint names, ...) and of this file."""
     import casadi as ca
 
     from .fmu.build import _compiler
     from .fmu.cache import _cache_dir
 
-    text = Path(urdf).read_text()
-    key = hashlib.sha256("|".join([text, ",".join(joint_names), repr(armature), repr(gravity)]).encode())
+    urdf, joint_names, gravity = key_parts[0], key_parts[1], key_parts[-1]
+    key = hashlib.sha256("|".join([Path(urdf).read_text(), *(repr(k) for k in key_parts[1:])]).encode())
     key.update(Path(__file__).read_bytes())  # a change of the expressions here builds anew
     ext = {"Linux": ".so", "Darwin": ".dylib", "Windows": ".dll"}[platform.system()]
-    path = _cache_dir() / f"nsomo_terms_{len(joint_names)}_{key.hexdigest()[:16]}{ext}"
-    name = "nsomo_terms_map"
+    path = _cache_dir() / f"{stem}_{len(joint_names)}_{key.hexdigest()[:16]}{ext}"
     if not path.exists():
         try:
             from adam.casadi import KinDynComputations
         except ImportError as exc:  # pragma: no cover - a dependency
             raise ImportError("compiled model terms need adam-robotics: pip install 'adam-robotics[casadi]'") from exc
         kd = KinDynComputations.from_urdf(urdf, list(joint_names), gravity=np.array([0, 0, -gravity, 0, 0, 0.0]))
-        n = len(joint_names)
-        q, dq = ca.SX.sym("q", n), ca.SX.sym("dq", n)
-        Hb, vb = ca.SX.eye(4), ca.SX.zeros(6)
-        M = kd.mass_matrix(Hb, q)[6:, 6:] + ca.diag(ca.DM(armature))
-        g = kd.gravity_term(Hb, q)[6:]
-        c = kd.coriolis_term(Hb, q, vb, dq)[6:]
-        p = M @ dq
-        beta = g - (ca.jtimes(p, q, dq) - c)  # g - C^T dq, C^T dq = dM/dt dq - C dq
-        f = ca.Function("nsomo_terms", [q, dq], [p, beta], {"cse": True})
-        with _quiet_stderr():  # casadi's own evaluator has no OpenMP and says so; the generated C has it
-            fm = f.map(BLOCK, "openmp")  # the samples of a block split over the cores (OpenMP in the generated C)
-        ins = fm.mx_in()
-        fm = ca.Function(name, ins, fm.call(ins))
-        with tempfile.TemporaryDirectory(prefix="nsomo-terms-") as tmp:
+        fm = make(ca, kd, len(joint_names))
+        with tempfile.TemporaryDirectory(prefix=f"{stem}-") as tmp:
             cg = ca.CodeGenerator("terms.c")
             cg.add(fm)
             cg.generate(tmp + "/")
@@ -93,6 +84,59 @@ def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: floa
             if r.returncode != 0:
                 raise RuntimeError(f"compiling the model terms failed:\n{r.stderr.strip()}")
             install_atomically(path, part)  # a concurrent first use sees a whole library or none
+    return path
+
+
+def _rigid_body(ca, kd, n):
+    """adam's fixed-base M(q) (without armature), g(q) and C(q, dq) dq as CasADi symbols of ``q``, ``dq``."""
+    q, dq = ca.SX.sym("q", n), ca.SX.sym("dq", n)
+    Hb, vb = ca.SX.eye(4), ca.SX.zeros(6)
+    return (q, dq, kd.mass_matrix(Hb, q)[6:, 6:], kd.gravity_term(Hb, q)[6:],
+            kd.coriolis_term(Hb, q, vb, dq)[6:])
+
+
+def _work_sizes(lib, name):
+    sizes = [ctypes.c_longlong() for _ in range(4)]
+    getattr(lib, name + "_work")(*(ctypes.byref(x) for x in sizes))
+    return tuple(max(1, int(x.value)) for x in sizes)  # sz_arg, sz_res, sz_iw, sz_w
+
+
+@cache
+def compiled_gravity(urdf: str, joint_names: tuple, gravity: float):
+    """``g(q)`` of the URDF (N·m) as generated C for one sample, for a compiled loop to call (a controller's
+    gravity compensation): ``(library, address, sizes)``, the CasADi calling convention
+    ``int f(const double **arg, double **res, long long *iw, double *w, int mem)`` at ``address`` and its work
+    sizes ``(sz_arg, sz_res, sz_iw, sz_w)``; keep ``library`` referenced while the address is used."""
+    name = "nsomo_gravity"
+
+    def make(ca, kd, n):
+        q, _, _, g, _ = _rigid_body(ca, kd, n)
+        return ca.Function(name, [q], [g], {"cse": True})
+
+    lib = ctypes.CDLL(str(_library("nsomo_gravity", [urdf, joint_names, gravity], make)))
+    fn = getattr(lib, name)
+    return lib, ctypes.cast(fn, ctypes.c_void_p).value, _work_sizes(lib, name)
+
+
+@cache
+def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: float):
+    """A function ``(q, dq) -> (p, beta)`` on ``(N, n)`` arrays for the URDF (compiled on first use, cached)."""
+    import casadi as ca
+
+    name = "nsomo_terms_map"
+
+    def make(ca, kd, n):
+        q, dq, M, g, c = _rigid_body(ca, kd, n)
+        M = M + ca.diag(ca.DM(armature))
+        p = M @ dq
+        beta = g - (ca.jtimes(p, q, dq) - c)  # g - C^T dq, C^T dq = dM/dt dq - C dq
+        f = ca.Function("nsomo_terms", [q, dq], [p, beta], {"cse": True})
+        with _quiet_stderr():  # casadi's own evaluator has no OpenMP and says so; the generated C has it
+            fm = f.map(BLOCK, "openmp")  # the samples of a block split over the cores (OpenMP in the generated C)
+        ins = fm.mx_in()
+        return ca.Function(name, ins, fm.call(ins))
+
+    path = _library("nsomo_terms", [urdf, joint_names, armature, gravity], make)
     F = ca.external(name, str(path))
     if not all(F.sparsity_in(i).is_dense() and F.sparsity_out(i).is_dense() for i in range(2)):  # pragma: no cover
         return _through_casadi(F)  # a structurally zero term: casadi's own calling convention
@@ -100,9 +144,7 @@ def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: floa
     fn = getattr(lib, name)
     fn.restype = ctypes.c_int
     fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
-    sizes = [ctypes.c_longlong() for _ in range(4)]
-    getattr(lib, name + "_work")(*(ctypes.byref(x) for x in sizes))
-    n_arg, n_res, n_iw, n_w = (max(1, int(x.value)) for x in sizes)
+    n_arg, n_res, n_iw, n_w = _work_sizes(lib, name)
 
     def terms(q, dq):
         """Each block in place: an (N, n) row-major array is the (n, N) column-major matrix the C code takes,

@@ -290,7 +290,7 @@ class Master:
 
             bar = tqdm(total=n_steps, unit="step", desc="co-simulation", mininterval=0.5)
         try:
-            for k in range(n_steps + 1):
+            for k in range(n_steps + 1 if order else 0):  # nothing stepped (all run after the loop): no loop
                 tk = float(t[k])
                 for b in order:  # phase 1: evaluate
                     if b.feedthrough:

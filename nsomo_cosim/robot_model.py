@@ -243,6 +243,12 @@ class URDFModel:
         self._compiled_key = None if payload is not None else (
             self.urdf, tuple(self.joint_names), tuple(float(a) for a in self.model.armature), float(gravity))
 
+    @property
+    def codegen_key(self) -> tuple | None:
+        """``(urdf, joint_names, armature, gravity)``: what generated code of this model's terms depends on; ``None``
+        for a model with a payload (which the URDF alone does not describe)."""
+        return self._compiled_key
+
     def _each(self, fn, *arrays):
         a = arrays[0]
         if len(arrays) == 1 and type(a) is np.ndarray and a.shape == (self.n,) and a.dtype.char == "d" and np.isfinite(

@@ -94,8 +94,8 @@ def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None,
             _figures_2dof(res, cfg, tmp)
         return {"metrics": r["metrics"], "table": table, "wall_s": r["wall_s"], "out": out}
     if name in _PANDA:
-        if backend != "python" or overrides.get("seeds") not in (None, 1) or config is not None:
-            raise ValueError(f"{name} runs with the python backend, one seed and its built-in parameters")
+        if backend not in ("python", "compiled") or overrides.get("seeds") not in (None, 1) or config is not None:
+            raise ValueError(f"{name} runs with the python or compiled backend, one seed and its built-in parameters")
         from ..panda_scenarios import run_panda as run
 
         tf = overrides.get("t_final")
@@ -104,7 +104,7 @@ def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None,
         check_work({"steps": int(1000 * (tf or 30.0)), "seeds": 1, "bytes": 8 * int(1000 * (tf or 30.0)) * 7 * 12},
                    force)
         with result_folder(out, overwrite=overwrite) as tmp:
-            metrics, table = run(name, tmp, t_final=overrides.get("t_final"), progress=progress)
+            metrics, table = run(name, tmp, t_final=overrides.get("t_final"), progress=progress, backend=backend)
             metrics["config"] = {"scenario": name, "t_final": overrides.get("t_final"), "backend": backend,
                                  "sensors": metrics.get("sensors"), "versions": versions()}
             write_json(tmp / "metrics.json", metrics)

@@ -1,0 +1,425 @@
+/* The simulated Panda's closed loop in one C loop: the Bullet world of plants.panda.PandaPlant, the
+ * PD + gravity controller of nsomo_cosim.blocks.PDGravityController and, optionally, the point mass on an
+ * elastic string from the flange of plants.panda.string.FlangeString, stepped together without Python per
+ * step. Built as a shared library by plants.panda.loop and called through ctypes (PandaLoop).
+ *
+ * Bullet is driven through its C client API (bullet3 examples/SharedMemory/PhysicsClientC_API.h and
+ * PhysicsDirectC_API.h), whose entry points the pybullet extension module exports: nsomo_panda_bind dlopens
+ * that module and resolves them, so no Bullet headers or second copy of Bullet are needed. The calls are
+ * those pybullet makes for the Python plant's own calls, in the same order, in a physics server of this
+ * library's own (b3ConnectPhysicsDirect): the two loops step the same world.
+ *
+ * Per communication point t_k (the master's order: evaluate, record, step):
+ *   controller   tau_k = g(q_k) + Kp (qd_k - q_k) + Kd (dqd_k - dq_k)     g: CasADi's code for the URDF
+ *   string       F_k   = (k s + c (v_b - v_f).u [s > 0]) u,  u = (x_b - x_f)/|x_b - x_f|, s = max(|.| - L0, 0)
+ *   plant        tau_link = tau_k - (viscous dq_k + phi1/(1+exp(-phi2 (dq_k+phi3))) - phi1/(1+exp(-phi2 phi3)))
+ *                F_k applied at the flange frame's origin (world frame); tau_ext = J(q_k)^T F_k with the
+ *                Jacobian's columns z_i x (p - o_i) from the joint frames' world poses at t_k
+ *                torque control with tau_link, one stepSimulation, joint states and link states read back
+ *   string       v_b += h (-F_k / m + g_vec), x_b += h v_b   (semi-implicit Euler, as FlangeString.do_step)
+ *
+ * Each output row k holds what the Python blocks show at t_k: q, dq, tau_meas, tau_link, tau_ext (the last
+ * three of the step that ended at t_k; zero at the start), f_contact and contact_link (0: no contact
+ * objects in this world), flange_pos, flange_vel, the controller's tau and the string's f_ext.
+ *
+ * Functions return 0 (a handle: non-NULL) or a step number / NULL with a one-line message in err. */
+#define _POSIX_C_SOURCE 200809L /* clock_gettime, dlopen under -std=c99 */
+#include <dlfcn.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#define NMAX 16
+
+/* opaque handles and the two structs read back (SharedMemoryPublic.h: b3JointSensorState, b3LinkState) */
+typedef struct b3PhysicsClientHandle__ *Client;
+typedef struct b3SharedMemoryCommandHandle__ *Cmd;
+typedef struct b3SharedMemoryStatusHandle__ *Status;
+typedef struct { double position, velocity, reaction[6], motor_torque; } JointState;
+typedef struct {
+    double com_position[3], com_orientation[4], local_inertial_position[3], local_inertial_orientation[4];
+    double frame_position[3], frame_orientation[4]; /* the URDF link frame, world */
+    double linear_velocity[3], angular_velocity[3]; /* of the centre of mass, world */
+    double aabb_min[3], aabb_max[3];
+} LinkState;
+
+/* SharedMemoryPublic.h (bullet3 of pybullet 3.2.7): EnumSharedMemoryServerStatus, control modes, flags */
+enum { URDF_LOADING_COMPLETED = 6, ACTUAL_STATE_UPDATE_COMPLETED = 21, STEP_COMPLETED = 26,
+       CLIENT_COMMAND_COMPLETED = 2 };
+enum { CONTROL_MODE_VELOCITY = 0, CONTROL_MODE_TORQUE = 1, EF_WORLD_FRAME = 2 };
+
+#define B3_API(X)                                                                      \
+    X(Client, b3ConnectPhysicsDirect, (void))                                          \
+    X(void, b3DisconnectSharedMemory, (Client))                                        \
+    X(int, b3CanSubmitCommand, (Client))                                               \
+    X(Status, b3SubmitClientCommandAndWaitStatus, (Client, Cmd))                       \
+    X(int, b3GetStatusType, (Status))                                                  \
+    X(int, b3GetStatusBodyIndex, (Status))                                             \
+    X(Cmd, b3InitPhysicsParamCommand, (Client))                                        \
+    X(int, b3PhysicsParamSetGravity, (Cmd, double, double, double))                    \
+    X(int, b3PhysicsParamSetTimeStep, (Cmd, double))                                   \
+    X(int, b3PhysicsParamSetNumSolverIterations, (Cmd, int))                           \
+    X(Cmd, b3LoadUrdfCommandInit, (Client, const char *))                              \
+    X(int, b3LoadUrdfCommandSetUseFixedBase, (Cmd, int))                               \
+    X(int, b3LoadUrdfCommandSetFlags, (Cmd, int))                                      \
+    X(int, b3LoadUrdfCommandSetStartPosition, (Cmd, double, double, double))           \
+    X(int, b3LoadUrdfCommandSetStartOrientation, (Cmd, double, double, double, double)) \
+    X(int, b3GetNumJoints, (Client, int))                                              \
+    X(Cmd, b3InitChangeDynamicsInfo, (Client))                                         \
+    X(int, b3ChangeDynamicsInfoSetLinearDamping, (Cmd, int, double))                   \
+    X(int, b3ChangeDynamicsInfoSetAngularDamping, (Cmd, int, double))                  \
+    X(int, b3ChangeDynamicsInfoSetJointDamping, (Cmd, int, int, double))               \
+    X(Cmd, b3CreatePoseCommandInit, (Client, int))                                     \
+    X(int, b3CreatePoseCommandSetJointPosition, (Client, Cmd, int, double))            \
+    X(int, b3CreatePoseCommandSetJointVelocity, (Client, Cmd, int, double))            \
+    X(Cmd, b3JointControlCommandInit2, (Client, int, int))                             \
+    X(int, b3JointControlSetDesiredVelocity, (Cmd, int, double))                       \
+    X(int, b3JointControlSetKd, (Cmd, int, double))                                    \
+    X(int, b3JointControlSetMaximumForce, (Cmd, int, double))                          \
+    X(int, b3JointControlSetDesiredForceTorque, (Cmd, int, double))                    \
+    X(Cmd, b3ApplyExternalForceCommandInit, (Client))                                  \
+    X(void, b3ApplyExternalForce, (Cmd, int, int, const double *, const double *, int)) \
+    X(Cmd, b3InitStepSimulationCommand, (Client))                                      \
+    X(Cmd, b3RequestActualStateCommandInit, (Client, int))                             \
+    X(int, b3RequestActualStateCommandComputeLinkVelocity, (Cmd, int))                 \
+    X(int, b3RequestActualStateCommandComputeForwardKinematics, (Cmd, int))            \
+    X(int, b3GetJointState, (Client, Status, int, JointState *))                       \
+    X(int, b3GetLinkState, (Client, Status, int, LinkState *))
+
+#define DECLARE(ret, name, args) static ret(*name) args;
+B3_API(DECLARE)
+#undef DECLARE
+
+/* CasADi's generated function of g(q): int f(const double **arg, double **res, long long *iw, double *w, int mem) */
+typedef int (*CasadiFn)(const double **, double **, long long *, double *, int);
+
+/* the configuration, as plants.panda.loop.Config lays it out (ctypes.Structure) */
+typedef struct {
+    int n;                  /* joints (revolute, in chain order) */
+    int flange;             /* Bullet link index of the flange (where the string force acts) */
+    int joints[NMAX];       /* Bullet joint index of each joint */
+    int dofs[NMAX];         /* its velocity (u) index, pybullet's getJointInfo()[4] */
+    double axis[NMAX][3];   /* its axis in its child link's URDF frame */
+    double q0[NMAX];
+    double h;               /* Bullet's fixed step (s) */
+    int solver_iterations;
+    double gravity;         /* m/s^2, along -z */
+    double kp[NMAX], kd[NMAX];
+    int sigmoid;            /* 1: the plant's joint friction has the sigmoid term */
+    double phi1[NMAX], phi2[NMAX], phi3[NMAX], viscous[NMAX];
+    int string;             /* 1: a point mass on an elastic string hangs from the flange */
+    double s_mass, s_k, s_c, s_rest, s_pull, s_g;
+    void *g_fn;             /* CasadiFn */
+    long g_sz_arg, g_sz_res, g_sz_iw, g_sz_w;
+} Config;
+
+typedef struct {
+    Config c;
+    Client sm;
+    int body;
+    double q[NMAX], dq[NMAX], origin[NMAX][3], z[NMAX][3], fpos[3], fvel[3];
+    double tau_meas[NMAX], tau_link[NMAX], tau_ext[NMAX], at_zero[NMAX];
+    int s_ready;
+    double s_x[3], s_v[3];
+    const double **g_arg;
+    double **g_res;
+    long long *g_iw;
+    double *g_w;
+    double physics_s;
+    long steps;
+} Loop;
+
+static void say(char *err, long errlen, const char *fmt, ...) {
+    if (!err || errlen <= 0) return;
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(err, (size_t)errlen, fmt, ap);
+    va_end(ap);
+}
+
+int nsomo_panda_width(int n) { return 5 * n + 2 + 3 + 3 + n + 3; }
+
+long nsomo_panda_config_size(void) { return (long)sizeof(Config); }
+
+int nsomo_panda_bind(const char *module_path, char *err, long errlen) {
+    void *lib = dlopen(module_path, RTLD_NOW | RTLD_LOCAL);
+    if (!lib) {
+        say(err, errlen, "cannot open the pybullet module %s: %s", module_path, dlerror());
+        return 1;
+    }
+#define RESOLVE(ret, name, args)                                                                     \
+    *(void **)(&name) = dlsym(lib, #name);                                                         \
+    if (!name) {                                                                                   \
+        say(err, errlen, "the pybullet module %s does not export %s (a pybullet without Bullet's C API)", \
+            module_path, #name);                                                                   \
+        return 1;                                                                                  \
+    }
+    B3_API(RESOLVE)
+#undef RESOLVE
+    return 0;
+}
+
+static int submit(Loop *L, Cmd cmd, int expected, const char *what, Status *out, char *err, long errlen) {
+    Status s = b3SubmitClientCommandAndWaitStatus(L->sm, cmd);
+    int type = b3GetStatusType(s);
+    if (expected >= 0 && type != expected) {
+        say(err, errlen, "Bullet answered status %d to %s (expected %d)", type, what, expected);
+        return 1;
+    }
+    if (out) *out = s;
+    return 0;
+}
+
+/* joint states and link states (forward kinematics and link velocities computed) into the loop's state */
+static int read_state(Loop *L, char *err, long errlen) {
+    Cmd cmd = b3RequestActualStateCommandInit(L->sm, L->body);
+    b3RequestActualStateCommandComputeLinkVelocity(cmd, 1);
+    b3RequestActualStateCommandComputeForwardKinematics(cmd, 1);
+    Status s;
+    if (submit(L, cmd, ACTUAL_STATE_UPDATE_COMPLETED, "the state request", &s, err, errlen)) return 1;
+    const Config *c = &L->c;
+    for (int i = 0; i < c->n; i++) {
+        JointState js;
+        LinkState ls;
+        if (!b3GetJointState(L->sm, s, c->joints[i], &js) || !b3GetLinkState(L->sm, s, c->joints[i], &ls)) {
+            say(err, errlen, "Bullet gave no state for joint %d", c->joints[i]);
+            return 1;
+        }
+        L->q[i] = js.position;
+        L->dq[i] = js.velocity;
+        /* the joint axis in the world: the child frame's rotation (quaternion x, y, z, w) applied to it */
+        const double x = ls.frame_orientation[0], y = ls.frame_orientation[1], z = ls.frame_orientation[2],
+                     w = ls.frame_orientation[3];
+        const double R[3][3] = {{1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)},
+                                {2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)},
+                                {2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)}};
+        for (int r = 0; r < 3; r++) {
+            L->origin[i][r] = ls.frame_position[r];
+            L->z[i][r] = R[r][0] * c->axis[i][0] + R[r][1] * c->axis[i][1] + R[r][2] * c->axis[i][2];
+        }
+    }
+    LinkState fl;
+    if (!b3GetLinkState(L->sm, s, c->flange, &fl)) {
+        say(err, errlen, "Bullet gave no state for the flange link %d", c->flange);
+        return 1;
+    }
+    memcpy(L->fpos, fl.frame_position, sizeof L->fpos);
+    memcpy(L->fvel, fl.linear_velocity, sizeof L->fvel);
+    return 0;
+}
+
+void nsomo_panda_close(void *handle) {
+    Loop *L = handle;
+    if (!L) return;
+    if (L->sm) b3DisconnectSharedMemory(L->sm);
+    free(L->g_arg);
+    free(L->g_res);
+    free(L->g_iw);
+    free(L->g_w);
+    free(L);
+}
+
+void *nsomo_panda_open(const Config *c, const char *urdf, char *err, long errlen) {
+    if (!b3ConnectPhysicsDirect) {
+        say(err, errlen, "nsomo_panda_bind was not called");
+        return NULL;
+    }
+    if (c->n < 1 || c->n > NMAX || !c->g_fn) {
+        say(err, errlen, "the loop needs 1..%d joints and a gravity function, got %d joints", NMAX, c->n);
+        return NULL;
+    }
+    Loop *L = calloc(1, sizeof *L);
+    if (!L) {
+        say(err, errlen, "out of memory");
+        return NULL;
+    }
+    L->c = *c;
+    L->g_arg = calloc((size_t)(c->g_sz_arg > 1 ? c->g_sz_arg : 1), sizeof *L->g_arg);
+    L->g_res = calloc((size_t)(c->g_sz_res > 1 ? c->g_sz_res : 1), sizeof *L->g_res);
+    L->g_iw = calloc((size_t)(c->g_sz_iw > 1 ? c->g_sz_iw : 1), sizeof *L->g_iw);
+    L->g_w = calloc((size_t)(c->g_sz_w > 1 ? c->g_sz_w : 1), sizeof *L->g_w);
+    L->sm = b3ConnectPhysicsDirect();
+    if (!L->g_arg || !L->g_res || !L->g_iw || !L->g_w || !L->sm) {
+        say(err, errlen, L->sm ? "out of memory" : "could not start a Bullet physics server");
+        nsomo_panda_close(L);
+        return NULL;
+    }
+    /* the set-up of PandaPlant.setup, call for call */
+    Cmd cmd = b3InitPhysicsParamCommand(L->sm);
+    b3PhysicsParamSetGravity(cmd, 0.0, 0.0, -c->gravity);
+    if (submit(L, cmd, -1, "setGravity", NULL, err, errlen)) goto fail;
+    cmd = b3InitPhysicsParamCommand(L->sm);
+    b3PhysicsParamSetTimeStep(cmd, c->h);
+    if (submit(L, cmd, -1, "setTimeStep", NULL, err, errlen)) goto fail;
+    cmd = b3InitPhysicsParamCommand(L->sm);
+    b3PhysicsParamSetNumSolverIterations(cmd, c->solver_iterations);
+    if (submit(L, cmd, -1, "setPhysicsEngineParameter", NULL, err, errlen)) goto fail;
+    cmd = b3LoadUrdfCommandInit(L->sm, urdf);
+    b3LoadUrdfCommandSetFlags(cmd, 2 /* URDF_USE_INERTIA_FROM_FILE */);
+    b3LoadUrdfCommandSetStartPosition(cmd, 0.0, 0.0, 0.0);
+    b3LoadUrdfCommandSetStartOrientation(cmd, 0.0, 0.0, 0.0, 1.0);
+    b3LoadUrdfCommandSetUseFixedBase(cmd, 1);
+    Status s;
+    if (submit(L, cmd, URDF_LOADING_COMPLETED, "loadURDF", &s, err, errlen)) goto fail;
+    L->body = b3GetStatusBodyIndex(s);
+    const int nj = b3GetNumJoints(L->sm, L->body);
+    if (c->flange < 0 || c->flange >= nj) {
+        say(err, errlen, "flange link %d is not among the URDF's %d links", c->flange, nj);
+        goto fail;
+    }
+    for (int i = 0; i < c->n; i++)
+        if (c->joints[i] < 0 || c->joints[i] >= nj) {
+            say(err, errlen, "joint index %d is not among the URDF's %d joints", c->joints[i], nj);
+            goto fail;
+        }
+    for (int link = -1; link < nj; link++) {
+        cmd = b3InitChangeDynamicsInfo(L->sm);
+        b3ChangeDynamicsInfoSetLinearDamping(cmd, L->body, 0.0);
+        b3ChangeDynamicsInfoSetAngularDamping(cmd, L->body, 0.0);
+        b3ChangeDynamicsInfoSetJointDamping(cmd, L->body, link, 0.0);
+        if (submit(L, cmd, -1, "changeDynamics", NULL, err, errlen)) goto fail;
+    }
+    for (int i = 0; i < c->n; i++) {
+        cmd = b3CreatePoseCommandInit(L->sm, L->body);
+        b3CreatePoseCommandSetJointPosition(L->sm, cmd, c->joints[i], c->q0[i]);
+        b3CreatePoseCommandSetJointVelocity(L->sm, cmd, c->joints[i], 0.0);
+        if (submit(L, cmd, -1, "resetJointState", NULL, err, errlen)) goto fail;
+    }
+    cmd = b3JointControlCommandInit2(L->sm, L->body, CONTROL_MODE_VELOCITY); /* the default motors off */
+    for (int i = 0; i < c->n; i++) {
+        b3JointControlSetDesiredVelocity(cmd, c->dofs[i], 0.0);
+        b3JointControlSetKd(cmd, c->dofs[i], 1.0);
+        b3JointControlSetMaximumForce(cmd, c->dofs[i], 0.0);
+    }
+    if (submit(L, cmd, -1, "setJointMotorControlArray", NULL, err, errlen)) goto fail;
+    for (int i = 0; i < c->n; i++)
+        L->at_zero[i] = c->phi1[i] / (1.0 + exp(-c->phi2[i] * c->phi3[i]));
+    if (read_state(L, err, errlen)) goto fail;
+    return L;
+fail:
+    nsomo_panda_close(L);
+    return NULL;
+}
+
+/* the controller's torque and the string's force at the current state (rows qd, dqd: the reference at t) */
+static int evaluate(Loop *L, const double *qd, const double *dqd, double *tau, double *F) {
+    const Config *c = &L->c;
+    L->g_arg[0] = L->q;
+    L->g_res[0] = tau;
+    if (((CasadiFn)c->g_fn)(L->g_arg, L->g_res, L->g_iw, L->g_w, 0)) return 1;
+    for (int i = 0; i < c->n; i++) tau[i] += c->kp[i] * (qd[i] - L->q[i]) + c->kd[i] * (dqd[i] - L->dq[i]);
+    F[0] = F[1] = F[2] = 0.0;
+    if (!c->string) return 0;
+    if (!L->s_ready) { /* the mass hangs at rest length + static stretch + the pull below the flange */
+        L->s_x[0] = L->fpos[0];
+        L->s_x[1] = L->fpos[1];
+        L->s_x[2] = L->fpos[2] - (c->s_rest + c->s_mass * c->s_g / c->s_k + c->s_pull);
+        L->s_v[0] = L->s_v[1] = L->s_v[2] = 0.0;
+        L->s_ready = 1;
+    }
+    double d[3], u[3], len2 = 0.0, rate = 0.0;
+    for (int r = 0; r < 3; r++) {
+        d[r] = L->s_x[r] - L->fpos[r];
+        len2 += d[r] * d[r];
+    }
+    const double len = sqrt(len2);
+    for (int r = 0; r < 3; r++) u[r] = len > 0 ? d[r] / len : (r == 2 ? -1.0 : 0.0);
+    for (int r = 0; r < 3; r++) rate += (L->s_v[r] - L->fvel[r]) * u[r];
+    const double stretch = len - c->s_rest > 0 ? len - c->s_rest : 0.0;
+    const double mag = c->s_k * stretch + (stretch > 0 ? c->s_c * rate : 0.0);
+    for (int r = 0; r < 3; r++) F[r] = mag * u[r];
+    return 0;
+}
+
+static void write_row(const Loop *L, const double *tau, const double *F, double *row) {
+    const int n = L->c.n;
+    memcpy(row, L->q, n * sizeof *row);
+    memcpy(row + n, L->dq, n * sizeof *row);
+    memcpy(row + 2 * n, L->tau_meas, n * sizeof *row);
+    memcpy(row + 3 * n, L->tau_link, n * sizeof *row);
+    memcpy(row + 4 * n, L->tau_ext, n * sizeof *row);
+    row[5 * n] = 0.0;     /* f_contact */
+    row[5 * n + 1] = 0.0; /* contact_link */
+    memcpy(row + 5 * n + 2, L->fpos, 3 * sizeof *row);
+    memcpy(row + 5 * n + 5, L->fvel, 3 * sizeof *row);
+    memcpy(row + 5 * n + 8, tau, n * sizeof *row);
+    memcpy(row + 6 * n + 8, F, 3 * sizeof *row);
+}
+
+/* n_steps steps from the current state over the points t[0..n_steps] (s); qd, dqd: (n_steps + 1, n) reference
+ * rows; out: (n_steps + 1, width) rows, row 0 the current point. Returns 0 or 1 + the failed step. */
+long nsomo_panda_run(void *handle, long n_steps, const double *t, const double *qd, const double *dqd, double *out,
+                     char *err, long errlen) {
+    Loop *L = handle;
+    const Config *c = &L->c;
+    const int n = c->n, width = nsomo_panda_width(n);
+    double tau[NMAX], F[3];
+    for (long k = 0;; k++) {
+        if (evaluate(L, qd + k * n, dqd + k * n, tau, F)) {
+            say(err, errlen, "the gravity function failed at step %ld", k);
+            return k + 1;
+        }
+        for (int i = 0; i < n; i++)
+            if (!isfinite(tau[i])) {
+                say(err, errlen, "the controller's torque of joint %d is not finite at step %ld (t = %.6g s)",
+                    i + 1, k, t[k]);
+                return k + 1;
+            }
+        write_row(L, tau, F, out + k * width);
+        if (k == n_steps) return 0;
+        double ext[NMAX] = {0};
+        Cmd cmd;
+        if (F[0] != 0.0 || F[1] != 0.0 || F[2] != 0.0) {
+            cmd = b3ApplyExternalForceCommandInit(L->sm);
+            b3ApplyExternalForce(cmd, L->body, c->flange, F, L->fpos, EF_WORLD_FRAME);
+            if (submit(L, cmd, -1, "applyExternalForce", NULL, err, errlen)) return k + 1;
+            for (int i = 0; i < n; i++) { /* z_i . ((p - o_i) x F) */
+                const double a0 = L->fpos[0] - L->origin[i][0], a1 = L->fpos[1] - L->origin[i][1],
+                             a2 = L->fpos[2] - L->origin[i][2];
+                ext[i] = L->z[i][0] * (a1 * F[2] - a2 * F[1]) + L->z[i][1] * (a2 * F[0] - a0 * F[2]) +
+                         L->z[i][2] * (a0 * F[1] - a1 * F[0]);
+            }
+        }
+        double link[NMAX];
+        for (int i = 0; i < n; i++) {
+            double fr = c->viscous[i] * L->dq[i];
+            if (c->sigmoid)
+                fr += c->phi1[i] / (1.0 + exp(-c->phi2[i] * (L->dq[i] + c->phi3[i]))) - L->at_zero[i];
+            link[i] = tau[i] - fr;
+        }
+        cmd = b3JointControlCommandInit2(L->sm, L->body, CONTROL_MODE_TORQUE);
+        for (int i = 0; i < n; i++) b3JointControlSetDesiredForceTorque(cmd, c->dofs[i], link[i]);
+        if (submit(L, cmd, -1, "setJointMotorControlArray", NULL, err, errlen)) return k + 1;
+        struct timespec t0, t1;
+        clock_gettime(CLOCK_MONOTONIC, &t0);
+        if (submit(L, b3InitStepSimulationCommand(L->sm), STEP_COMPLETED, "stepSimulation", NULL, err, errlen))
+            return k + 1;
+        clock_gettime(CLOCK_MONOTONIC, &t1);
+        L->physics_s += (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
+        L->steps++;
+        if (read_state(L, err, errlen)) return k + 1;
+        memcpy(L->tau_meas, tau, n * sizeof *tau);
+        memcpy(L->tau_link, link, n * sizeof *link);
+        memcpy(L->tau_ext, ext, n * sizeof *ext);
+        if (c->string) {
+            const double h = t[k + 1] - t[k];
+            for (int r = 0; r < 3; r++) {
+                L->s_v[r] += h * (-F[r] / c->s_mass + (r == 2 ? -c->s_g : 0.0));
+                L->s_x[r] += h * L->s_v[r];
+            }
+        }
+        for (int i = 0; i < n; i++)
+            if (!isfinite(L->q[i]) || !isfinite(L->dq[i])) {
+                say(err, errlen, "the arm's state is not finite after step %ld (t = %.6g s): joint %d", k,
+                    t[k + 1], i + 1);
+                return k + 1;
+            }
+    }
+}
+
+double nsomo_panda_physics_s(const void *handle) { return ((const Loop *)handle)->physics_s; }
+
+long nsomo_panda_steps(const void *handle) { return ((const Loop *)handle)->steps; }
