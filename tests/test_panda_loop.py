@@ -1,0 +1,128 @@
+"""The Panda's compiled closed loop (PandaLoop) against the stepped Python blocks it fuses (plant, PD + gravity
+controller, bottle), and its ground truth against Pinocchio's Jacobian (a second implementation)."""
+
+import ctypes
+
+import numpy as np
+import pytest
+
+from analysis import panda_scenarios as S
+from nsomo_cosim.compiled_terms import compiled_gravity
+from nsomo_cosim.friction import ViscousCoulomb
+from nsomo_cosim.master import Master
+from nsomo_cosim.robot_model import URDFModel
+from plants.panda.loop import PandaLoop, key_gravity
+from plants.panda.plant import ContactObject
+
+REC = ["plant.q", "plant.dq", "plant.tau_meas", "plant.tau_link", "plant.tau_ext", "plant.flange_pos",
+       "plant.flange_vel", "nsomo.tau_ext"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """panda-sine (circle, bottle, friction, noise, three observers) for 1.5 s: stepped blocks and compiled loop."""
+    d = tmp_path_factory.mktemp("loop")
+    out = {}
+    for backend in ("python", "compiled"):
+        m, _ = S.build("t", d, bottle=True, backend=backend)
+        out[backend] = (m, m.run(1.5, record=REC, progress=False))
+    return out
+
+
+def test_compiled_loop_steps_the_same_world(runs):
+    (_, py), (m, c) = runs["python"], runs["compiled"]
+    assert m.deferred()[0] == "plant" and isinstance(m.blocks["plant"], PandaLoop)
+    # the same Bullet commands: the trajectories part only through g(q) (CasADi vs Pinocchio) and exp round-off
+    for key, tol in (("plant.q", 1e-12), ("plant.dq", 1e-10), ("plant.tau_meas", 1e-9), ("plant.tau_link", 1e-9),
+                     ("plant.flange_pos", 1e-12), ("plant.flange_vel", 1e-10), ("nsomo.tau_ext", 1e-6)):
+        assert c[key].shape == py[key].shape, key
+        np.testing.assert_allclose(c[key], py[key], rtol=0, atol=tol, err_msg=key)
+    assert np.ptp(py["plant.q"][:, 6]) > 0.1 and np.abs(py["plant.tau_ext"]).max() > 1.0  # it moved, the string pulled
+    # the ground truth: Bullet's joint frames vs Pinocchio's; Bullet keeps the URDF's geometry to about float
+    # precision (link origins 4e-9..4e-8 m from Pinocchio's on this arm), so 1e-5 N·m of a few N·m
+    np.testing.assert_allclose(c["plant.tau_ext"], py["plant.tau_ext"], rtol=0, atol=1e-5)
+
+
+def test_ground_truth_is_jacobian_transpose_of_the_string_force(runs, tmp_path):
+    m, c = runs["compiled"]
+    loop = m.blocks["plant"]
+    truth = loop.plant.truth_model
+    r = m.run(0.3, record=["plant.q", "plant.flange_pos", "plant.f_ext", "plant.tau_ext"], progress=False)
+    jid = truth.model.njoints - 1
+    ks = np.arange(0, 300, 23)
+    ref = np.array([truth.contact_torques(r["plant.q"][k], jid, r["plant.flange_pos"][k][None],
+                                          r["plant.f_ext"][k][None])[0] for k in ks])
+    got = r["plant.tau_ext"][ks + 1]  # the torque of the step that ended at t_{k+1}
+    assert np.abs(ref).max() > 1.0
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5)
+    assert (r["plant.tau_ext"][0] == 0).all()
+
+
+def test_stepped_and_whole_run_agree(tmp_path):
+    m1, _ = S.build("t", tmp_path, bottle=True, backend="compiled", noise=False)
+    m2, _ = S.build("t", tmp_path, bottle=True, backend="compiled", noise=False)
+    a = m1.run(0.2, record=["plant.q", "plant.tau_ext", "gm.tau_ext"], progress=False)
+    b = m2.run(0.2, record=["plant.q", "plant.tau_ext", "gm.tau_ext"], progress=False, defer=False)
+    assert m1.deferred() and m2.blocks["plant"].steps == 200
+    for k in ("plant.q", "plant.tau_ext", "gm.tau_ext"):
+        np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-12, err_msg=k)
+
+
+def test_generated_gravity_equals_pinocchio(tmp_path):
+    _, nominal, _ = S.panda_urdfs(tmp_path)
+    model = URDFModel(nominal)
+    lib, address, sizes = compiled_gravity(*key_gravity(model))
+    fn = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                          ctypes.c_int)(address)
+    rng = np.random.default_rng(3)
+    for q in rng.uniform(-2, 2, (20, 7)):
+        q = np.ascontiguousarray(q)
+        g = np.empty(7)
+        arg = (ctypes.c_void_p * sizes[0])(q.ctypes.data)
+        res = (ctypes.c_void_p * sizes[1])(g.ctypes.data)
+        iw, w = np.zeros(sizes[2], np.int64), np.zeros(sizes[3])
+        assert fn(arg, res, iw.ctypes.data, w.ctypes.data, 0) == 0
+        np.testing.assert_allclose(g, model.gravity(q), rtol=0, atol=1e-10)
+
+
+def test_circle_sample_is_the_call_vectorised():
+    tr = S.CircleTrajectory(1.5)
+    t = np.linspace(0, 5, 777)
+    qd, dqd = tr.sample(t)
+    ref = [tr(float(x)) for x in t]
+    np.testing.assert_allclose(qd, [r[0] for r in ref], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(dqd, [r[1] for r in ref], rtol=0, atol=1e-14)
+    q, dq = S.HoldAt([0.1] * 7).sample(t[:3])
+    assert q.shape == (3, 7) and np.allclose(q, S.Q_HOME + 0.1) and not dq.any()
+
+
+def test_refuses_what_it_cannot_compile(tmp_path):
+    from nsomo_cosim.blocks import Detector
+
+    ball = ContactObject("ball", "sphere", 0.05, path=lambda t: (0.5, 0.3, 0.6))
+    with pytest.raises(ValueError, match="without contact objects"):
+        S.build("t", tmp_path, objects=[ball], backend="compiled")
+    with pytest.raises(ValueError, match="no reaction input"):
+        S.build("t", tmp_path, backend="compiled", detector=Detector("det", 7, threshold=np.ones(7)))
+    with pytest.raises(ValueError, match="backend 'python' or 'compiled'"):
+        S.build("t", tmp_path, backend="fmu")
+    m, _ = S.build("t", tmp_path)
+    plant, ctrl = m.blocks["plant"], m.blocks["ctrl"]
+    plant.friction = ViscousCoulomb(np.ones(7), np.ones(7), np.zeros(7))
+    with pytest.raises(ValueError, match="Sigmoid joint friction only"):
+        PandaLoop("plant", plant, ctrl)
+    with pytest.raises(TypeError, match="controller must be a PDGravityController"):
+        PandaLoop("plant", plant, plant)
+
+
+def test_a_non_finite_reference_stops_with_the_step_named(tmp_path):
+    m, _ = S.build("t", tmp_path, friction=False, noise=False)
+    ctrl = m.blocks["ctrl"]
+    ctrl.trajectory = lambda t: (S.Q_HOME * (np.nan if t > 0.05 else 1.0), np.zeros(7))  # no .sample: call by call
+    loop = PandaLoop("plant", m.blocks["plant"], ctrl)
+    m2 = Master(1e-3).add(loop)
+    with pytest.raises(ValueError, match=r"torque of joint 1 is not finite at step 51 \(t = 0.051 s\)"):
+        m2.run(0.2, record=["plant.q"], progress=False)
+    ctrl.trajectory = lambda t: (S.Q_HOME[:6], np.zeros(7))
+    with pytest.raises(ValueError, match=r"trajectory gave q_d \(1, 6\)"):
+        m2.run(0.2, record=["plant.q"], progress=False)
