@@ -332,8 +332,35 @@ def bench_rtf(quick):
         res.update(panda_us_per_step=step_us, **floors, panda_over_pybullet_step=step_us / floors["pybullet_step_us"],
                    panda_over_pybullet_torque_loop=step_us / floors["pybullet_torque_loop_us"],
                    pybullet_step_in_run_us=own, panda_over_pybullet_step_in_run=step_us / own)
+        res["panda_sine_compiled"] = bench_panda_compiled(quick, d, floors["pybullet_step_us"])
         res["panda_contact_scenarios"] = bench_panda_contact(quick, d)
     return res
+
+
+def bench_panda_compiled(quick, folder, pybullet_step_us):
+    """panda-sine as ``run panda-sine --backend compiled`` builds it (the plant, controller and bottle as one compiled
+    loop, :class:`plants.panda.loop.PandaLoop`; sensors, model terms and three observers after it), 3 runs of 10 s
+    (``quick``: 1 of 3 s): the wall per step of ``Master.run`` (set-up, the world's loading and the tail included)
+    against the same run's own Bullet step (timed inside the C loop, without pybullet's Python wrapper: a lower floor
+    than the Python plant's) and against PyBullet's ``stepSimulation`` from Python on the same world."""
+    from .panda_scenarios import build
+
+    tf = 3.0 if quick else 10.0
+    per, own, ratio = [], [], []
+    for _ in range(1 if quick else 3):
+        m, _ = build("bench", folder, bottle=True, backend="compiled")
+        t0 = time.perf_counter()
+        m.run(tf, record=["nsomo.tau_ext", "plant.tau_ext"], progress=False)
+        wall = time.perf_counter() - t0
+        loop = m.blocks["plant"]
+        per.append(wall / loop.steps * 1e6)
+        own.append(loop.physics_s / loop.steps * 1e6)
+        ratio.append(per[-1] / own[-1])
+    step = statistics.median(per)
+    return {"us_per_step": _stats(per, "us/step"), "bullet_step_in_run_us": _stats(own, "us/step"),
+            "ratio_in_run": _stats(ratio, "x its own Bullet step"), "rtf": _stats([1e3 / x for x in per],
+                                                                                   "simulated s per wall s"),
+            "ratio_to_pybullet_step": step / pybullet_step_us, "t_final_s": tf}
 
 
 def bench_panda_contact(quick, folder):
@@ -523,9 +550,12 @@ def run_bench(out, quick=False):
                 "model_terms_us_per_sample": get("model_terms", "compiled_us_per_sample"),
                 "model_terms_ratio_to_pinocchio_cpp": result["model_terms"].get("ratio_compiled_to_pinocchio_cpp",
                                                                                 float("nan")),
-                "panda_step_ratio_to_pybullet": result["rtf"].get("panda_over_pybullet_step", float("nan")),
-                "panda_step_ratio_to_pybullet_in_run": result["rtf"].get("panda_over_pybullet_step_in_run",
-                                                                         float("nan")),
+                # panda-sine on its fastest path, the compiled loop (the Python blocks' figures stay in "rtf":
+                # panda_over_pybullet_step, panda_over_pybullet_step_in_run)
+                "panda_step_ratio_to_pybullet": result["rtf"].get("panda_sine_compiled", {}).get(
+                    "ratio_to_pybullet_step", float("nan")),
+                "panda_step_ratio_to_pybullet_in_run": result["rtf"].get("panda_sine_compiled", {}).get(
+                    "ratio_in_run", {}).get("median", float("nan")),
                 "panda_contact_ratio_to_pybullet_in_run": result["rtf"].get("panda_contact_scenarios", {}).get(
                     "worst_ratio_in_run", float("nan")),
                 "offline_panda_log_wall_s": get("offline_panda_log", "wall_s")}

@@ -74,3 +74,11 @@ def test_panda_contact_benchmark_reports_its_own_floor(tmp_path):
         assert v["us_per_step"]["median"] > v["pybullet_step_in_run_us"]["median"] > 0
         assert v["ratio_in_run"]["median"] == v["us_per_step"]["median"] / v["pybullet_step_in_run_us"]["median"]
     assert r["worst_ratio_in_run"] == max(r[k]["ratio_in_run"]["median"] for k in r if k != "worst_ratio_in_run")
+
+
+def test_panda_compiled_benchmark_reports_its_own_floor(tmp_path):
+    r = bench.bench_panda_compiled(quick=True, folder=tmp_path, pybullet_step_us=10.0)
+    assert r["us_per_step"]["median"] > r["bullet_step_in_run_us"]["median"] > 0  # the loop costs more than its step
+    assert r["ratio_in_run"]["median"] == r["us_per_step"]["median"] / r["bullet_step_in_run_us"]["median"]
+    assert r["ratio_to_pybullet_step"] == r["us_per_step"]["median"] / 10.0
+    assert r["rtf"]["median"] == 1e3 / r["us_per_step"]["median"]
