@@ -11,7 +11,7 @@ cached beside the FMUs.
 1e-10, ``tests/test_compiled_terms.py``).
 
 :func:`compiled_gravity` generates ``g(q)`` alone for one sample, for a compiled control loop to call through a
-function pointer (the simulated Panda's loop, ``plants.panda.loop``).
+function pointer (a controller inside a compiled plant loop).
 """
 
 from __future__ import annotations
