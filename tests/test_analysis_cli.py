@@ -103,3 +103,21 @@ def test_discretization_report_quick(tmp_path):
         if b["discretization"] == "euler" and b["K"] * 1e-3 * 1000 / b["rate_hz"] < 1:
             assert b["pole_bandwidth_rad_s"] == pytest.approx(-math.log(1 - b["K"] / b["rate_hz"]) * b["rate_hz"])
     assert (out / "report.md").is_file()
+
+
+def test_run_backend_compiled(tmp_path, capsys):
+    import numpy as np
+
+    out = tmp_path / "sine"
+    assert main(["run", "panda-sine", "--backend", "compiled", "--out", str(out), "--t-final", "2",
+                 "--no-progress"]) == 0
+    assert json.loads((out / "metrics.json").read_text())["config"]["backend"] == "compiled"
+    s = np.load(out / "signals.npz")
+    assert np.ptp(s["plant.q"][:, 6]) > 0.05 and np.abs(s["plant.tau_ext"]).max() > 1.0  # it moved, the string pulled
+    for argv, words in ((["panda-impact"], "without contact objects"), (["panda-human"], "no reaction input"),
+                        (["paper-2dof"], "unknown backend 'compiled'")):
+        capsys.readouterr()
+        assert main(["run", *argv, "--backend", "compiled", "--out", str(tmp_path / argv[0]), "--t-final", "2"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert words in err and "\n" not in err, err
+        assert not (tmp_path / argv[0]).exists()
