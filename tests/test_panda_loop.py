@@ -126,3 +126,11 @@ def test_a_non_finite_reference_stops_with_the_step_named(tmp_path):
     ctrl.trajectory = lambda t: (S.Q_HOME[:6], np.zeros(7))
     with pytest.raises(ValueError, match=r"trajectory gave q_d \(1, 6\)"):
         m2.run(0.2, record=["plant.q"], progress=False)
+
+
+def test_a_communication_step_other_than_bullets_is_refused(tmp_path):
+    for backend in ("python", "compiled"):
+        m, _ = S.build("t", tmp_path, noise=False, backend=backend)
+        m.h, m._h_ns = 2e-3, 2_000_000  # a master stepping 2 ms while Bullet steps 1 ms
+        with pytest.raises(ValueError, match="communication step 0.002 s is not the plant's Bullet step 0.001 s"):
+            m.run(0.1, record=["plant.q"], progress=False)

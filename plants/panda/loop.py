@@ -221,6 +221,9 @@ class PandaLoop(Block):
             raise RuntimeError(f"{self.name}: setup() was not called")
         lib = _library()
         t = np.ascontiguousarray(t, float)
+        if t.size > 1 and np.abs(np.diff(t) - self.h).max() > 1e-9:
+            raise ValueError(f"{self.name}: the communication step {np.diff(t).max():g} s is not the plant's Bullet "
+                             f"step {self.h:g} s")
         qd, dqd = (np.ascontiguousarray(a, float) for a in _sample(self.controller.trajectory, t))
         n = 7
         if qd.shape != (t.size, n) or dqd.shape != (t.size, n):
@@ -242,7 +245,7 @@ class PandaLoop(Block):
                 "tau_ext": (4 * n, 5 * n), "f_contact": (5 * n, None), "contact_link": (5 * n + 1, None),
                 "flange_pos": (5 * n + 2, 5 * n + 5), "flange_vel": (5 * n + 5, 5 * n + 8),
                 "tau": (5 * n + 8, 6 * n + 8), "f_ext": (6 * n + 8, 6 * n + 11)}
-        return {k: np.ascontiguousarray(out[..., a] if b is None else out[..., a:b]) for k, (a, b) in cols.items()}
+        return {k: out[..., a] if b is None else out[..., a:b] for k, (a, b) in cols.items()}  # views: one copy held
 
     def _emit(self, row):
         self.y.update(self._split(row))

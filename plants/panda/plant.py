@@ -196,6 +196,8 @@ class PandaPlant(Block):
         return self.truth_model.contact_torques(q, jid, np.asarray(point_world)[None], np.asarray(force)[None])[0]
 
     def do_step(self, t, h):
+        if abs(h - self.h) > 1e-9:  # Bullet steps its own fixed h: another communication step would desynchronise
+            raise ValueError(f"{self.name}: the communication step {h:g} s is not the plant's Bullet step {self.h:g} s")
         pb, cid = self.pb, self.cid
         tau_cmd = np.array(self.u["tau"], float)  # a copy: it is the output tau_meas
         if tau_cmd.shape != (7,) or not np.isfinite(tau_cmd).all():
