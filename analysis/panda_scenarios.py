@@ -170,17 +170,14 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
     """The simulated Panda loop. ``friction_scale`` multiplies the plant's joint friction (sigmoid and viscous)
     and ``payload_kg`` adds a mass at the flange link: what changes between two sessions of a real arm.
 
-    ``backend="compiled"``: the plant, its controller and the bottle run as one compiled loop
-    (:class:`plants.panda.loop.PandaLoop`, block ``plant``; the same signals to round-off), for worlds
-    without contact objects; the sensors, model terms and observers are the same blocks."""
+    ``backend="compiled"``: the plant (with its contact objects), its controller and the bottle run as one compiled
+    loop (:class:`plants.panda.loop.PandaLoop`, block ``plant``; the same signals to round-off); the sensors, model
+    terms and observers are the same blocks. Not with a detector (the loop has no reaction input)."""
     if backend not in ("python", "compiled"):
         raise ValueError(f"the Panda scenarios run with backend 'python' or 'compiled', got {backend!r}")
     if backend == "compiled" and detector is not None:
         raise ValueError(f"{name}: backend 'compiled' has no reaction input (the detector's stop would reach no "
                          "controller); use backend 'python'")
-    if backend == "compiled" and objects:
-        raise ValueError(f"{name}: backend 'compiled' steps a world without contact objects (this one has "
-                         f"{len(objects)}); use backend 'python'")
     P, nominal, true = panda_urdfs(folder, 1.05 if model_error else 1.0, payload_kg)
     fr = Sigmoid(friction_scale * P.phi1, P.phi2, P.phi3) if friction else None
     plant = PandaPlant("plant", true, Q_HOME, friction=fr, viscous=0.05 * friction_scale if friction else 0.0,

@@ -68,6 +68,41 @@ def test_stepped_and_whole_run_agree(tmp_path):
         np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-12, err_msg=k)
 
 
+def _objects(which):
+    """A ball pushed onto the flange (link 7), or a box lowered onto the elbow (link 4), from t = 0.74 / 1.0 s."""
+    if which == "ball":
+        return [ContactObject("ball", "sphere", 0.05, path=lambda t: (0.46, 0.25 - 0.2 * min(t, 1.0), 0.62),
+                              stiffness=300.0, damping=20.0)]
+    return [ContactObject("box", "box", [0.04, 0.04, 0.04], path=lambda t: (0.074, 0.0, 0.922 - 0.1 * min(t, 1.3)),
+                          stiffness=800.0, damping=30.0)]
+
+
+@pytest.mark.parametrize("which, link", [("ball", 7), ("box", 4)])
+def test_contacts_in_the_compiled_loop(tmp_path, which, link):
+    rec = ["plant.q", "plant.f_contact", "plant.contact_link", "plant.tau_ext", "nsomo.tau_ext"]
+    out = {}
+    for backend in ("python", "compiled"):
+        m, _ = S.build("t", tmp_path, objects=_objects(which), trajectory=S.HoldTrajectory(), backend=backend)
+        out[backend] = m.run(1.5, record=rec, progress=False)
+    py, c = out["python"], out["compiled"]
+    assert py["plant.f_contact"].max() > 5.0  # it pressed (N)
+    assert set(np.unique(py["plant.contact_link"])) == {0.0, float(link)}
+    np.testing.assert_array_equal(c["plant.contact_link"], py["plant.contact_link"])
+    for key, tol in (("plant.q", 1e-12), ("plant.f_contact", 1e-9), ("nsomo.tau_ext", 1e-9),
+                     ("plant.tau_ext", 1e-5)):  # the ground truth: Bullet's frames vs Pinocchio's (above)
+        np.testing.assert_allclose(c[key], py[key], rtol=0, atol=tol, err_msg=key)
+    if link == 4:  # a touch on link 4 loads joints 1-4 only
+        assert np.abs(c["plant.tau_ext"][:, 4:]).max() == 0.0 and np.abs(c["plant.tau_ext"][:, :4]).max() > 1.0
+
+
+@pytest.mark.parametrize("backend", ["python", "compiled"])
+def test_an_object_touching_at_the_start_is_refused(tmp_path, backend):
+    inside = ContactObject("cushion", "sphere", 0.05, path=lambda t: (0.465, 0.0, 0.692))  # around the flange
+    m, _ = S.build("t", tmp_path, objects=[inside], backend=backend)
+    with pytest.raises(ValueError, match="contact object 'cushion' touches the robot at the start"):
+        m.run(0.1, record=["plant.q"], progress=False)
+
+
 def test_generated_gravity_equals_pinocchio(tmp_path):
     _, nominal, _ = S.panda_urdfs(tmp_path)
     model = URDFModel(nominal)
@@ -99,9 +134,6 @@ def test_circle_sample_is_the_call_vectorised():
 def test_refuses_what_it_cannot_compile(tmp_path):
     from nsomo_cosim.blocks import Detector
 
-    ball = ContactObject("ball", "sphere", 0.05, path=lambda t: (0.5, 0.3, 0.6))
-    with pytest.raises(ValueError, match="without contact objects"):
-        S.build("t", tmp_path, objects=[ball], backend="compiled")
     with pytest.raises(ValueError, match="no reaction input"):
         S.build("t", tmp_path, backend="compiled", detector=Detector("det", 7, threshold=np.ones(7)))
     with pytest.raises(ValueError, match="backend 'python' or 'compiled'"):

@@ -13,14 +13,19 @@
  *   controller   tau_k = g(q_k) + Kp (qd_k - q_k) + Kd (dqd_k - dq_k)     g: CasADi's code for the URDF
  *   string       F_k   = (k s + c (v_b - v_f).u [s > 0]) u,  u = (x_b - x_f)/|x_b - x_f|, s = max(|.| - L0, 0)
  *   plant        tau_link = tau_k - (viscous dq_k + phi1/(1+exp(-phi2 (dq_k+phi3))) - phi1/(1+exp(-phi2 phi3)))
+ *                each contact object's holding constraint moved to its position at t_{k+1} (if it moves)
  *                F_k applied at the flange frame's origin (world frame); tau_ext = J(q_k)^T F_k with the
  *                Jacobian's columns z_i x (p - o_i) from the joint frames' world poses at t_k
- *                torque control with tau_link, one stepSimulation, joint states and link states read back
+ *                torque control with tau_link, one stepSimulation, the robot's contact points read back, each
+ *                contact force (normal and both lateral friction forces, at the point on the robot) adding
+ *                J_link(q_k)^T F to tau_ext (the columns of the joints that move the touched link), then the
+ *                joint states and link states
  *   string       v_b += h (-F_k / m + g_vec), x_b += h v_b   (semi-implicit Euler, as FlangeString.do_step)
  *
- * Each output row k holds what the Python blocks show at t_k: q, dq, tau_meas, tau_link, tau_ext (the last
- * three of the step that ended at t_k; zero at the start), f_contact and contact_link (0: no contact
- * objects in this world), flange_pos, flange_vel, the controller's tau and the string's f_ext.
+ * Each output row k holds what the Python blocks show at t_k: q, dq, tau_meas, tau_link, tau_ext, f_contact (the
+ * magnitude of the summed contact force) and contact_link (the highest link touched, the flange counting as
+ * link n; 0 = none) of the step that ended at t_k (zero at the start), flange_pos, flange_vel, the
+ * controller's tau and the string's f_ext.
  *
  * Functions return 0 (a handle: non-NULL) or a step number / NULL with a one-line message in err. */
 #define _POSIX_C_SOURCE 200809L /* clock_gettime, dlopen under -std=c99 */
@@ -33,6 +38,7 @@
 #include <time.h>
 
 #define NMAX 16
+#define OMAX 8
 
 /* opaque handles and the two structs read back (SharedMemoryPublic.h: b3JointSensorState, b3LinkState) */
 typedef struct b3PhysicsClientHandle__ *Client;
@@ -46,10 +52,26 @@ typedef struct {
     double aabb_min[3], aabb_max[3];
 } LinkState;
 
+typedef struct { /* b3JointInfo: what createConstraint fills in (type, frames, axis), the rest zero */
+    char link_name[1024], joint_name[1024];
+    int joint_type, q_index, u_index, joint_index, flags;
+    double damping, friction, lower_limit, upper_limit, max_force, max_velocity;
+    double parent_frame[7], child_frame[7], axis[3];
+    int parent_index, q_size, u_size;
+} JointInfo;
+typedef struct { /* b3ContactPointData */
+    int flags, body_a, body_b, link_a, link_b;
+    double position_on_a[3], position_on_b[3], normal_on_b[3], distance, normal_force;
+    double friction_force1, friction_force2, friction_direction1[3], friction_direction2[3];
+} ContactPoint;
+typedef struct { int count; ContactPoint *points; } ContactInformation; /* b3ContactInformation */
+
 /* SharedMemoryPublic.h (bullet3 of pybullet 3.2.7): EnumSharedMemoryServerStatus, control modes, flags */
-enum { URDF_LOADING_COMPLETED = 6, ACTUAL_STATE_UPDATE_COMPLETED = 21, STEP_COMPLETED = 26,
-       CLIENT_COMMAND_COMPLETED = 2 };
-enum { CONTROL_MODE_VELOCITY = 0, CONTROL_MODE_TORQUE = 1, EF_WORLD_FRAME = 2 };
+enum { CLIENT_COMMAND_COMPLETED = 2, URDF_LOADING_COMPLETED = 6, ACTUAL_STATE_UPDATE_COMPLETED = 21,
+       STEP_COMPLETED = 26, CONTACT_POINT_INFORMATION_COMPLETED = 39, USER_CONSTRAINT_COMPLETED = 56,
+       CREATE_COLLISION_SHAPE_COMPLETED = 80, CREATE_MULTI_BODY_COMPLETED = 84,
+       PERFORM_COLLISION_DETECTION_COMPLETED = 112 };
+enum { CONTROL_MODE_VELOCITY = 0, CONTROL_MODE_TORQUE = 1, EF_WORLD_FRAME = 2, FIXED_JOINT = 4 };
 
 #define B3_API(X)                                                                      \
     X(Client, b3ConnectPhysicsDirect, (void))                                          \
@@ -87,7 +109,27 @@ enum { CONTROL_MODE_VELOCITY = 0, CONTROL_MODE_TORQUE = 1, EF_WORLD_FRAME = 2 };
     X(int, b3RequestActualStateCommandComputeLinkVelocity, (Cmd, int))                 \
     X(int, b3RequestActualStateCommandComputeForwardKinematics, (Cmd, int))            \
     X(int, b3GetJointState, (Client, Status, int, JointState *))                       \
-    X(int, b3GetLinkState, (Client, Status, int, LinkState *))
+    X(int, b3GetLinkState, (Client, Status, int, LinkState *))                         \
+    X(Cmd, b3CreateCollisionShapeCommandInit, (Client))                                \
+    X(int, b3CreateCollisionShapeAddSphere, (Cmd, double))                             \
+    X(int, b3CreateCollisionShapeAddBox, (Cmd, const double *))                        \
+    X(int, b3GetStatusCollisionShapeUniqueId, (Status))                                \
+    X(Cmd, b3CreateMultiBodyCommandInit, (Client))                                     \
+    X(int, b3CreateMultiBodyBase, (Cmd, double, int, int, const double *, const double *, const double *, \
+                                   const double *))                                    \
+    X(int, b3ChangeDynamicsInfoSetContactStiffnessAndDamping, (Cmd, int, int, double, double)) \
+    X(int, b3ChangeDynamicsInfoSetLateralFriction, (Cmd, int, int, double))            \
+    X(int, b3ChangeDynamicsInfoSetSpinningFriction, (Cmd, int, int, double))           \
+    X(int, b3ChangeDynamicsInfoSetRollingFriction, (Cmd, int, int, double))            \
+    X(Cmd, b3InitCreateUserConstraintCommand, (Client, int, int, int, int, JointInfo *)) \
+    X(int, b3GetStatusUserConstraintUniqueId, (Status))                                \
+    X(Cmd, b3InitChangeUserConstraintCommand, (Client, int))                           \
+    X(int, b3InitChangeUserConstraintSetPivotInB, (Cmd, const double *))               \
+    X(int, b3InitChangeUserConstraintSetMaxForce, (Cmd, double))                       \
+    X(Cmd, b3InitPerformCollisionDetectionCommand, (Client))                           \
+    X(Cmd, b3InitRequestContactPointInformation, (Client))                             \
+    X(void, b3SetContactFilterBodyA, (Cmd, int))                                       \
+    X(void, b3GetContactPointInformation, (Client, ContactInformation *))
 
 #define DECLARE(ret, name, args) static ret(*name) args;
 B3_API(DECLARE)
@@ -114,6 +156,10 @@ typedef struct {
     double s_mass, s_k, s_c, s_rest, s_pull, s_g;
     void *g_fn;             /* CasadiFn */
     long g_sz_arg, g_sz_res, g_sz_iw, g_sz_w;
+    int n_objects;          /* contact objects (ContactObject), each held by a fixed constraint */
+    int o_shape[OMAX];      /* 0 sphere (o_size[0] the radius), 1 box (o_size the half extents) */
+    double o_size[OMAX][3], o_start[OMAX][3];
+    double o_mass[OMAX], o_stiffness[OMAX], o_damping[OMAX], o_friction[OMAX], o_max_force[OMAX];
 } Config;
 
 typedef struct {
@@ -124,6 +170,9 @@ typedef struct {
     double tau_meas[NMAX], tau_link[NMAX], tau_ext[NMAX], at_zero[NMAX];
     int s_ready;
     double s_x[3], s_v[3];
+    int o_body[OMAX], o_constraint[OMAX];
+    double o_pivot[OMAX][3];
+    double f_contact, contact_link;
     const double **g_arg;
     double **g_res;
     long long *g_iw;
@@ -211,6 +260,73 @@ static int read_state(Loop *L, char *err, long errlen) {
     return 0;
 }
 
+/* the robot's contact points of the last step (pybullet's getContactPoints(bodyA=robot)) */
+static int contacts(Loop *L, ContactInformation *ci, char *err, long errlen) {
+    Cmd cmd = b3InitRequestContactPointInformation(L->sm);
+    b3SetContactFilterBodyA(cmd, L->body);
+    if (submit(L, cmd, CONTACT_POINT_INFORMATION_COMPLETED, "getContactPoints", NULL, err, errlen)) return 1;
+    b3GetContactPointInformation(L->sm, ci);
+    return 0;
+}
+
+static int move_object(Loop *L, int o, const double *pivot, char *err, long errlen);
+
+/* a sphere or box, its contact dynamics, and the fixed constraint that holds it where its path says */
+static int create_object(Loop *L, int o, char *err, long errlen) {
+    const Config *c = &L->c;
+    Cmd cmd = b3CreateCollisionShapeCommandInit(L->sm);
+    if (c->o_shape[o] == 0)
+        b3CreateCollisionShapeAddSphere(cmd, c->o_size[o][0]);
+    else
+        b3CreateCollisionShapeAddBox(cmd, c->o_size[o]);
+    Status s;
+    if (submit(L, cmd, CREATE_COLLISION_SHAPE_COMPLETED, "createCollisionShape", &s, err, errlen)) return 1;
+    const int shape = b3GetStatusCollisionShapeUniqueId(s);
+    static const double zero[3] = {0, 0, 0}, unit[4] = {0, 0, 0, 1};
+    cmd = b3CreateMultiBodyCommandInit(L->sm);
+    b3CreateMultiBodyBase(cmd, c->o_mass[o], shape, -1, c->o_start[o], unit, zero, unit);
+    if (submit(L, cmd, CREATE_MULTI_BODY_COMPLETED, "createMultiBody", &s, err, errlen)) return 1;
+    const int body = L->o_body[o] = b3GetStatusBodyIndex(s);
+    cmd = b3InitChangeDynamicsInfo(L->sm);
+    b3ChangeDynamicsInfoSetLateralFriction(cmd, body, -1, c->o_friction[o]);
+    b3ChangeDynamicsInfoSetSpinningFriction(cmd, body, -1, 0.0);
+    b3ChangeDynamicsInfoSetRollingFriction(cmd, body, -1, 0.0);
+    b3ChangeDynamicsInfoSetLinearDamping(cmd, body, 0.0);
+    b3ChangeDynamicsInfoSetAngularDamping(cmd, body, 0.0);
+    b3ChangeDynamicsInfoSetContactStiffnessAndDamping(cmd, body, -1, c->o_stiffness[o], c->o_damping[o]);
+    if (submit(L, cmd, -1, "changeDynamics", NULL, err, errlen)) return 1;
+    JointInfo ji;
+    memset(&ji, 0, sizeof ji);
+    ji.joint_type = FIXED_JOINT;
+    memcpy(ji.child_frame, c->o_start[o], sizeof c->o_start[o]);
+    ji.parent_frame[6] = ji.child_frame[6] = 1.0; /* unit quaternions */
+    cmd = b3InitCreateUserConstraintCommand(L->sm, body, -1, -1, -1, &ji);
+    if (submit(L, cmd, USER_CONSTRAINT_COMPLETED, "createConstraint", &s, err, errlen)) return 1;
+    L->o_constraint[o] = b3GetStatusUserConstraintUniqueId(s);
+    memcpy(L->o_pivot[o], c->o_start[o], sizeof L->o_pivot[o]);
+    return move_object(L, o, c->o_start[o], err, errlen);
+}
+
+static int move_object(Loop *L, int o, const double *pivot, char *err, long errlen) {
+    Cmd cmd = b3InitChangeUserConstraintCommand(L->sm, L->o_constraint[o]);
+    b3InitChangeUserConstraintSetPivotInB(cmd, pivot);
+    b3InitChangeUserConstraintSetMaxForce(cmd, L->c.o_max_force[o]);
+    if (submit(L, cmd, -1, "changeConstraint", NULL, err, errlen)) return 1;
+    memcpy(L->o_pivot[o], pivot, sizeof L->o_pivot[o]);
+    return 0;
+}
+
+/* tau += J_link(q)^T F at the world point p, J's columns z_i x (p - o_i) for the joints that move the link
+ * (a serial chain: Bullet's joint index <= the link's index) */
+static void add_jt_f(const Loop *L, int link, const double *p, const double *F, double *tau) {
+    for (int i = 0; i < L->c.n; i++) {
+        if (L->c.joints[i] > link) continue;
+        const double a0 = p[0] - L->origin[i][0], a1 = p[1] - L->origin[i][1], a2 = p[2] - L->origin[i][2];
+        tau[i] += L->z[i][0] * (a1 * F[2] - a2 * F[1]) + L->z[i][1] * (a2 * F[0] - a0 * F[2]) +
+                  L->z[i][2] * (a0 * F[1] - a1 * F[0]);
+    }
+}
+
 void nsomo_panda_close(void *handle) {
     Loop *L = handle;
     if (!L) return;
@@ -295,6 +411,25 @@ void *nsomo_panda_open(const Config *c, const char *urdf, char *err, long errlen
         b3JointControlSetMaximumForce(cmd, c->dofs[i], 0.0);
     }
     if (submit(L, cmd, -1, "setJointMotorControlArray", NULL, err, errlen)) goto fail;
+    if (c->n_objects < 0 || c->n_objects > OMAX) {
+        say(err, errlen, "the loop takes 0..%d contact objects, got %d", OMAX, c->n_objects);
+        goto fail;
+    }
+    for (int o = 0; o < c->n_objects; o++) /* ContactObject.create, call for call */
+        if (create_object(L, o, err, errlen)) goto fail;
+    if (submit(L, b3InitPerformCollisionDetectionCommand(L->sm), PERFORM_COLLISION_DETECTION_COMPLETED,
+               "performCollisionDetection", NULL, err, errlen))
+        goto fail;
+    if (c->n_objects) {
+        ContactInformation ci;
+        if (contacts(L, &ci, err, errlen)) goto fail;
+        for (int k = 0; k < ci.count; k++)
+            for (int o = 0; o < c->n_objects; o++)
+                if (ci.points[k].body_b == L->o_body[o]) {
+                    say(err, errlen, "contact object #%d touches the robot at the start", o);
+                    goto fail;
+                }
+    }
     for (int i = 0; i < c->n; i++)
         L->at_zero[i] = c->phi1[i] / (1.0 + exp(-c->phi2[i] * c->phi3[i]));
     if (read_state(L, err, errlen)) goto fail;
@@ -341,8 +476,8 @@ static void write_row(const Loop *L, const double *tau, const double *F, double 
     memcpy(row + 2 * n, L->tau_meas, n * sizeof *row);
     memcpy(row + 3 * n, L->tau_link, n * sizeof *row);
     memcpy(row + 4 * n, L->tau_ext, n * sizeof *row);
-    row[5 * n] = 0.0;     /* f_contact */
-    row[5 * n + 1] = 0.0; /* contact_link */
+    row[5 * n] = L->f_contact;
+    row[5 * n + 1] = L->contact_link;
     memcpy(row + 5 * n + 2, L->fpos, 3 * sizeof *row);
     memcpy(row + 5 * n + 5, L->fvel, 3 * sizeof *row);
     memcpy(row + 5 * n + 8, tau, n * sizeof *row);
@@ -350,9 +485,10 @@ static void write_row(const Loop *L, const double *tau, const double *F, double 
 }
 
 /* n_steps steps from the current state over the points t[0..n_steps] (s); qd, dqd: (n_steps + 1, n) reference
- * rows; out: (n_steps + 1, width) rows, row 0 the current point. Returns 0 or 1 + the failed step. */
-long nsomo_panda_run(void *handle, long n_steps, const double *t, const double *qd, const double *dqd, double *out,
-                     char *err, long errlen) {
+ * rows; pivots: (n_steps, n_objects, 3), each object's position at t[k + 1] for step k (NULL without objects);
+ * out: (n_steps + 1, width) rows, row 0 the current point. Returns 0 or 1 + the failed step. */
+long nsomo_panda_run(void *handle, long n_steps, const double *t, const double *qd, const double *dqd,
+                     const double *pivots, double *out, char *err, long errlen) {
     Loop *L = handle;
     const Config *c = &L->c;
     const int n = c->n, width = nsomo_panda_width(n);
@@ -372,16 +508,17 @@ long nsomo_panda_run(void *handle, long n_steps, const double *t, const double *
         if (k == n_steps) return 0;
         double ext[NMAX] = {0};
         Cmd cmd;
+        for (int o = 0; o < c->n_objects; o++) { /* ContactObject.move: a pivot set again to itself is skipped */
+            const double *pivot = pivots + (k * c->n_objects + o) * 3;
+            if ((pivot[0] != L->o_pivot[o][0] || pivot[1] != L->o_pivot[o][1] || pivot[2] != L->o_pivot[o][2]) &&
+                move_object(L, o, pivot, err, errlen))
+                return k + 1;
+        }
         if (F[0] != 0.0 || F[1] != 0.0 || F[2] != 0.0) {
             cmd = b3ApplyExternalForceCommandInit(L->sm);
             b3ApplyExternalForce(cmd, L->body, c->flange, F, L->fpos, EF_WORLD_FRAME);
             if (submit(L, cmd, -1, "applyExternalForce", NULL, err, errlen)) return k + 1;
-            for (int i = 0; i < n; i++) { /* z_i . ((p - o_i) x F) */
-                const double a0 = L->fpos[0] - L->origin[i][0], a1 = L->fpos[1] - L->origin[i][1],
-                             a2 = L->fpos[2] - L->origin[i][2];
-                ext[i] = L->z[i][0] * (a1 * F[2] - a2 * F[1]) + L->z[i][1] * (a2 * F[0] - a0 * F[2]) +
-                         L->z[i][2] * (a0 * F[1] - a1 * F[0]);
-            }
+            add_jt_f(L, c->flange, L->fpos, F, ext);
         }
         double link[NMAX];
         for (int i = 0; i < n; i++) {
@@ -400,6 +537,25 @@ long nsomo_panda_run(void *handle, long n_steps, const double *t, const double *
         clock_gettime(CLOCK_MONOTONIC, &t1);
         L->physics_s += (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
         L->steps++;
+        L->f_contact = L->contact_link = 0.0;
+        if (c->n_objects) { /* the contact forces Bullet applied in this step, at the pose it started from */
+            ContactInformation ci;
+            if (contacts(L, &ci, err, errlen)) return k + 1;
+            double total[3] = {0, 0, 0};
+            for (int m = 0; m < ci.count; m++) {
+                const ContactPoint *cp = ci.points + m;
+                const double touched = cp->link_a + 1 < n ? cp->link_a + 1 : n;
+                if (touched > L->contact_link) L->contact_link = touched;
+                double Fc[3];
+                for (int r = 0; r < 3; r++) {
+                    Fc[r] = cp->normal_force * cp->normal_on_b[r] + cp->friction_force1 * cp->friction_direction1[r] +
+                            cp->friction_force2 * cp->friction_direction2[r];
+                    total[r] += Fc[r];
+                }
+                add_jt_f(L, cp->link_a, cp->position_on_a, Fc, ext);
+            }
+            L->f_contact = sqrt(total[0] * total[0] + total[1] * total[1] + total[2] * total[2]);
+        }
         if (read_state(L, err, errlen)) return k + 1;
         memcpy(L->tau_meas, tau, n * sizeof *tau);
         memcpy(L->tau_link, link, n * sizeof *link);

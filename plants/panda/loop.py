@@ -11,9 +11,9 @@ controller's gravity ``g(q)`` is CasADi's generated code for the controller's UR
 frames' world poses that Bullet reports (the joint axes from the URDF), so it is a second implementation of
 what the Python plant gets from Pinocchio.
 
-Scope: worlds without contact objects (free motion, the flange string: ``panda-sine``, ``panda-identify``);
-a world with :class:`~plants.panda.plant.ContactObject` needs the stepped plant, which reads Bullet's contact
-points. The controller's ``stop`` input (a reaction) is not wired in: the loop has no inputs.
+Contact objects (:class:`~plants.panda.plant.ContactObject`) are built and moved as the Python plant does, and
+each step's contact points are read back for ``f_contact``, ``contact_link`` and the ground truth. The controller's
+``stop`` input (a reaction) is not wired in: the loop has no inputs.
 
 Equal to the stepped blocks (``tests/test_panda_loop.py``): the same commands reach the same Bullet, so the
 joint trajectories differ only through the round-off between CasADi's and Pinocchio's ``g(q)`` and NumPy's and
@@ -23,6 +23,7 @@ the C library's ``exp``.
 from __future__ import annotations
 
 import ctypes
+import re
 import xml.etree.ElementTree as ET
 from functools import cache
 
@@ -37,7 +38,7 @@ from .plant import PandaPlant
 
 __all__ = ["PandaLoop"]
 
-NMAX = 16
+NMAX, OMAX = 16, 8
 _I, _D = ctypes.c_int, ctypes.c_double
 
 
@@ -50,7 +51,10 @@ class _Config(ctypes.Structure):
                 ("phi2", _D * NMAX), ("phi3", _D * NMAX), ("viscous", _D * NMAX), ("string", _I),
                 ("s_mass", _D), ("s_k", _D), ("s_c", _D), ("s_rest", _D), ("s_pull", _D), ("s_g", _D),
                 ("g_fn", ctypes.c_void_p), ("g_sz_arg", ctypes.c_long), ("g_sz_res", ctypes.c_long),
-                ("g_sz_iw", ctypes.c_long), ("g_sz_w", ctypes.c_long)]
+                ("g_sz_iw", ctypes.c_long), ("g_sz_w", ctypes.c_long), ("n_objects", _I), ("o_shape", _I * OMAX),
+                ("o_size", (_D * 3) * OMAX), ("o_start", (_D * 3) * OMAX), ("o_mass", _D * OMAX),
+                ("o_stiffness", _D * OMAX), ("o_damping", _D * OMAX), ("o_friction", _D * OMAX),
+                ("o_max_force", _D * OMAX)]
 
 
 @cache
@@ -67,7 +71,7 @@ def _library() -> ctypes.CDLL:
     lib.nsomo_panda_bind.argtypes, lib.nsomo_panda_bind.restype = [c, c, ctypes.c_long], ctypes.c_int
     lib.nsomo_panda_open.argtypes = [ctypes.POINTER(_Config), c, c, ctypes.c_long]
     lib.nsomo_panda_open.restype = ctypes.c_void_p
-    lib.nsomo_panda_run.argtypes = [ctypes.c_void_p, ctypes.c_long, d, d, d, d, c, ctypes.c_long]
+    lib.nsomo_panda_run.argtypes = [ctypes.c_void_p, ctypes.c_long, d, d, d, d, d, c, ctypes.c_long]
     lib.nsomo_panda_run.restype = ctypes.c_long
     lib.nsomo_panda_close.argtypes = [ctypes.c_void_p]
     lib.nsomo_panda_physics_s.argtypes, lib.nsomo_panda_physics_s.restype = [ctypes.c_void_p], ctypes.c_double
@@ -110,7 +114,7 @@ class PandaLoop(Block):
 
     Parameters
     ----------
-    plant : PandaPlant without contact objects; its friction ``None`` or :class:`~nsomo_cosim.friction.Sigmoid`.
+    plant : PandaPlant (at most 8 contact objects); its friction ``None`` or :class:`~nsomo_cosim.friction.Sigmoid`.
     controller : PDGravityController on a :class:`~nsomo_cosim.robot_model.URDFModel` without a payload.
     string : BottleSpring, optional (wired as in ``panda-sine``: flange pose in, ``f_ext`` on the flange).
     """
@@ -126,9 +130,8 @@ class PandaLoop(Block):
             raise TypeError(f"controller must be a PDGravityController, got {type(controller).__name__}")
         if string is not None and not isinstance(string, BottleSpring):
             raise TypeError(f"string must be a BottleSpring or None, got {type(string).__name__}")
-        if plant.objects:
-            raise ValueError(f"PandaLoop steps a world without contact objects; {len(plant.objects)} given "
-                             "(step the PandaPlant block instead)")
+        if len(plant.objects) > OMAX:
+            raise ValueError(f"PandaLoop takes at most {OMAX} contact objects, got {len(plant.objects)}")
         if plant.friction is not None and type(plant.friction) is not Sigmoid:
             raise ValueError(f"PandaLoop compiles the Sigmoid joint friction only, got {type(plant.friction).__name__}")
         key = getattr(controller.model, "codegen_key", None)
@@ -186,6 +189,13 @@ class PandaLoop(Block):
         c.string = s is not None
         if s is not None:
             c.s_mass, c.s_k, c.s_c, c.s_rest, c.s_pull, c.s_g = s.m, s.k, s.c, s.rest, s.pull, s.g
+        c.n_objects = len(plant.objects)
+        for o, obj in enumerate(plant.objects):
+            c.o_shape[o] = 0 if obj.shape == "sphere" else 1
+            c.o_size[o][:] = np.broadcast_to(np.asarray(obj.size, float), (3,))
+            c.o_start[o][:] = obj.path(self._t0)
+            c.o_mass[o], c.o_stiffness[o], c.o_damping[o] = obj.mass, obj.stiffness, obj.damping
+            c.o_friction[o], c.o_max_force[o] = obj.lateral_friction, obj.max_force
         self._gravity = compiled_gravity(*key_gravity(ctrl.model))  # the library stays loaded with the block
         c.g_fn = self._gravity[1]
         c.g_sz_arg, c.g_sz_res, c.g_sz_iw, c.g_sz_w = self._gravity[2]
@@ -196,9 +206,12 @@ class PandaLoop(Block):
         self.terminate()
         lib = _library()
         err = ctypes.create_string_buffer(400)
+        self._t0 = t0
         handle = lib.nsomo_panda_open(ctypes.byref(self._config()), self.plant.urdf.encode(), err, len(err))
         if not handle:
-            raise RuntimeError(f"{self.name}: {err.value.decode()}")
+            msg = re.sub(r"contact object #(\d+)", lambda g: f"contact object {self.plant.objects[int(g[1])].name!r}",
+                         err.value.decode())
+            raise (ValueError if "touches the robot" in msg else RuntimeError)(f"{self.name}: {msg}")
         self._handle = handle
         self.t = t0
         self._emit(self._run(np.array([float(t0)]))[-1])
@@ -228,11 +241,17 @@ class PandaLoop(Block):
         n = 7
         if qd.shape != (t.size, n) or dqd.shape != (t.size, n):
             raise ValueError(f"{self.name}: the trajectory gave q_d {qd.shape}, dq_d {dqd.shape} for {t.size} points")
+        objects = self.plant.objects
+        pivots = np.empty((t.size - 1, len(objects), 3))  # each object's position at the end of each step
+        for o, obj in enumerate(objects if t.size > 1 else ()):
+            pivots[:, o] = [obj.path(float(tk)) for tk in t[:-1] + np.diff(t)]  # t_k + h_k, as the master steps
+        if not np.isfinite(pivots).all():
+            raise ValueError(f"{self.name}: a contact object's path is not finite")
         out = np.empty((t.size, 6 * n + 11))
         err = ctypes.create_string_buffer(400)
         d = ctypes.POINTER(ctypes.c_double)
-        rc = lib.nsomo_panda_run(self._handle, t.size - 1, *(a.ctypes.data_as(d) for a in (t, qd, dqd, out)), err,
-                                 len(err))
+        rc = lib.nsomo_panda_run(self._handle, t.size - 1, *(a.ctypes.data_as(d) for a in (t, qd, dqd, pivots, out)),
+                                 err, len(err))
         self.physics_s, self.steps = lib.nsomo_panda_physics_s(self._handle), lib.nsomo_panda_steps(self._handle)
         if rc:
             raise ValueError(f"{self.name}: {err.value.decode()}")
