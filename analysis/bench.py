@@ -29,7 +29,8 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
            "rtf_panda": 3.0, "memory_offline_1h_gb": 2.0,
            "model_terms_us_per_sample": 5.0, "model_terms_ratio_to_pinocchio_cpp": 2.0,
            "panda_step_ratio_to_pybullet": 3.0, "panda_step_ratio_to_pybullet_in_run": 3.0,
-           "panda_contact_ratio_to_pybullet_in_run": 3.0, "offline_panda_log_wall_s": 3.0}
+           "panda_contact_ratio_to_pybullet_in_run": 3.0, "panda_contact_compiled_ratio_to_bullet_in_run": 3.0,
+           "offline_panda_log_wall_s": 3.0}
 
 
 def _stats(samples, unit):
@@ -334,6 +335,7 @@ def bench_rtf(quick):
                    pybullet_step_in_run_us=own, panda_over_pybullet_step_in_run=step_us / own)
         res["panda_sine_compiled"] = bench_panda_compiled(quick, d, floors["pybullet_step_us"])
         res["panda_contact_scenarios"] = bench_panda_contact(quick, d)
+        res["panda_contact_scenarios_compiled"] = bench_panda_contact(quick, d, backend="compiled")
     return res
 
 
@@ -363,11 +365,12 @@ def bench_panda_compiled(quick, folder, pybullet_step_us):
             "ratio_to_pybullet_step": step / pybullet_step_us, "t_final_s": tf}
 
 
-def bench_panda_contact(quick, folder):
+def bench_panda_contact(quick, folder, backend="python"):
     """The contact scenarios as ``nsomo-cosim run`` builds them (objects, trajectory, sensors, 3 observers, ground
     truth) over their whole 30 s (``quick``: 2 s), 3 runs each: the wall per step of ``Master.run`` (set-up and
-    the tail included) against the same run's own ``stepSimulation`` (the plant block times it). PyBullet's step
-    costs more with objects in the world (contact pairs), so this ratio is lower than panda-sine's."""
+    the tail included) against the same run's own Bullet step (the plant block times it: ``stepSimulation`` from
+    Python for the Python blocks, the step inside the C loop for ``backend="compiled"``). Bullet's step costs more
+    with objects in the world (contact pairs), so this ratio is lower than panda-sine's."""
     from nsomo_cosim.robot_model import URDFModel
 
     from .panda_scenarios import REC, build, contact_setup, panda_urdfs
@@ -379,7 +382,7 @@ def bench_panda_contact(quick, folder):
         per, own, ratio = [], [], []
         for _ in range(1 if quick else 3):
             objects, traj, bottle = contact_setup(name, model)
-            m, _ = build(name, folder, objects=objects, trajectory=traj, bottle=bottle)
+            m, _ = build(name, folder, objects=objects, trajectory=traj, bottle=bottle, backend=backend)
             t0 = time.perf_counter()
             m.run(tf, record=REC, progress=False)
             wall = time.perf_counter() - t0
@@ -388,7 +391,8 @@ def bench_panda_contact(quick, folder):
             own.append(plant.physics_s / plant.steps * 1e6)
             ratio.append(per[-1] / own[-1])
         out[name] = {"us_per_step": _stats(per, "us/step"), "pybullet_step_in_run_us": _stats(own, "us/step"),
-                     "ratio_in_run": _stats(ratio, "x its own stepSimulation"), "t_final_s": tf}
+                     "ratio_in_run": _stats(ratio, "x its own Bullet step"), "t_final_s": tf,
+                     "plant_block": type(plant).__name__}
     out["worst_ratio_in_run"] = max(v["ratio_in_run"]["median"] for v in out.values())
     return out
 
@@ -558,13 +562,16 @@ def run_bench(out, quick=False):
                     "ratio_in_run", {}).get("median", float("nan")),
                 "panda_contact_ratio_to_pybullet_in_run": result["rtf"].get("panda_contact_scenarios", {}).get(
                     "worst_ratio_in_run", float("nan")),
+                "panda_contact_compiled_ratio_to_bullet_in_run": result["rtf"].get(
+                    "panda_contact_scenarios_compiled", {}).get("worst_ratio_in_run", float("nan")),
                 "offline_panda_log_wall_s": get("offline_panda_log", "wall_s")}
     lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
                        "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",
                        "log_c_nsomo_ns_per_sample_n7", "log_c_gm_ns_per_sample_n2", "memory_offline_1h_gb",
                        "model_terms_us_per_sample", "model_terms_ratio_to_pinocchio_cpp",
                        "panda_step_ratio_to_pybullet", "panda_step_ratio_to_pybullet_in_run",
-                       "panda_contact_ratio_to_pybullet_in_run", "offline_panda_log_wall_s"}
+                       "panda_contact_ratio_to_pybullet_in_run", "panda_contact_compiled_ratio_to_bullet_in_run",
+                       "offline_panda_log_wall_s"}
     result["targets"] = {k: {"target": TARGETS[k], "measured": v,
                              "met": bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
                              "ratio_measured_to_target": v / TARGETS[k]} for k, v in measured.items()}

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from analysis import bench
 from nsomo_cosim.reaching_laws import NRL_IMPLICIT_MAX_ITER
 
@@ -67,10 +69,12 @@ def test_scaling_plot(tmp_path):
     json.dumps(s)
 
 
-def test_panda_contact_benchmark_reports_its_own_floor(tmp_path):
-    r = bench.bench_panda_contact(quick=True, folder=tmp_path)
+@pytest.mark.parametrize("backend", ["python", "compiled"])
+def test_panda_contact_benchmark_reports_its_own_floor(tmp_path, backend):
+    r = bench.bench_panda_contact(quick=True, folder=tmp_path, backend=backend)
     for name in ("panda-impact", "panda-balloon", "panda-hand-squeeze"):
         v = r[name]
+        assert v["plant_block"] == {"python": "PandaPlant", "compiled": "PandaLoop"}[backend]
         assert v["us_per_step"]["median"] > v["pybullet_step_in_run_us"]["median"] > 0
         assert v["ratio_in_run"]["median"] == v["us_per_step"]["median"] / v["pybullet_step_in_run_us"]["median"]
     assert r["worst_ratio_in_run"] == max(r[k]["ratio_in_run"]["median"] for k in r if k != "worst_ratio_in_run")
