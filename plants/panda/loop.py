@@ -1,15 +1,16 @@
-"""The simulated Panda's closed loop in one compiled loop: :class:`~plants.panda.plant.PandaPlant`, its
-:class:`~nsomo_cosim.blocks.PDGravityController` and, optionally, the :class:`~plants.panda.bottle.BottleSpring`
-on its flange, stepped together in C (``fmus/panda_loop/panda_loop.c``) with no Python per step.
+"""The simulated Panda's closed loop in one compiled loop: :class:`~plants.panda.plant.PandaPlant` with its
+contact objects, its :class:`~nsomo_cosim.blocks.PDGravityController` and, optionally, the
+:class:`~plants.panda.bottle.BottleSpring` on its flange, stepped together in C (``fmus/panda_loop/panda_loop.c``)
+with no Python per step.
 
 The C loop drives Bullet through its C client API, which the pybullet extension module exports (it is
 opened and its entry points resolved once); it makes the calls pybullet makes for the Python plant's own
 calls, in the same order, in a physics server of its own, so both loops step the same world. The
 controller's gravity ``g(q)`` is CasADi's generated code for the controller's URDF
 (:func:`nsomo_cosim.compiled_terms.compiled_gravity`, equal to Pinocchio's to round-off). The ground truth
-``tau_ext = J(q)^T F`` of the string force takes the Jacobian's columns ``z_i x (p - o_i)`` from the joint
-frames' world poses that Bullet reports (the joint axes from the URDF), so it is a second implementation of
-what the Python plant gets from Pinocchio.
+``tau_ext = sum J(q)^T F`` of the string force and of every contact force takes the Jacobian's columns
+``z_i x (p - o_i)`` from the joint frames' world poses that Bullet reports (the joint axes from the URDF), so it
+is a second implementation of what the Python plant gets from Pinocchio.
 
 Contact objects (:class:`~plants.panda.plant.ContactObject`) are built and moved as the Python plant does, and
 each step's contact points are read back for ``f_contact``, ``contact_link`` and the ground truth. The controller's
