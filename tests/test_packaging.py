@@ -113,13 +113,13 @@ def test_wheel_carries_data_and_c_sources(tmp_path):
     names = set(zipfile.ZipFile(whl).namelist())
     for rel in resources.manifest():
         assert f"nsomo_cosim/data/{rel}" in names, rel
-    for name in ("fmus/common/fmi2_glue.c", "fmus/common/glue.h", "fmus/observer/model.c", "fmus/observer/config.h",
-                 "fmus/plant2dof/model.c", "fmus/include/fmi2Functions.h", "fmus/bench/observer_bench.c",
-                 "fmus/observer/log_run.c", "fmus/modelica/NsomoCosim.mo", "fmus/engine/engine.c",
-                 "fmus/bench/pinocchio_floor.cpp",
+    sources = [f.relative_to(ROOT).as_posix() for f in (ROOT / "fmus").rglob("*")
+               if f.suffix in (".c", ".h", ".cpp", ".mo") or f.name == "README.md"]
+    assert len(sources) >= 20 and "fmus/panda_loop/panda_loop.c" in sources
+    for name in (*sources,  # every C source, header and Modelica file of the tree, a new folder's too
                  "nsomo_cosim/data/MANIFEST.json", "nsomo_cosim/data/panda_gaz2019/README.md",
                  "analysis/scenarios/paper-2dof.toml", "analysis/scenarios/sweep-nsomo.toml",
-                 "plants/panda/gaz_log.py"):
+                 "plants/panda/gaz_log.py", "plants/panda/loop.py", "plants/panda/bottle.py"):
         assert name in names, name
     assert not any(n.startswith(("tests/", "shared/")) for n in names)
 
