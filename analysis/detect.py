@@ -34,12 +34,6 @@ from ._report import Report
 REC = S.REC + ["sensor.q_meas", "sensor.dq_meas", "plant.contact_link"]
 
 
-class Amplitude(S.CircleTrajectory):
-    def __init__(self, speed, scale):
-        super().__init__(speed)
-        self.A = self.A * scale
-
-
 def _run(folder, t_final, progress, **kw):
     m, _ = S.build("detect", folder, **kw)
     return m.run(t_final, record=REC, progress=progress)
@@ -90,7 +84,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
         # five runs inside the identified range of speeds and poses, two outside it
         free_runs = {"circle_x0.75": S.CircleTrajectory(0.75), "circle_x1.25": S.CircleTrajectory(1.25),
                      "circle_x0.6": S.CircleTrajectory(0.6), "circle_x1.1": S.CircleTrajectory(1.1),
-                     "circle_amplitude_x0.6": Amplitude(1.0, 0.6),
+                     "circle_amplitude_x0.6": S.CircleTrajectory(1.0, scale=0.6),
                      "outside:circle_x2": S.CircleTrajectory(2.0),
                      "outside:hold_other_pose": S.HoldAt([0.3, 0.2, -0.2, 0.3, 0.1, -0.2, 0.4])}
         results = {o: {"tvdt": {"free": {}, "collision": {}}, "fixed": {"free": {}, "collision": {}}}

@@ -76,14 +76,26 @@ BODY = {"upper_arm": (3.0, 30e3), "lower_arm": (2.0, 40e3), "back_shoulders": (4
 
 
 class CircleTrajectory:
-    """Joint-space approximation of the paper's end-effector circle (module docstring)."""
+    """Joint-space approximation of the paper's end-effector circle (module docstring); ``speed`` scales its
+    frequency, ``scale`` its amplitudes ``A`` (rad)."""
 
-    def __init__(self, speed=1.0, static=False):
+    PHASE = np.array([0.0, 0.0, 0.0, 0.5 * np.pi, 0.0, 0.0, 0.0])
+
+    def __init__(self, speed=1.0, static=False, scale=1.0):
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in (speed, scale)):
+            raise ValueError(f"circle speed and scale must be finite numbers >= 0, got {speed!r}, {scale!r}")
         self.w = 0.4 / 1.02 * speed
-        self.A = np.array([0.0, 0.25, 0.0, 0.35, 0.0, 0.3, 1.02]) * (0.0 if static else 1.0)
-        self.phase = np.array([0.0, 0.0, 0.0, 0.5 * np.pi, 0.0, 0.0, 0.0])
-        # sin(w t + phase) = sin(w t) cos(phase) + cos(w t) sin(phase): two scalar sines per call, not two of arrays
-        self._Ac, self._As = self.A * np.cos(self.phase), self.A * np.sin(self.phase)
+        self.A = np.array([0.0, 0.25, 0.0, 0.35, 0.0, 0.3, 1.02]) * (0.0 if static else float(scale))
+
+    @property
+    def A(self):
+        """The amplitudes (rad, per joint)."""
+        return self._A
+
+    @A.setter
+    def A(self, value):  # sin(w t + phase) = sin(w t) cos(phase) + cos(w t) sin(phase): two scalar sines per call
+        self._A = np.array(value, float)
+        self._Ac, self._As = self._A * np.cos(self.PHASE), self._A * np.sin(self.PHASE)
 
     ramp = 2.0  # s: the amplitude rises as 0.5 (1 - cos(pi t / ramp)), so the motion starts at rest
 

@@ -119,3 +119,19 @@ def test_reference_and_object_paths():
         pts = np.array([path(t) for t in np.arange(t_a - 0.5, t_b + 0.5, 1e-3)])
         assert np.abs(np.diff(pts, axis=0)).max() < 2e-3  # continuous (at most 0.78 m/s over 1 ms)
         assert np.min(pts @ -u) < np.max(pts @ -u) - 0.02  # and it does move in
+
+
+def test_circle_scale_scales_the_motion_and_a_changed_amplitude_takes_effect():
+    """``scale`` (and any later change of ``A``) moves the reference's deviation from Q_HOME in proportion: the
+    detection study's 0.6x-amplitude run is not the identified 1x circle (it was, through cached coefficients)."""
+    full, small = S.CircleTrajectory(1.0), S.CircleTrajectory(1.0, scale=0.6)
+    changed = S.CircleTrajectory(1.0)
+    changed.A = changed.A * 0.6
+    t = np.array([0.7, 3.1, 12.0])
+    for c in (small, changed):
+        for tk in t:
+            np.testing.assert_allclose(c(tk)[0] - S.Q_HOME, 0.6 * (full(tk)[0] - S.Q_HOME), rtol=0, atol=1e-15)
+            np.testing.assert_allclose(c(tk)[1], 0.6 * full(tk)[1], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(c.sample(t)[0] - S.Q_HOME, 0.6 * (full.sample(t)[0] - S.Q_HOME), atol=1e-15)
+    with pytest.raises(ValueError, match="finite numbers >= 0"):
+        S.CircleTrajectory(1.0, scale=float("nan"))
