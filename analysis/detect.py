@@ -35,7 +35,7 @@ REC = S.REC + ["sensor.q_meas", "sensor.dq_meas", "plant.contact_link"]
 
 
 def _run(folder, t_final, progress, **kw):
-    m, _ = S.build("detect", folder, **kw)
+    m, _ = S.build("detect", folder, **kw)  # backend= among kw
     return m.run(t_final, record=REC, progress=progress)
 
 
@@ -56,7 +56,7 @@ def _collision_runs(folder):
     return out
 
 
-def run_detect(out, overwrite=False, t_final=30.0, progress=False):
+def run_detect(out, overwrite=False, t_final=30.0, progress=False, backend="python"):
     t0 = time.perf_counter()
     with result_folder(out, overwrite=overwrite) as tmp:
         # 1. identification runs
@@ -65,7 +65,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
         data = {k: [] for k in ("r", "q", "dq", "ddq")}
         rs = {o: [] for o in OBSERVERS}
         for traj in ident.values():
-            res = _run(tmp, t_final / 3, progress, trajectory=traj)
+            res = _run(tmp, t_final / 3, progress, trajectory=traj, backend=backend)
             q, dq, ddq = _signals(res)
             for o in OBSERVERS:
                 rs[o].append(res[f"{o.lower()}.tau_ext"])
@@ -91,7 +91,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
                    for o in OBSERVERS}
         roc_data = {o: {"free": [], "coll": []} for o in OBSERVERS}
         for name, traj in free_runs.items():
-            res = _run(tmp, t_final / 3, progress, trajectory=traj)
+            res = _run(tmp, t_final / 3, progress, trajectory=traj, backend=backend)
             q, dq, ddq = _signals(res)
             for o in OBSERVERS:
                 r = res[f"{o.lower()}.tau_ext"]
@@ -102,7 +102,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
                 roc_data[o]["free"].append((r, q, dq, ddq))
         # 2b. collision scenarios
         for name, objs, traj in _collision_runs(tmp):
-            res = _run(tmp, t_final, progress, trajectory=traj, objects=objs)
+            res = _run(tmp, t_final, progress, trajectory=traj, objects=objs, backend=backend)
             q, dq, ddq = _signals(res)
             label = res["plant.f_contact"] > 1.0  # N
             link_true = res["plant.contact_link"]
@@ -125,7 +125,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False):
         wall = time.perf_counter() - t0
         write_json(tmp / "metrics.json", {"results": results, "safety": safety,
                                           "fixed_thresholds_nm": {o: fixed[o].tolist() for o in OBSERVERS},
-                                          "wall_s": wall, "versions": versions()})
+                                          "wall_s": wall, "backend": backend, "versions": versions()})
         _report(tmp, results, safety, fixed, wall)
     return results, wall
 

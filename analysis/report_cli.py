@@ -42,7 +42,7 @@ def _detect(args):
 
     if not 5.0 <= args.t_final <= 600.0:  # also refuses nan
         raise ValueError(f"--t-final must be between 5 and 600 s, got {args.t_final}")
-    results, wall = run_detect(args.out, overwrite=args.overwrite, t_final=args.t_final)
+    results, wall = run_detect(args.out, overwrite=args.overwrite, t_final=args.t_final, backend=args.backend)
     for o, r in results.items():
         fa = sum(v["alarm_events"] for v in r["tvdt"]["free"].values())
         col = r["tvdt"]["collision"]
@@ -96,6 +96,9 @@ def register(sub):
                        description="Threshold identification and detection evaluation on the simulated Panda.")
     add_out_options(p)
     p.add_argument("--t-final", type=float, default=30.0, metavar="S", help="length of the collision runs (s)")
+    p.add_argument("--backend", choices=("python", "compiled"), default="python",
+                   help="the simulated Panda as Python blocks, or the plant, objects and controller as one compiled "
+                        "loop (the same runs to round-off)")
     p.set_defaults(func=_detect)
 
     p = sub.add_parser("panda-log", help="observers, TVDT (identified on 60 %%, tested on 40 %%) and synthetic-pulse "
