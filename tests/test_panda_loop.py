@@ -166,3 +166,13 @@ def test_a_communication_step_other_than_bullets_is_refused(tmp_path):
         m.h, m._h_ns = 2e-3, 2_000_000  # a master stepping 2 ms while Bullet steps 1 ms
         with pytest.raises(ValueError, match="communication step 0.002 s is not the plant's Bullet step 0.001 s"):
             m.run(0.1, record=["plant.q"], progress=False)
+
+
+def test_a_bad_object_path_is_named(tmp_path):
+    for path, words in ((lambda t: (0.5, 0.3), r"got \(2,\) per time"),
+                        (lambda t: (0.5, 0.3, np.nan if t > 0.01 else 0.9), r"got a non-finite value at t = 0.011 s"),
+                        (lambda t: "here", r"\(m\): could not convert")):
+        m, _ = S.build("t", tmp_path, objects=[ContactObject("hand", "sphere", 0.05, path=path)], backend="compiled",
+                       noise=False)
+        with pytest.raises(ValueError, match=r"contact object 'hand': its path must give 3 .*" + words):
+            m.run(0.05, record=["plant.q"], progress=False)

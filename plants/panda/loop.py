@@ -105,6 +105,20 @@ def _sample(trajectory, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.array([r[0] for r in rows], float), np.array([r[1] for r in rows], float)
 
 
+def _path(obj, t: np.ndarray) -> np.ndarray:
+    """A contact object's positions at the times ``t``, (len(t), 3) m, checked."""
+    try:
+        x = np.array([obj.path(float(tk)) for tk in t], float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"contact object {obj.name!r}: its path must give 3 coordinates (m): {exc}") from None
+    if x.shape != (t.size, 3) or not np.isfinite(x).all():
+        bad = x.shape[1:] != (3,)
+        raise ValueError(f"contact object {obj.name!r}: its path must give 3 finite coordinates (m), got "
+                         + (f"{x.shape[1:] or 'a scalar'} per time" if bad else
+                            f"a non-finite value at t = {t[np.argmax(~np.isfinite(x).all(axis=1))]:g} s"))
+    return x
+
+
 class PandaLoop(Block):
     """``plant`` + ``controller`` (+ ``string``) as one block, stepped in compiled code.
 
@@ -194,7 +208,7 @@ class PandaLoop(Block):
         for o, obj in enumerate(plant.objects):
             c.o_shape[o] = 0 if obj.shape == "sphere" else 1
             c.o_size[o][:] = np.broadcast_to(np.asarray(obj.size, float), (3,))
-            c.o_start[o][:] = obj.path(self._t0)
+            c.o_start[o][:] = _path(obj, np.array([self._t0]))[0]
             c.o_mass[o], c.o_stiffness[o], c.o_damping[o] = obj.mass, obj.stiffness, obj.damping
             c.o_friction[o], c.o_max_force[o] = obj.lateral_friction, obj.max_force
         self._gravity = compiled_gravity(*key_gravity(ctrl.model))  # the library stays loaded with the block
@@ -245,9 +259,7 @@ class PandaLoop(Block):
         objects = self.plant.objects
         pivots = np.empty((t.size - 1, len(objects), 3))  # each object's position at the end of each step
         for o, obj in enumerate(objects if t.size > 1 else ()):
-            pivots[:, o] = [obj.path(float(tk)) for tk in t[:-1] + np.diff(t)]  # t_k + h_k, as the master steps
-        if not np.isfinite(pivots).all():
-            raise ValueError(f"{self.name}: a contact object's path is not finite")
+            pivots[:, o] = _path(obj, t[:-1] + np.diff(t))  # t_k + h_k, as the master steps
         out = np.empty((t.size, 6 * n + 11))
         err = ctypes.create_string_buffer(400)
         d = ctypes.POINTER(ctypes.c_double)
