@@ -168,11 +168,15 @@ def test_a_communication_step_other_than_bullets_is_refused(tmp_path):
             m.run(0.1, record=["plant.q"], progress=False)
 
 
-def test_a_bad_object_path_is_named(tmp_path):
-    for path, words in ((lambda t: (0.5, 0.3), r"got \(2,\) per time"),
-                        (lambda t: (0.5, 0.3, np.nan if t > 0.01 else 0.9), r"got a non-finite value at t = 0.011 s"),
-                        (lambda t: "here", r"\(m\): could not convert")):
-        m, _ = S.build("t", tmp_path, objects=[ContactObject("hand", "sphere", 0.05, path=path)], backend="compiled",
+@pytest.mark.parametrize("backend", ["python", "compiled"])
+def test_a_bad_object_path_is_named(tmp_path, backend):
+    cases = ((lambda t: (0.5, 0.3), r"got \(2,\) per time", r"got \(0.5, 0.3\) at t = 0 s"),
+             (lambda t: (0.5, 0.3, np.nan if t > 0.01 else 0.9), r"got a non-finite value at t = 0.011 s",
+              r"got \(0.5, 0.3, nan\) at t = 0.011 s"),
+             (lambda t: "here", r"\(m\): could not convert", r"got 'here' at t = 0 s"))
+    for path, compiled_words, python_words in cases:
+        words = compiled_words if backend == "compiled" else python_words
+        m, _ = S.build("t", tmp_path, objects=[ContactObject("hand", "sphere", 0.05, path=path)], backend=backend,
                        noise=False)
         with pytest.raises(ValueError, match=r"contact object 'hand': its path must give 3 .*" + words):
             m.run(0.05, record=["plant.q"], progress=False)

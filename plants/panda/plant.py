@@ -57,12 +57,23 @@ class ContactObject:
         self.stiffness, self.damping, self.mass, self.max_force = stiffness, damping, mass, max_force
         self.lateral_friction = lateral_friction
 
+    def _at(self, t):
+        pos = self.path(t)
+        try:
+            ok = len(pos) == 3 and all(math.isfinite(float(x)) for x in pos)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ValueError(f"contact object {self.name!r}: its path must give 3 finite coordinates (m), got "
+                             f"{pos!r} at t = {t:g} s")
+        return pos
+
     def create(self, pb, cid, t0):
         if self.shape == "sphere":
             col = pb.createCollisionShape(pb.GEOM_SPHERE, radius=self.size, physicsClientId=cid)
         else:
             col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=self.size, physicsClientId=cid)
-        pos = self.path(t0)
+        pos = self._at(t0)
         self.body = pb.createMultiBody(self.mass, col, basePosition=pos, physicsClientId=cid)
         pb.changeDynamics(self.body, -1, contactStiffness=self.stiffness, contactDamping=self.damping,
                           lateralFriction=self.lateral_friction, spinningFriction=0.0, rollingFriction=0.0,
@@ -76,6 +87,7 @@ class ContactObject:
     def move(self, pb, cid, t):
         pos = self.path(t)
         if pos != self._pos:  # a constraint re-set to the same pivot changes nothing; skip the call
+            pos = self._at(t)  # checked only when it moves
             pb.changeConstraint(self.cons, pos, maxForce=self.max_force, physicsClientId=cid)
             self._pos = pos
 
