@@ -121,6 +121,7 @@ def test_help_is_complete(capsys):
     ("two_dof_by_hand.py", ["3"], "NSOMO IAE"),
     ("observer_on_arrays.py", [], "NSOMO"),
     ("run_paper_2dof.py", ["{tmp}/ex", "2"], "NSOMO J2 IAE"),
+    ("panda_compiled_loop.py", ["1.5"], "largest difference, compiled vs Python"),
 ])
 def test_examples_run(script, args, expect, tmp_path):
     args = [a.format(tmp=tmp_path) for a in args]
