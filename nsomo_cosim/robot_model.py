@@ -298,11 +298,10 @@ class URDFModel:
                 from .compiled_terms import compiled_terms
 
                 q, dq = check_signal("q", q, self.n), check_signal("dq", dq, self.n)
-                try:
-                    shape = np.broadcast_shapes(q.shape, dq.shape)
-                except ValueError:
-                    raise ValueError(f"q {q.shape} and dq {dq.shape} do not match (one sample each per row)") from None
-                q2, dq2 = (np.ascontiguousarray(np.broadcast_to(a, shape).reshape(-1, self.n)) for a in (q, dq))
+                if q.shape != dq.shape:  # as the per-sample path: one sample of each per row, never broadcast
+                    raise ValueError(f"q {q.shape} and dq {dq.shape} do not match (one sample each per row)")
+                shape = q.shape
+                q2, dq2 = (np.ascontiguousarray(a.reshape(-1, self.n)) for a in (q, dq))
                 p, b = compiled_terms(*self._compiled_key)(q2, dq2)
                 return p.reshape(shape), b.reshape(shape)
         pin, m, d = self._pin, self.model, self.data

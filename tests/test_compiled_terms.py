@@ -50,5 +50,7 @@ def test_samples_that_do_not_pair_are_refused(panda_urdf, backend):
     model = URDFModel(panda_urdf)
     with pytest.raises(ValueError, match=r"q \(9, 7\) and dq \(10, 7\) do not match"):
         model.terms(np.zeros((9, 7)), np.zeros((10, 7)), backend=backend)
+    with pytest.raises(ValueError, match=r"q \(9, 7\) and dq \(1, 7\) do not match"):  # not broadcast either
+        model.terms(np.zeros((9, 7)), np.zeros((1, 7)), backend=backend)
     with pytest.raises(ValueError, match=r"q \(9, 7\), dq \(10, 7\) and ddq \(9, 7\) do not match"):
         model.inverse_dynamics(np.zeros((9, 7)), np.zeros((10, 7)), np.zeros((9, 7)))
