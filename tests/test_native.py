@@ -95,3 +95,14 @@ def test_a_subclass_is_not_run_as_the_compiled_update():
     np.testing.assert_allclose(run_observer(biased, t, tau, p, beta, backend="auto"), plain + 0.25, atol=1e-9)
     with pytest.raises(ValueError, match="Biased is a subclass"):
         run_observer(biased, t, tau, p, beta, backend="c")
+
+
+def test_a_library_that_compiles_with_warnings_is_refused(tmp_path):
+    """build_library holds the C sources to the FMUs' rule (-Wall -Wextra, a warning is an error): every library
+    the package builds passes it (the tests build them all), and a source with a warning does not."""
+    src = tmp_path / "warn.c"
+    src.write_text("int nsomo_warn(void) { int unused_variable; return 0; }\n")
+    with pytest.raises(RuntimeError, match=r"gave warnings \(treated as errors\):(?s:.*)unused_variable"):
+        native.build_library("nsomo_test_warn", [src], [])
+    src.write_text("int nsomo_warn(void) { return 0; }\n")
+    assert native.build_library("nsomo_test_warn", [src], []).is_file()

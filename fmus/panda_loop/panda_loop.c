@@ -154,7 +154,7 @@ typedef struct {
     double phi1[NMAX], phi2[NMAX], phi3[NMAX], viscous[NMAX];
     int string;             /* 1: a point mass on an elastic string hangs from the flange */
     double s_mass, s_k, s_c, s_rest, s_pull, s_g;
-    void *g_fn;             /* CasadiFn */
+    CasadiFn g_fn;          /* g(q), CasADi's calling convention */
     long g_sz_arg, g_sz_res, g_sz_iw, g_sz_w;
     int n_objects;          /* contact objects (ContactObject), each held by a fixed constraint */
     int o_shape[OMAX];      /* 0 sphere (o_size[0] the radius), 1 box (o_size the half extents) */
@@ -444,7 +444,7 @@ static int evaluate(Loop *L, const double *qd, const double *dqd, double *tau, d
     const Config *c = &L->c;
     L->g_arg[0] = L->q;
     L->g_res[0] = tau;
-    if (((CasadiFn)c->g_fn)(L->g_arg, L->g_res, L->g_iw, L->g_w, 0)) return 1;
+    if (c->g_fn(L->g_arg, L->g_res, L->g_iw, L->g_w, 0)) return 1;
     for (int i = 0; i < c->n; i++) tau[i] += c->kp[i] * (qd[i] - L->q[i]) + c->kd[i] * (dqd[i] - L->dq[i]);
     F[0] = F[1] = F[2] = 0.0;
     if (!c->string) return 0;

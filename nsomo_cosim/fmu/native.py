@@ -46,7 +46,8 @@ def available() -> bool:
 
 def build_library(stem: str, sources: list, include_dirs: list, generated: dict | None = None) -> Path:
     """A shared library of C ``sources`` (with ``generated`` headers, name -> text, written beside them),
-    compiled once with -O2 and cached as ``<stem>_<hash>`` (the hash of every source, header and generated text)."""
+    compiled once with -O2 -Wall -Wextra (a warning is an error, as for the FMUs) and cached as ``<stem>_<hash>``
+    (the hash of every source, header and generated text)."""
     src = fmu_sources()
     h = hashlib.sha256()
     for text in (generated or {}).values():
@@ -60,13 +61,16 @@ def build_library(stem: str, sources: list, include_dirs: list, generated: dict 
             for name, text in (generated or {}).items():
                 (Path(tmp) / name).write_text(text)
             part = Path(tmp) / f"lib{ext}"
-            cmd = [_compiler(), "-shared", "-fPIC", "-O2", "-std=c99", f"-I{tmp}", f"-I{src / 'include'}",
-                   *(f"-I{d}" for d in include_dirs), *(str(f) for f in sources), "-o", str(part), "-lm"]
+            cmd = [_compiler(), "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-Wno-unused-parameter",
+                   f"-I{tmp}", f"-I{src / 'include'}", *(f"-I{d}" for d in include_dirs), *(str(f) for f in sources),
+                   "-o", str(part), "-lm"]
             if platform.system() == "Linux":
                 cmd.append("-ldl")
             p = subprocess.run(cmd, capture_output=True, text=True)
             if p.returncode != 0:
                 raise RuntimeError(f"compiling {stem} failed:\n{p.stderr.strip()}")
+            if p.stderr.strip():  # as for the FMUs: the sources compile clean, or not at all
+                raise RuntimeError(f"compiling {stem} gave warnings (treated as errors):\n{p.stderr.strip()}")
             install_atomically(path, part)  # concurrent first uses see a whole library or none
     return path
 
