@@ -66,7 +66,9 @@ typedef struct { /* b3ContactPointData */
 } ContactPoint;
 typedef struct { int count; ContactPoint *points; } ContactInformation; /* b3ContactInformation */
 
-/* SharedMemoryPublic.h (bullet3 of pybullet 3.2.7): EnumSharedMemoryServerStatus, control modes, flags */
+/* SharedMemoryPublic.h (bullet3 of pybullet 3.2.7): EnumSharedMemoryServerStatus, control modes, flags. In bullet3's
+ * history the four structs above are unchanged since 2018 and these status values since 2021-03 (later entries
+ * were appended), so every pybullet >= 3.2.5 agrees; a different value fails the command's status check, loudly. */
 enum { CLIENT_COMMAND_COMPLETED = 2, URDF_LOADING_COMPLETED = 6, ACTUAL_STATE_UPDATE_COMPLETED = 21,
        STEP_COMPLETED = 26, CONTACT_POINT_INFORMATION_COMPLETED = 39, USER_CONSTRAINT_COMPLETED = 56,
        CREATE_COLLISION_SHAPE_COMPLETED = 80, CREATE_MULTI_BODY_COMPLETED = 84,
