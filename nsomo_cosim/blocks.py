@@ -311,6 +311,29 @@ class Detector(Block):
         self.y["link"] = np.array(float(isolate(flags)))
         self.y["stop"] = np.array(self._stop)
 
+    def run_trajectory(self, t, u):
+        """The decisions over a whole run, equal to stepping: row ``k`` is the decision on the inputs of
+        ``t_{k-1}`` (row 0: none). Fixed thresholds: vectorised (:func:`~nsomo_cosim.detection.debounce`); a TVDT:
+        stepped through :meth:`do_step` (its acceleration filter is a recursion). Run after the loop only where
+        its ``stop`` reaches no stepped block (no reaction)."""
+        from .detection import debounce
+
+        r = np.asarray(u["r"], float)
+        N = r.shape[0]
+        if r.shape != (N, self.n):
+            raise ValueError(f"detector {self.name!r}: r must be (samples, {self.n}), got {r.shape}")
+        flags = np.zeros((N, self.n))
+        if self.tvdt is None:
+            flags[1:] = debounce(np.abs(r) > self.threshold, self.debounce)[:-1]
+        else:
+            self.setup(float(t[0]))
+            for k in range(N - 1):
+                self.u.update(r=r[k], q=u["q"][k], dq=u["dq"][k])
+                self.do_step(float(t[k]), float(t[k + 1] - t[k]))
+                flags[k + 1] = self.y["flags"]
+        return {"flags": flags, "link": isolate(flags).astype(float),
+                "stop": np.maximum.accumulate(flags.any(axis=1)).astype(float)}
+
 
 class SineTrajectory:
     """Joint reference ``q_d = amplitude sin(omega t + phase) + offset`` (rad), and its rate.

@@ -5,6 +5,7 @@ import pytest
 
 from nsomo_cosim import detection as D
 from nsomo_cosim import thresholds as Th
+from nsomo_cosim.block import Block
 
 
 def _synthetic(N=4000, n=2, seed=0, noise=0.05):
@@ -192,3 +193,59 @@ def test_several_observers_at_once_equal_one_at_a_time():
         bad = r1.copy()
         bad[9, 0] = np.nan
         Th.identify_tvdts({"a": r0, "b": bad}, q, dq, ddq)
+
+
+class _Replay(Block):
+    """Recorded r, q, dq played back: row k at t_k."""
+
+    outputs = ("r", "q", "dq")
+
+    def __init__(self, name, rows):
+        super().__init__(name)
+        self.rows, self.k = rows, 0
+
+    def setup(self, t0):
+        self.k = 0
+        self.evaluate(t0)
+
+    def evaluate(self, t):
+        self.y.update({key: v[self.k] for key, v in self.rows.items()})
+
+    def do_step(self, t, h):
+        self.k += 1
+
+
+@pytest.mark.parametrize("kind", ["fixed", "tvdt"])
+def test_detector_after_the_loop_equals_stepping(kind):
+    """The Detector run after the loop (run_trajectory: fixed thresholds vectorised, a TVDT stepped) gives every
+    flag, link and stop of the stepped block, row for row (the unit delay and the debounce included)."""
+    from nsomo_cosim.blocks import Detector
+    from nsomo_cosim.master import Master
+
+    rng = np.random.default_rng(4)
+    N, n = 600, 3
+    t = np.arange(N) * 1e-3
+    q = np.sin(np.outer(t, [1.0, 2.0, 3.0]))
+    dq = np.cos(np.outer(t, [1.0, 2.0, 3.0]))
+    r = rng.normal(0, 0.3, (N, n))
+    r[200:230, 1] += 3.0  # a contact on joint 2, and a short blip on joint 3 that the debounce drops
+    r[400:402, 2] += 3.0
+    if kind == "fixed":
+        det = Detector("det", n, threshold=[1.5, 1.5, 1.5], debounce=3)
+    else:
+        ddq = np.gradient(dq, t, axis=0)
+        det = Detector("det", n, tvdt=Th.identify_tvdt(rng.normal(0, 0.3, (N, n)), q, dq, ddq, gammas=(0.5,)),
+                       debounce=3)
+    out = {}
+    for defer in (False, True):
+        m = Master(1e-3).add(_Replay("rec", {"r": r, "q": q, "dq": dq}), det)
+        m.interconnect([("rec.r", "det.r"), ("rec.q", "det.q"), ("rec.dq", "det.dq")])
+        assert m.deferred() == ["det"]  # its outputs reach no stepped block
+        out[defer] = m.run((N - 1) * 1e-3, record=["det.flags", "det.link", "det.stop"], progress=False, defer=defer)
+    for key in ("det.flags", "det.link", "det.stop"):
+        np.testing.assert_array_equal(out[True][key], out[False][key], err_msg=key)
+    stop = out[False]["det.stop"]
+    assert stop[0] == 0 and stop[-1] == 1 and (np.diff(stop) >= 0).all()
+    if kind == "fixed":
+        assert int(np.argmax(stop > 0)) == 203  # raised at sample 202 (third in a row), shown one sample later
+        assert out[False]["det.link"][210] == 2 and not out[False]["det.flags"][405, 2]  # the blip: debounced away
