@@ -180,3 +180,34 @@ def test_a_bad_object_path_is_named(tmp_path, backend):
                        noise=False)
         with pytest.raises(ValueError, match=r"contact object 'hand': its path must give 3 .*" + words):
             m.run(0.05, record=["plant.q"], progress=False)
+
+
+def test_a_reacting_run_on_the_compiled_loop_equals_the_stepped_one(tmp_path):
+    """panda-human's upper-arm impact (the robot holds once NSOMO's residual crosses a fixed threshold): the
+    compiled loop's run_reacting (a run, the detector, a run holding from its first stop) against the stepped
+    blocks with the stop wired to the controller."""
+    import math
+
+    from nsomo_cosim.blocks import Detector
+
+    traj = S.CircleTrajectory(1.5)
+    model = URDFModel(S.panda_urdfs(tmp_path)[1])
+    q_hit, dq_hit = traj(3.0)
+    p0 = S._link_point(model, q_hit, 7)
+    v = (S._link_point(model, q_hit + 1e-4 * dq_hit, 7) - p0) / 1e-4
+    centre = tuple(p0 + v / np.linalg.norm(v) * 0.13)
+    out = {}
+    for backend in ("python", "compiled"):
+        obj = ContactObject("upper_arm", "box", [0.06] * 3, lambda t: centre, stiffness=30e3,
+                            damping=2 * 0.2 * math.sqrt(30e3 * 3.0), mass=3.0, max_force=2000.0)
+        det = Detector("det", 7, threshold=np.array([4.0, 6.0, 4.0, 4.0, 2.0, 2.0, 1.0]), debounce=3)
+        out[backend], _ = S.run_reacting("t", tmp_path, det, 4.0, record=["plant.q", "plant.f_contact"],
+                                         progress=False, backend=backend, objects=[obj], trajectory=traj)
+    py, c = out["python"], out["compiled"]
+    k = int(np.argmax(py["det.stop"] > 0))
+    assert 2400 < k < 2600 and py["plant.f_contact"].max() > 10.0  # it hit, was detected, and held
+    np.testing.assert_array_equal(c["det.stop"], py["det.stop"])
+    np.testing.assert_array_equal(c["det.link"], py["det.link"])
+    np.testing.assert_allclose(c["plant.q"], py["plant.q"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(c["plant.f_contact"], py["plant.f_contact"], rtol=0, atol=1e-6)
+    assert np.abs(np.diff(py["plant.q"][k + 500:], axis=0)).max() < 1e-3  # held still, 0.5 s after the stop

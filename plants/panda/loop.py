@@ -156,6 +156,7 @@ class PandaLoop(Block):
         self.plant, self.controller, self.string = plant, controller, string
         self._info = self._joint_table(plant.urdf)  # once: the world is rebuilt from it at every setup
         self.h = plant.h
+        self._hold = None
         self._handle = None
         self.physics_s, self.steps = 0.0, 0
 
@@ -242,6 +243,21 @@ class PandaLoop(Block):
         except Exception:  # noqa: BLE001 - interpreter shutdown
             pass
 
+    def hold(self, t_from: float | None, q=None) -> None:
+        """From ``t_from`` (s) on, the controller holds ``q`` (rad): the reference ``(q, 0)``, what
+        :class:`~nsomo_cosim.blocks.PDGravityController`'s ``"hold"`` reaction does from the first ``stop`` sample
+        (``q`` = the arm's position there). ``None`` clears it. The loop has no ``stop`` input; a reacting run is
+        made by running once without the reaction, finding the first stop, and running again with ``hold``
+        from there (the two runs are identical up to it)."""
+        if t_from is None:
+            self._hold = None
+            return
+        q = np.asarray(q, float)
+        if not (isinstance(t_from, (int, float)) and np.isfinite(t_from) and q.shape == (7,) and np.isfinite(q).all()):
+            raise ValueError(f"{self.name}: hold needs a finite time (s) and 7 finite positions (rad), got {t_from!r}, "
+                             f"{q.shape}")
+        self._hold = (float(t_from), q.copy())
+
     # -- running ----------------------------------------------------------------------------------
     def _run(self, t: np.ndarray) -> np.ndarray:
         """Rows of outputs at the points ``t`` (the first is the current point), stepping ``len(t) - 1`` times."""
@@ -252,10 +268,13 @@ class PandaLoop(Block):
         if t.size > 1 and np.abs(np.diff(t) - self.h).max() > 1e-9:
             raise ValueError(f"{self.name}: the communication step {np.diff(t).max():g} s is not the plant's Bullet "
                              f"step {self.h:g} s")
-        qd, dqd = (np.ascontiguousarray(a, float) for a in _sample(self.controller.trajectory, t))
+        qd, dqd = (np.array(a, float) for a in _sample(self.controller.trajectory, t))  # copies: writable
         n = 7
         if qd.shape != (t.size, n) or dqd.shape != (t.size, n):
             raise ValueError(f"{self.name}: the trajectory gave q_d {qd.shape}, dq_d {dqd.shape} for {t.size} points")
+        if self._hold is not None:
+            held = t >= self._hold[0]
+            qd[held], dqd[held] = self._hold[1], 0.0
         objects = self.plant.objects
         pivots = np.empty((t.size - 1, len(objects), 3))  # each object's position at the end of each step
         for o, obj in enumerate(objects if t.size > 1 else ()):
