@@ -48,7 +48,7 @@ from nsomo_cosim.blocks import (
     SensorNoise,
 )
 from nsomo_cosim.friction import Sigmoid
-from nsomo_cosim.master import Master, Result
+from nsomo_cosim.master import Master
 from nsomo_cosim.metrics import rms, xcorr_delay
 from nsomo_cosim.observers import OBSERVERS, PAPER_TABLE1, observer_from_params
 from nsomo_cosim.resources import data_path
@@ -184,12 +184,11 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
 
     ``backend="compiled"``: the plant (with its contact objects), its controller and the bottle run as one compiled
     loop (:class:`plants.panda.loop.PandaLoop`, block ``plant``; the same signals to round-off); the sensors, model
-    terms and observers are the same blocks. Not with a detector (the loop has no reaction input)."""
+    terms and observers are the same blocks, run after it. With a ``detector``, the loop also runs the detection
+    chain per sample (:meth:`~plants.panda.loop.PandaLoop.react`: the robot holds from the first stop), and the
+    detector block runs after it on the recorded residual: the same decisions, a second computation of them."""
     if backend not in ("python", "compiled"):
         raise ValueError(f"the Panda scenarios run with backend 'python' or 'compiled', got {backend!r}")
-    if backend == "compiled" and detector is not None:
-        raise ValueError(f"{name}: backend 'compiled' has no reaction input (the detector's stop would reach no "
-                         "controller); run_reacting runs a detector with it, or use backend 'python'")
     P, nominal, true = panda_urdfs(folder, 1.05 if model_error else 1.0, payload_kg)
     fr = Sigmoid(friction_scale * P.phi1, P.phi2, P.phi3) if friction else None
     plant = PandaPlant("plant", true, Q_HOME, friction=fr, viscous=0.05 * friction_scale if friction else 0.0,
@@ -205,7 +204,13 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
     terms = ModelTerms("model", model)
     string = BottleSpring("bottle") if bottle else None
     if backend == "compiled":  # the closed loop's blocks as one, under the plant's name
-        m.add(PandaLoop("plant", plant, ctrl, string))
+        loop = PandaLoop("plant", plant, ctrl, string)
+        if detector is not None:  # its reaction inside the loop: the detection chain on NSOMO, per sample
+            prm = (observers or PAPER_TABLE1).get("NSOMO")
+            if prm is None:
+                raise ValueError(f"{name}: the detector decides on NSOMO's residual; the observers have no NSOMO")
+            loop.react(sensor, model, observer_from_params(prm, 7), fr, detector)
+        m.add(loop)
     else:
         m.add(plant, ctrl, *([string] if string else []))
     m.add(sensor, terms)
@@ -225,44 +230,6 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
     return m, {"noise": how, "dq_noise_bound": np.asarray(dq_b).tolist(), "tau_noise_bound": np.asarray(tau_b).tolist(),
                "encoder_resolution_rad": enc, "torque_resolution_nm": np.asarray(tres).tolist(),
                "model_error": "plant masses and inertias x1.05" if model_error else "none"}
-
-
-def run_reacting(name, folder, detector, t_final, record=(), progress=None, backend="python", **build_kw):
-    """A run in which the robot holds its position from the detector's first ``stop`` on (the controller's
-    ``"hold"`` reaction), and the detector's ``stop`` and ``link`` among the recorded signals.
-
-    ``backend="python"``: one run, the detector's stop wired to the controller. ``"compiled"``: the compiled loop
-    has no stop input, so a run without the reaction, the detector after it, and, if it stopped, a second run
-    holding from the first stop sample (:meth:`plants.panda.loop.PandaLoop.hold`, the position the controller
-    latches there). The two runs are identical up to that sample, so the second's detector stops there again
-    (checked). The detector sees NSOMO's residual and the measured motion, as ``build`` wires it.
-    """
-    dn = detector.name
-    if backend == "python":
-        m, info = build(name, folder, detector=detector, **build_kw)
-        return m.run(t_final, record=[*record, f"{dn}.stop", f"{dn}.link"], progress=progress), info
-    rec = list(dict.fromkeys([*record, "nsomo.tau_ext", "sensor.q_meas", "sensor.dq_meas", "plant.q"]))
-
-    def once(hold):
-        m, info = build(name, folder, backend=backend, **build_kw)
-        if hold is not None:
-            m.blocks["plant"].hold(*hold)
-        res = m.run(t_final, record=rec, progress=progress)
-        detector.setup(float(res.t[0]))
-        d = detector.run_trajectory(res.t, {"r": res["nsomo.tau_ext"], "q": res["sensor.q_meas"],
-                                            "dq": res["sensor.dq_meas"]})
-        return res, d, info
-
-    res, d, info = once(None)
-    if d["stop"].any():
-        k = int(np.argmax(d["stop"] > 0))
-        res, d, info = once((float(res.t[k]), res["plant.q"][k]))
-        k2 = int(np.argmax(d["stop"] > 0)) if d["stop"].any() else None
-        if k2 != k:  # pragma: no cover - the runs are deterministic; this would be a loop that is not
-            raise RuntimeError(f"{name}: the run holding from t = {res.t[k]:g} s stopped at sample {k2}, not {k}")
-    signals = {key: res[key] for key in record}
-    signals.update({f"{dn}.stop": d["stop"], f"{dn}.link": d["link"]})
-    return Result(t=res.t, signals=signals, h=res.h), info
 
 
 def _link_point(model: URDFModel, q, joint_id):
@@ -471,8 +438,8 @@ def _run_human(out_dir, progress, backend="python"):
         obj = ContactObject(part, "box", [0.06, 0.06, 0.06], (lambda c: (lambda t: c))(centre),
                             stiffness=k, damping=2 * 0.2 * math.sqrt(k * mass), mass=mass, max_force=2000.0)
         det = Detector("det", 7, threshold=np.array([4.0, 6.0, 4.0, 4.0, 2.0, 2.0, 1.0]), debounce=3)
-        res, info = run_reacting("panda-human", out_dir, det, 6.0, record=REC, progress=progress, backend=backend,
-                                 objects=[obj], trajectory=traj)
+        m, info = build("panda-human", out_dir, objects=[obj], trajectory=traj, detector=det, backend=backend)
+        res = m.run(6.0, record=REC + ["det.stop", "det.link"], progress=progress)
         stop = res["det.stop"]
         t_det = float(res.t[np.argmax(stop > 0)]) if np.any(stop > 0) else None
         f = res["plant.f_contact"]

@@ -134,7 +134,22 @@ class Sensor(Block):
         self._res = np.stack([np.broadcast_to(np.asarray(m.resolution, float), (self.n,)) for m in self.models])
 
     def setup(self, t0):
-        self._noise = _NoiseStream(self.seeds, 3, self.n)
+        self._noise = self.noise_stream()
+
+    def noise_stream(self):
+        """A fresh stream of this sensor's draws: ``next()`` gives the unit-bound noise of one sample, ``(B, 3, n)``
+        (q, dq, tau), in the order a run draws them; times :attr:`bounds` it is what the run adds."""
+        return _NoiseStream(self.seeds, 3, self.n)
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """The noise bounds (3, n): q, dq, tau."""
+        return self._bounds.copy()
+
+    @property
+    def resolutions(self) -> np.ndarray:
+        """The quantisation steps (3, n): q, dq, tau; 0 for none."""
+        return self._res.copy()
 
     def evaluate(self, t):
         e = self._noise.next() * self._bounds  # (B, 3, n)

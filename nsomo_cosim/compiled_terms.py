@@ -31,7 +31,7 @@ import numpy as np
 
 from ._files import install_atomically
 
-__all__ = ["compiled_terms", "compiled_gravity", "BLOCK"]
+__all__ = ["compiled_terms", "compiled_terms_one", "compiled_gravity", "BLOCK"]
 
 #: samples per call of the compiled, mapped function (a longer log is cut into blocks)
 BLOCK = 4096
@@ -118,6 +118,28 @@ def compiled_gravity(urdf: str, joint_names: tuple, gravity: float):
     return lib, ctypes.cast(fn, ctypes.c_void_p).value, _work_sizes(lib, name)
 
 
+def _terms_expressions(ca, kd, n, armature):
+    """``(q, dq, p, beta)``: ``p = M dq``, ``beta = g - C^T dq`` with ``C^T dq = dM/dt dq - C dq``."""
+    q, dq, M, g, c = _rigid_body(ca, kd, n)
+    M = M + ca.diag(ca.DM(armature))
+    p = M @ dq
+    return q, dq, p, g - (ca.jtimes(p, q, dq) - c)
+
+
+@cache
+def compiled_terms_one(urdf: str, joint_names: tuple, armature: tuple, gravity: float):
+    """``(p, beta)`` of one sample ``(q, dq)`` as generated C, for a compiled loop to call: ``(library, address,
+    sizes)`` as :func:`compiled_gravity` gives them; the same expressions as :func:`compiled_terms`."""
+    name = "nsomo_terms_one"
+
+    def make(ca, kd, n):
+        q, dq, p, beta = _terms_expressions(ca, kd, n, armature)
+        return ca.Function(name, [q, dq], [p, beta], {"cse": True})
+
+    lib = ctypes.CDLL(str(_library("nsomo_terms_one", [urdf, joint_names, armature, gravity], make)))
+    return lib, ctypes.cast(getattr(lib, name), ctypes.c_void_p).value, _work_sizes(lib, name)
+
+
 @cache
 def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: float):
     """A function ``(q, dq) -> (p, beta)`` on ``(N, n)`` arrays for the URDF (compiled on first use, cached)."""
@@ -126,10 +148,7 @@ def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: floa
     name = "nsomo_terms_map"
 
     def make(ca, kd, n):
-        q, dq, M, g, c = _rigid_body(ca, kd, n)
-        M = M + ca.diag(ca.DM(armature))
-        p = M @ dq
-        beta = g - (ca.jtimes(p, q, dq) - c)  # g - C^T dq, C^T dq = dM/dt dq - C dq
+        q, dq, p, beta = _terms_expressions(ca, kd, n, armature)
         f = ca.Function("nsomo_terms", [q, dq], [p, beta], {"cse": True})
         with _quiet_stderr():  # casadi's own evaluator has no OpenMP and says so; the generated C has it
             fm = f.map(BLOCK, "openmp")  # the samples of a block split over the cores (OpenMP in the generated C)

@@ -182,10 +182,8 @@ def test_a_bad_object_path_is_named(tmp_path, backend):
             m.run(0.05, record=["plant.q"], progress=False)
 
 
-def test_a_reacting_run_on_the_compiled_loop_equals_the_stepped_one(tmp_path):
-    """panda-human's upper-arm impact (the robot holds once NSOMO's residual crosses a fixed threshold): the
-    compiled loop's run_reacting (a run, the detector, a run holding from its first stop) against the stepped
-    blocks with the stop wired to the controller."""
+def _human_setup(tmp_path):
+    """panda-human's upper-arm impact: the circle at 1.5x, a 3 kg, 30 N/mm box where the flange will be at 3 s."""
     import math
 
     from nsomo_cosim.blocks import Detector
@@ -196,18 +194,43 @@ def test_a_reacting_run_on_the_compiled_loop_equals_the_stepped_one(tmp_path):
     p0 = S._link_point(model, q_hit, 7)
     v = (S._link_point(model, q_hit + 1e-4 * dq_hit, 7) - p0) / 1e-4
     centre = tuple(p0 + v / np.linalg.norm(v) * 0.13)
+    obj = ContactObject("upper_arm", "box", [0.06] * 3, lambda t: centre, stiffness=30e3,
+                        damping=2 * 0.2 * math.sqrt(30e3 * 3.0), mass=3.0, max_force=2000.0)
+    det = Detector("det", 7, threshold=np.array([4.0, 6.0, 4.0, 4.0, 2.0, 2.0, 1.0]), debounce=3)
+    return {"objects": [obj], "trajectory": traj, "detector": det}
+
+
+def test_the_reaction_stepped_and_whole_run_agree(tmp_path):
+    rec = ["plant.q", "plant.stop", "plant.r_detect"]
+    out = {}
+    for defer in (True, False):
+        m, _ = S.build("t", tmp_path, backend="compiled", **_human_setup(tmp_path))
+        out[defer] = m.run(2.7, record=rec, progress=False, defer=defer)
+    assert out[True]["plant.stop"][-1] == 1  # it stopped inside the horizon
+    for key in rec:
+        np.testing.assert_allclose(out[False][key], out[True][key], rtol=0, atol=1e-12, err_msg=key)
+
+
+def test_the_reaction_in_the_compiled_loop_equals_the_stepped_one(tmp_path):
+    """panda-human's upper-arm impact (the robot holds once NSOMO's residual crosses a fixed threshold three samples
+    in a row): the compiled loop with the detection chain inside (PandaLoop.react) against the stepped blocks with
+    the detector's stop wired to the controller; and, inside the compiled run, its own decisions against the
+    detector block run after it on the recorded residual."""
+    rec = ["plant.q", "plant.f_contact", "det.stop", "det.link", "nsomo.tau_ext"]
     out = {}
     for backend in ("python", "compiled"):
-        obj = ContactObject("upper_arm", "box", [0.06] * 3, lambda t: centre, stiffness=30e3,
-                            damping=2 * 0.2 * math.sqrt(30e3 * 3.0), mass=3.0, max_force=2000.0)
-        det = Detector("det", 7, threshold=np.array([4.0, 6.0, 4.0, 4.0, 2.0, 2.0, 1.0]), debounce=3)
-        out[backend], _ = S.run_reacting("t", tmp_path, det, 4.0, record=["plant.q", "plant.f_contact"],
-                                         progress=False, backend=backend, objects=[obj], trajectory=traj)
+        m, _ = S.build("t", tmp_path, backend=backend, **_human_setup(tmp_path))
+        extra = ["plant.stop", "plant.link", "plant.r_detect"] if backend == "compiled" else []
+        out[backend] = m.run(4.0, record=rec + extra, progress=False)
     py, c = out["python"], out["compiled"]
     k = int(np.argmax(py["det.stop"] > 0))
     assert 2400 < k < 2600 and py["plant.f_contact"].max() > 10.0  # it hit, was detected, and held
-    np.testing.assert_array_equal(c["det.stop"], py["det.stop"])
-    np.testing.assert_array_equal(c["det.link"], py["det.link"])
+    assert np.abs(np.diff(py["plant.q"][k + 500:], axis=0)).max() < 1e-3  # held still, 0.5 s after the stop
+    for key in ("det.stop", "det.link"):
+        np.testing.assert_array_equal(c[key], py[key], err_msg=key)
+    np.testing.assert_array_equal(c["plant.stop"], c["det.stop"])  # inside the loop and after it
+    np.testing.assert_array_equal(c["plant.link"], c["det.link"])
+    np.testing.assert_allclose(c["plant.r_detect"], c["nsomo.tau_ext"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(c["plant.q"], py["plant.q"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(c["plant.f_contact"], py["plant.f_contact"], rtol=0, atol=1e-6)
-    assert np.abs(np.diff(py["plant.q"][k + 500:], axis=0)).max() < 1e-3  # held still, 0.5 s after the stop
+    np.testing.assert_allclose(c["nsomo.tau_ext"], py["nsomo.tau_ext"], rtol=0, atol=1e-6)

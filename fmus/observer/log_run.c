@@ -82,3 +82,51 @@ long nsomo_run_log(long N, long B, int observer, int discretization, int quadrat
     free(m);
     return 0;
 }
+
+/* One observer instance as an object, for a compiled loop that steps it with a plant (the Panda's loop reads these
+ * functions' addresses): created with its gains (8 rows of NJ, as nsomo_run_log takes one instance's), then per
+ * sample its residual from the inputs (the FMU's model_update_outputs; rho NULL for none) and the step to the next
+ * sample (model_do_step). The model's messages go to err, which must outlive the instance. */
+void *nsomo_observer_new(int observer, int discretization, int quadrature, int full_residual, const double *gains,
+                         char *err, long errlen) {
+    static const int rows[8] = {VR_GM_K, VR_SOMO_T, VR_SOMO_Q, VR_NSOMO_K, VR_NSOMO_K2, VR_NSOMO_MU,
+                                VR_NSOMO_ALPHA, VR_NSOMO_BETA};
+    native_log_to(err, errlen);
+    ModelInstance *m = calloc(1, sizeof *m);
+    if (!m) {
+        snprintf(err, (size_t)errlen, "out of memory");
+        return NULL;
+    }
+    for (int i = 0; i < N_REAL; ++i) m->r[i] = REAL_VARS[i].start;
+    for (int i = 0; i < N_INT; ++i) m->iv[i] = (int)INT_VARS[i].start;
+    for (int i = 0; i < N_BOOL; ++i) m->bv[i] = (int)BOOL_VARS[i].start;
+    m->iv[IX_OBSERVER] = observer;
+    m->iv[IX_DISCRETIZATION] = discretization;
+    m->iv[IX_QUADRATURE] = quadrature;
+    m->bv[BX_SOMO_FULL] = full_residual;
+    for (int g = 0; g < 8; ++g)
+        for (int i = 0; i < NJ; ++i) m->r[rows[g] + i] = gains[g * NJ + i];
+    if (model_exit_init(m) != fmi2OK) {
+        free(m);
+        return NULL;
+    }
+    return m;
+}
+
+int nsomo_observer_residual(void *instance, const double *tau, const double *p, const double *beta, const double *rho,
+                            double *out) {
+    ModelInstance *m = instance;
+    for (int i = 0; i < NJ; ++i) {
+        m->r[VR_TAU + i] = tau[i];
+        m->r[VR_P + i] = p[i];
+        m->r[VR_BETA + i] = beta[i];
+        m->r[VR_RHO + i] = rho ? rho[i] : 0.0;
+    }
+    if (model_update_outputs(m) != fmi2OK) return 1;
+    for (int i = 0; i < NJ; ++i) out[i] = m->r[VR_TAU_EXT + i];
+    return 0;
+}
+
+int nsomo_observer_advance(void *instance, double h) { return model_do_step(instance, 0.0, h) != fmi2OK; }
+
+void nsomo_observer_free(void *instance) { free(instance); }

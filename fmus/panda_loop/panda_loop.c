@@ -162,6 +162,18 @@ typedef struct {
     int o_shape[OMAX];      /* 0 sphere (o_size[0] the radius), 1 box (o_size the half extents) */
     double o_size[OMAX][3], o_start[OMAX][3];
     double o_mass[OMAX], o_stiffness[OMAX], o_damping[OMAX], o_friction[OMAX], o_max_force[OMAX];
+    /* the reaction (react = 1): the detection chain of the stepped loop, per sample, and the controller's hold */
+    int react;
+    double resolution[3][NMAX]; /* the sensor's quantisation of q, dq, tau (0: none); its noise comes per run */
+    CasadiFn terms_fn;          /* (q, dq) -> (p, beta) of the observer's model, CasADi's calling convention */
+    long t_sz_arg, t_sz_res, t_sz_iw, t_sz_w;
+    int rho_sigmoid;            /* 1: the observer's rho is the sigmoid of the measured velocity (rphi*) */
+    double rphi1[NMAX], rphi2[NMAX], rphi3[NMAX];
+    void *observer;             /* an observer instance (nsomo_observer_new) and its two functions */
+    int (*observer_residual)(void *, const double *, const double *, const double *, const double *, double *);
+    int (*observer_advance)(void *, double);
+    double threshold[NMAX];     /* the detector: |r| > threshold for `debounce` samples in a row raises a flag */
+    int debounce;
 } Config;
 
 typedef struct {
@@ -175,6 +187,12 @@ typedef struct {
     int o_body[OMAX], o_constraint[OMAX];
     double o_pivot[OMAX][3];
     double f_contact, contact_link;
+    const double **t_arg; /* the observer's model terms' work */
+    double **t_res;
+    long long *t_iw;
+    double *t_w;
+    int count[NMAX], flags[NMAX], stop, holding; /* the detector's state, the controller's latch */
+    double hold_q[NMAX], r[NMAX];
     const double **g_arg;
     double **g_res;
     long long *g_iw;
@@ -191,7 +209,7 @@ static void say(char *err, long errlen, const char *fmt, ...) {
     va_end(ap);
 }
 
-int nsomo_panda_width(int n) { return 5 * n + 2 + 3 + 3 + n + 3; }
+int nsomo_panda_width(int n) { return 5 * n + 2 + 3 + 3 + n + 3 + 2 + n; }
 
 long nsomo_panda_config_size(void) { return (long)sizeof(Config); }
 
@@ -337,6 +355,10 @@ void nsomo_panda_close(void *handle) {
     free(L->g_res);
     free(L->g_iw);
     free(L->g_w);
+    free(L->t_arg);
+    free(L->t_res);
+    free(L->t_iw);
+    free(L->t_w);
     free(L);
 }
 
@@ -359,6 +381,22 @@ void *nsomo_panda_open(const Config *c, const char *urdf, char *err, long errlen
     L->g_res = calloc((size_t)(c->g_sz_res > 1 ? c->g_sz_res : 1), sizeof *L->g_res);
     L->g_iw = calloc((size_t)(c->g_sz_iw > 1 ? c->g_sz_iw : 1), sizeof *L->g_iw);
     L->g_w = calloc((size_t)(c->g_sz_w > 1 ? c->g_sz_w : 1), sizeof *L->g_w);
+    if (c->react) {
+        if (!c->terms_fn || !c->observer || !c->observer_residual || !c->observer_advance || c->debounce < 1) {
+            say(err, errlen, "the reaction needs model terms, an observer and a debounce >= 1");
+            nsomo_panda_close(L);
+            return NULL;
+        }
+        L->t_arg = calloc((size_t)(c->t_sz_arg > 2 ? c->t_sz_arg : 2), sizeof *L->t_arg);
+        L->t_res = calloc((size_t)(c->t_sz_res > 2 ? c->t_sz_res : 2), sizeof *L->t_res);
+        L->t_iw = calloc((size_t)(c->t_sz_iw > 1 ? c->t_sz_iw : 1), sizeof *L->t_iw);
+        L->t_w = calloc((size_t)(c->t_sz_w > 1 ? c->t_sz_w : 1), sizeof *L->t_w);
+        if (!L->t_arg || !L->t_res || !L->t_iw || !L->t_w) {
+            say(err, errlen, "out of memory");
+            nsomo_panda_close(L);
+            return NULL;
+        }
+    }
     L->sm = b3ConnectPhysicsDirect();
     if (!L->g_arg || !L->g_res || !L->g_iw || !L->g_w || !L->sm) {
         say(err, errlen, L->sm ? "out of memory" : "could not start a Bullet physics server");
@@ -447,7 +485,16 @@ static int evaluate(Loop *L, const double *qd, const double *dqd, double *tau, d
     L->g_arg[0] = L->q;
     L->g_res[0] = tau;
     if (c->g_fn(L->g_arg, L->g_res, L->g_iw, L->g_w, 0)) return 1;
-    for (int i = 0; i < c->n; i++) tau[i] += c->kp[i] * (qd[i] - L->q[i]) + c->kd[i] * (dqd[i] - L->dq[i]);
+    if (c->react && L->stop && !L->holding) { /* the detector's stop (its decisions up to the last sample) */
+        L->holding = 1;
+        memcpy(L->hold_q, L->q, c->n * sizeof *L->q);
+    }
+    if (L->holding) { /* PDGravityController's "hold" reaction: the position latched at the first stop */
+        qd = L->hold_q;
+        dqd = NULL;
+    }
+    for (int i = 0; i < c->n; i++)
+        tau[i] += c->kp[i] * (qd[i] - L->q[i]) + c->kd[i] * ((dqd ? dqd[i] : 0.0) - L->dq[i]);
     F[0] = F[1] = F[2] = 0.0;
     if (!c->string) return 0;
     if (!L->s_ready) { /* the mass hangs at rest length + static stretch + the pull below the flange */
@@ -471,6 +518,50 @@ static int evaluate(Loop *L, const double *qd, const double *dqd, double *tau, d
     return 0;
 }
 
+/* x measured: quantised to the step where it has one (np.round: half to even, as nearbyint by default) */
+static double measure(double x, double step) { return step > 0 ? nearbyint(x / step) * step : x; }
+
+/* the stepped loop's detection chain at this sample: the sensor (noise rows e: q, dq, tau) on the arm's state and
+ * the controller's torque tau of this sample (the sensor measures the command, as build wires it), the observer's
+ * model terms and rho, its residual r */
+static int detect(Loop *L, const double *tau, const double *e, char *err, long errlen, long k) {
+    const Config *c = &L->c;
+    const int n = c->n;
+    double qm[NMAX], dqm[NMAX], taum[NMAX], p[NMAX], beta[NMAX], rho[NMAX];
+    for (int i = 0; i < n; i++) {
+        qm[i] = measure(L->q[i] + e[i], c->resolution[0][i]);
+        dqm[i] = measure(L->dq[i] + e[n + i], c->resolution[1][i]);
+        taum[i] = measure(tau[i] + e[2 * n + i], c->resolution[2][i]);
+        rho[i] = c->rho_sigmoid ? c->rphi1[i] / (1.0 + exp(-c->rphi2[i] * (dqm[i] + c->rphi3[i]))) -
+                                      c->rphi1[i] / (1.0 + exp(-c->rphi2[i] * c->rphi3[i]))
+                                : 0.0;
+    }
+    L->t_arg[0] = qm;
+    L->t_arg[1] = dqm;
+    L->t_res[0] = p;
+    L->t_res[1] = beta;
+    if (c->terms_fn(L->t_arg, L->t_res, L->t_iw, L->t_w, 0)) {
+        say(err, errlen, "the observer's model terms failed at step %ld", k);
+        return 1;
+    }
+    if (c->observer_residual(c->observer, taum, p, beta, c->rho_sigmoid ? rho : NULL, L->r)) {
+        if (!err[0]) say(err, errlen, "the observer refused its inputs at step %ld", k);
+        return 1;
+    }
+    return 0;
+}
+
+/* the detector's decision on this sample's residual (shown at the next), and the observer's step */
+static int detect_step(Loop *L, double h) {
+    const Config *c = &L->c;
+    for (int i = 0; i < c->n; i++) {
+        L->count[i] = fabs(L->r[i]) > c->threshold[i] ? L->count[i] + 1 : 0;
+        L->flags[i] = L->count[i] >= c->debounce;
+        if (L->flags[i]) L->stop = 1;
+    }
+    return c->observer_advance(c->observer, h);
+}
+
 static void write_row(const Loop *L, const double *tau, const double *F, double *row) {
     const int n = L->c.n;
     memcpy(row, L->q, n * sizeof *row);
@@ -484,17 +575,27 @@ static void write_row(const Loop *L, const double *tau, const double *F, double 
     memcpy(row + 5 * n + 5, L->fvel, 3 * sizeof *row);
     memcpy(row + 5 * n + 8, tau, n * sizeof *row);
     memcpy(row + 6 * n + 8, F, 3 * sizeof *row);
+    int link = 0; /* eq. (50): the highest flagged joint */
+    for (int i = 0; i < n; i++)
+        if (L->flags[i]) link = i + 1;
+    row[6 * n + 11] = L->stop;
+    row[6 * n + 12] = link;
+    memcpy(row + 6 * n + 13, L->r, n * sizeof *row);
 }
 
 /* n_steps steps from the current state over the points t[0..n_steps] (s); qd, dqd: (n_steps + 1, n) reference
  * rows; pivots: (n_steps, n_objects, 3), each object's position at t[k + 1] for step k (NULL without objects);
  * out: (n_steps + 1, width) rows, row 0 the current point. Returns 0 or 1 + the failed step. */
 long nsomo_panda_run(void *handle, long n_steps, const double *t, const double *qd, const double *dqd,
-                     const double *pivots, double *out, char *err, long errlen) {
+                     const double *pivots, const double *noise, double *out, char *err, long errlen) {
     Loop *L = handle;
     const Config *c = &L->c;
     const int n = c->n, width = nsomo_panda_width(n);
     double tau[NMAX], F[3];
+    if (c->react && !noise) {
+        say(err, errlen, "the reaction needs the sensor's noise");
+        return 1;
+    }
     for (long k = 0;; k++) {
         if (evaluate(L, qd + k * n, dqd + k * n, tau, F)) {
             say(err, errlen, "the gravity function failed at step %ld", k);
@@ -506,6 +607,7 @@ long nsomo_panda_run(void *handle, long n_steps, const double *t, const double *
                     i + 1, k, t[k]);
                 return k + 1;
             }
+        if (c->react && detect(L, tau, noise + k * 3 * n, err, errlen, k)) return k + 1;
         write_row(L, tau, F, out + k * width);
         if (k == n_steps) return 0;
         double ext[NMAX] = {0};
@@ -562,6 +664,10 @@ long nsomo_panda_run(void *handle, long n_steps, const double *t, const double *
         memcpy(L->tau_meas, tau, n * sizeof *tau);
         memcpy(L->tau_link, link, n * sizeof *link);
         memcpy(L->tau_ext, ext, n * sizeof *ext);
+        if (c->react && detect_step(L, t[k + 1] - t[k])) {
+            if (!err[0]) say(err, errlen, "the observer refused its step at step %ld", k);
+            return k + 1;
+        }
         if (c->string) {
             const double h = t[k + 1] - t[k];
             for (int r = 0; r < 3; r++) {

@@ -28,7 +28,8 @@ from .build import _compiler
 from .cache import DISCRETIZATION_NUMBER, OBSERVER_NUMBER, QUADRATURE_NUMBER, _cache_dir
 from .spec import c_header, observer_spec
 
-__all__ = ["available", "load", "run_log", "GAIN_ROWS", "build_library", "load_plant", "PlantStepper"]
+__all__ = ["available", "load", "run_log", "GAIN_ROWS", "build_library", "load_plant", "PlantStepper",
+           "ObserverInstance"]
 
 #: the per-instance gain rows the library takes, in its order
 GAIN_ROWS = (("GM", "K"), ("SOMO", "T"), ("SOMO", "Q"), ("NSOMO", "k"), ("NSOMO", "k2"), ("NSOMO", "mu"),
@@ -90,7 +91,37 @@ def load(n: int) -> ctypes.CDLL:
                                   ctypes.POINTER(ctypes.c_int), d, d, d, d, d, ctypes.c_char_p, ctypes.c_long]
     if lib.nsomo_log_joints() != n:
         raise RuntimeError(f"{path} was built for {lib.nsomo_log_joints()} joints, not {n}")
+    lib.nsomo_observer_new.restype = ctypes.c_void_p
+    lib.nsomo_observer_new.argtypes = [ctypes.c_int] * 4 + [d, ctypes.c_char_p, ctypes.c_long]
+    lib.nsomo_observer_free.argtypes = [ctypes.c_void_p]
     return lib
+
+
+class ObserverInstance:
+    """One observer's C update (the FMU's ``model.c``) as an object for a compiled loop to step: ``address``,
+    ``residual`` and ``advance`` are the instance and its two functions' addresses (``log_run.c``), kept valid
+    while this object lives."""
+
+    def __init__(self, params, n: int):
+        lib = self._lib = load(n)
+        gains = np.zeros((8, n))
+        for row, (kind, name) in enumerate(GAIN_ROWS):
+            if params.name == kind:
+                gains[row] = np.broadcast_to(np.asarray(getattr(params, name), float), (n,))
+        self.err = ctypes.create_string_buffer(512)  # the model's messages, for as long as the instance lives
+        full = int(getattr(params, "residual", "sigma") == "full")
+        kinds = (OBSERVER_NUMBER[params.name], DISCRETIZATION_NUMBER[params.discretization],
+                 QUADRATURE_NUMBER[params.quadrature], full)
+        self.address = lib.nsomo_observer_new(*kinds, _ptr(gains), self.err, len(self.err))
+        if not self.address:
+            raise ValueError(f"{params.name} (C): {self.err.value.decode(errors='replace')}")
+        self.residual = ctypes.cast(lib.nsomo_observer_residual, ctypes.c_void_p).value
+        self.advance = ctypes.cast(lib.nsomo_observer_advance, ctypes.c_void_p).value
+
+    def __del__(self):
+        if getattr(self, "address", None):
+            self._lib.nsomo_observer_free(self.address)
+            self.address = None
 
 
 def _ptr(a):

@@ -13,8 +13,8 @@ controller's gravity ``g(q)`` is CasADi's generated code for the controller's UR
 is a second implementation of what the Python plant gets from Pinocchio.
 
 Contact objects (:class:`~plants.panda.plant.ContactObject`) are built and moved as the Python plant does, and
-each step's contact points are read back for ``f_contact``, ``contact_link`` and the ground truth. The controller's
-``stop`` input (a reaction) is not wired in: the loop has no inputs.
+each step's contact points are read back for ``f_contact``, ``contact_link`` and the ground truth. The loop has no
+inputs; a reaction to a detector (the controller's ``stop``) is closed inside it: :meth:`PandaLoop.react`.
 
 Equal to the stepped blocks (``tests/test_panda_loop.py``): the same commands reach the same Bullet, so the
 joint trajectories differ only through the round-off between CasADi's and Pinocchio's ``g(q)`` and NumPy's and
@@ -31,7 +31,7 @@ from functools import cache
 import numpy as np
 
 from nsomo_cosim.block import Block
-from nsomo_cosim.blocks import PDGravityController
+from nsomo_cosim.blocks import Detector, PDGravityController, Sensor
 from nsomo_cosim.friction import Sigmoid
 
 from .bottle import BottleSpring
@@ -55,7 +55,12 @@ class _Config(ctypes.Structure):
                 ("g_sz_iw", ctypes.c_long), ("g_sz_w", ctypes.c_long), ("n_objects", _I), ("o_shape", _I * OMAX),
                 ("o_size", (_D * 3) * OMAX), ("o_start", (_D * 3) * OMAX), ("o_mass", _D * OMAX),
                 ("o_stiffness", _D * OMAX), ("o_damping", _D * OMAX), ("o_friction", _D * OMAX),
-                ("o_max_force", _D * OMAX)]
+                ("o_max_force", _D * OMAX), ("react", _I), ("resolution", (_D * NMAX) * 3),
+                ("terms_fn", ctypes.c_void_p), ("t_sz_arg", ctypes.c_long), ("t_sz_res", ctypes.c_long),
+                ("t_sz_iw", ctypes.c_long), ("t_sz_w", ctypes.c_long), ("rho_sigmoid", _I), ("rphi1", _D * NMAX),
+                ("rphi2", _D * NMAX), ("rphi3", _D * NMAX), ("observer", ctypes.c_void_p),
+                ("observer_residual", ctypes.c_void_p), ("observer_advance", ctypes.c_void_p),
+                ("threshold", _D * NMAX), ("debounce", _I)]
 
 
 @cache
@@ -72,7 +77,7 @@ def _library() -> ctypes.CDLL:
     lib.nsomo_panda_bind.argtypes, lib.nsomo_panda_bind.restype = [c, c, ctypes.c_long], ctypes.c_int
     lib.nsomo_panda_open.argtypes = [ctypes.POINTER(_Config), c, c, ctypes.c_long]
     lib.nsomo_panda_open.restype = ctypes.c_void_p
-    lib.nsomo_panda_run.argtypes = [ctypes.c_void_p, ctypes.c_long, d, d, d, d, d, c, ctypes.c_long]
+    lib.nsomo_panda_run.argtypes = [ctypes.c_void_p, ctypes.c_long, d, d, d, d, d, d, c, ctypes.c_long]
     lib.nsomo_panda_run.restype = ctypes.c_long
     lib.nsomo_panda_close.argtypes = [ctypes.c_void_p]
     lib.nsomo_panda_physics_s.argtypes, lib.nsomo_panda_physics_s.restype = [ctypes.c_void_p], ctypes.c_double
@@ -135,7 +140,7 @@ class PandaLoop(Block):
     """
 
     inputs = ()
-    outputs = PandaPlant.outputs + ("tau", "f_ext")
+    outputs = PandaPlant.outputs + ("tau", "f_ext", "stop", "link", "r_detect")
 
     def __init__(self, name, plant: PandaPlant, controller: PDGravityController, string: BottleSpring | None = None):
         super().__init__(name)
@@ -156,7 +161,7 @@ class PandaLoop(Block):
         self.plant, self.controller, self.string = plant, controller, string
         self._info = self._joint_table(plant.urdf)  # once: the world is rebuilt from it at every setup
         self.h = plant.h
-        self._hold = None
+        self._react = None
         self._handle = None
         self.physics_s, self.steps = 0.0, 0
 
@@ -213,6 +218,29 @@ class PandaLoop(Block):
             c.o_mass[o], c.o_stiffness[o], c.o_damping[o] = obj.mass, obj.stiffness, obj.damping
             c.o_friction[o], c.o_max_force[o] = obj.lateral_friction, obj.max_force
         self._gravity = compiled_gravity(*key_gravity(ctrl.model))  # the library stays loaded with the block
+        if self._react is not None:
+            from nsomo_cosim.compiled_terms import compiled_terms_one
+            from nsomo_cosim.fmu.native import ObserverInstance
+
+            sensor, model, observer, friction, detector = self._react
+            c.react = 1
+            for i, row in enumerate(sensor.resolutions):
+                c.resolution[i][:n] = row
+            self._terms = compiled_terms_one(*model.codegen_key)
+            c.terms_fn = self._terms[1]
+            c.t_sz_arg, c.t_sz_res, c.t_sz_iw, c.t_sz_w = self._terms[2]
+            c.rho_sigmoid = friction is not None
+            if friction is not None:
+                for k in ("phi1", "phi2", "phi3"):
+                    getattr(c, "r" + k)[:n] = np.broadcast_to(getattr(friction, k), (n,))
+            self._observer = ObserverInstance(observer.params, n)  # a fresh state for every run
+            c.observer, c.observer_residual, c.observer_advance = (self._observer.address, self._observer.residual,
+                                                                   self._observer.advance)
+            c.threshold[:n] = detector.threshold
+            c.debounce = detector.debounce
+            self._noise = sensor.noise_stream()
+            self._bounds = sensor.bounds
+            self._e_now = None  # the current point's noise (drawn with it)
         c.g_fn = self._gravity[1]
         c.g_sz_arg, c.g_sz_res, c.g_sz_iw, c.g_sz_w = self._gravity[2]
         return c
@@ -243,20 +271,33 @@ class PandaLoop(Block):
         except Exception:  # noqa: BLE001 - interpreter shutdown
             pass
 
-    def hold(self, t_from: float | None, q=None) -> None:
-        """From ``t_from`` (s) on, the controller holds ``q`` (rad): the reference ``(q, 0)``, what
-        :class:`~nsomo_cosim.blocks.PDGravityController`'s ``"hold"`` reaction does from the first ``stop`` sample
-        (``q`` = the arm's position there). ``None`` clears it. The loop has no ``stop`` input; a reacting run is
-        made by running once without the reaction, finding the first stop, and running again with ``hold``
-        from there (the two runs are identical up to it)."""
-        if t_from is None:
-            self._hold = None
-            return
-        q = np.asarray(q, float)
-        if not (isinstance(t_from, (int, float)) and np.isfinite(t_from) and q.shape == (7,) and np.isfinite(q).all()):
-            raise ValueError(f"{self.name}: hold needs a finite time (s) and 7 finite positions (rad), got {t_from!r}, "
-                             f"{q.shape}")
-        self._hold = (float(t_from), q.copy())
+    def react(self, sensor: Sensor, model, observer, friction, detector: Detector) -> PandaLoop:
+        """Close the reaction loop inside the compiled loop: at every sample the ``sensor`` (its noise and
+        quantisation), the ``model``'s terms ``p``, ``beta`` of the measured state (generated code), ``rho`` from the
+        ``friction`` model of the measured velocity (a Sigmoid, or None), the ``observer``'s residual (its C update)
+        and the ``detector``'s fixed thresholds and debounce; from its first stop the controller holds the position
+        it has there (``"hold"``), as the stepped blocks do with ``detector.stop`` wired to ``controller.stop``.
+        Outputs ``stop``, ``link`` (eq. 50) and ``r_detect`` (the residual it decided on). Returns the block."""
+        from nsomo_cosim.observers import OBSERVERS
+
+        if not isinstance(sensor, Sensor) or sensor.batch or sensor.n != 7:
+            raise TypeError("react needs the Sensor block of one 7-joint run")
+        if not isinstance(detector, Detector) or detector.tvdt is not None:
+            raise ValueError("the compiled reaction takes a Detector with fixed thresholds (a TVDT's acceleration "
+                             "filter is not compiled)")
+        if self.controller.reaction != "hold":
+            raise ValueError("the compiled reaction holds the position; the controller's reaction is "
+                             f"{self.controller.reaction!r}")
+        if type(observer).__name__ not in OBSERVERS:
+            raise TypeError(f"the observer must be one of the package's {', '.join(OBSERVERS)}, got "
+                            f"{type(observer).__name__}")
+        if friction is not None and type(friction) is not Sigmoid:
+            raise ValueError("the compiled reaction's rho takes a Sigmoid friction model, got "
+                             f"{type(friction).__name__}")
+        if getattr(model, "codegen_key", None) is None:
+            raise ValueError("the compiled reaction's model terms need a URDFModel without a payload")
+        self._react = (sensor, model, observer, friction, detector)
+        return self
 
     # -- running ----------------------------------------------------------------------------------
     def _run(self, t: np.ndarray) -> np.ndarray:
@@ -268,22 +309,26 @@ class PandaLoop(Block):
         if t.size > 1 and np.abs(np.diff(t) - self.h).max() > 1e-9:
             raise ValueError(f"{self.name}: the communication step {np.diff(t).max():g} s is not the plant's Bullet "
                              f"step {self.h:g} s")
-        qd, dqd = (np.array(a, float) for a in _sample(self.controller.trajectory, t))  # copies: writable
+        qd, dqd = (np.ascontiguousarray(a, float) for a in _sample(self.controller.trajectory, t))
         n = 7
         if qd.shape != (t.size, n) or dqd.shape != (t.size, n):
             raise ValueError(f"{self.name}: the trajectory gave q_d {qd.shape}, dq_d {dqd.shape} for {t.size} points")
-        if self._hold is not None:
-            held = t >= self._hold[0]
-            qd[held], dqd[held] = self._hold[1], 0.0
         objects = self.plant.objects
         pivots = np.empty((t.size - 1, len(objects), 3))  # each object's position at the end of each step
         for o, obj in enumerate(objects if t.size > 1 else ()):
             pivots[:, o] = _path(obj, t[:-1] + np.diff(t))  # t_k + h_k, as the master steps
-        out = np.empty((t.size, 6 * n + 11))
+        noise = None
+        if self._react is not None:  # the current point's draw (made with it), then one per new point
+            rows = [self._e_now] if self._e_now is not None else []
+            rows += [self._noise.next()[0] * self._bounds for _ in range(t.size - len(rows))]
+            noise = np.ascontiguousarray(rows)
+            self._e_now = noise[-1]
+        out = np.empty((t.size, 7 * n + 13))
         err = ctypes.create_string_buffer(400)
         d = ctypes.POINTER(ctypes.c_double)
-        rc = lib.nsomo_panda_run(self._handle, t.size - 1, *(a.ctypes.data_as(d) for a in (t, qd, dqd, pivots, out)),
-                                 err, len(err))
+        rc = lib.nsomo_panda_run(self._handle, t.size - 1, *(a.ctypes.data_as(d) for a in (t, qd, dqd, pivots)),
+                                 None if noise is None else noise.ctypes.data_as(d), out.ctypes.data_as(d), err,
+                                 len(err))
         self.physics_s, self.steps = lib.nsomo_panda_physics_s(self._handle), lib.nsomo_panda_steps(self._handle)
         if rc:
             raise ValueError(f"{self.name}: {err.value.decode()}")
@@ -295,7 +340,8 @@ class PandaLoop(Block):
         cols = {"q": (0, n), "dq": (n, 2 * n), "tau_meas": (2 * n, 3 * n), "tau_link": (3 * n, 4 * n),
                 "tau_ext": (4 * n, 5 * n), "f_contact": (5 * n, None), "contact_link": (5 * n + 1, None),
                 "flange_pos": (5 * n + 2, 5 * n + 5), "flange_vel": (5 * n + 5, 5 * n + 8),
-                "tau": (5 * n + 8, 6 * n + 8), "f_ext": (6 * n + 8, 6 * n + 11)}
+                "tau": (5 * n + 8, 6 * n + 8), "f_ext": (6 * n + 8, 6 * n + 11), "stop": (6 * n + 11, None),
+                "link": (6 * n + 12, None), "r_detect": (6 * n + 13, 7 * n + 13)}
         return {k: out[..., a] if b is None else out[..., a:b] for k, (a, b) in cols.items()}  # views: one copy held
 
     def _emit(self, row):
