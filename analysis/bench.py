@@ -30,7 +30,7 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
            "model_terms_us_per_sample": 5.0, "model_terms_ratio_to_pinocchio_cpp": 2.0,
            "panda_step_ratio_to_pybullet": 3.0, "panda_step_ratio_to_pybullet_in_run": 3.0,
            "panda_contact_ratio_to_pybullet_in_run": 3.0, "panda_contact_compiled_ratio_to_bullet_in_run": 3.0,
-           "offline_panda_log_wall_s": 3.0}
+           "panda_human_compiled_ratio_to_bullet_in_run": 3.0, "offline_panda_log_wall_s": 3.0}
 
 
 def _stats(samples, unit):
@@ -336,7 +336,36 @@ def bench_rtf(quick):
         res["panda_sine_compiled"] = bench_panda_compiled(quick, d, floors["pybullet_step_us"])
         res["panda_contact_scenarios"] = bench_panda_contact(quick, d)
         res["panda_contact_scenarios_compiled"] = bench_panda_contact(quick, d, backend="compiled")
+        res["panda_human"] = bench_panda_human(quick, d)
+        res["panda_human_compiled"] = bench_panda_human(quick, d, backend="compiled")
     return res
+
+
+def bench_panda_human(quick, folder, backend="python"):
+    """panda-human as ``nsomo-cosim run`` builds it: each body part's 6-s run (``quick``: the upper arm's, 3 s), the
+    robot stopping on NSOMO's detection (with the Python blocks the whole detection chain is stepped, as its stop
+    feeds the controller; the compiled loop runs it inside), against the run's own Bullet step."""
+    from nsomo_cosim.robot_model import URDFModel
+
+    from .panda_scenarios import BODY, REC, CircleTrajectory, build, human_setup, panda_urdfs
+
+    tf = 3.0 if quick else 6.0
+    traj = CircleTrajectory(1.5)
+    model = URDFModel(panda_urdfs(folder)[1])
+    out = {}
+    for part in list(BODY)[:1] if quick else BODY:
+        obj, det = human_setup(part, model, traj)
+        m, _ = build("panda-human", folder, objects=[obj], trajectory=traj, detector=det, backend=backend)
+        t0 = time.perf_counter()
+        r = m.run(tf, record=REC + ["det.stop"], progress=False)
+        wall = time.perf_counter() - t0
+        plant = m.blocks["plant"]
+        per, own = wall / plant.steps * 1e6, plant.physics_s / plant.steps * 1e6
+        out[part] = {"us_per_step": per, "pybullet_step_in_run_us": own, "ratio_in_run": per / own,
+                     "stopped": bool(r["det.stop"][-1] > 0), "plant_block": type(plant).__name__}
+    out["worst_ratio_in_run"] = max(v["ratio_in_run"] for v in out.values())
+    out["t_final_s"] = tf
+    return out
 
 
 def bench_panda_compiled(quick, folder, pybullet_step_us):
@@ -564,6 +593,8 @@ def run_bench(out, quick=False):
                     "worst_ratio_in_run", float("nan")),
                 "panda_contact_compiled_ratio_to_bullet_in_run": result["rtf"].get(
                     "panda_contact_scenarios_compiled", {}).get("worst_ratio_in_run", float("nan")),
+                "panda_human_compiled_ratio_to_bullet_in_run": result["rtf"].get(
+                    "panda_human_compiled", {}).get("worst_ratio_in_run", float("nan")),
                 "offline_panda_log_wall_s": get("offline_panda_log", "wall_s")}
     lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
                        "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",
@@ -571,7 +602,7 @@ def run_bench(out, quick=False):
                        "model_terms_us_per_sample", "model_terms_ratio_to_pinocchio_cpp",
                        "panda_step_ratio_to_pybullet", "panda_step_ratio_to_pybullet_in_run",
                        "panda_contact_ratio_to_pybullet_in_run", "panda_contact_compiled_ratio_to_bullet_in_run",
-                       "offline_panda_log_wall_s"}
+                       "panda_human_compiled_ratio_to_bullet_in_run", "offline_panda_log_wall_s"}
     result["targets"] = {k: {"target": TARGETS[k], "measured": v,
                              "met": bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
                              "ratio_measured_to_target": v / TARGETS[k]} for k, v in measured.items()}

@@ -421,6 +421,20 @@ def run_panda(name, out_dir, t_final=None, progress=None, backend="python"):
     return out, "\n".join(rows) + "\n"
 
 
+def human_setup(part: str, model: URDFModel, traj):
+    """panda-human's body part ``part`` (:data:`BODY`) and detector: the part stands still where the moving flange
+    will be at 3 s, 0.13 m along its motion (a box of its effective mass and stiffness, damping ratio 0.2), and the
+    robot runs into it; NSOMO's residual against fixed thresholds, three samples in a row."""
+    mass, k = BODY[part]
+    q_hit, dq_hit = traj(3.0)
+    p0 = _link_point(model, q_hit, 7)
+    v = (_link_point(model, q_hit + 1e-4 * dq_hit, 7) - p0) / 1e-4
+    centre = tuple(p0 + v / np.linalg.norm(v) * 0.13)
+    obj = ContactObject(part, "box", [0.06, 0.06, 0.06], lambda t: centre, stiffness=k,
+                        damping=2 * 0.2 * math.sqrt(k * mass), mass=mass, max_force=2000.0)
+    return obj, Detector("det", 7, threshold=np.array([4.0, 6.0, 4.0, 4.0, 2.0, 2.0, 1.0]), debounce=3)
+
+
 def _run_human(out_dir, progress, backend="python"):
     limits = json.loads(data_path("iso_ts_15066_limits.json").read_text())
     wall0 = time.perf_counter()
@@ -428,16 +442,7 @@ def _run_human(out_dir, progress, backend="python"):
     model = URDFModel(panda_urdfs(out_dir)[1])
     results = {}
     for i, (part, (mass, k)) in enumerate(BODY.items()):
-        # the body part stands still where the moving flange will be at t_hit, the robot runs into it
-        t_hit = 3.0
-        q_hit, dq_hit = traj(t_hit)
-        p0 = _link_point(model, q_hit, 7)
-        v = (_link_point(model, q_hit + 1e-4 * dq_hit, 7) - p0) / 1e-4
-        u = v / np.linalg.norm(v)
-        centre = tuple(p0 + u * 0.13)
-        obj = ContactObject(part, "box", [0.06, 0.06, 0.06], (lambda c: (lambda t: c))(centre),
-                            stiffness=k, damping=2 * 0.2 * math.sqrt(k * mass), mass=mass, max_force=2000.0)
-        det = Detector("det", 7, threshold=np.array([4.0, 6.0, 4.0, 4.0, 2.0, 2.0, 1.0]), debounce=3)
+        obj, det = human_setup(part, model, traj)
         m, info = build("panda-human", out_dir, objects=[obj], trajectory=traj, detector=det, backend=backend)
         res = m.run(6.0, record=REC + ["det.stop", "det.link"], progress=progress)
         stop = res["det.stop"]

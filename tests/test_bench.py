@@ -86,3 +86,13 @@ def test_panda_compiled_benchmark_reports_its_own_floor(tmp_path):
     assert r["ratio_in_run"]["median"] == r["us_per_step"]["median"] / r["bullet_step_in_run_us"]["median"]
     assert r["ratio_to_pybullet_step"] == r["us_per_step"]["median"] / 10.0
     assert r["rtf"]["median"] == 1e3 / r["us_per_step"]["median"]
+
+
+@pytest.mark.parametrize("backend", ["python", "compiled"])
+def test_panda_human_benchmark_reports_its_own_floor(tmp_path, backend):
+    r = bench.bench_panda_human(quick=True, folder=tmp_path, backend=backend)
+    v = r["upper_arm"]
+    assert v["plant_block"] == {"python": "PandaPlant", "compiled": "PandaLoop"}[backend]
+    assert v["stopped"]  # the robot ran into the arm and stopped within the quick 3 s
+    assert v["us_per_step"] > v["pybullet_step_in_run_us"] > 0
+    assert v["ratio_in_run"] == v["us_per_step"] / v["pybullet_step_in_run_us"] == r["worst_ratio_in_run"]

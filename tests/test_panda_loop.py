@@ -183,20 +183,9 @@ def test_a_bad_object_path_is_named(tmp_path, backend):
 
 
 def _human_setup(tmp_path):
-    """panda-human's upper-arm impact: the circle at 1.5x, a 3 kg, 30 N/mm box where the flange will be at 3 s."""
-    import math
-
-    from nsomo_cosim.blocks import Detector
-
+    """panda-human's upper-arm impact (3 kg, 30 N/mm), as the scenario builds it."""
     traj = S.CircleTrajectory(1.5)
-    model = URDFModel(S.panda_urdfs(tmp_path)[1])
-    q_hit, dq_hit = traj(3.0)
-    p0 = S._link_point(model, q_hit, 7)
-    v = (S._link_point(model, q_hit + 1e-4 * dq_hit, 7) - p0) / 1e-4
-    centre = tuple(p0 + v / np.linalg.norm(v) * 0.13)
-    obj = ContactObject("upper_arm", "box", [0.06] * 3, lambda t: centre, stiffness=30e3,
-                        damping=2 * 0.2 * math.sqrt(30e3 * 3.0), mass=3.0, max_force=2000.0)
-    det = Detector("det", 7, threshold=np.array([4.0, 6.0, 4.0, 4.0, 2.0, 2.0, 1.0]), debounce=3)
+    obj, det = S.human_setup("upper_arm", URDFModel(S.panda_urdfs(tmp_path)[1]), traj)
     return {"objects": [obj], "trajectory": traj, "detector": det}
 
 
