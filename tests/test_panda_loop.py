@@ -134,8 +134,15 @@ def test_circle_sample_is_the_call_vectorised():
 def test_refuses_what_it_cannot_compile(tmp_path):
     from nsomo_cosim.blocks import Detector
 
-    with pytest.raises(ValueError, match="no reaction input"):
-        S.build("t", tmp_path, backend="compiled", detector=Detector("det", 7, threshold=np.ones(7)))
+    class _Envelope:  # a TVDT's stand-in: the compiled reaction takes fixed thresholds only
+        def envelope(self, q, dq, ddq):
+            return -np.ones(7), np.ones(7)
+
+    with pytest.raises(ValueError, match="takes a Detector with fixed thresholds"):
+        S.build("t", tmp_path, backend="compiled", detector=Detector("det", 7, tvdt=_Envelope()))
+    with pytest.raises(ValueError, match="observers have no NSOMO"):
+        S.build("t", tmp_path, backend="compiled", detector=Detector("det", 7, threshold=np.ones(7)),
+                observers={"GM": S.PAPER_TABLE1["GM"]})
     with pytest.raises(ValueError, match="backend 'python' or 'compiled'"):
         S.build("t", tmp_path, backend="fmu")
     m, _ = S.build("t", tmp_path)
@@ -145,6 +152,11 @@ def test_refuses_what_it_cannot_compile(tmp_path):
         PandaLoop("plant", plant, ctrl)
     with pytest.raises(TypeError, match="controller must be a PDGravityController"):
         PandaLoop("plant", plant, plant)
+    plant.friction = None
+    ctrl.reaction = "zero_gravity"
+    with pytest.raises(ValueError, match="holds the position; the controller's reaction is 'zero_gravity'"):
+        PandaLoop("plant", plant, ctrl).react(m.blocks["sensor"], ctrl.model, m.blocks["nsomo"].observer, None,
+                                               Detector("det", 7, threshold=np.ones(7)))
 
 
 def test_a_non_finite_reference_stops_with_the_step_named(tmp_path):
