@@ -181,7 +181,7 @@ typedef struct {
     Client sm;
     int body;
     double q[NMAX], dq[NMAX], origin[NMAX][3], z[NMAX][3], fpos[3], fvel[3];
-    double tau_meas[NMAX], tau_link[NMAX], tau_ext[NMAX], at_zero[NMAX];
+    double tau_meas[NMAX], tau_link[NMAX], tau_ext[NMAX], at_zero[NMAX], r_at_zero[NMAX];
     int s_ready;
     double s_x[3], s_v[3];
     int o_body[OMAX], o_constraint[OMAX];
@@ -470,8 +470,10 @@ void *nsomo_panda_open(const Config *c, const char *urdf, char *err, long errlen
                     goto fail;
                 }
     }
-    for (int i = 0; i < c->n; i++)
+    for (int i = 0; i < c->n; i++) {
         L->at_zero[i] = c->phi1[i] / (1.0 + exp(-c->phi2[i] * c->phi3[i]));
+        L->r_at_zero[i] = c->rphi1[i] / (1.0 + exp(-c->rphi2[i] * c->rphi3[i]));
+    }
     if (read_state(L, err, errlen)) goto fail;
     return L;
 fail:
@@ -518,6 +520,11 @@ static int evaluate(Loop *L, const double *qd, const double *dqd, double *tau, d
     return 0;
 }
 
+/* the Sigmoid friction model (nsomo_cosim.friction.Sigmoid, Gaz et al. 2019): zero at rest (at0: its value at 0) */
+static double sigmoid(double phi1, double phi2, double phi3, double at0, double v) {
+    return phi1 / (1.0 + exp(-phi2 * (v + phi3))) - at0;
+}
+
 /* x measured: quantised to the step where it has one (np.round: half to even, as nearbyint by default) */
 static double measure(double x, double step) { return step > 0 ? nearbyint(x / step) * step : x; }
 
@@ -532,9 +539,7 @@ static int detect(Loop *L, const double *tau, const double *e, char *err, long e
         qm[i] = measure(L->q[i] + e[i], c->resolution[0][i]);
         dqm[i] = measure(L->dq[i] + e[n + i], c->resolution[1][i]);
         taum[i] = measure(tau[i] + e[2 * n + i], c->resolution[2][i]);
-        rho[i] = c->rho_sigmoid ? c->rphi1[i] / (1.0 + exp(-c->rphi2[i] * (dqm[i] + c->rphi3[i]))) -
-                                      c->rphi1[i] / (1.0 + exp(-c->rphi2[i] * c->rphi3[i]))
-                                : 0.0;
+        rho[i] = c->rho_sigmoid ? sigmoid(c->rphi1[i], c->rphi2[i], c->rphi3[i], L->r_at_zero[i], dqm[i]) : 0.0;
     }
     L->t_arg[0] = qm;
     L->t_arg[1] = dqm;
@@ -627,8 +632,7 @@ long nsomo_panda_run(void *handle, long n_steps, const double *t, const double *
         double link[NMAX];
         for (int i = 0; i < n; i++) {
             double fr = c->viscous[i] * L->dq[i];
-            if (c->sigmoid)
-                fr += c->phi1[i] / (1.0 + exp(-c->phi2[i] * (L->dq[i] + c->phi3[i]))) - L->at_zero[i];
+            if (c->sigmoid) fr += sigmoid(c->phi1[i], c->phi2[i], c->phi3[i], L->at_zero[i], L->dq[i]);
             link[i] = tau[i] - fr;
         }
         cmd = b3JointControlCommandInit2(L->sm, L->body, CONTROL_MODE_TORQUE);
