@@ -11,6 +11,11 @@
  *
  * Per communication point t_k (the master's order: evaluate, record, step):
  *   controller   tau_k = g(q_k) + Kp (qd_k - q_k) + Kd (dqd_k - dq_k)     g: CasADi's code for the URDF
+ *                (with the reaction, from the detector's first stop on: qd = q at that sample, dqd = 0)
+ *   reaction     (react = 1) the sensor on (q_k, dq_k, tau_k) with this run's noise row and quantisation, the
+ *                observer's p, beta (CasADi's code), rho, its residual r_k (the FMU's update, through pointers);
+ *                after the step: |r_k| > threshold for `debounce` samples in a row flags a joint, which stops
+ *                the robot from t_{k+1} (a unit delay, as the Detector block decides); the observer advances
  *   string       F_k   = (k s + c (v_b - v_f).u [s > 0]) u,  u = (x_b - x_f)/|x_b - x_f|, s = max(|.| - L0, 0)
  *   plant        tau_link = tau_k - (viscous dq_k + phi1/(1+exp(-phi2 (dq_k+phi3))) - phi1/(1+exp(-phi2 phi3)))
  *                each contact object's holding constraint moved to its position at t_{k+1} (if it moves)
