@@ -18,12 +18,29 @@
 
 int nsomo_log_joints(void) { return NJ; }
 
+/* An instance from its start values, observer, discretisation, quadrature and residual kind, and its gains (8 rows of
+ * NJ: K, T, Q, k, k2, mu, alpha, beta), through the model's own initialisation. */
+static fmi2Status init_instance(ModelInstance *m, int observer, int discretization, int quadrature, int full_residual,
+                                const double *gains) {
+    static const int rows[8] = {VR_GM_K, VR_SOMO_T, VR_SOMO_Q, VR_NSOMO_K, VR_NSOMO_K2, VR_NSOMO_MU,
+                                VR_NSOMO_ALPHA, VR_NSOMO_BETA};
+    memset(m, 0, sizeof *m);
+    for (int i = 0; i < N_REAL; ++i) m->r[i] = REAL_VARS[i].start;
+    for (int i = 0; i < N_INT; ++i) m->iv[i] = (int)INT_VARS[i].start;
+    for (int i = 0; i < N_BOOL; ++i) m->bv[i] = (int)BOOL_VARS[i].start;
+    m->iv[IX_OBSERVER] = observer;
+    m->iv[IX_DISCRETIZATION] = discretization;
+    m->iv[IX_QUADRATURE] = quadrature;
+    m->bv[BX_SOMO_FULL] = full_residual;
+    for (int g = 0; g < 8; ++g)
+        for (int i = 0; i < NJ; ++i) m->r[rows[g] + i] = gains[g * NJ + i];
+    return model_exit_init(m);
+}
+
 long nsomo_run_log(long N, long B, int observer, int discretization, int quadrature, int full_residual,
                    const double *gains,
                    const double *h, const int *subs, const double *tau, const double *p, const double *beta,
                    const double *rho, double *out, char *err, long errlen) {
-    static const int rows[8] = {VR_GM_K, VR_SOMO_T, VR_SOMO_Q, VR_NSOMO_K, VR_NSOMO_K2, VR_NSOMO_MU,
-                                VR_NSOMO_ALPHA, VR_NSOMO_BETA};
     native_log_to(err, errlen);
     ModelInstance *m = malloc(sizeof *m);
     if (!m) {
@@ -31,17 +48,7 @@ long nsomo_run_log(long N, long B, int observer, int discretization, int quadrat
         return 1;
     }
     for (long b = 0; b < B; ++b) {
-        memset(m, 0, sizeof *m);
-        for (int i = 0; i < N_REAL; ++i) m->r[i] = REAL_VARS[i].start;
-        for (int i = 0; i < N_INT; ++i) m->iv[i] = (int)INT_VARS[i].start;
-        for (int i = 0; i < N_BOOL; ++i) m->bv[i] = (int)BOOL_VARS[i].start;
-        m->iv[IX_OBSERVER] = observer;
-        m->iv[IX_DISCRETIZATION] = discretization;
-        m->iv[IX_QUADRATURE] = quadrature;
-        m->bv[BX_SOMO_FULL] = full_residual;
-        for (int g = 0; g < 8; ++g)
-            for (int i = 0; i < NJ; ++i) m->r[rows[g] + i] = gains[(b * 8 + g) * NJ + i];
-        if (model_exit_init(m) != fmi2OK) {
+        if (init_instance(m, observer, discretization, quadrature, full_residual, gains + b * 8 * NJ) != fmi2OK) {
             free(m);
             return 1;
         }
@@ -89,24 +96,13 @@ long nsomo_run_log(long N, long B, int observer, int discretization, int quadrat
  * sample (model_do_step). The model's messages go to err, which must outlive the instance. */
 void *nsomo_observer_new(int observer, int discretization, int quadrature, int full_residual, const double *gains,
                          char *err, long errlen) {
-    static const int rows[8] = {VR_GM_K, VR_SOMO_T, VR_SOMO_Q, VR_NSOMO_K, VR_NSOMO_K2, VR_NSOMO_MU,
-                                VR_NSOMO_ALPHA, VR_NSOMO_BETA};
     native_log_to(err, errlen);
-    ModelInstance *m = calloc(1, sizeof *m);
+    ModelInstance *m = malloc(sizeof *m);
     if (!m) {
         snprintf(err, (size_t)errlen, "out of memory");
         return NULL;
     }
-    for (int i = 0; i < N_REAL; ++i) m->r[i] = REAL_VARS[i].start;
-    for (int i = 0; i < N_INT; ++i) m->iv[i] = (int)INT_VARS[i].start;
-    for (int i = 0; i < N_BOOL; ++i) m->bv[i] = (int)BOOL_VARS[i].start;
-    m->iv[IX_OBSERVER] = observer;
-    m->iv[IX_DISCRETIZATION] = discretization;
-    m->iv[IX_QUADRATURE] = quadrature;
-    m->bv[BX_SOMO_FULL] = full_residual;
-    for (int g = 0; g < 8; ++g)
-        for (int i = 0; i < NJ; ++i) m->r[rows[g] + i] = gains[g * NJ + i];
-    if (model_exit_init(m) != fmi2OK) {
+    if (init_instance(m, observer, discretization, quadrature, full_residual, gains) != fmi2OK) {
         free(m);
         return NULL;
     }

@@ -97,6 +97,23 @@ def load(n: int) -> ctypes.CDLL:
     return lib
 
 
+def _gains(params, batch: tuple, n: int) -> np.ndarray:
+    """The C update's gain rows (:data:`GAIN_ROWS`) of ``params`` for a batch, ``(B, 8, n)``: this observer's rows
+    broadcast to ``(*batch, n)``; the other observers' rows (zero) are never read by its update."""
+    B = int(np.prod(batch, dtype=int))
+    gains = np.zeros((B, 8, n))
+    for row, (kind, name) in enumerate(GAIN_ROWS):
+        if params.name == kind:
+            gains[:, row, :] = np.broadcast_to(np.asarray(getattr(params, name), float), (*batch, n)).reshape(B, n)
+    return gains
+
+
+def _kinds(params) -> tuple:
+    """The C update's observer, discretisation, quadrature and residual-kind numbers of ``params``."""
+    return (OBSERVER_NUMBER[params.name], DISCRETIZATION_NUMBER[params.discretization],
+            QUADRATURE_NUMBER[params.quadrature], int(getattr(params, "residual", "sigma") == "full"))
+
+
 class ObserverInstance:
     """One observer's C update (the FMU's ``model.c``) as an object for a compiled loop to step: ``address``,
     ``residual`` and ``advance`` are the instance and its two functions' addresses (``log_run.c``), kept valid
@@ -104,15 +121,9 @@ class ObserverInstance:
 
     def __init__(self, params, n: int):
         lib = self._lib = load(n)
-        gains = np.zeros((8, n))
-        for row, (kind, name) in enumerate(GAIN_ROWS):
-            if params.name == kind:
-                gains[row] = np.broadcast_to(np.asarray(getattr(params, name), float), (n,))
+        gains = _gains(params, (), n)[0]
         self.err = ctypes.create_string_buffer(512)  # the model's messages, for as long as the instance lives
-        full = int(getattr(params, "residual", "sigma") == "full")
-        kinds = (OBSERVER_NUMBER[params.name], DISCRETIZATION_NUMBER[params.discretization],
-                 QUADRATURE_NUMBER[params.quadrature], full)
-        self.address = lib.nsomo_observer_new(*kinds, _ptr(gains), self.err, len(self.err))
+        self.address = lib.nsomo_observer_new(*_kinds(params), _ptr(gains), self.err, len(self.err))
         if not self.address:
             raise ValueError(f"{params.name} (C): {self.err.value.decode(errors='replace')}")
         self.residual = ctypes.cast(lib.nsomo_observer_residual, ctypes.c_void_p).value
@@ -178,22 +189,16 @@ def run_log(params, dt, subs, tau, p, beta, rho=None) -> np.ndarray:
     batch = shape[1:-1]
     B = int(np.prod(batch, dtype=int))
     lib = load(n)
-    gains = np.zeros((B, 8, n))  # the other observers' rows are never read by this observer's update
-    for row, (kind, name) in enumerate(GAIN_ROWS):
-        if params.name == kind:
-            gains[:, row, :] = np.broadcast_to(np.asarray(getattr(params, name), float), (*batch, n)).reshape(B, n)
+    gains = _gains(params, batch, n)
     arrays = [np.ascontiguousarray(np.asarray(x, float).reshape(N, B, n)) for x in (tau, p, beta)]
     rho_arr = None if rho is None else np.ascontiguousarray(np.asarray(rho, float).reshape(N, B, n))
     dt = np.ascontiguousarray(dt, dtype=float)
     subs = np.ascontiguousarray(subs, dtype=np.intc)
     out = np.empty((N, B, n))
     err = ctypes.create_string_buffer(512)
-    full = int(getattr(params, "residual", "sigma") == "full")
-    rc = lib.nsomo_run_log(N, B, OBSERVER_NUMBER[params.name], DISCRETIZATION_NUMBER[params.discretization],
-                           QUADRATURE_NUMBER[params.quadrature], full,
-                           _ptr(gains), _ptr(dt), subs.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
-                           *(_ptr(a) for a in arrays), None if rho_arr is None else _ptr(rho_arr), _ptr(out), err,
-                           len(err))
+    rc = lib.nsomo_run_log(N, B, *_kinds(params), _ptr(gains), _ptr(dt),
+                           subs.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), *(_ptr(a) for a in arrays),
+                           None if rho_arr is None else _ptr(rho_arr), _ptr(out), err, len(err))
     if rc != 0:
         raise ValueError(f"{params.name} (C): {err.value.decode(errors='replace')} (at sample {rc - 1})")
     return out.reshape(shape)
