@@ -97,9 +97,11 @@ def test_a_subclass_is_not_run_as_the_compiled_update():
         run_observer(biased, t, tau, p, beta, backend="c")
 
 
-def test_a_library_that_compiles_with_warnings_is_refused(tmp_path):
+def test_a_library_that_compiles_with_warnings_is_refused(tmp_path, monkeypatch):
     """build_library holds the C sources to the FMUs' rule (-Wall -Wextra, a warning is an error): every library
-    the package builds passes it (the tests build them all), and a source with a warning does not."""
+    the package builds passes it (the tests build them all), and a source with a warning does not. A cache of its
+    own, so no library cached by another run can stand in for the compile."""
+    monkeypatch.setenv("NSOMO_FMU_CACHE", str(tmp_path / "cache"))
     src = tmp_path / "warn.c"
     src.write_text("int nsomo_warn(void) { int unused_variable; return 0; }\n")
     with pytest.raises(RuntimeError, match=r"gave warnings \(treated as errors\):(?s:.*)unused_variable"):
