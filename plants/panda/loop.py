@@ -159,7 +159,7 @@ class PandaLoop(Block):
             raise ValueError("PandaLoop's controller needs a URDFModel without a payload (its g(q) is generated "
                              "from the URDF)")
         self.plant, self.controller, self.string = plant, controller, string
-        self._info = self._joint_table(plant.urdf)  # once: the world is rebuilt from it at every setup
+        self._joints = self._joint_table(plant.urdf)  # once: the world is rebuilt from it at every setup
         self.h = plant.h
         self._react = None
         self._handle = None
@@ -167,36 +167,35 @@ class PandaLoop(Block):
 
     # -- the configuration ------------------------------------------------------------------------
     @staticmethod
-    def _joint_table(urdf: str) -> list:
-        """PyBullet's ``getJointInfo`` of every joint of the URDF (its joint and velocity indices, names)."""
+    def _joint_table(urdf: str) -> tuple:
+        """``(number of joints, [(joint index, velocity index, axis in the child frame)] of the revolute joints)``, as
+        PyBullet numbers them (``getJointInfo``) and the URDF gives the axes."""
         import pybullet as pb
 
         cid = pb.connect(pb.DIRECT)
         try:
             body = pb.loadURDF(urdf, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
             nj = pb.getNumJoints(body, physicsClientId=cid)
-            return [pb.getJointInfo(body, j, physicsClientId=cid) for j in range(nj)]
+            info = [pb.getJointInfo(body, j, physicsClientId=cid) for j in range(nj)]
         finally:
             pb.disconnect(physicsClientId=cid)
+        rev = [i for i in info if i[2] == pb.JOINT_REVOLUTE]
+        if len(rev) != 7:
+            raise ValueError(f"PyBullet found {len(rev)} revolute joints in {urdf}, expected 7")
+        axes = _urdf_axes(urdf, [i[1].decode() for i in rev])
+        return nj, [(i[0], i[4], a) for i, a in zip(rev, axes, strict=True)]
 
     def _config(self) -> _Config:
-        import pybullet as pb
-
         from nsomo_cosim.compiled_terms import compiled_gravity
 
         plant, ctrl, s = self.plant, self.controller, self.string
-        info = self._info
-        nj = len(info)
-        rev = [i for i in info if i[2] == pb.JOINT_REVOLUTE]
-        n = len(rev)
-        if n != 7:
-            raise ValueError(f"PyBullet found {n} revolute joints in {plant.urdf}, expected 7")
+        nj, joints = self._joints
+        n = len(joints)
         c = _Config()
         c.n, c.flange = n, nj - 1
-        axes = _urdf_axes(plant.urdf, [i[1].decode() for i in rev])
-        for k, i in enumerate(rev):
-            c.joints[k], c.dofs[k] = i[0], i[4]
-            c.axis[k][:] = axes[k]
+        for k, (joint, dof, axis) in enumerate(joints):
+            c.joints[k], c.dofs[k] = joint, dof
+            c.axis[k][:] = axis
         c.q0[:n] = plant.q0
         c.h, c.solver_iterations, c.gravity = plant.h, plant.solver_iterations, 9.81
         c.kp[:n] = np.broadcast_to(ctrl.Kp, (n,))
