@@ -159,7 +159,7 @@ def observer_spec(n: int) -> ModelSpec:
                      description="indicator eq. (49)"))
     return ModelSpec("nsomo_observer", f"GM/SOMO/NSOMO momentum observer with TVDT detection, {n} joints", n, v,
                      n_state=4 * n + 4,
-                     sources=("common/fmi2_glue.c", "observer/model.c"))
+                     sources=("fmi2_glue.c", "model.c"))
 
 
 def plant2dof_spec() -> ModelSpec:
@@ -201,7 +201,7 @@ def plant2dof_spec() -> ModelSpec:
     v.append(Var("controller.enabled", "Boolean", "parameter", start=0, group="CTRL_ENABLED",
                  description="add the built-in PD + gravity command (held over the step) to the input tau"))
     return ModelSpec("nsomo_plant2dof", "2-DOF arm of eqs. (51)-(52), RK4 with substeps", n, v, n_state=4 + 2 + 2,
-                     sources=("common/fmi2_glue.c", "plant2dof/model.c"))
+                     sources=("fmi2_glue.c", "model.c"))
 
 
 #: units of the Modelica models' variables, by name (as the observer FMU's)
@@ -234,7 +234,7 @@ def modelica_spec(parts: dict) -> ModelSpec:
     nx = sum(sz for _, sz in parts["states"])
     return ModelSpec(f"nsomo_mo_{name.lower()}", f"NsomoCosim.{name} from the Modelica source (pymoca, CasADi C code)",
                      n, v, n_state=2 * nx + 1,
-                     sources=("common/fmi2_glue.c", "modelica/model.c", "modelica/model_gen.c"))
+                     sources=("fmi2_glue.c", "model.c", "model_gen.c"))
 
 
 def modelica_map_header(spec: ModelSpec, parts: dict) -> str:
