@@ -25,7 +25,8 @@ from nsomo_cosim.fmu.cache import cached_fmu, observer_parameters
 from nsomo_cosim.fmu.engine import run_system, scalar_parameters, xml_value
 from nsomo_cosim.observers import OBSERVERS, PAPER_TABLE1
 
-__all__ = ["SYSTEM", "write_system", "run_libcosim", "run_master", "run_compiled", "osp_xml", "collect_observers"]
+__all__ = ["SYSTEM", "write_system", "require_libcosim", "run_libcosim", "run_master", "run_compiled", "osp_xml",
+           "collect_observers"]
 
 H = 1e-3
 N = 2
@@ -75,9 +76,20 @@ def write_system(folder, system: dict = SYSTEM) -> Path:
     return path
 
 
+def require_libcosim() -> None:
+    """Refuse, in one line naming the extra to install, a command that runs libcosim where libcosimpy is absent
+    (it is an optional dependency: ``pip install 'nsomo-cosim[libcosim]'``)."""
+    try:
+        import libcosimpy  # noqa: F401
+    except ImportError:
+        raise RuntimeError("this command runs libcosim, which is not installed: pip install 'nsomo-cosim[libcosim]' "
+                           "(or pip install libcosimpy)") from None
+
+
 def run_libcosim(folder, t_final: float) -> dict:
     """Run the system with libcosim; returns ``{"t": (K,), "gm": (K, n), ...}`` where row k is
     the observers' output after the step from ``t_k`` (their ``r_k``), ``k = 0 .. K-1``."""
+    require_libcosim()
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 

@@ -3,8 +3,21 @@
 ``nsomo-cosim ssp build paper-2dof --out paper-2dof.ssp`` writes a zip with ``SystemStructure.ssd`` and the FMUs
 under ``resources/``: the 2-DOF plant FMU with its built-in PD + gravity controller and the Section 5
 disturbance, feeding the GM, SOMO and NSOMO observer FMUs (the system of :mod:`analysis.osp`, from the same
-description: ``osp.SYSTEM``). Parameter values are inline parameter sets (SSV) bound to each component.
-``nsomo-cosim ssp run FILE.ssp`` runs it in libcosim and in this project's master and compares.
+description: ``osp.SYSTEM``). ``nsomo-cosim ssp run FILE.ssp`` runs it in libcosim and in this project's master and
+compares.
+
+Parameter values, so that SSP tools run the same system:
+
+- each component binds an inline parameter set (SSV), and every component's set carries **the same name**, the
+  system's (``paper-2dof``). SSP 1.0 lets a component hold several named sets; tools that select one by name
+  apply, in every component, the set of that name. libcosim applies the inline sets as they are; Ecos applies
+  the sets named at ``init(parameter_set="paper-2dof")`` (and none without a name);
+- fmpy's ``simulate_ssp`` applies no binding of the SSD, only the one parameter set its caller passes, whose
+  names carry the component path (``nsomo.observer``). The package ships that set as
+  ``resources/paper-2dof.ssv``: ``simulate_ssp(path, ..., parameter_set=read_ssv(path, "resources/paper-2dof.ssv"))``.
+  fmpy sets a Boolean from the SSV's text with ``value != 0.0``, which is true for ``"false"`` too, so that file
+  holds only the values that differ from the FMU's own start values, and a false Boolean that differs from a
+  true start value is refused when the package is written.
 """
 
 from __future__ import annotations
@@ -28,11 +41,47 @@ from nsomo_cosim.results import result_folder
 from . import osp
 from ._options import add_out_options
 
-__all__ = ["ssd_xml", "write_ssp", "run_libcosim_ssp", "run_master_ssp", "SYSTEMS"]
+__all__ = ["ssd_xml", "ssv_xml", "write_ssp", "run_libcosim_ssp", "run_ecos_ssp", "run_fmpy_ssp", "run_master_ssp",
+           "SYSTEMS", "SSV"]
 
 #: the systems an SSP package can be built of
 SYSTEMS = {"paper-2dof": osp.SYSTEM}
 FMU_FILES = {"plant2dof.fmu": ("plant2dof", None), "observer.fmu": ("observer", osp.N)}
+
+
+def SSV(name: str) -> str:
+    """The resource path of the system's flat parameter set (component-path names) inside the package."""
+    return f"resources/{name}.ssv"
+
+
+def _parameters(system: dict, folder: Path):
+    """Per component ``(name, model description, [(variable, value, FMI type), ...])``."""
+    from fmpy import read_model_description
+
+    for comp, (src, params) in system["simulators"].items():
+        md = read_model_description(str(folder / src))
+        yield comp, md, scalar_parameters(params, md)
+
+
+def ssv_xml(system: dict, folder: Path, name: str) -> str:
+    """``NAME.ssv`` (SSP 1.0 parameter values): every component's parameters that differ from the FMU's start
+    value, named ``component.variable``, for fmpy's ``simulate_ssp(..., parameter_set=...)``."""
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             '<ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"',
+             f'    version="1.0" name={quoteattr(name)}>', "  <ssv:Parameters>"]
+    for comp, md, params in _parameters(system, folder):
+        start = {v.name: v.start for v in md.modelVariables}
+        for var, x, typ in params:
+            default = start.get(var)
+            if default is not None and float({"true": 1, "false": 0}.get(str(default), default)) == x:
+                continue  # the FMU starts there anyway
+            if typ == "Boolean" and not x:
+                raise ValueError(f"{comp}.{var} = false differs from its start value; fmpy's simulate_ssp would set "
+                                 "it true (it compares the text with 0.0), so this system has no fmpy parameter set")
+            lines.append(f'    <ssv:Parameter name={quoteattr(f"{comp}.{var}")}><ssv:{typ} '
+                         f'value="{xml_value(x, typ)}"/></ssv:Parameter>')
+    lines += ["  </ssv:Parameters>", "</ssv:ParameterSet>", ""]
+    return "\n".join(lines)
 
 
 def ssd_xml(system: dict, folder: Path, name: str) -> str:
@@ -49,10 +98,8 @@ def ssd_xml(system: dict, folder: Path, name: str) -> str:
              '    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"',
              f'    version="1.0" name={quoteattr(name)} generationTool="nsomo-cosim">',
              f'  <ssd:System name={quoteattr(name)}>', "    <ssd:Elements>"]
-    from fmpy import read_model_description
-
-    for comp, (src, params) in system["simulators"].items():
-        md = read_model_description(str(folder / src))
+    for comp, md, params in _parameters(system, folder):
+        src = system["simulators"][comp][0]
         types = {v.name: (v.causality, v.type) for v in md.modelVariables}
         lines.append(f'      <ssd:Component name={quoteattr(comp)} type="application/x-fmu-sharedlibrary" '
                      f'source="resources/{src}">')
@@ -63,9 +110,9 @@ def ssd_xml(system: dict, folder: Path, name: str) -> str:
                          "</ssd:Connector>")
         lines += ["        </ssd:Connectors>", "        <ssd:ParameterBindings>", "          <ssd:ParameterBinding>",
                   "            <ssd:ParameterValues>",
-                  f'              <ssv:ParameterSet version="1.0" name={quoteattr(comp + "_parameters")}>',
+                  f'              <ssv:ParameterSet version="1.0" name={quoteattr(name)}>',  # one name: see above
                   "                <ssv:Parameters>"]
-        for var, x, typ in scalar_parameters(params, md):
+        for var, x, typ in params:
             lines.append(f'                  <ssv:Parameter name={quoteattr(var)}><ssv:{typ} '
                          f'value="{xml_value(x, typ)}"/></ssv:Parameter>')
         lines += ["                </ssv:Parameters>", "              </ssv:ParameterSet>",
@@ -91,11 +138,14 @@ def write_ssp(name: str, out, overwrite: bool = False) -> Path:
         for f, (kind, n) in FMU_FILES.items():
             shutil.copy(cached_fmu(kind, n) if n else cached_fmu(kind), res / f)
         ssd = ssd_xml(SYSTEMS[name], res, name)
-        def archive(name):
-            with zipfile.ZipFile(name, "w", zipfile.ZIP_DEFLATED) as z:
+        ssv = ssv_xml(SYSTEMS[name], res, name)
+
+        def archive(path):
+            with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
                 z.writestr("SystemStructure.ssd", ssd)
                 for f in sorted(res.iterdir()):
                     z.write(f, f"resources/{f.name}")
+                z.writestr(SSV(name), ssv)
 
         install_atomically(out, archive)
     return out
@@ -103,6 +153,7 @@ def write_ssp(name: str, out, overwrite: bool = False) -> Path:
 
 def run_libcosim_ssp(path, t_final: float) -> dict:
     """Run the package in libcosim (``CosimExecution.from_ssp_file``); the layout of :func:`osp.run_libcosim`."""
+    osp.require_libcosim()
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 
@@ -110,6 +161,51 @@ def run_libcosim_ssp(path, t_final: float) -> dict:
     with extracted(path) as tmp:
         ex = CosimExecution.from_ssp_file(ssp_path=str(tmp), step_size=int(round(osp.H * 1e9)))  # integer ns
         return osp.collect_observers(ex, tmp / "resources" / "observer.fmu", t_final)
+
+
+def run_ecos_ssp(path, t_final: float, name: str = "paper-2dof") -> dict:
+    """Run the package in Ecos (``ecospy``), selecting the parameter set ``name`` at ``init``; the layout of
+    :func:`osp.run_libcosim` (row k: the observers' ``tau_ext`` after the step from ``t_k``).
+
+    Ecos's fixed-step algorithm hands the plant's outputs after its step to the observers of the same step
+    (the plant is stepped first), where libcosim and this master hand over the values at the step's start: its
+    observers run one step ahead of theirs."""
+    try:
+        from ecospy import EcosSimulation
+    except (ImportError, OSError) as exc:  # the package, or its libtbb.so.12 (Debian: libtbb12)
+        raise RuntimeError(f"Ecos cannot be loaded ({exc}); pip install ecospy, and apt-get install libtbb12") from None
+    steps = int(round(t_final / osp.H))
+    sim = EcosSimulation(ssp_path=str(path), step_size=osp.H)
+    try:
+        sim.init(parameter_set=name)
+        out = {o.lower(): np.empty((steps, osp.N)) for o in OBSERVERS}
+        names = {o: [f"{o}::tau_ext[{i + 1}]" for i in range(osp.N)] for o in out}
+        for k in range(steps):
+            sim.step()
+            for o, row in out.items():
+                row[k] = [sim.get_real(v) for v in names[o]]
+        sim.terminate()
+    finally:
+        sim.free()
+    out["t"] = osp.H * np.arange(steps)
+    return out
+
+
+def run_fmpy_ssp(path, t_final: float, name: str = "paper-2dof") -> dict:
+    """Run the package in fmpy's ``simulate_ssp`` with the parameter set the package ships for it
+    (:func:`SSV`), the one call a user makes; the layout of :func:`osp.run_libcosim`.
+
+    fmpy's master starts every connector at 0.0 rather than at the FMUs' initial outputs, so its observers see
+    zeros in their first step and then converge onto this master's run at their own rate."""
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import read_ssv
+
+    steps = int(round(t_final / osp.H))
+    r = simulate_ssp(str(path), stop_time=t_final, step_size=osp.H, parameter_set=read_ssv(str(path), SSV(name)))
+    out = {o.lower(): np.column_stack([r[f"{o.lower()}.tau_ext[{i + 1}]"][:steps] for i in range(osp.N)])
+           for o in OBSERVERS}
+    out["t"] = r["time"][:steps]
+    return out
 
 
 def run_master_ssp(path, t_final: float, name: str = "paper-2dof", engine: str = "master") -> dict:
@@ -131,26 +227,44 @@ def register(sub):
 
     def _build(args):
         path = write_ssp(args.system, args.out, overwrite=args.overwrite)
-        print(f"wrote {path} (SystemStructure.ssd, resources/plant2dof.fmu, resources/observer.fmu); run it with "
-              f"'nsomo-cosim ssp run {path}' or open it in an SSP tool")
+        print(f"wrote {path} (SystemStructure.ssd, resources/plant2dof.fmu, resources/observer.fmu, "
+              f"{SSV(args.system)}); run it with 'nsomo-cosim ssp run {path}' or open it in an SSP tool (parameter "
+              f"set '{args.system}'; docs/fmu.md)")
         return 0
 
     b.set_defaults(func=_build)
-    r = ssub.add_parser("run", help="run FILE.ssp in libcosim, this master and the compiled engine; compare",
-                        description="Run an SSP package of this project with libcosim, with this project's master "
-                        "and with its compiled engine.")
+    r = ssub.add_parser("run", help="run FILE.ssp in libcosim, Ecos, fmpy, this master and the compiled engine; "
+                        "compare", description="Run an SSP package of this project with libcosim, Ecos (if ecospy "
+                        "loads), fmpy's simulate_ssp, this project's master and its compiled engine, and compare.")
     r.add_argument("package", metavar="FILE.ssp")
     r.add_argument("--t-final", type=float, default=5.0, metavar="S")
 
     def _run(args):
         if not 0 < args.t_final <= 3600:
             raise ValueError(f"--t-final must be in (0, 3600] s, got {args.t_final}")
+        osp.require_libcosim()  # before any work
         b_ = run_master_ssp(args.package, args.t_final)
         runs = {"libcosim": run_libcosim_ssp(args.package, args.t_final),
-                "the compiled engine": run_master_ssp(args.package, args.t_final, engine="compiled")}
+                "the compiled engine": run_master_ssp(args.package, args.t_final, engine="compiled"),
+                "fmpy simulate_ssp (with resources/paper-2dof.ssv)": run_fmpy_ssp(args.package, args.t_final)}
+        try:
+            runs["Ecos (parameter set 'paper-2dof')"] = run_ecos_ssp(args.package, args.t_final)
+        except RuntimeError as exc:
+            print(f"Ecos: not run ({exc})")
+
+        def worst(a, b, rows=slice(None)):
+            return max(float(np.max(np.abs(a[o.lower()][rows] - b[o.lower()][rows]))) for o in OBSERVERS)
+
+        half = slice(b_["gm"].shape[0] // 2, None)
         for label, a in runs.items():
-            diff = max(float(np.max(np.abs(a[o.lower()] - b_[o.lower()]))) for o in OBSERVERS)
-            print(f"{label} vs this master over {args.t_final} s: largest difference of tau_ext {diff:.3g} N·m")
+            line = f"{label} vs this master over {args.t_final} s: largest difference of tau_ext {worst(a, b_):.3g} N·m"
+            if label.startswith("Ecos"):  # its observers take the plant's outputs after the plant's step
+                ahead = {k: v[:-1] for k, v in a.items()}
+                later = {k: v[1:] for k, v in b_.items()}
+                line += f"; {worst(ahead, later):.3g} N·m one step shifted (Ecos hands outputs on within the step)"
+            elif label.startswith("fmpy"):  # its connectors start at 0.0
+                line += f"; {worst(a, b_, half):.3g} N·m over the second half (fmpy starts connectors at 0)"
+            print(line)
         return 0
 
     r.set_defaults(func=_run)

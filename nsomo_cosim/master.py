@@ -123,8 +123,18 @@ class Master:
             raise KeyError(f"block {bname!r} has no {kind} {port!r}; its {kind}s: {list(ports)}")
         return bname, port
 
+    def _is_port(self, signal, kind: str) -> bool:
+        try:
+            self._split(signal, kind)
+        except (KeyError, ValueError):
+            return False
+        return True
+
     def connect(self, src: str, dst: str) -> Master:
         """Connect output ``src`` (``"block.port"``) to input ``dst``."""
+        if self._is_port(src, "input") and self._is_port(dst, "output") and not self._is_port(src, "output"):
+            raise KeyError(f"{src!r} is an input and {dst!r} an output: pairs are (output, input), source first "
+                           f"(python-control's connections are the other way round); write ({dst!r}, {src!r})")
         s = self._split(src, "output")
         d = self._split(dst, "input")
         if d in self._conn:
@@ -133,12 +143,16 @@ class Master:
         return self
 
     def interconnect(self, connections=(), auto: bool = True, keep_default=()) -> Master:
-        """Wire the blocks in one call, as python-control's ``interconnect`` does.
+        """Wire the blocks in one call, in the manner of python-control's ``interconnect``: explicit pairs, then
+        same-named signals joined by themselves.
 
         Parameters
         ----------
         connections : iterable of ``("block.output", "block.input")``
-            Made first, with :meth:`connect`.
+            Made first, with :meth:`connect`. The order is **source first** (output, then input), as in
+            :meth:`connect`, FMI masters and SSP connections; python-control's ``connections`` list the other way
+            round (``[input, output]``). A pair given the other way round is refused, naming the port that is not
+            an output.
         auto : bool
             Then join every input that is still unconnected to the output **of the same name** of the one
             other block that has it (``plant.q -> ctrl.q``, ``model.p -> gm.p``). An input that two blocks

@@ -130,6 +130,9 @@ def test_interconnect_joins_same_named_ports_and_refuses_ambiguity():
     m2.add(B("a", [], ["q"]), B("b", [], ["q"]), B("c", ["q"], []))
     with pytest.raises(ValueError, match="c.q could come from a.q, b.q"):
         m2.interconnect()
+    m3 = Master(1e-3).add(B("plant", ["tau"], ["q"]), B("obs", ["q"], []))
+    with pytest.raises(KeyError, match=r"pairs are \(output, input\).*write \('plant.q', 'obs.q'\)"):
+        m3.interconnect([("obs.q", "plant.q")])  # python-control's [input, output] order
 
 
 class TrajGain(Gain):

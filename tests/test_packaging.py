@@ -122,6 +122,14 @@ def test_wheel_carries_data_and_c_sources(tmp_path):
                  "plants/panda/gaz_log.py", "plants/panda/loop.py", "plants/panda/bottle.py"):
         assert name in names, name
     assert not any(n.startswith(("tests/", "shared/")) for n in names)
+    # the licence of the code, and the licences of the packaged data beside it
+    (lic,) = [n for n in names if n.endswith(".dist-info/licenses/LICENSE")]
+    assert "MIT License" in zipfile.ZipFile(whl).read(lic).decode()
+    (data,) = [n for n in names if n.endswith(".dist-info/licenses/DATA-LICENSES.md")]
+    text = zipfile.ZipFile(whl).read(data).decode()
+    for folder in resources.datasets():
+        assert f"nsomo_cosim/data/{folder}/" in text, folder
+    assert "GPL-3.0" in text
 
 
 def test_panda_log_from_a_user_folder_equals_the_packaged_copy(tmp_path):
