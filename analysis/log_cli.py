@@ -20,7 +20,7 @@ def _joint_names(args, n=None):
 
 
 def _convert(args):
-    from nsomo_cosim.bags import is_bag, read_joint_states, write_joint_states
+    from nsomo_cosim.bags import LABEL_TOPIC, _check_bag_name, is_bag, read_joint_states, write_joint_states
     from nsomo_cosim.logs import read_log, write_log
 
     src, dst = Path(args.src), Path(args.dst)
@@ -36,11 +36,10 @@ def _convert(args):
         if dst.suffix == ".csv":
             raise ValueError(f"a CSV log converts to a bag; {dst} ends in .csv")
         fmt = args.format or {".bag": "ros1", ".mcap": "mcap"}.get(dst.suffix, "sqlite3")
-        if (dst.suffix == ".bag") != (fmt == "ros1"):  # else the bag is not recognised as one when read back
-            raise ValueError(f"{dst}: a ROS 1 bag is written as NAME.bag, and NAME.bag only as ROS 1 (--format {fmt})")
+        _check_bag_name(dst, fmt)  # before reading: an output read back as another kind is refused
         log = read_log(src)
         write_joint_states(dst, log, _joint_names(args, log.n), topic=args.topic, fmt=fmt,
-                           label_topic=(args.label_topic or "/collision_label") if log.label is not None else None)
+                           label_topic=(args.label_topic or LABEL_TOPIC) if log.label is not None else None)
         what = f"{log.t.size} messages on {args.topic} ({fmt})"
     for note in log.notes:
         print("note:", note)
@@ -51,7 +50,8 @@ def _convert(args):
 def register(sub):
     p = sub.add_parser("log", help="convert logs between the CSV format and ROS bags", description="Log tools.")
     ls = p.add_subparsers(dest="log_command", metavar="SUBCOMMAND", required=True)
-    c = ls.add_parser("convert", help="CSV -> bag (ROS 2 sqlite3 or MCAP folder, ROS 1 .bag) or bag -> CSV",
+    c = ls.add_parser("convert", help="CSV -> bag (OUT.mcap: one MCAP file; OUT.bag: ROS 1; another name: a ROS 2 "
+                      "folder) or bag -> CSV",
                       description="Convert a log. Joint names come from --urdf or --joints (a bag's joints are "
                       "matched by name; a CSV's columns are in that order).")
     c.add_argument("src", metavar="IN")
@@ -60,7 +60,8 @@ def register(sub):
     c.add_argument("--joints", metavar="A,B,...", help="the joint names, in the CSV's column order")
     c.add_argument("--topic", default="/joint_states", help="the JointState topic (default /joint_states)")
     c.add_argument("--label-topic", metavar="TOPIC", help="std_msgs/Bool labels: read from / written to this topic "
-                   "(CSV -> bag default /collision_label when the CSV has a label column)")
+                   "(default /collision_label: written when the CSV has a label column, read when the bag has it)")
     c.add_argument("--format", choices=("sqlite3", "mcap", "ros1"), help="bag format for CSV -> bag (default "
-                   "ros1 for OUT.bag, mcap for OUT.mcap, else sqlite3)")
+                   "ros1 for OUT.bag, one MCAP file for OUT.mcap, else a ROS 2 sqlite3 folder; mcap with another "
+                   "name: a ROS 2 MCAP folder)")
     c.set_defaults(func=_convert)

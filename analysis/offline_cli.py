@@ -189,7 +189,9 @@ def _add_detect(osub):
     p.add_argument("--model", required=True, metavar="MODEL_DIR")
     _common(p, "the log to run the detector on")
     p.add_argument("--write-bag", metavar="OUT", help="for a bag log: write OUT, the input bag plus per observer "
-                   "/nsomo/<obs>/residual, /threshold and /alarm, stamped like the input")
+                   "/nsomo/<obs>/residual, /threshold_lower, /threshold_upper (JointState effort) and /alarm "
+                   "(DiagnosticArray), stamped like the input; in the input's storage format (OUT.mcap: one MCAP "
+                   "file; OUT.bag for a ROS 1 input; another name: a ROS 2 folder)")
     p.set_defaults(func=_cmd_detect)
 
 
@@ -309,6 +311,10 @@ def _cmd_detect(args):
     from nsomo_cosim.detector_model import detect
     from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace
 
+    if args.write_bag:  # the output bag's name and format, before the work
+        from nsomo_cosim.bags import result_bag_format
+
+        result_bag_format(args.log[0], args.write_bag)
     m, urdf, s = _model_and_session(args, "the log to run the detector on")
     out = detect(m, s)
     n = m.drive.n
@@ -335,11 +341,8 @@ def _cmd_detect(args):
         if args.write_bag:
             from nsomo_cosim.bags import write_result_bag
 
-            if s.log.stamps_ns is None:
-                raise ValueError("--write-bag needs a bag as --log (this log is a CSV)")
             write_result_bag(args.log[0], args.write_bag, s.log.stamps_ns, m.joint_names, out["residuals"],
-                             {k: np.hstack(b) for k, b in out["bands"].items()},
-                             {k: f.any(axis=1) for k, f in out["flags"].items()})
+                             {k: np.hstack(b) for k, b in out["bands"].items()}, out["flags"])
     for k, f in out["flags"].items():
         line = f"{k:6s} flagged samples {int(f.any(axis=1).sum())} of {s.t.size}"
         if metrics:

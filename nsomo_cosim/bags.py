@@ -11,18 +11,30 @@ Read with ``rosbags`` (pure Python; no ROS installation): a ROS 2 bag folder (``
   observers sub-step (:func:`nsomo_cosim.observers.run_observer`).
 * ``effort`` is the measured joint torque (the extras' ``torque_sign`` and ``torque_scale`` apply as for CSV).
 * Labels (optional): a ``std_msgs/Bool`` topic (the last value at or before each joint-state stamp), or a
-  CSV of intervals ``start_s,end_s`` on the log's time axis.
+  CSV of intervals ``start_s,end_s`` on the log's time axis. A bag that holds :data:`LABEL_TOPIC`, the topic
+  this package writes labels to, has its labels read without being asked (and the log's notes say so).
 
-Results go back as topics next to the robot's own (:func:`write_result_bag`): per observer
-``/nsomo/<obs>/residual`` (``sensor_msgs/JointState``, residual in ``effort``), ``/nsomo/<obs>/threshold``
-(``std_msgs/Float64MultiArray``: the n lower then the n upper bounds) and ``/nsomo/<obs>/alarm``
-(``std_msgs/Bool``), stamped like the input messages, so they open in Foxglove, PlotJuggler or rviz
-beside ``/joint_states``.
+Written bags (:func:`write_joint_states`, :func:`write_result_bag`) take their form from the name: ``OUT.mcap``
+is one MCAP file, ``OUT.bag`` a ROS 1 bag, any other name a ROS 2 bag folder (``metadata.yaml`` and its
+storage files: sqlite3 unless MCAP is asked for).
+
+Results go back as topics next to the robot's own (:func:`write_result_bag`), every message stamped in its
+header with the stamp of the input message it belongs to, so they open in Foxglove, PlotJuggler or rviz beside
+``/joint_states``; per observer:
+
+* ``/nsomo/<obs>/residual``: ``sensor_msgs/JointState``, the estimate of the external torque in ``effort``
+  (N·m); ``position`` and ``velocity`` are empty, as ``sensor_msgs/JointState`` says of fields not measured;
+* ``/nsomo/<obs>/threshold_lower`` and ``/threshold_upper``: the detection band, as ``JointState`` ``effort``;
+* ``/nsomo/<obs>/alarm``: ``diagnostic_msgs/DiagnosticArray`` (ROS's stamped status message): one status named
+  ``nsomo/<obs>``, level ERROR while the detector flags a collision (eq. 49) and OK otherwise, with the flagged
+  joints and the joint eq. (50) isolates as key-value pairs.
 """
 
 from __future__ import annotations
 
 import csv
+import os
+import shutil
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -30,16 +42,29 @@ import numpy as np
 
 from .logs import LogData
 
-__all__ = ["is_bag", "read_joint_states", "write_joint_states", "write_result_bag", "labels_from_intervals",
-           "BAG_FORMATS"]
+__all__ = ["is_bag", "bag_format", "result_bag_format", "read_joint_states", "write_joint_states", "write_result_bag",
+           "labels_from_intervals", "BAG_FORMATS", "LABEL_TOPIC"]
 
 BAG_FORMATS = ("sqlite3", "mcap", "ros1")
+#: the ``std_msgs/Bool`` topic this package writes a log's labels to, and reads them from by default
+LABEL_TOPIC = "/collision_label"
 
 
 def is_bag(path) -> bool:
     """A ROS 2 bag folder, a ``.mcap`` / ``.db3`` file or a ROS 1 ``.bag``."""
     p = Path(path)
     return (p.is_dir() and (p / "metadata.yaml").is_file()) or p.suffix in (".bag", ".mcap", ".db3")
+
+
+def bag_format(path) -> str:
+    """The storage format of a bag: ``"ros1"`` (``.bag``), ``"mcap"`` (a ``.mcap`` file, or a ROS 2 folder of MCAP
+    files) or ``"sqlite3"``."""
+    p = Path(path)
+    if p.suffix == ".bag":
+        return "ros1"
+    if p.is_dir():
+        return "mcap" if any(p.glob("*.mcap")) else "sqlite3"
+    return "mcap" if p.suffix == ".mcap" else "sqlite3"
 
 
 def _typestore(ros1: bool):
@@ -84,6 +109,7 @@ def read_joint_states(path, joint_names, topic: str = "/joint_states", label_top
     names = list(joint_names)
     stamps, q, dq, tau, extra, fallback = [], [], [], [], set(), 0
     with _reader(path) as reader:
+        topics = {c.topic for c in reader.connections}
         conns = _topic_conns(reader, topic, path)
         bad = [c.msgtype for c in conns if not c.msgtype.endswith("JointState")]
         if bad:
@@ -130,6 +156,9 @@ def read_joint_states(path, joint_names, topic: str = "/joint_states", label_top
     label = None
     if label_topic is not None and labels_csv is not None:
         raise ValueError("give labels as a topic or as a CSV of intervals, not both")
+    if label_topic is None and labels_csv is None and LABEL_TOPIC in topics:
+        label_topic = LABEL_TOPIC
+        notes.append(f"labels read from {LABEL_TOPIC} (the topic this package writes them to)")
     if label_topic is not None:
         label = _labels_from_topic(path, label_topic, stamps)
     elif labels_csv is not None:
@@ -178,13 +207,31 @@ def labels_from_intervals(path, t):
     return label
 
 
-def _joint_state(ts, ros1, stamp_ns, names, q, dq, tau):
-    JS, H, T = (ts.types[k] for k in ("sensor_msgs/msg/JointState", "std_msgs/msg/Header",
-                                      "builtin_interfaces/msg/Time"))
+def _header(ts, ros1, stamp_ns):
+    H, T = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
     stamp = T(sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000))
-    header = H(seq=0, stamp=stamp, frame_id="") if ros1 else H(stamp=stamp, frame_id="")
-    return JS(header=header, name=list(names), position=np.ascontiguousarray(q, float),
-              velocity=np.ascontiguousarray(dq, float), effort=np.ascontiguousarray(tau, float))
+    return H(seq=0, stamp=stamp, frame_id="") if ros1 else H(stamp=stamp, frame_id="")
+
+
+def _joint_state(ts, ros1, stamp_ns, names, q, dq, tau):
+    """A ``sensor_msgs/JointState``; ``q`` or ``dq`` None leaves that field empty (not measured)."""
+    def arr(x):
+        return np.zeros(0) if x is None else np.ascontiguousarray(x, float)
+
+    return ts.types["sensor_msgs/msg/JointState"](header=_header(ts, ros1, stamp_ns), name=list(names),
+                                                 position=arr(q), velocity=arr(dq), effort=arr(tau))
+
+
+def _check_bag_name(path, fmt):
+    """Refuse an output whose name would be read back as another kind of bag than ``fmt``."""
+    p = Path(path)
+    if (p.suffix == ".bag") != (fmt == "ros1"):
+        raise ValueError(f"{p}: a ROS 1 bag is written as NAME.bag, and NAME.bag only as ROS 1 (format {fmt})")
+    if p.suffix == ".mcap" and fmt != "mcap":
+        raise ValueError(f"{p}: NAME.mcap is written as one MCAP file; for a ROS 2 {fmt} folder, name it without "
+                         ".mcap")
+    if p.suffix == ".db3":
+        raise ValueError(f"{p}: a ROS 2 bag is a folder (metadata.yaml beside its .db3); name it without .db3")
 
 
 class _BagWriter:
@@ -194,9 +241,11 @@ class _BagWriter:
         if fmt not in BAG_FORMATS:
             raise ValueError(f"bag format must be one of {BAG_FORMATS}, got {fmt!r}")
         path = Path(path)
-        if path.exists():
+        if path.exists() or path.is_symlink():
             raise FileExistsError(f"{path} exists; choose another output")
-        self.ros1 = fmt == "ros1"
+        self.path, self.ros1 = path, fmt == "ros1"
+        # OUT.mcap is one MCAP file: rosbags writes a ROS 2 folder, whose one .mcap (schemas included) is moved out
+        self.folder = path.parent / f".{path.name}.partial-{os.getpid()}" if path.suffix == ".mcap" else None
         self.ts = _typestore(self.ros1)
         if self.ros1:
             from rosbags.rosbag1 import Writer
@@ -206,14 +255,23 @@ class _BagWriter:
             from rosbags.rosbag2 import StoragePlugin, Writer
 
             plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
-            self.w = Writer(path, version=8, storage_plugin=plugin)
+            self.w = Writer(self.folder or path, version=8, storage_plugin=plugin)
 
     def __enter__(self):
         self.w.open()
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type, *exc):
         self.w.close()
+        if self.folder is not None:
+            try:
+                if exc_type is None:
+                    (inner,) = self.folder.glob("*.mcap")
+                    if self.path.exists():
+                        raise FileExistsError(f"{self.path} appeared while it was written; nothing was replaced")
+                    os.rename(inner, self.path)
+            finally:
+                shutil.rmtree(self.folder, ignore_errors=True)
 
     def add(self, topic, msgtype, typestore=None):
         return self.w.add_connection(topic, msgtype, typestore=typestore or self.ts)
@@ -230,6 +288,7 @@ def write_joint_states(path, log: LogData, joint_names, topic: str = "/joint_sta
                        t0_ns: int = 1_000_000_000, label_topic: str | None = None) -> Path:
     """Write a log as a bag of ``sensor_msgs/JointState`` (and its label as ``std_msgs/Bool``). A log read from
     a bag keeps its stamps; a CSV's ``t`` is stamped from ``t0_ns`` (1 s: a zero stamp means "unset" in ROS)."""
+    _check_bag_name(path, fmt)
     stamps = getattr(log, "stamps_ns", None)
     stamps = np.asarray(stamps, np.int64) if stamps is not None else t0_ns + np.round(log.t * 1e9).astype(np.int64)
     with _BagWriter(path, fmt) as bw:
@@ -243,37 +302,63 @@ def write_joint_states(path, log: LogData, joint_names, topic: str = "/joint_sta
     return Path(path)
 
 
+def result_bag_format(in_path, out_path, fmt: str | None = None) -> str:
+    """The format :func:`write_result_bag` writes ``out_path`` in for the input bag ``in_path``: the input's family
+    and, unless ``fmt`` or the name ``OUT.mcap`` says otherwise, its storage format; a name that would be read back
+    as another kind of bag, or an output that exists, is refused (call it before the work)."""
+    if not is_bag(in_path):
+        raise ValueError(f"--write-bag needs a bag as --log ({in_path} is a CSV log)")
+    ros1_in = Path(in_path).suffix == ".bag"
+    out = Path(out_path)
+    fmt = fmt or ("mcap" if out.suffix == ".mcap" and not ros1_in else bag_format(in_path))
+    if (fmt == "ros1") != ros1_in:
+        raise ValueError(f"--write-bag writes a bag of the input's family ({'ROS 1' if ros1_in else 'ROS 2'}); got "
+                         f"{out.name} (format {fmt})")
+    _check_bag_name(out, fmt)
+    if out.exists() or out.is_symlink():
+        raise FileExistsError(f"{out} exists; choose another output")
+    return fmt
+
+
 def write_result_bag(in_path, out_path, stamps_ns, joint_names, residuals: dict, thresholds: dict, alarms: dict,
                      fmt: str | None = None) -> Path:
     """The input bag's messages (copied byte for byte) plus, per observer, ``/nsomo/<obs>/residual``,
-    ``threshold`` and ``alarm``.
+    ``threshold_lower``, ``threshold_upper`` and ``alarm`` (module docstring).
 
     ``residuals[obs]`` is ``(N, n)``, ``thresholds[obs]`` ``(N, 2n)``: the band's lower bounds of the n joints
-    then their upper bounds (N·m), ``alarms[obs]`` ``(N,)``; sample k is stamped ``stamps_ns[k]``, the stamp
-    of the input message. The output is of the input's family (ROS 1 for a ``.bag``, else a ROS 2 folder;
-    ``fmt`` "sqlite3" or "mcap").
+    then their upper bounds (N·m), ``alarms[obs]`` ``(N, n)`` per-joint flags (eq. 49) or ``(N,)``; sample k is
+    stamped ``stamps_ns[k]``, the stamp of the input message. The output is of the input's family (ROS 1 for a
+    ``.bag``, else ROS 2) and, unless ``fmt`` says otherwise, of its storage format; ``OUT.mcap`` is one MCAP file.
     """
-    ros1_in = Path(in_path).suffix == ".bag"
-    fmt = fmt or ("ros1" if ros1_in else "sqlite3")
-    if (fmt == "ros1") != ros1_in:
-        raise ValueError(f"--write-bag writes a bag of the input's family ({'ROS 1' if ros1_in else 'ROS 2'}); got "
-                         f"format {fmt!r}")
+    out = Path(out_path)
+    fmt = result_bag_format(in_path, out, fmt)
     stamps = np.asarray(stamps_ns, np.int64)
-    with _BagWriter(out_path, fmt) as bw, _reader(in_path) as reader:
-        Bool, F64 = bw.ts.types["std_msgs/msg/Bool"], bw.ts.types["std_msgs/msg/Float64MultiArray"]
-        Layout = bw.ts.types["std_msgs/msg/MultiArrayLayout"]
+    names = list(joint_names)
+    with _BagWriter(out, fmt) as bw, _reader(in_path) as reader:
+        Array, Status, KV = (bw.ts.types[f"diagnostic_msgs/msg/{k}"]
+                             for k in ("DiagnosticArray", "DiagnosticStatus", "KeyValue"))
         copies = {c.id: bw.add(c.topic, c.msgtype, typestore=reader.typestore) for c in reader.connections}
         for conn, t_ns, raw in reader.messages():
             bw.write_raw(copies[conn.id], t_ns, raw)
         for obs in residuals:
             base = f"/nsomo/{obs.lower()}"
-            cr = bw.add(f"{base}/residual", "sensor_msgs/msg/JointState")
-            ct = bw.add(f"{base}/threshold", "std_msgs/msg/Float64MultiArray")
-            ca = bw.add(f"{base}/alarm", "std_msgs/msg/Bool")
+            cr, cl, cu = (bw.add(f"{base}/{k}", "sensor_msgs/msg/JointState")
+                          for k in ("residual", "threshold_lower", "threshold_upper"))
+            ca = bw.add(f"{base}/alarm", "diagnostic_msgs/msg/DiagnosticArray")
             r, th, al = np.asarray(residuals[obs]), np.asarray(thresholds[obs]), np.asarray(alarms[obs], bool)
-            zeros = np.zeros(r.shape[1])
+            n = r.shape[1]
+            per_joint = al.reshape(al.shape[0], -1)
             for k, st in enumerate(stamps):
-                bw.write(cr, st, _joint_state(bw.ts, bw.ros1, st, joint_names, zeros, zeros, r[k]))
-                bw.write(ct, st, F64(layout=Layout(dim=[], data_offset=0), data=np.ascontiguousarray(th[k], float)))
-                bw.write(ca, st, Bool(data=bool(al[k])))
-    return Path(out_path)
+                bw.write(cr, st, _joint_state(bw.ts, bw.ros1, st, names, None, None, r[k]))
+                bw.write(cl, st, _joint_state(bw.ts, bw.ros1, st, names, None, None, th[k, :n]))
+                bw.write(cu, st, _joint_state(bw.ts, bw.ros1, st, names, None, None, th[k, n:]))
+                flagged = [names[j] for j in np.flatnonzero(per_joint[k])] if per_joint.shape[1] == n else []
+                hit = bool(per_joint[k].any())
+                values = [KV(key="collision", value="true" if hit else "false")]
+                if flagged:
+                    values += [KV(key="flagged_joints", value=",".join(flagged)),
+                               KV(key="isolated_joint", value=flagged[-1])]  # eq. (50): the highest flagged joint
+                status = Status(level=Status.ERROR if hit else Status.OK, name=f"nsomo/{obs.lower()}",
+                                message="collision" if hit else "no collision", hardware_id="", values=values)
+                bw.write(ca, st, Array(header=_header(bw.ts, bw.ros1, st), status=[status]))
+    return out

@@ -79,33 +79,89 @@ def test_pipeline_on_bag_equals_csv(logs):
         np.testing.assert_array_equal(s_bag.log.label, label)
 
 
-def test_detect_writes_a_bag_next_to_the_robots_topics(logs, tmp_path):
+def _mcap_topics(path):
+    """Topic -> (schema name, message count) of an MCAP file, read with the ``mcap`` library (not rosbags)."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        summary = r.get_summary()
+        chans = {c.id: (c.topic, summary.schemas[c.schema_id].name) for c in summary.channels.values()}
+        counts = summary.statistics.channel_message_counts
+    return {topic: (schema, counts[cid]) for cid, (topic, schema) in chans.items()}
+
+
+@pytest.mark.parametrize("src, out", [("r2", "out"), ("r2m", "out"), ("r2m/r2m.mcap", "out.mcap"),
+                                      ("r2", "out.mcap"), ("r1.bag", "out.bag")])
+def test_detect_writes_a_bag_next_to_the_robots_topics(logs, tmp_path, src, out):
+    """Residuals and bands as JointState effort (position, velocity empty), alarms as stamped DiagnosticArray, every
+    message stamped like its input message; the output keeps the input's storage format, OUT.mcap is one MCAP
+    file that the mcap reader opens, and the input's messages are copied unchanged."""
     from rosbags.highlevel import AnyReader
+
+    from nsomo_cosim.bags import bag_format
 
     d, _ = logs
     ex = str(M0609 / "extras_free_random.json")
+    model = tmp_path / "m"
     assert main(["offline", "identify", "--urdf", str(URDF), "--log", str(d / "r2"), "--extras", ex,
-                 "--out", str(tmp_path / "m")]) == 0
-    assert main(["offline", "detect", "--model", str(tmp_path / "m"), "--log", str(d / "r2"), "--extras", ex,
+                 "--out", str(model)]) == 0
+    assert main(["offline", "detect", "--model", str(model), "--log", str(d / src), "--extras", ex,
                  "--label-topic", "/collision", "--out", str(tmp_path / "o"),
-                 "--write-bag", str(tmp_path / "out")]) == 0
-    stamps_in = read_joint_states(d / "r2", NAMES).stamps_ns
-    with AnyReader([tmp_path / "out"]) as r:
+                 "--write-bag", str(tmp_path / out)]) == 0
+    written = tmp_path / out
+    assert bag_format(written) == ("mcap" if out.endswith(".mcap") else bag_format(d / src))
+    if out.endswith(".mcap"):
+        assert written.is_file()
+        topics = _mcap_topics(written)
+        assert topics["/nsomo/nsomo/residual"] == ("sensor_msgs/msg/JointState", 1499)
+        assert topics["/nsomo/gm/alarm"] == ("diagnostic_msgs/msg/DiagnosticArray", 1499)
+        assert topics["/joint_states"][1] == 1500
+    stamps_in = read_joint_states(d / src, NAMES).stamps_ns
+    flags = np.loadtxt(tmp_path / "o" / "flags.csv", delimiter=",", skiprows=1)
+    header = (tmp_path / "o" / "flags.csv").read_text().splitlines()[0].split(",")
+    with AnyReader([written]) as r:
         topics = {c.topic: c for c in r.connections}
         for obs in ("gm", "somo", "nsomo"):
-            for kind, n_fields in (("residual", 6), ("threshold", 12), ("alarm", None)):
+            for kind in ("residual", "threshold_lower", "threshold_upper", "alarm"):
                 conns = [topics[f"/nsomo/{obs}/{kind}"]]
                 got = [(t, r.deserialize(raw, c.msgtype)) for c, t, raw in r.messages(connections=conns)]
                 assert [t for t, _ in got] == stamps_in.tolist()
-                if kind == "residual":
-                    assert list(got[0][1].name) == NAMES and got[0][1].effort.size == n_fields
-                elif kind == "threshold":
-                    assert got[0][1].data.size == n_fields
+                st = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for _, m in got]
+                assert st == stamps_in.tolist(), kind  # the header carries the input's stamp
+                m = got[0][1]
+                if kind == "alarm":
+                    (status,) = m.status
+                    assert status.name == f"nsomo/{obs}"
+                    levels = np.array([g.status[0].level for _, g in got])
+                    flagged = flags[:, header.index(obs.upper())].astype(bool)
+                    np.testing.assert_array_equal(levels == 2, flagged)  # ERROR exactly where flags.csv flags
+                    assert set(levels.tolist()) <= {0, 2}
+                else:
+                    assert list(m.name) == NAMES and m.effort.size == 6
+                    assert m.position.size == 0 and m.velocity.size == 0  # not measured: empty, not zeros
+            lower = [r.deserialize(raw, c.msgtype).effort for c, _, raw in
+                     r.messages(connections=[topics[f"/nsomo/{obs}/threshold_lower"]])]
+            upper = [r.deserialize(raw, c.msgtype).effort for c, _, raw in
+                     r.messages(connections=[topics[f"/nsomo/{obs}/threshold_upper"]])]
+            assert np.all(np.array(lower) < np.array(upper))
         assert "/joint_states" in topics and "/collision" in topics
         n_in = sum(1 for _ in r.messages(connections=[topics["/joint_states"]]))
     assert n_in == 1500  # the input's messages, duplicate included, copied unchanged
     m = json.loads((tmp_path / "o" / "metrics.json").read_text())["metrics"]
     assert m["NSOMO"]["standard"]["events"] == 1
+
+
+def test_write_bag_names_are_checked_before_the_work(logs, tmp_path, capsys):
+    d, _ = logs
+    ex = str(M0609 / "extras_free_random.json")
+    for src, out, why in (("r2", "x.bag", "NAME.bag only as ROS 1"), ("r1.bag", "x.mcap", "NAME.bag only as ROS 1"),
+                          ("r2", "x.db3", "without .db3"), ("equiv.csv", "x", "needs a bag")):
+        assert main(["offline", "detect", "--model", str(tmp_path / "nomodel"), "--log", str(d / src), "--extras",
+                     ex, "--out", str(tmp_path / "o"), "--write-bag", str(tmp_path / out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and why in err[0], err  # refused before the (missing) model is even read
+        assert not (tmp_path / out).exists() and not (tmp_path / "o").exists()
 
 
 def test_bad_bags_named(logs, tmp_path, capsys):
@@ -165,8 +221,19 @@ def test_log_convert_both_ways(logs, tmp_path):
         assert main(["log", "convert", str(d / "equiv.csv"), str(tmp_path / out), "--urdf", str(URDF), *extra]) == 2
         assert not (tmp_path / out).exists()
     assert main(["log", "convert", str(d / "equiv.csv"), str(tmp_path / "m.mcap"), "--urdf", str(URDF)]) == 0
-    assert (tmp_path / "m.mcap" / "metadata.yaml").is_file()  # MCAP for OUT.mcap without --format
-    np.testing.assert_array_equal(read_joint_states(tmp_path / "m.mcap", NAMES).q, read_log(d / "equiv.csv", n=6).q)
+    assert (tmp_path / "m.mcap").is_file()  # OUT.mcap is one MCAP file, as the mcap reader expects
+    assert _mcap_topics(tmp_path / "m.mcap") == {"/joint_states": ("sensor_msgs/msg/JointState", 1499),
+                                                 "/collision_label": ("std_msgs/msg/Bool", 1499)}
+    assert not list(tmp_path.glob(".m.mcap.partial-*"))
+    back = read_joint_states(tmp_path / "m.mcap", NAMES)
+    np.testing.assert_array_equal(back.q, read_log(d / "equiv.csv", n=6).q)
+    # the labels the package wrote come back without --label-topic, and the log says where from
+    np.testing.assert_array_equal(back.label, read_log(d / "equiv.csv", n=6).label)
+    assert any("/collision_label" in n for n in back.notes)
+    assert main(["log", "convert", str(tmp_path / "m.mcap"), str(tmp_path / "m.csv"), "--urdf", str(URDF)]) == 0
+    np.testing.assert_array_equal(np.loadtxt(tmp_path / "m.csv", delimiter=",", skiprows=1), a)
+    assert main(["log", "convert", str(d / "equiv.csv"), str(tmp_path / "s.mcap"), "--urdf", str(URDF),
+                 "--format", "sqlite3"]) == 2  # a folder named .mcap would not be what the name says
 
 
 def test_labels_from_intervals(logs, tmp_path):
