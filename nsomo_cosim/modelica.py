@@ -8,13 +8,16 @@ solves that linear system symbolically once and gives the explicit right-hand si
 CasADi function. :meth:`CompiledModel.euler` integrates a model at a fixed or irregular step: for the
 observers that is the package's discrete update (``discretization="euler"``), which the tests check.
 
-Two defects of pymoca 0.12 are worked around here, not in the Modelica source (which stays to the
-specification): a ``/`` inside a ``for`` equation maps to Python 2's ``__div__``, and a function inside a
-package gets a dotted name that CasADi refuses.
+Three defects of pymoca 0.12 are worked around here, not in the Modelica source (which stays to the
+specification): a ``/`` inside a ``for`` equation maps to Python 2's ``__div__``; a function inside a
+package gets a dotted name that CasADi refuses; and a component whose type is a short connector class
+(``connector RealInput = input Real``, the Modelica Standard Library's form of the package's ports) is lost from
+the flat model, so :func:`pymoca_source` writes those ports as the ``input Real`` / ``output Real`` they stand for.
 """
 
 from __future__ import annotations
 
+import re
 from functools import cache
 
 import casadi as ca
@@ -32,6 +35,20 @@ MODELS = ("ReachingLaws", "GM", "SOMO", "NSOMO", "TVDT", "TwoLinkArm")
 def source_path():
     """The package's Modelica source."""
     return fmu_sources() / "modelica" / "NsomoCosim.mo"
+
+
+_CONNECTORS = {"RealInput": "input Real", "RealOutput": "output Real"}
+
+
+def pymoca_source(text: str) -> str:
+    """The package's source as pymoca 0.12 takes it: the short connector classes ``RealInput`` / ``RealOutput``
+    removed and their components declared as the ``input Real`` / ``output Real`` they are (module docstring)."""
+    for name, prefix in _CONNECTORS.items():
+        text, found = re.subn(rf"\n[ \t]*connector {name} = {prefix}\b[^;]*;", "", text)
+        if found != 1:
+            raise ValueError(f"the Modelica source must declare connector {name} = {prefix} once (found {found})")
+        text = re.sub(rf"\b(NsomoCosim\.)?{name}\b", prefix, text)
+    return text
 
 
 def _fix_pymoca():
@@ -59,7 +76,7 @@ def compile_model(name: str, n: int | None = None):
 
     if name not in MODELS:
         raise ValueError(f"unknown Modelica model {name!r}; choose one of {list(MODELS)}")
-    text = source_path().read_text()
+    text = pymoca_source(source_path().read_text())
     target = f"NsomoCosim.{name}"
     if n is not None:
         if name == "TwoLinkArm" or not isinstance(n, int) or n < 1:

@@ -1,6 +1,13 @@
 within ;
 package NsomoCosim "Momentum observers of the external joint torque (GM, SOMO, NSOMO) and the paper's 2-DOF arm"
 
+  connector RealInput = input Real "'input Real' as connector, as Modelica.Blocks.Interfaces.RealInput (MSL 4.0)"
+    annotation(Icon(graphics = {Polygon(points = {{-100, 100}, {100, 0}, {-100, -100}, {-100, 100}},
+      lineColor = {0, 0, 127}, fillColor = {0, 0, 127}, fillPattern = FillPattern.Solid)}));
+  connector RealOutput = output Real "'output Real' as connector, as Modelica.Blocks.Interfaces.RealOutput (MSL 4.0)"
+    annotation(Icon(graphics = {Polygon(points = {{-100, 100}, {100, 0}, {-100, -100}, {-100, 100}},
+      lineColor = {0, 0, 127}, fillColor = {255, 255, 255}, fillPattern = FillPattern.Solid)}));
+
   function constantRate "Constant-rate reaching law, eq. (9): dS/dt = -k sgn(S)"
     input Real S;
     input Real k "rate, k > 0";
@@ -75,12 +82,16 @@ package NsomoCosim "Momentum observers of the external joint torque (GM, SOMO, N
   model GM "Generalized momentum observer, eq. (14): tau_ext = K (p - p_hat)"
     parameter Integer n = 2 "joints";
     parameter Real K[n] = fill(7.5, n) "gain (1/s), Table 1";
-    input Real tau[n] "joint torque (N.m)";
-    input Real p[n] "momentum M(q) dq (N.m.s)";
-    input Real beta[n] "g(q) - C(q, dq)^T dq (N.m)";
-    input Real rho[n] "known internal disturbance (N.m), eq. (4)";
-    output Real tau_ext[n] "estimated external torque r (N.m)";
-    Real p_hat[n](each start = 0) "momentum estimate (N.m.s); start at the first measured p";
+    RealInput tau[n] "joint torque (N.m)";
+    RealInput p[n] "momentum M(q) dq (N.m.s)";
+    RealInput beta[n] "g(q) - C(q, dq)^T dq (N.m)";
+    RealInput rho[n] "known internal disturbance (N.m), eq. (4)";
+    RealOutput tau_ext[n] "estimated external torque r (N.m)";
+    Real p_hat[n] "momentum estimate (N.m.s)";
+  initial equation
+    for i in 1:n loop
+      p_hat[i] = p[i] "start at the measured momentum: tau_ext(0) = 0, as the FMU and the Python observer";
+    end for;
   equation
     for i in 1:n loop
       tau_ext[i] = K[i] * (p[i] - p_hat[i]);
@@ -92,14 +103,18 @@ package NsomoCosim "Momentum observers of the external joint torque (GM, SOMO, N
     parameter Integer n = 2 "joints";
     parameter Real T[n] = fill(10.0, n) "square-root gain, Table 1";
     parameter Real Q[n] = fill(20.0, n) "integral gain (N.m/s), Table 1";
-    input Real tau[n] "joint torque (N.m)";
-    input Real p[n] "momentum M(q) dq (N.m.s)";
-    input Real beta[n] "g(q) - C(q, dq)^T dq (N.m)";
-    input Real rho[n] "known internal disturbance (N.m), eq. (4)";
-    output Real tau_ext[n] "estimated external torque sigma (N.m)";
-    output Real u[n] "full correction T |p~|^(1/2) sgn p~ + sigma (N.m)";
-    Real p_hat[n](each start = 0) "momentum estimate (N.m.s)";
-    Real sigma[n](each start = 0) "integral state (N.m)";
+    RealInput tau[n] "joint torque (N.m)";
+    RealInput p[n] "momentum M(q) dq (N.m.s)";
+    RealInput beta[n] "g(q) - C(q, dq)^T dq (N.m)";
+    RealInput rho[n] "known internal disturbance (N.m), eq. (4)";
+    RealOutput tau_ext[n] "estimated external torque sigma (N.m)";
+    RealOutput u[n] "full correction T |p~|^(1/2) sgn p~ + sigma (N.m)";
+    Real p_hat[n] "momentum estimate (N.m.s)";
+    Real sigma[n](each start = 0, each fixed = true) "integral state (N.m)";
+  initial equation
+    for i in 1:n loop
+      p_hat[i] = p[i] "start at the measured momentum, as the FMU and the Python observer";
+    end for;
   equation
     for i in 1:n loop
       u[i] = T[i] * sqrt(abs(p[i] - p_hat[i])) * sign(p[i] - p_hat[i]) + sigma[i];
@@ -116,12 +131,16 @@ package NsomoCosim "Momentum observers of the external joint torque (GM, SOMO, N
     parameter Real alpha[n] = fill(10.0, n) "1/(N.m.s), Table 1";
     parameter Real beta_[n] = fill(0.4, n) "the NRL's beta (named beta_: beta is the input g - C^T dq)";
     parameter Real k2[n] = fill(1.0, n) "far-field weight";
-    input Real tau[n] "joint torque (N.m)";
-    input Real p[n] "momentum M(q) dq (N.m.s)";
-    input Real beta[n] "g(q) - C(q, dq)^T dq (N.m)";
-    input Real rho[n] "known internal disturbance (N.m), eq. (4)";
-    output Real tau_ext[n] "estimated external torque r = -NRL(p~) (N.m)";
-    Real p_hat[n](each start = 0) "momentum estimate (N.m.s)";
+    RealInput tau[n] "joint torque (N.m)";
+    RealInput p[n] "momentum M(q) dq (N.m.s)";
+    RealInput beta[n] "g(q) - C(q, dq)^T dq (N.m)";
+    RealInput rho[n] "known internal disturbance (N.m), eq. (4)";
+    RealOutput tau_ext[n] "estimated external torque r = -NRL(p~) (N.m)";
+    Real p_hat[n] "momentum estimate (N.m.s)";
+  initial equation
+    for i in 1:n loop
+      p_hat[i] = p[i] "start at the measured momentum: tau_ext(0) = 0, as the FMU and the Python observer";
+    end for;
   equation
     for i in 1:n loop
       tau_ext[i] = -nrl(p[i] - p_hat[i], k[i], mu[i], alpha[i], beta_[i], k2[i]);
@@ -137,11 +156,11 @@ package NsomoCosim "Momentum observers of the external joint torque (GM, SOMO, N
     parameter Real gamma = 0.5 "gamma of exp(-gamma dq^2), eq. (43) (s2/rad2)";
     parameter Real w_min[n, 5] = fill(-1e300, n, 5) "lower end of each feature's identified range";
     parameter Real w_max[n, 5] = fill(1e300, n, 5) "upper end of each feature's identified range";
-    input Real q[n] "joint position (rad)";
-    input Real dq[n] "joint velocity (rad/s)";
-    input Real ddq[n] "joint acceleration (rad/s2)";
-    output Real lower[n] "delta_L (N.m)";
-    output Real upper[n] "delta_U (N.m)";
+    RealInput q[n] "joint position (rad)";
+    RealInput dq[n] "joint velocity (rad/s)";
+    RealInput ddq[n] "joint acceleration (rad/s2)";
+    RealOutput lower[n] "delta_L (N.m)";
+    RealOutput upper[n] "delta_U (N.m)";
   protected
     Real delta[n] "eq. (44): theta W, the features W = [|ddq|, dq^2, |q|, exp(-gamma dq^2), sgn|dq|] clipped";
   equation
@@ -166,10 +185,10 @@ package NsomoCosim "Momentum observers of the external joint torque (GM, SOMO, N
     parameter Real amplitude = 5.0 "disturbance amplitude (N.m)";
     parameter Real omega = 1.0 "disturbance frequency (rad/s)";
     parameter Boolean disturbance = true "apply tau_ext = [a sin(w t), a sgn(sin(w t))]";
-    input Real tau[2] "joint torque (N.m)";
-    output Real q[2](each start = 0) "joint position (rad)";
-    output Real dq[2](each start = 0) "joint velocity (rad/s)";
-    output Real tau_ext[2] "external torque applied (N.m)";
+    RealInput tau[2] "joint torque (N.m)";
+    RealOutput q[2](each start = 0, each fixed = true) "joint position (rad)";
+    RealOutput dq[2](each start = 0, each fixed = true) "joint velocity (rad/s)";
+    RealOutput tau_ext[2] "external torque applied (N.m)";
   protected
     Real ddq[2] "joint acceleration (rad/s2)";
   equation
