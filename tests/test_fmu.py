@@ -346,6 +346,29 @@ def test_unstable_step_is_discarded_and_the_state_kept(fmus):
     d.close()
 
 
+@pytest.mark.parametrize("kind, gains", [
+    (1, {"gm.K": 4.0}),  # h K = 0.5 * 4 = 2 exactly
+    (3, {"nsomo.k": 0.6, "nsomo.k2": 1.0, "nsomo.mu": 0.6}),  # h k (1 + k2) / mu = 0.5 * 0.6 * 2 / 0.6 = 1 at 0.5 s
+])
+def test_the_stability_bound_is_refused_at_equality(fmus, kind, gains):
+    """h·gain = 2 puts the explicit update's pole on the unit circle (|1 - h gain| = 1): refused, as the docs say
+    (>= 2); just below it is accepted."""
+    d = Driver(fmus["obs2"])
+    s = d.s
+    s.setupExperiment(startTime=0.0)
+    s.setInteger([d.vr["observer"]], [kind])
+    for k, v in gains.items():
+        s.setReal(d.vrs(k, 2), [v, v])
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    h = 0.5 if kind == 1 else 1.0  # NSOMO: 1.0 * 0.6 * 2 / 0.6 = 2 exactly
+    with pytest.raises(FMICallException) as exc:
+        s.doStep(currentCommunicationPoint=0.0, communicationStepSize=h)
+    assert exc.value.status == 2 and "is 2 >= 2" in d.last(), d.last()
+    s.doStep(currentCommunicationPoint=0.0, communicationStepSize=h * (1 - 1e-9))  # just inside: accepted
+    d.close()
+
+
 def test_spec_refuses_bad_joint_count():
     with pytest.raises(ValueError, match="number of joints"):
         observer_spec(0)

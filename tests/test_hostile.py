@@ -275,3 +275,21 @@ def test_bad_horizons(tmp_path, capsys, argv, needle):
 def test_debug_shows_the_traceback(tmp_path):
     with pytest.raises(ValueError, match="unknown scenario"):
         main(["--debug", "run", "nope", "--out", str(tmp_path / "o")])
+
+
+@pytest.mark.parametrize("steps, refused", [(99, False), (101, True)])
+def test_the_gap_limit_is_100_median_steps(steps, refused):
+    """check_plausible's gap rule at its boundary: a gap of 99 median steps passes, 101 is refused."""
+    from nsomo_cosim.logs import LogData, check_plausible
+
+    h, n = 0.01, 400
+    t = h * np.arange(n)
+    t[200:] += h * (steps - 1)  # the step from row 199 to 200 is `steps` median steps long
+    z = np.zeros((n, 2))
+    log = LogData(t, z, z, z, None, None, [], None)
+    if refused:
+        with pytest.raises(ValueError, match=f"a gap of .* \\({steps} median steps\\)"):
+            check_plausible(log)
+    else:
+        check_plausible(log)
+

@@ -90,3 +90,23 @@ def test_describe_delay_says_when_nothing_was_detected():
     assert describe_delay(15.04, 40.0, 1) == "delay median 15.0 / max 40.0 ms"
     s = detection_scores(np.arange(10) * 0.01, np.zeros(10, bool), np.r_[np.zeros(5), np.ones(5)].astype(bool))
     assert describe_delay(s["median_delay_ms"], s["max_delay_ms"]) == "no delay (nothing detected)"
+
+
+def test_false_alarm_events_touch_a_label_on_either_side():
+    """A false-alarm run that ends right where a label starts, or starts right where one ends, touches it; one
+    with a label-0 sample between does not (the boundary samples decide)."""
+    from nsomo_cosim.scoring import detection_scores
+
+    lab = np.zeros(16, bool)
+    lab[5:7] = True
+    f = np.zeros(16, bool)
+    f[2:5] = True   # ends at 4, the label starts at 5: touches (lab[b] with b = 5)
+    f[7:9] = True   # starts at 7, the label ended at 6: touches (lab[a - 1])
+    f[11:13] = True  # alone
+    f[14] = True    # alone, one label-0 sample after a flag-free gap
+    d = detection_scores(np.arange(16) * 0.01, f, lab)
+    assert d["false_alarm_events"] == 4 and d["false_alarm_events_touching_label"] == 2
+    f2 = np.zeros(16, bool)
+    f2[1:4] = True  # ends at 3: sample 4 (label 0) lies between it and the label
+    assert detection_scores(np.arange(16) * 0.01, f2, lab)["false_alarm_events_touching_label"] == 0
+
