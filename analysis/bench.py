@@ -8,6 +8,7 @@ is written beside the JSON. Targets (issue 7) are stated with each figure and th
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import statistics
@@ -604,8 +605,14 @@ def run_bench(out, quick=False):
                        "panda_contact_ratio_to_pybullet_in_run", "panda_contact_compiled_ratio_to_bullet_in_run",
                        "panda_human_compiled_ratio_to_bullet_in_run", "offline_panda_log_wall_s"}
     result["targets"] = {k: {"target": TARGETS[k], "measured": v,
-                             "met": bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
+                             "met": None if not math.isfinite(v) else
+                             bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
                              "ratio_measured_to_target": v / TARGETS[k]} for k, v in measured.items()}
+    for k, t in result["targets"].items():  # a target with no figure says why
+        if t["met"] is None:
+            t["not_measured"] = ("--quick skips the 1-h offline run" if quick and k == "memory_offline_1h_gb" else
+                                 "; ".join(f"section {s_} failed: {e}" for s_, e in errors.items()) or
+                                 "its section gave no figure")
     result["wall_s"] = time.perf_counter() - t0
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".partial")
@@ -623,8 +630,16 @@ def add_parser(sub):
     p.add_argument("--quick", action="store_true", help="short runs (seconds), for a smoke test")
 
     def _cmd(args):
-        r = run_bench(args.out, quick=args.quick)
+        from nsomo_cosim._files import check_output_file
+
+        out = check_output_file(args.out, ".json", overwrite=True)  # before the (minutes of) work
+        if out.with_suffix(".png").is_dir():
+            raise ValueError(f"{out.with_suffix('.png')} is a folder; the scaling plot is written there")
+        r = run_bench(out, quick=args.quick)
         for k, t in r["targets"].items():
+            if t["met"] is None:
+                print(f"{k:34s} not measured ({t['not_measured']}) target {t['target']:g}")
+                continue
             print(f"{k:34s} measured {t['measured']:.4g} target {t['target']:g} {'met' if t['met'] else 'MISSED'}")
         for k, e in r["errors"].items():
             print(f"section {k} failed: {e}")

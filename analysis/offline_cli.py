@@ -272,7 +272,7 @@ def _model_and_session(args, what):
     urdf = Path(args.model) / "robot.urdf"
     if len(args.log) != 1:
         raise ValueError(f"{args.offline_command} takes one --log ({what})")
-    m.check_robot(urdf)
+    m.check_robot(urdf, own_copy=True)
     (s,) = _sessions(urdf, args)
     return m, urdf, s
 
@@ -296,7 +296,21 @@ def _cmd_calibrate(args):
         print(f"{k:6s} thresholds {np.round(T.half_width(), 2).tolist()} N·m (safety {T.safety:g}, scale "
               f"{np.round(rep[k]['threshold_scale'], 2).tolist()})")
     print(f"wrote {args.out}/")
+    # a calibration that moves a threshold far from the identified one: say so (identify warns in the same case)
+    far = [(k, j, a, b) for k in m2.thresholds for j, (a, b) in
+           enumerate(zip(m.thresholds[k].half_width(), m2.thresholds[k].half_width(), strict=True))
+           if a > 0 and not 1 / CALIBRATION_WARN_FACTOR <= b / a <= CALIBRATION_WARN_FACTOR]
+    if far:
+        k, j, a, b = max(far, key=lambda x: abs(np.log(x[3] / x[2])))
+        print(f"nsomo-cosim: warning: calibration moved {k}'s joint-{j + 1} threshold {a:.3g} -> {b:.3g} N·m "
+              f"({b / a:.2f}x; {len(far)} threshold(s) moved beyond {CALIBRATION_WARN_FACTOR:g}x): the calibration "
+              f"run differs from the identification logs more than the drive model follows. Check its --extras "
+              "(armature, payload, torque sign and scale)", file=sys.stderr)
     return 0
+
+
+#: a calibrated threshold this many times above or below the identified one is worth a warning
+CALIBRATION_WARN_FACTOR = 2.0
 
 
 def _write_csv(path, t, cols: dict):

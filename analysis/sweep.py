@@ -42,6 +42,8 @@ __all__ = ["SweepConfig", "load_sweep", "points", "run_sweep", "evaluate_point",
 
 #: longest simulated horizon of one sweep point (s); each point records about 100 kB per simulated second
 MAX_T_FINAL = 3600.0
+#: the most points one sweep runs (about 28 h at 1 s a point on two workers); split a larger one
+MAX_POINTS = 100_000
 
 
 @dataclass(frozen=True)
@@ -64,6 +66,20 @@ class SweepConfig:
         allowed = {f.name for f in fields(pcls) if not isinstance(getattr(defaults, f.name), str)} - {"residual"}
         if not self.space:
             raise ValueError("the sweep [space] is empty")
+        if not (isinstance(self.samples, int) and not isinstance(self.samples, bool) and self.samples > 0):
+            raise ValueError(f"samples must be a positive integer, got {self.samples!r}")
+        if self.mode == "grid":  # the size before any work: a list's length, then the product
+            n = 1
+            for v in self.space.values():
+                n *= len(v) if isinstance(v, list) else 1
+                if n > MAX_POINTS:
+                    break
+        else:
+            n = self.samples
+        if n > MAX_POINTS:
+            what = "grid" if self.mode == "grid" else "random sweep"
+            raise ValueError(f"the {what} has {'over ' if self.mode == 'grid' else ''}{n:,} points, over the limit "
+                             f"of {MAX_POINTS:,} for one sweep (about 1 s each); split it or narrow [space]")
         for k, v in self.space.items():
             if k not in allowed:
                 raise ValueError(f"unknown {self.observer} parameter {k!r} in [space]; allowed: {sorted(allowed)}")
@@ -80,8 +96,6 @@ class SweepConfig:
                     pcls(**{k: x})
                 except ValueError as exc:
                     raise ValueError(f"[space] {k} = {x!r} is outside the parameter's domain: {exc}") from None
-        if not (isinstance(self.samples, int) and not isinstance(self.samples, bool) and self.samples > 0):
-            raise ValueError(f"samples must be a positive integer, got {self.samples!r}")
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0):
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         if not (isinstance(self.t_final, int | float) and not isinstance(self.t_final, bool)

@@ -7,11 +7,36 @@ import json
 import tomllib
 from pathlib import Path
 
-__all__ = ["load_json", "load_toml", "check_output_file", "install_atomically"]
+__all__ = ["check_input_file", "load_json", "load_toml", "check_output_file", "install_atomically",
+           "MAX_INPUT_BYTES"]
+
+#: the largest configuration or description file (JSON, TOML, URDF, Modelica) read whole
+MAX_INPUT_BYTES = 64 << 20
+
+
+def check_input_file(path, what: str, max_bytes: int | None = None) -> Path:
+    """``path`` as an input file: it exists and is a regular file (a FIFO, a device such as ``/dev/zero`` or a
+    socket would block or never end), no larger than ``max_bytes`` when given; else one line naming it."""
+    import stat
+
+    path = Path(path)
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{what} not found: {path}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ValueError(f"{what} {path} is a folder, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode) or
+                stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise ValueError(f"{what} {path} is {kind}, not a regular file")
+    if max_bytes is not None and st.st_size > max_bytes:
+        raise ValueError(f"{what} {path} is {st.st_size:,} bytes, over the {max_bytes:,}-byte limit for such a file")
+    return path
 
 
 def _read(path, what: str, binary: bool = False):
-    path = Path(path)
+    path = check_input_file(path, what, MAX_INPUT_BYTES)
     try:
         return path.read_bytes() if binary else path.read_text(encoding="utf-8")
     except FileNotFoundError:

@@ -266,6 +266,8 @@ class DetectorModel:
             raise FileNotFoundError(f"no detector model at {folder} (missing model.json; write one with "
                                     "'nsomo-cosim offline identify')")
         d = load_json(f, "detector model")
+        if not isinstance(d, dict):
+            raise ValueError(f"{f} is not a {FORMAT!r} file: it holds a JSON {type(d).__name__}, not an object")
         if d.get("format") != FORMAT:
             raise ValueError(f"{f} is not a {FORMAT!r} file (format {d.get('format')!r})")
         try:
@@ -296,10 +298,14 @@ class DetectorModel:
                 raise
             raise ValueError(f"detector model {f}: {exc}") from None
 
-    def check_robot(self, urdf) -> None:
-        """Refuse a URDF with other joints than the model's."""
+    def check_robot(self, urdf, own_copy: bool = False) -> None:
+        """Refuse a URDF with other joints than the model's; with ``own_copy`` (the model folder's ``robot.urdf``),
+        also one that is not the file the model was identified with (its sha256 is in ``model.json``)."""
         from .robot_model import URDFModel
 
+        if own_copy and _sha256(urdf) != self.urdf_sha256:
+            raise ValueError(f"{urdf} is not the URDF this detector model was identified with (its sha256 differs "
+                             "from model.json's urdf_sha256): it was edited; identify again with the new URDF")
         m = URDFModel(urdf)
         if m.joint_names != self.joint_names:
             raise ValueError(f"the detector model is for joints {self.joint_names} ({len(self.joint_names)}), the URDF "

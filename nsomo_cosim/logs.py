@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._files import load_json
+from ._files import check_input_file, load_json
 from ._validation import as_float_array, check_finite, check_positive
 from .friction import friction_from_dict
 from .resources import open_text
@@ -97,19 +97,26 @@ def _malformed_row(path, header: list):
     """Raise the error that names the first malformed row of a CSV log (a pass that streams the rows)."""
     ncols = len(header)
     with open_text(path) as f:
-        reader = csv.reader(f)
-        next(reader)
-        for r, row in enumerate(reader):
-            if not row:
-                continue
-            if len(row) != ncols:
-                raise ValueError(f"log {path}: row {r + 2} has {len(row)} cells, the header has {ncols}")
-            for name, cell in zip(header, row, strict=True):
-                try:
-                    float(cell)
-                except ValueError:
-                    raise ValueError(f"log {path}: row {r + 2}, column {name!r}: {cell!r} is not a number") from None
+        f.readline()
+        try:
+            _first_bad_cell(path, header, ncols, csv.reader(f))
+        except csv.Error as exc:
+            raise ValueError(f"log {path}: a row is not CSV ({exc})") from None
     raise ValueError(f"log {path}: cannot be read as numbers (no row found at fault)")
+
+
+def _first_bad_cell(path, header, ncols, reader):
+    """Raise the error naming the first row of ``reader`` with a wrong cell count or a cell that is no number."""
+    for r, row in enumerate(reader):
+        if not row:
+            continue
+        if len(row) != ncols:
+            raise ValueError(f"log {path}: row {r + 2} has {len(row)} cells, the header has {ncols}")
+        for name, cell in zip(header, row, strict=True):
+            try:
+                float(cell)
+            except ValueError:
+                raise ValueError(f"log {path}: row {r + 2}, column {name!r}: {cell!r} is not a number") from None
 
 
 def _parse_rows(path, header: list, groups: dict) -> dict:
@@ -170,14 +177,25 @@ def read_log(path, n: int | None = None, sort: bool = False) -> LogData:
         raise ValueError(f"log {path}: {what} ({type(exc).__name__}: {exc})") from None
 
 
+#: the longest header line a CSV log may have (a 512-joint log's header is about 10 KiB)
+MAX_HEADER_BYTES = 1 << 20
+
+
 def _read_log(path: Path, n, sort) -> LogData:
+    check_input_file(path, "log file")
+    with open_text(path) as f:  # plain or gzipped CSV
+        line = f.readline(MAX_HEADER_BYTES + 1)
+    if len(line) > MAX_HEADER_BYTES:
+        raise ValueError(f"log {path}: the header line is over {MAX_HEADER_BYTES:,} characters (not a CSV log?)")
     try:
-        with open_text(path) as f:  # plain or gzipped CSV
-            header = [h.strip().lstrip("\ufeff") for h in next(csv.reader([f.readline()]), [])]
-    except FileNotFoundError:
-        raise FileNotFoundError(f"log file not found: {path}") from None
+        header = [h.strip().lstrip("\ufeff") for h in next(csv.reader([line]), [])]
+    except csv.Error as exc:
+        raise ValueError(f"log {path}: the header line is not CSV ({exc})") from None
     if not header or header == [""]:
         raise ValueError(f"log file {path} is empty")
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        raise ValueError(f"log {path}: column(s) {dup} appear more than once in the header; which one is meant?")
     if "t" not in header:
         raise ValueError(f"log {path}: missing column 't'")
     nq = sum(1 for h in header if h.startswith("q") and h[1:].isdigit())

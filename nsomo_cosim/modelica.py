@@ -25,8 +25,8 @@ import numpy as np
 
 from .resources import fmu_sources
 
-__all__ = ["source_path", "compile_model", "CompiledModel", "MODELS", "fmu_parts", "X_FROM_INPUT", "observer_model",
-           "correction"]
+__all__ = ["source_path", "check_structure", "pymoca_source", "compile_model", "CompiledModel", "MODELS", "fmu_parts",
+           "X_FROM_INPUT", "observer_model", "correction"]
 
 #: the models of the package
 MODELS = ("ReachingLaws", "GM", "SOMO", "NSOMO", "TVDT", "TwoLinkArm")
@@ -38,6 +38,41 @@ def source_path():
 
 
 _CONNECTORS = {"RealInput": "input Real", "RealOutput": "output Real"}
+_RESTRICTED = r"(?:model|block|function|package|connector|record|type|class|operator)"
+
+
+def check_structure(text: str, path="the Modelica source") -> str:
+    """Refuse a source whose class definitions do not close as they open (``model NSOMO ... end NSOMOX;``, an
+    ``end`` too many or too few), naming the class and the line; pymoca does not check the names after ``end``.
+    Comments and strings are skipped; short definitions (``connector RealInput = input Real``) have no ``end``.
+    Returns ``text``."""
+    def blank(m):  # keep the line numbers
+        return re.sub(r"[^\n]", " ", m.group(0))
+
+    code = re.sub(r'"(?:[^"\\]|\\.)*"|//[^\n]*|/\*.*?\*/', blank, text, flags=re.S)
+    if not code.strip():
+        raise ValueError(f"{path} is empty")
+    token = re.compile(rf"\b(?:(?:(?:partial|encapsulated|expandable|impure|pure|operator)\s+)*({_RESTRICTED})\s+(\w+)"
+                       rf"(\s*=)?|end\s+(\w+)\s*;)")
+    stack = []
+    for m in token.finditer(code):
+        line = code.count("\n", 0, m.start()) + 1
+        kind, name, short, end = m.groups()
+        if end is not None:
+            if end in ("for", "if", "while", "when"):
+                continue
+            if not stack:
+                raise ValueError(f"{path}, line {line}: 'end {end};' closes no class")
+            open_name, open_line = stack.pop()
+            if end != open_name:
+                raise ValueError(f"{path}, line {line}: 'end {end};' closes {open_name!r} (opened at line "
+                                 f"{open_line}); write 'end {open_name};'")
+        elif not short and not (kind == "type" and code[m.end():].lstrip().startswith("=")):
+            stack.append((name, line))
+    if stack:
+        name, line = stack[-1]
+        raise ValueError(f"{path}: class {name!r} (line {line}) has no 'end {name};'")
+    return text
 
 
 def pymoca_source(text: str) -> str:
@@ -76,7 +111,9 @@ def compile_model(name: str, n: int | None = None):
 
     if name not in MODELS:
         raise ValueError(f"unknown Modelica model {name!r}; choose one of {list(MODELS)}")
-    text = pymoca_source(source_path().read_text())
+    path = source_path()
+    text = check_structure(path.read_text(encoding="utf-8"), path)
+    text = pymoca_source(text)
     target = f"NsomoCosim.{name}"
     if n is not None:
         if name == "TwoLinkArm" or not isinstance(n, int) or n < 1:
@@ -84,7 +121,17 @@ def compile_model(name: str, n: int | None = None):
         text += f"\nmodel {name}_{n}\n  extends NsomoCosim.{name}(n = {n});\nend {name}_{n};\n"
         target = f"{name}_{n}"
     _fix_pymoca()
-    return generate(pymoca.parser.parse(text), target)
+    from pymoca.parser import ModelicaSyntaxError
+    from pymoca.tree import InstantiationError
+
+    try:
+        return generate(pymoca.parser.parse(text), target)
+    except ModelicaSyntaxError as exc:
+        raise ValueError(f"Modelica source {path}: syntax error: {' '.join(str(exc).split())}") from None
+    except InstantiationError as exc:
+        raise ValueError(f"Modelica source {path}: {' '.join(str(exc).split())}") from None
+    except KeyError as exc:  # pymoca's generator meets a name no declaration gives
+        raise ValueError(f"Modelica source {path}: {name} uses {exc}, which nothing declares") from None
 
 
 class CompiledModel:

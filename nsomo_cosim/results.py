@@ -7,14 +7,19 @@ file is written; a marker file ``.nsomo-result`` inside says that this package w
 
 * an existing ``OUT`` is replaced only with ``overwrite=True``, and only if it carries the marker: a
   folder or file the package did not write is refused, never deleted or moved;
+* ``overwrite=True`` also refuses a folder that holds files the package did not write (the marker lists what
+  it wrote), naming them, so nothing a user put there is deleted;
+* ``OUT`` may not be a symbolic link (a dangling one would have its target's folders created);
 * a crash, Ctrl-C or SIGTERM removes the temporary folder and the lock; after SIGKILL, the next run
-  into the same parent removes the partial folders and locks of processes that no longer exist, and
-  says so;
+  into the same parent removes the partial and superseded (``.OUT.old-<pid>``) folders and the locks of
+  processes that no longer exist, and says so. A lock file that holds no process id (a kill between its
+  creation and the write of the id) is stale once it is :data:`LOCK_GRACE_S` old;
 * the folder gets the permissions a plain ``mkdir`` would (``0777`` less the umask), not ``mkdtemp``'s 0700.
 """
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import shutil
@@ -26,9 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["result_folder", "write_json", "versions", "MARKER", "Terminated"]
+__all__ = ["result_folder", "write_json", "versions", "MARKER", "Terminated", "LOCK_GRACE_S"]
 
 MARKER = ".nsomo-result"
+#: seconds after which a lock file without a process id is taken as left by a killed run
+LOCK_GRACE_S = 60.0
 
 
 def _default(o):
@@ -57,26 +64,53 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def _pid_of(path: Path, prefix: str) -> int | None:
+    try:
+        return int(path.name[len(prefix):].split("-")[0])
+    except ValueError:
+        return None
+
+
 def _clean_stale(parent: Path, name: str) -> list[str]:
-    """Remove partial folders and locks left by dead processes (SIGKILL); return what was removed."""
+    """Remove partial and superseded folders and locks left by dead processes (SIGKILL); return what was
+    removed. ``name`` is matched literally (``r[1]`` is no glob pattern)."""
+    import time
+
     removed = []
-    for p in parent.glob(f".{name}.partial-*"):
-        try:
-            pid = int(p.name[len(f".{name}.partial-"):].split("-")[0])
-        except ValueError:
-            continue
-        if not _alive(pid):
-            shutil.rmtree(p, ignore_errors=True)
-            removed.append(p.name)
+    for kind in ("partial", "old"):
+        prefix = f".{name}.{kind}-"
+        for p in parent.glob(glob.escape(prefix) + "*"):
+            pid = _pid_of(p, prefix)
+            if pid is not None and pid > 0 and not _alive(pid):
+                shutil.rmtree(p, ignore_errors=True)
+                removed.append(p.name)
     lock = parent / f".{name}.lock"
     try:
-        pid = int(lock.read_text().strip() or 0)
-    except (OSError, ValueError):
+        text = lock.read_text().strip()
+        age = time.time() - lock.stat().st_mtime
+    except OSError:
+        return removed
+    try:
+        pid = int(text)
+    except ValueError:
         pid = None
-    if pid is not None and lock.exists() and not _alive(pid):
+    if pid is None or pid <= 0:
+        stale = age > LOCK_GRACE_S  # no id: a run being born writes it at once; an old one was killed first
+    else:
+        stale = not _alive(pid)
+    if stale:
         lock.unlink(missing_ok=True)
         removed.append(lock.name)
     return removed
+
+
+def _written(folder: Path) -> list[str] | None:
+    """The files the package wrote into a result folder, from its marker (None for a marker without the list)."""
+    try:
+        files = json.loads((folder / MARKER).read_text()).get("files")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return files if isinstance(files, list) else None
 
 
 def _check_target(out: Path, overwrite: bool) -> None:
@@ -88,6 +122,16 @@ def _check_target(out: Path, overwrite: bool) -> None:
                                   "replace it, choose another --out")
         if not overwrite:
             raise FileExistsError(f"result folder {out} exists; pass --overwrite to replace it")
+        written = _written(out)
+        if written is not None:
+            foreign = sorted(p.relative_to(out).as_posix() for p in out.rglob("*")
+                             if (p.is_file() or p.is_symlink()) and p.relative_to(out).as_posix() not in written
+                             and p.name != MARKER)
+            if foreign:
+                shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
+                raise FileExistsError(f"result folder {out} holds {len(foreign)} file(s) nsomo-cosim did not write "
+                                      f"({shown}); --overwrite would delete them: move them out or choose another "
+                                      "--out")
 
 
 class Terminated(BaseException):
@@ -126,6 +170,8 @@ def result_folder(out, overwrite: bool = False):
         If ``out`` is the current folder or one of its parents.
     """
     out = Path(out)
+    if out.is_symlink():
+        raise FileExistsError(f"--out {out} is a symbolic link (to {os.readlink(out)}); name a folder, not a link")
     resolved = out.resolve()
     if resolved == Path.cwd().resolve() or resolved in Path.cwd().resolve().parents or not resolved.name:
         raise ValueError(f"--out {out} is the current folder or one of its parents; name a new folder")
@@ -145,8 +191,12 @@ def result_folder(out, overwrite: bool = False):
     try:
         fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
     except FileExistsError:
-        raise FileExistsError(f"another run (pid {lock.read_text().strip() or '?'}) is writing {out}; wait for it "
-                              f"or choose another --out") from None
+        try:
+            holder = lock.read_text().strip() or "not yet written"
+        except OSError:
+            holder = "unreadable"
+        raise FileExistsError(f"another run (pid {holder}) is writing {out}; wait for it or choose another --out "
+                              f"(a lock without a pid is taken as stale after {LOCK_GRACE_S:g} s)") from None
     os.write(fd, str(os.getpid()).encode())
     os.close(fd)
     tmp = None
@@ -158,6 +208,9 @@ def result_folder(out, overwrite: bool = False):
         (tmp / MARKER).write_text(json.dumps({"written_by": "nsomo-cosim", "pid": os.getpid()}) + "\n")
         with _sigterm_raises():
             yield tmp
+            files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file() and p.name != MARKER)
+            (tmp / MARKER).write_text(json.dumps({"written_by": "nsomo-cosim", "pid": os.getpid(),
+                                                  "files": files}) + "\n")
             _check_target(resolved, overwrite)  # again: nothing may have appeared meanwhile
             if resolved.exists():
                 old = parent / f".{name}.old-{os.getpid()}"

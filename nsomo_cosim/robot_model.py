@@ -16,14 +16,16 @@ Panda model (Pinocchio, from a URDF) lives in :mod:`plants.panda`.
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import partial
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from ._validation import check_backend, check_positive, check_signal
 
-__all__ = ["RobotModel", "TwoLinkArm", "TwoLinkParams", "URDFModel"]
+__all__ = ["RobotModel", "TwoLinkArm", "TwoLinkParams", "URDFModel", "check_urdf"]
 
 
 @runtime_checkable
@@ -186,6 +188,82 @@ class TwoLinkArm:
         return self._g1 * np.sin(q[..., 0]) + self._g2 * np.sin(q[..., 0] + q[..., 1])
 
 
+@contextmanager
+def _captured_stderr():
+    """Capture what C code writes to file descriptor 2 (urdfdom's messages) for the duration; yields a function
+    that returns the captured lines."""
+    import os
+    import sys
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        lines: list[str] = []
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield lambda: lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            lines.extend(tmp.read().decode("utf-8", "replace").splitlines())
+
+
+def _urdf_number(where, element, attr, default=None) -> float:
+    """The finite number in attribute ``attr`` of a URDF element (``default`` where it may be absent)."""
+    text = element.get(attr) if element is not None else None
+    if text is None:
+        if default is None:
+            raise ValueError(f"{where}: <{element.tag if element is not None else 'inertial'}> has no {attr}")
+        return default
+    try:
+        x = float(text)
+    except ValueError:
+        raise ValueError(f"{where}: {attr} = {text!r} is not a number") from None
+    if not np.isfinite(x):
+        raise ValueError(f"{where}: {attr} = {text!r} is not finite")
+    return x
+
+
+def check_urdf(path) -> None:
+    """Refuse a URDF whose links' inertial elements are not physical, naming the link: a mass that is not a finite
+    number >= 0, an inertia with a non-finite element, not positive semi-definite, or whose principal moments break
+    the triangle inequality (I1 + I2 >= I3). Pinocchio's URDF parser drops an inertial it cannot read and accepts a
+    negative mass, so a model built without this check can be silently wrong."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise ValueError(f"malformed URDF {path}: not XML ({exc})") from None
+    if root.tag != "robot":
+        raise ValueError(f"malformed URDF {path}: the root element is <{root.tag}>, not <robot>")
+    for link in root.iter("link"):
+        name = link.get("name", "?")
+        inertial = link.find("inertial")
+        if inertial is None:
+            continue
+        where = f"URDF {path}, link {name!r}"
+        number = partial(_urdf_number, where)
+        mass = number(inertial.find("mass"), "value")
+        if mass < 0:
+            raise ValueError(f"{where}: mass {mass:g} kg is negative")
+        el = inertial.find("inertia")
+        if el is None:
+            continue
+        ixx, iyy, izz = (number(el, k, 0.0) for k in ("ixx", "iyy", "izz"))
+        ixy, ixz, iyz = (number(el, k, 0.0) for k in ("ixy", "ixz", "iyz"))
+        eig = np.linalg.eigvalsh(np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]]))
+        tol = 1e-9 * max(float(np.abs(eig).max()), 1e-300)
+        if eig[0] < -tol:
+            raise ValueError(f"{where}: the inertia is not positive semi-definite (principal moments "
+                             f"{np.round(eig, 12).tolist()} kg·m²)")
+        if eig[0] + eig[1] < eig[2] - tol:
+            raise ValueError(f"{where}: the principal moments {np.round(eig, 12).tolist()} kg·m² break the triangle "
+                             "inequality I1 + I2 >= I3 (no rigid body has them)")
+
+
 class URDFModel:
     """The observer's model of any fixed-base robot from a URDF, with Pinocchio.
 
@@ -212,10 +290,15 @@ class URDFModel:
         path = Path(urdf)
         if not path.is_file():
             raise FileNotFoundError(f"URDF not found: {path}")
-        try:
-            self.model = pin.buildModelFromUrdf(str(path))
-        except (ValueError, RuntimeError) as exc:
-            raise ValueError(f"malformed URDF {path}: {exc}") from exc
+        check_urdf(path)
+        with _captured_stderr() as said:  # urdfdom writes its findings to the C stderr, line by line
+            try:
+                self.model = pin.buildModelFromUrdf(str(path))
+            except (ValueError, RuntimeError) as exc:
+                raise ValueError(f"malformed URDF {path}: {' '.join(str(exc).split())}") from None
+        errors = [line.strip() for line in said() if line.lstrip().startswith("Error:")]
+        if errors:  # urdfdom reports and drops what it cannot parse; a model without it would be wrong
+            raise ValueError(f"malformed URDF {path}: urdfdom: {errors[0][len('Error:'):].strip()}")
         if self.model.nq != self.model.nv:
             raise ValueError(f"{path}: only revolute/prismatic joints are supported (nq {self.model.nq} != nv "
                              f"{self.model.nv})")

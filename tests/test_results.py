@@ -93,3 +93,61 @@ def test_signals_leave_nothing_that_looks_like_a_result(tmp_path, sig):
         assert sorted(x.name for x in tmp_path.iterdir()) == ["r"]
     else:
         assert left == []
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def _write_files(out, **files):
+    with result_folder(out, overwrite=True) as tmp:
+        for name, text in files.items():
+            (tmp / name).write_text(text)
+
+
+def test_a_symlink_out_is_refused_and_its_target_never_made(tmp_path):
+    link = tmp_path / "link"
+    link.symlink_to(tmp_path / "nowhere" / "deep")  # dangling
+    with pytest.raises(FileExistsError, match="is a symbolic link"):
+        with result_folder(link):
+            pass
+    assert not (tmp_path / "nowhere").exists()
+
+
+def test_an_empty_lock_is_stale_after_the_grace_time(tmp_path, capsys):
+    from nsomo_cosim.results import LOCK_GRACE_S
+
+    out = tmp_path / "r"
+    lock = tmp_path / ".r.lock"
+    lock.write_text("")  # a kill between creating the lock and writing the pid
+    with pytest.raises(FileExistsError, match="pid not yet written"):  # young: a run may be starting
+        _write_files(out, a="1")
+    old = lock.stat().st_mtime - LOCK_GRACE_S - 5
+    os.utime(lock, (old, old))
+    _write_files(out, a="1")
+    assert (out / "a").read_text() == "1" and not lock.exists()
+    assert ".r.lock" in capsys.readouterr().err
+
+
+def test_leftovers_of_dead_runs_are_cleaned_whatever_the_name(tmp_path):
+    """A name with glob characters is matched literally; superseded .old- folders are cleaned too."""
+    out = tmp_path / "r[1]"
+    pid = _dead_pid()
+    for kind in ("partial", "old"):
+        (tmp_path / f".r[1].{kind}-{pid}-x").mkdir()
+    (tmp_path / f".r1.partial-{pid}-x").mkdir()  # another name that the glob 'r[1]' would match: kept
+    _write_files(out, a="1")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f".r1.partial-{pid}-x", "r[1]"]
+
+
+def test_overwrite_refuses_a_folder_holding_files_the_package_did_not_write_files(tmp_path):
+    out = tmp_path / "r"
+    _write_files(out, a="1")
+    _write_files(out, a="2")  # only its own files: replaced
+    assert (out / "a").read_text() == "2"
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(FileExistsError, match=r"holds 1 file\(s\) nsomo-cosim did not write \(notes.txt\)"):
+        _write_files(out, a="3")
+    assert (out / "notes.txt").read_text() == "mine" and (out / "a").read_text() == "2"

@@ -77,7 +77,7 @@ def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None,
         check_work(cfg.work_estimate(), force)
         with result_folder(out, overwrite=overwrite) as tmp:
             r = two_dof.run(cfg, progress=progress, backend=backend)
-            table = two_dof.table_markdown(r["metrics"], seeds=cfg.seeds)
+            table = two_dof.table_markdown(r["metrics"], seeds=cfg.seeds, t_final=cfg.t_final)
             config_dict = {"scenario": name, "backend": backend, **cfg.to_dict(),
                            "seeds_used": r["seeds"], "versions": versions()}
             metrics = {**r["metrics"], "config": config_dict, "wall_s": r["wall_s"],

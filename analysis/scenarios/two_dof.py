@@ -134,6 +134,9 @@ class TwoDofConfig:
         if not integer(self.substeps) or self.substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
         check_nonnegative("noise_bound", self.noise_bound)
+        if self.noise_bound > MAX_NOISE_BOUND:
+            raise ValueError(f"noise_bound is the half-width of the sensor noise on q (rad), dq (rad/s) and tau (N·m) "
+                             f"alike: at most {MAX_NOISE_BOUND:g}, got {self.noise_bound!r} (the paper's is 6e-4)")
         if self.disturbance_coupling not in ("exact", "zoh"):
             raise ValueError(
                 f"disturbance_coupling must be 'exact' or 'zoh', got {self.disturbance_coupling!r}")
@@ -340,8 +343,16 @@ def _fmt(v, std=None, nd=2):
     return s
 
 
-def table_markdown(metrics: dict, seeds: int = 1) -> str:
-    """Table 2, ours beside the paper's."""
+#: the largest sensor-noise half-width a scenario takes (rad, rad/s, N·m): beyond it the arm's signals drown
+MAX_NOISE_BOUND = 1.0
+
+#: the horizon of the paper's Table 2 (s): its figures are comparable with a run of this length only
+PAPER_T_FINAL = 20.0
+
+
+def table_markdown(metrics: dict, seeds: int = 1, t_final: float = PAPER_T_FINAL) -> str:
+    """Table 2, ours beside the paper's (whose rows hold for its 20-s run only: a note says so for another
+    ``t_final``)."""
     lines = [
         "| Observer | J1 IAE (N·m·s) | J2 IAE (N·m·s) | J1 delay (s) | J1 rise (s) | J2 settling (s) "
         "| J2 chatter RMS (N·m) |",
@@ -364,6 +375,11 @@ def table_markdown(metrics: dict, seeds: int = 1) -> str:
                 f"| {name} (paper) | {p['iae'][0]:.2f} | {p['iae'][1]:.2f} | {p['j1_delay_s']:.2f} | "
                 f"{p['j1_rise_s']:.2f} | {p['j2_settle_s']:.2f} | — |"
             )
+    if t_final != PAPER_T_FINAL:
+        lines += ["", f"Note: this run is {t_final:g} s long and the paper's rows are its {PAPER_T_FINAL:g}-s run. IAE "
+                  "integrates over the horizon, and the settling time and chatter RMS are taken over the "
+                  "sign-of-sine steps the horizon holds (their number and the share of the run near a jump change "
+                  "with it), so only the delay and rise time compare with the paper here; run 20 s for Table 2."]
     return "\n".join(lines) + "\n"
 
 

@@ -12,13 +12,34 @@ from __future__ import annotations
 import re
 import zipfile
 from collections import OrderedDict
-from pathlib import Path
 
 import numpy as np
 
 from ..block import Block
 
-__all__ = ["FMUBlock", "make_callbacks", "FMUError"]
+__all__ = ["FMUBlock", "make_callbacks", "FMUError", "read_fmu"]
+
+
+def read_fmu(path, what: str = "FMU"):
+    """fmpy's model description of the FMU at ``path``, validated; one line naming the file when it is no
+    regular file, not a zip, a zip without ``modelDescription.xml``, or a description fmpy's schema refuses."""
+    from fmpy import read_model_description
+    from lxml.etree import LxmlError
+
+    from .._files import check_input_file
+
+    path = check_input_file(path, what)
+    try:
+        return read_model_description(str(path), validate=True)
+    except (zipfile.BadZipFile, KeyError) as exc:  # not a zip, or a zip without modelDescription.xml
+        raise ValueError(f"{what} {path} is not an FMU ({type(exc).__name__}: {exc})") from None
+    except LxmlError as exc:
+        raise ValueError(f"{what} {path}: modelDescription.xml is not valid XML ({exc})") from None
+    except Exception as exc:  # fmpy's schema check raises a bare Exception, its findings on several lines
+        if not str(exc).startswith("Failed to validate"):
+            raise
+        found = "; ".join(line.strip() for line in str(exc).splitlines()[1:3])
+        raise ValueError(f"{what} {path}: modelDescription.xml is not valid FMI ({found})") from None
 
 
 class FMUError(RuntimeError):
@@ -86,15 +107,10 @@ class FMUBlock(Block):
 
     def __init__(self, name, path, parameters=None, feedthrough=None, batch=None):
         super().__init__(name)
-        from fmpy import extract, read_model_description
+        from fmpy import extract
 
         self.path = str(path)
-        if not Path(self.path).is_file():
-            raise FileNotFoundError(f"FMU not found: {self.path}")
-        try:
-            self.md = read_model_description(self.path, validate=True)
-        except (zipfile.BadZipFile, KeyError) as exc:  # not a zip, or a zip without modelDescription.xml
-            raise ValueError(f"{self.path} is not an FMU ({exc})") from None
+        self.md = read_fmu(self.path)
         if self.md.coSimulation is None:
             raise ValueError(f"{self.path} is not a co-simulation FMU")
         self.unzipdir = extract(self.path)

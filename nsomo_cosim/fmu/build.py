@@ -41,6 +41,23 @@ def _compiler() -> str:
     raise FileNotFoundError("no C compiler found (set CC, or install gcc)")
 
 
+def _check_binary(lib: Path, cc: str) -> None:
+    """Refuse a build whose compiler exited 0 without writing a loadable library that exports the FMI 2.0
+    co-simulation calls (``CC=true``, a wrapper that does nothing)."""
+    import ctypes
+
+    if not lib.is_file() or lib.stat().st_size == 0:
+        raise RuntimeError(f"the C compiler {cc!r} exited 0 but wrote no library ({lib.name}); set CC to a C "
+                           "compiler (gcc, clang)")
+    try:
+        handle = ctypes.CDLL(str(lib))
+    except OSError as exc:
+        raise RuntimeError(f"the library {cc!r} built does not load ({exc})") from None
+    missing = [f for f in ("fmi2Instantiate", "fmi2DoStep", "fmi2FreeInstance") if not hasattr(handle, f)]
+    if missing:
+        raise RuntimeError(f"the library {cc!r} built lacks {missing}; set CC to a C compiler (gcc, clang)")
+
+
 def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=(), overwrite: bool = True,
               generated: dict | None = None) -> Path:
     """Build one FMU from ``fmus/<model_dir>/model.c`` and return its path.
@@ -77,6 +94,7 @@ def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=(), overwrite: 
             raise RuntimeError(f"compiling {spec.name} failed:\n{' '.join(cmd)}\n{p.stderr}")
         if p.stderr.strip():
             raise RuntimeError(f"compiling {spec.name} gave warnings (treated as errors):\n{p.stderr}")
+        _check_binary(lib, cmd[0])
         def archive(name):
             with zipfile.ZipFile(name, "w", zipfile.ZIP_DEFLATED) as z:
                 for f in sorted(root.rglob("*")):

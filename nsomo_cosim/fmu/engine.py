@@ -89,7 +89,9 @@ def run_system(simulators: dict, connections, record, step: float, t_final: floa
     dict with ``t`` (K,) and, per ``(instance, var)``, the output read after the step from ``t_k`` (K,),
     ``K = round((t_final - t0) / step)`` (the layout of :func:`analysis.osp.run_libcosim`).
     """
-    from fmpy import extract, platform, read_model_description, sharedLibraryExtension
+    from fmpy import extract, platform, sharedLibraryExtension
+
+    from .block import read_fmu
 
     if not (np.isfinite(step) and step > 0 and np.isfinite(t_final) and t_final > t0):
         raise ValueError(f"need step > 0 and t_final > t0, got step {step}, t0 {t0}, t_final {t_final}")
@@ -105,7 +107,7 @@ def run_system(simulators: dict, connections, record, step: float, t_final: floa
             path = str(Path(simulators[name][0]).resolve())
             if path in fmu_index:
                 continue
-            md = read_model_description(path)
+            md = read_fmu(path, f"instance {name!r}'s FMU")
             if md.coSimulation is None:
                 raise ValueError(f"{path} is not a co-simulation FMU")
             where = Path(extract(path, unzipdir=str(Path(tmp) / f"fmu{len(libs)}")))
@@ -122,10 +124,10 @@ def run_system(simulators: dict, connections, record, step: float, t_final: floa
 
         def ref(inst, var, what):
             if inst not in names:
-                raise KeyError(f"{what}: no instance {inst!r} (instances: {names})")
+                raise ValueError(f"{what}: no instance {inst!r} (instances: {names})")
             i = names.index(inst)
             if var not in vrs[i]:
-                raise KeyError(f"{what}: {inst} has no variable {var!r}")
+                raise ValueError(f"{what}: {inst} has no variable {var!r}")
             vr, typ = vrs[i][var]
             if typ != "Real":
                 raise ValueError(f"{what}: {inst}.{var} is {typ}; the engine connects and records Reals")

@@ -15,6 +15,7 @@ import zipfile
 from contextlib import contextmanager
 from pathlib import Path
 
+from .block import read_fmu
 from .engine import run_system
 
 __all__ = ["read_ssp_system", "run_ssp", "extracted"]
@@ -29,7 +30,6 @@ def _value(p):
 def read_ssp_system(package, folder) -> tuple[dict, list, list]:
     """``(simulators, connections, record)`` of the SSP ``package`` extracted into ``folder``, in
     :func:`.engine.run_system`'s terms."""
-    from fmpy import read_model_description
     from fmpy.ssp.ssd import read_ssd
     from lxml.etree import DocumentInvalid, XMLSyntaxError
 
@@ -44,7 +44,7 @@ def read_ssp_system(package, folder) -> tuple[dict, list, list]:
         found = "; ".join(line.strip() for line in str(exc).splitlines()[1:])
         raise ValueError(f"{package}: SystemStructure.ssd is not valid SSP 1.0: {found}") from None
     system = ssd.system
-    simulators = {}
+    simulators, descriptions = {}, {}
     for c in system.elements:
         if type(c).__name__ != "Component":
             raise ValueError(f"SSP: element {c.name!r} is a {type(c).__name__}; only a flat system of FMU "
@@ -60,7 +60,13 @@ def read_ssp_system(package, folder) -> tuple[dict, list, list]:
         fmu = folder / c.source
         if not fmu.is_file():
             raise FileNotFoundError(f"SSP: component {c.name!r}: {c.source} is not in the package")
+        md = read_fmu(fmu, f"SSP component {c.name!r}'s {c.source}")
+        variables = {v.name: v.causality for v in md.modelVariables}
+        for k in c.connectors:  # a connector names a variable of the component's FMU, of its causality
+            if k.name not in variables:
+                raise ValueError(f"SSP: component {c.name!r} declares connector {k.name!r}, which {c.source} has not")
         simulators[c.name] = (fmu, params)
+        descriptions[c.name] = md
     connections, record = [], []
     for con in system.connections:
         if con.startElement is None:
@@ -70,9 +76,19 @@ def read_ssp_system(package, folder) -> tuple[dict, list, list]:
             record.append((con.startElement, con.startConnector))
         else:
             connections.append(((con.startElement, con.startConnector), (con.endElement, con.endConnector)))
+    for con in system.connections:  # both ends name a component and one of its connectors
+        for elem, conn in ((con.startElement, con.startConnector), (con.endElement, con.endConnector)):
+            if elem is None:
+                continue
+            if elem not in simulators:
+                raise ValueError(f"SSP: a connection names component {elem!r}, which the system has not "
+                                 f"(components: {sorted(simulators)})")
+            declared = {k.name for k in next(c for c in system.elements if c.name == elem).connectors}
+            if conn not in declared:
+                raise ValueError(f"SSP: a connection names {elem}.{conn}, a connector {elem!r} does not declare")
     if not record:  # every Real output the package declares
         for c in system.elements:
-            types = {v.name: v.type for v in read_model_description(str(simulators[c.name][0])).modelVariables}
+            types = {v.name: v.type for v in descriptions[c.name].modelVariables}
             record += [(c.name, k.name) for k in c.connectors if k.kind == "output" and types.get(k.name) == "Real"]
     return simulators, connections, record
 
