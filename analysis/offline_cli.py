@@ -3,7 +3,6 @@ detect, and the one-log ``run``."""
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -61,6 +60,7 @@ def add_parser(sub):
 
 
 def _cmd(args):
+    from nsomo_cosim._files import load_json
     from nsomo_cosim.friction import friction_from_dict, identify_viscous_coulomb
     from nsomo_cosim.logs import RobotExtras, check_plausible, read_any
     from nsomo_cosim.offline import run_offline
@@ -89,7 +89,8 @@ def _cmd(args):
     if not args.accept_implausible:
         check_plausible(log, where=f"log {Path(args.log).name}")
     if args.friction:
-        extras.friction = friction_from_dict(json.loads(Path(args.friction).read_text()), model.n)
+        extras.friction = friction_from_dict(load_json(args.friction, "friction model file"), model.n,
+                                             f"friction model file {args.friction}")
     fitted = None
     if args.identify_friction:
         n_id = int(round(args.identify_fraction * len(log.t)))

@@ -68,18 +68,12 @@ class SweepConfig:
             raise ValueError("the sweep [space] is empty")
         if not (isinstance(self.samples, int) and not isinstance(self.samples, bool) and self.samples > 0):
             raise ValueError(f"samples must be a positive integer, got {self.samples!r}")
-        if self.mode == "grid":  # the size before any work: a list's length, then the product
-            n = 1
-            for v in self.space.values():
-                n *= len(v) if isinstance(v, list) else 1
-                if n > MAX_POINTS:
-                    break
-        else:
-            n = self.samples
+        # the size before any work: the product of the lists' lengths, or the samples
+        n = math.prod(len(v) if isinstance(v, list) else 1 for v in self.space.values()) if self.mode == "grid" \
+            else self.samples
         if n > MAX_POINTS:
-            what = "grid" if self.mode == "grid" else "random sweep"
-            raise ValueError(f"the {what} has {'over ' if self.mode == 'grid' else ''}{n:,} points, over the limit "
-                             f"of {MAX_POINTS:,} for one sweep (about 1 s each); split it or narrow [space]")
+            raise ValueError(f"the {'grid' if self.mode == 'grid' else 'random sweep'} has {n:,} points, over the "
+                             f"limit of {MAX_POINTS:,} for one sweep (about 1 s each); split it or narrow [space]")
         for k, v in self.space.items():
             if k not in allowed:
                 raise ValueError(f"unknown {self.observer} parameter {k!r} in [space]; allowed: {sorted(allowed)}")

@@ -7,7 +7,7 @@ import json
 import tomllib
 from pathlib import Path
 
-__all__ = ["check_input_file", "load_json", "load_toml", "check_output_file", "install_atomically",
+__all__ = ["check_input_file", "read_text", "load_json", "load_toml", "check_output_file", "install_atomically",
            "MAX_INPUT_BYTES"]
 
 #: the largest configuration or description file (JSON, TOML, URDF, Modelica) read whole
@@ -45,6 +45,11 @@ def _read(path, what: str, binary: bool = False):
         raise ValueError(f"{what} {path} is a folder, not a file") from None
     except UnicodeDecodeError as exc:
         raise ValueError(f"{what} {path} is not UTF-8 text: {exc}") from None
+
+
+def read_text(path, what: str) -> str:
+    """The UTF-8 text of the regular file ``path`` (at most :data:`MAX_INPUT_BYTES`), errors naming ``what``."""
+    return _read(path, what)
 
 
 def load_json(path, what: str):

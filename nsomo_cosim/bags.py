@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._files import MAX_INPUT_BYTES, check_input_file
 from .logs import LogData
 
 __all__ = ["is_bag", "bag_format", "result_bag_format", "read_joint_states", "write_joint_states", "write_result_bag",
@@ -84,6 +85,8 @@ def _reader(path):
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"bag not found: {p}")
+    if not p.is_dir():
+        check_input_file(p, "bag")
     try:
         with AnyReader([p], default_typestore=_typestore(False)) as reader:
             yield reader
@@ -185,11 +188,12 @@ def _labels_from_topic(path, topic, stamps):
 def labels_from_intervals(path, t):
     """Labels on the time axis ``t`` from a CSV of intervals ``start_s,end_s`` (inclusive; a header row allowed)."""
     label = np.zeros(t.size, bool)
+    check_input_file(path, "label intervals file", MAX_INPUT_BYTES)
     try:
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8") as f:
             rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
-    except FileNotFoundError:
-        raise FileNotFoundError(f"label intervals file not found: {path}") from None
+    except (csv.Error, UnicodeDecodeError) as exc:
+        raise ValueError(f"label intervals file {path} is not a UTF-8 CSV of start_s,end_s ({exc})") from None
     for i, r in enumerate(rows):
         try:
             a, b = float(r[0]), float(r[1])

@@ -74,9 +74,21 @@ class Sigmoid(_FrictionModel):
         return self.phi1 / (1 + np.exp(-self.phi2 * (dq + self.phi3))) - self._at_zero
 
 
-def friction_from_dict(d: dict, n: int):
-    """Build a friction model from a robot-extras or parameters mapping; checks the joint count."""
+def friction_from_dict(d: dict, n: int, where: str = "friction"):
+    """Build a friction model from a robot-extras or parameters mapping; checks the structure (an object with
+    ``model`` and that model's keys) and the joint count, naming ``where``."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{where} must be a JSON object such as {{\"model\": \"viscous_coulomb\", \"viscous\": [...], "
+                         f"\"coulomb\": [...]}}, got {type(d).__name__} {d!r:.60}")
     model = d.get("model")
+    keys = {"sigmoid": {"phi1", "phi2", "phi3"}, "viscous_coulomb": {"viscous", "coulomb", "offset"},
+            "viscous+coulomb": {"viscous", "coulomb", "offset"}}.get(model)
+    if keys is not None:
+        unknown = set(d) - keys - {"model", "comment"}
+        if unknown:
+            raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} for model {model!r}; it takes {sorted(keys)}")
+        if model == "sigmoid" and not keys <= set(d):
+            raise ValueError(f"{where}: the sigmoid model needs {sorted(keys - set(d))}")
     if model == "sigmoid":
         f = Sigmoid(d["phi1"], d["phi2"], d["phi3"])
         sizes = {f.phi1.size, f.phi2.size, f.phi3.size}
@@ -84,7 +96,7 @@ def friction_from_dict(d: dict, n: int):
         f = ViscousCoulomb(d.get("viscous", 0.0), d.get("coulomb", 0.0), d.get("offset", 0.0))
         sizes = {f.viscous.size, f.coulomb.size, f.offset.size}
     else:
-        raise ValueError(f"unknown friction model {model!r}; use 'sigmoid' or 'viscous_coulomb'")
+        raise ValueError(f"{where}: unknown friction model {model!r}; use 'sigmoid' or 'viscous_coulomb'")
     if not sizes <= {1, n}:
         raise ValueError(f"friction parameters have {sorted(sizes)} entries, the robot has {n} joints")
     return f

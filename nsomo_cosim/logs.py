@@ -322,7 +322,7 @@ class RobotExtras:
                 raise ValueError(f"robot extras payload: mass must be one number and com three, got {pl!r}")
             payload = (float(mass), tuple(float(c) for c in com))
         try:
-            fr = friction_from_dict(d["friction"], n) if "friction" in d else None
+            fr = friction_from_dict(d["friction"], n, f"robot extras {path} friction") if "friction" in d else None
         except KeyError as exc:
             raise ValueError(f"robot extras friction lacks {exc}") from None
         if "robot" in d and not isinstance(d["robot"], str):

@@ -103,16 +103,23 @@ def _fix_pymoca():
         generator.Generator.get_function = get_function
 
 
-@cache
 def compile_model(name: str, n: int | None = None):
-    """``NsomoCosim.<name>`` as a pymoca CasADi model; ``n`` joints for the observers (default the source's 2)."""
-    import pymoca.parser
-    from pymoca.backends.casadi.generator import generate
-
+    """``NsomoCosim.<name>`` as a pymoca CasADi model; ``n`` joints for the observers (default the source's 2).
+    Compiled once per model, joint count and source text (an edited source is compiled anew)."""
     if name not in MODELS:
         raise ValueError(f"unknown Modelica model {name!r}; choose one of {list(MODELS)}")
     path = source_path()
-    text = check_structure(path.read_text(encoding="utf-8"), path)
+    from ._files import read_text
+
+    return _compile(name, n, read_text(path, "Modelica source"), str(path))
+
+
+@cache
+def _compile(name: str, n: int | None, text: str, path: str):
+    import pymoca.parser
+    from pymoca.backends.casadi.generator import generate
+
+    text = check_structure(text, path)
     text = pymoca_source(text)
     target = f"NsomoCosim.{name}"
     if n is not None:
@@ -122,13 +129,13 @@ def compile_model(name: str, n: int | None = None):
         target = f"{name}_{n}"
     _fix_pymoca()
     from pymoca.parser import ModelicaSyntaxError
-    from pymoca.tree import InstantiationError
+    from pymoca.tree import InstantiationError, ModelicaSemanticError
 
     try:
         return generate(pymoca.parser.parse(text), target)
     except ModelicaSyntaxError as exc:
         raise ValueError(f"Modelica source {path}: syntax error: {' '.join(str(exc).split())}") from None
-    except InstantiationError as exc:
+    except (InstantiationError, ModelicaSemanticError) as exc:
         raise ValueError(f"Modelica source {path}: {' '.join(str(exc).split())}") from None
     except KeyError as exc:  # pymoca's generator meets a name no declaration gives
         raise ValueError(f"Modelica source {path}: {name} uses {exc}, which nothing declares") from None

@@ -226,7 +226,7 @@ def test_bad_thresholds(good_log, tmp_path, capsys, value, needle):
     ({"payload": {"mass": -1.0}}, "payload mass"),
     ({"armature": [1, 2]}, "has 2 entries"),
     ({"robot": 3}, "must be a name"),
-    ({"friction": {"model": "sigmoid", "phi1": 1}}, "friction lacks"),
+    ({"friction": {"model": "sigmoid", "phi1": 1}}, "the sigmoid model needs"),
 ])
 def test_bad_robot_extras(good_log, tmp_path, capsys, extras, needle):
     f = tmp_path / "e.json"
@@ -293,3 +293,196 @@ def test_the_gap_limit_is_100_median_steps(steps, refused):
     else:
         check_plausible(log)
 
+
+
+# -- round two: files of the wrong shape or kind, identity checks ------------------------------------------------
+
+
+def _wide_header(path, tmp_path):
+    out = tmp_path / "wide.csv"
+    head, *rows = path.read_text().splitlines()
+    out.write_text(head + ",x" + "y" * (200 << 10) + "\n" + "\n".join(rows) + "\n")  # one 200-KiB header field
+    return out
+
+
+def _dup_column(path, tmp_path):
+    head, *rows = path.read_text().splitlines()
+    out = tmp_path / "dup.csv"
+    out.write_text(head + ",tau1\n" + "\n".join(r + ",999" for r in rows) + "\n")
+    return out
+
+
+def _fifo(path, tmp_path):
+    import os
+
+    out = tmp_path / "fifo.csv"
+    os.mkfifo(out)  # no writer: reading it would block for ever
+    return out
+
+
+def _device(path, tmp_path):
+    return "/dev/zero"  # endless: a reader would never see the end of the header
+
+
+@pytest.mark.parametrize("fn, needle", [(_wide_header, "the header line is not CSV (field larger than field limit"),
+                                        (_dup_column, "column(s) ['tau1'] appear more than once"),
+                                        (_fifo, "is a FIFO, not a regular file"),
+                                        (_device, "is a device, not a regular file")])
+def test_logs_of_the_wrong_structure_or_kind(good_log, tmp_path, capsys, fn, needle):
+    bad = fn(good_log, tmp_path)
+    for cmd in ("run", "identify"):
+        err = _err(capsys, ["offline", cmd, "--urdf", str(M0609 / "m0609.urdf"), "--log", str(bad), "--out",
+                            str(tmp_path / "o")])
+        assert needle in err, err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("name, text, needle", [
+    ("extras.json", '{"friction": "viscous"}', "friction must be a JSON object"),
+    ("extras.json", '{"friction": {"model": "sigmoid", "phi1": 1}}', "the sigmoid model needs ['phi2', 'phi3']"),
+    ("extras.json", '{"friction": {"model": "viscous_coulomb", "viscus": 1}}', "unknown key(s) ['viscus']"),
+    ("friction.json", "[1, 2]", "friction model file"),
+])
+def test_json_files_of_the_wrong_structure(good_log, tmp_path, capsys, name, text, needle):
+    f = tmp_path / name
+    f.write_text(text)
+    flag = "--extras" if name == "extras.json" else "--friction"
+    err = _err(capsys, ["offline", "run", "--urdf", str(M0609 / "m0609.urdf"), "--log", str(good_log), flag, str(f),
+                        "--out", str(tmp_path / "o")])
+    assert needle in err, err
+
+
+def _urdf_variant(tmp_path, old, new):
+    text = (M0609 / "m0609.urdf").read_text()
+    assert old in text
+    f = tmp_path / "r.urdf"
+    f.write_text(text.replace(old, new, 1))
+    return f
+
+
+@pytest.mark.parametrize("old, new, needle", [
+    ('ixx="0.018"', 'ixx="nan"', "link 'link1': ixx = 'nan' is not finite"),
+    ('ixx="0.018"', 'ixx="abc"', "ixx = 'abc' is not a number"),
+    ('ixx="0.018"', 'ixx="-0.5"', "not positive semi-definite"),
+    ('ixx="0.018"', 'ixx="0.5"', "break the triangle inequality"),
+])
+def test_urdf_inertials_that_no_body_has_are_refused_in_one_line(good_log, tmp_path, capfd, old, new, needle):
+    """urdfdom reports what it cannot parse on the C stderr and drops it; the package checks first, and keeps
+    urdfdom's lines off the terminal."""
+    f = _urdf_variant(tmp_path, old, new)
+    assert main(["offline", "run", "--urdf", str(f), "--log", str(good_log), "--out", str(tmp_path / "o")]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
+
+
+def test_negative_mass_and_urdfdom_errors(tmp_path, capfd):
+    from nsomo_cosim.robot_model import URDFModel
+
+    text = (M0609 / "m0609.urdf").read_text()
+    i = text.index("<mass value=\"")
+    j = text.index("\"", i + 13)
+    (tmp_path / "neg.urdf").write_text(text[:i] + '<mass value="-2.0' + text[j:])
+    with pytest.raises(ValueError, match="mass -2 kg is negative"):
+        URDFModel(tmp_path / "neg.urdf")
+    (tmp_path / "joint.urdf").write_text(text.replace('type="revolute"', 'type="bogus"', 1))
+    with pytest.raises(ValueError, match="malformed URDF"):
+        URDFModel(tmp_path / "joint.urdf")
+    assert "Error:" not in capfd.readouterr().err  # urdfdom's lines kept off the terminal
+
+
+def test_a_model_with_an_edited_urdf_or_a_list_for_model_json_is_refused(good_log, tmp_path, capsys):
+    model = tmp_path / "m"
+    assert main(["offline", "identify", "--urdf", str(M0609 / "m0609.urdf"), "--log", str(good_log),
+                 "--extras", str(M0609 / "extras_free_random.json"), "--out", str(model)]) == 0
+    capsys.readouterr()
+    urdf = model / "robot.urdf"
+    urdf.write_text(urdf.read_text().replace('ixx="0.018"', 'ixx="0.019"', 1))
+    err = _err(capsys, ["offline", "detect", "--model", str(model), "--log", str(good_log), "--out",
+                        str(tmp_path / "o")])
+    assert "not the URDF this detector model was identified with" in err
+    (model / "model.json").write_text("[]")
+    assert "holds a JSON list, not an object" in _err(capsys, ["offline", "detect", "--model", str(model), "--log",
+                                                               str(good_log), "--out", str(tmp_path / "o")])
+
+
+def test_a_compiler_that_writes_no_library_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("CC", "true")
+    assert "exited 0 but wrote no library" in _err(capsys, ["fmu", "build", "--joints", "2", "--out",
+                                                            str(tmp_path / "o.fmu")])
+    assert not list(tmp_path.iterdir())
+
+
+def test_ssp_packages_of_the_wrong_structure(tmp_path, capsys):
+    import zipfile
+
+    from analysis import ssp
+
+    good = ssp.write_ssp("paper-2dof", tmp_path / "p.ssp")
+    with zipfile.ZipFile(good) as z:
+        parts = {n: z.read(n) for n in z.namelist()}
+
+    def variant(name, **change):
+        f = tmp_path / name
+        with zipfile.ZipFile(f, "w") as z:
+            for n, data in {**parts, **change}.items():
+                z.writestr(n, data)
+        return str(f)
+
+    ssd = parts["SystemStructure.ssd"].decode()
+    bad_conn = variant("c.ssp", **{"SystemStructure.ssd": ssd.replace('endConnector="p[1]"', 'endConnector="pp[1]"',
+                                                                      1).encode()})
+    not_zip = variant("z.ssp", **{"resources/observer.fmu": b"not a zip"})
+    for pkg, needle in ((bad_conn, "a connector 'gm' does not declare"), (not_zip, "is not an FMU (BadZipFile")):
+        assert needle in _err(capsys, ["ssp", "simulate", pkg, "--t-final", "0.1", "--step", "1e-3", "--out",
+                                       str(tmp_path / "o")])
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda s: s.replace('"gain (1/s), Table 1";', '"gain (1/s), Table 1"', 1), "syntax error"),
+    (lambda s: s.replace("tau_ext[i] = K[i] *", "tau_ext[i] = Kx[i] *", 1), "uses 'Kx', which nothing declares"),
+    (lambda s: s.replace("end NSOMO;", "end NSOMOX;"), "'end NSOMOX;' closes 'NSOMO'"),
+    (lambda s: s[:s.index("  model GM ")] + s[s.index("end GM;") + 7:], "NsomoCosim.GM not found"),
+    (lambda s: "", "is empty"),
+])
+def test_an_edited_modelica_source_is_refused_in_one_line(tmp_path, capsys, monkeypatch, edit, needle):
+    import shutil
+
+    from nsomo_cosim.resources import fmu_sources
+
+    src = tmp_path / "fmus"
+    shutil.copytree(fmu_sources(), src)
+    mo = src / "modelica" / "NsomoCosim.mo"
+    mo.write_text(edit(mo.read_text()))
+    monkeypatch.setenv("NSOMO_FMU_SOURCES", str(src))
+    err = _err(capsys, ["fmu", "build", "--from-modelica", "GM", "--joints", "2", "--out", str(tmp_path / "o.fmu")])
+    assert needle in err and "NsomoCosim.mo" in err, err
+    assert not (tmp_path / "o.fmu").exists()
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('observer = "NSOMO"\nt_final = 2.0\n[space]\n' + "\n".join(f"{k} = {[round(0.04 * i, 2) for i in range(1, 21)]}"
+                                                                 for k in ("k", "mu", "alpha", "beta", "k2")),
+     "has 3,200,000 points, over the limit of 100,000"),
+    ('observer = "NSOMO"\nmode = "random"\nsamples = 1000000000000\nt_final = 2.0\n[space]\nk = [1.0, 20.0]\n',
+     "has 1,000,000,000,000 points"),
+])
+def test_sweeps_too_large_are_refused_before_work(tmp_path, capsys, text, needle):
+    cfg = _toml(tmp_path, text, "s.toml")
+    assert needle in _err(capsys, ["sweep", cfg, "--out", str(tmp_path / "s")])
+    assert not (tmp_path / "s").exists()
+
+
+def test_bench_checks_its_output_before_the_work(tmp_path, capsys):
+    (tmp_path / "d").mkdir()
+    for out, needle in ((tmp_path / "d", "must end in .json"), (tmp_path / "b.txt", "must end in .json")):
+        assert needle in _err(capsys, ["bench", "--out", str(out), "--quick"])
+    (tmp_path / "e.json").mkdir()
+    assert "is a folder" in _err(capsys, ["bench", "--out", str(tmp_path / "e.json"), "--quick"])
+    assert not list(tmp_path.glob("*.partial"))
+
+
+def test_noise_bound_beyond_the_physical_is_one_line(tmp_path, capsys):
+    err = _err(capsys, ["run", "paper-2dof", "--out", str(tmp_path / "o"), "--config",
+                        _toml(tmp_path, "noise_bound = 1e200\n"), "--no-progress"])
+    assert "noise_bound" in err and "at most 1" in err
