@@ -32,6 +32,7 @@ import control as ct
 import numpy as np
 from scipy.optimize import brentq
 
+from nsomo_cosim.errors import InputError
 from nsomo_cosim.modelica import correction
 from nsomo_cosim.observers import GMParams, NSOMOParams, SOMOParams
 
@@ -55,14 +56,14 @@ __all__ = [
 def gm_continuous(K: float) -> ct.TransferFunction:
     """``K / (s + K)``."""
     if not K > 0:
-        raise ValueError(f"gm.K must be > 0, got {K}")
+        raise InputError(f"gm.K must be > 0, got {K}")
     return ct.tf([K], [1.0, K])
 
 
 def gm_discrete_euler(K: float, h: float) -> ct.TransferFunction:
     """The discrete GM of the package: ``hK / (z - 1 + hK)`` (stable iff ``0 < hK < 2``)."""
     if not (K > 0 and h > 0):
-        raise ValueError(f"need K > 0 and h > 0, got K = {K}, h = {h}")
+        raise InputError(f"need K > 0 and h > 0, got K = {K}, h = {h}")
     return ct.tf([h * K], [1.0, -1.0 + h * K], h)
 
 
@@ -151,7 +152,7 @@ def nsomo_equivalent_bandwidth(a: float, P: NSOMOParams = NSOMOParams()) -> floa
     """Equivalent bandwidth (rad/s) for a sinusoidal ``tau_ext`` of amplitude ``a`` (N·m):
     the ``w`` solving ``N(a / (√2 w)) = w``."""
     if not a > 0:
-        raise ValueError(f"amplitude a must be > 0, got {a}")
+        raise InputError(f"amplitude a must be > 0, got {a}")
     g = lambda lw: math.log(nsomo_df(a / (math.sqrt(2) * math.exp(lw)), P)) - lw  # noqa: E731
     return math.exp(brentq(g, math.log(1e-6), math.log(1e9), xtol=1e-12))
 
@@ -187,7 +188,7 @@ def tune_equal_bandwidth(w_target: float, a: float, nsomo: NSOMOParams = NSOMOPa
     the amplitude ``a`` (N·m): GM ``K = w``; NSOMO scales ``k`` (mu, alpha, beta kept);
     SOMO scales ``Q`` with ``T = somo_ratio √Q`` (the paper's tuning rule from its ref. [38])."""
     if not (w_target > 0 and a > 0):
-        raise ValueError(f"need w_target > 0 and a > 0, got {w_target}, {a}")
+        raise InputError(f"need w_target > 0 and a > 0, got {w_target}, {a}")
 
     def nsomo_with(k):
         return NSOMOParams(k=k, mu=nsomo.mu, alpha=nsomo.alpha, beta=nsomo.beta, k2=nsomo.k2)

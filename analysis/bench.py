@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nsomo_cosim.errors import InputError, ToolError
 from nsomo_cosim.observers import OBSERVERS, make_observer
 from nsomo_cosim.resources import fmu_sources
 from nsomo_cosim.results import versions
@@ -97,7 +98,7 @@ def bench_c(quick):
                str(src / "observer" / "model.c"), "-o", str(exe), "-lm"]
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:
-            raise RuntimeError(f"compiling the C benchmark failed: {p.stderr.strip()}")
+            raise ToolError(f"compiling the C benchmark failed: {p.stderr.strip()}")
         out = subprocess.run([str(exe), "200000" if quick else "2000000"], capture_output=True, text=True, check=True)
     res = {}
     for line in out.stdout.split("\n"):
@@ -167,7 +168,7 @@ def _pinocchio_floor_exe() -> Path:
                "-lboost_serialization", f"-Wl,-rpath,{prefix / 'lib'}"]
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:
-            raise RuntimeError(f"compiling the Pinocchio floor failed: {p.stderr.strip()[-500:]}")
+            raise ToolError(f"compiling the Pinocchio floor failed: {p.stderr.strip()[-500:]}")
         os.replace(part, exe)
     return exe
 
@@ -454,7 +455,7 @@ def bench_memory(quick):
         p.returncode = os.waitstatus_to_exitcode(status)
         wall = time.perf_counter() - t0
         if p.returncode != 0:
-            raise RuntimeError(f"offline run failed: {(d / 'stderr.txt').read_text().strip().splitlines()[-1:]}")
+            raise ToolError(f"offline run failed: {(d / 'stderr.txt').read_text().strip().splitlines()[-1:]}")
         peak_kb = usage.ru_maxrss
     return {"log_s": seconds, "samples": int(t.size), "joints": 7, "peak_rss_gb": peak_kb * 1024 / 1e9,
             "wall_s": wall, "command": "nsomo-cosim offline run --urdf panda.urdf --log log.csv --out DIR"}
@@ -483,7 +484,7 @@ def bench_offline_panda_log(quick):
                                capture_output=True, text=True)
             walls.append(time.perf_counter() - t0)
             if p.returncode != 0:
-                raise RuntimeError(f"offline run failed: {p.stderr.strip().splitlines()[-1:]}")
+                raise ToolError(f"offline run failed: {p.stderr.strip().splitlines()[-1:]}")
     return {"wall_s": _stats(walls, "s"), "samples": int(log.t.size), "joints": 7,
             "command": "nsomo-cosim offline run --urdf panda.urdf --log log.csv --out DIR --identify"}
 
@@ -634,7 +635,7 @@ def add_parser(sub):
 
         out = check_output_file(args.out, ".json", overwrite=True)  # before the (minutes of) work
         if out.with_suffix(".png").is_dir():
-            raise ValueError(f"{out.with_suffix('.png')} is a folder; the scaling plot is written there")
+            raise InputError(f"{out.with_suffix('.png')} is a folder; the scaling plot is written there")
         r = run_bench(out, quick=args.quick)
         for k, t in r["targets"].items():
             if t["met"] is None:

@@ -11,6 +11,7 @@ import os
 import sys
 
 from nsomo_cosim import __version__
+from nsomo_cosim.errors import DivergedError, NsomoError
 
 from ._options import add_out_options
 
@@ -69,7 +70,7 @@ def _cmd_scenarios(args):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="nsomo-cosim",
         description="Sensorless collision detection: GM, SOMO and NSOMO momentum observers, "
         "TVDT thresholds, co-simulation and theorem checks.",
@@ -100,6 +101,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, its usage errors in one line (with where to read the usage) like the package's own."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see '{self.prog} --help')\n")
+
+
 def main(argv=None) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")  # the command line draws to files; a script keeps its own backend
     from nsomo_cosim.results import Terminated
@@ -110,7 +118,10 @@ def main(argv=None) -> int:
     if argv[:1] == ["offline"] and len(argv) > 1 and argv[1] not in (*SUBCOMMANDS, "-h", "--help"):
         argv.insert(1, "run")  # 'offline --urdf ...' (the one-log command before subcommands) is 'offline run'
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a usage error (2, one line): the code, as from a command
+        return int(exc.code or 0)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
@@ -120,8 +131,8 @@ def main(argv=None) -> int:
         if args.debug:
             raise
         msg = exc
-        if isinstance(exc, ArithmeticError):
-            msg = f"the computation diverged ({type(exc).__name__}: {exc}); check the step size and gains"
+        if isinstance(exc, DivergedError):
+            msg = f"the computation diverged ({exc}); check the step size and gains"
         elif isinstance(exc, OSError) and exc.filename and str(exc.filename) not in str(exc):
             msg = f"{exc} ({exc.filename})"
         print(f"nsomo-cosim: error: {' '.join(str(msg).split())}", file=sys.stderr)
@@ -134,8 +145,9 @@ def main(argv=None) -> int:
         return 143
 
 
-#: what a user can cause: bad values, files, folders, FMUs, compilers, connections, diverging runs
-USER_ERRORS = (ValueError, OSError, RuntimeError, ArithmeticError)
+#: what a user can cause: the package's own errors (bad values, files of the wrong structure, FMUs, compilers,
+#: connections, diverging runs: nsomo_cosim.errors) and the file system's; anything else is a bug: a traceback
+USER_ERRORS = (NsomoError, OSError)
 
 
 def console() -> None:  # pragma: no cover - the executable; tests call main()

@@ -4,19 +4,21 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from nsomo_cosim.errors import InputError
+
 
 def _build(args):
     from nsomo_cosim.fmu.build import build_modelica_fmu, build_observer_fmu, build_plant2dof_fmu
 
     if args.from_modelica:
         if args.model != "observer":
-            raise ValueError("--from-modelica builds an observer model; drop --model")
+            raise InputError("--from-modelica builds an observer model; drop --model")
         path = build_modelica_fmu(args.from_modelica, args.out, n=args.joints, overwrite=args.overwrite)
     elif args.model == "observer":
         path = build_observer_fmu(args.joints, args.out, overwrite=args.overwrite)
     else:
         if args.joints not in (None, 2):
-            raise ValueError("the plant2dof FMU has 2 joints; drop --joints or pass 2")
+            raise InputError("the plant2dof FMU has 2 joints; drop --joints or pass 2")
         path = build_plant2dof_fmu(args.out, overwrite=args.overwrite)
     print(f"built {path}")
     return 0

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from nsomo_cosim.errors import InputError
+
 
 def _joint_names(args, n=None):
     if args.urdf:
@@ -13,9 +15,9 @@ def _joint_names(args, n=None):
     elif args.joints:
         names = [x.strip() for x in args.joints.split(",") if x.strip()]
     else:
-        raise ValueError("name the joints: --urdf FILE (its joint names) or --joints a,b,c")
+        raise InputError("name the joints: --urdf FILE (its joint names) or --joints a,b,c")
     if n is not None and len(names) != n:
-        raise ValueError(f"{len(names)} joint names for a log of {n} joints")
+        raise InputError(f"{len(names)} joint names for a log of {n} joints")
     return names
 
 
@@ -28,13 +30,13 @@ def _convert(args):
         raise FileExistsError(f"{dst} exists; choose another output")
     if is_bag(src):
         if is_bag(dst) or dst.suffix != ".csv":
-            raise ValueError(f"a bag converts to a .csv log, got {dst}")
+            raise InputError(f"a bag converts to a .csv log, got {dst}")
         log = read_joint_states(src, _joint_names(args), topic=args.topic, label_topic=args.label_topic)
         write_log(dst, log.t, log.q, log.dq, log.tau, label=log.label)
         what = f"{log.t.size} samples of {log.n} joints"
     else:
         if dst.suffix == ".csv":
-            raise ValueError(f"a CSV log converts to a bag; {dst} ends in .csv")
+            raise InputError(f"a CSV log converts to a bag; {dst} ends in .csv")
         fmt = args.format or {".bag": "ros1", ".mcap": "mcap"}.get(dst.suffix, "sqlite3")
         _check_bag_name(dst, fmt)  # before reading: an output read back as another kind is refused
         log = read_log(src)

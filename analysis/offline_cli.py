@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from nsomo_cosim._validation import check_safety
+from nsomo_cosim.errors import InputError
 from nsomo_cosim.results import result_folder, versions, write_json
 from nsomo_cosim.scoring import describe_delay
 
@@ -69,7 +70,7 @@ def _cmd(args):
     from nsomo_cosim.thresholds import TVDT
 
     if not 0 < args.identify_fraction <= 1:
-        raise ValueError(f"--identify-fraction must be in (0, 1], got {args.identify_fraction}")
+        raise InputError(f"--identify-fraction must be in (0, 1], got {args.identify_fraction}")
     check_safety("--safety", args.safety)
     model = URDFModel(args.urdf)
     threshold = None
@@ -77,9 +78,9 @@ def _cmd(args):
         try:
             threshold = np.array([float(x) for x in args.threshold.split(",")])
         except ValueError:
-            raise ValueError(f"--threshold takes numbers (N·m) separated by commas, got {args.threshold!r}") from None
+            raise InputError(f"--threshold takes numbers (N·m) separated by commas, got {args.threshold!r}") from None
         if threshold.size not in (1, model.n) or not np.all(np.isfinite(threshold)) or np.any(threshold <= 0):
-            raise ValueError(f"--threshold needs 1 or {model.n} finite values > 0 (N·m), got {args.threshold!r}")
+            raise InputError(f"--threshold needs 1 or {model.n} finite values > 0 (N·m), got {args.threshold!r}")
     extras = RobotExtras.load(args.extras, model.n) if args.extras else RobotExtras()
     if extras.armature is not None or extras.payload is not None:  # what a URDF does not hold
         model = URDFModel(args.urdf, armature=extras.armature, payload=extras.payload)
@@ -216,7 +217,7 @@ def _add_calibrate(osub):
 def _pairs(args):
     logs, extras = args.log, args.extras
     if len(extras) not in (0, 1, len(logs)):
-        raise ValueError(f"give one --extras per --log ({len(logs)}), one for all, or none; got {len(extras)}")
+        raise InputError(f"give one --extras per --log ({len(logs)}), one for all, or none; got {len(extras)}")
     ex = extras * len(logs) if len(extras) == 1 else (extras or [None] * len(logs))
     return list(zip(logs, ex, strict=True))
 
@@ -272,7 +273,7 @@ def _model_and_session(args, what):
     m = DetectorModel.load(args.model)
     urdf = Path(args.model) / "robot.urdf"
     if len(args.log) != 1:
-        raise ValueError(f"{args.offline_command} takes one --log ({what})")
+        raise InputError(f"{args.offline_command} takes one --log ({what})")
     m.check_robot(urdf, own_copy=True)
     (s,) = _sessions(urdf, args)
     return m, urdf, s
@@ -284,7 +285,7 @@ def _cmd_calibrate(args):
     m, urdf, s = _model_and_session(args, "a collision-free run of the deployment session")
     span = float(s.t[-1] - s.t[0])
     if span < MIN_CALIBRATION_S and not args.accept_short:
-        raise ValueError(f"the calibration run {s.name} is {span:.1f} s long; calibrate on at least "
+        raise InputError(f"the calibration run {s.name} is {span:.1f} s long; calibrate on at least "
                          f"{MIN_CALIBRATION_S:g} s of free motion covering the working range (shorter runs shrink "
                          "the thresholds too far: docs/detection.md), or pass --accept-short")
     with result_folder(args.out, overwrite=args.overwrite) as tmp:

@@ -21,6 +21,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from nsomo_cosim.errors import InputError, ToolError
 from nsomo_cosim.fmu.cache import cached_fmu, observer_parameters
 from nsomo_cosim.fmu.engine import run_system, scalar_parameters, xml_value
 from nsomo_cosim.observers import OBSERVERS, PAPER_TABLE1
@@ -82,7 +83,7 @@ def require_libcosim() -> None:
     try:
         import libcosimpy  # noqa: F401
     except ImportError:
-        raise RuntimeError("this command runs libcosim, which is not installed: pip install 'nsomo-cosim[libcosim]' "
+        raise ToolError("this command runs libcosim, which is not installed: pip install 'nsomo-cosim[libcosim]' "
                            "(or pip install libcosimpy)") from None
 
 
@@ -95,7 +96,14 @@ def run_libcosim(folder, t_final: float) -> dict:
 
     log_output_level(CosimLogLevel.ERROR)
     folder = Path(folder)
-    ex = CosimExecution.from_osp_config_file(osp_path=str(folder / "OspSystemStructure.xml"))
+    description = folder / "OspSystemStructure.xml"
+    if not folder.is_dir() or not description.is_file():
+        raise InputError(f"{folder} is not an OSP system folder (no OspSystemStructure.xml; write one with "
+                         "'nsomo-cosim fmu osp-system')")
+    try:
+        ex = CosimExecution.from_osp_config_file(osp_path=str(description))
+    except AssertionError as exc:  # libcosimpy reports a refused configuration by assert
+        raise InputError(f"libcosim refused {description}: {' '.join(str(exc).split())}") from None
     return collect_observers(ex, folder / "observer.fmu", t_final)
 
 

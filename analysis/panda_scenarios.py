@@ -47,6 +47,7 @@ from nsomo_cosim.blocks import (
     Sensor,
     SensorNoise,
 )
+from nsomo_cosim.errors import InputError, InputKeyError
 from nsomo_cosim.friction import Sigmoid
 from nsomo_cosim.master import Master
 from nsomo_cosim.metrics import rms, xcorr_delay
@@ -83,7 +84,7 @@ class CircleTrajectory:
 
     def __init__(self, speed=1.0, static=False, scale=1.0):
         if not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in (speed, scale)):
-            raise ValueError(f"circle speed and scale must be finite numbers >= 0, got {speed!r}, {scale!r}")
+            raise InputError(f"circle speed and scale must be finite numbers >= 0, got {speed!r}, {scale!r}")
         self.w = 0.4 / 1.02 * speed
         self.A = np.array([0.0, 0.25, 0.0, 0.35, 0.0, 0.3, 1.02]) * (0.0 if static else float(scale))
 
@@ -188,7 +189,7 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
     chain per sample (:meth:`~plants.panda.loop.PandaLoop.react`: the robot holds from the first stop), and the
     detector block runs after it on the recorded residual: the same decisions, a second computation of them."""
     if backend not in ("python", "compiled"):
-        raise ValueError(f"the Panda scenarios run with backend 'python' or 'compiled', got {backend!r}")
+        raise InputError(f"the Panda scenarios run with backend 'python' or 'compiled', got {backend!r}")
     P, nominal, true = panda_urdfs(folder, 1.05 if model_error else 1.0, payload_kg)
     fr = Sigmoid(friction_scale * P.phi1, P.phi2, P.phi3) if friction else None
     plant = PandaPlant("plant", true, Q_HOME, friction=fr, viscous=0.05 * friction_scale if friction else 0.0,
@@ -208,7 +209,7 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
         if detector is not None:  # its reaction inside the loop: the detection chain on NSOMO, per sample
             prm = (observers or PAPER_TABLE1).get("NSOMO")
             if prm is None:
-                raise ValueError(f"{name}: the detector decides on NSOMO's residual; the observers have no NSOMO")
+                raise InputError(f"{name}: the detector decides on NSOMO's residual; the observers have no NSOMO")
             loop.react(sensor, model, observer_from_params(prm, 7), fr, detector)
         m.add(loop)
     else:
@@ -334,7 +335,7 @@ def contact_setup(name, model: URDFModel):
                                          squeeze_path(target, u, t_on, radius, depth=depth),
                                          stiffness=k, damping=c, mass=0.3))
     else:
-        raise KeyError(f"unknown Panda scenario {name!r}")
+        raise InputKeyError(f"unknown Panda scenario {name!r}")
     return objects, traj, bottle
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from nsomo_cosim import detector_model as DM
+from nsomo_cosim.errors import InputError
 from nsomo_cosim.logs import write_log
 from nsomo_cosim.results import result_folder, versions, write_json
 
@@ -108,7 +109,7 @@ def register(sub):
 
     def _cmd(args):
         if not 2.0 <= args.t_final <= 600.0:
-            raise ValueError(f"--t-final must be between 2 and 600 s, got {args.t_final}")
+            raise InputError(f"--t-final must be between 2 and 600 s, got {args.t_final}")
         st = run_sessions(args.out, overwrite=args.overwrite, t_final=args.t_final)
         for r in st["leave_one_session_out"]:
             for k, v in r["observers"].items():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from nsomo_cosim.errors import InputError
+
 from ._options import add_out_options, add_report_command
 
 
@@ -41,7 +43,7 @@ def _detect(args):
     from .detect import run_detect
 
     if not 5.0 <= args.t_final <= 600.0:  # also refuses nan
-        raise ValueError(f"--t-final must be between 5 and 600 s, got {args.t_final}")
+        raise InputError(f"--t-final must be between 5 and 600 s, got {args.t_final}")
     results, wall = run_detect(args.out, overwrite=args.overwrite, t_final=args.t_final, backend=args.backend)
     for o, r in results.items():
         fa = sum(v["alarm_events"] for v in r["tvdt"]["free"].values())
@@ -57,9 +59,9 @@ def _isolability(args):
     from .isolability import run_isolability
 
     if not 0 <= args.poses <= 10000:
-        raise ValueError(f"--poses must be between 0 and 10000, got {args.poses}")
+        raise InputError(f"--poses must be between 0 and 10000, got {args.poses}")
     if not all(0 < f < 1e5 for f in args.force):  # also refuses nan
-        raise ValueError(f"--force takes push forces in (0, 1e5) N, got {args.force}")
+        raise InputError(f"--force takes push forces in (0, 1e5) N, got {args.force}")
 
     results, wall = run_isolability(args.out, forces=tuple(args.force), n_poses=args.poses, tvdt=args.tvdt,
                                     seed=args.seed, overwrite=args.overwrite)

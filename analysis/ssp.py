@@ -32,6 +32,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from nsomo_cosim._files import check_output_file, install_atomically
+from nsomo_cosim.errors import InputError, ToolError
 from nsomo_cosim.fmu.cache import cached_fmu
 from nsomo_cosim.fmu.engine import scalar_parameters, xml_value
 from nsomo_cosim.fmu.ssp_run import extracted
@@ -76,7 +77,7 @@ def ssv_xml(system: dict, folder: Path, name: str) -> str:
             if default is not None and float({"true": 1, "false": 0}.get(str(default), default)) == x:
                 continue  # the FMU starts there anyway
             if typ == "Boolean" and not x:
-                raise ValueError(f"{comp}.{var} = false differs from its start value; fmpy's simulate_ssp would set "
+                raise InputError(f"{comp}.{var} = false differs from its start value; fmpy's simulate_ssp would set "
                                  "it true (it compares the text with 0.0), so this system has no fmpy parameter set")
             lines.append(f'    <ssv:Parameter name={quoteattr(f"{comp}.{var}")}><ssv:{typ} '
                          f'value="{xml_value(x, typ)}"/></ssv:Parameter>')
@@ -130,7 +131,7 @@ def ssd_xml(system: dict, folder: Path, name: str) -> str:
 def write_ssp(name: str, out, overwrite: bool = False) -> Path:
     """Write the SSP package of the system ``name`` (see :data:`SYSTEMS`) to ``out`` (``.ssp``), atomically."""
     if name not in SYSTEMS:
-        raise ValueError(f"unknown system {name!r}; choose one of {sorted(SYSTEMS)}")
+        raise InputError(f"unknown system {name!r}; choose one of {sorted(SYSTEMS)}")
     out = check_output_file(out, ".ssp", overwrite)
     with tempfile.TemporaryDirectory(prefix="nsomo-ssp-") as tmp:
         res = Path(tmp) / "resources"
@@ -159,7 +160,10 @@ def run_libcosim_ssp(path, t_final: float) -> dict:
 
     log_output_level(CosimLogLevel.ERROR)
     with extracted(path) as tmp:
-        ex = CosimExecution.from_ssp_file(ssp_path=str(tmp), step_size=int(round(osp.H * 1e9)))  # integer ns
+        try:
+            ex = CosimExecution.from_ssp_file(ssp_path=str(tmp), step_size=int(round(osp.H * 1e9)))  # integer ns
+        except AssertionError as exc:  # libcosimpy reports a refused package by assert
+            raise InputError(f"libcosim refused {path}: {' '.join(str(exc).split())}") from None
         return osp.collect_observers(ex, tmp / "resources" / "observer.fmu", t_final)
 
 
@@ -173,7 +177,7 @@ def run_ecos_ssp(path, t_final: float, name: str = "paper-2dof") -> dict:
     try:
         from ecospy import EcosSimulation
     except (ImportError, OSError) as exc:  # the package, or its libtbb.so.12 (Debian: libtbb12)
-        raise RuntimeError(f"Ecos cannot be loaded ({exc}); pip install ecospy, and apt-get install libtbb12") from None
+        raise ToolError(f"Ecos cannot be loaded ({exc}); pip install ecospy, and apt-get install libtbb12") from None
     steps = int(round(t_final / osp.H))
     sim = EcosSimulation(ssp_path=str(path), step_size=osp.H)
     try:
@@ -241,7 +245,7 @@ def register(sub):
 
     def _run(args):
         if not 0 < args.t_final <= 3600:
-            raise ValueError(f"--t-final must be in (0, 3600] s, got {args.t_final}")
+            raise InputError(f"--t-final must be in (0, 3600] s, got {args.t_final}")
         osp.require_libcosim()  # before any work
         b_ = run_master_ssp(args.package, args.t_final)
         runs = {"libcosim": run_libcosim_ssp(args.package, args.t_final),
@@ -282,9 +286,9 @@ def register(sub):
         from nsomo_cosim.fmu.ssp_run import run_ssp
 
         if not (np.isfinite(args.t_final) and 0 < args.t_final <= 3600):
-            raise ValueError(f"--t-final must be in (0, 3600] s, got {args.t_final}")
+            raise InputError(f"--t-final must be in (0, 3600] s, got {args.t_final}")
         if not (np.isfinite(args.step) and 0 < args.step <= args.t_final):
-            raise ValueError(f"--step must be in (0, --t-final], got {args.step}")
+            raise InputError(f"--step must be in (0, --t-final], got {args.step}")
         t0 = time.perf_counter()
         r = run_ssp(args.package, args.t_final, args.step)
         wall = time.perf_counter() - t0

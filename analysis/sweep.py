@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from nsomo_cosim._files import load_toml
+from nsomo_cosim.errors import InputError
 from nsomo_cosim.observers import PARAMS
 
 __all__ = ["SweepConfig", "load_sweep", "points", "run_sweep", "evaluate_point", "pareto_front"]
@@ -57,44 +58,46 @@ class SweepConfig:
 
     def __post_init__(self):
         if self.observer not in PARAMS:
-            raise ValueError(f"sweep observer must be one of {list(PARAMS)}, got {self.observer!r}")
+            raise InputError(f"sweep observer must be one of {list(PARAMS)}, got {self.observer!r}")
         if self.mode not in ("grid", "random"):
-            raise ValueError(f"sweep mode must be 'grid' or 'random', got {self.mode!r}")
+            raise InputError(f"sweep mode must be 'grid' or 'random', got {self.mode!r}")
         pcls = PARAMS[self.observer]
         # the numeric parameters (discretization and quadrature are names, not a space to search)
         defaults = pcls()
         allowed = {f.name for f in fields(pcls) if not isinstance(getattr(defaults, f.name), str)} - {"residual"}
+        if not isinstance(self.space, dict):
+            raise InputError(f"the sweep's [space] must be a table of parameter = [values], got {self.space!r:.40}")
         if not self.space:
-            raise ValueError("the sweep [space] is empty")
+            raise InputError("the sweep [space] is empty")
         if not (isinstance(self.samples, int) and not isinstance(self.samples, bool) and self.samples > 0):
-            raise ValueError(f"samples must be a positive integer, got {self.samples!r}")
+            raise InputError(f"samples must be a positive integer, got {self.samples!r}")
         # the size before any work: the product of the lists' lengths, or the samples
         n = math.prod(len(v) if isinstance(v, list) else 1 for v in self.space.values()) if self.mode == "grid" \
             else self.samples
         if n > MAX_POINTS:
-            raise ValueError(f"the {'grid' if self.mode == 'grid' else 'random sweep'} has {n:,} points, over the "
+            raise InputError(f"the {'grid' if self.mode == 'grid' else 'random sweep'} has {n:,} points, over the "
                              f"limit of {MAX_POINTS:,} for one sweep (about 1 s each); split it or narrow [space]")
         for k, v in self.space.items():
             if k not in allowed:
-                raise ValueError(f"unknown {self.observer} parameter {k!r} in [space]; allowed: {sorted(allowed)}")
+                raise InputError(f"unknown {self.observer} parameter {k!r} in [space]; allowed: {sorted(allowed)}")
             if not isinstance(v, list) or len(v) == 0:
-                raise ValueError(f"[space] {k} must be a non-empty list, got {v!r}")
+                raise InputError(f"[space] {k} must be a non-empty list, got {v!r}")
             if not all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v):
-                raise ValueError(f"[space] {k} must hold finite numbers, got {v!r}")
+                raise InputError(f"[space] {k} must hold finite numbers, got {v!r}")
             if self.mode == "grid" and len(set(v)) != len(v):
-                raise ValueError(f"[space] {k} lists a value twice ({v!r}); each grid value once")
+                raise InputError(f"[space] {k} lists a value twice ({v!r}); each grid value once")
             if self.mode == "random" and (len(v) != 2 or not v[0] < v[1]):
-                raise ValueError(f"random mode: [space] {k} must be [lo, hi] with lo < hi, got {v!r}")
+                raise InputError(f"random mode: [space] {k} must be [lo, hi] with lo < hi, got {v!r}")
             for x in v:  # every grid value, or both ends of a random interval, inside the parameter's own domain
                 try:
                     pcls(**{k: x})
                 except ValueError as exc:
-                    raise ValueError(f"[space] {k} = {x!r} is outside the parameter's domain: {exc}") from None
+                    raise InputError(f"[space] {k} = {x!r} is outside the parameter's domain: {exc}") from None
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0):
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+            raise InputError(f"seed must be a non-negative integer, got {self.seed!r}")
         if not (isinstance(self.t_final, int | float) and not isinstance(self.t_final, bool)
                 and 1.5 < self.t_final <= MAX_T_FINAL):
-            raise ValueError(f"t_final must be a number of seconds in (1.5, {MAX_T_FINAL:g}], got {self.t_final!r}")
+            raise InputError(f"t_final must be a number of seconds in (1.5, {MAX_T_FINAL:g}], got {self.t_final!r}")
 
     def to_dict(self):
         return {"observer": self.observer, "space": self.space, "mode": self.mode, "samples": self.samples,
@@ -110,9 +113,9 @@ def load_sweep(path) -> SweepConfig:
     allowed = {f.name for f in fields(SweepConfig)}
     unknown = set(d) - allowed
     if unknown:
-        raise ValueError(f"unknown key(s) {sorted(unknown)} in {path}; allowed: {sorted(allowed)}")
+        raise InputError(f"unknown key(s) {sorted(unknown)} in {path}; allowed: {sorted(allowed)}")
     if "space" not in d or "observer" not in d:
-        raise ValueError(f"{path} needs 'observer' and a [space] table")
+        raise InputError(f"{path} needs 'observer' and a [space] table")
     return SweepConfig(**d)
 
 
@@ -178,7 +181,7 @@ def _connect(address, timeout=10.0):
     except ImportError as exc:
         raise ImportError("--scheduler needs dask.distributed: pip install dask distributed") from exc
     if not isinstance(address, str) or ":" not in address:
-        raise ValueError(f"--scheduler must be an address such as tcp://host:8786, got {address!r}")
+        raise InputError(f"--scheduler must be an address such as tcp://host:8786, got {address!r}")
     box = {}
 
     def work():
@@ -224,7 +227,7 @@ def run_sweep(cfg: SweepConfig, out, scheduler=None, workers=None, max_points=No
     if meta_path.exists():
         meta = json.loads(meta_path.read_text())
         if meta.get("digest") != cfg.digest:
-            raise ValueError(f"{out} holds results of a different sweep config (digest {meta.get('digest')} != "
+            raise InputError(f"{out} holds results of a different sweep config (digest {meta.get('digest')} != "
                              f"{cfg.digest}); use another folder")
     else:
         meta_path.write_text(json.dumps({"config": cfg.to_dict(), "digest": cfg.digest}, indent=2) + "\n")

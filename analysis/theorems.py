@@ -41,6 +41,7 @@ from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq, minimize_scalar
 from scipy.special import gamma as gamma_fn
 
+from nsomo_cosim.errors import DivergedError, InputError
 from nsomo_cosim.modelica import correction
 from nsomo_cosim.observers import NSOMOParams
 from nsomo_cosim.reaching_laws import nrl, nrl_gain
@@ -74,17 +75,17 @@ class NRLParams(NSOMOParams):
         for name in ("mu", "alpha", "beta", "k", "k2"):
             v = getattr(self, name)
             if not isinstance(v, int | float) or not math.isfinite(v):
-                raise ValueError(f"hypothesis violated: {name} must be a finite number, got {v!r}")
+                raise InputError(f"hypothesis violated: {name} must be a finite number, got {v!r}")
         if not 0 < self.mu < 1:
-            raise ValueError(f"hypothesis of eq. (17) violated: 0 < mu < 1, got mu = {self.mu}")
+            raise InputError(f"hypothesis of eq. (17) violated: 0 < mu < 1, got mu = {self.mu}")
         if not 0 < self.beta < 1:
-            raise ValueError(f"hypothesis of eq. (16)-(17) violated: 0 < beta < 1, got beta = {self.beta}")
+            raise InputError(f"hypothesis of eq. (16)-(17) violated: 0 < beta < 1, got beta = {self.beta}")
         if not self.alpha > 0:
-            raise ValueError(f"hypothesis of eq. (17) violated: alpha > 0, got alpha = {self.alpha}")
+            raise InputError(f"hypothesis of eq. (17) violated: alpha > 0, got alpha = {self.alpha}")
         if not self.k > 0:
-            raise ValueError(f"hypothesis of eq. (17) violated: k > 0, got k = {self.k}")
+            raise InputError(f"hypothesis of eq. (17) violated: k > 0, got k = {self.k}")
         if not self.k2 > 0:
-            raise ValueError(f"hypothesis of eq. (16) violated: k2 > 0, got k2 = {self.k2}")
+            raise InputError(f"hypothesis of eq. (16) violated: k2 > 0, got k2 = {self.k2}")
 
     def phi(self, x):
         """The NRL's restoring term for ``x >= 0``: ``(k/D(x)) (x^(1-beta) + k2 x^(1+beta))`` (``-nrl(x)``)."""
@@ -100,7 +101,7 @@ PAPER = NRLParams()
 
 def _check_delta(delta):
     if not (isinstance(delta, int | float) and math.isfinite(delta) and delta > 0):
-        raise ValueError(f"Assumption 1 violated: the disturbance bound Delta must be > 0, got {delta!r}")
+        raise InputError(f"Assumption 1 violated: the disturbance bound Delta must be > 0, got {delta!r}")
     return float(delta)
 
 
@@ -108,7 +109,7 @@ def _verdict(claim, params, claimed, computed, holds, method, tolerance, counter
              corrected_bound=None, **extra):
     for name, v in (("claimed", claimed), ("computed", computed)):
         if v is None or not np.all(np.isfinite(v)):
-            raise FloatingPointError(f"{claim}: {name} value is not finite ({v!r}); refusing to report")
+            raise DivergedError(f"{claim}: {name} value is not finite ({v!r}); refusing to report")
     return {
         "claim": claim,
         "params": params,
@@ -437,7 +438,7 @@ def discrete_nsomo(h: float, p: NRLParams = PAPER, tau_ext: float = 0.0, x0=None
     ``tau_ext = 0``, divergence beyond ``h phi(x) > 2 x``.
     """
     if not (h > 0 and math.isfinite(h)):
-        raise ValueError(f"step h must be > 0, got {h!r}")
+        raise InputError(f"step h must be > 0, got {h!r}")
     x0 = np.geomspace(1e-8, 1e6, 57) if x0 is None else np.asarray(x0, float)
     x = x0.copy()
     tail = n_iter // 4
@@ -479,7 +480,7 @@ def discrete_somo(h: float, T: float = 10.0, Q: float = 20.0, tau_ext: float = 1
     ``sigma_{k+1} = sigma_k + h Q sgn x_k``, from ``x_0``; band of ``sigma - tau_ext`` over the
     last quarter. ``converges`` means the band is at most ``10 Q h``."""
     if not (h > 0 and T > 0 and Q > 0):
-        raise ValueError(f"need h, T, Q > 0, got {h}, {T}, {Q}")
+        raise InputError(f"need h, T, Q > 0, got {h}, {T}, {Q}")
     x, s = float(x0), 0.0
     tail = n_iter // 4
     bx = bs = 0.0

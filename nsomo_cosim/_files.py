@@ -7,6 +7,8 @@ import json
 import tomllib
 from pathlib import Path
 
+from .errors import InputError
+
 __all__ = ["check_input_file", "read_text", "load_json", "load_toml", "check_output_file", "install_atomically",
            "MAX_INPUT_BYTES"]
 
@@ -25,13 +27,13 @@ def check_input_file(path, what: str, max_bytes: int | None = None) -> Path:
     except FileNotFoundError:
         raise FileNotFoundError(f"{what} not found: {path}") from None
     if stat.S_ISDIR(st.st_mode):
-        raise ValueError(f"{what} {path} is a folder, not a file")
+        raise InputError(f"{what} {path} is a folder, not a file")
     if not stat.S_ISREG(st.st_mode):
         kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode) or
                 stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
-        raise ValueError(f"{what} {path} is {kind}, not a regular file")
+        raise InputError(f"{what} {path} is {kind}, not a regular file")
     if max_bytes is not None and st.st_size > max_bytes:
-        raise ValueError(f"{what} {path} is {st.st_size:,} bytes, over the {max_bytes:,}-byte limit for such a file")
+        raise InputError(f"{what} {path} is {st.st_size:,} bytes, over the {max_bytes:,}-byte limit for such a file")
     return path
 
 
@@ -42,9 +44,9 @@ def _read(path, what: str, binary: bool = False):
     except FileNotFoundError:
         raise FileNotFoundError(f"{what} not found: {path}") from None
     except IsADirectoryError:
-        raise ValueError(f"{what} {path} is a folder, not a file") from None
+        raise InputError(f"{what} {path} is a folder, not a file") from None
     except UnicodeDecodeError as exc:
-        raise ValueError(f"{what} {path} is not UTF-8 text: {exc}") from None
+        raise InputError(f"{what} {path} is not UTF-8 text: {exc}") from None
 
 
 def read_text(path, what: str) -> str:
@@ -57,7 +59,7 @@ def load_json(path, what: str):
     try:
         return json.loads(_read(path, what))
     except json.JSONDecodeError as exc:
-        raise ValueError(f"malformed {what} {path}: {exc}") from None
+        raise InputError(f"malformed {what} {path}: {exc}") from None
 
 
 def load_toml(path, what: str) -> dict:
@@ -65,7 +67,7 @@ def load_toml(path, what: str) -> dict:
     try:
         return tomllib.loads(_read(path, what))
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"malformed {what} {path}: {exc}") from None
+        raise InputError(f"malformed {what} {path}: {exc}") from None
 
 
 def check_output_file(out, suffix: str, overwrite: bool) -> Path:
@@ -73,9 +75,9 @@ def check_output_file(out, suffix: str, overwrite: bool) -> Path:
     is created."""
     out = Path(out)
     if out.suffix != suffix:
-        raise ValueError(f"the output file must end in {suffix}, got {out}")
+        raise InputError(f"the output file must end in {suffix}, got {out}")
     if out.is_dir():
-        raise ValueError(f"--out {out} is a folder; give a file name ending in {suffix}")
+        raise InputError(f"--out {out} is a folder; give a file name ending in {suffix}")
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ._files import MAX_INPUT_BYTES, check_input_file
+from .errors import InputError
 from .logs import LogData
 
 __all__ = ["is_bag", "bag_format", "result_bag_format", "read_joint_states", "write_joint_states", "write_result_bag",
@@ -91,14 +92,14 @@ def _reader(path):
         with AnyReader([p], default_typestore=_typestore(False)) as reader:
             yield reader
     except (AnyReaderError, Ros1Error, Ros2Error, UnicodeDecodeError, EOFError) as exc:
-        raise ValueError(f"bag {p}: unreadable ({type(exc).__name__}: {exc})") from None
+        raise InputError(f"bag {p}: unreadable ({type(exc).__name__}: {exc})") from None
 
 
 def _topic_conns(reader, topic, path):
     conns = [c for c in reader.connections if c.topic == topic]
     if not conns:
         have = sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})
-        raise ValueError(f"bag {path} has no topic {topic!r}; it has {have}")
+        raise InputError(f"bag {path} has no topic {topic!r}; it has {have}")
     return conns
 
 
@@ -116,7 +117,7 @@ def read_joint_states(path, joint_names, topic: str = "/joint_states", label_top
         conns = _topic_conns(reader, topic, path)
         bad = [c.msgtype for c in conns if not c.msgtype.endswith("JointState")]
         if bad:
-            raise ValueError(f"bag {path}: topic {topic!r} carries {bad[0]}, not sensor_msgs/JointState")
+            raise InputError(f"bag {path}: topic {topic!r} carries {bad[0]}, not sensor_msgs/JointState")
         for k, (conn, recv_ns, raw) in enumerate(reader.messages(connections=conns)):
             m = reader.deserialize(raw, conn.msgtype)
             st = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
@@ -125,7 +126,7 @@ def read_joint_states(path, joint_names, topic: str = "/joint_states", label_top
             index = {str(nm): i for i, nm in enumerate(m.name)}
             missing = [nm for nm in names if nm not in index]
             if missing:
-                raise ValueError(f"bag {path}, message {k + 1} on {topic}: the robot's joint(s) {missing} are "
+                raise InputError(f"bag {path}, message {k + 1} on {topic}: the robot's joint(s) {missing} are "
                                  f"missing (the message has {list(index)})")
             extra |= set(index) - set(names)
             sel = [index[nm] for nm in names]
@@ -133,12 +134,12 @@ def read_joint_states(path, joint_names, topic: str = "/joint_states", label_top
                                     (m.effort, tau, "effort")):
                 a = np.asarray(arr, float)
                 if a.size != len(index):
-                    raise ValueError(f"bag {path}, message {k + 1} on {topic}: {a.size} {what} values for "
+                    raise InputError(f"bag {path}, message {k + 1} on {topic}: {a.size} {what} values for "
                                      f"{len(index)} joint names (the pipeline needs position, velocity and effort)")
                 dest.append(a[sel])
             stamps.append(st)
     if not stamps:
-        raise ValueError(f"bag {path}: topic {topic!r} has no messages")
+        raise InputError(f"bag {path}: topic {topic!r} has no messages")
     stamps = np.array(stamps, np.int64)
     notes = []
     if extra:
@@ -158,7 +159,7 @@ def read_joint_states(path, joint_names, topic: str = "/joint_states", label_top
     Q, DQ, TAU = (np.array(x)[idx] for x in (q, dq, tau))
     label = None
     if label_topic is not None and labels_csv is not None:
-        raise ValueError("give labels as a topic or as a CSV of intervals, not both")
+        raise InputError("give labels as a topic or as a CSV of intervals, not both")
     if label_topic is None and labels_csv is None and LABEL_TOPIC in topics:
         label_topic = LABEL_TOPIC
         notes.append(f"labels read from {LABEL_TOPIC} (the topic this package writes them to)")
@@ -176,7 +177,7 @@ def _labels_from_topic(path, topic, stamps):
         for conn, recv_ns, raw in reader.messages(connections=conns):
             m = reader.deserialize(raw, conn.msgtype)
             if not hasattr(m, "data"):
-                raise ValueError(f"bag {path}: label topic {topic!r} carries {conn.msgtype}, not std_msgs/Bool")
+                raise InputError(f"bag {path}: label topic {topic!r} carries {conn.msgtype}, not std_msgs/Bool")
             ls.append(int(recv_ns))
             lv.append(bool(m.data))
     order = np.argsort(ls, kind="stable")
@@ -186,26 +187,27 @@ def _labels_from_topic(path, topic, stamps):
 
 
 def labels_from_intervals(path, t):
-    """Labels on the time axis ``t`` from a CSV of intervals ``start_s,end_s`` (inclusive; a header row allowed)."""
+    """Labels on the time axis ``t`` from a CSV of intervals ``start_s,end_s`` (inclusive; a header row of two names
+    allowed; no interval at all: a collision-free log)."""
     label = np.zeros(t.size, bool)
     check_input_file(path, "label intervals file", MAX_INPUT_BYTES)
     try:
         with open(path, newline="", encoding="utf-8") as f:
             rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
     except (csv.Error, UnicodeDecodeError) as exc:
-        raise ValueError(f"label intervals file {path} is not a UTF-8 CSV of start_s,end_s ({exc})") from None
+        raise InputError(f"label intervals file {path} is not a UTF-8 CSV of start_s,end_s ({exc})") from None
     for i, r in enumerate(rows):
         try:
             a, b = float(r[0]), float(r[1])
         except (ValueError, IndexError):
-            if i == 0:
-                continue  # a header row
-            raise ValueError(f"label intervals {path}, row {i + 1}: expected start_s,end_s, got {r}") from None
+            if i == 0 and len(r) == 2:
+                continue  # a header row: two names
+            raise InputError(f"label intervals {path}, row {i + 1}: expected start_s,end_s, got {r}") from None
         if not a <= b:
-            raise ValueError(f"label intervals {path}, row {i + 1}: start {a} after end {b}")
+            raise InputError(f"label intervals {path}, row {i + 1}: start {a} after end {b}")
         inside = (t >= a) & (t <= b)
         if not inside.any():  # an event no sample can show would vanish from the scores without a word
-            raise ValueError(f"label intervals {path}, row {i + 1}: [{a}, {b}] s holds no sample of the log "
+            raise InputError(f"label intervals {path}, row {i + 1}: [{a}, {b}] s holds no sample of the log "
                              f"(t from {t[0]} to {t[-1]} s; the intervals are on the log's own time axis)")
         label |= inside
     return label
@@ -230,12 +232,12 @@ def _check_bag_name(path, fmt):
     """Refuse an output whose name would be read back as another kind of bag than ``fmt``."""
     p = Path(path)
     if (p.suffix == ".bag") != (fmt == "ros1"):
-        raise ValueError(f"{p}: a ROS 1 bag is written as NAME.bag, and NAME.bag only as ROS 1 (format {fmt})")
+        raise InputError(f"{p}: a ROS 1 bag is written as NAME.bag, and NAME.bag only as ROS 1 (format {fmt})")
     if p.suffix == ".mcap" and fmt != "mcap":
-        raise ValueError(f"{p}: NAME.mcap is written as one MCAP file; for a ROS 2 {fmt} folder, name it without "
+        raise InputError(f"{p}: NAME.mcap is written as one MCAP file; for a ROS 2 {fmt} folder, name it without "
                          ".mcap")
     if p.suffix == ".db3":
-        raise ValueError(f"{p}: a ROS 2 bag is a folder (metadata.yaml beside its .db3); name it without .db3")
+        raise InputError(f"{p}: a ROS 2 bag is a folder (metadata.yaml beside its .db3); name it without .db3")
 
 
 class _BagWriter:
@@ -243,7 +245,7 @@ class _BagWriter:
 
     def __init__(self, path, fmt):
         if fmt not in BAG_FORMATS:
-            raise ValueError(f"bag format must be one of {BAG_FORMATS}, got {fmt!r}")
+            raise InputError(f"bag format must be one of {BAG_FORMATS}, got {fmt!r}")
         path = Path(path)
         if path.exists() or path.is_symlink():
             raise FileExistsError(f"{path} exists; choose another output")
@@ -311,12 +313,12 @@ def result_bag_format(in_path, out_path, fmt: str | None = None) -> str:
     and, unless ``fmt`` or the name ``OUT.mcap`` says otherwise, its storage format; a name that would be read back
     as another kind of bag, or an output that exists, is refused (call it before the work)."""
     if not is_bag(in_path):
-        raise ValueError(f"--write-bag needs a bag as --log ({in_path} is a CSV log)")
+        raise InputError(f"--write-bag needs a bag as --log ({in_path} is a CSV log)")
     ros1_in = Path(in_path).suffix == ".bag"
     out = Path(out_path)
     fmt = fmt or ("mcap" if out.suffix == ".mcap" and not ros1_in else bag_format(in_path))
     if (fmt == "ros1") != ros1_in:
-        raise ValueError(f"--write-bag writes a bag of the input's family ({'ROS 1' if ros1_in else 'ROS 2'}); got "
+        raise InputError(f"--write-bag writes a bag of the input's family ({'ROS 1' if ros1_in else 'ROS 2'}); got "
                          f"{out.name} (format {fmt})")
     _check_bag_name(out, fmt)
     if out.exists() or out.is_symlink():

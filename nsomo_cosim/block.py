@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import InputError
+
 __all__ = ["Block"]
 
 
@@ -43,7 +45,7 @@ class Block:
 
     def __init__(self, name: str):
         if not isinstance(name, str) or not name or "." in name:
-            raise ValueError(f"block name must be a non-empty string without '.', got {name!r}")
+            raise InputError(f"block name must be a non-empty string without '.', got {name!r}")
         self.name = name
         self.u: dict[str, np.ndarray] = {}
         self.y: dict[str, np.ndarray] = {}

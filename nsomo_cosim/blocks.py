@@ -17,6 +17,7 @@ from ._validation import check_backend, check_finite, check_nonnegative, check_p
 from .block import Block
 from .detection import isolate
 from .disturbances import JointProfiles
+from .errors import InputError
 from .observers import MomentumObserver, run_observer
 from .robot_model import RobotModel
 
@@ -286,7 +287,7 @@ class Detector(Block):
     def __init__(self, name, n, threshold=None, tvdt=None, debounce=1, ddq_tau=0.02):
         super().__init__(name)
         if (threshold is None) == (tvdt is None):
-            raise ValueError("give exactly one of threshold and tvdt")
+            raise InputError("give exactly one of threshold and tvdt")
         self.n = n
         self.threshold = None if threshold is None else np.broadcast_to(np.asarray(threshold, float), (n,))
         self.tvdt = tvdt
@@ -336,7 +337,7 @@ class Detector(Block):
         r = np.asarray(u["r"], float)
         N = r.shape[0]
         if r.shape != (N, self.n):
-            raise ValueError(f"detector {self.name!r}: r must be (samples, {self.n}), got {r.shape}")
+            raise InputError(f"detector {self.name!r}: r must be (samples, {self.n}), got {r.shape}")
         flags = np.zeros((N, self.n))
         if self.tvdt is None:
             flags[1:] = debounce(np.abs(r) > self.threshold, self.debounce)[:-1]
@@ -410,7 +411,7 @@ class PDGravityController(Block):
         self.Kp = check_positive("controller.Kp", Kp)
         self.Kd = check_positive("controller.Kd", Kd)
         if reaction not in ("hold", "zero_gravity"):
-            raise ValueError(f"controller.reaction must be 'hold' or 'zero_gravity', got {reaction!r}")
+            raise InputError(f"controller.reaction must be 'hold' or 'zero_gravity', got {reaction!r}")
         self.reaction = reaction
 
     def setup(self, t0):

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ._files import install_atomically
+from .errors import ToolError
 
 __all__ = ["compiled_terms", "compiled_terms_one", "compiled_gravity", "BLOCK"]
 
@@ -82,7 +83,7 @@ def _library(stem: str, key_parts: list, make):
             if r.returncode != 0:  # a compiler without OpenMP: the same code, one thread (the pragmas are ignored)
                 r = subprocess.run(cmd, capture_output=True, text=True)
             if r.returncode != 0:
-                raise RuntimeError(f"compiling the model terms failed:\n{r.stderr.strip()}")
+                raise ToolError(f"compiling the model terms failed:\n{r.stderr.strip()}")
             install_atomically(path, part)  # a concurrent first use sees a whole library or none
     return path
 
@@ -185,7 +186,7 @@ def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: floa
             arg[0], arg[1] = bufs[0].ctypes.data, bufs[1].ctypes.data
             res[0], res[1] = bufs[2].ctypes.data, bufs[3].ctypes.data
             if fn(arg, res, iw.ctypes.data, w.ctypes.data, 0) != 0:
-                raise RuntimeError(f"the compiled model terms failed on samples {i}..{i + k - 1}")
+                raise ToolError(f"the compiled model terms failed on samples {i}..{i + k - 1}")
             if k < BLOCK:
                 P[i:], B[i:] = pad[2][:k], pad[3][:k]
         return P, B

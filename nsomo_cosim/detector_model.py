@@ -35,6 +35,7 @@ from ._files import load_json, load_toml
 from ._validation import check_safety
 from .detection import indicator
 from .drive_model import DriveModel, calibrate_drive_model, identify_drive_model
+from .errors import InputError
 from .observers import PARAMS, GMParams, NSOMOParams, SOMOParams, observer_from_params, params_to_dict, run_observer
 from .thresholds import TVDT, identify_tvdt
 
@@ -116,7 +117,7 @@ def load_session(urdf, log_path, extras_path=None, sort: bool = False, plausible
 def default_observers(fs_hz: float) -> dict:
     """Observer parameters for a log sampled at ``fs_hz`` (module docstring)."""
     if not fs_hz > 0:
-        raise ValueError(f"sample rate must be > 0, got {fs_hz}")
+        raise InputError(f"sample rate must be > 0, got {fs_hz}")
     return {"GM": GMParams(K=min(50.0, fs_hz / 4)), "SOMO": SOMOParams(T=10.0, Q=200.0), "NSOMO": NSOMOParams()}
 
 
@@ -128,19 +129,19 @@ def load_observer_config(path) -> dict:
 def observers_from_dict(d: dict, where: str = "observers") -> dict:
     unknown = set(d) - set(PARAMS)
     if unknown or not d:
-        raise ValueError(f"{where}: tables must be among {list(PARAMS)}, got {sorted(d) or 'none'}")
+        raise InputError(f"{where}: tables must be among {list(PARAMS)}, got {sorted(d) or 'none'}")
     out = {}
     for name, kw in d.items():
         cls = PARAMS[name]
         allowed = {f.name for f in fields(cls)}
         if not isinstance(kw, dict) or set(kw) - allowed:
             got = sorted(kw) if isinstance(kw, dict) else kw
-            raise ValueError(f"{where}: [{name}] takes keys {sorted(allowed)}, got {got}")
+            raise InputError(f"{where}: [{name}] takes keys {sorted(allowed)}, got {got}")
         for k, v in kw.items():
             vals = v if isinstance(v, list) else [v]
             numeric = all(isinstance(x, int | float) and not isinstance(x, bool) for x in vals)
             if k not in ("residual", "discretization", "quadrature") and not numeric:
-                raise ValueError(f"{where}: [{name}] {k} must be a number or a list of numbers, got {v!r}")
+                raise InputError(f"{where}: [{name}] {k} must be a number or a list of numbers, got {v!r}")
         out[name] = cls(**kw)
     return out
 
@@ -177,7 +178,7 @@ RULES = ("fixed", "tvdt")
 
 def _check_rule(rule, where: str = "") -> None:
     if rule not in RULES:
-        raise ValueError(f"{where}threshold rule must be 'fixed' or 'tvdt', got {rule!r}")
+        raise InputError(f"{where}threshold rule must be 'fixed' or 'tvdt', got {rule!r}")
 
 
 @dataclass
@@ -195,9 +196,9 @@ class Threshold:
         if self.rule == "fixed":
             fx = np.asarray(self.fixed, float) if self.fixed is not None else np.empty(0)
             if fx.ndim != 1 or fx.size == 0 or not np.all(np.isfinite(fx) & (fx > 0)):
-                raise ValueError(f"fixed thresholds must be finite values > 0 (N·m), one per joint, got {self.fixed!r}")
+                raise InputError(f"fixed thresholds must be finite values > 0 (N·m), one per joint, got {self.fixed!r}")
         elif self.tvdt is None:
-            raise ValueError("a 'tvdt' threshold needs its TVDT")
+            raise InputError("a 'tvdt' threshold needs its TVDT")
 
     def band(self, session: Session) -> tuple[np.ndarray, np.ndarray]:
         """``(lower, upper)`` of the residual per sample and joint, ``(N, n)`` each (N·m)."""
@@ -267,36 +268,36 @@ class DetectorModel:
                                     "'nsomo-cosim offline identify')")
         d = load_json(f, "detector model")
         if not isinstance(d, dict):
-            raise ValueError(f"{f} is not a {FORMAT!r} file: it holds a JSON {type(d).__name__}, not an object")
+            raise InputError(f"{f} is not a {FORMAT!r} file: it holds a JSON {type(d).__name__}, not an object")
         if d.get("format") != FORMAT:
-            raise ValueError(f"{f} is not a {FORMAT!r} file (format {d.get('format')!r})")
+            raise InputError(f"{f} is not a {FORMAT!r} file (format {d.get('format')!r})")
         try:
             names = d["joint_names"]
             if not (isinstance(names, list) and names and all(isinstance(x, str) for x in names)):
-                raise ValueError(f"joint_names must be a list of names, got {names!r}")
+                raise InputError(f"joint_names must be a list of names, got {names!r}")
             n = len(names)
             obs = observers_from_dict({k: dict(v) for k, v in d["observers"].items()}, str(f))
             th = {}
             for k, v in d["thresholds"].items():
                 if k not in obs:
-                    raise ValueError(f"thresholds for {k!r}, an observer the model does not have ({list(obs)})")
+                    raise InputError(f"thresholds for {k!r}, an observer the model does not have ({list(obs)})")
                 _check_rule(v["rule"], f"{k}: ")
                 if v["rule"] == "fixed":
                     th[k] = Threshold("fixed", v["safety"], np.array(v["fixed_nm"], float))
                     if th[k].fixed.shape != (n,):
-                        raise ValueError(f"{k}: {th[k].fixed.size} fixed thresholds for {n} joints")
+                        raise InputError(f"{k}: {th[k].fixed.size} fixed thresholds for {n} joints")
                 else:
                     th[k] = Threshold(v["rule"], v["safety"], None, TVDT.load(folder / v["tvdt_file"], n=n))
             return cls(d["robot"], d["urdf_sha256"], names, DriveModel.from_dict(d["drive"], n), obs, th,
                        d["provenance"])
         except KeyError as exc:
-            raise ValueError(f"detector model {f}: missing key {exc}") from None
+            raise InputError(f"detector model {f}: missing key {exc}") from None
         except (TypeError, AttributeError) as exc:
-            raise ValueError(f"detector model {f}: malformed ({exc})") from None
+            raise InputError(f"detector model {f}: malformed ({exc})") from None
         except ValueError as exc:
             if str(f) in str(exc):
                 raise
-            raise ValueError(f"detector model {f}: {exc}") from None
+            raise InputError(f"detector model {f}: {exc}") from None
 
     def check_robot(self, urdf, own_copy: bool = False) -> None:
         """Refuse a URDF with other joints than the model's; with ``own_copy`` (the model folder's ``robot.urdf``),
@@ -304,11 +305,11 @@ class DetectorModel:
         from .robot_model import URDFModel
 
         if own_copy and _sha256(urdf) != self.urdf_sha256:
-            raise ValueError(f"{urdf} is not the URDF this detector model was identified with (its sha256 differs "
+            raise InputError(f"{urdf} is not the URDF this detector model was identified with (its sha256 differs "
                              "from model.json's urdf_sha256): it was edited; identify again with the new URDF")
         m = URDFModel(urdf)
         if m.joint_names != self.joint_names:
-            raise ValueError(f"the detector model is for joints {self.joint_names} ({len(self.joint_names)}), the URDF "
+            raise InputError(f"the detector model is for joints {self.joint_names} ({len(self.joint_names)}), the URDF "
                              f"{urdf} has {m.joint_names} ({m.n})")
 
 
@@ -329,7 +330,7 @@ def synthetic_pulses(t, thresholds_nm, n_pulses: int = 12, amplitude_factor: flo
     slots = np.linspace(t[0] + 0.5, t[-1] - width - 0.5, n_pulses + 1)
     gap = slots[1] - slots[0] - width
     if gap <= 0:
-        raise ValueError(f"the log ({t[-1] - t[0]:.1f} s) is too short for {n_pulses} pulses of {width:.2f} s")
+        raise InputError(f"the log ({t[-1] - t[0]:.1f} s) is too short for {n_pulses} pulses of {width:.2f} s")
     onsets = slots[:-1] + rng.uniform(0.1, 0.9, n_pulses) * gap
     E = np.zeros((t.size, n))
     label = np.zeros(t.size, bool)
@@ -400,7 +401,7 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float = 0.5,
 def detect(model: DetectorModel, session: Session) -> dict:
     """Residuals, threshold bands ``(lower, upper)`` and flags, each (N, n), per observer on a session."""
     if session.log.n != model.drive.n:
-        raise ValueError(f"the log has {session.log.n} joints, the detector model {model.drive.n}")
+        raise InputError(f"the log has {session.log.n} joints, the detector model {model.drive.n}")
     res = residuals(session, model.drive, model.observers)
     bands = {k: model.thresholds[k].band(session) for k in res}
     return {"residuals": res, "bands": bands, "flags": {k: indicator(res[k], *bands[k]) for k in res}}
@@ -453,7 +454,7 @@ def leave_one_out(urdf, sessions: list, observers: dict, rule: str = "fixed", sa
     """For each session: identify on the others, then :func:`score_free_log` on the left-out one, with pulses of
     ``pulse_factor`` × the largest threshold among the observers, per joint."""
     if len(sessions) < 2:
-        raise ValueError("leave-one-log-out needs at least two logs")
+        raise InputError("leave-one-log-out needs at least two logs")
     out = []
     for i, s in enumerate(sessions):
         others = [x for j, x in enumerate(sessions) if j != i]

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._validation import check_finite
+from .errors import InputError, InputTypeError
 
 __all__ = [
     "Profile",
@@ -74,7 +75,7 @@ class SignOfSine(Profile):
         check_finite("sign_of_sine.amplitude", self.amplitude)
         check_finite("sign_of_sine.omega", self.omega)
         if self.omega <= 0:
-            raise ValueError(f"sign_of_sine.omega must be > 0, got {self.omega}")
+            raise InputError(f"sign_of_sine.omega must be > 0, got {self.omega}")
 
     def value(self, t, tref=None):
         x = math.sin(self.omega * (t if tref is None else tref))
@@ -107,9 +108,9 @@ class Pulse(Profile):
 
     def __post_init__(self):
         if not (self.t_off > self.t_on):
-            raise ValueError(f"pulse needs t_off > t_on, got {self.t_on}, {self.t_off}")
+            raise InputError(f"pulse needs t_off > t_on, got {self.t_on}, {self.t_off}")
         if self.shape not in ("rect", "hann"):
-            raise ValueError(f"pulse.shape must be 'rect' or 'hann', got {self.shape!r}")
+            raise InputError(f"pulse.shape must be 'rect' or 'hann', got {self.shape!r}")
 
     def value(self, t, tref=None):
         s = t if tref is None else tref
@@ -132,10 +133,10 @@ class JointProfiles:
     def __init__(self, profiles):
         self.profiles = list(profiles)
         if not self.profiles:
-            raise ValueError("JointProfiles needs at least one joint profile")
+            raise InputError("JointProfiles needs at least one joint profile")
         for i, p in enumerate(self.profiles):
             if not isinstance(p, Profile):
-                raise TypeError(f"joint {i + 1} profile {p!r} is not a Profile")
+                raise InputTypeError(f"joint {i + 1} profile {p!r} is not a Profile")
         self.n = len(self.profiles)
 
     def value(self, t, tref=None) -> np.ndarray:

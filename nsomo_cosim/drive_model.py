@@ -31,6 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ._validation import check_positive
+from .errors import InputError
 from .thresholds import fit_independent
 
 __all__ = ["FEATURES", "DriveModel", "drive_features", "identify_drive_model", "calibrate_drive_model"]
@@ -72,17 +73,17 @@ class DriveModel:
         a = np.asarray(self.scale, float)
         c = np.asarray(self.coef, float)
         if a.ndim != 1 or c.shape != (a.size, len(FEATURES)) or not (np.all(np.isfinite(a)) and np.all(np.isfinite(c))):
-            raise ValueError(f"drive model: scale must be finite (n,) and coef finite (n, {len(FEATURES)}); "
+            raise InputError(f"drive model: scale must be finite (n,) and coef finite (n, {len(FEATURES)}); "
                              f"got {a.shape} and {c.shape}")
         if np.any(a <= 0):
-            raise ValueError(f"drive model: torque scale must be > 0 on every joint, got {a.tolist()} (a negative "
+            raise InputError(f"drive model: torque scale must be > 0 on every joint, got {a.tolist()} (a negative "
                              "scale means the torque sign is wrong: fix torque_sign in the extras)")
         check_positive("drive model eps", self.eps)
         n = a.size
         lv = np.ones(n) if self.level is None else np.broadcast_to(np.asarray(self.level, float), (n,)).copy()
         of = np.zeros(n) if self.offset is None else np.broadcast_to(np.asarray(self.offset, float), (n,)).copy()
         if not (np.all(np.isfinite(lv)) and np.all(np.isfinite(of))):
-            raise ValueError("drive model: level and offset must be finite")
+            raise InputError("drive model: level and offset must be finite")
         for k, v in (("scale", a), ("coef", c), ("level", lv), ("offset", of)):
             object.__setattr__(self, k, v)
         object.__setattr__(self, "eps", float(self.eps))
@@ -109,14 +110,14 @@ class DriveModel:
     @classmethod
     def from_dict(cls, d: dict, n: int | None = None) -> DriveModel:
         if d.get("model") != "drive" or list(d.get("features", [])) != list(FEATURES):
-            raise ValueError(f"not a drive model (model {d.get('model')!r}, features {d.get('features')})")
+            raise InputError(f"not a drive model (model {d.get('model')!r}, features {d.get('features')})")
         try:
             m = cls(np.array(d["scale"], float), np.array(d["coef"], float), float(d["eps"]),
                     np.array(d["level"], float), np.array(d["offset"], float), d.get("fit", {}))
         except KeyError as exc:
-            raise ValueError(f"drive model lacks {exc}") from None
+            raise InputError(f"drive model lacks {exc}") from None
         if n is not None and m.n != n:
-            raise ValueError(f"the drive model has {m.n} joints, the robot has {n}")
+            raise InputError(f"the drive model has {m.n} joints, the robot has {n}")
         return m
 
 
@@ -160,16 +161,16 @@ def identify_drive_model(sessions, eps: float = 0.02, load_min_nm: float = 5.0,
     the nominal 1 (leave-one-session-out false alarms 0.34 % against 2.0 % for GM when they are replaced by 1).
     """
     if not sessions:
-        raise ValueError("identify_drive_model needs at least one session")
+        raise InputError("identify_drive_model needs at least one session")
     ID, g, dq, tau = _stack(sessions)
     if not (ID.shape == g.shape == dq.shape == tau.shape) or ID.ndim != 2:
-        raise ValueError(f"ID, g, dq, tau must all be (N, n); got {ID.shape}, {g.shape}, {dq.shape}, {tau.shape}")
+        raise InputError(f"ID, g, dq, tau must all be (N, n); got {ID.shape}, {g.shape}, {dq.shape}, {tau.shape}")
     N, n = ID.shape
     if N < 20 * (len(FEATURES) + 1):
-        raise ValueError(f"too few collision-free samples to identify a drive model: {N}")
+        raise InputError(f"too few collision-free samples to identify a drive model: {N}")
     for name, x in (("ID", ID), ("g", g), ("dq", dq), ("tau", tau)):
         if not np.all(np.isfinite(x)):
-            raise ValueError(f"{name} has NaN or inf at row {int(np.argwhere(~np.isfinite(x))[0, 0])}")
+            raise InputError(f"{name} has NaN or inf at row {int(np.argwhere(~np.isfinite(x))[0, 0])}")
     phi = drive_features(dq, g, eps)
     scale, coef, fit = np.empty(n), np.zeros((n, len(FEATURES))), {}
     for j in range(n):
@@ -198,10 +199,10 @@ def calibrate_drive_model(model: DriveModel, ID, g, dq, tau_meas) -> DriveModel:
     (module docstring); the scale and the friction's shape are kept."""
     ID, g, dq, tau = (np.asarray(x, float) for x in (ID, g, dq, tau_meas))
     if not (ID.shape == g.shape == dq.shape == tau.shape) or ID.ndim != 2 or ID.shape[1] != model.n:
-        raise ValueError(f"calibration signals must be (N, {model.n}); got {ID.shape}, {g.shape}, {dq.shape}, "
+        raise InputError(f"calibration signals must be (N, {model.n}); got {ID.shape}, {g.shape}, {dq.shape}, "
                          f"{tau.shape}")
     if ID.shape[0] < 50:
-        raise ValueError(f"a calibration run needs at least 50 samples, got {ID.shape[0]}")
+        raise InputError(f"a calibration run needs at least 50 samples, got {ID.shape[0]}")
     base = replace(model, level=np.ones(model.n), offset=np.zeros(model.n))
     f = base.measured_friction(dq, g) - model.coef[:, OFFSET]  # shape part, level 1
     y = tau - model.scale * ID - model.coef[:, OFFSET]

@@ -16,6 +16,7 @@ from typing import ClassVar
 import numpy as np
 
 from ._validation import check_finite, check_nonnegative
+from .errors import InputError
 
 __all__ = ["ViscousCoulomb", "Sigmoid", "friction_from_dict", "identify_viscous_coulomb"]
 
@@ -78,7 +79,7 @@ def friction_from_dict(d: dict, n: int, where: str = "friction"):
     """Build a friction model from a robot-extras or parameters mapping; checks the structure (an object with
     ``model`` and that model's keys) and the joint count, naming ``where``."""
     if not isinstance(d, dict):
-        raise ValueError(f"{where} must be a JSON object such as {{\"model\": \"viscous_coulomb\", \"viscous\": [...], "
+        raise InputError(f"{where} must be a JSON object such as {{\"model\": \"viscous_coulomb\", \"viscous\": [...], "
                          f"\"coulomb\": [...]}}, got {type(d).__name__} {d!r:.60}")
     model = d.get("model")
     keys = {"sigmoid": {"phi1", "phi2", "phi3"}, "viscous_coulomb": {"viscous", "coulomb", "offset"},
@@ -86,9 +87,9 @@ def friction_from_dict(d: dict, n: int, where: str = "friction"):
     if keys is not None:
         unknown = set(d) - keys - {"model", "comment"}
         if unknown:
-            raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} for model {model!r}; it takes {sorted(keys)}")
+            raise InputError(f"{where}: unknown key(s) {sorted(unknown)} for model {model!r}; it takes {sorted(keys)}")
         if model == "sigmoid" and not keys <= set(d):
-            raise ValueError(f"{where}: the sigmoid model needs {sorted(keys - set(d))}")
+            raise InputError(f"{where}: the sigmoid model needs {sorted(keys - set(d))}")
     if model == "sigmoid":
         f = Sigmoid(d["phi1"], d["phi2"], d["phi3"])
         sizes = {f.phi1.size, f.phi2.size, f.phi3.size}
@@ -96,9 +97,9 @@ def friction_from_dict(d: dict, n: int, where: str = "friction"):
         f = ViscousCoulomb(d.get("viscous", 0.0), d.get("coulomb", 0.0), d.get("offset", 0.0))
         sizes = {f.viscous.size, f.coulomb.size, f.offset.size}
     else:
-        raise ValueError(f"{where}: unknown friction model {model!r}; use 'sigmoid' or 'viscous_coulomb'")
+        raise InputError(f"{where}: unknown friction model {model!r}; use 'sigmoid' or 'viscous_coulomb'")
     if not sizes <= {1, n}:
-        raise ValueError(f"friction parameters have {sorted(sizes)} entries, the robot has {n} joints")
+        raise InputError(f"friction parameters have {sorted(sizes)} entries, the robot has {n} joints")
     return f
 
 
@@ -111,7 +112,7 @@ def identify_viscous_coulomb(dq, residual_torque, dead_band: float = 1e-3) -> Vi
     dq = np.asarray(dq, float)
     y = np.asarray(residual_torque, float)
     if dq.shape != y.shape or dq.ndim != 2:
-        raise ValueError(f"dq and residual torque must both be (N, n), got {dq.shape}, {y.shape}")
+        raise InputError(f"dq and residual torque must both be (N, n), got {dq.shape}, {y.shape}")
     n = dq.shape[1]
     B, T, c = np.zeros(n), np.zeros(n), np.zeros(n)
     for i in range(n):

@@ -35,6 +35,7 @@ import numpy as np
 
 from ._files import check_input_file, load_json
 from ._validation import as_float_array, check_finite, check_positive
+from .errors import InputError
 from .friction import friction_from_dict
 from .resources import open_text
 
@@ -69,23 +70,23 @@ def check_plausible(log: LogData, where: str = "log") -> None:
     ``--accept-implausible`` skips this check."""
     P = PLAUSIBLE
     if log.t.size < P["min_rows"]:
-        raise ValueError(f"{where} has {log.t.size} rows; at least {P['min_rows']} are needed")
+        raise InputError(f"{where} has {log.t.size} rows; at least {P['min_rows']} are needed")
     for name, x, lim, hint in (("q", log.q, P["q_abs_rad"], "angles in degrees?"),
                                ("dq", log.dq, P["dq_abs_rad_s"], "speeds in deg/s?"),
                                ("tau", log.tau, P["tau_abs_nm"], "torques in N·mm or raw units?")):
         m = float(np.abs(x).max())
         if m > lim:
             j = int(np.unravel_index(np.argmax(np.abs(x)), x.shape)[1]) + 1
-            raise ValueError(f"{where}: |{name}{j}| reaches {m:.4g}, beyond {lim:.4g} ({hint}); pass "
+            raise InputError(f"{where}: |{name}{j}| reaches {m:.4g}, beyond {lim:.4g} ({hint}); pass "
                              "--accept-implausible if it is right")
     dt = np.diff(log.t)
     h = float(np.median(dt))
     if not P["step_s"][0] <= h <= P["step_s"][1]:
-        raise ValueError(f"{where}: median time step {h:.4g} s is outside [{P['step_s'][0]:g}, {P['step_s'][1]:g}] s "
+        raise InputError(f"{where}: median time step {h:.4g} s is outside [{P['step_s'][0]:g}, {P['step_s'][1]:g}] s "
                          "(time in ms?); pass --accept-implausible if it is right")
     k = int(np.argmax(dt))
     if dt[k] > P["gap_steps"] * h:
-        raise ValueError(f"{where}: a gap of {dt[k]:.4g} s ({dt[k] / h:.0f} median steps) at t = {log.t[k]:.4g} s; "
+        raise InputError(f"{where}: a gap of {dt[k]:.4g} s ({dt[k] / h:.0f} median steps) at t = {log.t[k]:.4g} s; "
                          "split the log there, or pass --accept-implausible")
 
 
@@ -101,8 +102,8 @@ def _malformed_row(path, header: list):
         try:
             _first_bad_cell(path, header, ncols, csv.reader(f))
         except csv.Error as exc:
-            raise ValueError(f"log {path}: a row is not CSV ({exc})") from None
-    raise ValueError(f"log {path}: cannot be read as numbers (no row found at fault)")
+            raise InputError(f"log {path}: a row is not CSV ({exc})") from None
+    raise InputError(f"log {path}: cannot be read as numbers (no row found at fault)")
 
 
 def _first_bad_cell(path, header, ncols, reader):
@@ -111,12 +112,12 @@ def _first_bad_cell(path, header, ncols, reader):
         if not row:
             continue
         if len(row) != ncols:
-            raise ValueError(f"log {path}: row {r + 2} has {len(row)} cells, the header has {ncols}")
+            raise InputError(f"log {path}: row {r + 2} has {len(row)} cells, the header has {ncols}")
         for name, cell in zip(header, row, strict=True):
             try:
                 float(cell)
             except ValueError:
-                raise ValueError(f"log {path}: row {r + 2}, column {name!r}: {cell!r} is not a number") from None
+                raise InputError(f"log {path}: row {r + 2}, column {name!r}: {cell!r} is not a number") from None
 
 
 def _parse_rows(path, header: list, groups: dict) -> dict:
@@ -158,7 +159,7 @@ def _parse_rows(path, header: list, groups: dict) -> dict:
             i += len(block)
             line_no += len(lines)
     if first_bad is not None:
-        raise ValueError(f"log {path}: NaN or inf at row {first_bad[0]}, column {first_bad[1]!r} "
+        raise InputError(f"log {path}: NaN or inf at row {first_bad[0]}, column {first_bad[1]!r} "
                          f"({bad_rows} bad row(s) in all)")
     return {k: v[:i] for k, v in out.items()}
 
@@ -169,12 +170,12 @@ def read_log(path, n: int | None = None, sort: bool = False) -> LogData:
     refused with its name (a ValueError)."""
     path = Path(path)
     if path.is_dir():
-        raise ValueError(f"log {path} is a folder without metadata.yaml: neither a CSV log nor a ROS 2 bag")
+        raise InputError(f"log {path} is a folder without metadata.yaml: neither a CSV log nor a ROS 2 bag")
     try:
         return _read_log(path, n, sort)
     except (UnicodeDecodeError, EOFError, gzip.BadGzipFile, zlib.error) as exc:
         what = "a damaged or truncated gzip file" if path.suffix == ".gz" else "not a UTF-8 text file"
-        raise ValueError(f"log {path}: {what} ({type(exc).__name__}: {exc})") from None
+        raise InputError(f"log {path}: {what} ({type(exc).__name__}: {exc})") from None
 
 
 #: the longest header line a CSV log may have (a 512-joint log's header is about 10 KiB)
@@ -186,27 +187,27 @@ def _read_log(path: Path, n, sort) -> LogData:
     with open_text(path) as f:  # plain or gzipped CSV
         line = f.readline(MAX_HEADER_BYTES + 1)
     if len(line) > MAX_HEADER_BYTES:
-        raise ValueError(f"log {path}: the header line is over {MAX_HEADER_BYTES:,} characters (not a CSV log?)")
+        raise InputError(f"log {path}: the header line is over {MAX_HEADER_BYTES:,} characters (not a CSV log?)")
     try:
         header = [h.strip().lstrip("\ufeff") for h in next(csv.reader([line]), [])]
     except csv.Error as exc:
-        raise ValueError(f"log {path}: the header line is not CSV ({exc})") from None
+        raise InputError(f"log {path}: the header line is not CSV ({exc})") from None
     if not header or header == [""]:
-        raise ValueError(f"log file {path} is empty")
+        raise InputError(f"log file {path} is empty")
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
-        raise ValueError(f"log {path}: column(s) {dup} appear more than once in the header; which one is meant?")
+        raise InputError(f"log {path}: column(s) {dup} appear more than once in the header; which one is meant?")
     if "t" not in header:
-        raise ValueError(f"log {path}: missing column 't'")
+        raise InputError(f"log {path}: missing column 't'")
     nq = sum(1 for h in header if h.startswith("q") and h[1:].isdigit())
     if nq == 0:
-        raise ValueError(f"log {path}: no q1..qn columns")
+        raise InputError(f"log {path}: no q1..qn columns")
     if n is not None and nq != n:
-        raise ValueError(f"log {path} has {nq} joints (q1..q{nq}) but the robot model has {n}")
+        raise InputError(f"log {path} has {nq} joints (q1..q{nq}) but the robot model has {n}")
     need = [f"{p}{i}" for p in ("q", "dq", "tau") for i in range(1, nq + 1)]
     missing = [c for c in need if c not in header]
     if missing:
-        raise ValueError(f"log {path}: missing column(s) {missing}")
+        raise InputError(f"log {path}: missing column(s) {missing}")
     has_ddq = all(f"ddq{i}" in header for i in range(1, nq + 1))
     idx = {h: i for i, h in enumerate(header)}
     groups = {"t": [idx["t"]], **{p: [idx[f"{p}{i}"] for i in range(1, nq + 1)]
@@ -216,13 +217,13 @@ def _read_log(path: Path, n, sort) -> LogData:
     data = _parse_rows(path, header, groups)
     t = data["t"][:, 0]
     if len(t) < 2:
-        raise ValueError(f"log {path}: at least two samples are needed")
+        raise InputError(f"log {path}: at least two samples are needed")
     notes = []
     dt = np.diff(t)
     if np.any(dt <= 0):
         k = int(np.argmax(dt <= 0))
         if not sort:
-            raise ValueError(f"log {path}: time stamps not strictly increasing at row {k + 3} "
+            raise InputError(f"log {path}: time stamps not strictly increasing at row {k + 3} "
                              f"(t = {t[k + 1]} after {t[k]}); pass sort=True (--sort) to sort them")
         order = np.argsort(t, kind="stable")
         moved = int(np.sum(order != np.arange(len(t))))
@@ -230,11 +231,11 @@ def _read_log(path: Path, n, sort) -> LogData:
         t = data["t"][:, 0]
         if np.any(np.diff(t) == 0):
             dup = int(np.sum(np.diff(t) == 0))
-            raise ValueError(f"log {path}: {dup} duplicate time stamp(s) after sorting; refusing to guess")
+            raise InputError(f"log {path}: {dup} duplicate time stamp(s) after sorting; refusing to guess")
         notes.append(f"sorted: {moved} rows moved to make t increasing")
     label = data["label"][:, 0] if "label" in data else None
     if label is not None and not np.all(np.isin(label, (0.0, 1.0))):
-        raise ValueError(f"log {path}: the label column must hold 0 or 1")
+        raise InputError(f"log {path}: the label column must hold 0 or 1")
     return LogData(np.ascontiguousarray(t), data["q"], data["dq"], data["tau"], data.get("ddq"),
                    None if label is None else label.astype(bool), notes)
 
@@ -248,7 +249,7 @@ def read_any(path, joint_names, sort: bool = False, topic: str = "/joint_states"
     if is_bag(path):  # a bag is always put in stamp order (and says so), whatever ``sort``
         return read_joint_states(path, joint_names, topic=topic, label_topic=label_topic, labels_csv=labels_csv)
     if label_topic is not None:
-        raise ValueError(f"--label-topic is for bags; {path} is a CSV log (give it a label column)")
+        raise InputError(f"--label-topic is for bags; {path} is a CSV log (give it a label column)")
     log = read_log(path, n=len(joint_names), sort=sort)
     if labels_csv is not None:
         from .bags import labels_from_intervals
@@ -289,44 +290,44 @@ class RobotExtras:
     def load(cls, path, n: int) -> RobotExtras:
         d = load_json(path, "robot extras file")
         if not isinstance(d, dict):
-            raise ValueError(f"robot extras file {path} must hold a JSON object, got {type(d).__name__}")
+            raise InputError(f"robot extras file {path} must hold a JSON object, got {type(d).__name__}")
         allowed = {"robot", "armature", "payload", "torque_sign", "torque_scale", "friction", "comment"}
         unknown = set(d) - allowed
         if unknown:
-            raise ValueError(f"robot extras file {path}: unknown key(s) {sorted(unknown)}; allowed {sorted(allowed)}")
+            raise InputError(f"robot extras file {path}: unknown key(s) {sorted(unknown)}; allowed {sorted(allowed)}")
 
         def vec(k):
             if k not in d:
                 return None
             v = as_float_array(f"robot extras {k}", d[k])
             if v.size not in (1, n) or v.ndim > 1:
-                raise ValueError(f"robot extras {k} has {v.size} entries, the robot has {n} joints")
+                raise InputError(f"robot extras {k} has {v.size} entries, the robot has {n} joints")
             return check_finite(f"robot extras {k}", np.broadcast_to(v, (n,)).copy())
 
         arm, sign, scale = vec("armature"), vec("torque_sign"), vec("torque_scale")
         if arm is not None and np.any(arm < 0):
-            raise ValueError(f"robot extras armature must be >= 0 (kg m^2), got {arm.tolist()}")
+            raise InputError(f"robot extras armature must be >= 0 (kg m^2), got {arm.tolist()}")
         if sign is not None and not np.all(np.isin(sign, (-1.0, 1.0))):
-            raise ValueError(f"robot extras torque_sign must be +1 or -1 per joint, got {sign.tolist()}")
+            raise InputError(f"robot extras torque_sign must be +1 or -1 per joint, got {sign.tolist()}")
         if scale is not None and np.any(scale <= 0):
-            raise ValueError(f"robot extras torque_scale must be > 0 per joint (a sign goes in torque_sign), got "
+            raise InputError(f"robot extras torque_scale must be > 0 per joint (a sign goes in torque_sign), got "
                              f"{scale.tolist()}")
         payload = None
         if "payload" in d:
             pl = d["payload"]
             if not isinstance(pl, dict) or "mass" not in pl or set(pl) - {"mass", "com"}:
-                raise ValueError(f"robot extras payload must be {{\"mass\": kg, \"com\": [x, y, z] m}}, got {pl!r}")
+                raise InputError(f"robot extras payload must be {{\"mass\": kg, \"com\": [x, y, z] m}}, got {pl!r}")
             mass = check_positive("robot extras payload mass (kg)", as_float_array("payload mass", pl["mass"]))
             com = check_finite("robot extras payload com (m)", pl.get("com", (0.0, 0.0, 0.0)))
             if np.ndim(mass) != 0 or np.shape(com) != (3,):
-                raise ValueError(f"robot extras payload: mass must be one number and com three, got {pl!r}")
+                raise InputError(f"robot extras payload: mass must be one number and com three, got {pl!r}")
             payload = (float(mass), tuple(float(c) for c in com))
         try:
             fr = friction_from_dict(d["friction"], n, f"robot extras {path} friction") if "friction" in d else None
         except KeyError as exc:
-            raise ValueError(f"robot extras friction lacks {exc}") from None
+            raise InputError(f"robot extras friction lacks {exc}") from None
         if "robot" in d and not isinstance(d["robot"], str):
-            raise ValueError(f"robot extras robot must be a name (string), got {d['robot']!r}")
+            raise InputError(f"robot extras robot must be a name (string), got {d['robot']!r}")
         return cls(d.get("robot", ""), arm, payload, sign, scale, fr)
 
     def corrected_torque(self, tau):

@@ -42,6 +42,7 @@ from graphlib import CycleError, TopologicalSorter
 import numpy as np
 
 from .block import Block
+from .errors import InputError, InputKeyError, InputTypeError
 
 __all__ = ["Master", "Result"]
 
@@ -66,7 +67,7 @@ class Result:
         try:
             return self.signals[key]
         except KeyError:
-            raise KeyError(
+            raise InputKeyError(
                 f"signal {key!r} was not recorded; recorded: {sorted(self.signals)}"
             ) from None
 
@@ -91,11 +92,11 @@ class Master:
 
     def __init__(self, h: float):
         if not (isinstance(h, int | float) and math.isfinite(h) and h > 0):
-            raise ValueError(f"communication step h must be a finite number > 0, got {h!r}")
+            raise InputError(f"communication step h must be a finite number > 0, got {h!r}")
         self.h = float(h)
         self._h_ns = int(round(self.h * 1e9))
         if self._h_ns < 1 or abs(self._h_ns * 1e-9 - self.h) > 1e-12 * self.h:
-            raise ValueError(f"communication step h = {h!r} s must be a whole number of nanoseconds")
+            raise InputError(f"communication step h = {h!r} s must be a whole number of nanoseconds")
         self.blocks: dict[str, Block] = {}
         self._conn: dict[tuple[str, str], tuple[str, str]] = {}  # (dst, port) -> (src, port)
 
@@ -103,24 +104,24 @@ class Master:
     def add(self, *blocks: Block) -> Master:
         for b in blocks:
             if not isinstance(b, Block):
-                raise TypeError(f"{b!r} is not a Block")
+                raise InputTypeError(f"{b!r} is not a Block")
             if b.name in self.blocks:
-                raise ValueError(f"a block named {b.name!r} is already in the master")
+                raise InputError(f"a block named {b.name!r} is already in the master")
             if type(b).evaluate is Block.evaluate:
-                raise TypeError(f"block {b.name!r} ({type(b).__name__}) does not define evaluate(t), which writes "
+                raise InputTypeError(f"block {b.name!r} ({type(b).__name__}) does not define evaluate(t), which writes "
                                 "its outputs at each communication point")
             self.blocks[b.name] = b
         return self
 
     def _split(self, signal: str, kind: str) -> tuple[str, str]:
         if not isinstance(signal, str) or signal.count(".") < 1:
-            raise ValueError(f"signal names are 'block.port', got {signal!r}")
+            raise InputError(f"signal names are 'block.port', got {signal!r}")
         bname, port = signal.split(".", 1)
         if bname not in self.blocks:
-            raise KeyError(f"no block named {bname!r} (in {signal!r}); blocks: {sorted(self.blocks)}")
+            raise InputKeyError(f"no block named {bname!r} (in {signal!r}); blocks: {sorted(self.blocks)}")
         ports = self.blocks[bname].inputs if kind == "input" else self.blocks[bname].outputs
         if port not in ports:
-            raise KeyError(f"block {bname!r} has no {kind} {port!r}; its {kind}s: {list(ports)}")
+            raise InputKeyError(f"block {bname!r} has no {kind} {port!r}; its {kind}s: {list(ports)}")
         return bname, port
 
     def _is_port(self, signal, kind: str) -> bool:
@@ -133,12 +134,12 @@ class Master:
     def connect(self, src: str, dst: str) -> Master:
         """Connect output ``src`` (``"block.port"``) to input ``dst``."""
         if self._is_port(src, "input") and self._is_port(dst, "output") and not self._is_port(src, "output"):
-            raise KeyError(f"{src!r} is an input and {dst!r} an output: pairs are (output, input), source first "
+            raise InputKeyError(f"{src!r} is an input and {dst!r} an output: pairs are (output, input), source first "
                            f"(python-control's connections are the other way round); write ({dst!r}, {src!r})")
         s = self._split(src, "output")
         d = self._split(dst, "input")
         if d in self._conn:
-            raise ValueError(f"input {dst!r} is already connected to {'.'.join(self._conn[d])!r}")
+            raise InputError(f"input {dst!r} is already connected to {'.'.join(self._conn[d])!r}")
         self._conn[d] = s
         return self
 
@@ -175,7 +176,7 @@ class Master:
                         continue
                     src = [s for s in producers.get(port, []) if s != bname]
                     if len(src) > 1:
-                        raise ValueError(f"input {bname}.{port} could come from "
+                        raise InputError(f"input {bname}.{port} could come from "
                                          f"{', '.join(f'{s}.{port}' for s in src)}; connect it explicitly")
                     if src:
                         self._conn[(bname, port)] = (src[0], port)
@@ -193,7 +194,7 @@ class Master:
             if self.blocks[dname].feedthrough and sname != dname:
                 deps[dname].add(sname)
             elif self.blocks[dname].feedthrough and sname == dname:
-                raise ValueError(f"algebraic loop: block {dname!r} feeds its own feedthrough input")
+                raise InputError(f"algebraic loop: block {dname!r} feeds its own feedthrough input")
         order, done, visiting = [], set(), []
 
         def visit(n):
@@ -201,7 +202,7 @@ class Master:
                 return
             if n in visiting:
                 cyc = visiting[visiting.index(n):] + [n]
-                raise ValueError("algebraic loop through feedthrough blocks: " + " -> ".join(cyc))
+                raise InputError("algebraic loop through feedthrough blocks: " + " -> ".join(cyc))
             visiting.append(n)
             for m in sorted(deps[n]):
                 visit(m)
@@ -242,7 +243,7 @@ class Master:
         for b in self.blocks.values():
             for port in b.inputs:
                 if (b.name, port) not in self._conn and port not in b.input_defaults:
-                    raise ValueError(f"input {b.name}.{port} is not connected and has no default")
+                    raise InputError(f"input {b.name}.{port} is not connected and has no default")
 
     # -- running -----------------------------------------------------------------
     def run(self, t_final: float, record=(), t0: float = 0.0, progress: bool | None = None,
@@ -263,10 +264,10 @@ class Master:
             signals are (memory in proportion to the steps); ``False`` holds only what ``record`` names.
         """
         if not (math.isfinite(t_final) and t_final > t0):
-            raise ValueError(f"t_final must be finite and > t0 = {t0}, got {t_final!r}")
+            raise InputError(f"t_final must be finite and > t0 = {t0}, got {t_final!r}")
         n_steps = int(round((t_final - t0) / self.h))
         if n_steps < 1:
-            raise ValueError(f"horizon {t_final - t0} s is shorter than one step h = {self.h} s")
+            raise InputError(f"horizon {t_final - t0} s is shorter than one step h = {self.h} s")
         record = list(record)
         rec_keys = [self._split(r, "output") for r in record]
         self._check_inputs()
@@ -358,6 +359,6 @@ class Master:
             for port in b.outputs:
                 val = None if y is None else y.get(port)
                 if val is None or np.shape(val)[:1] != (n_points,):
-                    raise ValueError(f"block {name!r}: run_trajectory must give output {port!r} with "
+                    raise InputError(f"block {name!r}: run_trajectory must give output {port!r} with "
                                      f"{n_points} rows, got {None if val is None else np.shape(val)}")
                 signals[f"{name}.{port}"] = val

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import InputError
+
 __all__ = ["iae", "rms", "xcorr_delay", "rise_time", "settling_times", "hold_rms"]
 
 
@@ -65,7 +67,7 @@ def xcorr_delay(est, truth, h, i0, i1, max_lag_s=0.5):
     truth = np.asarray(truth, float)
     L = int(round(max_lag_s / h))
     if i0 - L < 0 or i1 + L > est.shape[0]:
-        raise ValueError(
+        raise InputError(
             f"window [{i0}, {i1}) with max lag {L} samples does not fit a record of {est.shape[0]}"
         )
     from scipy import signal as sps  # here: importing scipy.signal costs 0.8 s, and most users of this module need none

@@ -23,6 +23,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
+from .errors import InputError
 from .resources import fmu_sources
 
 __all__ = ["source_path", "check_structure", "pymoca_source", "compile_model", "CompiledModel", "MODELS", "fmu_parts",
@@ -51,7 +52,7 @@ def check_structure(text: str, path="the Modelica source") -> str:
 
     code = re.sub(r'"(?:[^"\\]|\\.)*"|//[^\n]*|/\*.*?\*/', blank, text, flags=re.S)
     if not code.strip():
-        raise ValueError(f"{path} is empty")
+        raise InputError(f"{path} is empty")
     token = re.compile(rf"\b(?:(?:(?:partial|encapsulated|expandable|impure|pure|operator)\s+)*({_RESTRICTED})\s+(\w+)"
                        rf"(\s*=)?|end\s+(\w+)\s*;)")
     stack = []
@@ -62,16 +63,16 @@ def check_structure(text: str, path="the Modelica source") -> str:
             if end in ("for", "if", "while", "when"):
                 continue
             if not stack:
-                raise ValueError(f"{path}, line {line}: 'end {end};' closes no class")
+                raise InputError(f"{path}, line {line}: 'end {end};' closes no class")
             open_name, open_line = stack.pop()
             if end != open_name:
-                raise ValueError(f"{path}, line {line}: 'end {end};' closes {open_name!r} (opened at line "
+                raise InputError(f"{path}, line {line}: 'end {end};' closes {open_name!r} (opened at line "
                                  f"{open_line}); write 'end {open_name};'")
         elif not short and not (kind == "type" and code[m.end():].lstrip().startswith("=")):
             stack.append((name, line))
     if stack:
         name, line = stack[-1]
-        raise ValueError(f"{path}: class {name!r} (line {line}) has no 'end {name};'")
+        raise InputError(f"{path}: class {name!r} (line {line}) has no 'end {name};'")
     return text
 
 
@@ -81,7 +82,7 @@ def pymoca_source(text: str) -> str:
     for name, prefix in _CONNECTORS.items():
         text, found = re.subn(rf"\n[ \t]*connector {name} = {prefix}\b[^;]*;", "", text)
         if found != 1:
-            raise ValueError(f"the Modelica source must declare connector {name} = {prefix} once (found {found})")
+            raise InputError(f"the Modelica source must declare connector {name} = {prefix} once (found {found})")
         text = re.sub(rf"\b(NsomoCosim\.)?{name}\b", prefix, text)
     return text
 
@@ -107,7 +108,7 @@ def compile_model(name: str, n: int | None = None):
     """``NsomoCosim.<name>`` as a pymoca CasADi model; ``n`` joints for the observers (default the source's 2).
     Compiled once per model, joint count and source text (an edited source is compiled anew)."""
     if name not in MODELS:
-        raise ValueError(f"unknown Modelica model {name!r}; choose one of {list(MODELS)}")
+        raise InputError(f"unknown Modelica model {name!r}; choose one of {list(MODELS)}")
     path = source_path()
     from ._files import read_text
 
@@ -124,7 +125,7 @@ def _compile(name: str, n: int | None, text: str, path: str):
     target = f"NsomoCosim.{name}"
     if n is not None:
         if name == "TwoLinkArm" or not isinstance(n, int) or n < 1:
-            raise ValueError(f"n must be a positive integer for an observer model, got {n!r} for {name}")
+            raise InputError(f"n must be a positive integer for an observer model, got {n!r} for {name}")
         text += f"\nmodel {name}_{n}\n  extends NsomoCosim.{name}(n = {n});\nend {name}_{n};\n"
         target = f"{name}_{n}"
     _fix_pymoca()
@@ -134,11 +135,11 @@ def _compile(name: str, n: int | None, text: str, path: str):
     try:
         return generate(pymoca.parser.parse(text), target)
     except ModelicaSyntaxError as exc:
-        raise ValueError(f"Modelica source {path}: syntax error: {' '.join(str(exc).split())}") from None
+        raise InputError(f"Modelica source {path}: syntax error: {' '.join(str(exc).split())}") from None
     except (InstantiationError, ModelicaSemanticError) as exc:
-        raise ValueError(f"Modelica source {path}: {' '.join(str(exc).split())}") from None
+        raise InputError(f"Modelica source {path}: {' '.join(str(exc).split())}") from None
     except KeyError as exc:  # pymoca's generator meets a name no declaration gives
-        raise ValueError(f"Modelica source {path}: {name} uses {exc}, which nothing declares") from None
+        raise InputError(f"Modelica source {path}: {name} uses {exc}, which nothing declares") from None
 
 
 class CompiledModel:
@@ -167,7 +168,7 @@ class CompiledModel:
         res = F(t, x, W[:nxd], W[nxd:], u, const, pp)
         J = ca.jacobian(res, W)
         if ca.depends_on(J, W):
-            raise ValueError(f"{name}: the DAE is not affine in (der(x), z); not supported")
+            raise InputError(f"{name}: the DAE is not affine in (der(x), z); not supported")
         sol = -ca.solve(J, ca.substitute(res, W, ca.DM.zeros(nxd + nz)))  # affine: one exact solve
         where, i, ix = {}, nxd, 0
         for s in m.alg_states:
@@ -191,7 +192,7 @@ class CompiledModel:
                 v = v.full()
             values.append(np.broadcast_to(np.asarray(v, float).ravel(order="F"), (sizes[key],)))  # CasADi: by column
         if parameters:
-            raise ValueError(f"{name} has no parameter(s) {sorted(parameters)}; it has {sorted(sizes)}")
+            raise InputError(f"{name} has no parameter(s) {sorted(parameters)}; it has {sorted(sizes)}")
         self._p = np.concatenate(values)
 
     @property
@@ -225,12 +226,12 @@ def observer_model(params, n: int) -> CompiledModel:
     """The Modelica block of the observer that ``params`` (GM/SOMO/NSOMOParams, ``discretization="euler"``)
     describes, with its gains; :meth:`CompiledModel.euler` then runs the package's discrete observer."""
     if getattr(params, "discretization", "euler") != "euler":
-        raise ValueError("the Modelica blocks are the continuous observers: only discretization='euler' is theirs")
+        raise InputError("the Modelica blocks are the continuous observers: only discretization='euler' is theirs")
     if getattr(params, "quadrature", "rectangle") != "rectangle":
-        raise ValueError("the Modelica blocks are the continuous observers: only quadrature='rectangle' is theirs")
+        raise InputError("the Modelica blocks are the continuous observers: only quadrature='rectangle' is theirs")
     names = {"GM": ("K",), "SOMO": ("T", "Q"), "NSOMO": ("k", "mu", "alpha", "beta", "k2")}[params.name]
     if params.name == "SOMO" and params.residual != "sigma":
-        raise ValueError("the Modelica SOMO's tau_ext is sigma (its output u is the full correction)")
+        raise InputError("the Modelica SOMO's tau_ext is sigma (its output u is the full correction)")
     gains = {("beta_" if k == "beta" else k): np.broadcast_to(np.asarray(getattr(params, k), float), (n,))
              for k in names}
     return CompiledModel(params.name, n=n, **gains)
@@ -247,7 +248,7 @@ def correction(name: str) -> ca.Function:
     """
     gains = {"NSOMO": ("k", "mu", "alpha", "beta_", "k2"), "SOMO": ("T", "Q")}
     if name not in gains:
-        raise ValueError(f"correction: {name!r} has no static correction; choose from {sorted(gains)}")
+        raise InputError(f"correction: {name!r} has no static correction; choose from {sorted(gains)}")
     m = CompiledModel(name, n=1)
     e = ca.SX.sym("e")
     g = {k: ca.SX.sym(k) for k in gains[name]}

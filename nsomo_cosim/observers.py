@@ -68,6 +68,7 @@ from ._validation import (
     check_positive,
     check_signal,
 )
+from .errors import InputError, InputTypeError
 from .reaching_laws import nrl_exact, nrl_implicit
 
 __all__ = [
@@ -104,7 +105,7 @@ def _unit_gain(name, value):
 def _check_discretization(params):
     d = params.discretization
     if not isinstance(d, str) or d not in params.discretizations:
-        raise ValueError(f"{params.name.lower()}.discretization must be one of "
+        raise InputError(f"{params.name.lower()}.discretization must be one of "
                          f"{', '.join(map(repr, params.discretizations))}, got {d!r}")
 
 
@@ -115,10 +116,10 @@ QUADRATURES = {"rectangle": (1.0, 1.0), "held-torque": (1.0, 0.5), "trapezoid": 
 def _check_quadrature(params):
     q = params.quadrature
     if not isinstance(q, str) or q not in QUADRATURES:
-        raise ValueError(f"{params.name.lower()}.quadrature must be one of {', '.join(map(repr, QUADRATURES))}, "
+        raise InputError(f"{params.name.lower()}.quadrature must be one of {', '.join(map(repr, QUADRATURES))}, "
                          f"got {q!r}")
     if getattr(params, "discretization", None) == "tustin" and q != "rectangle":
-        raise ValueError(f"gm.quadrature: discretization 'tustin' is trapezoidal in every input already; "
+        raise InputError(f"gm.quadrature: discretization 'tustin' is trapezoidal in every input already; "
                          f"quadrature must be 'rectangle', got {q!r}")
 
 
@@ -197,7 +198,7 @@ class SOMOParams:
         object.__setattr__(self, "T", _freeze(_positive_gain("somo.T", self.T)))
         object.__setattr__(self, "Q", _freeze(_positive_gain("somo.Q", self.Q)))
         if self.residual not in ("sigma", "full"):
-            raise ValueError(f"somo.residual must be 'sigma' or 'full', got {self.residual!r}")
+            raise InputError(f"somo.residual must be 'sigma' or 'full', got {self.residual!r}")
 
 
 @dataclass(frozen=True)
@@ -296,11 +297,11 @@ class MomentumObserver:
         self._plain = q == "rectangle"
         self._needs = f"quadrature {q!r}"  # what makes the output need the sample's inputs, for the message
         if not isinstance(self.n, int | np.integer) or self.n < 1:
-            raise ValueError(f"n (number of joints) must be a positive integer, got {self.n!r}")
+            raise InputError(f"n (number of joints) must be a positive integer, got {self.n!r}")
         for fname in getattr(self.params, "__dataclass_fields__", {}):
             val = getattr(self.params, fname)
             if isinstance(val, np.ndarray) and val.ndim >= 1 and val.shape[-1] not in (1, self.n):
-                raise ValueError(
+                raise InputError(
                     f"{self.params.name.lower()}.{fname} has {val.shape[-1]} entries "
                     f"but the observer has n = {self.n} joints"
                 )
@@ -345,7 +346,7 @@ class MomentumObserver:
             self._p_k = self.p_hat
             return self.p_hat
         if tau is None or beta is None:
-            raise ValueError(f"{self.name} {self._needs}: residual(p, tau, beta[, rho]) needs this sample's tau and "
+            raise InputError(f"{self.name} {self._needs}: residual(p, tau, beta[, rho]) needs this sample's tau and "
                              "beta")
         self._p_k = self.p_hat + self._h * _weighted(tau, beta, rho, 1.0 - self._wt, 1.0 - self._wb)
         return self._p_k
@@ -362,11 +363,11 @@ class MomentumObserver:
         if not isinstance(p, np.ndarray) or p.dtype != np.float64:
             p = np.asarray(p, dtype=float)
         if p.shape[-1:] != (self.n,):
-            raise ValueError(f"signal p must have shape (..., {self.n}), got {p.shape}")
+            raise InputError(f"signal p must have shape (..., {self.n}), got {p.shape}")
         ptilde = p - (self.p_hat if self._plain else self._prior(tau, beta, rho))
         u, r = self._correction(ptilde)
         if not math.isfinite(u.sum()):  # one reduction: the sum is finite iff every entry is
-            raise ValueError(
+            raise InputError(
                 f"{self.name}: signal p contains NaN or inf (or the state diverged); "
                 "no step was taken"
             )
@@ -399,7 +400,7 @@ class MomentumObserver:
         if self._u is None:
             raise RuntimeError(f"{self.name}: call residual(p_k) before advance()")
         if not (h > 0 and math.isfinite(h)):
-            raise ValueError(f"step h must be a finite number > 0, got {h!r}")
+            raise InputError(f"step h must be a finite number > 0, got {h!r}")
         rate = tau - beta + self._u if isinstance(tau, np.ndarray) and isinstance(beta, np.ndarray) else (
             np.asarray(tau, dtype=float) - np.asarray(beta, dtype=float) + self._u)
         if rho is not None:
@@ -410,9 +411,9 @@ class MomentumObserver:
             if rho is not None:
                 _explain_bad("rho", rho, self.n)
             if rate.shape == self._u.shape:  # each input finite, their sum not: it overflowed
-                raise ValueError(f"{self.name}: tau - beta + the correction overflows (largest |tau| "
+                raise InputError(f"{self.name}: tau - beta + the correction overflows (largest |tau| "
                                  f"{np.max(np.abs(tau)):.3g} N·m); no step was taken")
-            raise ValueError(f"{self.name}: inputs have incompatible shapes {rate.shape}")
+            raise InputError(f"{self.name}: inputs have incompatible shapes {rate.shape}")
         # eq. (14)/(15)/(18), explicit Euler (another quadrature, GM tustin: from the estimate at sample k)
         self.p_hat = self.p_hat + h * rate if self._plain else self._advance_momentum(tau, beta, rho, rate, h)
         self._advance_extra(h)
@@ -578,12 +579,12 @@ def make_observer(kind: str, n: int, **params) -> MomentumObserver:
     """Build an observer by name (``"GM"``, ``"SOMO"``, ``"NSOMO"``, case-insensitive)."""
     key = str(kind).upper()
     if key not in _CLASSES:
-        raise ValueError(f"unknown observer {kind!r}; choose one of {sorted(_CLASSES)}")
+        raise InputError(f"unknown observer {kind!r}; choose one of {sorted(_CLASSES)}")
     cls, pcls = _CLASSES[key]
     try:
         p = pcls(**params)
     except TypeError as exc:
-        raise TypeError(f"bad parameters for {key}: {exc}") from exc
+        raise InputTypeError(f"bad parameters for {key}: {exc}") from exc
     return cls(p, n)
 
 
@@ -592,7 +593,7 @@ def observer_from_params(params, n: int) -> MomentumObserver:
     for cls, pcls in _CLASSES.values():
         if isinstance(params, pcls):
             return cls(params, n)
-    raise TypeError(f"not observer parameters: {params!r}")
+    raise InputTypeError(f"not observer parameters: {params!r}")
 
 
 def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step: float | None = None,
@@ -635,13 +636,13 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step
     p = check_signal("p", p, n)
     beta = check_signal("beta", beta, n)
     if t.ndim != 1 or t.shape[0] != p.shape[0] or tau.shape != p.shape or beta.shape != p.shape:
-        raise ValueError(
+        raise InputError(
             f"shapes do not match: t {t.shape}, tau {tau.shape}, p {p.shape}, beta {beta.shape}"
         )
     dt = np.diff(t)
     if np.any(~(dt > 0)):
         k = int(np.argmax(~(dt > 0)))
-        raise ValueError(f"time stamps must be strictly increasing (t[{k + 1}] <= t[{k}])")
+        raise InputError(f"time stamps must be strictly increasing (t[{k + 1}] <= t[{k}])")
     if rho is not None:
         rho = check_signal("rho", rho, n)
     if max_step is not None:
@@ -656,7 +657,7 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step
     observer.reset(p[0])
     if backend != "python" and type(observer) not in _COMPILED:  # the C update would not be this subclass's
         if backend == "c":
-            raise ValueError(f"backend='c' runs the package's own {', '.join(OBSERVERS)}; "
+            raise InputError(f"backend='c' runs the package's own {', '.join(OBSERVERS)}; "
                              f"{type(observer).__name__} is a subclass (use backend='python' or 'auto')")
         backend = "python"
     if backend != "python":
@@ -681,5 +682,5 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step
                     observer.residual(p[k] + (i / m) * (p[k + 1] - p[k]), tau[k], beta[k], r_k)
                 observer.advance(tau[k], beta[k], dt[k] / m, r_k)
     except ValueError as exc:  # name the sample, as the compiled path does
-        raise ValueError(f"{exc} (at sample {k})") from None
+        raise InputError(f"{exc} (at sample {k})") from None
     return out

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .detection import events, fixed_indicator, indicator, isolate
+from .errors import InputError
 from .logs import LogData, RobotExtras
 from .metrics import rms
 from .observers import PAPER_TABLE1, observer_from_params, run_observer
@@ -37,7 +38,7 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
     observers = observers or PAPER_TABLE1
     n = log.n
     if model.n != n:
-        raise ValueError(f"the log has {n} joints but the model has {model.n}")
+        raise InputError(f"the log has {n} joints but the model has {model.n}")
     p, beta = model.terms(log.q, log.dq, backend="auto")
     tau = extras.corrected_torque(log.tau)
     rho = extras.friction(log.dq) if extras.friction is not None else None
@@ -68,7 +69,7 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
         T = identified[name] if identify else (tvdt.get(name) if isinstance(tvdt, dict) else tvdt)
         if T is not None:
             if T.n != n:
-                raise ValueError(f"the TVDT has {T.n} joints, the log {n}")
+                raise InputError(f"the TVDT has {T.n} joints, the log {n}")
             lo, up = T.envelope(log.q, log.dq, ddq_off)
             flags = indicator(r, lo, up)
             out["tvdt"][name] = T

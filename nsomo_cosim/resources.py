@@ -27,6 +27,8 @@ import os
 from importlib import resources
 from pathlib import Path
 
+from .errors import InputError
+
 __all__ = ["data_path", "datasets", "manifest", "verify_data", "fmu_sources", "open_text"]
 
 
@@ -78,7 +80,7 @@ def verify_data() -> dict:
         content = _content(data_path(*rel.split("/")))
         digest = hashlib.sha256(content).hexdigest()
         if digest != rec["sha256_of_content"] or len(content) != rec["bytes"]:
-            raise ValueError(f"packaged data file {rel} is corrupt: sha256 {digest[:16]}…, "
+            raise InputError(f"packaged data file {rel} is corrupt: sha256 {digest[:16]}…, "
                              f"expected {rec['sha256_of_content'][:16]}…")
         out[rel] = True
     return out

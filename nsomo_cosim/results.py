@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError, InputTypeError
+
 __all__ = ["result_folder", "write_json", "versions", "MARKER", "Terminated", "LOCK_GRACE_S"]
 
 MARKER = ".nsomo-result"
@@ -45,7 +47,7 @@ def _default(o):
         return o.item()
     if isinstance(o, Path):
         return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+    raise InputTypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def write_json(path, obj) -> None:
@@ -174,7 +176,7 @@ def result_folder(out, overwrite: bool = False):
         raise FileExistsError(f"--out {out} is a symbolic link (to {os.readlink(out)}); name a folder, not a link")
     resolved = out.resolve()
     if resolved == Path.cwd().resolve() or resolved in Path.cwd().resolve().parents or not resolved.name:
-        raise ValueError(f"--out {out} is the current folder or one of its parents; name a new folder")
+        raise InputError(f"--out {out} is the current folder or one of its parents; name a new folder")
     parent = resolved.parent
     name = resolved.name
     try:

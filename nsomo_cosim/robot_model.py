@@ -24,6 +24,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from ._validation import check_backend, check_positive, check_signal
+from .errors import InputError
 
 __all__ = ["RobotModel", "TwoLinkArm", "TwoLinkParams", "URDFModel", "check_urdf"]
 
@@ -78,7 +79,7 @@ class TwoLinkParams:
         for name in ("m1", "m2", "rc1", "rc2", "r1", "r2"):
             check_positive(f"two_link.{name}", getattr(self, name))
         if not np.isfinite(self.g) or self.g < 0:
-            raise ValueError(f"two_link.g must be finite and >= 0, got {self.g!r}")
+            raise InputError(f"two_link.g must be finite and >= 0, got {self.g!r}")
 
 
 class TwoLinkArm:
@@ -138,7 +139,7 @@ class TwoLinkArm:
 
         ``backend``: ``"python"`` or ``"auto"`` (the closed forms; there is no compiled path for this arm)."""
         if backend not in ("python", "auto"):
-            raise ValueError(f"backend must be 'python' or 'auto' for the 2-DOF arm (closed forms), got {backend!r}")
+            raise InputError(f"backend must be 'python' or 'auto' for the 2-DOF arm (closed forms), got {backend!r}")
         q, dq = self._check(q, dq)
         q2, v1, v2 = q[..., 1], dq[..., 0], dq[..., 1]
         c2 = np.cos(q2)
@@ -215,14 +216,14 @@ def _urdf_number(where, element, attr, default=None) -> float:
     text = element.get(attr) if element is not None else None
     if text is None:
         if default is None:
-            raise ValueError(f"{where}: <{element.tag if element is not None else 'inertial'}> has no {attr}")
+            raise InputError(f"{where}: <{element.tag if element is not None else 'inertial'}> has no {attr}")
         return default
     try:
         x = float(text)
     except ValueError:
-        raise ValueError(f"{where}: {attr} = {text!r} is not a number") from None
+        raise InputError(f"{where}: {attr} = {text!r} is not a number") from None
     if not np.isfinite(x):
-        raise ValueError(f"{where}: {attr} = {text!r} is not finite")
+        raise InputError(f"{where}: {attr} = {text!r} is not finite")
     return x
 
 
@@ -236,9 +237,9 @@ def check_urdf(path) -> None:
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
-        raise ValueError(f"malformed URDF {path}: not XML ({exc})") from None
+        raise InputError(f"malformed URDF {path}: not XML ({exc})") from None
     if root.tag != "robot":
-        raise ValueError(f"malformed URDF {path}: the root element is <{root.tag}>, not <robot>")
+        raise InputError(f"malformed URDF {path}: the root element is <{root.tag}>, not <robot>")
     for link in root.iter("link"):
         name = link.get("name", "?")
         inertial = link.find("inertial")
@@ -248,7 +249,7 @@ def check_urdf(path) -> None:
         number = partial(_urdf_number, where)
         mass = number(inertial.find("mass"), "value")
         if mass < 0:
-            raise ValueError(f"{where}: mass {mass:g} kg is negative")
+            raise InputError(f"{where}: mass {mass:g} kg is negative")
         el = inertial.find("inertia")
         if el is None:
             continue
@@ -257,10 +258,10 @@ def check_urdf(path) -> None:
         eig = np.linalg.eigvalsh(np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]]))
         tol = 1e-9 * max(float(np.abs(eig).max()), 1e-300)
         if eig[0] < -tol:
-            raise ValueError(f"{where}: the inertia is not positive semi-definite (principal moments "
+            raise InputError(f"{where}: the inertia is not positive semi-definite (principal moments "
                              f"{np.round(eig, 12).tolist()} kg·m²)")
         if eig[0] + eig[1] < eig[2] - tol:
-            raise ValueError(f"{where}: the principal moments {np.round(eig, 12).tolist()} kg·m² break the triangle "
+            raise InputError(f"{where}: the principal moments {np.round(eig, 12).tolist()} kg·m² break the triangle "
                              "inequality I1 + I2 >= I3 (no rigid body has them)")
 
 
@@ -295,28 +296,28 @@ class URDFModel:
             try:
                 self.model = pin.buildModelFromUrdf(str(path))
             except (ValueError, RuntimeError) as exc:
-                raise ValueError(f"malformed URDF {path}: {' '.join(str(exc).split())}") from None
+                raise InputError(f"malformed URDF {path}: {' '.join(str(exc).split())}") from None
         errors = [line.strip() for line in said() if line.lstrip().startswith("Error:")]
         if errors:  # urdfdom reports and drops what it cannot parse; a model without it would be wrong
-            raise ValueError(f"malformed URDF {path}: urdfdom: {errors[0][len('Error:'):].strip()}")
+            raise InputError(f"malformed URDF {path}: urdfdom: {errors[0][len('Error:'):].strip()}")
         if self.model.nq != self.model.nv:
-            raise ValueError(f"{path}: only revolute/prismatic joints are supported (nq {self.model.nq} != nv "
+            raise InputError(f"{path}: only revolute/prismatic joints are supported (nq {self.model.nq} != nv "
                              f"{self.model.nv})")
         self.n = self.model.nv
         if self.n < 1:
-            raise ValueError(f"{path}: the URDF has no moving joint")
+            raise InputError(f"{path}: the URDF has no moving joint")
         self.urdf = str(path)
         self.joint_names = [self.model.names[i] for i in range(1, self.model.njoints)]
         self.model.gravity.linear[:] = [0.0, 0.0, -float(gravity)]
         if armature is not None:
             arm = np.broadcast_to(np.asarray(armature, float), (self.n,))
             if np.any(arm < 0) or not np.all(np.isfinite(arm)):
-                raise ValueError(f"armature must be finite and >= 0, got {armature}")
+                raise InputError(f"armature must be finite and >= 0, got {armature}")
             self.model.armature[:] = arm  # crba adds it to the diagonal of M
         if payload is not None:
             m, com = payload
             if not m > 0:
-                raise ValueError(f"payload mass must be > 0, got {m}")
+                raise InputError(f"payload mass must be > 0, got {m}")
             jid = self.model.njoints - 1
             self.model.inertias[jid] = self.model.inertias[jid] + pin.Inertia(
                 float(m), np.asarray(com, float), np.eye(3) * 1e-9)
@@ -340,7 +341,7 @@ class URDFModel:
         arrays = [check_signal(nm, a, self.n) for nm, a in zip(("q", "dq"), arrays, strict=False)]
         shape = arrays[0].shape
         if any(a.shape != shape for a in arrays[1:]):  # else a longer dq would be cut to q's rows without a word
-            raise ValueError(f"q {shape} and dq {arrays[1].shape} do not match (one sample each per row)")
+            raise InputError(f"q {shape} and dq {arrays[1].shape} do not match (one sample each per row)")
         if len(shape) == 1:  # one sample (a controller's call at every step)
             return np.asarray(fn(*arrays))
         flat = [a.reshape(-1, self.n) for a in arrays]
@@ -375,14 +376,14 @@ class URDFModel:
 
             usable = self._compiled_key is not None and available()
             if backend == "c" and not usable:
-                raise ValueError("terms(backend='c') needs a C compiler and a model without a payload; "
+                raise InputError("terms(backend='c') needs a C compiler and a model without a payload; "
                                  "backend='auto' falls back to Pinocchio")
             if usable:
                 from .compiled_terms import compiled_terms
 
                 q, dq = check_signal("q", q, self.n), check_signal("dq", dq, self.n)
                 if q.shape != dq.shape:  # as the per-sample path: one sample of each per row, never broadcast
-                    raise ValueError(f"q {q.shape} and dq {dq.shape} do not match (one sample each per row)")
+                    raise InputError(f"q {q.shape} and dq {dq.shape} do not match (one sample each per row)")
                 shape = q.shape
                 q2, dq2 = (np.ascontiguousarray(a.reshape(-1, self.n)) for a in (q, dq))
                 p, b = compiled_terms(*self._compiled_key)(q2, dq2)
@@ -436,7 +437,7 @@ class URDFModel:
         dq = check_signal("dq", dq, self.n)
         ddq = check_signal("ddq", ddq, self.n)
         if not q.shape == dq.shape == ddq.shape:
-            raise ValueError(f"q {q.shape}, dq {dq.shape} and ddq {ddq.shape} do not match (one sample each per row)")
+            raise InputError(f"q {q.shape}, dq {dq.shape} and ddq {ddq.shape} do not match (one sample each per row)")
         fl = [x.reshape(-1, self.n) for x in (q, dq, ddq)]
         out = np.array([pin.rnea(m, d, fl[0][k], fl[1][k], fl[2][k]) for k in range(fl[0].shape[0])])
         return out.reshape(q.shape)

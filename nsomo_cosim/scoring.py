@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 
+from .errors import InputError
+
 __all__ = ["runs", "detection_scores", "detection_scores_with_grace", "describe_delay"]
 
 
@@ -29,7 +31,7 @@ def runs(mask) -> np.ndarray:
     """Maximal runs of ``True`` in a 1-D boolean series, as ``(K, 2)`` ``[start, stop)`` index pairs."""
     m = np.asarray(mask, bool)
     if m.ndim != 1:
-        raise ValueError(f"runs() takes a 1-D series, got shape {m.shape}")
+        raise InputError(f"runs() takes a 1-D series, got shape {m.shape}")
     d = np.diff(np.concatenate([[0], m.view(np.int8), [0]]))
     return np.stack([np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]], axis=1)
 
@@ -40,10 +42,10 @@ def _inputs(t, flags, label):
     f = f.any(axis=-1) if f.ndim == 2 else f
     lab = np.asarray(label)
     if t.ndim != 1 or f.shape != t.shape or lab.shape != t.shape:
-        raise ValueError(f"t, flags and label must have one sample each: t {t.shape}, flags "
+        raise InputError(f"t, flags and label must have one sample each: t {t.shape}, flags "
                          f"{np.shape(flags)}, label {lab.shape}")
     if not np.all(np.isin(lab, (0, 1))):
-        raise ValueError("label must hold only 0 and 1")
+        raise InputError("label must hold only 0 and 1")
     return t, f, lab.astype(bool)
 
 
@@ -100,7 +102,7 @@ def detection_scores_with_grace(t, flags, label, grace_s: float) -> dict:
     detected by a flag up to ``grace_s`` after its last sample (a late detection, its delay measured from
     the onset), and flags in that window are not false alarms."""
     if not grace_s >= 0:
-        raise ValueError(f"grace_s must be >= 0, got {grace_s}")
+        raise InputError(f"grace_s must be >= 0, got {grace_s}")
     t, f, lab = _inputs(t, flags, label)
     ev = runs(lab)
     grace = np.zeros_like(lab)

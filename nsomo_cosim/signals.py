@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import InputError
+
 __all__ = ["accelerations"]
 
 
@@ -24,9 +26,9 @@ def accelerations(t, dq, cutoff_hz: float | None = None, order: int = 4, causal:
     fs = 1.0 / h
     cutoff_hz = min(20.0, 0.25 * fs) if cutoff_hz is None else cutoff_hz  # 20 Hz, or fs/4 for slow logs
     if t.size < 3 * (2 * order + 1):
-        raise ValueError(f"the log has {t.size} samples; accelerations need at least {3 * (2 * order + 1)}")
+        raise InputError(f"the log has {t.size} samples; accelerations need at least {3 * (2 * order + 1)}")
     if not 0 < cutoff_hz < fs / 2:
-        raise ValueError(f"cutoff {cutoff_hz} Hz must lie in (0, {fs / 2:.1f}) Hz (half the sample rate)")
+        raise InputError(f"cutoff {cutoff_hz} Hz must lie in (0, {fs / 2:.1f}) Hz (half the sample rate)")
     tu = np.arange(t[0], t[-1] + 0.5 * h, h)
     from scipy import signal as sps  # imported on use: 0.8 s, which a command that never filters should not pay
 

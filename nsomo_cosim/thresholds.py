@@ -31,6 +31,7 @@ import numpy as np
 
 from ._files import load_json
 from ._validation import check_nonnegative, check_positive, check_safety
+from .errors import InputError
 from .metrics import rms
 
 __all__ = ["regressor", "fit_independent", "TVDT", "identify_tvdt", "identify_tvdts", "needed_safety",
@@ -81,12 +82,12 @@ class TVDT:
     def __post_init__(self):
         th = np.asarray(self.theta, float)
         if th.ndim != 2 or th.shape[1] != N_THETA or not np.all(np.isfinite(th)):
-            raise ValueError(f"tvdt.theta must be a finite (n, 5) array, got shape {th.shape}")
+            raise InputError(f"tvdt.theta must be a finite (n, 5) array, got shape {th.shape}")
         n = th.shape[0]
         vu, vl = (np.asarray(v, float) for v in (self.v_upper, self.v_lower))
         for nm, v in (("v_upper", vu), ("v_lower", vl)):
             if v.ndim > 1 or v.size not in (1, n):
-                raise ValueError(f"tvdt.{nm} must hold one value or one per joint ({n}), got shape {v.shape}")
+                raise InputError(f"tvdt.{nm} must hold one value or one per joint ({n}), got shape {v.shape}")
         vu, vl = (np.broadcast_to(v, (n,)).copy() for v in (vu, vl))
         check_nonnegative("tvdt.v_upper", vu)
         check_nonnegative("tvdt.v_lower", vl)
@@ -99,10 +100,10 @@ class TVDT:
         hi = np.full((n, N_THETA), np.inf) if self.w_max is None else np.array(self.w_max, float)
         for nm, x in (("w_min", lo), ("w_max", hi)):
             if x.shape != (n, N_THETA) or np.any(np.isnan(x)):
-                raise ValueError(f"tvdt.{nm} must be an (n, 5) = ({n}, 5) array without NaN, got shape {x.shape}")
+                raise InputError(f"tvdt.{nm} must be an (n, 5) = ({n}, 5) array without NaN, got shape {x.shape}")
         if np.any(lo > hi):
             i, j = np.argwhere(lo > hi)[0]
-            raise ValueError(f"tvdt.w_min > tvdt.w_max for joint {i + 1}, feature {FEATURES[j]}")
+            raise InputError(f"tvdt.w_min > tvdt.w_max for joint {i + 1}, feature {FEATURES[j]}")
         object.__setattr__(self, "w_min", lo)
         object.__setattr__(self, "w_max", hi)
 
@@ -114,7 +115,7 @@ class TVDT:
         """``W Theta`` per joint, shape ``(..., n)``."""
         W = regressor(q, dq, ddq, self.gamma)
         if W.shape[-2] != self.n:
-            raise ValueError(f"the TVDT is for {self.n} joints, the signals have {W.shape[-2]}")
+            raise InputError(f"the TVDT is for {self.n} joints, the signals have {W.shape[-2]}")
         return np.einsum("...ij,ij->...i", np.clip(W, self.w_min, self.w_max), self.theta)
 
     def envelope(self, q, dq, ddq):
@@ -145,30 +146,30 @@ class TVDT:
         """Load a TVDT file; refuse one made for another robot or joint count."""
         d = load_json(path, "TVDT file")
         if not isinstance(d, dict):
-            raise ValueError(f"{path} is not a nsomo-cosim TVDT file (a JSON object)")
+            raise InputError(f"{path} is not a nsomo-cosim TVDT file (a JSON object)")
         if d.get("format") not in ("nsomo-cosim TVDT v1", "nsomo-cosim TVDT v2"):
-            raise ValueError(f"{path} is not a nsomo-cosim TVDT file (format {d.get('format')!r})")
+            raise InputError(f"{path} is not a nsomo-cosim TVDT file (format {d.get('format')!r})")
         missing = {"theta", "v_upper", "v_lower", "gamma"} - set(d)
         if missing:
-            raise ValueError(f"TVDT file {path} lacks {sorted(missing)}")
+            raise InputError(f"TVDT file {path} lacks {sorted(missing)}")
         if robot is not None and d.get("robot") and d["robot"] != robot:
-            raise ValueError(f"TVDT file {path} is for robot {d['robot']!r}, not {robot!r}")
+            raise InputError(f"TVDT file {path} is for robot {d['robot']!r}, not {robot!r}")
         def rng(key, fill):  # v1 files have no feature range: no clipping
             if key not in d:
                 return None
             try:
                 return np.array([[fill if v is None else float(v) for v in row] for row in d[key]], float)
             except (TypeError, ValueError) as exc:
-                raise ValueError(f"TVDT file {path}: malformed {key}: {exc}") from None
+                raise InputError(f"TVDT file {path}: malformed {key}: {exc}") from None
 
         try:
             t = cls(np.array(d["theta"], float), np.array(d["v_upper"], float), np.array(d["v_lower"], float),
                     d["gamma"], d.get("robot", ""), d.get("observer", ""), d.get("fit", {}),
                     rng("w_min", -np.inf), rng("w_max", np.inf))
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"TVDT file {path}: {exc}") from None
+            raise InputError(f"TVDT file {path}: {exc}") from None
         if n is not None and t.n != n:
-            raise ValueError(f"TVDT file {path} has {t.n} joints, the robot has {n}")
+            raise InputError(f"TVDT file {path} has {t.n} joints, the robot has {n}")
         return t
 
 
@@ -240,22 +241,22 @@ def identify_tvdts(residuals: dict, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0
     shared; every observer keeps its own gamma. Equal to one :func:`identify_tvdt` per observer to round-off.
     """
     if not isinstance(residuals, dict) or not residuals:
-        raise ValueError("residuals must be a non-empty mapping observer name -> (N, n) residual")
+        raise InputError("residuals must be a non-empty mapping observer name -> (N, n) residual")
     names = list(residuals)
     rs = [np.asarray(residuals[k], float) for k in names]
     q, dq, ddq = (np.asarray(x, float) for x in (q, dq, ddq))
     for k, r in zip(names, rs, strict=True):
         if r.ndim != 2 or not (r.shape == q.shape == dq.shape == ddq.shape):
-            raise ValueError(f"r{f' ({k})' if k else ''}, q, dq, ddq must all be (N, n); got {r.shape}, "
+            raise InputError(f"r{f' ({k})' if k else ''}, q, dq, ddq must all be (N, n); got {r.shape}, "
                              f"{q.shape}, {dq.shape}, {ddq.shape}")
     N, n = q.shape
     if N < 10 * N_THETA:
-        raise ValueError(f"too few collision-free samples to identify a TVDT: {N} < {10 * N_THETA}")
+        raise InputError(f"too few collision-free samples to identify a TVDT: {N} < {10 * N_THETA}")
     for name, x in [(f"r ({k})" if k and len(names) > 1 else "r", r) for k, r in zip(names, rs, strict=True)] + [
             ("q", q), ("dq", dq), ("ddq", ddq)]:
         if not np.all(np.isfinite(x)):
             row = int(np.argwhere(~np.isfinite(x))[0, 0])
-            raise ValueError(f"{name} has NaN or inf at row {row}")
+            raise InputError(f"{name} has NaN or inf at row {row}")
     check_safety("safety factor", safety)
     check_nonnegative("collinearity_tol", collinearity_tol)
     # one joint's data as contiguous rows, (n, m, N) and (n, 5, N): every reduction below runs along memory
@@ -278,7 +279,7 @@ def identify_tvdts(residuals: dict, q, dq, ddq, gammas=(0.05, 0.1, 0.2, 0.5, 1.0
             varies = At.max(axis=1) > At.min(axis=1)
             nonzero = int(np.count_nonzero(varies) + np.any(~varies & (At[:, 0] != 0)))  # constant ones count once
             if strict and rank < nonzero:
-                raise ValueError(f"joint {i + 1}: the TVDT regressor is rank deficient ({rank} < {nonzero}); "
+                raise InputError(f"joint {i + 1}: the TVDT regressor is rank deficient ({rank} < {nonzero}); "
                                  "the data does not excite the threshold model")
             Et = Rti - sol.T @ At  # (m, N) fit errors
             emax, emin = Et.max(axis=1), Et.min(axis=1)

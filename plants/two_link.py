@@ -9,6 +9,7 @@ import numpy as np
 from nsomo_cosim._validation import check_backend, check_finite
 from nsomo_cosim.block import Block
 from nsomo_cosim.disturbances import JointProfiles, SignOfSine, Sine
+from nsomo_cosim.errors import DivergedError, InputError
 from nsomo_cosim.robot_model import TwoLinkArm, TwoLinkParams
 
 __all__ = ["TwoLinkPlant", "two_link_urdf"]
@@ -57,15 +58,15 @@ class TwoLinkPlant(Block):
         self.backend = check_backend(backend, name)
         self.arm = TwoLinkArm(params)
         if disturbance is not None and getattr(disturbance, "n", 2) != 2:
-            raise ValueError(f"disturbance has {disturbance.n} joints, the 2-DOF plant has 2")
+            raise InputError(f"disturbance has {disturbance.n} joints, the 2-DOF plant has 2")
         self.disturbance = disturbance
         if not isinstance(substeps, int) or substeps < 1:
-            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+            raise InputError(f"substeps must be a positive integer, got {substeps!r}")
         self.substeps = substeps
         self.q0 = check_finite("q0", q0)
         self.dq0 = check_finite("dq0", dq0)
         if self.q0.shape[-1:] != (2,) or self.dq0.shape != self.q0.shape:
-            raise ValueError(
+            raise InputError(
                 f"q0 and dq0 must both have shape (..., 2), got {self.q0.shape}, {self.dq0.shape}")
 
     def _section5(self):
@@ -87,7 +88,7 @@ class TwoLinkPlant(Block):
         self._native = None
         s5 = self._section5() if self.backend != "python" else None
         if self.backend == "c" and s5 is None:
-            raise ValueError(f"{self.name}: backend 'c' takes no disturbance or Section 5's; use 'python' or 'auto'")
+            raise InputError(f"{self.name}: backend 'c' takes no disturbance or Section 5's; use 'python' or 'auto'")
         if s5 is not None:
             from nsomo_cosim.fmu import native
 
@@ -118,7 +119,7 @@ class TwoLinkPlant(Block):
     def do_step(self, t, h):
         tau = np.asarray(self.u["tau"], float) + np.asarray(self.u["tau_ext_in"], float)
         if not np.isfinite(tau).all():
-            raise ValueError(f"{self.name}: input tau or tau_ext_in contains NaN or inf at t = {t}")
+            raise InputError(f"{self.name}: input tau or tau_ext_in contains NaN or inf at t = {t}")
         t_end = t + h
         if self._native is not None:
             self._step_native(t, h, tau)
@@ -163,7 +164,7 @@ class TwoLinkPlant(Block):
         else:
             q, dq = np.stack([q1, q2], -1), np.stack([v1, v2], -1)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-            raise FloatingPointError(f"{self.name}: the state diverged at t = {t_end:.6g} s")
+            raise DivergedError(f"{self.name}: the state diverged at t = {t_end:.6g} s")
         self.q, self.dq, self.t = q, dq, t_end
         self._last_tau = np.asarray(self.u["tau"], float) + np.asarray(self.u["tau_ext_in"], float)
         self._update_outputs()
@@ -176,7 +177,7 @@ class TwoLinkPlant(Block):
         try:
             st.step(t, h)
         except FloatingPointError as exc:
-            raise FloatingPointError(f"{self.name}: {exc}") from None
+            raise DivergedError(f"{self.name}: {exc}") from None
         o = st.out.reshape(shape[:-1] + (12,)).copy()
         self.t, self._last_tau = t + h, tau
         y = self.y

@@ -486,3 +486,58 @@ def test_noise_bound_beyond_the_physical_is_one_line(tmp_path, capsys):
     err = _err(capsys, ["run", "paper-2dof", "--out", str(tmp_path / "o"), "--config",
                         _toml(tmp_path, "noise_bound = 1e200\n"), "--no-progress"])
     assert "noise_bound" in err and "at most 1" in err
+
+
+def test_a_label_file_that_is_no_interval_csv_and_an_ssp_that_is_a_device(good_log, tmp_path, capsys):
+    bad = tmp_path / "lab.csv"
+    bad.write_text('{"a": \n')  # one cell: neither a header of two names nor an interval
+    assert "row 1: expected start_s,end_s" in _err(capsys, ["offline", "run", "--urdf", str(M0609 / "m0609.urdf"),
+                                                            "--log", str(good_log), "--labels", str(bad), "--out",
+                                                            str(tmp_path / "o")])
+    assert "is a device, not a regular file" in _err(capsys, ["ssp", "simulate", "/dev/zero", "--t-final", "1",
+                                                              "--step", "1e-3", "--out", str(tmp_path / "o")])
+
+
+def test_a_bug_keeps_its_traceback(monkeypatch, tmp_path):
+    """Only the package's own errors (and the file system's) become one line: a plain ValueError from a bug
+    propagates with its traceback."""
+    from analysis import ssp
+    from nsomo_cosim.errors import InputError
+
+    def bug(*a, **k):
+        raise ValueError("a bug, not a user error")
+
+    monkeypatch.setattr(ssp, "write_ssp", bug)
+    with pytest.raises(ValueError, match="a bug"):
+        main(["ssp", "build", "paper-2dof", "--out", str(tmp_path / "p.ssp")])
+
+    def user(*a, **k):
+        raise InputError("a user error")
+
+    monkeypatch.setattr(ssp, "write_ssp", user)
+    assert main(["ssp", "build", "paper-2dof", "--out", str(tmp_path / "p.ssp")]) == 2
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("[observers]\nGM = 5\n", "[observers.GM] must be a table"),
+    ("observers = 3\n", "[observers] must be a table"),
+    ("trajectory = 3\n", "[trajectory] must be a table"),
+    ("controller = [1, 2]\n", "[controller] must be a table"),
+])
+def test_scenario_tables_of_the_wrong_shape(tmp_path, capsys, text, needle):
+    assert needle in _err(capsys, ["run", "paper-2dof", "--out", str(tmp_path / "o"), "--config",
+                                   _toml(tmp_path, text), "--no-progress"])
+
+
+def test_sweep_space_of_the_wrong_shape_and_osp_folders(tmp_path, capsys):
+    cfg = _toml(tmp_path, 'observer = "GM"\nspace = 3\n', "s.toml")
+    assert "[space] must be a table" in _err(capsys, ["sweep", cfg, "--out", str(tmp_path / "s")])
+    pytest.importorskip("libcosimpy")
+    (tmp_path / "empty").mkdir()
+    for folder in (tmp_path / "empty", "/dev/zero"):
+        assert "is not an OSP system folder" in _err(capsys, ["fmu", "run-osp", str(folder)])
+
+
+def test_usage_errors_are_one_line_too(capsys):
+    err = _err(capsys, ["run", "paper-2dof", "--out", "x", "--seeds", "1e3"])
+    assert "invalid int value: '1e3'" in err and "--help" in err

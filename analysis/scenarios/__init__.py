@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nsomo_cosim.errors import InputError
 from nsomo_cosim.results import result_folder, versions, write_json
 
 __all__ = ["SCENARIOS", "run_scenario", "scenario_names"]
@@ -38,7 +39,7 @@ def scenario_names() -> list[str]:
 
 def _check_name(name):
     if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; available: {', '.join(scenario_names())}")
+        raise InputError(f"unknown scenario {name!r}; available: {', '.join(scenario_names())}")
 
 
 #: the largest recorded signal set (bytes) a run starts without ``force=True`` (``--force``)
@@ -48,7 +49,7 @@ WORK_LIMIT_BYTES = 2 * 1024**3
 def check_work(est: dict, force: bool) -> None:
     """Refuse a run whose recorded signals would exceed :data:`WORK_LIMIT_BYTES`, unless forced."""
     if est["bytes"] > WORK_LIMIT_BYTES and not force:
-        raise ValueError(f"this run would record {est['bytes'] / 1024**3:.1f} GiB ({est['steps']:,} steps x "
+        raise InputError(f"this run would record {est['bytes'] / 1024**3:.1f} GiB ({est['steps']:,} steps x "
                          f"{est['seeds']} seed(s)), over the {WORK_LIMIT_BYTES / 1024**3:.0f} GiB limit; shorten "
                          "t_final, use fewer seeds, or pass --force")
 
@@ -95,12 +96,12 @@ def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None,
         return {"metrics": r["metrics"], "table": table, "wall_s": r["wall_s"], "out": out}
     if name in _PANDA:
         if backend not in ("python", "compiled") or overrides.get("seeds") not in (None, 1) or config is not None:
-            raise ValueError(f"{name} runs with the python or compiled backend, one seed and its built-in parameters")
+            raise InputError(f"{name} runs with the python or compiled backend, one seed and its built-in parameters")
         from ..panda_scenarios import run_panda as run
 
         tf = overrides.get("t_final")
         if tf is not None and not (isinstance(tf, int | float) and 0 < tf < float("inf")):
-            raise ValueError(f"t_final must be a positive number of seconds, got {tf!r}")
+            raise InputError(f"t_final must be a positive number of seconds, got {tf!r}")
         check_work({"steps": int(1000 * (tf or 30.0)), "seeds": 1, "bytes": 8 * int(1000 * (tf or 30.0)) * 7 * 12},
                    force)
         with result_folder(out, overwrite=overwrite) as tmp:

@@ -38,6 +38,7 @@ from nsomo_cosim.blocks import (
     TorqueSource,
 )
 from nsomo_cosim.disturbances import SignOfSine, paper_2dof_disturbance
+from nsomo_cosim.errors import InputError
 from nsomo_cosim.master import Master, Result
 from nsomo_cosim.metrics import hold_rms, iae, rise_time, settling_times, xcorr_delay
 from nsomo_cosim.observers import (
@@ -94,7 +95,7 @@ class TrajectoryConfig:
         check_nonnegative("trajectory.amplitude", self.amplitude)
         check_positive("trajectory.omega", self.omega)
         if self.amplitude > 2 * np.pi:
-            raise ValueError(f"trajectory.amplitude is an angle (rad) of at most 2 pi, got {self.amplitude!r}")
+            raise InputError(f"trajectory.amplitude is an angle (rad) of at most 2 pi, got {self.amplitude!r}")
 
 
 #: plant blocks a scenario file may name (nothing else is imported from a file's string)
@@ -123,34 +124,34 @@ class TwoDofConfig:
         check_positive("h", self.h)
         check_positive("t_final", self.t_final)
         if self.t_final < 1.0 + 0.5 + self.h:
-            raise ValueError(f"t_final must be at least 1.5 s for the delay metric, got {self.t_final}")
+            raise InputError(f"t_final must be at least 1.5 s for the delay metric, got {self.t_final}")
         def integer(x):
             return isinstance(x, int) and not isinstance(x, bool)
 
         if not integer(self.seeds) or self.seeds < 1:
-            raise ValueError(f"seeds must be a positive integer, got {self.seeds!r}")
+            raise InputError(f"seeds must be a positive integer, got {self.seeds!r}")
         if not integer(self.seed) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+            raise InputError(f"seed must be a non-negative integer, got {self.seed!r}")
         if not integer(self.substeps) or self.substeps < 1:
-            raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
+            raise InputError(f"substeps must be a positive integer, got {self.substeps!r}")
         check_nonnegative("noise_bound", self.noise_bound)
         if self.noise_bound > MAX_NOISE_BOUND:
-            raise ValueError(f"noise_bound is the half-width of the sensor noise on q (rad), dq (rad/s) and tau (N·m) "
+            raise InputError(f"noise_bound is the half-width of the sensor noise on q (rad), dq (rad/s) and tau (N·m) "
                              f"alike: at most {MAX_NOISE_BOUND:g}, got {self.noise_bound!r} (the paper's is 6e-4)")
         if self.disturbance_coupling not in ("exact", "zoh"):
-            raise ValueError(
+            raise InputError(
                 f"disturbance_coupling must be 'exact' or 'zoh', got {self.disturbance_coupling!r}")
         unknown = set(self.observers) - set(OBSERVERS)
         if unknown:
-            raise ValueError(f"unknown observers {sorted(unknown)}; choose from {list(OBSERVERS)}")
+            raise InputError(f"unknown observers {sorted(unknown)}; choose from {list(OBSERVERS)}")
         if not self.observers:
-            raise ValueError(f"[observers] is empty; name at least one of {list(OBSERVERS)}")
+            raise InputError(f"[observers] is empty; name at least one of {list(OBSERVERS)}")
         if self.plant not in PLANTS:
-            raise ValueError(f"plant must be one of {list(PLANTS)}, got {self.plant!r} (a scenario file does not "
+            raise InputError(f"plant must be one of {list(PLANTS)}, got {self.plant!r} (a scenario file does not "
                              "import arbitrary modules)")
         for k in ("description", "disturbance_coupling"):
             if not isinstance(getattr(self, k), str):
-                raise ValueError(f"{k} must be a string, got {getattr(self, k)!r}")
+                raise InputError(f"{k} must be a string, got {getattr(self, k)!r}")
 
     def work_estimate(self) -> dict:
         """What a run will cost before it starts: steps, recorded bytes (float64 values per step and seed): the
@@ -169,10 +170,13 @@ class TwoDofConfig:
 
 
 def _build(cls, data, where):
+    if not isinstance(data, dict):
+        raise InputError(f"{where} must be a table of keys (e.g. [{where.strip('[]')}] with key = value lines), got "
+                         f"{type(data).__name__} {data!r:.40}")
     names = {f.name for f in fields(cls)}
     unknown = set(data) - names
     if unknown:
-        raise ValueError(f"unknown key(s) {sorted(unknown)} in {where}; allowed: {sorted(names)}")
+        raise InputError(f"unknown key(s) {sorted(unknown)} in {where}; allowed: {sorted(names)}")
     return cls(**data)
 
 
@@ -186,9 +190,11 @@ def config_from_dict(data: dict) -> TwoDofConfig:
         data["trajectory"] = _build(TrajectoryConfig, data["trajectory"], "[trajectory]")
     if "observers" in data:
         obs = {}
+        if not isinstance(data["observers"], dict):
+            raise InputError(f"[observers] must be a table of [observers.NAME] tables, got {data['observers']!r:.40}")
         for k, v in data["observers"].items():
             if k not in PARAMS:
-                raise ValueError(f"unknown observer [observers.{k}]; choose from {list(OBSERVERS)}")
+                raise InputError(f"unknown observer [observers.{k}]; choose from {list(OBSERVERS)}")
             obs[k] = _build(PARAMS[k], v, f"[observers.{k}]")
         data["observers"] = obs
     return _build(TwoDofConfig, data, "the scenario file")
@@ -221,13 +227,13 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "
         the two backends give the same signals to round-off.
     """
     if backend not in ("python", "fmu"):
-        raise ValueError(f"unknown backend {backend!r}; choose 'python' or 'fmu'")
+        raise InputError(f"unknown backend {backend!r}; choose 'python' or 'fmu'")
     seeds = [cfg.seed] if seeds is None else list(seeds)
     batch = len(seeds) > 1
     exact = cfg.disturbance_coupling == "exact"
     arm = TwoLinkArm()  # the observer's and controller's model: exact, as in the paper's Section 5
     if disturbance is not None and backend != "python":
-        raise ValueError("a disturbance other than Section 5's needs backend='python' (the plant FMU has only "
+        raise InputError("a disturbance other than Section 5's needs backend='python' (the plant FMU has only "
                          "that one)")
     dist = paper_2dof_disturbance() if disturbance is None else disturbance
     if backend == "python":

@@ -16,6 +16,7 @@ from collections import OrderedDict
 import numpy as np
 
 from ..block import Block
+from ..errors import InputError, InputKeyError, InputTypeError, ToolError
 
 __all__ = ["FMUBlock", "make_callbacks", "FMUError", "read_fmu"]
 
@@ -32,17 +33,17 @@ def read_fmu(path, what: str = "FMU"):
     try:
         return read_model_description(str(path), validate=True)
     except (zipfile.BadZipFile, KeyError) as exc:  # not a zip, or a zip without modelDescription.xml
-        raise ValueError(f"{what} {path} is not an FMU ({type(exc).__name__}: {exc})") from None
+        raise InputError(f"{what} {path} is not an FMU ({type(exc).__name__}: {exc})") from None
     except LxmlError as exc:
-        raise ValueError(f"{what} {path}: modelDescription.xml is not valid XML ({exc})") from None
+        raise InputError(f"{what} {path}: modelDescription.xml is not valid XML ({exc})") from None
     except Exception as exc:  # fmpy's schema check raises a bare Exception, its findings on several lines
         if not str(exc).startswith("Failed to validate"):
             raise
         found = "; ".join(line.strip() for line in str(exc).splitlines()[1:3])
-        raise ValueError(f"{what} {path}: modelDescription.xml is not valid FMI ({found})") from None
+        raise InputError(f"{what} {path}: modelDescription.xml is not valid FMI ({found})") from None
 
 
-class FMUError(RuntimeError):
+class FMUError(ToolError):
     """An FMU call returned fmi2Error; the message carries what the FMU logged."""
 
 
@@ -82,7 +83,7 @@ def _group(variables):
         else:
             lst.sort(key=lambda x: x[0])
             if [i for i, _ in lst] != list(range(1, len(lst) + 1)):
-                raise ValueError(f"FMU vector {k} has non-contiguous indices")
+                raise InputError(f"FMU vector {k} has non-contiguous indices")
             out[k] = (True, [v for _, v in lst])
     return out
 
@@ -112,7 +113,7 @@ class FMUBlock(Block):
         self.path = str(path)
         self.md = read_fmu(self.path)
         if self.md.coSimulation is None:
-            raise ValueError(f"{self.path} is not a co-simulation FMU")
+            raise InputError(f"{self.path} is not a co-simulation FMU")
         self.unzipdir = extract(self.path)
         variables = self.md.modelVariables
         self._in = _group([v for v in variables if v.causality == "input"])
@@ -129,7 +130,7 @@ class FMUBlock(Block):
         self.params = dict(parameters or {})
         for k, val in self.params.items():
             if k not in self._par:
-                raise KeyError(f"FMU {self.md.modelName} has no parameter {k!r}; parameters: {list(self._par)}")
+                raise InputKeyError(f"FMU {self.md.modelName} has no parameter {k!r}; parameters: {list(self._par)}")
             self._check_parameter(k, val)
         self.batch = batch
         self._slaves = []
@@ -150,25 +151,25 @@ class FMUBlock(Block):
         try:
             v = np.asarray(val, dtype=float)
         except (TypeError, ValueError):
-            raise ValueError(f"FMU block {self.name!r}: parameter {k} must be a number, got {val!r}") from None
+            raise InputError(f"FMU block {self.name!r}: parameter {k} must be a number, got {val!r}") from None
         kind = np.asarray(val).dtype.kind
         if kind not in ("iuf" if typ != "Boolean" else "biuf") or not np.all(np.isfinite(v)):
-            raise ValueError(f"FMU block {self.name!r}: parameter {k} must be finite numbers (not booleans), "
+            raise InputError(f"FMU block {self.name!r}: parameter {k} must be finite numbers (not booleans), "
                              f"got {val!r}")
         if typ == "Integer" and not np.all(v == np.round(v)):
-            raise ValueError(f"FMU block {self.name!r}: parameter {k} is an Integer, got {val!r}")
+            raise InputError(f"FMU block {self.name!r}: parameter {k} is an Integer, got {val!r}")
 
     @staticmethod
     def _vrs(vs):
         types = {v.type for v in vs}
         if len(types) != 1:
-            raise ValueError(f"mixed types in one port: {[v.name for v in vs]}")
+            raise InputError(f"mixed types in one port: {[v.name for v in vs]}")
         return types.pop(), [v.valueReference for v in vs]
 
     def _set(self, s, typ, vrs, values):
         vals = np.ravel(np.asarray(values, dtype=float))
         if vals.size != len(vrs):
-            raise ValueError(f"{self.name}: {len(vrs)} values expected, got {vals.size}")
+            raise InputError(f"{self.name}: {len(vrs)} values expected, got {vals.size}")
         if typ == "Real":
             s.setReal(vrs, vals.tolist())
         elif typ == "Integer":
@@ -176,7 +177,7 @@ class FMUBlock(Block):
         elif typ == "Boolean":
             s.setBoolean(vrs, [bool(x) for x in vals])
         else:
-            raise TypeError(f"unsupported FMU variable type {typ}")
+            raise InputTypeError(f"unsupported FMU variable type {typ}")
 
     def setup(self, t0):
         from fmpy.fmi2 import FMU2Slave
@@ -284,7 +285,7 @@ class FMUBlock(Block):
             layout, vrs = [], []
             for k, (typ, kvrs) in self._in_vrs.items():
                 if typ != "Real":
-                    raise TypeError(f"{self.name}: input {k} is {typ}; only Real inputs are supported")
+                    raise InputTypeError(f"{self.name}: input {k} is {typ}; only Real inputs are supported")
                 layout.append((k, len(vrs), len(vrs) + len(kvrs)))
                 vrs.extend(kvrs)
             bufs = [(fmi2Real * len(vrs))() for _ in self._slaves]
@@ -301,7 +302,7 @@ class FMUBlock(Block):
                     try:
                         slot[...] = u_all[k]
                     except (ValueError, TypeError):
-                        raise ValueError(f"FMU block {self.name!r}: input {k} must have {slot.size} value(s), got "
+                        raise InputError(f"FMU block {self.name!r}: input {k} must have {slot.size} value(s), got "
                                          f"shape {np.shape(u_all[k])}") from None
         else:
             for k, a, b in layout:

@@ -16,6 +16,7 @@ import zipfile
 from pathlib import Path
 
 from .._files import check_output_file, install_atomically
+from ..errors import InputError, ToolError
 from ..resources import fmu_sources
 from .spec import ModelSpec, c_header, modelDescription, observer_spec, plant2dof_spec
 
@@ -47,15 +48,15 @@ def _check_binary(lib: Path, cc: str) -> None:
     import ctypes
 
     if not lib.is_file() or lib.stat().st_size == 0:
-        raise RuntimeError(f"the C compiler {cc!r} exited 0 but wrote no library ({lib.name}); set CC to a C "
+        raise ToolError(f"the C compiler {cc!r} exited 0 but wrote no library ({lib.name}); set CC to a C "
                            "compiler (gcc, clang)")
     try:
         handle = ctypes.CDLL(str(lib))
     except OSError as exc:
-        raise RuntimeError(f"the library {cc!r} built does not load ({exc})") from None
+        raise ToolError(f"the library {cc!r} built does not load ({exc})") from None
     missing = [f for f in ("fmi2Instantiate", "fmi2DoStep", "fmi2FreeInstance") if not hasattr(handle, f)]
     if missing:
-        raise RuntimeError(f"the library {cc!r} built lacks {missing}; set CC to a C compiler (gcc, clang)")
+        raise ToolError(f"the library {cc!r} built lacks {missing}; set CC to a C compiler (gcc, clang)")
 
 
 def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=(), overwrite: bool = True,
@@ -91,9 +92,9 @@ def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=(), overwrite: 
                *(str(sources / f) for f in (generated or {}) if f.endswith(".c")), "-o", str(lib), "-lm"]
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:
-            raise RuntimeError(f"compiling {spec.name} failed:\n{' '.join(cmd)}\n{p.stderr}")
+            raise ToolError(f"compiling {spec.name} failed:\n{' '.join(cmd)}\n{p.stderr}")
         if p.stderr.strip():
-            raise RuntimeError(f"compiling {spec.name} gave warnings (treated as errors):\n{p.stderr}")
+            raise ToolError(f"compiling {spec.name} gave warnings (treated as errors):\n{p.stderr}")
         _check_binary(lib, cmd[0])
         def archive(name):
             with zipfile.ZipFile(name, "w", zipfile.ZIP_DEFLATED) as z:
@@ -122,9 +123,9 @@ def build_modelica_fmu(name: str, out, n: int = 2, overwrite: bool = True) -> Pa
     from .spec import modelica_map_header, modelica_spec
 
     if name not in ("GM", "SOMO", "NSOMO"):
-        raise ValueError(f"an FMU is generated for the observer models GM, SOMO, NSOMO; got {name!r}")
+        raise InputError(f"an FMU is generated for the observer models GM, SOMO, NSOMO; got {name!r}")
     if not isinstance(n, int) or not 1 <= n <= 512:
-        raise ValueError(f"number of joints must be an integer in [1, 512], got {n!r}")
+        raise InputError(f"number of joints must be an integer in [1, 512], got {n!r}")
     parts = fmu_parts(name, n)
     spec = modelica_spec(parts)
     return build_fmu(spec, "modelica", out, overwrite=overwrite, extra_cflags=("-Wno-unused-function",),

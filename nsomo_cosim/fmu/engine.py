@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError, InputKeyError, ToolError
 from ..resources import fmu_sources
 from .native import build_library
 
@@ -57,9 +58,9 @@ def scalar_parameters(params: dict, md) -> list[tuple[str, float, str]]:
             size += 1
         names = [k] if k in types else [f"{k}[{i + 1}]" for i in range(size)]
         if not names:
-            raise KeyError(f"{md.modelName} has no variable {k}")
+            raise InputKeyError(f"{md.modelName} has no variable {k}")
         if arr.size not in (1, len(names)):
-            raise ValueError(f"{md.modelName}: {k} takes 1 or {len(names)} values, got {arr.size}")
+            raise InputError(f"{md.modelName}: {k} takes 1 or {len(names)} values, got {arr.size}")
         for name, x in zip(names, np.broadcast_to(arr, (len(names),)), strict=True):
             out.append((name, float(x), types[name]))
     return out
@@ -94,11 +95,11 @@ def run_system(simulators: dict, connections, record, step: float, t_final: floa
     from .block import read_fmu
 
     if not (np.isfinite(step) and step > 0 and np.isfinite(t_final) and t_final > t0):
-        raise ValueError(f"need step > 0 and t_final > t0, got step {step}, t0 {t0}, t_final {t_final}")
+        raise InputError(f"need step > 0 and t_final > t0, got step {step}, t0 {t0}, t_final {t_final}")
     h_ns, t0_ns = int(round(step * 1e9)), int(round(t0 * 1e9))
     steps = int(round((t_final - t0) / step))
     if h_ns <= 0 or steps < 1:
-        raise ValueError(f"the step {step} s must be at least 1 ns and the horizon at least one step")
+        raise InputError(f"the step {step} s must be at least 1 ns and the horizon at least one step")
     lib = _load()
     names = list(simulators)
     with tempfile.TemporaryDirectory(prefix="nsomo-engine-") as tmp:
@@ -109,7 +110,7 @@ def run_system(simulators: dict, connections, record, step: float, t_final: floa
                 continue
             md = read_fmu(path, f"instance {name!r}'s FMU")
             if md.coSimulation is None:
-                raise ValueError(f"{path} is not a co-simulation FMU")
+                raise InputError(f"{path} is not a co-simulation FMU")
             where = Path(extract(path, unzipdir=str(Path(tmp) / f"fmu{len(libs)}")))
             binary = where / "binaries" / platform / (md.coSimulation.modelIdentifier + sharedLibraryExtension)
             if not binary.is_file():
@@ -124,13 +125,13 @@ def run_system(simulators: dict, connections, record, step: float, t_final: floa
 
         def ref(inst, var, what):
             if inst not in names:
-                raise ValueError(f"{what}: no instance {inst!r} (instances: {names})")
+                raise InputKeyError(f"{what}: no instance {inst!r} (instances: {names})")
             i = names.index(inst)
             if var not in vrs[i]:
-                raise ValueError(f"{what}: {inst} has no variable {var!r}")
+                raise InputKeyError(f"{what}: {inst} has no variable {var!r}")
             vr, typ = vrs[i][var]
             if typ != "Real":
-                raise ValueError(f"{what}: {inst}.{var} is {typ}; the engine connects and records Reals")
+                raise InputError(f"{what}: {inst}.{var} is {typ}; the engine connects and records Reals")
             return i, vr
 
         par = [(i, *vrs[i][var], x) for i, n in enumerate(names)
@@ -152,7 +153,7 @@ def run_system(simulators: dict, connections, record, step: float, t_final: floa
             out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), err, len(err))
     if rc != 0:
         where = "setting up the system" if rc == steps + 1 else f"step {rc - 1} (t = {t0 + (rc - 1) * step:g} s)"
-        raise RuntimeError(f"compiled engine, {where}: {err.value.decode(errors='replace')}")
+        raise ToolError(f"compiled engine, {where}: {err.value.decode(errors='replace')}")
     res = {"t": (t0_ns + h_ns * np.arange(steps, dtype=np.int64)) / 1e9}
     for j, key in enumerate(record):
         res[tuple(key)] = out[:, j].copy()

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .._files import install_atomically
+from ..errors import DivergedError, InputError, ToolError
 from ..resources import fmu_sources
 from .build import _compiler
 from .cache import DISCRETIZATION_NUMBER, OBSERVER_NUMBER, QUADRATURE_NUMBER, _cache_dir
@@ -69,9 +70,9 @@ def build_library(stem: str, sources: list, include_dirs: list, generated: dict 
                 cmd.append("-ldl")
             p = subprocess.run(cmd, capture_output=True, text=True)
             if p.returncode != 0:
-                raise RuntimeError(f"compiling {stem} failed:\n{p.stderr.strip()}")
+                raise ToolError(f"compiling {stem} failed:\n{p.stderr.strip()}")
             if p.stderr.strip():  # as for the FMUs: the sources compile clean, or not at all
-                raise RuntimeError(f"compiling {stem} gave warnings (treated as errors):\n{p.stderr.strip()}")
+                raise ToolError(f"compiling {stem} gave warnings (treated as errors):\n{p.stderr.strip()}")
             install_atomically(path, part)  # concurrent first uses see a whole library or none
     return path
 
@@ -90,7 +91,7 @@ def load(n: int) -> ctypes.CDLL:
                                   d, d,
                                   ctypes.POINTER(ctypes.c_int), d, d, d, d, d, ctypes.c_char_p, ctypes.c_long]
     if lib.nsomo_log_joints() != n:
-        raise RuntimeError(f"{path} was built for {lib.nsomo_log_joints()} joints, not {n}")
+        raise ToolError(f"{path} was built for {lib.nsomo_log_joints()} joints, not {n}")
     lib.nsomo_observer_new.restype = ctypes.c_void_p
     lib.nsomo_observer_new.argtypes = [ctypes.c_int] * 4 + [d, ctypes.c_char_p, ctypes.c_long]
     lib.nsomo_observer_free.argtypes = [ctypes.c_void_p]
@@ -125,7 +126,7 @@ class ObserverInstance:
         self.err = ctypes.create_string_buffer(512)  # the model's messages, for as long as the instance lives
         self.address = lib.nsomo_observer_new(*_kinds(params), _ptr(gains), self.err, len(self.err))
         if not self.address:
-            raise ValueError(f"{params.name} (C): {self.err.value.decode(errors='replace')}")
+            raise InputError(f"{params.name} (C): {self.err.value.decode(errors='replace')}")
         self.residual = ctypes.cast(lib.nsomo_observer_residual, ctypes.c_void_p).value
         self.advance = ctypes.cast(lib.nsomo_observer_advance, ctypes.c_void_p).value
 
@@ -168,7 +169,7 @@ class PlantStepper:
         self._lib = load_plant()
         self._params = np.ascontiguousarray(params, float)
         if self._params.shape != (8,) or not np.all(np.isfinite(self._params)):
-            raise ValueError(f"plant parameters: 8 finite values expected, got {params}")
+            raise InputError(f"plant parameters: 8 finite values expected, got {params}")
         self.x, self.tau, self.out = np.zeros((B, 4)), np.zeros((B, 2)), np.zeros((B, 12))
         self._err = ctypes.create_string_buffer(256)
         self._args = (_ptr(self._params), int(substeps), int(bool(paper_disturbance)), int(B))
@@ -177,7 +178,7 @@ class PlantStepper:
     def step(self, t: float, h: float) -> None:
         rc = self._lib.nsomo_plant_step(*self._args, t, h, *self._bufs)
         if rc != 0:
-            raise FloatingPointError(f"plant (C): {self._err.value.decode(errors='replace')} (arm {rc - 1})")
+            raise DivergedError(f"plant (C): {self._err.value.decode(errors='replace')} (arm {rc - 1})")
 
 
 def run_log(params, dt, subs, tau, p, beta, rho=None) -> np.ndarray:
@@ -200,5 +201,5 @@ def run_log(params, dt, subs, tau, p, beta, rho=None) -> np.ndarray:
                            subs.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), *(_ptr(a) for a in arrays),
                            None if rho_arr is None else _ptr(rho_arr), _ptr(out), err, len(err))
     if rc != 0:
-        raise ValueError(f"{params.name} (C): {err.value.decode(errors='replace')} (at sample {rc - 1})")
+        raise InputError(f"{params.name} (C): {err.value.decode(errors='replace')} (at sample {rc - 1})")
     return out.reshape(shape)

@@ -12,6 +12,7 @@ import uuid
 from dataclasses import dataclass, field
 from xml.sax.saxutils import quoteattr
 
+from ..errors import InputError, InputKeyError
 from ..observers import PAPER_TABLE1
 
 __all__ = ["Var", "ModelSpec", "observer_spec", "plant2dof_spec", "modelica_spec", "modelica_map_header",
@@ -55,7 +56,7 @@ class ModelSpec:
         self.vars = order
         self.by_name = {v.name: v for v in self.vars}
         if len(self.by_name) != len(self.vars):
-            raise ValueError(f"{self.name}: duplicate variable names")
+            raise InputError(f"{self.name}: duplicate variable names")
 
     def count(self, t):
         return sum(v.type == t for v in self.vars)
@@ -69,7 +70,7 @@ class ModelSpec:
         try:
             return self.by_name[name].vr
         except KeyError:
-            raise KeyError(f"{self.name} has no variable {name!r}") from None
+            raise InputKeyError(f"{self.name} has no variable {name!r}") from None
 
 
 def _vec(prefix, group, n, start=0.0, **kw):
@@ -84,7 +85,7 @@ def _p(x):
 def observer_spec(n: int) -> ModelSpec:
     """The observer FMU for ``n`` joints (variable names as in the issue and README)."""
     if not isinstance(n, int) or not 1 <= n <= 512:
-        raise ValueError(f"number of joints must be an integer in [1, 512], got {n!r}")
+        raise InputError(f"number of joints must be an integer in [1, 512], got {n!r}")
     T1 = PAPER_TABLE1
     R = "Real"
     v = []

@@ -15,6 +15,8 @@ import zipfile
 from contextlib import contextmanager
 from pathlib import Path
 
+from .._files import check_input_file
+from ..errors import InputError
 from .block import read_fmu
 from .engine import run_system
 
@@ -37,22 +39,22 @@ def read_ssp_system(package, folder) -> tuple[dict, list, list]:
     try:
         ssd = read_ssd(str(package))
     except (XMLSyntaxError, DocumentInvalid) as exc:  # not XML
-        raise ValueError(f"{package}: SystemStructure.ssd is not valid SSP 1.0 ({exc})") from None
+        raise InputError(f"{package}: SystemStructure.ssd is not valid SSP 1.0 ({exc})") from None
     except Exception as exc:  # fmpy's schema check raises a bare Exception, its findings on several lines
         if not str(exc).startswith("Failed to validate"):
             raise
         found = "; ".join(line.strip() for line in str(exc).splitlines()[1:])
-        raise ValueError(f"{package}: SystemStructure.ssd is not valid SSP 1.0: {found}") from None
+        raise InputError(f"{package}: SystemStructure.ssd is not valid SSP 1.0: {found}") from None
     system = ssd.system
     simulators, descriptions = {}, {}
     for c in system.elements:
         if type(c).__name__ != "Component":
-            raise ValueError(f"SSP: element {c.name!r} is a {type(c).__name__}; only a flat system of FMU "
+            raise InputError(f"SSP: element {c.name!r} is a {type(c).__name__}; only a flat system of FMU "
                              "components is run")
         params = {}
         for b in c.parameterBindings:
             if b.source:
-                raise ValueError(f"SSP: component {c.name!r} takes parameters from {b.source!r}; only inline "
+                raise InputError(f"SSP: component {c.name!r} takes parameters from {b.source!r}; only inline "
                                  "parameter sets are supported")
             for ps in b.parameterValues:
                 for p in ps.parameters:
@@ -64,13 +66,13 @@ def read_ssp_system(package, folder) -> tuple[dict, list, list]:
         variables = {v.name: v.causality for v in md.modelVariables}
         for k in c.connectors:  # a connector names a variable of the component's FMU, of its causality
             if k.name not in variables:
-                raise ValueError(f"SSP: component {c.name!r} declares connector {k.name!r}, which {c.source} has not")
+                raise InputError(f"SSP: component {c.name!r} declares connector {k.name!r}, which {c.source} has not")
         simulators[c.name] = (fmu, params)
         descriptions[c.name] = md
     connections, record = [], []
     for con in system.connections:
         if con.startElement is None:
-            raise ValueError(f"SSP: the connection into {con.endElement}.{con.endConnector} starts at a system "
+            raise InputError(f"SSP: the connection into {con.endElement}.{con.endConnector} starts at a system "
                              "input; give the value as a parameter instead")
         if con.endElement is None:  # to a system output: a signal to record
             record.append((con.startElement, con.startConnector))
@@ -81,11 +83,11 @@ def read_ssp_system(package, folder) -> tuple[dict, list, list]:
             if elem is None:
                 continue
             if elem not in simulators:
-                raise ValueError(f"SSP: a connection names component {elem!r}, which the system has not "
+                raise InputError(f"SSP: a connection names component {elem!r}, which the system has not "
                                  f"(components: {sorted(simulators)})")
             declared = {k.name for k in next(c for c in system.elements if c.name == elem).connectors}
             if conn not in declared:
-                raise ValueError(f"SSP: a connection names {elem}.{conn}, a connector {elem!r} does not declare")
+                raise InputError(f"SSP: a connection names {elem}.{conn}, a connector {elem!r} does not declare")
     if not record:  # every Real output the package declares
         for c in system.elements:
             types = {v.name: v.type for v in descriptions[c.name].modelVariables}
@@ -97,13 +99,13 @@ def read_ssp_system(package, folder) -> tuple[dict, list, list]:
 def extracted(path):
     """The SSP package ``path`` extracted into a temporary folder (yielded as a Path; removed afterwards);
     refused by name when it is not a zip with ``SystemStructure.ssd``."""
-    path = Path(path)
+    path = check_input_file(path, "SSP package")
     if not zipfile.is_zipfile(path):
-        raise ValueError(f"{path} is not an SSP package (a zip file with SystemStructure.ssd)")
+        raise InputError(f"{path} is not an SSP package (a zip file with SystemStructure.ssd)")
     with tempfile.TemporaryDirectory(prefix="nsomo-ssp-") as tmp:
         with zipfile.ZipFile(path) as z:
             if "SystemStructure.ssd" not in z.namelist():
-                raise ValueError(f"{path} has no SystemStructure.ssd")
+                raise InputError(f"{path} has no SystemStructure.ssd")
             z.extractall(tmp)
         yield Path(tmp)
 

@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from nsomo_cosim.block import Block
+from nsomo_cosim.errors import InputError
 
 __all__ = ["BottleSpring"]
 
@@ -35,7 +36,7 @@ class BottleSpring(Block):
         bad = [f"{key} = {v!r}" for key, v in vals.items() if not (
             isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 if key in ("mass", "k") else v >= 0))]
         if bad:
-            raise ValueError("bottle string needs finite mass > 0, k > 0 and c, rest, pull, g >= 0; got "
+            raise InputError("bottle string needs finite mass > 0, k > 0 and c, rest, pull, g >= 0; got "
                              + ", ".join(bad))
         self.m, self.k, self.c, self.rest, self.pull, self.g = (float(v) for v in vals.values())
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nsomo_cosim.errors import InputError
 from nsomo_cosim.logs import LogData
 from nsomo_cosim.resources import data_path
 
@@ -38,8 +39,8 @@ def load_gaz_log(folder=None) -> LogData:
     for k in ("positions", "velocity", "torques"):
         x = np.loadtxt(files[k])
         if x.size != 7 * t.size:
-            raise ValueError(f"{files[k].name} has {x.size} numbers, expected 7 x {t.size}")
+            raise InputError(f"{files[k].name} has {x.size} numbers, expected 7 x {t.size}")
         arrs[k] = x.reshape(t.size, 7)
     if np.any(np.diff(t) <= 0):
-        raise ValueError("Panda log time stamps are not strictly increasing")
+        raise InputError("Panda log time stamps are not strictly increasing")
     return LogData(t, arrs["positions"], arrs["velocity"], arrs["torques"])

@@ -32,6 +32,7 @@ import numpy as np
 
 from nsomo_cosim.block import Block
 from nsomo_cosim.blocks import Detector, PDGravityController, Sensor
+from nsomo_cosim.errors import InputError, InputTypeError, ToolError
 from nsomo_cosim.friction import Sigmoid
 
 from .bottle import BottleSpring
@@ -87,7 +88,7 @@ def _library() -> ctypes.CDLL:
                            f"{ctypes.sizeof(_Config)}")
     err = ctypes.create_string_buffer(400)
     if lib.nsomo_panda_bind(pybullet.__file__.encode(), err, len(err)):
-        raise RuntimeError(err.value.decode())
+        raise ToolError(err.value.decode())
     return lib
 
 
@@ -115,10 +116,10 @@ def _path(obj, t: np.ndarray) -> np.ndarray:
     try:
         x = np.array([obj.path(float(tk)) for tk in t], float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"contact object {obj.name!r}: its path must give 3 coordinates (m): {exc}") from None
+        raise InputError(f"contact object {obj.name!r}: its path must give 3 coordinates (m): {exc}") from None
     if x.shape != (t.size, 3) or not np.isfinite(x).all():
         bad = x.shape[1:] != (3,)
-        raise ValueError(f"contact object {obj.name!r}: its path must give 3 finite coordinates (m), got "
+        raise InputError(f"contact object {obj.name!r}: its path must give 3 finite coordinates (m), got "
                          + (f"{x.shape[1:] or 'a scalar'} per time" if bad else
                             f"a non-finite value at t = {t[np.argmax(~np.isfinite(x).all(axis=1))]:g} s"))
     return x
@@ -145,18 +146,18 @@ class PandaLoop(Block):
     def __init__(self, name, plant: PandaPlant, controller: PDGravityController, string: BottleSpring | None = None):
         super().__init__(name)
         if not isinstance(plant, PandaPlant):
-            raise TypeError(f"plant must be a PandaPlant, got {type(plant).__name__}")
+            raise InputTypeError(f"plant must be a PandaPlant, got {type(plant).__name__}")
         if not isinstance(controller, PDGravityController):
-            raise TypeError(f"controller must be a PDGravityController, got {type(controller).__name__}")
+            raise InputTypeError(f"controller must be a PDGravityController, got {type(controller).__name__}")
         if string is not None and not isinstance(string, BottleSpring):
-            raise TypeError(f"string must be a BottleSpring or None, got {type(string).__name__}")
+            raise InputTypeError(f"string must be a BottleSpring or None, got {type(string).__name__}")
         if len(plant.objects) > OMAX:
-            raise ValueError(f"PandaLoop takes at most {OMAX} contact objects, got {len(plant.objects)}")
+            raise InputError(f"PandaLoop takes at most {OMAX} contact objects, got {len(plant.objects)}")
         if plant.friction is not None and type(plant.friction) is not Sigmoid:
-            raise ValueError(f"PandaLoop compiles the Sigmoid joint friction only, got {type(plant.friction).__name__}")
+            raise InputError(f"PandaLoop compiles the Sigmoid joint friction only, got {type(plant.friction).__name__}")
         key = getattr(controller.model, "codegen_key", None)
         if key is None:
-            raise ValueError("PandaLoop's controller needs a URDFModel without a payload (its g(q) is generated "
+            raise InputError("PandaLoop's controller needs a URDFModel without a payload (its g(q) is generated "
                              "from the URDF)")
         self.plant, self.controller, self.string = plant, controller, string
         self._joints = self._joint_table(plant.urdf)  # once: the world is rebuilt from it at every setup
@@ -181,7 +182,7 @@ class PandaLoop(Block):
             pb.disconnect(physicsClientId=cid)
         rev = [i for i in info if i[2] == pb.JOINT_REVOLUTE]
         if len(rev) != 7:
-            raise ValueError(f"PyBullet found {len(rev)} revolute joints in {urdf}, expected 7")
+            raise InputError(f"PyBullet found {len(rev)} revolute joints in {urdf}, expected 7")
         axes = _urdf_axes(urdf, [i[1].decode() for i in rev])
         return nj, [(i[0], i[4], a) for i, a in zip(rev, axes, strict=True)]
 
@@ -280,21 +281,21 @@ class PandaLoop(Block):
         from nsomo_cosim.observers import OBSERVERS
 
         if not isinstance(sensor, Sensor) or sensor.batch or sensor.n != 7:
-            raise TypeError("react needs the Sensor block of one 7-joint run")
+            raise InputTypeError("react needs the Sensor block of one 7-joint run")
         if not isinstance(detector, Detector) or detector.tvdt is not None:
-            raise ValueError("the compiled reaction takes a Detector with fixed thresholds (a TVDT's acceleration "
+            raise InputError("the compiled reaction takes a Detector with fixed thresholds (a TVDT's acceleration "
                              "filter is not compiled)")
         if self.controller.reaction != "hold":
-            raise ValueError("the compiled reaction holds the position; the controller's reaction is "
+            raise InputError("the compiled reaction holds the position; the controller's reaction is "
                              f"{self.controller.reaction!r}")
         if type(observer).__name__ not in OBSERVERS:
-            raise TypeError(f"the observer must be one of the package's {', '.join(OBSERVERS)}, got "
+            raise InputTypeError(f"the observer must be one of the package's {', '.join(OBSERVERS)}, got "
                             f"{type(observer).__name__}")
         if friction is not None and type(friction) is not Sigmoid:
-            raise ValueError("the compiled reaction's rho takes a Sigmoid friction model, got "
+            raise InputError("the compiled reaction's rho takes a Sigmoid friction model, got "
                              f"{type(friction).__name__}")
         if getattr(model, "codegen_key", None) is None:
-            raise ValueError("the compiled reaction's model terms need a URDFModel without a payload")
+            raise InputError("the compiled reaction's model terms need a URDFModel without a payload")
         self._react = (sensor, model, observer, friction, detector)
         return self
 
@@ -306,12 +307,12 @@ class PandaLoop(Block):
         lib = _library()
         t = np.ascontiguousarray(t, float)
         if t.size > 1 and np.abs(np.diff(t) - self.h).max() > 1e-9:
-            raise ValueError(f"{self.name}: the communication step {np.diff(t).max():g} s is not the plant's Bullet "
+            raise InputError(f"{self.name}: the communication step {np.diff(t).max():g} s is not the plant's Bullet "
                              f"step {self.h:g} s")
         qd, dqd = (np.ascontiguousarray(a, float) for a in _sample(self.controller.trajectory, t))
         n = 7
         if qd.shape != (t.size, n) or dqd.shape != (t.size, n):
-            raise ValueError(f"{self.name}: the trajectory gave q_d {qd.shape}, dq_d {dqd.shape} for {t.size} points")
+            raise InputError(f"{self.name}: the trajectory gave q_d {qd.shape}, dq_d {dqd.shape} for {t.size} points")
         objects = self.plant.objects
         pivots = np.empty((t.size - 1, len(objects), 3))  # each object's position at the end of each step
         for o, obj in enumerate(objects if t.size > 1 else ()):
@@ -330,7 +331,7 @@ class PandaLoop(Block):
                                  len(err))
         self.physics_s, self.steps = lib.nsomo_panda_physics_s(self._handle), lib.nsomo_panda_steps(self._handle)
         if rc:
-            raise ValueError(f"{self.name}: {err.value.decode()}")
+            raise InputError(f"{self.name}: {err.value.decode()}")
         return out
 
     @staticmethod

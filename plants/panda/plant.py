@@ -31,6 +31,7 @@ from time import perf_counter
 import numpy as np
 
 from nsomo_cosim.block import Block
+from nsomo_cosim.errors import InputError
 
 __all__ = ["PandaPlant", "ContactObject"]
 
@@ -50,9 +51,9 @@ class ContactObject:
     def __init__(self, name, shape="sphere", size=0.06, path=None, stiffness=3000.0, damping=60.0, mass=1.0,
                  max_force=500.0, lateral_friction=0.5):
         if shape not in ("sphere", "box"):
-            raise ValueError(f"contact object shape must be 'sphere' or 'box', got {shape!r}")
+            raise InputError(f"contact object shape must be 'sphere' or 'box', got {shape!r}")
         if not (stiffness > 0 and damping >= 0 and mass > 0 and max_force > 0):
-            raise ValueError("contact object needs stiffness > 0, damping >= 0, mass > 0, max_force > 0")
+            raise InputError("contact object needs stiffness > 0, damping >= 0, mass > 0, max_force > 0")
         self.name, self.shape, self.size, self.path = name, shape, size, path
         self.stiffness, self.damping, self.mass, self.max_force = stiffness, damping, mass, max_force
         self.lateral_friction = lateral_friction
@@ -64,7 +65,7 @@ class ContactObject:
         except (TypeError, ValueError):
             ok = False
         if not ok:
-            raise ValueError(f"contact object {self.name!r}: its path must give 3 finite coordinates (m), got "
+            raise InputError(f"contact object {self.name!r}: its path must give 3 finite coordinates (m), got "
                              f"{pos!r} at t = {t:g} s")
         return pos
 
@@ -127,7 +128,7 @@ class PandaPlant(Block):
         self.urdf = str(urdf)
         self.q0 = np.asarray(q0, float)
         if self.q0.shape != (7,):
-            raise ValueError(f"q0 must have 7 entries, got {self.q0.shape}")
+            raise InputError(f"q0 must have 7 entries, got {self.q0.shape}")
         self.friction = friction
         self.viscous = np.broadcast_to(np.asarray(viscous, float), (7,))
         self.objects = list(objects)
@@ -137,7 +138,7 @@ class PandaPlant(Block):
 
         self.truth_model = URDFModel(self.urdf)  # for the ground-truth Jacobians
         if self.truth_model.n != 7:
-            raise ValueError(f"{self.urdf} has {self.truth_model.n} joints, the Panda plant needs 7")
+            raise InputError(f"{self.urdf} has {self.truth_model.n} joints, the Panda plant needs 7")
         self.cid = None
 
     # -- lifetime --------------------------------------------------------------------------------
@@ -154,7 +155,7 @@ class PandaPlant(Block):
         self.joints = [j for j in range(nj) if pb.getJointInfo(self.body, j, physicsClientId=cid)[2]
                        == pb.JOINT_REVOLUTE]
         if len(self.joints) != 7:
-            raise ValueError(f"PyBullet found {len(self.joints)} revolute joints in {self.urdf}, expected 7")
+            raise InputError(f"PyBullet found {len(self.joints)} revolute joints in {self.urdf}, expected 7")
         self.flange = nj - 1
         for link in range(-1, nj):
             pb.changeDynamics(self.body, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
@@ -168,7 +169,7 @@ class PandaPlant(Block):
         pb.performCollisionDetection(physicsClientId=cid)
         for obj in self.objects:
             if pb.getContactPoints(self.body, obj.body, physicsClientId=cid):
-                raise ValueError(f"contact object {obj.name!r} touches the robot at the start")
+                raise InputError(f"contact object {obj.name!r} touches the robot at the start")
         self.t = t0
         self._tau_ext = np.zeros(7)
         self._f = 0.0
@@ -209,11 +210,11 @@ class PandaPlant(Block):
 
     def do_step(self, t, h):
         if abs(h - self.h) > 1e-9:  # Bullet steps its own fixed h: another communication step would desynchronise
-            raise ValueError(f"{self.name}: the communication step {h:g} s is not the plant's Bullet step {self.h:g} s")
+            raise InputError(f"{self.name}: the communication step {h:g} s is not the plant's Bullet step {self.h:g} s")
         pb, cid = self.pb, self.cid
         tau_cmd = np.array(self.u["tau"], float)  # a copy: it is the output tau_meas
         if tau_cmd.shape != (7,) or not np.isfinite(tau_cmd).all():
-            raise ValueError(f"{self.name}: input tau must be 7 finite torques, got {tau_cmd}")
+            raise InputError(f"{self.name}: input tau must be 7 finite torques, got {tau_cmd}")
         fr = self.viscous * self.dq + (self.friction(self.dq) if self.friction is not None else 0.0)
         tau_link = tau_cmd - fr
         for obj in self.objects:

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from nsomo_cosim.errors import InputError
+
 __all__ = ["PandaParameters", "load_parameters", "panda_urdf", "write_urdf", "JOINT_LIMITS", "collision_mesh"]
 
 #: (lower, upper) rad, velocity rad/s, effort N·m (Franka Emika datasheet)
@@ -50,16 +52,16 @@ class PandaParameters:
         for k, shp in shapes.items():
             v = np.asarray(getattr(self, k), float)
             if v.shape != shp:
-                raise ValueError(f"Panda parameter {k} must have shape {shp}, got {v.shape}")
+                raise InputError(f"Panda parameter {k} must have shape {shp}, got {v.shape}")
             if not np.all(np.isfinite(v)):
-                raise ValueError(f"Panda parameter {k} contains NaN or inf")
+                raise InputError(f"Panda parameter {k} contains NaN or inf")
             object.__setattr__(self, k, v)
         if np.any(self.mass <= 0):
-            raise ValueError(f"link masses must be > 0, got {self.mass}")
+            raise InputError(f"link masses must be > 0, got {self.mass}")
         for i, I in enumerate(self.inertia):
             M = np.array([[I[0], I[1], I[2]], [I[1], I[3], I[4]], [I[2], I[4], I[5]]])
             if np.min(np.linalg.eigvalsh(M)) <= 0:
-                raise ValueError(f"inertia of link {i + 1} is not positive definite")
+                raise InputError(f"inertia of link {i + 1} is not positive definite")
 
     def scaled(self, mass_scale=1.0, inertia_scale=1.0, com_shift=0.0) -> PandaParameters:
         """A perturbed copy (model error): masses and inertias scaled (scalars or (7,)),
@@ -67,7 +69,7 @@ class PandaParameters:
         ms = np.broadcast_to(np.asarray(mass_scale, float), (7,))
         Is = np.broadcast_to(np.asarray(inertia_scale, float), (7,))
         if np.any(ms <= 0) or np.any(Is <= 0):
-            raise ValueError("mass and inertia scales must be > 0")
+            raise InputError("mass and inertia scales must be > 0")
         return PandaParameters(self.a, self.d, self.alpha, self.mass * ms, self.com + com_shift,
                                self.inertia * Is[:, None], self.phi1, self.phi2, self.phi3, self.source)
 
@@ -80,13 +82,13 @@ def load_parameters(path) -> PandaParameters:
     except FileNotFoundError:
         raise FileNotFoundError(f"Panda parameter file not found: {path}") from None
     except json.JSONDecodeError as exc:
-        raise ValueError(f"malformed Panda parameter file {path}: {exc}") from exc
+        raise InputError(f"malformed Panda parameter file {path}: {exc}") from exc
     try:
         k, L, f = d["kinematics"], d["links"], d["friction"]
         return PandaParameters(k["a"], k["d"], k["alpha"], L["mass_kg"], L["com_m_in_link_frame"],
                                L["inertia_about_com_kgm2"], f["phi1"], f["phi2"], f["phi3"], d.get("source", ""))
     except KeyError as exc:
-        raise ValueError(f"Panda parameter file {path} lacks the key {exc}") from None
+        raise InputError(f"Panda parameter file {path} lacks the key {exc}") from None
 
 
 def _mesh_dir():
@@ -119,12 +121,12 @@ def collision_mesh(link: int):
             vn.append(tok[1:4])
         elif tok[0] == "f":
             if len(tok) != 4:
-                raise ValueError(f"{path}: only triangles are supported, got {ln!r}")
+                raise InputError(f"{path}: only triangles are supported, got {ln!r}")
             ids = [t.split("/") for t in tok[1:]]
             tri.append([int(i[0]) - 1 for i in ids])
             tri_n.append([int(i[2]) - 1 if len(i) > 2 and i[2] else -1 for i in ids])
     if not v or not tri:
-        raise ValueError(f"{path} has no vertices or no triangles")
+        raise InputError(f"{path} has no vertices or no triangles")
     V, T = np.array(v, float), np.array(tri, int)
     n = np.cross(V[T[:, 1]] - V[T[:, 0]], V[T[:, 2]] - V[T[:, 0]])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
@@ -181,7 +183,7 @@ def panda_urdf(P: PandaParameters, collision: str = "mesh", name: str = "panda_g
     else:
         m, (x, y, z) = payload
         if not m > 0:
-            raise ValueError(f"payload mass must be > 0, got {m}")
+            raise InputError(f"payload mass must be > 0, got {m}")
         out += ["    <inertial>", f'      <origin xyz="{_f(x)} {_f(y)} {_f(z)}" rpy="0 0 0"/>',
                 f'      <mass value="{_f(m)}"/>',
                 '      <inertia ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/>', "    </inertial>"]
