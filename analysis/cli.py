@@ -43,8 +43,9 @@ def _add_run(sub):
     p.add_argument("--config", default=None, metavar="FILE.toml",
                    help="scenario file replacing the built-in one (same keys)")
     p.add_argument("--backend", choices=("python", "fmu", "compiled"), default="python",
-                   help="python blocks; paper-2dof: the observer and plant as FMUs (fmu); the Panda scenarios "
-                        "without contact objects: the plant, controller and bottle as one compiled loop (compiled)")
+                   help="python blocks; paper-2dof: the observer and plant as FMUs (fmu); the Panda scenarios: "
+                        "the plant, controller, bottle, contact objects and, for panda-human, the detection chain as "
+                        "one compiled loop (compiled)")
     p.add_argument("--force", action="store_true", help="start a run over the work limit (2 GiB of recorded signals)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_cmd_run)
@@ -94,10 +95,12 @@ def build_parser() -> argparse.ArgumentParser:
     from .fmu_cli import register as _add_fmu
     from .log_cli import register as _add_log
     from .report_cli import register as _add_reports
+    from .robot_study import register as _add_robot_study
 
     _add_fmu(sub)
     _add_log(sub)
     _add_reports(sub)
+    _add_robot_study(sub)
     return parser
 
 

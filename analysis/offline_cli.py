@@ -203,8 +203,9 @@ def _add_calibrate(osub):
                         "collision-free run of the deployment session; the torque scale and friction shape are kept.")
     p.add_argument("--model", required=True, metavar="MODEL_DIR")
     _common(p, "a collision-free run of the deployment session")
-    p.add_argument("--min-fraction", type=float, default=0.5,
-                   help="thresholds never drop below this fraction of the identified ones (default 0.5)")
+    p.add_argument("--min-fraction", type=float, default=None,
+                   help="thresholds never drop below this fraction of the identified ones (default 1: a calibration "
+                   "widens a threshold its run needs wider, never narrows one; see docs/detection.md)")
     p.add_argument("--safety", type=float, default=None,
                    help="margin over the calibration run's own residuals (default: "
                    "nsomo_cosim.detector_model.CALIBRATION_SAFETY, 1.3, the smallest with under 0.5 %% false alarms "
@@ -280,7 +281,7 @@ def _model_and_session(args, what):
 
 
 def _cmd_calibrate(args):
-    from nsomo_cosim.detector_model import CALIBRATION_SAFETY, MIN_CALIBRATION_S, calibrate
+    from nsomo_cosim.detector_model import CALIBRATION_FLOOR, CALIBRATION_SAFETY, MIN_CALIBRATION_S, calibrate
 
     m, urdf, s = _model_and_session(args, "a collision-free run of the deployment session")
     span = float(s.t[-1] - s.t[0])
@@ -289,7 +290,7 @@ def _cmd_calibrate(args):
                          f"{MIN_CALIBRATION_S:g} s of free motion covering the working range (shorter runs shrink "
                          "the thresholds too far: docs/detection.md), or pass --accept-short")
     with result_folder(args.out, overwrite=args.overwrite) as tmp:
-        m2, rep = calibrate(m, s, min_fraction=args.min_fraction,
+        m2, rep = calibrate(m, s, min_fraction=CALIBRATION_FLOOR if args.min_fraction is None else args.min_fraction,
                             safety=CALIBRATION_SAFETY if args.safety is None else args.safety)
         m2.save(tmp, urdf)
     print(f"calibrated on {s.name} ({s.t[-1] - s.t[0]:.1f} s): friction level {np.round(m2.drive.level, 2).tolist()}, "
@@ -297,6 +298,11 @@ def _cmd_calibrate(args):
     for k, T in m2.thresholds.items():
         print(f"{k:6s} thresholds {np.round(T.half_width(), 2).tolist()} N·m (safety {T.safety:g}, scale "
               f"{np.round(rep[k]['threshold_scale'], 2).tolist()})")
+    cover = rep.get("coverage")
+    if cover:
+        print("coverage of the identified range: position " + ", ".join(f"j{j + 1} {100 * c:.0f} %" for j, c in
+                                                                   enumerate(cover["q"]))
+              + "; speed " + ", ".join(f"j{j + 1} {100 * c:.0f} %" for j, c in enumerate(cover["dq"])))
     print(f"wrote {args.out}/")
     # a calibration that moves a threshold far from the identified one: say so (identify warns in the same case)
     far = [(k, j, a, b) for k in m2.thresholds for j, (a, b) in

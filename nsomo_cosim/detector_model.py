@@ -356,26 +356,63 @@ def identify(urdf, sessions: list, observers: dict, rule: str = "fixed", safety:
     m = URDFModel(urdf)
     prov = {"package_version": __version__, "logs": [{"name": s.name, "sha256": s.sha256, "extras": s.extras_path,
                                                       "samples": int(s.t.size), "free_samples": int(s.free.sum())}
-                                                     for s in sessions]}
+                                                     for s in sessions],
+            "identified_range": operating_range(sessions)}
     return DetectorModel(robot, _sha256(urdf), m.joint_names, drive, observers, th, prov)
 
 
-def calibrate(model: DetectorModel, session: Session, min_fraction: float = 0.5,
-              safety: float | None = None) -> tuple[DetectorModel, dict]:
+def operating_range(sessions: list) -> dict:
+    """Per joint, the range the sessions' collision-free samples visit: ``q_min``, ``q_max`` (rad) and
+    ``dq_abs_max`` (rad/s), lists of n."""
+    q = np.concatenate([s.log.q[s.free] for s in sessions])
+    dq = np.concatenate([s.log.dq[s.free] for s in sessions])
+    return {"q_min": q.min(0).tolist(), "q_max": q.max(0).tolist(), "dq_abs_max": np.abs(dq).max(0).tolist()}
+
+
+def coverage(identified: dict, session: Session) -> dict:
+    """How much of the identified operating range (:func:`operating_range`) a session's collision-free samples
+    cover, per joint: ``q`` the fraction of ``[q_min, q_max]`` inside the session's own position range, ``dq`` its
+    largest speed over the identified one (capped at 1)."""
+    run = operating_range([session])
+    lo, hi = np.asarray(identified["q_min"]), np.asarray(identified["q_max"])
+    span = np.maximum(hi - lo, 1e-12)
+    inside = np.clip(np.minimum(hi, run["q_max"]) - np.maximum(lo, run["q_min"]), 0.0, None)
+    dq = np.minimum(np.asarray(run["dq_abs_max"]) / np.maximum(identified["dq_abs_max"], 1e-12), 1.0)
+    return {"q": (inside / span).tolist(), "dq": dq.tolist()}
+
+
+#: calibrated thresholds never drop below this fraction of the identified ones (:func:`calibrate`)
+CALIBRATION_FLOOR = 1.0
+#: a joint is calibrated only where the run covers at least this fraction of its identified position range and
+#: speed (:func:`coverage`); elsewhere it keeps its identified friction, offset and threshold
+MIN_COVERAGE = 0.5
+
+
+def calibrate(model: DetectorModel, session: Session, min_fraction: float = CALIBRATION_FLOOR,
+              safety: float | None = None, min_coverage: float = MIN_COVERAGE) -> tuple[DetectorModel, dict]:
     """Re-estimate the session-dependent parts on a collision-free run of the deployment session: the
     drive model's friction level and offset, then each threshold's scale (per joint: the calibration run's
     need, ``safety × max |r| / half-width``, never below ``min_fraction`` of the identified thresholds).
 
-    ``safety`` (>= 1) is the margin over the calibration run's own residuals; ``None`` keeps each identified
-    threshold's factor. A run of the deployment day needs less margin than a transfer between days
-    (``nsomo-cosim m0609-study``, section "Margin after calibration": 1.3 is the smallest factor with under
-    0.5 % false-alarm samples for every observer when half of ``free_random`` calibrates and the other half is
-    scored, in both directions)."""
+    ``min_fraction`` defaults to 1 (:data:`CALIBRATION_FLOOR`): a calibration may widen a threshold its run
+    needs wider, never narrow one below what the identification logs (other days) support. A calibration run
+    visits only part of the states a later run of the same day visits; narrowing on its evidence made false
+    alarms worse on another trajectory of the same day (M0609's held-back log: GM 0.40 -> 3.32 % at the old
+    floor of 0.5; UR10e, calibrated on one trajectory and scored on the other of the same day: GM 0.00 ->
+    1.4-1.5 %). A joint the run covers less than :data:`MIN_COVERAGE` of (position range or speed,
+    :func:`coverage`) keeps its identified friction level, offset and threshold: a run that holds a joint still
+    says nothing of its friction in motion (``nsomo-cosim robot-study`` measures both rules). ``safety`` (>= 1)
+    is the margin over the calibration run's own residuals; ``None`` keeps each identified threshold's factor.
+    The report gives the coverage and which joints were calibrated."""
     if safety is not None:
         check_safety("calibration safety factor", safety)
     free = session.free
+    identified = model.provenance.get("identified_range")
+    cover = coverage(identified, session) if identified else None
+    covered = (np.ones(model.drive.n, bool) if cover is None else
+               (np.asarray(cover["q"]) >= min_coverage) & (np.asarray(cover["dq"]) >= min_coverage))
     drive = calibrate_drive_model(model.drive, session.ID[free], session.g[free], session.log.dq[free],
-                                  session.log.tau[free])
+                                  session.log.tau[free], joints=covered)
     res = residuals(session, drive, model.observers)
     th, report = {}, {}
     for k, T in model.thresholds.items():
@@ -388,9 +425,11 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float = 0.5,
             e = r - c
             need = sf * np.maximum(e.max(0) / np.maximum(T.tvdt.v_upper, 1e-12),
                                    -e.min(0) / np.maximum(T.tvdt.v_lower, 1e-12))
-        factor = np.maximum(need, min_fraction)
+        factor = np.where(covered, np.maximum(need, min_fraction), 1.0)  # a joint the run does not cover: as identified
         th[k] = replace(T.scaled(factor), safety=sf)
         report[k] = {"threshold_scale": factor.tolist(), "safety": sf}
+    report["coverage"] = cover
+    report["calibrated_joints"] = covered.tolist()
     prov = {**model.provenance, "calibration": {"log": session.name, "sha256": session.sha256,
                                                 "samples": int(session.t.size),
                                                 "duration_s": float(session.t[-1] - session.t[0]),

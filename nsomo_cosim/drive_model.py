@@ -194,9 +194,10 @@ def identify_drive_model(sessions, eps: float = 0.02, load_min_nm: float = 5.0,
     return DriveModel(scale, coef, eps, fit=fit)
 
 
-def calibrate_drive_model(model: DriveModel, ID, g, dq, tau_meas) -> DriveModel:
+def calibrate_drive_model(model: DriveModel, ID, g, dq, tau_meas, joints=None) -> DriveModel:
     """Re-fit the session-dependent friction level and offset per joint on a collision-free run
-    (module docstring); the scale and the friction's shape are kept."""
+    (module docstring); the scale and the friction's shape are kept. ``joints`` (a boolean mask, default
+    all) limits the re-fit to those joints; the others keep the model's level and offset."""
     ID, g, dq, tau = (np.asarray(x, float) for x in (ID, g, dq, tau_meas))
     if not (ID.shape == g.shape == dq.shape == tau.shape) or ID.ndim != 2 or ID.shape[1] != model.n:
         raise InputError(f"calibration signals must be (N, {model.n}); got {ID.shape}, {g.shape}, {dq.shape}, "
@@ -206,12 +207,13 @@ def calibrate_drive_model(model: DriveModel, ID, g, dq, tau_meas) -> DriveModel:
     base = replace(model, level=np.ones(model.n), offset=np.zeros(model.n))
     f = base.measured_friction(dq, g) - model.coef[:, OFFSET]  # shape part, level 1
     y = tau - model.scale * ID - model.coef[:, OFFSET]
-    level, offset = np.empty(model.n), np.empty(model.n)
-    for j in range(model.n):
+    level, offset = np.array(model.level, float), np.array(model.offset, float)
+    refit = np.ones(model.n, bool) if joints is None else np.asarray(joints, bool)
+    for j in np.flatnonzero(refit):
         A = np.column_stack([f[:, j], np.ones(len(y))])
         x, kept, _, _ = fit_independent(A, y[:, j], 1e-3)
         level[j] = x[0] if 0 in kept and x[0] > 0 else 1.0
         offset[j] = x[1] if 0 in kept else float(np.mean(y[:, j] - f[:, j]))
     fit = {**model.fit, "calibration": {"samples": int(ID.shape[0]), "level": level.tolist(),
-                                        "offset_nm": offset.tolist()}}
+                                        "offset_nm": offset.tolist(), "refitted": refit.tolist()}}
     return replace(model, level=level, offset=offset, fit=fit)

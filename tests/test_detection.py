@@ -249,3 +249,16 @@ def test_detector_after_the_loop_equals_stepping(kind):
     if kind == "fixed":
         assert int(np.argmax(stop > 0)) == 203  # raised at sample 202 (third in a row), shown one sample later
         assert out[False]["det.link"][210] == 2 and not out[False]["det.flags"][405, 2]  # the blip: debounced away
+
+
+def test_the_indicator_is_strict_at_the_bounds():
+    """Eq. (49) flags a residual that leaves the envelope: on the bound it is still inside (and so for a fixed
+    threshold on |r|)."""
+    from nsomo_cosim.detection import fixed_indicator, indicator
+
+    lower, upper = np.array([-2.0, -1.0]), np.array([3.0, 1.0])
+    r = np.array([[3.0, 1.0], [-2.0, -1.0], [np.nextafter(3.0, 4.0), np.nextafter(-1.0, -2.0)]])
+    np.testing.assert_array_equal(indicator(r, lower, upper), [[False, False], [False, False], [True, True]])
+    th = np.array([2.0, 1.0])
+    r2 = np.array([[2.0, -1.0], [-np.nextafter(2.0, 3.0), np.nextafter(1.0, 2.0)]])
+    np.testing.assert_array_equal(fixed_indicator(r2, th), [[False, False], [True, True]])

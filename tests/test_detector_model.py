@@ -201,14 +201,14 @@ def test_calibration_safety_sets_the_margin_over_the_calibration_run():
     urdf, S = sessions()
     m = DM.identify(urdf, S, DM.default_observers(100.0), "fixed", 1.5)
     run = S[1].select(slice(0, 2000))
-    a, _ = DM.calibrate(m, run, safety=1.2, min_fraction=0.0)
-    b, rep = DM.calibrate(m, run, safety=2.4, min_fraction=0.0)
+    a, _ = DM.calibrate(m, run, safety=1.2, min_fraction=0.0, min_coverage=0.0)
+    b, rep = DM.calibrate(m, run, safety=2.4, min_fraction=0.0, min_coverage=0.0)
     res = DM.residuals(run, a.drive, m.observers)
     for k in m.thresholds:
         np.testing.assert_allclose(a.thresholds[k].fixed, 1.2 * np.abs(res[k]).max(0), rtol=1e-12)
         np.testing.assert_allclose(b.thresholds[k].fixed, 2 * a.thresholds[k].fixed, rtol=1e-12)
         assert b.thresholds[k].safety == 2.4 and rep[k]["safety"] == 2.4
-    c, _ = DM.calibrate(m, run, min_fraction=0.0)  # None keeps the identified factor
+    c, _ = DM.calibrate(m, run, min_fraction=0.0, min_coverage=0.0)  # None keeps the identified factor
     np.testing.assert_allclose(c.thresholds["GM"].fixed, 1.25 * a.thresholds["GM"].fixed, rtol=1e-12)
     for bad in (0.9, float("nan")):
         with pytest.raises(ValueError, match="calibration safety factor"):
@@ -232,3 +232,38 @@ def test_unidentifiable_scale_is_kept_nominal():
     m = identify_drive_model([(ID, g, dq, tau + 0.05 * np.random.default_rng(0).normal(size=tau.shape))])
     assert m.fit["joint3"]["scale_fixed"] and m.scale[2] == 1.0
     assert not m.fit["joint1"]["scale_fixed"] and abs(m.scale[0] - 1.0) < 1e-2
+
+
+def test_calibration_never_narrows_a_threshold_by_default_and_reports_coverage():
+    """The default floor (1): every calibrated threshold is at least the identified one, per joint and observer,
+    whatever the run; and the coverage of the identified range is the interval overlap, computed by hand."""
+    from analysis.m0609 import sessions
+
+    urdf, S = sessions()
+    m = DM.identify(urdf, S, DM.default_observers(100.0), "fixed", 1.5)
+    rng = m.provenance["identified_range"]
+    q = np.concatenate([s.log.q for s in S])
+    np.testing.assert_array_equal(rng["q_min"], q.min(0))
+    run = S[1].select(slice(0, 2000))
+    cal, rep = DM.calibrate(m, run, safety=1.0)  # the smallest margin: the run's own peak
+    narrowed_at_half, _ = DM.calibrate(m, run, safety=1.0, min_fraction=0.5)
+    some_narrower = False
+    for k, T in m.thresholds.items():
+        assert np.all(cal.thresholds[k].fixed >= T.fixed)
+        some_narrower |= bool(np.any(narrowed_at_half.thresholds[k].fixed < T.fixed))
+    assert some_narrower  # the run alone would narrow some: the floor is what holds them
+    lo, hi = np.array(rng["q_min"]), np.array(rng["q_max"])
+    rq = run.log.q[run.free]
+    expect = (np.minimum(hi, rq.max(0)) - np.maximum(lo, rq.min(0))) / (hi - lo)
+    np.testing.assert_allclose(rep["coverage"]["q"], expect, rtol=1e-12)
+    assert all(0 < c <= 1 for c in rep["coverage"]["q"] + rep["coverage"]["dq"])
+    # a joint the run covers less than MIN_COVERAGE of keeps its identified friction, offset and threshold
+    cov = np.minimum(rep["coverage"]["q"], rep["coverage"]["dq"])
+    low = cov < DM.MIN_COVERAGE
+    assert low.any() and rep["calibrated_joints"] == (~low).tolist()
+    np.testing.assert_array_equal(cal.drive.level[low], m.drive.level[low])
+    np.testing.assert_array_equal(cal.drive.offset[low], m.drive.offset[low])
+    for k, T in m.thresholds.items():
+        np.testing.assert_array_equal(cal.thresholds[k].fixed[low], T.fixed[low])
+    every, rep0 = DM.calibrate(m, run, safety=1.0, min_coverage=0.0)
+    assert all(rep0["calibrated_joints"]) and np.any(every.drive.level[low] != m.drive.level[low])

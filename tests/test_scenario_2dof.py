@@ -106,12 +106,10 @@ def test_failed_run_leaves_no_folder(tmp_path, monkeypatch):
 
 
 def test_help_is_complete(capsys):
-    with pytest.raises(SystemExit):
-        main(["--help"])
+    assert main(["--help"]) == 0  # argparse's exit, returned as the command's code
     out = capsys.readouterr().out
-    assert "run" in out and "scenarios" in out
-    with pytest.raises(SystemExit):
-        main(["run", "--help"])
+    assert "run" in out and "scenarios" in out and "robot-study" in out
+    assert main(["run", "--help"]) == 0
     out = capsys.readouterr().out
     for opt in ("--out", "--seed", "--seeds", "--t-final", "--backend", "--overwrite"):
         assert opt in out

@@ -1,0 +1,81 @@
+"""The robot study on a folder of logs: its protocol (leave one day out, same-day calibration on another
+trajectory, leave one log out) checked against the detector-model functions called directly, and its manifest
+refusals. The data: the packaged M0609 logs, each cut in two time halves written as two 'trajectories' of its
+day (the UR10e's logs, which have real same-day pairs, are not shipped: their study is in docs/detection.md)."""
+
+import gzip
+
+import pytest
+
+from analysis import robot_study as RS
+from analysis.cli import main
+from nsomo_cosim import detector_model as DM
+from nsomo_cosim.resources import data_path
+
+M0609 = data_path("doosan_m0609")
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    d = tmp_path_factory.mktemp("robot")
+    (d / "r.urdf").write_text((M0609 / "m0609.urdf").read_text())
+    lines = []
+    for day, name in (("2019-03-28", "free_joint"), ("2019-04-02", "free_random")):
+        (d / f"extras_{name}.json").write_text((M0609 / f"extras_{name}.json").read_text())
+        head, *rows = gzip.decompress((M0609 / f"{name}.csv.gz").read_bytes()).decode().splitlines()
+        rows = rows[:4000]
+        half = len(rows) // 2
+        for part, chunk in (("a", rows[:half]), ("b", rows[half:])):
+            (d / f"{name}_{part}.csv").write_text("\n".join([head, *chunk]) + "\n")
+            lines += ["[[log]]", f'file = "{name}_{part}.csv"', f'day = "{day}"', f'extras = "extras_{name}.json"', ""]
+    (d / "study.toml").write_text('robot = "m0609-halves"\nurdf = "r.urdf"\n\n' + "\n".join(lines))
+    return d
+
+
+def test_the_study_follows_its_protocol(folder, tmp_path):
+    r = RS.run_study(tmp_path / "o", data=folder, progress=False)
+    assert {x["left_out_day"] for x in r["leave_one_day_out"]} == {"2019-03-28", "2019-04-02"}
+    assert len(r["leave_one_day_out"]) == 4 and len(r["leave_one_log_out"]) == 4
+    assert [(x["calibrated_on"], x["log"]) for x in r["calibration_same_day"]] == [
+        ("free_joint_a.csv", "free_joint_b.csv"), ("free_joint_b.csv", "free_joint_a.csv"),
+        ("free_random_a.csv", "free_random_b.csv"), ("free_random_b.csv", "free_random_a.csv")]
+    # one check recomputed by hand from the detector-model functions
+    _, urdf, logs = RS.load_manifest(folder / "study.toml", folder)
+    S = {lg.name: DM.load_session(urdf, lg.path, lg.extras) for lg in logs}
+    obs = DM.default_observers(r["sample_rate_hz"])
+    m = DM.identify(urdf, [S["free_joint_a.csv"], S["free_joint_b.csv"]], obs, "fixed", 1.5, "m0609-halves")
+    amp = DM.pulse_amplitude(m)
+    cal, _ = DM.calibrate(m, S["free_random_a.csv"])
+    by_hand = DM.score_free_log(cal, S["free_random_b.csv"], amp)
+    row = r["calibration_same_day"][2]
+    for k in obs:
+        assert row["calibrated"][k]["false_alarm_fraction"] == by_hand[k]["false_alarm_fraction"]
+        assert row["calibrated"][k]["median_delay_ms"] == pytest.approx(by_hand[k]["median_delay_ms"], nan_ok=True)
+        assert all(cal.thresholds[k].fixed >= m.thresholds[k].fixed)
+    for x in r["calibration_same_day"]:  # the verdict is what the figures say
+        for label in ("calibrated", "narrowing_floor_0.5"):
+            assert x[f"{label}_never_worse"] == all(x[label][k]["false_alarm_fraction"] <=
+                                                    x["uncalibrated"][k]["false_alarm_fraction"] for k in obs)
+    text = (tmp_path / "o" / "report.md").read_text()
+    assert "Leave one day out" in text and "Never worse than uncalibrated" in text
+
+
+def test_without_data_it_runs_the_packaged_m0609(tmp_path, capsys):
+    assert main(["robot-study", "--out", str(tmp_path / "m"), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "leave one log out: worst false-alarm samples" in out
+
+
+def test_manifests_are_checked(folder, tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    for text, needle in (('urdf = "r.urdf"\n[[log]]\nfile = "nope.csv"\nday = "x"\n', "the log nope.csv is not in"),
+                         ('urdf = "r.urdf"\nlog = 3\n', "at least one [[log]] table"),
+                         ('urdf = "r.urdf"\n[[log]]\nfile = "free_joint_a.csv"\n', 'give file = "...", day'),
+                         ('urdf = "r.urdf"\nbogus = 1\n[[log]]\nfile = "a"\nday = "b"\n', "unknown key(s) ['bogus']")):
+        bad.write_text(text)
+        assert main(["robot-study", "--data", str(folder), "--manifest", str(bad), "--out", str(tmp_path / "o")]) == 2
+        assert needle in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["robot-study", "--data", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 2
+    assert "matches none of the shipped manifests" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
