@@ -257,6 +257,7 @@ def _cmd_identify(args):
         for k, v in rec["observers"].items():
             print(f"left out {rec['left_out']}: {k:6s} {describe_score(v)}")
     print(f"wrote {args.out}/ (model.json, robot.urdf)")
+    _theory_line(m, fs)
     worst = max(((v["false_alarm_fraction"], k, rec["left_out"]) for rec in loo for k, v in rec["observers"].items()),
                 default=None)
     if worst is not None and worst[0] > LOO_WARN_FRACTION:
@@ -304,6 +305,7 @@ def _cmd_calibrate(args):
                                                                    enumerate(cover["q"]))
               + "; speed " + ", ".join(f"j{j + 1} {100 * c:.0f} %" for j, c in enumerate(cover["dq"])))
     print(f"wrote {args.out}/")
+    _theory_line(m2, (m.provenance.get("rule") or {}).get("sample_rate_hz") or 1.0 / float(np.median(np.diff(s.t))))
     # a calibration that moves a threshold far from the identified one: say so (identify warns in the same case)
     far = [(k, j, a, b) for k in m2.thresholds for j, (a, b) in
            enumerate(zip(m.thresholds[k].half_width(), m2.thresholds[k].half_width(), strict=True))
@@ -319,6 +321,16 @@ def _cmd_calibrate(args):
 
 #: a calibrated threshold this many times above or below the identified one is worth a warning
 CALIBRATION_WARN_FACTOR = 2.0
+
+
+def _theory_line(model, fs: float) -> None:
+    """The one-line outcome of ``nsomo-cosim verify --model`` for a model just written (nothing is refused: an
+    aggressive observer may be meant, but the user is told)."""
+    from .verify_model import check_observers, one_line
+
+    v = check_observers(model.observers, 1.0 / fs, model.drive.n, {k: T.half_width() for k, T in
+                                                                   model.thresholds.items()})
+    print(f"{one_line(v)} ({fs:.0f} Hz; details: nsomo-cosim verify --model DIR)")
 
 
 def _write_csv(path, t, cols: dict):

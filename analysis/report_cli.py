@@ -8,6 +8,18 @@ from ._options import add_out_options, add_report_command
 
 
 def _verify(args):
+    if args.model or args.config or args.rate is not None or args.step is not None:  # the user's own observers
+        from .verify_model import one_line, verify_model
+
+        if args.quick:
+            raise InputError("--quick is for the paper's grid; --model / --config check one set of gains")
+        r = verify_model(args.out, model=args.model, config=args.config, rate_hz=args.rate, step_nm=args.step,
+                         overwrite=args.overwrite)
+        n_false = sum(not v["holds"] for v in r["verdicts"])
+        print(one_line(r["verdicts"]))
+        print(f"{len(r['verdicts'])} verdicts at {r['sample_rate_hz']:g} Hz, {n_false} not holding; wrote "
+              f"{args.out}/report.md, report.html, verdicts.json in {r['wall_s']:.1f} s")
+        return 0
     from .verify import run_verify
 
     verdicts, wall = run_verify(args.out, quick=args.quick, overwrite=args.overwrite,
@@ -117,6 +129,15 @@ def register(sub):
                            "corrected bounds that are verified the same way.",
                            quick="a coarser parameter grid (for tests)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--model", metavar="MODEL_DIR", help="check a detector model's observers instead of the paper's "
+                   "grid: stability at its sample rate, step answer, disturbance bound, chatter band, smallest "
+                   "detectable torque per joint (analysis/verify_model.py)")
+    p.add_argument("--config", metavar="OBS.toml",
+                   help="check the observers of a [GM]/[SOMO]/[NSOMO] file (with --rate)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="the sample rate the observers run at (default for "
+                   "--model: the rate it was identified at)")
+    p.add_argument("--step", type=float, metavar="NM", help="the torque step to answer (default: 2 x each joint's "
+                   "threshold, or 10 N·m without thresholds)")
     p.set_defaults(func=_verify)
 
     p = add_report_command(sub, "bandwidth", "GM bandwidth (python-control), SOMO/NSOMO describing functions, "
