@@ -146,11 +146,15 @@ def observers_from_dict(d: dict, where: str = "observers") -> dict:
     return out
 
 
-#: default margin of :func:`calibrate` over the calibration run's own residuals (see its docstring)
+#: default margin of :func:`calibrate` over the calibration run's own residuals, where a joint's run needs a wider
+#: threshold than identified (chosen when calibration could narrow thresholds: the smallest factor with under
+#: 0.5 % false-alarm samples on the other half of the M0609's free_random; with CALIBRATION_FLOOR = 1 it only
+#: decides how far a threshold widens)
 CALIBRATION_SAFETY = 1.3
 
-#: shortest calibration run ``offline calibrate`` takes without ``--accept-short`` (s): in the M0609 study runs
-#: of 5 or 10 s shrink the thresholds too far (2.2-5.4 % false-alarm samples), 20 s leaves none
+#: shortest calibration run ``offline calibrate`` takes without ``--accept-short`` (s). Chosen when calibration
+#: could narrow thresholds (runs of 5 or 10 s then narrowed them too far: 2.2-5.4 % false-alarm samples on the
+#: rest of the M0609 run); kept, since a shorter run covers less of the working range and calibrates fewer joints
 MIN_CALIBRATION_S = 20.0
 
 #: gaps longer than this many median steps are sub-stepped (:func:`nsomo_cosim.observers.run_observer`)

@@ -49,20 +49,17 @@ def test_m0609_study_writes_report(tmp_path, capsys):
         assert cal20["calibrated"][k]["false_alarm_fraction"] < 0.005
         assert cal20["calibrated"][k]["pulses_detected"] == cal20["calibrated"][k]["pulses"]
     assert len(d["controller"]["thresholds_nm"]) == 6 and (out / "report.md").is_file()
-    # offline calibrate's shortest accepted run is the shortest this study finds safe (5 and 10 s are not)
-    from nsomo_cosim.detector_model import MIN_CALIBRATION_S
-
-    assert min(c["calibration_s"] for c in d["calibration"] if all(
-        c["calibrated"][k]["false_alarm_fraction"] < 0.005 for k in ("GM", "NSOMO"))) == MIN_CALIBRATION_S
+    # a calibration never narrows a threshold below the identified one, so every calibration length and margin
+    # of the study keeps the rest of the run free of false alarms (with the old floor of 0.5, 5 and 10 s runs and
+    # margins below 1.3 raised 0.5-5.4 %)
     assert len(d["thresholds_both_logs_nm"]["NSOMO"]) == 6
+    for c in d["calibration"]:
+        for k, v in c["calibrated"].items():
+            assert v["false_alarm_fraction"] < 0.005, (c["calibration_s"], k)
+            assert all(a >= b for a, b in zip(v["thresholds_nm"], d["thresholds_both_logs_nm"][k], strict=True))
+    for r in d["calibration_margin"]:
+        assert all(v["false_alarm_fraction"] < 0.005 for v in r["own"].values()), r["safety"]
     assert "calibrated on 20 s" in capsys.readouterr().out
-    # the calibration default is the smallest margin this study finds safe on the same day (both splits)
-    from nsomo_cosim.detector_model import CALIBRATION_SAFETY
-
-    ok = {sf for sf in {r["safety"] for r in d["calibration_margin"]}
-          if all(v["false_alarm_fraction"] < 0.005 for r in d["calibration_margin"] if r["safety"] == sf
-                 for v in r["own"].values())}
-    assert min(ok) == CALIBRATION_SAFETY
     # the controller's residual follows the link-side torque sensor on the wrist joints (docs/detection.md)
     for log in d["controller"]["sources"].values():
         assert max(log["sensor_minus_model"][3:]) < -0.8
