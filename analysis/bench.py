@@ -2,7 +2,7 @@
 
 Every figure is the median of repeated runs with its spread (min, max) and the repeat count; the
 machine and versions are recorded. A plot of the scaling (observer cost vs joints and vs batch)
-is written beside the JSON. Targets (issue 7) are stated with each figure and the margin measured.
+is written beside the JSON. Targets (``TARGETS``) are stated with each figure and the margin measured.
 """
 
 from __future__ import annotations

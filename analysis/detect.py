@@ -203,4 +203,4 @@ def _report(folder, results, safety, fixed, wall):
                  "per contact: eq. (50) at the first flag / touched link"], rows)
     R.figure(folder / "roc.png", "ROC-style sweep")
     R.write(folder)
-    (folder / "table.md").write_text(R.markdown())  # the DIR/table.md: the same tables
+    (folder / "table.md").write_text(R.markdown())  # DIR/table.md: the same tables

@@ -13,7 +13,7 @@ by the package's own ``offline identify`` path (:mod:`nsomo_cosim.detector_model
 3. **margin after calibration** (same day): identify on both logs, calibrate on one half of
    ``free_random`` with a safety factor, score the other half, both ways round: false alarms, and pulses
    of 2 × the controller residual's own thresholds (collisions the robot's residual sees clearly);
-4. the robot controller's own residual on the same logs with the issue's rule (1.1 × max over both
+4. the robot controller's own residual on the same logs with a vendor-style rule (1.1 × max over both
    free logs), for reference, and what it is made of: its correlation, per joint, with the link-side
    torque sensor's reading minus the controller's model torque (``*_aux.csv``).
 

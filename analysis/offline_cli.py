@@ -156,12 +156,12 @@ def _bag_options(p):
     g.add_argument("--labels", metavar="FILE.csv", help="collision labels as intervals start_s,end_s on the log's time")
 
 
-def _common(p, log_help):
+def _common(p, log_help, several: bool = False):
     p.add_argument("--log", action="append", required=True, metavar="FILE.csv|BAG", help=log_help)
     _bag_options(p)
     p.add_argument("--extras", action="append", default=[], metavar="FILE.json",
                    help="robot extras (armature, payload, torque sign/scale) of the --log before it; one per --log, "
-                   "or one for all")
+                   "or one for all" if several else "robot extras (armature, payload, torque sign/scale) of the log")
     p.add_argument("--sort", action="store_true", help="sort non-monotonic time stamps instead of refusing")
     p.add_argument("--accept-implausible", action="store_true",
                    help="accept a log that fails the plausibility check (units, steps, gaps; see the README)")
@@ -174,7 +174,7 @@ def _add_identify(osub):
                         "collision-free logs (labelled samples are left out), and report leave-one-log-out false "
                         "alarms and synthetic-pulse detection.")
     p.add_argument("--urdf", required=True, metavar="FILE")
-    _common(p, "a collision-free log (repeat for several sessions)")
+    _common(p, "a collision-free log (repeat for several sessions)", several=True)
     p.add_argument("--config", metavar="OBS.toml", help="observer parameters: tables [GM], [SOMO], [NSOMO] "
                    "(default: gains for the log's sample rate, see the README)")
     p.add_argument("--rule", choices=("fixed", "tvdt"), default="fixed",

@@ -169,8 +169,8 @@ def _invariant_verdict(claim, p, h, delta, d, bound, also, method):
 
 
 def _answer_delay(p, h):
-    """Two verdicts on how much later the implicit NSOMO answers than the explicit one (issue 15's "no more than
-    one sample"): linearised (closed form), and the shipped observers on a sine and on a jump."""
+    """Two verdicts on how much later the implicit NSOMO answers than the explicit one (the design goal: "no more
+    than one sample"): linearised (closed form), and the shipped observers on a sine and on a jump."""
     d = th.nsomo_answer_delays(h, p)
     for row in d["linear"]:
         for name in ("euler", "implicit"):  # the closed form against the impulse response and scipy's group delay

@@ -1,6 +1,6 @@
 """Detection scores against a label: the standard metrics, one implementation for simulated and recorded runs.
 
-Definitions (``DESIGN.md``, stated in the README):
+Definitions (stated in the README):
 
 * an **event** is a maximal run of samples with ``label = 1``; it is **detected** when any sample
   inside the run is flagged;

@@ -1,4 +1,4 @@
-"""The issue's acceptance run on the simulated Panda (about 20 s): TVDT identified on collision-free runs,
+"""The acceptance run on the simulated Panda (about 20 s): TVDT identified on collision-free runs,
 evaluated on runs it never saw. The touched link comes from the plant's contact points, not from the
 detector, so the isolation check is independent of it."""
 

@@ -83,7 +83,7 @@ def m0609():
 
 
 def test_m0609_leave_one_session_out(m0609):
-    """The issue's criterion on the real logs: thresholds from one session, < 0.5 % false-alarm samples on the
+    """The acceptance criterion on the real logs: thresholds from one session, < 0.5 % false-alarm samples on the
     other, synthetic pulses (2 x the largest threshold) detected; measured delays 22-33 ms median."""
     urdf, S = m0609
     loo = DM.leave_one_out(urdf, S, DM.default_observers(100.0), rule="fixed", safety=1.5)

@@ -65,7 +65,7 @@ def test_momentum_identity_under_smooth_applied_force(tmp_path, params):
     disc, mom, ext = _contact_run(tmp_path, params, steps=1500, f_ext=f)
     assert np.abs(ext).max() > 1.0
     # the momentum form carries the O(h) term h dM/dt (v+ - v)/h of the discrete step: measured 4.0e-4 N·m here,
-    # above the 1e-4 target; the exact step identity holds to round-off
+    # above a 1e-4 target; the exact step identity holds to round-off
     assert np.abs(mom).max() < 1e-3
     assert np.abs(disc).max() < 1e-6
 

@@ -1,6 +1,6 @@
 /* The simulated Panda's closed loop in one C loop: the Bullet world of plants.panda.PandaPlant, the
  * PD + gravity controller of nsomo_cosim.blocks.PDGravityController and, optionally, the point mass on an
- * elastic string from the flange of plants.panda.string.FlangeString, stepped together without Python per
+ * elastic string from the flange of plants.panda.bottle.BottleSpring, stepped together without Python per
  * step. Built as a shared library by plants.panda.loop and called through ctypes (PandaLoop).
  *
  * Bullet is driven through its C client API (bullet3 examples/SharedMemory/PhysicsClientC_API.h and
@@ -25,7 +25,7 @@
  *                contact force (normal and both lateral friction forces, at the point on the robot) adding
  *                J_link(q_k)^T F to tau_ext (the columns of the joints that move the touched link), then the
  *                joint states and link states
- *   string       v_b += h (-F_k / m + g_vec), x_b += h v_b   (semi-implicit Euler, as FlangeString.do_step)
+ *   string       v_b += h (-F_k / m + g_vec), x_b += h v_b   (semi-implicit Euler, as BottleSpring.do_step)
  *
  * Each output row k holds what the Python blocks show at t_k: q, dq, tau_meas, tau_link, tau_ext, f_contact (the
  * magnitude of the summed contact force) and contact_link (the highest link touched, the flange counting as

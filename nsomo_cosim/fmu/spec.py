@@ -83,7 +83,7 @@ def _p(x):
 
 
 def observer_spec(n: int) -> ModelSpec:
-    """The observer FMU for ``n`` joints (variable names as in the issue and README)."""
+    """The observer FMU for ``n`` joints (variable names as in the README)."""
     if not isinstance(n, int) or not 1 <= n <= 512:
         raise InputError(f"number of joints must be an integer in [1, 512], got {n!r}")
     T1 = PAPER_TABLE1
