@@ -29,6 +29,7 @@ from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace, r
 from nsomo_cosim.signals import accelerations
 from nsomo_cosim.thresholds import cross_validated_safety, identify_tvdt
 
+from ._progress import Stages
 from ._report import Report
 
 REC = S.REC + ["sensor.q_meas", "sensor.dq_meas", "plant.contact_link"]
@@ -56,15 +57,17 @@ def _collision_runs(folder):
     return out
 
 
-def run_detect(out, overwrite=False, t_final=30.0, progress=False, backend="python"):
+def run_detect(out, overwrite=False, t_final=30.0, progress=False, backend="python", stages: bool = True):
     t0 = time.perf_counter()
+    say = Stages(stages)
     with result_folder(out, overwrite=overwrite) as tmp:
         # 1. identification runs
         ident = {"static": S.HoldTrajectory(), "circle_x0.5": S.CircleTrajectory(0.5),
                  "circle_x1": S.CircleTrajectory(1.0), "circle_x1.5": S.CircleTrajectory(1.5)}
         data = {k: [] for k in ("r", "q", "dq", "ddq")}
         rs = {o: [] for o in OBSERVERS}
-        for traj in ident.values():
+        for name, traj in ident.items():
+            say(f"identification run {name}")
             res = _run(tmp, t_final / 3, progress, trajectory=traj, backend=backend)
             q, dq, ddq = _signals(res)
             for o in OBSERVERS:
@@ -91,6 +94,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False, backend="pyth
                    for o in OBSERVERS}
         roc_data = {o: {"free": [], "coll": []} for o in OBSERVERS}
         for name, traj in free_runs.items():
+            say(f"collision-free test run {name}")
             res = _run(tmp, t_final / 3, progress, trajectory=traj, backend=backend)
             q, dq, ddq = _signals(res)
             for o in OBSERVERS:
@@ -102,6 +106,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False, backend="pyth
                 roc_data[o]["free"].append((r, q, dq, ddq))
         # 2b. collision scenarios
         for name, objs, traj in _collision_runs(tmp):
+            say(f"collision run {name}")
             res = _run(tmp, t_final, progress, trajectory=traj, objects=objs, backend=backend)
             q, dq, ddq = _signals(res)
             label = res["plant.f_contact"] > 1.0  # N

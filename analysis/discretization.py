@@ -46,6 +46,7 @@ from plants.panda.urdf import load_parameters, write_urdf
 
 from . import m0609
 from ._options import add_report_command
+from ._progress import Stages
 from ._report import Report
 from .scenarios import two_dof
 
@@ -227,14 +228,22 @@ def m0609_study(safety: float = 1.5) -> dict:
     return {"residual_rms_nm": noise, "leave_one_session_out": loso, "safety": safety}
 
 
-def run_report(out, overwrite: bool = False, quick: bool = False) -> dict:
+def run_report(out, overwrite: bool = False, quick: bool = False, progress: bool = True) -> dict:
     t0 = time.perf_counter()
+    say = Stages(progress)
     with result_folder(out, overwrite=overwrite) as tmp:
-        data = {"step_test": step_test(), "paper_2dof": paper_2dof(8.0 if quick else 20.0),
-                "gm_bandwidth": gm_bandwidths()}
+        say("the 2-link step test")
+        data = {"step_test": step_test()}
+        say("paper-2dof with every discretisation")
+        data["paper_2dof"] = paper_2dof(8.0 if quick else 20.0)
+        say("GM bandwidths")
+        data["gm_bandwidth"] = gm_bandwidths()
         if not quick:
+            say("the simulated Panda impact")
             data["panda_impact"] = panda_impact(tmp)
+            say("the real Panda log's residual noise")
             data["panda_log_residual_rms_nm"] = panda_log_noise(tmp)
+            say("the M0609 leave-one-session-out study")
             data["m0609"] = m0609_study()
         data["wall_s"] = time.perf_counter() - t0
         data["versions"] = versions()

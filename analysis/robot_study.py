@@ -26,7 +26,6 @@ uncalibrated detector on the same log. Results: ``OUT/report.md``, ``report.html
 from __future__ import annotations
 
 import itertools
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +39,7 @@ from nsomo_cosim.resources import data_path
 from nsomo_cosim.results import result_folder, versions, write_json
 
 from ._options import add_out_options
+from ._progress import Stages
 from ._report import Report
 
 __all__ = ["StudyLog", "load_manifest", "find_manifest", "run_study", "register", "MANIFESTS"]
@@ -139,9 +139,7 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
                           else MANIFESTS / "m0609.toml")
     robot, urdf, logs = load_manifest(mpath, folder)
 
-    def say(msg):
-        if progress:
-            print(f"[{time.perf_counter() - t_start:6.1f} s] {msg}", file=sys.stderr, flush=True)
+    say = Stages(progress)
 
     with result_folder(out, overwrite=overwrite) as tmp:  # claimed before the work
         say(f"{robot or urdf.stem}: loading {len(logs)} logs")
