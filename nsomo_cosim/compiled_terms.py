@@ -40,13 +40,18 @@ BLOCK = 4096
 
 @contextmanager
 def _quiet_stderr():
-    """Silence the C++ side's standard error (file descriptor 2) for the block."""
+    """Silence standard error for the block: the C++ side's (file descriptor 2) and CasADi's messages, which its
+    Python bindings write to ``sys.stderr``."""
+    import contextlib
+    import io
+
     sys.stderr.flush()
     saved = os.dup(2)
     try:
         with open(os.devnull, "w") as null:
             os.dup2(null.fileno(), 2)
-        yield
+        with contextlib.redirect_stderr(io.StringIO()):
+            yield
     finally:
         os.dup2(saved, 2)
         os.close(saved)
@@ -153,8 +158,8 @@ def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: floa
         f = ca.Function("nsomo_terms", [q, dq], [p, beta], {"cse": True})
         with _quiet_stderr():  # casadi's own evaluator has no OpenMP and says so; the generated C has it
             fm = f.map(BLOCK, "openmp")  # the samples of a block split over the cores (OpenMP in the generated C)
-        ins = fm.mx_in()
-        return ca.Function(name, ins, fm.call(ins))
+            ins = fm.mx_in()
+            return ca.Function(name, ins, fm.call(ins))
 
     path = _library("nsomo_terms", [urdf, joint_names, armature, gravity], make)
     F = ca.external(name, str(path))

@@ -6,6 +6,7 @@ import pytest
 from analysis.cli import main
 
 
+@pytest.mark.slow
 def test_verify_quick_writes_report(tmp_path, capsys):
     out = tmp_path / "v"
     assert main(["verify", "--out", str(out), "--quick", "--no-progress"]) == 0
@@ -32,6 +33,7 @@ def test_verify_quick_writes_report(tmp_path, capsys):
     assert "find the claim false" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_bandwidth_report(tmp_path):
     out = tmp_path / "b"
     assert main(["bandwidth", "--out", str(out), "--t-final", "2"]) == 0
@@ -40,6 +42,7 @@ def test_bandwidth_report(tmp_path):
     assert (out / "gm_bode.png").is_file() and (out / "report.html").is_file()
 
 
+@pytest.mark.slow
 def test_m0609_study_writes_report(tmp_path, capsys):
     out = tmp_path / "m"
     assert main(["m0609-study", "--out", str(out)]) == 0
@@ -65,6 +68,7 @@ def test_m0609_study_writes_report(tmp_path, capsys):
         assert max(log["sensor_minus_model"][3:]) < -0.8
 
 
+@pytest.mark.slow
 def test_panda_sessions(tmp_path):
     """Simulated sessions of different friction and payload through identify / leave-one-out / calibrate."""
     from analysis.panda_sessions import run_sessions
@@ -79,6 +83,7 @@ def test_panda_sessions(tmp_path):
     assert extras["payload"]["mass"] == 1.0
 
 
+@pytest.mark.slow
 def test_discretization_report_quick(tmp_path):
     from analysis.theorems import PAPER, discrete_nsomo
 

@@ -93,6 +93,7 @@ def _mcap_topics(path):
 
 @pytest.mark.parametrize("src, out", [("r2", "out"), ("r2m", "out"), ("r2m/r2m.mcap", "out.mcap"),
                                       ("r2", "out.mcap"), ("r1.bag", "out.bag")])
+@pytest.mark.slow
 def test_detect_writes_a_bag_next_to_the_robots_topics(logs, tmp_path, src, out):
     """Residuals and bands as JointState effort (position, velocity empty), alarms as stamped DiagnosticArray, every
     message stamped like its input message; the output keeps the input's storage format, OUT.mcap is one MCAP

@@ -8,6 +8,7 @@ from analysis import bench
 from nsomo_cosim.reaching_laws import NRL_IMPLICIT_MAX_ITER
 
 
+@pytest.mark.slow
 def test_observer_and_c_benchmarks_report(tmp_path):
     o = bench.bench_observers(quick=True)
     assert o["NSOMO_n7"]["unit"] == "us/step" and o["NSOMO_n7"]["median"] > 0
@@ -56,6 +57,7 @@ def test_pinocchio_floor_computes_the_same_terms(tmp_path):
     assert r["first_sample_max_abs_diff"] < 1e-10 and len(r["us_per_sample"]) == 1 and r["us_per_sample"][0] > 0
 
 
+@pytest.mark.slow
 def test_memory_benchmark_measures_a_child_run():
     r = bench.bench_memory(quick=True)
     assert r["samples"] == 60_000 and 0.05 < r["peak_rss_gb"] < 2.0 and r["wall_s"] > 0

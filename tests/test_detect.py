@@ -2,9 +2,10 @@
 evaluated on runs it never saw. The touched link comes from the plant's contact points, not from the
 detector, so the isolation check is independent of it."""
 
+import pytest
 
 
-
+@pytest.mark.slow
 def test_detect_isolates_every_contact_and_raises_no_false_alarm_in_range(tmp_path):
     from analysis.detect import run_detect
 

@@ -153,6 +153,7 @@ def test_observer_config_validated(tmp_path):
             DM.load_observer_config(f)
 
 
+@pytest.mark.slow
 def test_offline_identify_calibrate_detect_cli(tmp_path, capsys):
     u = str(M0609 / "m0609.urdf")
     logs = []

@@ -33,6 +33,7 @@ def test_fmpy_validate(fmus):
         assert validate_fmu(str(f)) == []
 
 
+@pytest.mark.slow
 def test_second_checker_fmutool(fmus):
     exe = os.path.join(os.path.dirname(sys.executable), "fmutool")
     if not os.path.exists(exe):
@@ -135,6 +136,7 @@ def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number, disc, quad):
     assert flags_py.any() and not flags_py.all()  # the test exercises both outcomes
 
 
+@pytest.mark.slow
 def test_fmu_backend_reproduces_python_run():
     from analysis.scenarios import two_dof
 
@@ -148,6 +150,7 @@ def test_fmu_backend_reproduces_python_run():
         assert a["metrics"][k]["j2_settle_s"] == pytest.approx(b["metrics"][k]["j2_settle_s"], abs=1e-12)
 
 
+@pytest.mark.slow
 def test_libcosim_matches_project_master(tmp_path):
     pytest.importorskip("libcosimpy")
     from analysis import osp

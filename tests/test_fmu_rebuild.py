@@ -54,6 +54,7 @@ def _simulate(path: Path, start_values: dict):
                              input=_inputs(path), start_values=start_values, validate=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(FMUS))
 def test_fmpy_source_build_equals_the_shipped_binary(name, tmp_path):
     if shutil.which("cmake") is None:

@@ -153,6 +153,7 @@ def test_implausible_logs(good_log, tmp_path, capsys, fn, needle):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_byte_order_mark_and_accept_implausible(good_log, tmp_path, capsys):
     bom = tmp_path / "bom.csv"
     bom.write_text("\ufeff" + good_log.read_text())

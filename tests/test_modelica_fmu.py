@@ -48,6 +48,7 @@ def _run(path, n, series, setup=None):
     return r
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind,number", [("GM", 1), ("SOMO", 2), ("NSOMO", 3)])
 def test_modelica_fmu_equals_the_hand_written_fmu(fmus, kind, number):
     assert validate_fmu(str(fmus[kind])) == []
@@ -63,6 +64,7 @@ def test_modelica_fmu_equals_the_hand_written_fmu(fmus, kind, number):
     assert np.abs(r_hand).max() > 0.5
 
 
+@pytest.mark.slow
 def test_fmutool_accepts_the_modelica_fmus(fmus):
     exe = os.path.join(os.path.dirname(sys.executable), "fmutool")
     if not os.path.exists(exe):

@@ -43,6 +43,7 @@ def test_c_backend_equals_python_with_gaps_rho_and_a_batch_of_gains(kind, disc):
     assert np.abs(r_py).max() > 0.1  # the residuals are not trivially zero
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind,disc,quad", QUAD_CASES)
 def test_c_backend_quadratures_equal_python_with_gaps_and_rho(kind, disc, quad):
     t, tau, p, beta, rho = _log(batch=(2,))

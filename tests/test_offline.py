@@ -122,6 +122,7 @@ def test_log_read_in_blocks_equals_one_parse(arm_log, tmp_path, monkeypatch):
         read_log(bad)
 
 
+@pytest.mark.slow
 def test_real_panda_log(tmp_path):
     from analysis.panda_log import run_panda_log
 

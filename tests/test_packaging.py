@@ -101,6 +101,7 @@ def test_missing_fmu_sources_are_a_clear_error(tmp_path, monkeypatch):
         resources.fmu_sources()
 
 
+@pytest.mark.slow
 def test_wheel_carries_data_and_c_sources(tmp_path):
     """Build the wheel as a user would (from a copy of the tree, so no stale build/ folder helps) and look inside."""
     src = tmp_path / "src"

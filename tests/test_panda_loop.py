@@ -201,6 +201,7 @@ def _human_setup(tmp_path):
     return {"objects": [obj], "trajectory": traj, "detector": det}
 
 
+@pytest.mark.slow
 def test_the_reaction_stepped_and_whole_run_agree(tmp_path):
     rec = ["plant.q", "plant.stop", "plant.r_detect"]
     out = {}

@@ -101,6 +101,7 @@ def _drive(plant, steps=400, h=1e-3, seed=0):
     return np.array(out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dist", [None, "paper"])
 def test_c_integrator_equals_the_python_one(dist):
     """The plant FMU's model.c stepped through ctypes (backend 'c') gives the Python RK4's numbers bitwise, single

@@ -32,6 +32,7 @@ def folder(tmp_path_factory):
     return d
 
 
+@pytest.mark.slow
 def test_the_study_follows_its_protocol(folder, tmp_path):
     r = RS.run_study(tmp_path / "o", data=folder, progress=False)
     assert {x["left_out_day"] for x in r["leave_one_day_out"]} == {"2019-03-28", "2019-04-02"}

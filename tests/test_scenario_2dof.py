@@ -20,6 +20,7 @@ def full_run(tmp_path_factory):
     return run_scenario("paper-2dof", out, progress=False), out
 
 
+@pytest.mark.slow
 def test_table2_where_paper_is_unambiguous(full_run):
     r, out = full_run
     m = r["metrics"]
@@ -121,6 +122,7 @@ def test_help_is_complete(capsys):
     ("run_paper_2dof.py", ["{tmp}/ex", "2"], "NSOMO J2 IAE"),
     ("panda_compiled_loop.py", ["1.5"], "largest difference, compiled vs Python"),
 ])
+@pytest.mark.slow
 def test_examples_run(script, args, expect, tmp_path):
     args = [a.format(tmp=tmp_path) for a in args]
     p = subprocess.run([sys.executable, str(ROOT / "examples" / script), *args],

@@ -74,6 +74,7 @@ def test_local_dask_cluster(tmp_path):
         cluster.close()
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_fails_fast(tmp_path, capsys):
     rc = main(["sweep", str(_cfg(tmp_path, GRID)), "--out", str(tmp_path / "x"), "--scheduler",
                "tcp://127.0.0.1:9", "--no-progress"])
@@ -81,6 +82,7 @@ def test_unreachable_scheduler_fails_fast(tmp_path, capsys):
     assert "no Dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reply", [None, b"HTTP/1.1 200 OK\r\nContent-Length: 2\r\n\r\nok"])
 def test_a_port_that_is_no_scheduler_fails_within_the_bound(reply):
     """A silent listener, and one that answers HTTP (a Dask dashboard): both used to hang or ask for exabytes."""
@@ -122,6 +124,7 @@ sys.exit(main(["sweep", sys.argv[1], "--out", sys.argv[2], "--workers", "2", "--
 """
 
 
+@pytest.mark.slow
 def test_pool_workers_die_with_a_killed_sweep(tmp_path):
     import signal
     import subprocess
@@ -144,6 +147,7 @@ def test_pool_workers_die_with_a_killed_sweep(tmp_path):
     assert not alive, f"workers outlived their killed parent: {[k.pid for k in alive]}"
 
 
+@pytest.mark.slow
 def test_cli_seeds_100_batch(tmp_path):
     assert main(["run", "paper-2dof", "--out", str(tmp_path / "s"), "--seeds", "100", "--t-final", "2",
                  "--no-progress"]) == 0

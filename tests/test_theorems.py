@@ -51,6 +51,7 @@ def test_corrected_reaching_bound_holds_and_sup_by_two_methods(p):
     assert sq <= th.corrected_reaching_bound(p)
 
 
+@pytest.mark.slow
 def test_theorem3_exact_bound_ocp_and_claim():
     v = th.theorem3(5.0)
     x = v["computed"]
