@@ -542,3 +542,25 @@ def test_sweep_space_of_the_wrong_shape_and_osp_folders(tmp_path, capsys):
 def test_usage_errors_are_one_line_too(capsys):
     err = _err(capsys, ["run", "paper-2dof", "--out", "x", "--seeds", "1e3"])
     assert "invalid int value: '1e3'" in err and "--help" in err
+
+
+def test_calibrate_warns_when_it_moves_a_threshold_far(tmp_path, capsys):
+    """Calibrating on free_joint without its payload extras (the 5 kg the identification knew of) widens
+    thresholds several-fold: said on stderr (identify warns in the same case), nothing refused."""
+    M = M0609
+    assert main(["offline", "identify", "--urdf", str(M / "m0609.urdf"), "--log", str(M / "free_joint.csv.gz"),
+                 "--extras", str(M / "extras_free_joint.json"), "--log", str(M / "free_random.csv.gz"), "--extras",
+                 str(M / "extras_free_random.json"), "--out", str(tmp_path / "m")]) == 0
+    capsys.readouterr()
+    assert main(["offline", "calibrate", "--model", str(tmp_path / "m"), "--log", str(M / "free_joint.csv.gz"),
+                 "--out", str(tmp_path / "c")]) == 0  # no --extras: the payload is missing
+    err = capsys.readouterr().err
+    assert "warning: calibration moved" in err and "--extras" in err
+
+
+def test_a_short_paper_2dof_run_says_its_table_is_not_the_papers():
+    from analysis.scenarios.two_dof import PAPER_T_FINAL, table_markdown
+
+    m = {"GM": {"iae": [1.0, 2.0], "j1_delay_s": 0.1, "j1_rise_s": 0.2, "j2_settle_s": 0.3, "j2_chatter_rms": 0.01}}
+    assert "Note: this run is 5 s long" in table_markdown(m, t_final=5.0)
+    assert "Note:" not in table_markdown(m, t_final=PAPER_T_FINAL)
