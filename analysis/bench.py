@@ -24,6 +24,19 @@ from nsomo_cosim.observers import OBSERVERS, make_observer
 from nsomo_cosim.resources import fmu_sources
 from nsomo_cosim.results import versions
 
+#: the section of :func:`run_bench` each target's figure comes from (its load reading judges it)
+TARGET_SECTION = {"nsomo_step_us_n7": "observer_step_us", "nsomo_per_instance_us_batch1000": "observer_step_us",
+                  "c_step_ns_n7": "c_step_ns", "c_nsomo_implicit_step_ns_n7": "c_step_ns",
+                  "c_nsomo_implicit_wide_step_ns_n7": "c_step_ns",
+                  "log_c_nsomo_ns_per_sample_n7": "log_c_ns_per_sample",
+                  "log_c_gm_ns_per_sample_n2": "log_c_ns_per_sample", "fmu_step_us_n7": "fmu_step_us",
+                  "rtf_paper2dof_python": "rtf", "rtf_paper2dof_compiled": "master_vs_engine", "rtf_panda": "rtf",
+                  "memory_offline_1h_gb": "memory_offline", "model_terms_us_per_sample": "model_terms",
+                  "model_terms_ratio_to_pinocchio_cpp": "model_terms", "panda_step_ratio_to_pybullet": "rtf",
+                  "panda_step_ratio_to_pybullet_in_run": "rtf", "panda_contact_ratio_to_pybullet_in_run": "rtf",
+                  "panda_contact_compiled_ratio_to_bullet_in_run": "rtf",
+                  "panda_human_compiled_ratio_to_bullet_in_run": "rtf", "offline_panda_log_wall_s": "offline_panda_log"}
+
 TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_step_ns_n7": 200.0,
            "c_nsomo_implicit_step_ns_n7": 2000.0, "c_nsomo_implicit_wide_step_ns_n7": 2000.0,
            "log_c_nsomo_ns_per_sample_n7": 300.0, "log_c_gm_ns_per_sample_n2": 60.0,
@@ -33,6 +46,50 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
            "panda_step_ratio_to_pybullet": 3.0, "panda_step_ratio_to_pybullet_in_run": 3.0,
            "panda_contact_ratio_to_pybullet_in_run": 3.0, "panda_contact_compiled_ratio_to_bullet_in_run": 3.0,
            "panda_human_compiled_ratio_to_bullet_in_run": 3.0, "offline_panda_log_wall_s": 3.0}
+
+
+#: a section is judged only where the machine was free for it: the 1-min load average at its start and end at most
+#: the cores less LOAD_MARGIN (the bench itself keeps one core busy), and the process (with its children) kept at
+#: least CPU_SHARE_MIN of a core busy over the section's wall time
+LOAD_MARGIN = 0.5
+CPU_SHARE_MIN = 0.85
+
+
+def _usage() -> tuple[float, float]:
+    """(wall s, CPU s of this process and its waited-for children)."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.perf_counter(), me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def load_reading(wall0, cpu0, load0, cpus: int | None = None) -> dict:
+    """What the machine gave a section that started at ``(wall0, cpu0)`` with 1-min load average ``load0``: its
+    wall and CPU time, the load at its start and end, and whether it was loaded (the rule of :data:`LOAD_MARGIN`
+    and :data:`CPU_SHARE_MIN`), with the reason."""
+    wall1, cpu1 = _usage()
+    load1 = os.getloadavg()[0]
+    cpus = cpus or os.cpu_count() or 1
+    wall, cpu = wall1 - wall0, cpu1 - cpu0
+    share = cpu / wall if wall > 0 else float("nan")
+    reasons = []
+    if max(load0, load1) > cpus - LOAD_MARGIN:
+        reasons.append(f"load average {load0:.2f} at the start, {load1:.2f} at the end on {cpus} cores")
+    if share < CPU_SHARE_MIN:
+        reasons.append(f"the process ran {100 * share:.0f} % of the wall time (another job had the core)")
+    return {"wall_s": wall, "cpu_s": cpu, "cpu_share": share, "load_1min_start": load0, "load_1min_end": load1,
+            "loaded": bool(reasons), "why": "; ".join(reasons)}
+
+
+def judge(measured: float, target: float, lower_is_better: bool, load: dict | None) -> tuple[str, bool | None]:
+    """``(verdict, met)`` of a target: "met" or "MISSED" on a free machine, "not judged" on a loaded one (the
+    figure is recorded; a loaded machine cannot tell a regression), "not measured" without a finite figure."""
+    if not math.isfinite(measured):
+        return "not measured", None
+    met = bool(measured <= target) if lower_is_better else bool(measured >= target)
+    if load is not None and load.get("loaded"):
+        return "met" if met else f"not judged (loaded: {load['why']})", met
+    return ("met" if met else "MISSED"), met
 
 
 def _stats(samples, unit):
@@ -553,14 +610,20 @@ def run_bench(out, quick=False):
                 "fmu_step_us": bench_fmu, "rtf": bench_rtf,
                 "master_vs_engine": bench_engines, "scaling": bench_scaling, "memory_offline": bench_memory,
                 "offline_panda_log": bench_offline_panda_log}
-    errors = {}
+    errors, loads = {}, {}
+    result["load_average_start"] = os.getloadavg()
     for key, fn in sections.items():
+        wall0, cpu0 = _usage()
+        load0 = os.getloadavg()[0]
         try:  # one failing section is recorded and reported; the others still run and the JSON is written
             result[key] = fn(quick)
         except Exception as exc:  # noqa: BLE001 - recorded in the JSON, and the command exits non-zero
             result[key] = {"error": f"{type(exc).__name__}: {exc}"}
             errors[key] = result[key]["error"]
+        loads[key] = load_reading(wall0, cpu0, load0)
     result["errors"] = errors
+    result["load"] = loads
+    result["load_average_end"] = os.getloadavg()
     for k in ("SOMO_n7", "NSOMO_n7"):  # a whole-log run against its floor measured in this run: the C update alone
         log, c = result.get("log_c_ns_per_sample", {}).get(k), result.get("c_step_ns", {}).get(k)
         if isinstance(log, dict) and isinstance(c, dict) and "median" in log and "median" in c:
@@ -605,10 +668,11 @@ def run_bench(out, quick=False):
                        "panda_step_ratio_to_pybullet", "panda_step_ratio_to_pybullet_in_run",
                        "panda_contact_ratio_to_pybullet_in_run", "panda_contact_compiled_ratio_to_bullet_in_run",
                        "panda_human_compiled_ratio_to_bullet_in_run", "offline_panda_log_wall_s"}
-    result["targets"] = {k: {"target": TARGETS[k], "measured": v,
-                             "met": None if not math.isfinite(v) else
-                             bool(v <= TARGETS[k]) if k in lower_is_better else bool(v >= TARGETS[k]),
-                             "ratio_measured_to_target": v / TARGETS[k]} for k, v in measured.items()}
+    result["targets"] = {}
+    for k, v in measured.items():
+        verdict, met = judge(v, TARGETS[k], k in lower_is_better, loads.get(TARGET_SECTION[k]))
+        result["targets"][k] = {"target": TARGETS[k], "measured": v, "met": met, "verdict": verdict,
+                                "section": TARGET_SECTION[k], "ratio_measured_to_target": v / TARGETS[k]}
     for k, t in result["targets"].items():  # a target with no figure says why
         if t["met"] is None:
             t["not_measured"] = ("--quick skips the 1-h offline run" if quick and k == "memory_offline_1h_gb" else
@@ -641,7 +705,7 @@ def add_parser(sub):
             if t["met"] is None:
                 print(f"{k:34s} not measured ({t['not_measured']}) target {t['target']:g}")
                 continue
-            print(f"{k:34s} measured {t['measured']:.4g} target {t['target']:g} {'met' if t['met'] else 'MISSED'}")
+            print(f"{k:34s} measured {t['measured']:.4g} target {t['target']:g} {t['verdict']}")
         for k, e in r["errors"].items():
             print(f"section {k} failed: {e}")
         print(f"wrote {args.out} and {Path(args.out).with_suffix('.png')} in {r['wall_s']:.0f} s")

@@ -98,3 +98,50 @@ def test_panda_human_benchmark_reports_its_own_floor(tmp_path, backend):
     assert v["stopped"]  # the robot ran into the arm and stopped within the quick 3 s
     assert v["us_per_step"] > v["pybullet_step_in_run_us"] > 0
     assert v["ratio_in_run"] == v["us_per_step"] / v["pybullet_step_in_run_us"] == r["worst_ratio_in_run"]
+
+
+def test_targets_are_judged_only_on_a_free_machine():
+    from analysis.bench import judge
+
+    free, loaded = {"loaded": False}, {"loaded": True, "why": "load average 3.1"}
+    assert judge(5.0, 3.0, True, free) == ("MISSED", False)
+    assert judge(5.0, 3.0, True, loaded) == ("not judged (loaded: load average 3.1)", False)
+    assert judge(2.0, 3.0, True, loaded) == ("met", True)  # met even so: load only slows a figure down
+    assert judge(2.0, 3.0, False, free) == ("MISSED", False)  # higher is better
+    assert judge(float("nan"), 3.0, True, free) == ("not measured", None)
+
+
+def test_a_competing_process_on_the_same_core_reads_as_loaded():
+    """The section's CPU share is measured, not assumed: a busy child pinned to the same core as this process
+    takes about half of it, and the reading says so; alone, the same loop reads as free."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from analysis.bench import _usage, load_reading
+
+    def spin(seconds):
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            pass
+
+    mask = os.sched_getaffinity(0)
+    core = min(mask)
+    try:
+        os.sched_setaffinity(0, {core})
+        wall0, cpu0 = _usage()
+        spin(0.6)
+        alone = load_reading(wall0, cpu0, 0.0, cpus=64)  # load average set aside: only the CPU share decides
+        hog = subprocess.Popen([sys.executable, "-c", f"import os, time\nos.sched_setaffinity(0, {{{core}}})\n"
+                                "end = time.time() + 5\nwhile time.time() < end: pass"])
+        time.sleep(0.3)
+        wall0, cpu0 = _usage()
+        spin(1.0)
+        shared = load_reading(wall0, cpu0, 0.0, cpus=64)
+        hog.kill()
+        hog.wait()
+    finally:
+        os.sched_setaffinity(0, mask)
+    assert not alone["loaded"] and alone["cpu_share"] > 0.9
+    assert shared["loaded"] and shared["cpu_share"] < 0.7 and "another job had the core" in shared["why"]
