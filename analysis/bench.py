@@ -675,9 +675,12 @@ def run_bench(out, quick=False):
                                 "section": TARGET_SECTION[k], "ratio_measured_to_target": v / TARGETS[k]}
     for k, t in result["targets"].items():  # a target with no figure says why
         if t["met"] is None:
+            skipped = [f"{name}: {v['skipped']}" for name, v in result.get(TARGET_SECTION[k], {}).items()
+                       if isinstance(v, dict) and "skipped" in v]
             t["not_measured"] = ("--quick skips the 1-h offline run" if quick and k == "memory_offline_1h_gb" else
-                                 "; ".join(f"section {s_} failed: {e}" for s_, e in errors.items()) or
-                                 "its section gave no figure")
+                                 f"section {TARGET_SECTION[k]} failed: {errors[TARGET_SECTION[k]]}"
+                                 if TARGET_SECTION[k] in errors else
+                                 "; ".join(skipped) or "its section gave no figure")
     result["wall_s"] = time.perf_counter() - t0
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".partial")
