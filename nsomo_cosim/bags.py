@@ -32,7 +32,6 @@ header with the stamp of the input message it belongs to, so they open in Foxglo
 
 from __future__ import annotations
 
-import csv
 import os
 import shutil
 from contextlib import contextmanager
@@ -40,9 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ._files import MAX_INPUT_BYTES, check_input_file
+from ._files import check_input_file
 from .errors import InputError
-from .logs import LogData
+from .logdata import LogData, labels_from_intervals
 
 __all__ = ["is_bag", "bag_format", "result_bag_format", "read_joint_states", "write_joint_states", "write_result_bag",
            "labels_from_intervals", "BAG_FORMATS", "LABEL_TOPIC"]
@@ -184,33 +183,6 @@ def _labels_from_topic(path, topic, stamps):
     ls, lv = np.array(ls, np.int64)[order], np.array(lv, bool)[order]
     i = np.searchsorted(ls, stamps, side="right") - 1
     return np.where(i >= 0, lv[np.maximum(i, 0)], False)
-
-
-def labels_from_intervals(path, t):
-    """Labels on the time axis ``t`` from a CSV of intervals ``start_s,end_s`` (inclusive; a header row of two names
-    allowed; no interval at all: a collision-free log)."""
-    label = np.zeros(t.size, bool)
-    check_input_file(path, "label intervals file", MAX_INPUT_BYTES)
-    try:
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
-    except (csv.Error, UnicodeDecodeError) as exc:
-        raise InputError(f"label intervals file {path} is not a UTF-8 CSV of start_s,end_s ({exc})") from None
-    for i, r in enumerate(rows):
-        try:
-            a, b = float(r[0]), float(r[1])
-        except (ValueError, IndexError):
-            if i == 0 and len(r) == 2:
-                continue  # a header row: two names
-            raise InputError(f"label intervals {path}, row {i + 1}: expected start_s,end_s, got {r}") from None
-        if not a <= b:
-            raise InputError(f"label intervals {path}, row {i + 1}: start {a} after end {b}")
-        inside = (t >= a) & (t <= b)
-        if not inside.any():  # an event no sample can show would vanish from the scores without a word
-            raise InputError(f"label intervals {path}, row {i + 1}: [{a}, {b}] s holds no sample of the log "
-                             f"(t from {t[0]} to {t[-1]} s; the intervals are on the log's own time axis)")
-        label |= inside
-    return label
 
 
 def _header(ts, ros1, stamp_ns):

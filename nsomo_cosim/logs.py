@@ -28,7 +28,7 @@ import gzip
 import itertools
 import warnings
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -37,25 +37,10 @@ from ._files import check_input_file, load_json
 from ._validation import as_float_array, check_finite, check_positive
 from .errors import InputError
 from .friction import friction_from_dict
+from .logdata import LogData, labels_from_intervals
 from .resources import open_text
 
 __all__ = ["LogData", "read_log", "read_any", "write_log", "check_plausible", "PLAUSIBLE", "RobotExtras"]
-
-
-@dataclass
-class LogData:
-    t: np.ndarray
-    q: np.ndarray
-    dq: np.ndarray
-    tau: np.ndarray
-    ddq: np.ndarray | None = None
-    label: np.ndarray | None = None
-    notes: list = field(default_factory=list)
-    stamps_ns: np.ndarray | None = None  # the recorder's own time stamps (int ns), for logs read from bags
-
-    @property
-    def n(self):
-        return self.q.shape[1]
 
 
 #: what a plausible log of a robot arm stays within (SI units); beyond it :func:`check_plausible` refuses
@@ -252,8 +237,6 @@ def read_any(path, joint_names, sort: bool = False, topic: str = "/joint_states"
         raise InputError(f"--label-topic is for bags; {path} is a CSV log (give it a label column)")
     log = read_log(path, n=len(joint_names), sort=sort)
     if labels_csv is not None:
-        from .bags import labels_from_intervals
-
         log.label = labels_from_intervals(labels_csv, log.t)
     return log
 

@@ -116,3 +116,77 @@ def test_every_function_and_class_is_referenced():
     dead = sorted(where[n] + " " + n for n in defined
                   if not (n.startswith("__") and n.endswith("__")) and words[n] - defined[n] - quoted[n] <= 0)
     assert not dead, "defined but never referenced: " + ", ".join(dead)
+
+
+def _imports(src: str, module: str, is_package: bool, known: set) -> set:
+    """The package modules ``module`` imports, at module level or inside a function (a lazy import is an
+    edge too)."""
+    out = set()
+    for node in ast.walk(ast.parse(src)):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = module.split(".")[: len(module.split(".")) - node.level + (1 if is_package else 0)]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            names = [mod] + [f"{mod}.{a.name}" for a in node.names]
+        else:
+            continue
+        for t in names:
+            while t and t not in known:
+                t = t.rpartition(".")[0]
+            if t and t != module:
+                out.add(t)
+    return out
+
+
+def import_cycles(graph: dict) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index, low, stack, on, found, counter = {}, {}, [], set(), [], [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return sorted(found)
+
+
+#: the one import circle left: observers.run_observer(backend="c") dispatches to fmu.native, whose variable table
+#: (fmu.spec) takes its defaults from observers.PAPER_TABLE1; breaking it moves the compiled dispatch out of the core
+KNOWN_CYCLES = [["nsomo_cosim.fmu.build", "nsomo_cosim.fmu.cache", "nsomo_cosim.fmu.native", "nsomo_cosim.fmu.spec",
+                 "nsomo_cosim.observers"]]
+
+
+def test_no_new_import_circle():
+    files = {_module_name(f): f for f in _sources()}
+    graph = {m: _imports(f.read_text(), m, f.name == "__init__.py", set(files)) for m, f in files.items()}
+    assert import_cycles(graph) == KNOWN_CYCLES
+
+
+def test_the_cycle_finder_finds_a_lazy_circle():
+    g = {"a": _imports("def f():\n    from .b import x\n", "p.a", False, {"p.a", "p.b"}),
+         "b": _imports("from .a import y\n", "p.b", False, {"p.a", "p.b"})}
+    assert import_cycles({k: {v.split(".")[-1] for v in vs} for k, vs in g.items()}) == [["a", "b"]]
