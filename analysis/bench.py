@@ -412,6 +412,11 @@ def bench_panda_human(quick, folder, backend="python"):
     traj = CircleTrajectory(1.5)
     model = URDFModel(panda_urdfs(folder)[1])
     out = {}
+    # warm-up outside the timed part: the first run of a fresh cache compiles the loop, the model terms and the
+    # observer's update (seconds), which is no cost of stepping
+    obj, det = human_setup(list(BODY)[0], model, traj)
+    build("panda-human", folder, objects=[obj], trajectory=traj, detector=det, backend=backend)[0].run(
+        0.05, record=REC + ["det.stop"], progress=False)
     for part in list(BODY)[:1] if quick else BODY:
         obj, det = human_setup(part, model, traj)
         m, _ = build("panda-human", folder, objects=[obj], trajectory=traj, detector=det, backend=backend)

@@ -174,16 +174,11 @@ def import_cycles(graph: dict) -> list[list[str]]:
     return sorted(found)
 
 
-#: the one import circle left: observers.run_observer(backend="c") dispatches to fmu.native, whose variable table
-#: (fmu.spec) takes its defaults from observers.PAPER_TABLE1; breaking it moves the compiled dispatch out of the core
-KNOWN_CYCLES = [["nsomo_cosim.fmu.build", "nsomo_cosim.fmu.cache", "nsomo_cosim.fmu.native", "nsomo_cosim.fmu.spec",
-                 "nsomo_cosim.observers"]]
-
-
-def test_no_new_import_circle():
+def test_no_import_circle():
+    """No module of the three packages reaches itself through imports, lazy ones (inside a function) included."""
     files = {_module_name(f): f for f in _sources()}
     graph = {m: _imports(f.read_text(), m, f.name == "__init__.py", set(files)) for m, f in files.items()}
-    assert import_cycles(graph) == KNOWN_CYCLES
+    assert import_cycles(graph) == []
 
 
 def test_the_cycle_finder_finds_a_lazy_circle():

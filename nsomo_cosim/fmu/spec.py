@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from xml.sax.saxutils import quoteattr
 
 from ..errors import InputError, InputKeyError
-from ..observers import PAPER_TABLE1
+from ..observer_params import PAPER_TABLE1
 
 __all__ = ["Var", "ModelSpec", "observer_spec", "plant2dof_spec", "modelica_spec", "modelica_map_header",
            "modelDescription", "c_header", "variables_markdown"]
