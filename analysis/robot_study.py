@@ -131,8 +131,11 @@ def _summary(scores: dict) -> dict:
                 "median_delay_ms": v["median_delay_ms"], "max_delay_ms": v["max_delay_ms"]} for k, v in scores.items()}
 
 
-def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: bool = True) -> dict:
-    """Run the protocol of the module docstring and write ``out``; returns the study's figures."""
+def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: bool = True, config=None,
+              pulse_nm=None) -> dict:
+    """Run the protocol of the module docstring and write ``out``; returns the study's figures. ``pulse_nm``
+    (per joint, N·m) fixes the pulses' reference amplitude, so that runs of different observers compare (default:
+    the largest threshold among the model's observers, which depends on them)."""
     t_start = time.perf_counter()
     folder = Path(data) if data is not None else data_path("doosan_m0609")
     mpath = find_manifest(folder, manifest if manifest is not None or data is not None
@@ -141,11 +144,18 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
 
     say = Stages(progress)
 
+    if pulse_nm is not None:
+        pulse_nm = np.asarray(pulse_nm, float)
+        if pulse_nm.ndim != 1 or not np.all(np.isfinite(pulse_nm)) or np.any(pulse_nm <= 0):
+            raise InputError(f"--pulse-nm takes one positive amplitude per joint (N·m), got {pulse_nm.tolist()}")
     with result_folder(out, overwrite=overwrite) as tmp:  # claimed before the work
         say(f"{robot or urdf.stem}: loading {len(logs)} logs")
         S = {lg.name: DM.load_session(urdf, lg.path, lg.extras) for lg in logs}
         fs = 1.0 / float(np.median(np.concatenate([np.diff(s.t) for s in S.values()])))
-        observers = DM.default_observers(fs)
+        n = next(iter(S.values())).log.n
+        if pulse_nm is not None and pulse_nm.size != n:
+            raise InputError(f"--pulse-nm has {pulse_nm.size} amplitudes for a robot of {n} joints")
+        observers = DM.load_observer_config(config) if config is not None else DM.default_observers(fs)
         days = sorted({lg.day for lg in logs})
         by_day = {d: [lg.name for lg in logs if lg.day == d] for d in days}
 
@@ -157,7 +167,7 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
             train = [lg.name for lg in logs if lg.day != d]
             say(f"leave out {d}: identify on {len(train)} log(s) of the other days")
             m = identify(train)
-            amp = DM.pulse_amplitude(m)
+            amp = DM.pulse_amplitude(m) if pulse_nm is None else pulse_nm
             plain = {}
             for name in by_day[d]:
                 plain[name] = _score(m, S[name], amp)
@@ -181,9 +191,11 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
             say(f"leave out the log {lg.name}")
             m = identify([x.name for x in logs if x.name != lg.name])
             lolo.append({"log": lg.name, "day": lg.day,
-                         "observers": _summary(_score(m, S[lg.name], DM.pulse_amplitude(m)))})
+                         "observers": _summary(_score(m, S[lg.name], DM.pulse_amplitude(m) if pulse_nm is None
+                                                      else pulse_nm))})
         wall = time.perf_counter() - t_start
         result = {"robot": robot, "manifest": str(mpath), "data": str(folder), "sample_rate_hz": fs,
+                  "pulse_reference_nm": None if pulse_nm is None else pulse_nm.tolist(),
                   "observers": {k: DM.params_to_dict(v) for k, v in observers.items()},
                   "leave_one_day_out": lodo, "calibration_same_day": same_day, "leave_one_log_out": lolo,
                   "wall_s": wall, "versions": versions()}
@@ -233,6 +245,13 @@ def _report(r: dict, days) -> Report:
     return R
 
 
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise InputError(f"--pulse-nm takes comma-separated numbers, got {text!r}") from None
+
+
 def register(sub):
     p = sub.add_parser("robot-study", help="any robot's free logs: leave-one-day-out, same-day calibration on "
                        "another trajectory, leave-one-log-out (false alarms, synthetic pulses)",
@@ -242,12 +261,18 @@ def register(sub):
     p.add_argument("--data", metavar="DIR", help="the robot's folder (URDF, extras, logs)")
     p.add_argument("--manifest", metavar="FILE.toml", help="the study manifest (default: DIR/study.toml or a "
                    "shipped one that matches DIR)")
+    p.add_argument("--config", metavar="OBS.toml", help="observers to study: tables [GM], [SOMO], [NSOMO] with their "
+                   "gains and discretization (default: identify's gains for the logs' rate)")
+    p.add_argument("--pulse-nm", metavar="A1,A2,...", help="the synthetic pulses' reference amplitude per joint "
+                   "(N·m; the pulses are 2 x it), so that studies of different observers compare (default: the "
+                   "largest identified threshold among the observers)")
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     add_out_options(p)
 
     def _cmd(args):
         r = run_study(args.out, data=args.data, manifest=args.manifest, overwrite=args.overwrite,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, config=args.config,
+                      pulse_nm=None if args.pulse_nm is None else _floats(args.pulse_nm))
         cal = r["calibration_same_day"]
         if cal:
             ok = sum(x["calibrated_never_worse"] for x in cal)

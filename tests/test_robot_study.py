@@ -80,3 +80,25 @@ def test_manifests_are_checked(folder, tmp_path, capsys):
     assert main(["robot-study", "--data", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 2
     assert "matches none of the shipped manifests" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_observers_and_pulses_can_be_fixed_for_comparisons(folder, tmp_path, capsys):
+    """--config picks the observers, --pulse-nm the pulses' amplitude: two studies of different observers then
+    score the same pulses (the same onsets and sizes), which the default (the model's own thresholds) does not."""
+    for name, text in (("gm.toml", "[GM]\nK = 25.0\n"), ("ns.toml", '[NSOMO]\ndiscretization = "implicit"\n')):
+        (tmp_path / name).write_text(text)
+    amp = "20,30,15,5,5,5"
+    for name in ("gm.toml", "ns.toml"):
+        assert main(["robot-study", "--data", str(folder), "--config", str(tmp_path / name), "--pulse-nm", amp,
+                     "--out", str(tmp_path / name[:-5]), "--no-progress"]) == 0
+    import json
+
+    a, b = (json.loads((tmp_path / k / "study.json").read_text()) for k in ("gm", "ns"))
+    assert list(a["observers"]) == ["GM"] and b["observers"]["NSOMO"]["discretization"] == "implicit"
+    assert a["pulse_reference_nm"] == b["pulse_reference_nm"] == [20.0, 30.0, 15.0, 5.0, 5.0, 5.0]
+    pulses = {x["log"]: x["observers"] for x in a["leave_one_log_out"]}
+    assert all(v["GM"]["pulses"].endswith("/12") for v in pulses.values())
+    capsys.readouterr()
+    assert main(["robot-study", "--data", str(folder), "--pulse-nm", "1,2", "--out", str(tmp_path / "x"),
+                 "--no-progress"]) == 2
+    assert "2 amplitudes for a robot of 6 joints" in capsys.readouterr().err
