@@ -148,6 +148,7 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
         pulse_nm = np.asarray(pulse_nm, float)
         if pulse_nm.ndim != 1 or not np.all(np.isfinite(pulse_nm)) or np.any(pulse_nm <= 0):
             raise InputError(f"--pulse-nm takes one positive amplitude per joint (N·m), got {pulse_nm.tolist()}")
+    chosen = DM.load_observer_config(config) if config is not None else None  # refused before any work
     with result_folder(out, overwrite=overwrite) as tmp:  # claimed before the work
         say(f"{robot or urdf.stem}: loading {len(logs)} logs")
         S = {lg.name: DM.load_session(urdf, lg.path, lg.extras) for lg in logs}
@@ -155,7 +156,7 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
         n = next(iter(S.values())).log.n
         if pulse_nm is not None and pulse_nm.size != n:
             raise InputError(f"--pulse-nm has {pulse_nm.size} amplitudes for a robot of {n} joints")
-        observers = DM.load_observer_config(config) if config is not None else DM.default_observers(fs)
+        observers = chosen if chosen is not None else DM.default_observers(fs)
         days = sorted({lg.day for lg in logs})
         by_day = {d: [lg.name for lg in logs if lg.day == d] for d in days}
 

@@ -45,6 +45,8 @@ __all__ = ["check_observers", "verify_model", "stability_bound", "one_line"]
 
 #: the step a reaching time is measured to (fraction of the step left)
 SETTLE = 0.05
+#: the largest torque step ``--step`` takes (N·m)
+MAX_STEP_NM = 1e6
 
 
 def stability_bound(name: str, params) -> np.ndarray | None:
@@ -207,6 +209,9 @@ def verify_model(out, model=None, config=None, rate_hz=None, step_nm=None, overw
     """Write ``out`` (``verdicts.json``, ``report.md``, ``report.html``) for a detector model folder or an
     observer config at ``rate_hz``; returns the verdicts and the wall time."""
     t0 = time.perf_counter()
+    if step_nm is not None and not (isinstance(step_nm, int | float) and math.isfinite(step_nm)
+                                    and 0 < step_nm <= MAX_STEP_NM):
+        raise InputError(f"--step must be a torque in (0, {MAX_STEP_NM:g}] N·m, got {step_nm!r}")
     if (model is None) == (config is None):
         raise InputError("give a detector model (--model DIR) or an observer config (--config OBS.toml --rate HZ)")
     if model is not None:
@@ -221,10 +226,12 @@ def verify_model(out, model=None, config=None, rate_hz=None, step_nm=None, overw
         if rate_hz is None:
             raise InputError("--config needs --rate HZ (the sample rate the observers will run at)")
         observers = DM.load_observer_config(config)
-        n, thresholds, fs = 1, None, rate_hz
+        thresholds, fs = None, rate_hz
         sizes = {np.size(getattr(p, f.name)) for p in observers.values() for f in fields(p)
                  if not isinstance(getattr(p, f.name), str)}
         n = max(sizes)
+        if not sizes <= {1, n}:
+            raise InputError(f"{config}: per-joint gains must have one entry or n; got lists of {sorted(sizes)}")
         source = f"observer config {config}"
     if not (isinstance(fs, int | float) and math.isfinite(fs) and 1.0 <= fs <= 1e6):
         raise InputError(f"the sample rate must be in [1, 1e6] Hz, got {fs!r}")

@@ -77,3 +77,19 @@ def test_verify_config_and_model_on_the_command_line(tmp_path, capsys):
                 assert (obs, j, claim) in got
     assert all({"claim", "params", "claimed", "computed", "holds", "counterexample", "corrected_bound", "method",
                 "tolerance"} <= set(x) for x in v["verdicts"])
+
+
+@pytest.mark.parametrize("text, extra, needle", [
+    ("[GM]\nK = [1.0, 2.0, 3.0]\n[NSOMO]\nk = [1.0, 2.0]\n", [], "one entry or n; got lists of [1, 2, 3]"),
+    ("[GM]\nK = 25.0\n", ["--step", "1e300"], "--step must be a torque in (0, 1e+06] N·m"),
+    ("[GM]\nK = 25.0\n", ["--step", "nan"], "--step must be a torque"),
+    ("[GM]\nK = 25.0\n", ["--rate", "0"], "the sample rate must be in [1, 1e6] Hz"),
+])
+def test_bad_verify_inputs_are_one_line(tmp_path, capsys, text, extra, needle):
+    cfg = tmp_path / "o.toml"
+    cfg.write_text(text)
+    rate = [] if "--rate" in extra else ["--rate", "100"]
+    assert main(["verify", "--config", str(cfg), *rate, *extra, "--out", str(tmp_path / "v")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
+    assert not (tmp_path / "v").exists()
