@@ -22,7 +22,7 @@ def _joint_names(args, n=None):
 
 
 def _convert(args):
-    from nsomo_cosim.bags import LABEL_TOPIC, _check_bag_name, is_bag, read_joint_states, write_joint_states
+    from nsomo_cosim.bags import LABEL_TOPIC, check_bag_name, is_bag, read_joint_states, write_joint_states
     from nsomo_cosim.logs import read_log, write_log
 
     src, dst = Path(args.src), Path(args.dst)
@@ -38,7 +38,7 @@ def _convert(args):
         if dst.suffix == ".csv":
             raise InputError(f"a CSV log converts to a bag; {dst} ends in .csv")
         fmt = args.format or {".bag": "ros1", ".mcap": "mcap"}.get(dst.suffix, "sqlite3")
-        _check_bag_name(dst, fmt)  # before reading: an output read back as another kind is refused
+        check_bag_name(dst, fmt)  # before reading: an output read back as another kind is refused
         log = read_log(src)
         write_joint_states(dst, log, _joint_names(args, log.n), topic=args.topic, fmt=fmt,
                            label_topic=(args.label_topic or LABEL_TOPIC) if log.label is not None else None)

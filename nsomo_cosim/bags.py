@@ -43,7 +43,7 @@ from ._files import check_input_file
 from .errors import InputError
 from .logdata import LogData, labels_from_intervals
 
-__all__ = ["is_bag", "bag_format", "result_bag_format", "read_joint_states", "write_joint_states", "write_result_bag",
+__all__ = ["is_bag", "bag_format", "check_bag_name", "result_bag_format", "read_joint_states", "write_joint_states", "write_result_bag",
            "labels_from_intervals", "BAG_FORMATS", "LABEL_TOPIC"]
 
 BAG_FORMATS = ("sqlite3", "mcap", "ros1")
@@ -200,7 +200,7 @@ def _joint_state(ts, ros1, stamp_ns, names, q, dq, tau):
                                                  position=arr(q), velocity=arr(dq), effort=arr(tau))
 
 
-def _check_bag_name(path, fmt):
+def check_bag_name(path, fmt):
     """Refuse an output whose name would be read back as another kind of bag than ``fmt``."""
     p = Path(path)
     if (p.suffix == ".bag") != (fmt == "ros1"):
@@ -266,7 +266,7 @@ def write_joint_states(path, log: LogData, joint_names, topic: str = "/joint_sta
                        t0_ns: int = 1_000_000_000, label_topic: str | None = None) -> Path:
     """Write a log as a bag of ``sensor_msgs/JointState`` (and its label as ``std_msgs/Bool``). A log read from
     a bag keeps its stamps; a CSV's ``t`` is stamped from ``t0_ns`` (1 s: a zero stamp means "unset" in ROS)."""
-    _check_bag_name(path, fmt)
+    check_bag_name(path, fmt)
     stamps = getattr(log, "stamps_ns", None)
     stamps = np.asarray(stamps, np.int64) if stamps is not None else t0_ns + np.round(log.t * 1e9).astype(np.int64)
     with _BagWriter(path, fmt) as bw:
@@ -292,7 +292,7 @@ def result_bag_format(in_path, out_path, fmt: str | None = None) -> str:
     if (fmt == "ros1") != ros1_in:
         raise InputError(f"--write-bag writes a bag of the input's family ({'ROS 1' if ros1_in else 'ROS 2'}); got "
                          f"{out.name} (format {fmt})")
-    _check_bag_name(out, fmt)
+    check_bag_name(out, fmt)
     if out.exists() or out.is_symlink():
         raise FileExistsError(f"{out} exists; choose another output")
     return fmt
