@@ -43,8 +43,8 @@ from ._files import check_input_file
 from .errors import InputError
 from .logdata import LogData, labels_from_intervals
 
-__all__ = ["is_bag", "bag_format", "check_bag_name", "result_bag_format", "read_joint_states", "write_joint_states", "write_result_bag",
-           "labels_from_intervals", "BAG_FORMATS", "LABEL_TOPIC"]
+__all__ = ["is_bag", "bag_format", "check_bag_name", "result_bag_format", "read_joint_states", "write_joint_states",
+           "write_result_bag", "labels_from_intervals", "BAG_FORMATS", "LABEL_TOPIC"]
 
 BAG_FORMATS = ("sqlite3", "mcap", "ros1")
 #: the ``std_msgs/Bool`` topic this package writes a log's labels to, and reads them from by default
