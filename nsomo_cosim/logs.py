@@ -242,6 +242,7 @@ def read_any(path, joint_names, sort: bool = False, topic: str = "/joint_states"
 
 
 def write_log(path, t, q, dq, tau, ddq=None, label=None) -> Path:
+    """Write a log in the CSV format of the module docstring (``ddq`` and ``label`` columns where given)."""
     path = Path(path)
     q = np.asarray(q)
     n = q.shape[1]

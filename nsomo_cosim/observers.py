@@ -461,6 +461,19 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step
     -------
     r : ndarray, shape (N, ..., n)
         Residuals ``r_k`` (N·m), at the samples only.
+
+    Examples
+    --------
+    GM (eq. 14, K = 50 1/s, explicit) on a momentum that a constant external torque of 2 N·m builds from t = 1 s,
+    with an exact model (``tau = beta = 0``): after the step the residual is ``2 (1 - (1 - h K)^k)``.
+
+    >>> import numpy as np
+    >>> h = 1e-3
+    >>> t = h * np.arange(2001)
+    >>> p = (2.0 * np.where(t >= 1.0, t - 1.0, 0.0))[:, None]
+    >>> r = run_observer(make_observer("GM", 1, K=50.0), t, np.zeros_like(p), p, np.zeros_like(p))
+    >>> round(float(r[1100, 0]), 4), round(2 * (1 - (1 - h * 50.0) ** 100), 4)
+    (1.9882, 1.9882)
     """
     t = np.asarray(t, dtype=float)
     n = observer.n

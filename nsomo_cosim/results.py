@@ -51,6 +51,7 @@ def _default(o):
 
 
 def write_json(path, obj) -> None:
+    """Write ``obj`` as indented JSON (numpy arrays and scalars, paths as their values; NaN kept as ``NaN``)."""
     with open(path, "w", encoding="utf-8") as f:
         json.dump(obj, f, indent=2, default=_default, allow_nan=True)
         f.write("\n")

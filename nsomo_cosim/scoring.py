@@ -72,6 +72,18 @@ def detection_scores(t, flags, label) -> dict:
     runs have an observed onset), ``false_alarm_samples``, ``label0_samples``,
     ``false_alarm_fraction``, ``false_alarm_events``, ``false_alarm_events_touching_label``,
     ``flagged_samples``, ``variant`` = ``"standard"``.
+
+    Examples
+    --------
+    One collision (samples 3-5), flagged from its second sample; one stray flag before it:
+
+    >>> import numpy as np
+    >>> t = np.arange(10) * 0.01
+    >>> label = np.array([0, 0, 0, 1, 1, 1, 0, 0, 0, 0], bool)
+    >>> flags = np.array([0, 1, 0, 0, 1, 1, 0, 0, 0, 0], bool)
+    >>> d = detection_scores(t, flags, label)
+    >>> d["detected"], round(d["median_delay_ms"], 9), d["false_alarm_samples"], round(d["false_alarm_fraction"], 4)
+    (1, 10.0, 1, 0.1429)
     """
     t, f, lab = _inputs(t, flags, label)
     ev = runs(lab)

@@ -24,6 +24,7 @@ __all__ = ["build_fmu", "build_observer_fmu", "build_plant2dof_fmu", "build_mode
 
 
 def platform_dir() -> str:
+    """The FMI 2.0 platform folder name of ``binaries/`` for this machine (``linux64``, ``darwin64``, ``win64``)."""
     system = platform.system()
     bits = "64" if platform.architecture()[0] == "64bit" else "32"
     if system == "Linux":

@@ -164,6 +164,8 @@ def observer_spec(n: int) -> ModelSpec:
 
 
 def plant2dof_spec() -> ModelSpec:
+    """The variable table of the 2-DOF plant FMU (eqs. 51-52, RK4 with substeps, optional built-in PD + gravity
+    controller and the Section 5 disturbance)."""
     R = "Real"
     n = 2
     v = []
