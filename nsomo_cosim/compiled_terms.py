@@ -18,43 +18,22 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import os
 import platform
 import subprocess
-import sys
 import tempfile
-from contextlib import contextmanager
 from functools import cache
 from pathlib import Path
 
 import numpy as np
 
 from ._files import install_atomically
+from ._stderr import captured_stderr
 from .errors import ToolError
 
 __all__ = ["compiled_terms", "compiled_terms_one", "compiled_gravity", "BLOCK"]
 
 #: samples per call of the compiled, mapped function (a longer log is cut into blocks)
 BLOCK = 4096
-
-
-@contextmanager
-def _quiet_stderr():
-    """Silence standard error for the block: the C++ side's (file descriptor 2) and CasADi's messages, which its
-    Python bindings write to ``sys.stderr``."""
-    import contextlib
-    import io
-
-    sys.stderr.flush()
-    saved = os.dup(2)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
-        with contextlib.redirect_stderr(io.StringIO()):
-            yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
 
 
 def _library(stem: str, key_parts: list, make):
@@ -156,7 +135,7 @@ def compiled_terms(urdf: str, joint_names: tuple, armature: tuple, gravity: floa
     def make(ca, kd, n):
         q, dq, p, beta = _terms_expressions(ca, kd, n, armature)
         f = ca.Function("nsomo_terms", [q, dq], [p, beta], {"cse": True})
-        with _quiet_stderr():  # casadi's own evaluator has no OpenMP and says so; the generated C has it
+        with captured_stderr():  # casadi's own evaluator has no OpenMP and says so; the generated C has it
             fm = f.map(BLOCK, "openmp")  # the samples of a block split over the cores (OpenMP in the generated C)
             ins = fm.mx_in()
             return ca.Function(name, ins, fm.call(ins))

@@ -16,13 +16,13 @@ Panda model (Pinocchio, from a URDF) lives in :mod:`plants.panda`.
 from __future__ import annotations
 
 import math
-from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import partial
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from ._stderr import captured_stderr
 from ._validation import check_backend, check_positive, check_signal
 from .errors import InputError
 
@@ -189,28 +189,6 @@ class TwoLinkArm:
         return self._g1 * np.sin(q[..., 0]) + self._g2 * np.sin(q[..., 0] + q[..., 1])
 
 
-@contextmanager
-def _captured_stderr():
-    """Capture what C code writes to file descriptor 2 (urdfdom's messages) for the duration; yields a function
-    that returns the captured lines."""
-    import os
-    import sys
-    import tempfile
-
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile(mode="w+b") as tmp:
-        lines: list[str] = []
-        os.dup2(tmp.fileno(), 2)
-        try:
-            yield lambda: lines
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            tmp.seek(0)
-            lines.extend(tmp.read().decode("utf-8", "replace").splitlines())
-
-
 def _urdf_number(where, element, attr, default=None) -> float:
     """The finite number in attribute ``attr`` of a URDF element (``default`` where it may be absent)."""
     text = element.get(attr) if element is not None else None
@@ -292,7 +270,7 @@ class URDFModel:
         if not path.is_file():
             raise FileNotFoundError(f"URDF not found: {path}")
         check_urdf(path)
-        with _captured_stderr() as said:  # urdfdom writes its findings to the C stderr, line by line
+        with captured_stderr() as said:  # urdfdom writes its findings to the C stderr, line by line
             try:
                 self.model = pin.buildModelFromUrdf(str(path))
             except (ValueError, RuntimeError) as exc:
