@@ -24,18 +24,43 @@ from nsomo_cosim.observers import OBSERVERS, make_observer
 from nsomo_cosim.resources import fmu_sources
 from nsomo_cosim.results import versions
 
-#: the section of :func:`run_bench` each target's figure comes from (its load reading judges it)
-TARGET_SECTION = {"nsomo_step_us_n7": "observer_step_us", "nsomo_per_instance_us_batch1000": "observer_step_us",
-                  "c_step_ns_n7": "c_step_ns", "c_nsomo_implicit_step_ns_n7": "c_step_ns",
-                  "c_nsomo_implicit_wide_step_ns_n7": "c_step_ns",
-                  "log_c_nsomo_ns_per_sample_n7": "log_c_ns_per_sample",
-                  "log_c_gm_ns_per_sample_n2": "log_c_ns_per_sample", "fmu_step_us_n7": "fmu_step_us",
-                  "rtf_paper2dof_python": "rtf", "rtf_paper2dof_compiled": "master_vs_engine", "rtf_panda": "rtf",
-                  "memory_offline_1h_gb": "memory_offline", "model_terms_us_per_sample": "model_terms",
-                  "model_terms_ratio_to_pinocchio_cpp": "model_terms", "panda_step_ratio_to_pybullet": "rtf",
-                  "panda_step_ratio_to_pybullet_in_run": "rtf", "panda_contact_ratio_to_pybullet_in_run": "rtf",
-                  "panda_contact_compiled_ratio_to_bullet_in_run": "rtf",
-                  "panda_human_compiled_ratio_to_bullet_in_run": "rtf", "offline_panda_log_wall_s": "offline_panda_log"}
+#: where each target's figure lies in the results: its section of :func:`run_bench` (whose load reading judges it),
+#: then the keys down to the number
+TARGET_FIGURES = {
+    "nsomo_step_us_n7": ("observer_step_us", "NSOMO_n7", "median"),
+    "nsomo_per_instance_us_batch1000": ("observer_step_us", "NSOMO_n7_batch1000_per_instance", "median"),
+    "c_step_ns_n7": ("c_step_ns", "NSOMO_n7", "median"),
+    "c_nsomo_implicit_step_ns_n7": ("c_step_ns", "NSOMO_implicit_typical_n7", "median"),
+    "c_nsomo_implicit_wide_step_ns_n7": ("c_step_ns", "NSOMO_implicit_wide_n7", "median"),
+    "log_c_nsomo_ns_per_sample_n7": ("log_c_ns_per_sample", "NSOMO_n7", "median"),
+    "log_c_gm_ns_per_sample_n2": ("log_c_ns_per_sample", "GM_n2", "median"),
+    "fmu_step_us_n7": ("fmu_step_us", "NSOMO_n7_exchange", "median"),
+    "rtf_paper2dof_python": ("rtf", "paper2dof_python", "median"),
+    "rtf_paper2dof_compiled": ("master_vs_engine", "compiled_engine_rtf"),
+    "rtf_panda": ("rtf", "panda_sine_3_observers", "median"),
+    "memory_offline_1h_gb": ("memory_offline", "peak_rss_gb"),
+    "model_terms_us_per_sample": ("model_terms", "compiled_us_per_sample", "median"),
+    "model_terms_ratio_to_pinocchio_cpp": ("model_terms", "ratio_compiled_to_pinocchio_cpp"),
+    # panda-sine on its fastest path, the compiled loop (the Python blocks' figures stay in "rtf":
+    # panda_over_pybullet_step, panda_over_pybullet_step_in_run)
+    "panda_step_ratio_to_pybullet": ("rtf", "panda_sine_compiled", "ratio_to_pybullet_step"),
+    "panda_step_ratio_to_pybullet_in_run": ("rtf", "panda_sine_compiled", "ratio_in_run", "median"),
+    "panda_contact_ratio_to_pybullet_in_run": ("rtf", "panda_contact_scenarios", "worst_ratio_in_run"),
+    "panda_contact_compiled_ratio_to_bullet_in_run": ("rtf", "panda_contact_scenarios_compiled", "worst_ratio_in_run"),
+    "panda_human_compiled_ratio_to_bullet_in_run": ("rtf", "panda_human_compiled", "worst_ratio_in_run"),
+    "offline_panda_log_wall_s": ("offline_panda_log", "wall_s", "median"),
+}
+
+
+def _figure(result: dict, path: tuple) -> float:
+    """The number at ``path`` in the results, nan where a key is missing (a failed or skipped section)."""
+    x = result
+    for key in path:
+        if not isinstance(x, dict) or key not in x:
+            return float("nan")
+        x = x[key]
+    return float(x)
+
 
 TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_step_ns_n7": 200.0,
            "c_nsomo_implicit_step_ns_n7": 2000.0, "c_nsomo_implicit_wide_step_ns_n7": 2000.0,
@@ -634,38 +659,9 @@ def run_bench(out, quick=False):
         if isinstance(log, dict) and isinstance(c, dict) and "median" in log and "median" in c:
             log["ratio_to_c_update_alone"] = log["median"] / c["median"]
 
-    def get(section, key):
-        return result[section].get(key, {}).get("median", float("nan"))
-
-    measured = {"nsomo_step_us_n7": get("observer_step_us", "NSOMO_n7"),
-                "nsomo_per_instance_us_batch1000": get("observer_step_us", "NSOMO_n7_batch1000_per_instance"),
-                "c_step_ns_n7": get("c_step_ns", "NSOMO_n7"),
-                "c_nsomo_implicit_step_ns_n7": get("c_step_ns", "NSOMO_implicit_typical_n7"),
-                "c_nsomo_implicit_wide_step_ns_n7": get("c_step_ns", "NSOMO_implicit_wide_n7"),
-                "log_c_nsomo_ns_per_sample_n7": get("log_c_ns_per_sample", "NSOMO_n7"),
-                "log_c_gm_ns_per_sample_n2": get("log_c_ns_per_sample", "GM_n2"),
-                "fmu_step_us_n7": get("fmu_step_us", "NSOMO_n7_exchange"),
-                "rtf_paper2dof_python": get("rtf", "paper2dof_python"),
-                "rtf_paper2dof_compiled": result["master_vs_engine"].get("compiled_engine_rtf", float("nan")),
-                "rtf_panda": get("rtf", "panda_sine_3_observers"),
-                "memory_offline_1h_gb": (result["memory_offline"].get("peak_rss_gb", float("nan"))
-                                         if not quick else float("nan")),
-                "model_terms_us_per_sample": get("model_terms", "compiled_us_per_sample"),
-                "model_terms_ratio_to_pinocchio_cpp": result["model_terms"].get("ratio_compiled_to_pinocchio_cpp",
-                                                                                float("nan")),
-                # panda-sine on its fastest path, the compiled loop (the Python blocks' figures stay in "rtf":
-                # panda_over_pybullet_step, panda_over_pybullet_step_in_run)
-                "panda_step_ratio_to_pybullet": result["rtf"].get("panda_sine_compiled", {}).get(
-                    "ratio_to_pybullet_step", float("nan")),
-                "panda_step_ratio_to_pybullet_in_run": result["rtf"].get("panda_sine_compiled", {}).get(
-                    "ratio_in_run", {}).get("median", float("nan")),
-                "panda_contact_ratio_to_pybullet_in_run": result["rtf"].get("panda_contact_scenarios", {}).get(
-                    "worst_ratio_in_run", float("nan")),
-                "panda_contact_compiled_ratio_to_bullet_in_run": result["rtf"].get(
-                    "panda_contact_scenarios_compiled", {}).get("worst_ratio_in_run", float("nan")),
-                "panda_human_compiled_ratio_to_bullet_in_run": result["rtf"].get(
-                    "panda_human_compiled", {}).get("worst_ratio_in_run", float("nan")),
-                "offline_panda_log_wall_s": get("offline_panda_log", "wall_s")}
+    measured = {k: _figure(result, path) for k, path in TARGET_FIGURES.items()}
+    if quick:  # the quick memory section is a short run, no figure of the 1-h target
+        measured["memory_offline_1h_gb"] = float("nan")
     lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
                        "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",
                        "log_c_nsomo_ns_per_sample_n7", "log_c_gm_ns_per_sample_n2", "memory_offline_1h_gb",
@@ -675,16 +671,16 @@ def run_bench(out, quick=False):
                        "panda_human_compiled_ratio_to_bullet_in_run", "offline_panda_log_wall_s"}
     result["targets"] = {}
     for k, v in measured.items():
-        verdict, met = judge(v, TARGETS[k], k in lower_is_better, loads.get(TARGET_SECTION[k]))
+        verdict, met = judge(v, TARGETS[k], k in lower_is_better, loads.get(TARGET_FIGURES[k][0]))
         result["targets"][k] = {"target": TARGETS[k], "measured": v, "met": met, "verdict": verdict,
-                                "section": TARGET_SECTION[k], "ratio_measured_to_target": v / TARGETS[k]}
+                                "section": TARGET_FIGURES[k][0], "ratio_measured_to_target": v / TARGETS[k]}
     for k, t in result["targets"].items():  # a target with no figure says why
         if t["met"] is None:
-            skipped = [f"{name}: {v['skipped']}" for name, v in result.get(TARGET_SECTION[k], {}).items()
+            skipped = [f"{name}: {v['skipped']}" for name, v in result.get(TARGET_FIGURES[k][0], {}).items()
                        if isinstance(v, dict) and "skipped" in v]
             t["not_measured"] = ("--quick skips the 1-h offline run" if quick and k == "memory_offline_1h_gb" else
-                                 f"section {TARGET_SECTION[k]} failed: {errors[TARGET_SECTION[k]]}"
-                                 if TARGET_SECTION[k] in errors else
+                                 f"section {TARGET_FIGURES[k][0]} failed: {errors[TARGET_FIGURES[k][0]]}"
+                                 if TARGET_FIGURES[k][0] in errors else
                                  "; ".join(skipped) or "its section gave no figure")
     result["wall_s"] = time.perf_counter() - t0
     out.parent.mkdir(parents=True, exist_ok=True)
