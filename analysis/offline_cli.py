@@ -305,7 +305,7 @@ def _cmd_calibrate(args):
                                                                    enumerate(cover["q"]))
               + "; speed " + ", ".join(f"j{j + 1} {100 * c:.0f} %" for j, c in enumerate(cover["dq"])))
     print(f"wrote {args.out}/")
-    _theory_line(m2, (m.provenance.get("rule") or {}).get("sample_rate_hz") or 1.0 / float(np.median(np.diff(s.t))))
+    _theory_line(m2, m.sample_rate_hz or 1.0 / float(np.median(np.diff(s.t))))
     # a calibration that moves a threshold far from the identified one: say so (identify warns in the same case)
     far = [(k, j, a, b) for k in m2.thresholds for j, (a, b) in
            enumerate(zip(m.thresholds[k].half_width(), m2.thresholds[k].half_width(), strict=True))

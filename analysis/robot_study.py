@@ -197,6 +197,7 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
         wall = time.perf_counter() - t_start
         result = {"robot": robot, "manifest": str(mpath), "data": str(folder), "sample_rate_hz": fs,
                   "pulse_reference_nm": None if pulse_nm is None else pulse_nm.tolist(),
+                  "config": None if config is None else str(config),
                   "observers": {k: DM.params_to_dict(v) for k, v in observers.items()},
                   "leave_one_day_out": lodo, "calibration_same_day": same_day, "leave_one_log_out": lolo,
                   "wall_s": wall, "versions": versions()}
@@ -214,10 +215,15 @@ def _cells(v: dict) -> list:
 
 def _report(r: dict, days) -> Report:
     R = Report(f"Robot study: {r['robot'] or 'robot'}")
-    R.p(f"Regenerate with `nsomo-cosim robot-study --data {r['data']} --out DIR` (manifest {Path(r['manifest']).name};"
-        f" {len(days)} day(s); sample rate {r['sample_rate_hz']:.0f} Hz; default gains for that rate; fixed rule, "
-        f"safety 1.5; pulses 2 x the largest observer threshold per joint; standard metrics). Wall "
-        f"{r['wall_s']:.0f} s.")
+    observers = ", ".join(f"{k} ({v['discretization']})" for k, v in r["observers"].items())
+    pulses = ("2 x the largest observer threshold per joint" if r["pulse_reference_nm"] is None else
+              f"2 x {r['pulse_reference_nm']} N·m")
+    extra = (f" --config {r['config']}" if r["config"] else "") + (
+        f" --pulse-nm {','.join(f'{x:g}' for x in r['pulse_reference_nm'])}" if r["pulse_reference_nm"] else "")
+    R.p(f"Regenerate with `nsomo-cosim robot-study --data {r['data']}{extra} --out DIR` (manifest "
+        f"{Path(r['manifest']).name};"
+        f" {len(days)} day(s); sample rate {r['sample_rate_hz']:.0f} Hz; observers {observers}; fixed rule, "
+        f"safety 1.5; pulses {pulses}; standard metrics). Wall {r['wall_s']:.0f} s.")
     obs = list(r["observers"])
     if r["leave_one_day_out"]:
         R.h("Leave one day out")

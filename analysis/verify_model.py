@@ -216,7 +216,7 @@ def verify_model(out, model=None, config=None, rate_hz=None, step_nm=None, overw
         raise InputError("give a detector model (--model DIR) or an observer config (--config OBS.toml --rate HZ)")
     if model is not None:
         m = DM.DetectorModel.load(model)
-        fs = (m.provenance.get("rule") or {}).get("sample_rate_hz") if rate_hz is None else rate_hz
+        fs = m.sample_rate_hz if rate_hz is None else rate_hz
         if fs is None:
             raise InputError(f"{model}/model.json records no sample rate; pass --rate HZ")
         observers, n = m.observers, m.drive.n

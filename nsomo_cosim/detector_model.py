@@ -303,6 +303,12 @@ class DetectorModel:
                 raise
             raise InputError(f"detector model {f}: {exc}") from None
 
+    @property
+    def sample_rate_hz(self) -> float | None:
+        """The sample rate (Hz) of the logs the model was identified on, as ``offline identify`` records it in the
+        provenance (None where it was not recorded)."""
+        return (self.provenance.get("rule") or {}).get("sample_rate_hz")
+
     def check_robot(self, urdf, own_copy: bool = False) -> None:
         """Refuse a URDF with other joints than the model's; with ``own_copy`` (the model folder's ``robot.urdf``),
         also one that is not the file the model was identified with (its sha256 is in ``model.json``)."""
