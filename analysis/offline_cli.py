@@ -307,13 +307,13 @@ def _cmd_calibrate(args):
     print(f"wrote {args.out}/")
     _theory_line(m2, m.sample_rate_hz or 1.0 / float(np.median(np.diff(s.t))))
     # a calibration that moves a threshold far from the identified one: say so (identify warns in the same case)
-    far = [(k, j, a, b) for k in m2.thresholds for j, (a, b) in
-           enumerate(zip(m.thresholds[k].half_width(), m2.thresholds[k].half_width(), strict=True))
-           if a > 0 and not 1 / CALIBRATION_WARN_FACTOR <= b / a <= CALIBRATION_WARN_FACTOR]
+    far = [(k, j, f) for k in m2.thresholds for j, f in enumerate(rep[k]["threshold_scale"])
+           if not 1 / CALIBRATION_WARN_FACTOR <= f <= CALIBRATION_WARN_FACTOR]
     if far:
-        k, j, a, b = max(far, key=lambda x: abs(np.log(x[3] / x[2])))
+        k, j, f = max(far, key=lambda x: abs(np.log(x[2])))
+        a, b = m.thresholds[k].half_width()[j], m2.thresholds[k].half_width()[j]
         print(f"nsomo-cosim: warning: calibration moved {k}'s joint-{j + 1} threshold {a:.3g} -> {b:.3g} N·m "
-              f"({b / a:.2f}x; {len(far)} threshold(s) moved beyond {CALIBRATION_WARN_FACTOR:g}x): the calibration "
+              f"({f:.2f}x; {len(far)} threshold(s) moved beyond {CALIBRATION_WARN_FACTOR:g}x): the calibration "
               f"run differs from the identification logs more than the drive model follows. Check its --extras "
               "(armature, payload, torque sign and scale)", file=sys.stderr)
     return 0
