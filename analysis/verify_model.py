@@ -60,24 +60,35 @@ def stability_bound(name: str, params) -> np.ndarray | None:
     return np.atleast_1d(k * (1 + k2) / mu)
 
 
+def _joint(params, j, n):
+    """Joint ``j``'s parameters (of ``n``) as a one-joint parameter set."""
+    return replace(params, **{f.name: float(np.broadcast_to(np.asarray(getattr(params, f.name), float), (n,))[j])
+                              for f in fields(params) if not isinstance(getattr(params, f.name), str)})
+
+
 def _run(name, params, n, h, p):
-    """The observer's residual on the momentum series ``p`` (N, n) at step ``h``, exact model."""
-    obs = observer_from_params(params, n)
+    """The observer's residual on the momentum series ``p`` (N, n) at step ``h``, exact model, each joint run on
+    its own (the updates are per joint, and one joint that diverges stops a run of all of them)."""
     t = h * np.arange(p.shape[0])
-    z = np.zeros_like(p)
-    try:
-        with np.errstate(over="ignore", invalid="ignore"):
-            return np.asarray(run_observer(obs, t, z, p, z), float).reshape(p.shape)
-    except InputError as exc:  # the update diverged: run_observer refuses non-finite states
-        if "diverged" not in str(exc):
-            raise
-        return np.full(p.shape, np.inf)
+    out = np.empty(p.shape)
+    for j in range(n):
+        pj = p[:, j:j + 1]
+        z = np.zeros_like(pj)
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                out[:, j] = np.asarray(run_observer(observer_from_params(_joint(params, j, n), 1), t, z, pj, z),
+                                       float).ravel()
+        except InputError as exc:  # the update diverged: run_observer refuses non-finite states
+            if "diverged" not in str(exc):
+                raise
+            out[:, j] = np.inf
+    return out
 
 
-def _nrl(params, j) -> th.NRLParams:
-    g = {k: float(np.broadcast_to(np.asarray(getattr(params, k), float), (j + 1,))[j])
-         for k in ("k", "mu", "alpha", "beta", "k2")}
-    return th.NRLParams(**g)
+def _nrl(params, j, n) -> th.NRLParams:
+    """Joint ``j``'s NRL gains (of ``n``) as the theorems' scalar parameters."""
+    q = _joint(params, j, n)
+    return th.NRLParams(**{k: float(getattr(q, k)) for k in ("k", "mu", "alpha", "beta", "k2")})
 
 
 def _verdict(claim, obs, j, params, claimed, computed, holds, method, tolerance, **extra):
@@ -155,7 +166,7 @@ def check_observers(observers: dict, h: float, n: int, thresholds: dict | None =
                 method = "simulated step response of the package's update (settled over the step's second half)"
             extra = {}
             if name == "NSOMO":
-                nrl = _nrl(par, j)
+                nrl = _nrl(par, j, n)
                 extra["corrected_reaching_bound_s"] = th.corrected_reaching_bound(nrl)
                 extra["paper_reaching_bound_s"] = th.claimed_reaching_bound(nrl)
             out.append(_verdict("step_reaching", name, j, pj, claimed, n_reach, holds, method,
@@ -163,7 +174,7 @@ def check_observers(observers: dict, h: float, n: int, thresholds: dict | None =
                                 "within 5 % from half-way through the step on",
                                 samples=n_reach, seconds=n_reach * h, **extra))
             if name == "NSOMO":
-                nrl = _nrl(par, j)
+                nrl = _nrl(par, j, n)
                 delta = float(step[j])
                 exact = th.ultimate_bound_exact(delta, nrl)
                 corrected = th.corrected_ultimate_bound(delta, nrl)
@@ -182,7 +193,7 @@ def check_observers(observers: dict, h: float, n: int, thresholds: dict | None =
             band = float(np.abs(rr[len(rr) // 2:]).max()) if np.isfinite(rr).all() else float("inf")
             analytic = None
             if name == "NSOMO" and par.discretization == "euler":
-                analytic = th.discrete_nsomo(h, _nrl(par, j), tau_ext=0.0, x0=np.array([1.0]), n_iter=4000)[
+                analytic = th.discrete_nsomo(h, _nrl(par, j, n), tau_ext=0.0, x0=np.array([1.0]), n_iter=4000)[
                     "analytic_period2_r"]
             out.append(_verdict("chatter_band", name, j, pj, analytic, band,
                                 analytic is None or band <= analytic * (1 + 1e-6) + 1e-9,

@@ -93,3 +93,13 @@ def test_bad_verify_inputs_are_one_line(tmp_path, capsys, text, extra, needle):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0], err
     assert not (tmp_path / "v").exists()
+
+
+def test_per_joint_gains_are_judged_joint_by_joint():
+    """NSOMO with a different k on each joint: each joint's verdicts use its own gain (the stability bound and
+    the Theorem-3 root of joint 2 are those of k = 63, joint 1's of k = 15)."""
+    v = check_observers({"NSOMO": DM.NSOMOParams(k=[15.0, 63.0])}, H, 2, {"NSOMO": [5.0, 5.0]})
+    st = {x["joint"]: x for x in _by_claim(v, "stability")}
+    assert st[1]["holds"] and not st[2]["holds"] and st[2]["computed"] == pytest.approx(H * 63.0 * 2 / 0.6)
+    (d,) = _by_claim(v, "disturbance_bound")  # joint 2 is unstable: only joint 1 is judged further
+    assert d["joint"] == 1 and abs(th.PAPER.phi(d["computed"]) - 10.0) < 1e-9
