@@ -122,10 +122,6 @@ def find_manifest(folder, manifest=None) -> Path:
                      "per log: analysis/studies/ur10e.toml shows the form) and pass --manifest")
 
 
-def _score(model, session, amplitude) -> dict:
-    return DM.score_free_log(model, session, amplitude)
-
-
 def _summary(scores: dict) -> dict:
     return {k: {"false_alarm_fraction": v["false_alarm_fraction"], "pulses": f"{v['pulses_detected']}/{v['pulses']}",
                 "median_delay_ms": v["median_delay_ms"], "max_delay_ms": v["max_delay_ms"]} for k, v in scores.items()}
@@ -171,7 +167,7 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
             amp = DM.pulse_amplitude(m) if pulse_nm is None else pulse_nm
             plain = {}
             for name in by_day[d]:
-                plain[name] = _score(m, S[name], amp)
+                plain[name] = DM.score_free_log(m, S[name], amp)
                 lodo.append({"left_out_day": d, "log": name, "observers": _summary(plain[name]),
                              "thresholds_nm": {k: T.half_width().tolist() for k, T in m.thresholds.items()}})
             for cal, test in itertools.permutations(by_day[d], 2):
@@ -179,7 +175,7 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
                 row = {"day": d, "calibrated_on": cal, "log": test, "uncalibrated": _summary(plain[test])}
                 for label, kw in (("calibrated", {}), ("narrowing_floor_0.5", OLD_CALIBRATION)):
                     m2, rep = DM.calibrate(m, S[cal], **kw)
-                    row[label] = _summary(_score(m2, S[test], amp))
+                    row[label] = _summary(DM.score_free_log(m2, S[test], amp))
                     if label == "calibrated":
                         row["coverage"] = rep["coverage"]
                 for label in ("calibrated", "narrowing_floor_0.5"):
@@ -192,7 +188,7 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
             say(f"leave out the log {lg.name}")
             m = identify([x.name for x in logs if x.name != lg.name])
             lolo.append({"log": lg.name, "day": lg.day,
-                         "observers": _summary(_score(m, S[lg.name], DM.pulse_amplitude(m) if pulse_nm is None
+                         "observers": _summary(DM.score_free_log(m, S[lg.name], DM.pulse_amplitude(m) if pulse_nm is None
                                                       else pulse_nm))})
         wall = time.perf_counter() - t_start
         result = {"robot": robot, "manifest": str(mpath), "data": str(folder), "sample_rate_hz": fs,
