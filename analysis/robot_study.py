@@ -156,6 +156,9 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
         days = sorted({lg.day for lg in logs})
         by_day = {d: [lg.name for lg in logs if lg.day == d] for d in days}
 
+        def amplitude(m):  # the pulses' reference: fixed by --pulse-nm, else the model's largest threshold
+            return DM.pulse_amplitude(m) if pulse_nm is None else pulse_nm
+
         def identify(names):
             return DM.identify(urdf, [S[n] for n in names], observers, "fixed", 1.5, robot)
 
@@ -164,7 +167,7 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
             train = [lg.name for lg in logs if lg.day != d]
             say(f"leave out {d}: identify on {len(train)} log(s) of the other days")
             m = identify(train)
-            amp = DM.pulse_amplitude(m) if pulse_nm is None else pulse_nm
+            amp = amplitude(m)
             plain = {}
             for name in by_day[d]:
                 plain[name] = DM.score_free_log(m, S[name], amp)
@@ -188,8 +191,7 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
             say(f"leave out the log {lg.name}")
             m = identify([x.name for x in logs if x.name != lg.name])
             lolo.append({"log": lg.name, "day": lg.day,
-                         "observers": _summary(DM.score_free_log(m, S[lg.name], DM.pulse_amplitude(m) if pulse_nm is None
-                                                      else pulse_nm))})
+                         "observers": _summary(DM.score_free_log(m, S[lg.name], amplitude(m)))})
         wall = time.perf_counter() - t_start
         result = {"robot": robot, "manifest": str(mpath), "data": str(folder), "sample_rate_hz": fs,
                   "pulse_reference_nm": None if pulse_nm is None else pulse_nm.tolist(),
