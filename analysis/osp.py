@@ -109,12 +109,13 @@ def run_libcosim(folder, t_final: float) -> dict:
 
 def collect_observers(ex, observer_fmu, t_final: float) -> dict:
     """Step a libcosim execution of this system and read the observers' ``tau_ext`` after every step."""
-    from fmpy import read_model_description
     from libcosimpy.CosimObserver import CosimObserver
+
+    from nsomo_cosim.fmu.block import read_fmu
 
     obs = CosimObserver.create_last_value()
     ex.add_observer(obs)
-    md = read_model_description(str(observer_fmu))
+    md = read_fmu(observer_fmu)
     vr = {v.name: v.valueReference for v in md.modelVariables}
     idx = {o.lower(): ex.slave_index_from_instance_name(o.lower()) for o in OBSERVERS}
     steps = int(round(t_final / H))

@@ -33,6 +33,7 @@ import numpy as np
 
 from nsomo_cosim._files import check_output_file, install_atomically
 from nsomo_cosim.errors import InputError, ToolError
+from nsomo_cosim.fmu.block import read_fmu
 from nsomo_cosim.fmu.cache import cached_fmu
 from nsomo_cosim.fmu.engine import scalar_parameters, xml_value
 from nsomo_cosim.fmu.ssp_run import extracted
@@ -57,10 +58,8 @@ def SSV(name: str) -> str:
 
 def _parameters(system: dict, folder: Path):
     """Per component ``(name, model description, [(variable, value, FMI type), ...])``."""
-    from fmpy import read_model_description
-
     for comp, (src, params) in system["simulators"].items():
-        md = read_model_description(str(folder / src))
+        md = read_fmu(folder / src)
         yield comp, md, scalar_parameters(params, md)
 
 

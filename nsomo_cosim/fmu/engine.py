@@ -46,9 +46,9 @@ def scalar_parameters(params: dict, md) -> list[tuple[str, float, str]]:
     path): a vector parameter given by its base name is expanded to ``name[1]``, ``name[2]`` ... (one value or one
     per element; an unknown name is refused)."""
     if not hasattr(md, "modelVariables"):
-        from fmpy import read_model_description
+        from .block import read_fmu
 
-        md = read_model_description(str(md))
+        md = read_fmu(md)
     types = {v.name: v.type for v in md.modelVariables}
     out = []
     for k, val in params.items():
