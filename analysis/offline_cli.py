@@ -198,18 +198,22 @@ def _add_detect(osub):
 
 
 def _add_calibrate(osub):
-    p = osub.add_parser("calibrate", help="re-estimate friction level, offsets and threshold scale on a free run of "
-                        "today's session: MODEL_DIR2", description="Calibrate a detector model on a short "
-                        "collision-free run of the deployment session; the torque scale and friction shape are kept.")
+    p = osub.add_parser("calibrate", help="refit the drive model and thresholds on a free run of today's session: "
+                        "MODEL_DIR2", description="Calibrate a detector model on a collision-free run of the "
+                        "deployment session, on the joints the run covers (refit: the drive model and thresholds "
+                        "identified anew on the run where that narrows a threshold or today's run needs it wider; "
+                        "friction: friction level, offset and threshold scale only, thresholds never narrowed).")
     p.add_argument("--model", required=True, metavar="MODEL_DIR")
     _common(p, "a collision-free run of the deployment session")
+    p.add_argument("--method", choices=("refit", "friction"), default="refit",
+                   help="refit (default) or friction (the method before; docs/detection.md compares them)")
     p.add_argument("--min-fraction", type=float, default=None,
-                   help="thresholds never drop below this fraction of the identified ones (default 1: a calibration "
-                   "widens a threshold its run needs wider, never narrows one; see docs/detection.md)")
+                   help="thresholds never drop below this fraction of the identified ones (default: 0 for refit, 1 "
+                   "for friction, which then never narrows a threshold)")
     p.add_argument("--safety", type=float, default=None,
-                   help="margin over the calibration run's own residuals (default: "
-                   "nsomo_cosim.detector_model.CALIBRATION_SAFETY, 1.3, the smallest with under 0.5 %% false alarms "
-                   "in the M0609 same-day cross-validation of nsomo-cosim m0609-study)")
+                   help="margin over the calibration run's own residuals (default: 1.5 for refit, "
+                   "nsomo_cosim.detector_model.REFIT_SAFETY, chosen on the UR10e's same-day trajectory pairs; "
+                   "CALIBRATION_SAFETY, 1.3, for friction)")
     p.add_argument("--accept-short", action="store_true",
                    help="calibrate on a run shorter than nsomo_cosim.detector_model.MIN_CALIBRATION_S (20 s)")
     p.set_defaults(func=_cmd_calibrate)
@@ -282,7 +286,7 @@ def _model_and_session(args, what):
 
 
 def _cmd_calibrate(args):
-    from nsomo_cosim.detector_model import CALIBRATION_FLOOR, CALIBRATION_SAFETY, MIN_CALIBRATION_S, calibrate
+    from nsomo_cosim.detector_model import CALIBRATION_SAFETY, MIN_CALIBRATION_S, calibrate
 
     m, urdf, s = _model_and_session(args, "a collision-free run of the deployment session")
     span = float(s.t[-1] - s.t[0])
@@ -291,11 +295,18 @@ def _cmd_calibrate(args):
                          f"{MIN_CALIBRATION_S:g} s of free motion covering the working range (shorter runs shrink "
                          "the thresholds too far: docs/detection.md), or pass --accept-short")
     with result_folder(args.out, overwrite=args.overwrite) as tmp:
-        m2, rep = calibrate(m, s, min_fraction=CALIBRATION_FLOOR if args.min_fraction is None else args.min_fraction,
-                            safety=CALIBRATION_SAFETY if args.safety is None else args.safety)
+        safety = args.safety
+        if safety is None and args.method == "friction":
+            safety = CALIBRATION_SAFETY
+        m2, rep = calibrate(m, s, min_fraction=args.min_fraction, safety=safety, method=args.method)
         m2.save(tmp, urdf)
-    print(f"calibrated on {s.name} ({s.t[-1] - s.t[0]:.1f} s): friction level {np.round(m2.drive.level, 2).tolist()}, "
-          f"offset {np.round(m2.drive.offset, 2).tolist()} N·m")
+    joints = [f"j{j + 1}" for j, c in enumerate(rep["calibrated_joints"]) if c]
+    if args.method == "friction":
+        print(f"calibrated on {s.name} ({s.t[-1] - s.t[0]:.1f} s), joints {', '.join(joints) or 'none'}: friction "
+              f"level {np.round(m2.drive.level, 2).tolist()}, offset {np.round(m2.drive.offset, 2).tolist()} N·m")
+    else:
+        print(f"calibrated on {s.name} ({s.t[-1] - s.t[0]:.1f} s): drive model refitted on joints "
+              f"{', '.join(joints) or 'none'} (torque scale {np.round(m2.drive.scale, 2).tolist()})")
     for k, T in m2.thresholds.items():
         print(f"{k:6s} thresholds {np.round(T.half_width(), 2).tolist()} N·m (safety {T.safety:g}, scale "
               f"{np.round(rep[k]['threshold_scale'], 2).tolist()})")

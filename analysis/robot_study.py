@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -46,9 +46,20 @@ __all__ = ["StudyLog", "load_manifest", "find_manifest", "run_study", "register"
 
 #: the manifests this package ships (file names only: the data of a robot without a stated licence stays out)
 MANIFESTS = Path(__file__).parent / "studies"
-#: the calibration the package used before (thresholds down to half the identified ones, every joint
-#: calibrated whatever the run covers), reported beside the current one
-OLD_CALIBRATION = {"min_fraction": 0.5, "min_coverage": 0.0}
+#: the calibrations compared on another trajectory of the same day: the package's default (``refit``), the
+#: friction-only method with thresholds never narrowed (the default before), and the one before that (thresholds
+#: down to half the identified ones, every joint calibrated whatever the run covers)
+CALIBRATIONS = {"calibrated": {}, "friction_floor_1": {"method": "friction"},
+                "narrowing_floor_0.5": {"method": "friction", "min_fraction": 0.5, "min_coverage": 0.0}}
+#: the calibrations also judged when the calibration run is from another day than the scored log (a misuse: the
+#: calibration is for the deployment day)
+OTHER_DAY = ("calibrated", "friction_floor_1")
+#: the second pulse family: as large as the largest uncalibrated threshold, rising over 150 ms (real collisions
+#: rise slowly; the first family, 2 x over 30 ms, is found by every detector in a few samples)
+SLOW_PULSE = {"pulse_factor": 1.0, "rise_s": 0.15}
+#: false-alarm budget of the standard metrics (DESIGN.md): under it a calibration's extra false alarms are allowed
+#: if it detects no fewer slow pulses, no later
+FA_BUDGET = 0.005
 
 
 @dataclass(frozen=True)
@@ -56,10 +67,25 @@ class StudyLog:
     path: Path
     day: str
     extras: Path | None
+    #: a time slice of the file (s from its first sample), for a robot with one long run (the Panda log)
+    start_s: float | None = None
+    end_s: float | None = None
 
     @property
     def name(self) -> str:
-        return self.path.name
+        if self.start_s is None and self.end_s is None:
+            return self.path.name
+        return f"{self.path.name}[{self.start_s or 0:g}-{'' if self.end_s is None else f'{self.end_s:g}'}s]"
+
+    def load(self, urdf):
+        s = DM.load_session(urdf, self.path, self.extras)
+        if self.start_s is None and self.end_s is None:
+            return s
+        x = s.t - s.t[0]
+        keep = (x >= (self.start_s or 0.0)) & (x < (np.inf if self.end_s is None else self.end_s))
+        if keep.sum() < 200:
+            raise InputError(f"the slice {self.name} holds {int(keep.sum())} samples; a study log needs 200 or more")
+        return replace(s.select(keep), name=self.name)
 
 
 def _existing(folder: Path, name: str) -> Path | None:
@@ -72,7 +98,8 @@ def _existing(folder: Path, name: str) -> Path | None:
 
 def load_manifest(path, folder) -> tuple[str, Path, list[StudyLog]]:
     """``(robot, urdf, logs)`` of a study manifest (TOML: ``robot``, ``urdf``, ``[[log]]`` tables with ``file``,
-    ``day`` and optional ``extras``, all names relative to ``folder``); a missing file is named."""
+    ``day``, optional ``extras`` and optional ``start_s`` / ``end_s`` (a time slice of the file, s from its first
+    sample), all names relative to ``folder``); a missing file is named."""
     d = load_toml(path, "study manifest")
     folder = Path(folder)
     unknown = set(d) - {"robot", "urdf", "log"}
@@ -86,9 +113,14 @@ def load_manifest(path, folder) -> tuple[str, Path, list[StudyLog]]:
     logs = []
     for i, e in enumerate(d["log"]):
         if not isinstance(e, dict) or not isinstance(e.get("file"), str) or not isinstance(e.get("day"), str) or \
-                set(e) - {"file", "day", "extras"}:
+                set(e) - {"file", "day", "extras", "start_s", "end_s"}:
             raise InputError(f"study manifest {path}, [[log]] {i + 1}: give file = \"...\", day = \"...\" and "
-                             f"optionally extras = \"...\", got {e!r:.80}")
+                             f"optionally extras = \"...\", start_s, end_s, got {e!r:.80}")
+        cut = [e.get(k) for k in ("start_s", "end_s")]
+        if any(c is not None and (isinstance(c, bool) or not isinstance(c, int | float) or not np.isfinite(c)
+                                  or c < 0) for c in cut) or (None not in cut and cut[1] <= cut[0]):
+            raise InputError(f"study manifest {path}, [[log]] {i + 1}: start_s and end_s must be numbers >= 0 with "
+                             f"start_s < end_s, got {cut}")
         f = _existing(folder, e["file"])
         if f is None:
             raise InputError(f"study manifest {path}: the log {e['file']} is not in {folder}")
@@ -97,7 +129,9 @@ def load_manifest(path, folder) -> tuple[str, Path, list[StudyLog]]:
             ex = _existing(folder, e["extras"])
             if ex is None:
                 raise InputError(f"study manifest {path}: the extras file {e['extras']} is not in {folder}")
-        logs.append(StudyLog(f, e["day"], ex))
+        logs.append(StudyLog(f, e["day"], ex, *(None if c is None else float(c) for c in cut)))
+    if len({lg.name for lg in logs}) < len(logs):
+        raise InputError(f"study manifest {path}: a log (or slice) is listed twice")
     if len(logs) < 2:
         raise InputError(f"study manifest {path}: a study needs at least two logs")
     return str(d.get("robot", "")), urdf, logs
@@ -122,20 +156,79 @@ def find_manifest(folder, manifest=None) -> Path:
                      "per log: analysis/studies/ur10e.toml shows the form) and pass --manifest")
 
 
-def _summary(scores: dict) -> dict:
-    return {k: {"false_alarm_fraction": v["false_alarm_fraction"], "pulses": f"{v['pulses_detected']}/{v['pulses']}",
-                "median_delay_ms": v["median_delay_ms"], "max_delay_ms": v["max_delay_ms"]} for k, v in scores.items()}
+def _summary(scores: dict, slow: dict | None = None) -> dict:
+    out = {k: {"false_alarm_fraction": v["false_alarm_fraction"], "pulses": f"{v['pulses_detected']}/{v['pulses']}",
+               "median_delay_ms": v["median_delay_ms"], "max_delay_ms": v["max_delay_ms"],
+               "threshold_mean_nm": float(np.mean(v["thresholds_nm"]))} for k, v in scores.items()}
+    for k, v in (slow or {}).items():
+        out[k].update({"slow_pulses": f"{v['pulses_detected']}/{v['pulses']}", "slow_detected": v["pulses_detected"],
+                       "slow_median_delay_ms": v["median_delay_ms"]})
+    return out
+
+
+def _score(m, s, amp) -> dict:
+    """Both pulse families on one log."""
+    return _summary(DM.score_free_log(m, s, amp), DM.score_free_log(m, s, amp, **SLOW_PULSE))
+
+
+def not_worse(cal: dict, unc: dict) -> bool:
+    """A calibration is not worse than the uncalibrated detector on a log when, for every observer, its
+    false-alarm samples are no more than uncalibrated or under :data:`FA_BUDGET`, and it detects no fewer slow
+    pulses, with a median delay no longer (1 ms of slack for the sample grid's rounding)."""
+    def ok(c, u):
+        fa = c["false_alarm_fraction"] <= max(u["false_alarm_fraction"], FA_BUDGET)
+        found = c["slow_detected"] >= u["slow_detected"]
+        cd, ud = c["slow_median_delay_ms"], u["slow_median_delay_ms"]
+        late = np.isfinite(ud) and (not np.isfinite(cd) or cd > ud + 1.0)
+        return fa and found and not late
+    return all(ok(cal[k], unc[k]) for k in unc)
+
+
+#: the robots whose logs the package carries: ``--robot NAME`` without ``--data``
+PACKAGED = ("doosan_m0609", "panda_gaz2019")
+
+
+def _packaged_folder(robot: str, scratch: Path) -> tuple[Path, Path]:
+    """``(folder, manifest)`` of a packaged robot; the Panda's log and URDF are written to ``scratch`` from the
+    packaged files (its log is in the format of Gaz et al., its model a parameter table)."""
+    if robot not in PACKAGED:
+        raise InputError(f"--robot must be one of {list(PACKAGED)} (or pass --data DIR), got {robot!r}")
+    if robot == "doosan_m0609":
+        return data_path("doosan_m0609"), MANIFESTS / "m0609.toml"
+    from nsomo_cosim.logs import write_log
+    from plants.panda.gaz_log import gaz_dir, load_gaz_log
+    from plants.panda.urdf import load_parameters, write_urdf
+
+    log = load_gaz_log()
+    write_log(scratch / "panda_log.csv", log.t, log.q, log.dq, log.tau)
+    write_urdf(scratch / "panda_gaz2019.urdf", load_parameters(gaz_dir() / "parameters.json"), collision="none")
+    return scratch, MANIFESTS / "panda_gaz2019.toml"
 
 
 def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: bool = True, config=None,
-              pulse_nm=None) -> dict:
-    """Run the protocol of the module docstring and write ``out``; returns the study's figures. ``pulse_nm``
+              pulse_nm=None, robot: str | None = None) -> dict:
+    """Run the protocol of the module docstring and write ``out``; returns the study's figures. Without ``data``,
+    the packaged logs of ``robot`` (:data:`PACKAGED`, default the M0609). ``pulse_nm``
     (per joint, N·m) fixes the pulses' reference amplitude, so that runs of different observers compare (default:
     the largest threshold among the model's observers, which depends on them)."""
+    if data is not None and robot is not None:
+        raise InputError("give --data DIR (your robot's folder) or --robot NAME (a packaged one), not both")
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="nsomo-study-") as scratch:
+        if data is None:
+            folder, default = _packaged_folder(robot or "doosan_m0609", Path(scratch))
+            mpath = Path(manifest) if manifest is not None else default
+            source = f"--robot {robot or 'doosan_m0609'}"
+        else:
+            folder = Path(data)
+            mpath = find_manifest(folder, manifest)
+            source = f"--data {folder}"
+        return _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source)
+
+
+def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source) -> dict:
     t_start = time.perf_counter()
-    folder = Path(data) if data is not None else data_path("doosan_m0609")
-    mpath = find_manifest(folder, manifest if manifest is not None or data is not None
-                          else MANIFESTS / "m0609.toml")
     robot, urdf, logs = load_manifest(mpath, folder)
 
     say = Stages(progress)
@@ -147,7 +240,7 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
     chosen = DM.load_observer_config(config) if config is not None else None  # refused before any work
     with result_folder(out, overwrite=overwrite) as tmp:  # claimed before the work
         say(f"{robot or urdf.stem}: loading {len(logs)} logs")
-        S = {lg.name: DM.load_session(urdf, lg.path, lg.extras) for lg in logs}
+        S = {lg.name: lg.load(urdf) for lg in logs}
         fs = 1.0 / float(np.median(np.concatenate([np.diff(s.t) for s in S.values()])))
         n = next(iter(S.values())).log.n
         if pulse_nm is not None and pulse_nm.size != n:
@@ -162,7 +255,22 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
         def identify(names):
             return DM.identify(urdf, [S[n] for n in names], observers, "fixed", 1.5, robot)
 
-        lodo, same_day = [], []
+        def compare(m, amp, unc, cal, test, labels, **where):
+            """One calibration check: calibrate ``m`` on ``cal`` with each of ``labels``, score ``test``."""
+            row = {**where, "calibrated_on": cal, "log": test, "uncalibrated": unc}
+            for label in labels:
+                m2, rep = DM.calibrate(m, S[cal], **CALIBRATIONS[label])
+                row[label] = _score(m2, S[test], amp)
+                if label == "calibrated":
+                    row["coverage"] = rep["coverage"]
+                    row["calibrated_joints"] = rep["calibrated_joints"]
+            for label in labels:
+                row[f"{label}_no_more_false_alarms"] = all(
+                    row[label][k]["false_alarm_fraction"] <= unc[k]["false_alarm_fraction"] for k in observers)
+                row[f"{label}_not_worse"] = not_worse(row[label], unc)
+            return row
+
+        lodo, same_day, other_day = [], [], []
         for d in days if len(days) > 1 else []:
             train = [lg.name for lg in logs if lg.day != d]
             say(f"leave out {d}: identify on {len(train)} log(s) of the other days")
@@ -170,34 +278,40 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
             amp = amplitude(m)
             plain = {}
             for name in by_day[d]:
-                plain[name] = DM.score_free_log(m, S[name], amp)
-                lodo.append({"left_out_day": d, "log": name, "observers": _summary(plain[name]),
+                plain[name] = _score(m, S[name], amp)
+                lodo.append({"left_out_day": d, "log": name, "observers": plain[name],
                              "thresholds_nm": {k: T.half_width().tolist() for k, T in m.thresholds.items()}})
             for cal, test in itertools.permutations(by_day[d], 2):
                 say(f"  calibrate on {cal}, score {test}")
-                row = {"day": d, "calibrated_on": cal, "log": test, "uncalibrated": _summary(plain[test])}
-                for label, kw in (("calibrated", {}), ("narrowing_floor_0.5", OLD_CALIBRATION)):
-                    m2, rep = DM.calibrate(m, S[cal], **kw)
-                    row[label] = _summary(DM.score_free_log(m2, S[test], amp))
-                    if label == "calibrated":
-                        row["coverage"] = rep["coverage"]
-                for label in ("calibrated", "narrowing_floor_0.5"):
-                    row[f"{label}_never_worse"] = all(
-                        row[label][k]["false_alarm_fraction"] <= row["uncalibrated"][k]["false_alarm_fraction"]
-                        for k in observers)
-                same_day.append(row)
+                same_day.append(compare(m, amp, plain[test], cal, test, CALIBRATIONS, day=d))
+            say(f"  calibrate on each of the {len(train)} log(s) of the other days, score {d}")
+            for cal in train if len(train) > 1 else []:  # calibrating on the one identification log changes nothing
+                for test in by_day[d]:
+                    other_day.append(compare(m, amp, plain[test], cal, test, OTHER_DAY, day=d))
+        if len(days) == 1:  # one day: identify on the logs other than the pair
+            for cal, test in itertools.permutations([lg.name for lg in logs], 2):
+                rest = [lg.name for lg in logs if lg.name not in (cal, test)]
+                if not rest:
+                    continue
+                say(f"identify on {len(rest)} other log(s), calibrate on {cal}, score {test}")
+                m = identify(rest)
+                amp = amplitude(m)
+                same_day.append(compare(m, amp, _score(m, S[test], amp), cal, test, CALIBRATIONS, day=days[0]))
         lolo = []
         for lg in logs:
             say(f"leave out the log {lg.name}")
             m = identify([x.name for x in logs if x.name != lg.name])
             lolo.append({"log": lg.name, "day": lg.day,
-                         "observers": _summary(DM.score_free_log(m, S[lg.name], amplitude(m)))})
+                         "observers": _score(m, S[lg.name], amplitude(m))})
         wall = time.perf_counter() - t_start
-        result = {"robot": robot, "manifest": str(mpath), "data": str(folder), "sample_rate_hz": fs,
-                  "pulse_reference_nm": None if pulse_nm is None else pulse_nm.tolist(),
+        result = {"robot": robot, "manifest": str(mpath), "data": str(folder), "source": source,
+                  "sample_rate_hz": fs,
+                  "pulse_reference_nm": None if pulse_nm is None else pulse_nm.tolist(), "slow_pulse": SLOW_PULSE,
+                  "false_alarm_budget": FA_BUDGET,
                   "config": None if config is None else str(config),
                   "observers": {k: DM.params_to_dict(v) for k, v in observers.items()},
-                  "leave_one_day_out": lodo, "calibration_same_day": same_day, "leave_one_log_out": lolo,
+                  "leave_one_day_out": lodo, "calibration_same_day": same_day,
+                  "calibration_other_day": other_day, "leave_one_log_out": lolo,
                   "wall_s": wall, "versions": versions()}
         write_json(tmp / "study.json", result)
         _report(result, days).write(tmp)
@@ -211,6 +325,35 @@ def _cells(v: dict) -> list:
     return [f"{100 * v['false_alarm_fraction']:.2f} %", v["pulses"], f"{med} / {mx}"]
 
 
+def _pooled(values: list[dict]) -> list:
+    def count(key):
+        a = [tuple(int(x) for x in v[key].split("/")) for v in values]
+        return f"{sum(x for x, _ in a)}/{sum(y for _, y in a)}"
+
+    def med(key):
+        d = [v[key] for v in values if np.isfinite(v[key])]
+        return f"{np.median(d):.0f}" if d else "–"
+    return [f"{100 * max(v['false_alarm_fraction'] for v in values):.2f} %", count("pulses"),
+            med("median_delay_ms"), count("slow_pulses"), med("slow_median_delay_ms")]
+
+
+def summary_rows(r: dict) -> list:
+    """The report's summary: per check (and calibration) and observer, :func:`_pooled` over its logs."""
+    checks = [("leave one day out", [x["observers"] for x in r["leave_one_day_out"]])]
+    for label in ("uncalibrated", *CALIBRATIONS):
+        checks.append((f"same day, {label}", [x[label] for x in r["calibration_same_day"]]))
+    for label in OTHER_DAY:
+        checks.append((f"other day, {label}", [x[label] for x in r["calibration_other_day"]]))
+    checks.append(("leave one log out", [x["observers"] for x in r["leave_one_log_out"]]))
+    return [[name, k, *_pooled([v[k] for v in vals])] for name, vals in checks if vals for k in r["observers"]]
+
+
+def _slow_cells(v: dict) -> list:
+    d = v["slow_median_delay_ms"]
+    return [f"{100 * v['false_alarm_fraction']:.2f} %", v["slow_pulses"], "–" if not np.isfinite(d) else f"{d:.0f}",
+            f"{v['threshold_mean_nm']:.2f}"]
+
+
 def _report(r: dict, days) -> Report:
     R = Report(f"Robot study: {r['robot'] or 'robot'}")
     observers = ", ".join(f"{k} ({v['discretization']})" for k, v in r["observers"].items())
@@ -218,11 +361,16 @@ def _report(r: dict, days) -> Report:
               f"2 x {r['pulse_reference_nm']} N·m")
     extra = (f" --config {r['config']}" if r["config"] else "") + (
         f" --pulse-nm {','.join(f'{x:g}' for x in r['pulse_reference_nm'])}" if r["pulse_reference_nm"] else "")
-    R.p(f"Regenerate with `nsomo-cosim robot-study --data {r['data']}{extra} --out DIR` (manifest "
+    R.p(f"Regenerate with `nsomo-cosim robot-study {r['source']}{extra} --out DIR` (manifest "
         f"{Path(r['manifest']).name};"
         f" {len(days)} day(s); sample rate {r['sample_rate_hz']:.0f} Hz; observers {observers}; fixed rule, "
         f"safety 1.5; pulses {pulses}; standard metrics). Wall {r['wall_s']:.0f} s.")
     obs = list(r["observers"])
+    R.h("Summary")
+    R.p("Per check and observer: the worst false-alarm samples over its logs, the pulses detected (fast: 2 x, 30 ms "
+        "rise; slow: 1 x, 150 ms rise) and the median of the logs' median delays.")
+    R.table(["check", "observer", "worst false-alarm samples", "fast pulses", "fast delay (ms)", "slow pulses",
+             "slow delay (ms)"], summary_rows(r))
     if r["leave_one_day_out"]:
         R.h("Leave one day out")
         R.table(["left-out day", "log", "observer", "false-alarm samples", "pulses", "delay median / max (ms)"],
@@ -230,20 +378,37 @@ def _report(r: dict, days) -> Report:
                  for k in obs])
     if r["calibration_same_day"]:
         R.h("Calibrated on another trajectory of the same day")
-        R.p("Identified on the other days; calibrated on one log of the day, scored on another. 'never worse': no "
-            "observer has more false-alarm samples than uncalibrated.")
+        R.p(("Identified on the other days" if len(days) > 1 else "Identified on the logs other than the pair") +
+            "; calibrated on one log of the day, scored on another. Columns per "
+            "calibration: false-alarm samples, slow pulses detected (1 x the largest uncalibrated threshold, 150 ms "
+            "rise) and their median delay, mean threshold (N·m). 'no more false alarms': no observer has more "
+            "false-alarm samples than uncalibrated; 'not worse': none has more than uncalibrated or the "
+            f"{100 * r['false_alarm_budget']:.1f} % budget, and none detects fewer slow pulses or later.")
         rows = []
         for x in r["calibration_same_day"]:
             for k in obs:
-                rows.append([x["day"], x["calibrated_on"], x["log"], k, *_cells(x["uncalibrated"][k]),
-                             *_cells(x["calibrated"][k]), *_cells(x["narrowing_floor_0.5"][k])])
-        R.table(["day", "calibrated on", "scored on", "observer", "uncal. FA", "pulses", "delay (ms)", "cal. FA",
-                 "pulses", "delay (ms)", "old cal. FA", "pulses", "delay (ms)"], rows)
+                rows.append([x["day"], x["calibrated_on"], x["log"], k,
+                             *[c for label in ("uncalibrated", *CALIBRATIONS) for c in _slow_cells(x[label][k])]])
+        R.table(["day", "calibrated on", "scored on", "observer",
+                 *[f"{h} {c}" for h in ("uncal.", "refit (default)", "friction, floor 1", "old: floor 0.5")
+                   for c in ("FA", "slow", "delay ms", "thr")]], rows)
         n = len(r["calibration_same_day"])
-        ok = sum(x["calibrated_never_worse"] for x in r["calibration_same_day"])
-        ok_old = sum(x["narrowing_floor_0.5_never_worse"] for x in r["calibration_same_day"])
-        R.p(f"Never worse than uncalibrated: the package's calibration in {ok} of {n} checks; the one it replaced "
-            f"(floor 0.5, every joint) in {ok_old} of {n}.")
+        R.p("; ".join(f"{label}: no more false alarms in {sum(x[f'{label}_no_more_false_alarms'] for x in cal)} of "
+                      f"{n}, not worse in {sum(x[f'{label}_not_worse'] for x in cal)} of {n}"
+                      for label in CALIBRATIONS for cal in [r["calibration_same_day"]]) + ".")
+    if r["calibration_other_day"]:
+        R.h("Calibrated on another day (a misuse: calibration is for the deployment day)")
+        R.p("Identified on the other days; calibrated on one of their logs, scored on each log of the left-out day.")
+        rows = []
+        for label in OTHER_DAY:
+            xs = r["calibration_other_day"]
+            w = max(xs, key=lambda x: max(x[label][k]["false_alarm_fraction"] for k in obs))
+            wk = max(obs, key=lambda k: w[label][k]["false_alarm_fraction"])
+            rows.append([label, f"{sum(x[f'{label}_not_worse'] for x in xs)} of {len(xs)}",
+                         f"{sum(x[f'{label}_no_more_false_alarms'] for x in xs)} of {len(xs)}",
+                         f"{100 * w[label][wk]['false_alarm_fraction']:.2f} % ({wk}, {w['calibrated_on']} -> "
+                         f"{w['log']}; uncalibrated {100 * w['uncalibrated'][wk]['false_alarm_fraction']:.2f} %)"])
+        R.table(["calibration", "not worse", "no more false alarms", "worst false-alarm samples"], rows)
     R.h("Leave one log out")
     R.table(["log", "day", "observer", "false-alarm samples", "pulses", "delay median / max (ms)"],
             [[x["log"], x["day"], k, *_cells(x["observers"][k])] for x in r["leave_one_log_out"] for k in obs])
@@ -264,6 +429,8 @@ def register(sub):
                        "described by a manifest (DIR/study.toml, --manifest, or a shipped one: "
                        "analysis/studies/). Without --data: the packaged Doosan M0609 logs.")
     p.add_argument("--data", metavar="DIR", help="the robot's folder (URDF, extras, logs)")
+    p.add_argument("--robot", choices=PACKAGED, help="a robot whose logs the package carries, instead of --data "
+                   "(default without --data: doosan_m0609)")
     p.add_argument("--manifest", metavar="FILE.toml", help="the study manifest (default: DIR/study.toml or a "
                    "shipped one that matches DIR)")
     p.add_argument("--config", metavar="OBS.toml", help="observers to study: tables [GM], [SOMO], [NSOMO] with their "
@@ -275,13 +442,15 @@ def register(sub):
     add_out_options(p)
 
     def _cmd(args):
-        r = run_study(args.out, data=args.data, manifest=args.manifest, overwrite=args.overwrite,
+        r = run_study(args.out, data=args.data, manifest=args.manifest, overwrite=args.overwrite, robot=args.robot,
                       progress=not args.no_progress, config=args.config,
                       pulse_nm=None if args.pulse_nm is None else _floats(args.pulse_nm))
         cal = r["calibration_same_day"]
         if cal:
-            ok = sum(x["calibrated_never_worse"] for x in cal)
-            print(f"calibration never worse than uncalibrated in {ok} of {len(cal)} same-day checks")
+            for label in CALIBRATIONS:
+                print(f"calibration {label}: not worse than uncalibrated in "
+                      f"{sum(x[label + '_not_worse'] for x in cal)} of {len(cal)} same-day checks, no more false "
+                      f"alarms in {sum(x[label + '_no_more_false_alarms'] for x in cal)}")
         worst = max((v["false_alarm_fraction"], k, x["log"]) for x in r["leave_one_log_out"]
                     for k, v in x["observers"].items())
         print(f"leave one log out: worst false-alarm samples {100 * worst[0]:.2f} % ({worst[1]} on {worst[2]})")

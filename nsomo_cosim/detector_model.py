@@ -34,14 +34,14 @@ import numpy as np
 from ._files import load_json, load_toml
 from ._validation import check_safety
 from .detection import indicator
-from .drive_model import DriveModel, calibrate_drive_model, identify_drive_model
+from .drive_model import DriveModel, calibrate_drive_model, identify_drive_model, refit_drive_model
 from .errors import InputError
 from .observers import PARAMS, GMParams, NSOMOParams, SOMOParams, observer_from_params, params_to_dict, run_observer
 from .thresholds import TVDT, identify_tvdt
 
 __all__ = ["Session", "load_session", "default_observers", "load_observer_config", "DetectorModel", "identify",
            "calibrate", "detect", "synthetic_pulses", "score_free_log", "describe_score", "leave_one_out",
-           "pulse_amplitude", "CALIBRATION_SAFETY"]
+           "pulse_amplitude", "CALIBRATION_SAFETY", "CALIBRATION_METHODS"]
 
 FORMAT = "nsomo-cosim detector model v1"
 
@@ -391,53 +391,128 @@ def coverage(identified: dict, session: Session) -> dict:
     return {"q": (inside / span).tolist(), "dq": dq.tolist()}
 
 
-#: calibrated thresholds never drop below this fraction of the identified ones (:func:`calibrate`)
+#: calibrated thresholds never drop below this fraction of the identified ones (:func:`calibrate`, method
+#: ``"friction"``)
 CALIBRATION_FLOOR = 1.0
 #: a joint is calibrated only where the run covers at least this fraction of its identified position range and
 #: speed (:func:`coverage`); elsewhere it keeps its identified friction, offset and threshold
 MIN_COVERAGE = 0.5
+#: the calibration methods of :func:`calibrate`
+CALIBRATION_METHODS = ("refit", "friction")
+#: the default method
+CALIBRATION_METHOD = "refit"
+#: margin of the ``"refit"`` method's thresholds over the calibration run's own peak residual. Chosen on the
+#: UR10e's two days with two trajectories each (calibrate on one, score the other; ``nsomo-cosim robot-study``):
+#: the largest false-alarm fraction over the four pairs and three observers was 1.26 % at 1.0, 0.51 % at 1.2,
+#: 0.12 % at 1.5
+REFIT_SAFETY = 1.5
+#: the ``"refit"`` method widens a joint's threshold beyond the identified one only where the identified threshold
+#: would flag more than this fraction of the calibration run's samples (with the refitted drive model): a wider
+#: threshold costs detection on the day's other motions (UR10e, calibrated on its joint-2-only run: joint 2's
+#: threshold 2.3 x wider, 2 of 12 slow pulses lost on each other run of that day, where the identified one flagged
+#: 0.13 % of the run)
+WIDEN_FRACTION = 0.001
 
 
-def calibrate(model: DetectorModel, session: Session, min_fraction: float = CALIBRATION_FLOOR,
-              safety: float | None = None, min_coverage: float = MIN_COVERAGE) -> tuple[DetectorModel, dict]:
-    """Re-estimate the session-dependent parts on a collision-free run of the deployment session: the
-    drive model's friction level and offset, then each threshold's scale (per joint: the calibration run's
-    need, ``safety × max |r| / half-width``, never below ``min_fraction`` of the identified thresholds).
+def _merge_thresholds(old: Threshold, new: Threshold, joints) -> Threshold:
+    """Per joint, ``new`` where ``joints`` is true, else ``old`` (same rule; TVDTs of the same gamma)."""
+    j = np.asarray(joints, bool)
+    if old.rule == "fixed":
+        return Threshold("fixed", new.safety, np.where(j, new.fixed, old.fixed))
+    a, b = old.tvdt, new.tvdt
+    rows = j[:, None]
+    lo = None if a.w_min is None or b.w_min is None else np.where(rows, b.w_min, a.w_min)
+    hi = None if a.w_max is None or b.w_max is None else np.where(rows, b.w_max, a.w_max)
+    fit = {**a.fit, "calibration_refit": {f"joint{i + 1}": b.fit.get(f"joint{i + 1}") for i in np.flatnonzero(j)}}
+    return Threshold("tvdt", new.safety, None, TVDT(np.where(rows, b.theta, a.theta), np.where(j, b.v_upper, a.v_upper),
+                                                    np.where(j, b.v_lower, a.v_lower), a.gamma, a.robot, a.observer,
+                                                    fit, lo, hi))
 
-    ``min_fraction`` defaults to 1 (:data:`CALIBRATION_FLOOR`): a calibration may widen a threshold its run
-    needs wider, never narrow one below what the identification logs (other days) support. A calibration run
-    visits only part of the states a later run of the same day visits; narrowing on its evidence made false
-    alarms worse on another trajectory of the same day (M0609's held-back log: GM 0.40 -> 3.32 % at the old
-    floor of 0.5; UR10e, calibrated on one trajectory and scored on the other of the same day: GM 0.00 ->
-    1.4-1.5 %). A joint the run covers less than :data:`MIN_COVERAGE` of (position range or speed,
-    :func:`coverage`) keeps its identified friction level, offset and threshold: a run that holds a joint still
-    says nothing of its friction in motion (``nsomo-cosim robot-study`` measures both rules). ``safety`` (>= 1)
-    is the margin over the calibration run's own residuals; ``None`` keeps each identified threshold's factor.
-    The report gives the coverage and which joints were calibrated."""
+
+def calibrate(model: DetectorModel, session: Session, min_fraction: float | None = None,
+              safety: float | None = None, min_coverage: float = MIN_COVERAGE,
+              method: str = CALIBRATION_METHOD) -> tuple[DetectorModel, dict]:
+    """Re-estimate the session-dependent parts on a collision-free run of the deployment session.
+
+    Only the joints the run covers (at least ``min_coverage`` of the identified position range and of the
+    identified speed, :func:`coverage`) are calibrated; the others keep their identified drive model and
+    thresholds, since a run that holds a joint still says nothing of its friction in motion.
+
+    ``method="refit"`` (default): per covered joint, the drive model is identified anew on the run (scale,
+    friction and offset: what changes between sessions) and the thresholds are fitted on the run's residuals with
+    the identified rule and ``safety`` (default :data:`REFIT_SAFETY`, 1.5; a TVDT keeps its gamma), never below
+    ``min_fraction`` (default 0) of the identified ones, and wider than identified only where the identified
+    threshold flags more than :data:`WIDEN_FRACTION` of the run's samples. On the UR10e, calibrated on one
+    trajectory and scored on another of the same day, this narrows the thresholds to 0.3-0.5 of the cross-day ones
+    with at most 0.4 % false-alarm samples (``nsomo-cosim robot-study``).
+
+    ``method="friction"``: the drive model's friction level and offset are re-fitted (scale and shape kept),
+    then each threshold's scale: the run's need, ``safety × max |r| / half-width`` (``safety`` default: each
+    identified threshold's factor), never below ``min_fraction`` (default :data:`CALIBRATION_FLOOR`, 1) of the
+    identified thresholds. With the floor of 1 it never narrows a threshold, so it cannot add false alarms where
+    the identified detector had none; narrowing on its evidence (the old floor of 0.5) made false alarms worse on
+    another trajectory of the same day (M0609's held-back log: GM 0.40 -> 3.32 %).
+
+    The report gives the method, the coverage and which joints were calibrated."""
+    if method not in CALIBRATION_METHODS:
+        raise InputError(f"calibration method must be one of {list(CALIBRATION_METHODS)}, got {method!r}")
     if safety is not None:
         check_safety("calibration safety factor", safety)
+    if min_fraction is None:
+        min_fraction = CALIBRATION_FLOOR if method == "friction" else 0.0
+    if not (np.isfinite(min_fraction) and min_fraction >= 0):
+        raise InputError(f"min_fraction must be a finite number >= 0, got {min_fraction}")
     free = session.free
     identified = model.provenance.get("identified_range")
     cover = coverage(identified, session) if identified else None
     covered = (np.ones(model.drive.n, bool) if cover is None else
                (np.asarray(cover["q"]) >= min_coverage) & (np.asarray(cover["dq"]) >= min_coverage))
-    drive = calibrate_drive_model(model.drive, session.ID[free], session.g[free], session.log.dq[free],
-                                  session.log.tau[free], joints=covered)
-    res = residuals(session, drive, model.observers)
-    th, report = {}, {}
-    for k, T in model.thresholds.items():
-        r = res[k][free]
-        sf = T.safety if safety is None else float(safety)
-        if T.rule == "fixed":
-            need = sf * np.abs(r).max(axis=0) / T.fixed
-        else:
-            c = T.tvdt.center(session.log.q[free], session.log.dq[free], session.ddq[free])
-            e = r - c
-            need = sf * np.maximum(e.max(0) / np.maximum(T.tvdt.v_upper, 1e-12),
-                                   -e.min(0) / np.maximum(T.tvdt.v_lower, 1e-12))
-        factor = np.where(covered, np.maximum(need, min_fraction), 1.0)  # a joint the run does not cover: as identified
-        th[k] = replace(T.scaled(factor), safety=sf)
-        report[k] = {"threshold_scale": factor.tolist(), "safety": sf}
+    sig = (session.ID[free], session.g[free], session.log.dq[free], session.log.tau[free])
+    th, report = {}, {"method": method}
+    if method == "refit":
+        drive = refit_drive_model(model.drive, *sig, joints=covered) if covered.any() else model.drive
+        res = residuals(session, drive, model.observers)
+        sf = REFIT_SAFETY if safety is None else float(safety)
+        fitted, takes = {}, {}
+        for k, T in model.thresholds.items():
+            if T.rule == "fixed":
+                new = fit_thresholds([res[k]], [session], "fixed", sf, k, model.robot)
+            else:
+                new = Threshold("tvdt", sf, None, identify_tvdt(
+                    res[k][free], session.log.q[free], session.log.dq[free], session.ddq[free],
+                    gammas=(T.tvdt.gamma,), safety=sf, robot=T.tvdt.robot, observer=k))
+            old_w = T.half_width()
+            new = new.scaled(np.maximum(min_fraction * old_w / np.maximum(new.half_width(), 1e-12), 1.0))
+            lo, hi = T.band(session)
+            over = ((res[k] < lo) | (res[k] > hi))[free].mean(axis=0)  # the identified thresholds on today's residuals
+            takes[k] = covered & ((new.half_width() <= old_w) | (over > WIDEN_FRACTION))
+            fitted[k] = new
+            report[k] = {"safety": sf, "identified_flags_fraction": over.tolist(),
+                         "refitted_thresholds": takes[k].tolist()}
+        # a joint keeps its identified drive model unless some observer's threshold is refitted on it: a refit that
+        # changes no threshold would change the residual the identified thresholds were set for
+        adopt = np.any(list(takes.values()), axis=0)
+        drive = refit_drive_model(model.drive, *sig, joints=adopt) if adopt.any() else model.drive
+        for k, T in model.thresholds.items():
+            th[k] = _merge_thresholds(T, fitted[k], takes[k])
+            report[k]["threshold_scale"] = (th[k].half_width() / T.half_width()).tolist()
+        covered = adopt
+    else:
+        drive = calibrate_drive_model(model.drive, *sig, joints=covered)
+        res = residuals(session, drive, model.observers)
+        for k, T in model.thresholds.items():
+            r = res[k][free]
+            sf = T.safety if safety is None else float(safety)
+            if T.rule == "fixed":
+                need = sf * np.abs(r).max(axis=0) / T.fixed
+            else:
+                c = T.tvdt.center(session.log.q[free], session.log.dq[free], session.ddq[free])
+                e = r - c
+                need = sf * np.maximum(e.max(0) / np.maximum(T.tvdt.v_upper, 1e-12),
+                                       -e.min(0) / np.maximum(T.tvdt.v_lower, 1e-12))
+            factor = np.where(covered, np.maximum(need, min_fraction), 1.0)  # a joint the run does not cover
+            th[k] = replace(T.scaled(factor), safety=sf)
+            report[k] = {"threshold_scale": factor.tolist(), "safety": sf}
     report["coverage"] = cover
     report["calibrated_joints"] = covered.tolist()
     prov = {**model.provenance, "calibration": {"log": session.name, "sha256": session.sha256,
@@ -468,15 +543,16 @@ def pulse_amplitude(model: DetectorModel) -> np.ndarray:
 
 
 def score_free_log(model: DetectorModel, session: Session, amplitude_nm, pulse_factor: float = 2.0,
-                   n_pulses: int = 12) -> dict:
+                   n_pulses: int = 12, rise_s: float = 0.03) -> dict:
     """A detector on a collision-free log: per observer its false-alarm samples there (standard metrics) and
-    its detection of :func:`synthetic_pulses` of ``pulse_factor × amplitude_nm`` (per joint) added to it."""
+    its detection of :func:`synthetic_pulses` of ``pulse_factor × amplitude_nm`` (per joint), rising over
+    ``rise_s``, added to it."""
     from .scoring import detection_scores
 
     s = session
     free = detect(model, s)
     k_pulses = min(n_pulses, max(1, int((s.t[-1] - s.t[0]) / 1.5)))  # at most one per 1.5 s of log
-    E, label, _ = synthetic_pulses(s.t, amplitude_nm, n_pulses=k_pulses, amplitude_factor=pulse_factor)
+    E, label, _ = synthetic_pulses(s.t, amplitude_nm, n_pulses=k_pulses, amplitude_factor=pulse_factor, rise_s=rise_s)
     pulsed = detect(model, with_pulses(s, E, label))
     out = {}
     for k in model.observers:

@@ -34,7 +34,8 @@ from ._validation import check_positive
 from .errors import InputError
 from .thresholds import fit_independent
 
-__all__ = ["FEATURES", "DriveModel", "drive_features", "identify_drive_model", "calibrate_drive_model"]
+__all__ = ["FEATURES", "DriveModel", "drive_features", "identify_drive_model", "calibrate_drive_model",
+           "refit_drive_model"]
 
 FEATURES = ("dq+", "dq-", "tanh+", "tanh-", "offset", "|g| tanh")
 OFFSET = FEATURES.index("offset")
@@ -217,3 +218,21 @@ def calibrate_drive_model(model: DriveModel, ID, g, dq, tau_meas, joints=None) -
     fit = {**model.fit, "calibration": {"samples": int(ID.shape[0]), "level": level.tolist(),
                                         "offset_nm": offset.tolist(), "refitted": refit.tolist()}}
     return replace(model, level=level, offset=offset, fit=fit)
+
+
+def refit_drive_model(model: DriveModel, ID, g, dq, tau_meas, joints, load_min_nm: float = 5.0) -> DriveModel:
+    """Identify the drive model anew on one collision-free run (:func:`identify_drive_model`) for the joints of the
+    boolean mask ``joints`` (scale, friction shape and offset all from the run; level 1, offset 0); the other
+    joints keep the model's. The run's fit is recorded under ``fit["refit"]``."""
+    joints = np.asarray(joints, bool)
+    if joints.shape != (model.n,):
+        raise InputError(f"refit joints must be a mask of {model.n}, got shape {joints.shape}")
+    new = identify_drive_model([(ID, g, dq, tau_meas)], eps=model.eps, load_min_nm=load_min_nm)
+    if new.n != model.n:
+        raise InputError(f"the calibration run has {new.n} joints, the drive model {model.n}")
+    pick = joints[:, None]
+    fit = {**model.fit, "refit": {"joints": joints.tolist(),
+                                  **{k: v for k, v in new.fit.items() if k.startswith("joint")
+                                     and joints[int(k[5:]) - 1]}}}
+    return DriveModel(np.where(joints, new.scale, model.scale), np.where(pick, new.coef, model.coef), model.eps,
+                      np.where(joints, 1.0, model.level), np.where(joints, 0.0, model.offset), fit)

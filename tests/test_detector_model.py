@@ -202,14 +202,14 @@ def test_calibration_safety_sets_the_margin_over_the_calibration_run():
     urdf, S = sessions()
     m = DM.identify(urdf, S, DM.default_observers(100.0), "fixed", 1.5)
     run = S[1].select(slice(0, 2000))
-    a, _ = DM.calibrate(m, run, safety=1.2, min_fraction=0.0, min_coverage=0.0)
-    b, rep = DM.calibrate(m, run, safety=2.4, min_fraction=0.0, min_coverage=0.0)
+    a, _ = DM.calibrate(m, run, safety=1.2, min_fraction=0.0, min_coverage=0.0, method="friction")
+    b, rep = DM.calibrate(m, run, safety=2.4, min_fraction=0.0, min_coverage=0.0, method="friction")
     res = DM.residuals(run, a.drive, m.observers)
     for k in m.thresholds:
         np.testing.assert_allclose(a.thresholds[k].fixed, 1.2 * np.abs(res[k]).max(0), rtol=1e-12)
         np.testing.assert_allclose(b.thresholds[k].fixed, 2 * a.thresholds[k].fixed, rtol=1e-12)
         assert b.thresholds[k].safety == 2.4 and rep[k]["safety"] == 2.4
-    c, _ = DM.calibrate(m, run, min_fraction=0.0, min_coverage=0.0)  # None keeps the identified factor
+    c, _ = DM.calibrate(m, run, min_fraction=0.0, min_coverage=0.0, method="friction")  # None: identified factor
     np.testing.assert_allclose(c.thresholds["GM"].fixed, 1.25 * a.thresholds["GM"].fixed, rtol=1e-12)
     for bad in (0.9, float("nan")):
         with pytest.raises(ValueError, match="calibration safety factor"):
@@ -235,9 +235,9 @@ def test_unidentifiable_scale_is_kept_nominal():
     assert not m.fit["joint1"]["scale_fixed"] and abs(m.scale[0] - 1.0) < 1e-2
 
 
-def test_calibration_never_narrows_a_threshold_by_default_and_reports_coverage():
-    """The default floor (1): every calibrated threshold is at least the identified one, per joint and observer,
-    whatever the run; and the coverage of the identified range is the interval overlap, computed by hand."""
+def test_friction_calibration_never_narrows_a_threshold_and_reports_coverage():
+    """The friction method's default floor (1): every calibrated threshold is at least the identified one, per joint
+    and observer, whatever the run; and the coverage of the identified range is the interval overlap, by hand."""
     from analysis.m0609 import sessions
 
     urdf, S = sessions()
@@ -246,8 +246,8 @@ def test_calibration_never_narrows_a_threshold_by_default_and_reports_coverage()
     q = np.concatenate([s.log.q for s in S])
     np.testing.assert_array_equal(rng["q_min"], q.min(0))
     run = S[1].select(slice(0, 2000))
-    cal, rep = DM.calibrate(m, run, safety=1.0)  # the smallest margin: the run's own peak
-    narrowed_at_half, _ = DM.calibrate(m, run, safety=1.0, min_fraction=0.5)
+    cal, rep = DM.calibrate(m, run, safety=1.0, method="friction")  # the smallest margin: the run's own peak
+    narrowed_at_half, _ = DM.calibrate(m, run, safety=1.0, min_fraction=0.5, method="friction")
     some_narrower = False
     for k, T in m.thresholds.items():
         assert np.all(cal.thresholds[k].fixed >= T.fixed)
@@ -266,5 +266,44 @@ def test_calibration_never_narrows_a_threshold_by_default_and_reports_coverage()
     np.testing.assert_array_equal(cal.drive.offset[low], m.drive.offset[low])
     for k, T in m.thresholds.items():
         np.testing.assert_array_equal(cal.thresholds[k].fixed[low], T.fixed[low])
-    every, rep0 = DM.calibrate(m, run, safety=1.0, min_coverage=0.0)
+    every, rep0 = DM.calibrate(m, run, safety=1.0, min_coverage=0.0, method="friction")
     assert all(rep0["calibrated_joints"]) and np.any(every.drive.level[low] != m.drive.level[low])
+
+
+def test_refit_calibration_is_identification_on_the_run_where_it_narrows_or_must_widen():
+    """The default method, checked against a second path: per joint whose threshold it refits, the drive model and
+    the thresholds are those of ``identify`` on the calibration run alone (safety REFIT_SAFETY); a joint keeps its
+    identified drive model and thresholds where the run does not cover it, or where the run's thresholds would be
+    wider although the identified ones flag at most WIDEN_FRACTION of the run (computed here with the run's own
+    drive model)."""
+    from analysis.m0609 import sessions
+
+    urdf, S = sessions()
+    obs = DM.default_observers(100.0)
+    m = DM.identify(urdf, S, obs, "fixed", 1.5)
+    run = S[1].select(slice(0, 4000))
+    cal, rep = DM.calibrate(m, run)
+    assert rep["method"] == "refit"
+    own = DM.identify(urdf, [run], obs, "fixed", DM.REFIT_SAFETY)
+    res = DM.residuals(run, own.drive, obs)
+    cover = np.minimum(rep["coverage"]["q"], rep["coverage"]["dq"]) >= DM.MIN_COVERAGE
+    takes = []
+    for k, T in m.thresholds.items():
+        over = (np.abs(res[k]) > T.fixed)[run.free].mean(axis=0)
+        take = cover & ((own.thresholds[k].fixed <= T.fixed) | (over > DM.WIDEN_FRACTION))
+        assert rep[k]["refitted_thresholds"] == take.tolist()
+        np.testing.assert_allclose(cal.thresholds[k].fixed[take], own.thresholds[k].fixed[take], rtol=1e-12)
+        np.testing.assert_array_equal(cal.thresholds[k].fixed[~take], T.fixed[~take])
+        takes.append(take)
+    adopt = np.any(takes, axis=0)
+    assert adopt.any() and not adopt.all()  # the run refits some joints and keeps others
+    assert rep["calibrated_joints"] == adopt.tolist()
+    np.testing.assert_allclose(cal.drive.scale[adopt], own.drive.scale[adopt], rtol=1e-12)
+    np.testing.assert_allclose(cal.drive.coef[adopt], own.drive.coef[adopt], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(cal.drive.scale[~adopt], m.drive.scale[~adopt])
+    np.testing.assert_array_equal(cal.drive.coef[~adopt], m.drive.coef[~adopt])
+    # the refitted detector flags none of its own run's free samples (safety >= 1 over its peak)
+    flags = DM.detect(cal, run)["flags"]
+    assert all(not flags[k][run.free].any() for k in obs)
+    with pytest.raises(ValueError, match="calibration method must be one of"):
+        DM.calibrate(m, run, method="magic")

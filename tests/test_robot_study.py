@@ -46,19 +46,30 @@ def test_the_study_follows_its_protocol(folder, tmp_path):
     obs = DM.default_observers(r["sample_rate_hz"])
     m = DM.identify(urdf, [S["free_joint_a.csv"], S["free_joint_b.csv"]], obs, "fixed", 1.5, "m0609-halves")
     amp = DM.pulse_amplitude(m)
-    cal, _ = DM.calibrate(m, S["free_random_a.csv"])
-    by_hand = DM.score_free_log(cal, S["free_random_b.csv"], amp)
     row = r["calibration_same_day"][2]
-    for k in obs:
-        assert row["calibrated"][k]["false_alarm_fraction"] == by_hand[k]["false_alarm_fraction"]
-        assert row["calibrated"][k]["median_delay_ms"] == pytest.approx(by_hand[k]["median_delay_ms"], nan_ok=True)
-        assert all(cal.thresholds[k].fixed >= m.thresholds[k].fixed)
-    for x in r["calibration_same_day"]:  # the verdict is what the figures say
-        for label in ("calibrated", "narrowing_floor_0.5"):
-            assert x[f"{label}_never_worse"] == all(x[label][k]["false_alarm_fraction"] <=
-                                                    x["uncalibrated"][k]["false_alarm_fraction"] for k in obs)
+    for label, kw in (("calibrated", {}), ("friction_floor_1", {"method": "friction"})):
+        cal, _ = DM.calibrate(m, S["free_random_a.csv"], **kw)
+        by_hand = DM.score_free_log(cal, S["free_random_b.csv"], amp)
+        slow = DM.score_free_log(cal, S["free_random_b.csv"], amp, pulse_factor=1.0, rise_s=0.15)
+        for k in obs:
+            v = row[label][k]
+            assert v["false_alarm_fraction"] == by_hand[k]["false_alarm_fraction"]
+            assert v["median_delay_ms"] == pytest.approx(by_hand[k]["median_delay_ms"], nan_ok=True)
+            assert v["slow_detected"] == slow[k]["pulses_detected"]
+            assert v["slow_median_delay_ms"] == pytest.approx(slow[k]["median_delay_ms"], nan_ok=True)
+            if label == "friction_floor_1":
+                assert all(cal.thresholds[k].fixed >= m.thresholds[k].fixed)
+    for x in r["calibration_same_day"]:  # the verdicts are what the figures say
+        for label in RS.CALIBRATIONS:
+            c, u = x[label], x["uncalibrated"]
+            assert x[f"{label}_no_more_false_alarms"] == all(c[k]["false_alarm_fraction"] <=
+                                                             u[k]["false_alarm_fraction"] for k in obs)
+            assert x[f"{label}_not_worse"] == all(
+                c[k]["false_alarm_fraction"] <= max(u[k]["false_alarm_fraction"], 0.005)
+                and c[k]["slow_detected"] >= u[k]["slow_detected"]
+                and not (u[k]["slow_median_delay_ms"] < c[k]["slow_median_delay_ms"] - 1.0) for k in obs)
     text = (tmp_path / "o" / "report.md").read_text()
-    assert "Leave one day out" in text and "Never worse than uncalibrated" in text
+    assert "Leave one day out" in text and "not worse in" in text
 
 
 def test_without_data_it_runs_the_packaged_m0609(tmp_path, capsys):
