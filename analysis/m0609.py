@@ -158,9 +158,9 @@ def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "t
         R.p("Identified on both logs (fixed, safety 1.5), calibrated on one half of free_random (about 20 s) with "
             "the safety factor shown, scored on the other half. Own pulses: 2 × the calibrated observer's largest "
             "threshold; controller-sized pulses: 2 × the controller residual's thresholds (below), the same "
-            "trapezoids. A calibration never narrows a threshold below the identified one "
-            "(detector_model.CALIBRATION_FLOOR), so the factor only decides how far a threshold widens; halves of "
-            "one run cannot show how a calibration transfers to another trajectory of the day "
+            "trapezoids. The package's calibration (method refit) refits only the joints the half covers in "
+            "position and in both directions of speed, so most joints keep their identified thresholds here; "
+            "halves of one run cannot show how a calibration transfers to another trajectory of the day "
             "(`nsomo-cosim robot-study` measures that).")
         R.table(["safety", "split", "observer", "false-alarm samples", "own pulses", "delay median / max (ms)",
                  "controller-sized pulses", "delay median / max (ms)"],

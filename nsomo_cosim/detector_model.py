@@ -372,22 +372,30 @@ def identify(urdf, sessions: list, observers: dict, rule: str = "fixed", safety:
 
 
 def operating_range(sessions: list) -> dict:
-    """Per joint, the range the sessions' collision-free samples visit: ``q_min``, ``q_max`` (rad) and
-    ``dq_abs_max`` (rad/s), lists of n."""
+    """Per joint, the range the sessions' collision-free samples visit: ``q_min``, ``q_max`` (rad), ``dq_min``,
+    ``dq_max`` (signed, rad/s) and ``dq_abs_max`` (rad/s), lists of n."""
     q = np.concatenate([s.log.q[s.free] for s in sessions])
     dq = np.concatenate([s.log.dq[s.free] for s in sessions])
-    return {"q_min": q.min(0).tolist(), "q_max": q.max(0).tolist(), "dq_abs_max": np.abs(dq).max(0).tolist()}
+    return {"q_min": q.min(0).tolist(), "q_max": q.max(0).tolist(), "dq_min": dq.min(0).tolist(),
+            "dq_max": dq.max(0).tolist(), "dq_abs_max": np.abs(dq).max(0).tolist()}
 
 
 def coverage(identified: dict, session: Session) -> dict:
     """How much of the identified operating range (:func:`operating_range`) a session's collision-free samples
     cover, per joint: ``q`` the fraction of ``[q_min, q_max]`` inside the session's own position range, ``dq`` its
-    largest speed over the identified one (capped at 1)."""
+    largest speed over the identified one in the direction it covers least (capped at 1: a run that turns a joint
+    one way only says nothing of its friction the other way; a model saved before the signed range was recorded
+    is judged on the speed alone)."""
     run = operating_range([session])
     lo, hi = np.asarray(identified["q_min"]), np.asarray(identified["q_max"])
     span = np.maximum(hi - lo, 1e-12)
     inside = np.clip(np.minimum(hi, run["q_max"]) - np.maximum(lo, run["q_min"]), 0.0, None)
-    dq = np.minimum(np.asarray(run["dq_abs_max"]) / np.maximum(identified["dq_abs_max"], 1e-12), 1.0)
+    if "dq_max" in identified and "dq_min" in identified:
+        up = np.asarray(run["dq_max"]) / np.maximum(identified["dq_max"], 1e-12)
+        down = np.asarray(run["dq_min"]) / np.minimum(identified["dq_min"], -1e-12)
+        dq = np.clip(np.minimum(up, down), 0.0, 1.0)
+    else:
+        dq = np.minimum(np.asarray(run["dq_abs_max"]) / np.maximum(identified["dq_abs_max"], 1e-12), 1.0)
     return {"q": (inside / span).tolist(), "dq": dq.tolist()}
 
 
@@ -401,10 +409,10 @@ MIN_COVERAGE = 0.5
 CALIBRATION_METHODS = ("refit", "friction")
 #: the default method
 CALIBRATION_METHOD = "refit"
-#: margin of the ``"refit"`` method's thresholds over the calibration run's own peak residual. Chosen on the
-#: UR10e's two days with two trajectories each (calibrate on one, score the other; ``nsomo-cosim robot-study``):
-#: the largest false-alarm fraction over the four pairs and three observers was 1.26 % at 1.0, 0.51 % at 1.2,
-#: 0.12 % at 1.5
+#: margin of the ``"refit"`` method's thresholds over the calibration run's own peak residual: the smallest with
+#: under 0.5 % false-alarm samples in every same-day check of the UR10e (calibrate on one log, score another of
+#: the same day; 34 pairs, three observers; ``nsomo-cosim robot-study``): worst 1.19 % at 1.2, 0.91 % at 1.3,
+#: 0.60 % at 1.4, 0.39 % at 1.5
 REFIT_SAFETY = 1.5
 #: the ``"refit"`` method widens a joint's threshold beyond the identified one only where the identified threshold
 #: would flag more than this fraction of the calibration run's samples (with the refitted drive model): a wider
@@ -470,7 +478,11 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
     sig = (session.ID[free], session.g[free], session.log.dq[free], session.log.tau[free])
     th, report = {}, {"method": method}
     if method == "refit":
-        drive = refit_drive_model(model.drive, *sig, joints=covered) if covered.any() else model.drive
+        drive, rejected = model.drive, np.zeros(model.drive.n, bool)
+        if covered.any():
+            drive = refit_drive_model(model.drive, *sig, joints=covered)
+            rejected = np.asarray(drive.fit["refit"]["rejected_implausible"], bool)
+            covered = covered & ~rejected  # the plausible refits
         res = residuals(session, drive, model.observers)
         sf = REFIT_SAFETY if safety is None else float(safety)
         fitted, takes = {}, {}
@@ -493,6 +505,7 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
         # changes no threshold would change the residual the identified thresholds were set for
         adopt = np.any(list(takes.values()), axis=0)
         drive = refit_drive_model(model.drive, *sig, joints=adopt) if adopt.any() else model.drive
+        report["rejected_implausible"] = rejected.tolist()
         for k, T in model.thresholds.items():
             th[k] = _merge_thresholds(T, fitted[k], takes[k])
             report[k]["threshold_scale"] = (th[k].half_width() / T.half_width()).tolist()

@@ -220,18 +220,35 @@ def calibrate_drive_model(model: DriveModel, ID, g, dq, tau_meas, joints=None) -
     return replace(model, level=level, offset=offset, fit=fit)
 
 
+#: a refitted joint whose single friction term predicts more than this many times the largest torque the joint
+#: carried in the run is a fit of cancelling terms, not a friction model (:func:`refit_drive_model`)
+REFIT_TERM_FACTOR = 2.0
+
+
+def implausible_terms(model: DriveModel, dq, g, tau_meas, factor: float = REFIT_TERM_FACTOR) -> np.ndarray:
+    """Per joint, whether some friction term ``c_k φ_k`` of ``model`` exceeds ``factor × max |tau_meas|`` over the
+    samples given: near-collinear features fitted with large cancelling coefficients (a wrist joint that barely
+    moves in a short run: 6.6e4 N·m per unit on the M0609's joint 6), which predict nonsense on any other motion."""
+    phi = drive_features(np.asarray(dq, float), np.asarray(g, float), model.eps)
+    term = np.abs(phi * model.coef[None, :, :]).max(axis=(0, 2))
+    return term > factor * np.abs(np.asarray(tau_meas, float)).max(axis=0)
+
+
 def refit_drive_model(model: DriveModel, ID, g, dq, tau_meas, joints, load_min_nm: float = 5.0) -> DriveModel:
     """Identify the drive model anew on one collision-free run (:func:`identify_drive_model`) for the joints of the
     boolean mask ``joints`` (scale, friction shape and offset all from the run; level 1, offset 0); the other
-    joints keep the model's. The run's fit is recorded under ``fit["refit"]``."""
+    joints keep the model's, and so does a joint whose refit is :func:`implausible_terms`. The run's fit and the
+    joints refitted are recorded under ``fit["refit"]``."""
     joints = np.asarray(joints, bool)
     if joints.shape != (model.n,):
         raise InputError(f"refit joints must be a mask of {model.n}, got shape {joints.shape}")
     new = identify_drive_model([(ID, g, dq, tau_meas)], eps=model.eps, load_min_nm=load_min_nm)
     if new.n != model.n:
         raise InputError(f"the calibration run has {new.n} joints, the drive model {model.n}")
+    rejected = joints & implausible_terms(new, dq, g, tau_meas)
+    joints = joints & ~rejected
     pick = joints[:, None]
-    fit = {**model.fit, "refit": {"joints": joints.tolist(),
+    fit = {**model.fit, "refit": {"joints": joints.tolist(), "rejected_implausible": rejected.tolist(),
                                   **{k: v for k, v in new.fit.items() if k.startswith("joint")
                                      and joints[int(k[5:]) - 1]}}}
     return DriveModel(np.where(joints, new.scale, model.scale), np.where(pick, new.coef, model.coef), model.eps,

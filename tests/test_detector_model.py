@@ -257,6 +257,9 @@ def test_friction_calibration_never_narrows_a_threshold_and_reports_coverage():
     rq = run.log.q[run.free]
     expect = (np.minimum(hi, rq.max(0)) - np.maximum(lo, rq.min(0))) / (hi - lo)
     np.testing.assert_allclose(rep["coverage"]["q"], expect, rtol=1e-12)
+    rdq, dq_all = run.log.dq[run.free], np.concatenate([s.log.dq for s in S])  # speed: the direction covered least
+    expect_dq = np.clip(np.minimum(rdq.max(0) / dq_all.max(0), rdq.min(0) / dq_all.min(0)), 0, 1)
+    np.testing.assert_allclose(rep["coverage"]["dq"], expect_dq, rtol=1e-12)
     assert all(0 < c <= 1 for c in rep["coverage"]["q"] + rep["coverage"]["dq"])
     # a joint the run covers less than MIN_COVERAGE of keeps its identified friction, offset and threshold
     cov = np.minimum(rep["coverage"]["q"], rep["coverage"]["dq"])
@@ -307,3 +310,20 @@ def test_refit_calibration_is_identification_on_the_run_where_it_narrows_or_must
     assert all(not flags[k][run.free].any() for k in obs)
     with pytest.raises(ValueError, match="calibration method must be one of"):
         DM.calibrate(m, run, method="magic")
+
+
+def test_a_friction_term_larger_than_the_joint_ever_carried_is_implausible():
+    """implausible_terms flags exactly the joints where one friction term exceeds REFIT_TERM_FACTOR x the run's
+    peak torque (closed form on a hand-made model)."""
+    from nsomo_cosim.drive_model import DriveModel, drive_features, implausible_terms
+
+    ID, g, dq = _synthetic(3)
+    tau = _tau(ID, g, dq)
+    coef = np.zeros((3, 6))
+    coef[:, 0] = 0.1
+    coef[1, 2] = 1e4  # tanh+ on joint 2: cancelling-fit size
+    m = DriveModel(np.ones(3), coef)
+    got = implausible_terms(m, dq, g, tau)
+    phi = drive_features(dq, g, m.eps)
+    by_hand = [np.abs(phi[:, j, :] * coef[j]).max() > 2.0 * np.abs(tau[:, j]).max() for j in range(3)]
+    assert got.tolist() == by_hand == [False, True, False]

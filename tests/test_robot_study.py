@@ -5,6 +5,7 @@ day (the UR10e's logs, which have real same-day pairs, are not shipped: their st
 
 import gzip
 
+import numpy as np
 import pytest
 
 from analysis import robot_study as RS
@@ -113,3 +114,42 @@ def test_observers_and_pulses_can_be_fixed_for_comparisons(folder, tmp_path, cap
     assert main(["robot-study", "--data", str(folder), "--pulse-nm", "1,2", "--out", str(tmp_path / "x"),
                  "--no-progress"]) == 2
     assert "2 amplitudes for a robot of 6 joints" in capsys.readouterr().err
+
+
+def test_a_cancelling_refit_is_rejected_and_the_joint_kept(folder):
+    """Identified on free_joint's two 20-s halves and calibrated on one of them, the refit of the M0609's joint 6
+    fits cancelling friction terms (6.6e4 N·m per unit) that made NSOMO diverge on the other day's log; the joint
+    keeps its identified drive model and thresholds, and detection on that log runs."""
+    _, urdf, logs = RS.load_manifest(folder / "study.toml", folder)
+    S = {lg.name: lg.load(urdf) for lg in logs}
+    m = DM.identify(urdf, [S["free_joint_a.csv"], S["free_joint_b.csv"]], DM.default_observers(100.0), "fixed", 1.5)
+    cal, rep = DM.calibrate(m, S["free_joint_b.csv"], min_coverage=0.0)  # every joint a candidate: only the guard
+    assert rep["rejected_implausible"][5] and not rep["calibrated_joints"][5]
+    np.testing.assert_array_equal(cal.drive.coef[5], m.drive.coef[5])
+    for k, T in m.thresholds.items():
+        assert cal.thresholds[k].fixed[5] == T.fixed[5]
+    flags = DM.detect(cal, S["free_random_a.csv"])["flags"]
+    assert set(flags) >= set(m.observers)
+
+
+def test_slices_of_one_log_make_a_study(tmp_path, capsys):
+    """The packaged Panda log cut in three slices of one day: the same-day check identifies on the third slice;
+    the slices' sample counts add up to the log's; bad slices are refused in one line."""
+    r = RS.run_study(tmp_path / "p", robot="panda_gaz2019", progress=False)
+    assert not r["leave_one_day_out"] and len(r["calibration_same_day"]) == 6 and len(r["leave_one_log_out"]) == 3
+    assert r["source"] == "--robot panda_gaz2019"
+    assert "robot-study --robot panda_gaz2019" in (tmp_path / "p" / "report.md").read_text()
+    from plants.panda.gaz_log import load_gaz_log
+
+    folder, manifest = RS._packaged_folder("panda_gaz2019", tmp_path)
+    _, urdf, logs = RS.load_manifest(manifest, folder)
+    assert sum(lg.load(urdf).t.size for lg in logs) == load_gaz_log().t.size
+    bad = tmp_path / "bad.toml"
+    for cut in ("start_s = 5.0\nend_s = 2.0", "start_s = -1", 'start_s = "x"'):
+        bad.write_text(f'urdf = "panda_gaz2019.urdf"\n[[log]]\nfile = "panda_log.csv"\nday = "d"\n{cut}\n'
+                       '[[log]]\nfile = "panda_log.csv"\nday = "d"\n')
+        assert main(["robot-study", "--data", str(folder), "--manifest", str(bad), "--out", str(tmp_path / "x")]) == 2
+        assert "start_s and end_s must be numbers" in capsys.readouterr().err
+    bad.write_text('urdf = "panda_gaz2019.urdf"\n' + '[[log]]\nfile = "panda_log.csv"\nday = "d"\n' * 2)
+    assert main(["robot-study", "--data", str(folder), "--manifest", str(bad), "--out", str(tmp_path / "x")]) == 2
+    assert "listed twice" in capsys.readouterr().err
