@@ -63,32 +63,27 @@ def add_parser(sub):
 def _cmd(args):
     from nsomo_cosim._files import load_json
     from nsomo_cosim.friction import friction_from_dict, identify_viscous_coulomb
-    from nsomo_cosim.logs import RobotExtras, check_plausible, read_any
+    from nsomo_cosim.logs import load_robot_log
     from nsomo_cosim.offline import run_offline
-    from nsomo_cosim.robot_model import URDFModel
     from nsomo_cosim.signals import accelerations
     from nsomo_cosim.thresholds import TVDT
 
     if not 0 < args.identify_fraction <= 1:
         raise InputError(f"--identify-fraction must be in (0, 1], got {args.identify_fraction}")
     check_safety("--safety", args.safety)
-    model = URDFModel(args.urdf)
     threshold = None
-    if args.threshold is not None:
+    if args.threshold is not None:  # checked before the log is read
         try:
             threshold = np.array([float(x) for x in args.threshold.split(",")])
         except ValueError:
             raise InputError(f"--threshold takes numbers (N·m) separated by commas, got {args.threshold!r}") from None
-        if threshold.size not in (1, model.n) or not np.all(np.isfinite(threshold)) or np.any(threshold <= 0):
-            raise InputError(f"--threshold needs 1 or {model.n} finite values > 0 (N·m), got {args.threshold!r}")
-    extras = RobotExtras.load(args.extras, model.n) if args.extras else RobotExtras()
-    if extras.armature is not None or extras.payload is not None:  # what a URDF does not hold
-        model = URDFModel(args.urdf, armature=extras.armature, payload=extras.payload)
+    model, extras, log = load_robot_log(args.urdf, args.log, args.extras, sort=args.sort,
+                                        plausible=not args.accept_implausible, topic=args.topic,
+                                        label_topic=args.label_topic, labels_csv=args.labels)
+    if threshold is not None and (threshold.size not in (1, model.n) or not np.all(np.isfinite(threshold))
+                                  or np.any(threshold <= 0)):
+        raise InputError(f"--threshold needs 1 or {model.n} finite values > 0 (N·m), got {args.threshold!r}")
     robot = args.robot or extras.robot
-    log = read_any(args.log, model.joint_names, sort=args.sort, topic=args.topic, label_topic=args.label_topic,
-                   labels_csv=args.labels)
-    if not args.accept_implausible:
-        check_plausible(log, where=f"log {Path(args.log).name}")
     if args.friction:
         extras.friction = friction_from_dict(load_json(args.friction, "friction model file"), model.n,
                                              f"friction model file {args.friction}")

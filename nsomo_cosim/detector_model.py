@@ -36,7 +36,8 @@ from ._validation import check_safety
 from .detection import indicator
 from .drive_model import DriveModel, calibrate_drive_model, identify_drive_model, refit_drive_model
 from .errors import InputError
-from .observers import PARAMS, GMParams, NSOMOParams, SOMOParams, observer_from_params, params_to_dict, run_observer
+from .observers import PARAMS, GMParams, NSOMOParams, SOMOParams, params_to_dict
+from .offline import observer_residuals
 from .thresholds import TVDT, identify_tvdt
 
 __all__ = ["Session", "load_session", "default_observers", "load_observer_config", "DetectorModel", "identify",
@@ -93,18 +94,11 @@ def load_session(urdf, log_path, extras_path=None, sort: bool = False, plausible
                  topic: str = "/joint_states", label_topic: str | None = None, labels_csv=None) -> Session:
     """Read a log (CSV, or a ROS bag's ``topic``) and compute what every later step needs (accelerations:
     zero-phase, offline); with ``plausible`` the log must pass :func:`nsomo_cosim.logs.check_plausible`."""
-    from .logs import RobotExtras, check_plausible, read_any
-    from .robot_model import URDFModel
+    from .logs import load_robot_log
     from .signals import accelerations
 
-    base = URDFModel(urdf)
-    extras = RobotExtras.load(extras_path, base.n) if extras_path else RobotExtras()
-    model = URDFModel(urdf, armature=extras.armature, payload=extras.payload) if (
-        extras.armature is not None or extras.payload is not None) else base
-    log = read_any(log_path, model.joint_names, sort=sort, topic=topic, label_topic=label_topic,
-                   labels_csv=labels_csv)
-    if plausible:
-        check_plausible(log, where=f"log {Path(log_path).name}")
+    model, extras, log = load_robot_log(urdf, log_path, extras_path, sort=sort, plausible=plausible, topic=topic,
+                                        label_topic=label_topic, labels_csv=labels_csv)
     log.tau = extras.corrected_torque(log.tau)
     ddq = accelerations(log.t, log.dq)
     ID = model.inverse_dynamics(log.q, log.dq, log.ddq if log.ddq is not None else ddq)
@@ -157,19 +151,12 @@ CALIBRATION_SAFETY = 1.3
 #: rest of the M0609 run); kept, since a shorter run covers less of the working range and calibrates fewer joints
 MIN_CALIBRATION_S = 20.0
 
-#: gaps longer than this many median steps are sub-stepped (:func:`nsomo_cosim.observers.run_observer`)
-GAP_STEPS = 2.5
-
-
 def residuals(session: Session, drive: DriveModel, observers: dict) -> dict:
-    """Residual (N, n) per observer on a session, with the drive model's torque and friction; gaps longer
-    than ``GAP_STEPS`` median steps are sub-stepped, and the session's notes say so."""
+    """Residual (N, n) per observer on a session, with the drive model's torque and friction
+    (:func:`nsomo_cosim.offline.observer_residuals`: gaps sub-stepped, and the session's notes say so)."""
     tau, rho = drive.observer_inputs(session.log.tau, session.log.dq, session.g)
-    n = drive.n
-    max_step = GAP_STEPS * float(np.median(np.diff(session.t)))
     notes: list = []
-    out = {k: run_observer(observer_from_params(v, n), session.t, tau, session.p, session.beta, rho,
-                           max_step=max_step, report=notes, backend="auto") for k, v in observers.items()}
+    out = observer_residuals(observers, session.t, tau, session.p, session.beta, rho, notes)
     for line in notes[:1]:
         if line not in session.log.notes:
             session.log.notes.append(line)

@@ -241,6 +241,26 @@ def read_any(path, joint_names, sort: bool = False, topic: str = "/joint_states"
     return log
 
 
+def load_robot_log(urdf, log_path, extras_path=None, *, sort: bool = False, plausible: bool = True,
+                   topic: str = "/joint_states", label_topic: str | None = None, labels_csv=None):
+    """The load step of every recorded-log command: the robot model of ``urdf`` with the extras' armature and
+    payload (what a URDF does not hold), the extras (:class:`RobotExtras`, empty without a file), and the log read
+    by :func:`read_any`, checked by :func:`check_plausible` unless ``plausible`` is false. Returns
+    ``(model, extras, log)``; the log's torque is as recorded (``extras.corrected_torque`` applies sign and scale).
+    """
+    from .robot_model import URDFModel
+
+    base = URDFModel(urdf)
+    extras = RobotExtras.load(extras_path, base.n) if extras_path else RobotExtras()
+    model = URDFModel(urdf, armature=extras.armature, payload=extras.payload) if (
+        extras.armature is not None or extras.payload is not None) else base
+    log = read_any(log_path, model.joint_names, sort=sort, topic=topic, label_topic=label_topic,
+                   labels_csv=labels_csv)
+    if plausible:
+        check_plausible(log, where=f"log {Path(log_path).name}")
+    return model, extras, log
+
+
 def write_log(path, t, q, dq, tau, ddq=None, label=None) -> Path:
     """Write a log in the CSV format of the module docstring (``ddq`` and ``label`` columns where given)."""
     path = Path(path)

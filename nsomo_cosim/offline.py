@@ -17,7 +17,26 @@ from .scoring import detection_scores
 from .signals import accelerations
 from .thresholds import identify_tvdts
 
-__all__ = ["run_offline"]
+__all__ = ["run_offline", "observer_residuals", "GAP_STEPS"]
+
+#: gaps longer than this many median steps are sub-stepped (:func:`nsomo_cosim.observers.run_observer`)
+GAP_STEPS = 2.5
+
+
+def observer_residuals(observers: dict, t, tau, p, beta, rho=None, notes: list | None = None) -> dict:
+    """The residual step of every recorded-log command: each observer of ``observers`` (name -> parameters) run
+    over the log, ``(N, n)`` each; gaps longer than :data:`GAP_STEPS` median steps are sub-stepped, and the first
+    note of each kind is appended to ``notes``."""
+    n = np.shape(tau)[1]
+    max_step = GAP_STEPS * float(np.median(np.diff(t)))
+    out = {}
+    for name, params in observers.items():
+        gaps: list = []
+        out[name] = run_observer(observer_from_params(params, n), t, tau, p, beta, rho, max_step=max_step,
+                                 report=gaps, backend="auto")
+        if notes is not None:
+            notes += [g for g in gaps if g not in notes]
+    return out
 
 
 def run_offline(log: LogData, model, extras: RobotExtras | None = None, observers=None, tvdt=None,
@@ -54,12 +73,7 @@ def run_offline(log: LogData, model, extras: RobotExtras | None = None, observer
            "events": {}, "tvdt": {}, "metrics": {}, "notes": list(log.notes),
            "ddq_online_vs_offline_rms": online_rms}
     n_id = int(round(identify_fraction * len(log.t)))
-    for name, params in observers.items():
-        gaps = []
-        out["estimates"][name] = run_observer(observer_from_params(params, n), log.t, tau, p, beta, rho,
-                                              max_step=2.5 * float(np.median(np.diff(log.t))), report=gaps,
-                                              backend="auto")
-        out["notes"] += [g for g in gaps if g not in out["notes"]]
+    out["estimates"] = observer_residuals(observers, log.t, tau, p, beta, rho, out["notes"])
     del p, beta, rho  # the model terms are done with: a long log's detection runs without them
     if identify:  # on the collision-free samples of the identification part only; one regressor for all observers
         fr = np.ones(n_id, bool) if log.label is None else ~log.label[:n_id]
