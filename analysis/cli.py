@@ -46,6 +46,9 @@ def _add_run(sub):
                    help="python blocks; paper-2dof: the observer and plant as FMUs (fmu); the Panda scenarios: "
                         "the plant, controller, bottle, contact objects and, for panda-human, the detection chain as "
                         "one compiled loop (compiled)")
+    p.add_argument("--engine", choices=("pybullet", "mujoco"), default="pybullet",
+                   help="the Panda scenarios' physics engine (default pybullet; mujoco: the same URDF, objects and "
+                        "ports on MuJoCo, python backend; docs/panda.md, 'Two engines')")
     p.add_argument("--force", action="store_true", help="start a run over the work limit (2 GiB of recorded signals)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_cmd_run)
@@ -56,7 +59,7 @@ def _cmd_run(args):
 
     r = run_scenario(args.scenario, args.out, config=args.config, overwrite=args.overwrite,
                      progress=False if args.no_progress else None, backend=args.backend, force=args.force,
-                     seed=args.seed, seeds=args.seeds, t_final=args.t_final)
+                     engine=args.engine, seed=args.seed, seeds=args.seeds, t_final=args.t_final)
     print(r["table"])
     print(f"wrote {r['out']}/ (metrics.json, table.md, signals.npz, figures) in {r['wall_s']:.2f} s")
     return 0
@@ -92,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .sweep import add_parser as _add_sweep
 
     _add_sweep(sub)
+    from .engines import register as _add_engines
     from .fmu_cli import register as _add_fmu
     from .log_cli import register as _add_log
     from .report_cli import register as _add_reports
@@ -101,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_log(sub)
     _add_reports(sub)
     _add_robot_study(sub)
+    _add_engines(sub)
     return parser
 
 

@@ -57,7 +57,8 @@ def _collision_runs(folder):
     return out
 
 
-def run_detect(out, overwrite=False, t_final=30.0, progress=False, backend="python", stages: bool = True):
+def run_detect(out, overwrite=False, t_final=30.0, progress=False, backend="python", stages: bool = True,
+               engine: str = "pybullet"):
     t0 = time.perf_counter()
     say = Stages(stages)
     with result_folder(out, overwrite=overwrite) as tmp:
@@ -68,7 +69,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False, backend="pyth
         rs = {o: [] for o in OBSERVERS}
         for name, traj in ident.items():
             say(f"identification run {name}")
-            res = _run(tmp, t_final / 3, progress, trajectory=traj, backend=backend)
+            res = _run(tmp, t_final / 3, progress, trajectory=traj, backend=backend, engine=engine)
             q, dq, ddq = _signals(res)
             for o in OBSERVERS:
                 rs[o].append(res[f"{o.lower()}.tau_ext"])
@@ -95,7 +96,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False, backend="pyth
         roc_data = {o: {"free": [], "coll": []} for o in OBSERVERS}
         for name, traj in free_runs.items():
             say(f"collision-free test run {name}")
-            res = _run(tmp, t_final / 3, progress, trajectory=traj, backend=backend)
+            res = _run(tmp, t_final / 3, progress, trajectory=traj, backend=backend, engine=engine)
             q, dq, ddq = _signals(res)
             for o in OBSERVERS:
                 r = res[f"{o.lower()}.tau_ext"]
@@ -107,7 +108,7 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False, backend="pyth
         # 2b. collision scenarios
         for name, objs, traj in _collision_runs(tmp):
             say(f"collision run {name}")
-            res = _run(tmp, t_final, progress, trajectory=traj, objects=objs, backend=backend)
+            res = _run(tmp, t_final, progress, trajectory=traj, objects=objs, backend=backend, engine=engine)
             q, dq, ddq = _signals(res)
             label = res["plant.f_contact"] > 1.0  # N
             link_true = res["plant.contact_link"]
@@ -130,7 +131,8 @@ def run_detect(out, overwrite=False, t_final=30.0, progress=False, backend="pyth
         wall = time.perf_counter() - t0
         write_json(tmp / "metrics.json", {"results": results, "safety": safety,
                                           "fixed_thresholds_nm": {o: fixed[o].tolist() for o in OBSERVERS},
-                                          "wall_s": wall, "backend": backend, "versions": versions()})
+                                          "wall_s": wall, "backend": backend, "engine": engine,
+                                          "versions": versions()})
         _report(tmp, results, safety, fixed, wall)
     return results, wall
 

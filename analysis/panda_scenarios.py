@@ -178,8 +178,14 @@ def panda_urdfs(folder, mass_error=1.05, payload_kg=0.0):
     return P, nominal, true
 
 
+#: the physics engines a Panda scenario runs on (``--engine``); PyBullet is the default, the one the package is
+#: specified on
+ENGINES = ("pybullet", "mujoco")
+
+
 def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None, model_error=True,
-          friction=True, noise=True, observers=None, friction_scale=1.0, payload_kg=0.0, backend="python"):
+          friction=True, noise=True, observers=None, friction_scale=1.0, payload_kg=0.0, backend="python",
+          engine="pybullet"):
     """The simulated Panda loop. ``friction_scale`` multiplies the plant's joint friction (sigmoid and viscous)
     and ``payload_kg`` adds a mass at the flange link: what changes between two sessions of a real arm.
 
@@ -187,13 +193,26 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
     loop (:class:`plants.panda.loop.PandaLoop`, block ``plant``; the same signals to round-off); the sensors, model
     terms and observers are the same blocks, run after it. With a ``detector``, the loop also runs the detection
     chain per sample (:meth:`~plants.panda.loop.PandaLoop.react`: the robot holds from the first stop), and the
-    detector block runs after it on the recorded residual: the same decisions, a second computation of them."""
+    detector block runs after it on the recorded residual: the same decisions, a second computation of them.
+
+    ``engine="mujoco"``: the plant is :class:`plants.panda.mujoco_plant.MujocoPandaPlant` (the same URDF, objects,
+    ports and ground truth; Python blocks only)."""
     if backend not in ("python", "compiled"):
         raise InputError(f"the Panda scenarios run with backend 'python' or 'compiled', got {backend!r}")
+    if engine not in ENGINES:
+        raise InputError(f"--engine must be one of {list(ENGINES)}, got {engine!r}")
+    if engine == "mujoco" and backend == "compiled":
+        raise InputError("the compiled Panda loop runs on Bullet's C API; with --engine mujoco use --backend python")
     P, nominal, true = panda_urdfs(folder, 1.05 if model_error else 1.0, payload_kg)
     fr = Sigmoid(friction_scale * P.phi1, P.phi2, P.phi3) if friction else None
-    plant = PandaPlant("plant", true, Q_HOME, friction=fr, viscous=0.05 * friction_scale if friction else 0.0,
-                       objects=objects)
+    if engine == "mujoco":
+        from plants.panda.mujoco_plant import MujocoPandaPlant
+
+        plant = MujocoPandaPlant("plant", true, Q_HOME, friction=fr, viscous=0.05 * friction_scale if friction else 0.0,
+                                 objects=objects)
+    else:
+        plant = PandaPlant("plant", true, Q_HOME, friction=fr, viscous=0.05 * friction_scale if friction else 0.0,
+                           objects=objects)
     model = URDFModel(nominal)
     m = Master(1e-3)
     ctrl = PDGravityController("ctrl", model, trajectory or CircleTrajectory(), KP, KD)
@@ -369,7 +388,7 @@ def _plot(res, joints, path, title):
 REC = ["plant.tau_ext", "plant.f_contact", "plant.q", "plant.dq", "gm.tau_ext", "somo.tau_ext", "nsomo.tau_ext"]
 
 
-def run_panda(name, out_dir, t_final=None, progress=None, backend="python"):
+def run_panda(name, out_dir, t_final=None, progress=None, backend="python", engine="pybullet"):
     """Run one Panda scenario into ``out_dir`` (already created, temporary); returns (metrics, table_md)."""
     out_dir = Path(out_dir)
     h = 1e-3
@@ -383,7 +402,7 @@ def run_panda(name, out_dir, t_final=None, progress=None, backend="python"):
         metrics = {}
         per = max(t_final / len(runs), 2.0)
         for rn, traj in runs.items():
-            m, info = build(name, out_dir, trajectory=traj, backend=backend)
+            m, info = build(name, out_dir, trajectory=traj, backend=backend, engine=engine)
             res = m.run(per, record=REC + ["sensor.q_meas", "sensor.dq_meas"], progress=progress)
             np.savez_compressed(out_dir / f"identify_{rn}.npz", t=res.t, **{k: v for k, v in res.signals.items()})
             metrics[rn] = {k: {"rms_residual_nm": rms(res[f"{k.lower()}.tau_ext"]).tolist()}
@@ -399,10 +418,10 @@ def run_panda(name, out_dir, t_final=None, progress=None, backend="python"):
                                                   for k in OBSERVERS) + " |")
         return {"runs": metrics, "sensors": info, "wall_s": wall, "sim_s": per * len(runs)}, "\n".join(rows) + "\n"
     if name == "panda-human":
-        return _run_human(out_dir, progress, backend)
+        return _run_human(out_dir, progress, backend, engine)
     model = URDFModel(panda_urdfs(out_dir)[1])
     objects, traj, bottle = contact_setup(name, model)
-    m, info = build(name, out_dir, objects=objects, trajectory=traj, bottle=bottle, backend=backend)
+    m, info = build(name, out_dir, objects=objects, trajectory=traj, bottle=bottle, backend=backend, engine=engine)
     res = m.run(t_final, record=REC, progress=progress)
     wall = time.perf_counter() - wall0
     joints = REPORT_JOINTS[name]
@@ -436,7 +455,7 @@ def human_setup(part: str, model: URDFModel, traj):
     return obj, Detector("det", 7, threshold=np.array([4.0, 6.0, 4.0, 4.0, 2.0, 2.0, 1.0]), debounce=3)
 
 
-def _run_human(out_dir, progress, backend="python"):
+def _run_human(out_dir, progress, backend="python", engine="pybullet"):
     limits = json.loads(data_path("iso_ts_15066_limits.json").read_text())
     wall0 = time.perf_counter()
     traj = CircleTrajectory(1.5)
@@ -444,7 +463,8 @@ def _run_human(out_dir, progress, backend="python"):
     results = {}
     for i, (part, (mass, k)) in enumerate(BODY.items()):
         obj, det = human_setup(part, model, traj)
-        m, info = build("panda-human", out_dir, objects=[obj], trajectory=traj, detector=det, backend=backend)
+        m, info = build("panda-human", out_dir, objects=[obj], trajectory=traj, detector=det, backend=backend,
+                        engine=engine)
         res = m.run(6.0, record=REC + ["det.stop", "det.link"], progress=progress)
         stop = res["det.stop"]
         t_det = float(res.t[np.argmax(stop > 0)]) if np.any(stop > 0) else None

@@ -56,7 +56,8 @@ def _detect(args):
 
     if not 5.0 <= args.t_final <= 600.0:  # also refuses nan
         raise InputError(f"--t-final must be between 5 and 600 s, got {args.t_final}")
-    results, wall = run_detect(args.out, overwrite=args.overwrite, t_final=args.t_final, backend=args.backend)
+    results, wall = run_detect(args.out, overwrite=args.overwrite, t_final=args.t_final, backend=args.backend,
+                               engine=args.engine)
     for o, r in results.items():
         fa = sum(v["alarm_events"] for v in r["tvdt"]["free"].values())
         col = r["tvdt"]["collision"]
@@ -113,6 +114,8 @@ def register(sub):
     p.add_argument("--backend", choices=("python", "compiled"), default="python",
                    help="the simulated Panda as Python blocks, or the plant, objects and controller as one compiled "
                         "loop (the same runs to round-off)")
+    p.add_argument("--engine", choices=("pybullet", "mujoco"), default="pybullet",
+                   help="the Panda's physics engine (mujoco: python backend only)")
     p.set_defaults(func=_detect)
 
     p = sub.add_parser("panda-log", help="observers, TVDT (identified on 60 %%, tested on 40 %%) and synthetic-pulse "

@@ -55,7 +55,7 @@ def check_work(est: dict, force: bool) -> None:
 
 
 def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None, backend="python", force=False,
-                 **overrides) -> dict:
+                 engine="pybullet", **overrides) -> dict:
     """Run scenario ``name`` and write its result folder ``out``.
 
     Parameters
@@ -71,6 +71,8 @@ def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None,
     """
     _check_name(name)
     out = Path(out)
+    if engine != "pybullet" and name not in _PANDA:
+        raise InputError(f"--engine chooses the Panda's physics engine; {name} has no Panda")
     if name == "paper-2dof":
         from . import two_dof
 
@@ -105,13 +107,15 @@ def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None,
         check_work({"steps": int(1000 * (tf or 30.0)), "seeds": 1, "bytes": 8 * int(1000 * (tf or 30.0)) * 7 * 12},
                    force)
         with result_folder(out, overwrite=overwrite) as tmp:
-            metrics, table = run(name, tmp, t_final=overrides.get("t_final"), progress=progress, backend=backend)
+            metrics, table = run(name, tmp, t_final=overrides.get("t_final"), progress=progress, backend=backend,
+                                 engine=engine)
             metrics["config"] = {"scenario": name, "t_final": overrides.get("t_final"), "backend": backend,
+                                 "engine": engine,
                                  "sensors": metrics.get("sensors"), "versions": versions()}
             write_json(tmp / "metrics.json", metrics)
             write_json(tmp / "config.json", metrics["config"])
             head = (f"# {name}\n\n{SCENARIOS[name]}\n\nwall {metrics['wall_s']:.1f} s for {metrics['sim_s']:g} s "
-                    "simulated\n\n")
+                    f"simulated (engine {engine}, backend {backend})\n\n")
             (tmp / "table.md").write_text(head + table)
         return {"metrics": metrics, "table": table, "wall_s": metrics["wall_s"], "out": out}
     raise AssertionError("unreachable")  # pragma: no cover
