@@ -100,3 +100,28 @@ def test_engine_refusals(tmp_path, params, capsys):
     inside = ContactObject("inside", "sphere", 0.1, path=lambda t: (0.0, 0.0, 0.3))
     with pytest.raises(ValueError, match="touches the robot at the start"):
         MujocoPandaPlant("p", path, S.Q_HOME, objects=[inside]).setup(0.0)
+
+
+@pytest.mark.slow
+def test_the_engines_report(tmp_path, capsys):
+    """``nsomo-cosim engines`` with short contact runs: both engines' figures are written, MuJoCo's two readings of
+    the ground truth agree, and each claim's verdict is what the detection figures say (recomputed here)."""
+    from analysis.cli import main
+    from analysis.engines import claims
+
+    assert main(["engines", "--out", str(tmp_path / "e"), "--t-final", "10", "--no-progress"]) == 0
+    r = json.loads((tmp_path / "e" / "engines.json").read_text())
+    assert r["free_motion"]["max_joint_angle_difference_rad"] < 1e-7
+    for per in r["contact"].values():
+        assert set(per) == {"pybullet", "mujoco"}
+        assert per["mujoco"]["max_truth_minus_qfrc_constraint_nm"] < 1e-9
+    for claim, a, b in claims(r):
+        if "detected by every observer" in claim:
+            name = claim.split(":")[0]
+            for eng, got in (("pybullet", a), ("mujoco", b)):
+                d = r["detection"][eng]
+                assert got == all(d[o]["collision"][name]["detected"] == d[o]["collision"][name]["events"]
+                                  for o in ("GM", "SOMO", "NSOMO"))
+    text = (tmp_path / "e" / "report.md").read_text()
+    assert "Which claims hold on both engines" in text and (tmp_path / "e" / "detect-mujoco" / "metrics.json").is_file()
+    assert "panda-impact: every contact detected" in capsys.readouterr().out
