@@ -109,3 +109,22 @@ def test_a_library_that_compiles_with_warnings_is_refused(tmp_path, monkeypatch)
         native.build_library("nsomo_test_warn", [src], [])
     src.write_text("int nsomo_warn(void) { return 0; }\n")
     assert native.build_library("nsomo_test_warn", [src], []).is_file()
+
+
+def test_nsomo_implicit_c_follows_a_changing_step():
+    """Steps of 1 and 20 ms at random (no gap sub-stepping): the C update, which keeps ln(h k) per step and ln mu,
+    ln k2 per instance, equals the Python one to round-off (a logarithm kept from another step would bracket the
+    root wrongly: 0.17 N·m off)."""
+    from nsomo_cosim.observers import NSOMOParams
+
+    rng = np.random.default_rng(3)
+    n, N = 7, 4000
+    t = np.r_[0.0, np.cumsum(np.where(rng.random(N - 1) < 0.5, 1e-3, 2e-2))]
+    tau, beta = rng.normal(0, 5, (N, n)), rng.normal(0, 1, (N, n))
+    p = np.cumsum(rng.normal(0, 0.5, (N, n)), 0)
+    obs = observer_from_params(NSOMOParams(discretization="implicit", mu=[0.3, 0.6, 0.9, 0.6, 0.6, 0.6, 0.6],
+                                           k2=[1.0, 2.0, 0.5, 1.0, 1.0, 1.0, 1.0]), n)
+    a = run_observer(obs, t, tau, p, beta, backend="python", max_step=1.0)
+    b = run_observer(obs, t, tau, p, beta, backend="c", max_step=1.0)
+    assert np.abs(a).max() > 10.0
+    np.testing.assert_allclose(b, a, rtol=0, atol=1e-9)

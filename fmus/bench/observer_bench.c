@@ -7,6 +7,7 @@
  * Built and run by `nsomo-cosim bench`. */
 #include <math.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 #include <time.h>
 
@@ -32,6 +33,7 @@ static void run(int obs, int disc, const char *oname, const char *dname, int use
     for (int i = 0; i < N_REAL; ++i) m.r[i] = REAL_VARS[i].start;
     m.iv[IX_OBSERVER] = obs;
     m.iv[IX_DISCRETIZATION] = disc;
+    if (model_exit_init(&m) != fmi2OK) exit(1); /* as the FMU's initialisation ends */
     double ns[5], worst = 0.0, iters = 0.0, most = 0.0;
     const double h = 1e-3;
     for (int rep = 0; rep < 5; ++rep) {

@@ -47,6 +47,12 @@
 #define ST_H (m->st[4 * NJ + 1])        /* the last step taken (s), 0 before the first */
 #define ST_ITER_SUM (m->st[ST_INDEX_ITER_SUM]) /* NSOMO implicit: iterations over all joints at the last output */
 #define ST_ITER_MAX (m->st[ST_INDEX_ITER_MAX]) /* ... and the most on one joint */
+/* NSOMO implicit: the logarithms its bracket needs, per joint, computed when the gains are set (ln k2, ln mu) and
+ * when the step changes (ln hk), instead of at every step: the same values, so the same results */
+#define ST_LK2(i) (m->st[4 * NJ + 4 + (i)])
+#define ST_LMU(i) (m->st[5 * NJ + 4 + (i)])
+#define ST_LHK(i) (m->st[6 * NJ + 4 + (i)])
+#define ST_LHK_H (m->st[7 * NJ + 4]) /* the step ST_LHK was computed for (0: none yet) */
 
 /* The weights of tau_k, of beta_k + rho_k and of u_k in a step's sample-k part (nsomo_cosim.observers): per
  * quadrature, and GM tustin's trapezoid on every input and on u (whose quadrature is the rectangle). The rest of
@@ -75,10 +81,10 @@ void model_reset(ModelInstance *m) { (void)m; }
 /* ln|e+| = ln of the root a of a + h phi(a) = c (c > 0), and phi(a): nsomo_cosim.reaching_laws.nrl_implicit, the same
  * operations in the same order. */
 static double nrl_implicit(double c, double h, double k, double mu, double alpha, double beta, double k2,
-                           double *phi, int *iterations) {
-    const double lc = log(c), lhk = log(h * k), lk2 = log(k2);
+                           double lhk, double lk2, double lmu, double *phi, int *iterations) {
+    const double lc = log(c);
     double z_hi = fmin(lc, fmin((lc - lhk) / (1.0 - beta), (lc - lhk - lk2) / (1.0 + beta)));
-    const double l3 = lc - log(3.0), lhkm = lhk - log(mu);
+    const double l3 = lc - log(3.0), lhkm = lhk - lmu;
     double z_lo = fmin(l3, fmin((l3 - lhkm) / (1.0 - beta), (l3 - lhkm - lk2) / (1.0 + beta)));
     double z = z_hi;
     int it = 0;
@@ -191,6 +197,11 @@ fmi2Status model_exit_init(ModelInstance *m) {
                                      : "0 rectangle, 1 held-torque, 2 trapezoid");
         return fmi2Error;
     }
+    for (int i = 0; i < NJ; ++i) { /* NSOMO implicit's constant logarithms (the gains are fixed parameters) */
+        ST_LK2(i) = log(m->r[VR_NSOMO_K2 + i]);
+        ST_LMU(i) = log(m->r[VR_NSOMO_MU + i]);
+    }
+    ST_LHK_H = 0.0;
     for (int k = 0; k < NJ * N_THETA; ++k)
         if (m->r[VR_W_MIN + k] > m->r[VR_W_MAX + k]) {
             glue_log(m, fmi2Error, "logStatusError", "%s > %s", REAL_VARS[VR_W_MIN + k].name,
@@ -266,10 +277,18 @@ fmi2Status model_update_outputs(ModelInstance *m) {
         } else if ((disc == DISC_IMPLICIT || disc == DISC_EXACT) && h > 0.0) {
             double phi = 0.0;
             int it = 0;
-            if (pt != 0.0)
-                (disc == DISC_EXACT ? nrl_exact : nrl_implicit)(fabs(pt), h, m->r[VR_NSOMO_K + i], m->r[VR_NSOMO_MU + i],
-                                                                m->r[VR_NSOMO_ALPHA + i], m->r[VR_NSOMO_BETA + i],
-                                                                m->r[VR_NSOMO_K2 + i], &phi, &it);
+            if (pt != 0.0 && disc == DISC_EXACT)
+                nrl_exact(fabs(pt), h, m->r[VR_NSOMO_K + i], m->r[VR_NSOMO_MU + i], m->r[VR_NSOMO_ALPHA + i],
+                          m->r[VR_NSOMO_BETA + i], m->r[VR_NSOMO_K2 + i], &phi, &it);
+            else if (pt != 0.0) {
+                if (ST_LHK_H != h) { /* a new step: ln(h k) of every joint */
+                    for (int j = 0; j < NJ; ++j) ST_LHK(j) = log(h * m->r[VR_NSOMO_K + j]);
+                    ST_LHK_H = h;
+                }
+                nrl_implicit(fabs(pt), h, m->r[VR_NSOMO_K + i], m->r[VR_NSOMO_MU + i], m->r[VR_NSOMO_ALPHA + i],
+                             m->r[VR_NSOMO_BETA + i], m->r[VR_NSOMO_K2 + i], ST_LHK(i), ST_LK2(i), ST_LMU(i), &phi,
+                             &it);
+            }
             iter_sum += it;
             if (it > iter_max) iter_max = it;
             u = phi * s_;
