@@ -355,7 +355,8 @@ def bench_rtf(quick):
 
     res = {}
     t_final = 4.0 if quick else 20.0
-    for backend in ("python", "fmu"):
+    two_dof.simulate(two_dof.load_config(t_final=0.1), progress=False, backend="compiled")  # builds: not timed
+    for backend in ("python", "fmu", "compiled"):
         walls = []
         for _ in range(1 if quick else 3):
             cfg = two_dof.load_config(t_final=t_final)
@@ -363,6 +364,7 @@ def bench_rtf(quick):
             two_dof.simulate(cfg, progress=False, backend=backend)
             walls.append(time.perf_counter() - t0)
         res[f"paper2dof_{backend}"] = _stats([t_final / w for w in walls], "simulated s per wall s")
+    res["paper2dof_compiled_over_python"] = res["paper2dof_compiled"]["median"] / res["paper2dof_python"]["median"]
     walls = []  # the same loop with every block stepped (no open-loop tail run after the loop): the difference
     for _ in range(1 if quick else 3):
         cfg = two_dof.load_config(t_final=t_final)

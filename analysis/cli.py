@@ -43,9 +43,11 @@ def _add_run(sub):
     p.add_argument("--config", default=None, metavar="FILE.toml",
                    help="scenario file replacing the built-in one (same keys)")
     p.add_argument("--backend", choices=("python", "fmu", "compiled"), default="python",
-                   help="python blocks; paper-2dof: the observer and plant as FMUs (fmu); the Panda scenarios: "
-                        "the plant, controller, bottle, contact objects and, for panda-human, the detection chain as "
-                        "one compiled loop (compiled)")
+                   help="python blocks; paper-2dof: the observer and plant as FMUs (fmu), or the closed loop "
+                        "(plant FMU with its PD + gravity controller) in the compiled engine, then the same sensor, "
+                        "model-term and observer blocks: the same metrics (compiled); the Panda scenarios: the plant, "
+                        "controller, bottle, contact objects and, for panda-human, the detection chain as one "
+                        "compiled loop (compiled)")
     p.add_argument("--engine", choices=("pybullet", "mujoco"), default="pybullet",
                    help="the Panda scenarios' physics engine (default pybullet; mujoco: the same URDF, objects and "
                         "ports on MuJoCo, python backend; docs/panda.md, 'Two engines')")

@@ -27,9 +27,7 @@ import numpy as np
 
 from nsomo_cosim.observers import OBSERVERS
 from nsomo_cosim.results import result_folder, versions, write_json
-from nsomo_cosim.robot_model import URDFModel
 
-from . import panda_scenarios as S
 from ._options import add_out_options
 from ._progress import Stages
 from ._report import Report
@@ -43,6 +41,8 @@ H = 1e-3
 def free_motion(folder, t_final: float = 5.0) -> dict:
     """``panda-sine`` on both engines: the largest differences of the joint angles (rad) and of each observer's
     residual (N·m) over the run."""
+    from . import panda_scenarios as S
+
     res = {}
     for eng in S.ENGINES:
         m, _ = S.build("panda-sine", folder, trajectory=S.CircleTrajectory(), bottle=True, engine=eng)
@@ -56,6 +56,10 @@ def free_motion(folder, t_final: float = 5.0) -> dict:
 
 def contact_scenario(name: str, folder, engine: str, t_final: float = 30.0) -> dict:
     """One contact scenario on one engine: what its contact did and what the observers saw."""
+    from nsomo_cosim.robot_model import URDFModel
+
+    from . import panda_scenarios as S
+
     model = URDFModel(S.panda_urdfs(folder)[1])
     objects, traj, bottle = S.contact_setup(name, model)
     m, _ = S.build(name, folder, objects=objects, trajectory=traj, bottle=bottle, engine=engine)
@@ -91,6 +95,7 @@ def _detection_summary(results: dict) -> dict:
 
 def run_engines(out, overwrite: bool = False, t_final: float = 30.0, progress: bool = True) -> dict:
     """Run the comparison of the module docstring into ``out``; returns its figures."""
+    from . import panda_scenarios as S
     from .detect import run_detect
 
     t0 = time.perf_counter()
@@ -119,6 +124,7 @@ def run_engines(out, overwrite: bool = False, t_final: float = 30.0, progress: b
 
 def claims(r: dict) -> list[tuple[str, bool, bool]]:
     """``(claim, holds on PyBullet, holds on MuJoCo)`` for the package's simulated-Panda claims."""
+    engines = ("pybullet", "mujoco")
     rows = []
     for name in CONTACT_SCENARIOS:
         for what, test in (
@@ -131,11 +137,11 @@ def claims(r: dict) -> list[tuple[str, bool, bool]]:
                 ("NSOMO detects before GM (mean delay)",
                  lambda d, n=name: d["NSOMO"]["collision"][n]["mean_delay_ms"] <
                  d["GM"]["collision"][n]["mean_delay_ms"])):
-            rows.append((f"{name}: {what}", *(bool(test(r["detection"][e])) for e in S.ENGINES)))
+            rows.append((f"{name}: {what}", *(bool(test(r["detection"][e])) for e in engines)))
     for o in OBSERVERS:
         rows.append((f"{o}: no TVDT false alarm on the unseen runs inside the identified range",
                      *(all(v == 0 for n, v in r["detection"][e][o]["free_alarm_events"].items()
-                           if not n.startswith("outside:")) for e in S.ENGINES)))
+                           if not n.startswith("outside:")) for e in engines)))
     return rows
 
 

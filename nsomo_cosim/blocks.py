@@ -22,6 +22,7 @@ from .observers import MomentumObserver, run_observer
 from .robot_model import RobotModel
 
 __all__ = [
+    "Playback",
     "TorqueSource",
     "Sensor",
     "SensorNoise",
@@ -32,6 +33,50 @@ __all__ = [
     "FrictionCompensation",
     "Detector",
 ]
+
+
+class Playback(Block):
+    """Signals recorded elsewhere, replayed as a block's outputs: the closed loop run by the compiled engine
+    (:mod:`nsomo_cosim.fmu.engine`) feeding the sensor, model terms and observers that run after it.
+
+    Parameters
+    ----------
+    t : array_like, shape (N + 1,)
+        The points the signals were recorded at (s): the master's ``t_k``.
+    signals : dict[str, array_like]
+        Per output port its values, shape ``(N + 1, ...)`` (row ``k`` at ``t_k``).
+    """
+
+    inputs = ()
+
+    def __init__(self, name, t, signals: dict):
+        super().__init__(name)
+        self.t = np.asarray(t, float)
+        if self.t.ndim != 1 or self.t.size < 2 or not np.all(np.diff(self.t) > 0):
+            raise InputError(f"{name}: playback times must be increasing, shape (N + 1,), got {self.t.shape}")
+        self.signals = {k: np.asarray(v) for k, v in signals.items()}
+        bad = {k: v.shape for k, v in self.signals.items() if v.shape[:1] != self.t.shape}
+        if not self.signals or bad:
+            raise InputError(f"{name}: every playback signal needs {self.t.size} rows, got {bad or 'no signal'}")
+        self.outputs = tuple(self.signals)
+
+    def _index(self, t) -> int:
+        k = int(np.searchsorted(self.t, t - 1e-12))
+        if k >= self.t.size or abs(self.t[k] - t) > 1e-9:
+            raise InputError(f"{self.name}: no recorded sample at t = {t:g} s (recorded {self.t[0]:g} to "
+                             f"{self.t[-1]:g} s)")
+        return k
+
+    def evaluate(self, t):
+        k = self._index(t)
+        for port, v in self.signals.items():
+            self.y[port] = v[k]
+
+    def run_trajectory(self, t, u):
+        t = np.asarray(t, float)
+        if t.shape != self.t.shape or np.abs(t - self.t).max() > 1e-9:
+            raise InputError(f"{self.name}: the run's points ({t.size}) are not the recorded ones ({self.t.size})")
+        return dict(self.signals)
 
 
 class TorqueSource(Block):

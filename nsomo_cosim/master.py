@@ -72,7 +72,15 @@ class Result:
             ) from None
 
     def save_npz(self, path) -> None:
-        np.savez_compressed(path, t=self.t, h=self.h, **self.signals)
+        """The recorded signals as an ``.npz`` (``np.load`` reads it), deflated at zlib level 1: a 20-seed
+        paper-2dof run's 13 MB took 1.2 s at ``np.savez_compressed``'s level 6, as long as the rest of the run."""
+        import zipfile
+
+        arrays = {"t": self.t, "h": np.asarray(self.h), **self.signals}
+        with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
+            for name, arr in arrays.items():
+                with z.open(f"{name}.npy", "w", force_zip64=True) as f:
+                    np.lib.format.write_array(f, np.asanyarray(arr), allow_pickle=False)
 
 
 class Master:

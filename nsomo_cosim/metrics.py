@@ -27,7 +27,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["iae", "rms", "xcorr_delay", "rise_time", "settling_times", "hold_rms"]
+__all__ = ["iae", "rms", "xcorr_delay", "valid_correlation", "rise_time", "settling_times", "hold_rms"]
 
 
 def iae(est, truth, h):
@@ -42,6 +42,21 @@ def rms(x, axis=0):
     if x.ndim == 2 and axis in (0, -2):
         return np.sqrt(np.einsum("ij,ij->j", x, x) / x.shape[0])
     return np.sqrt(np.mean(x * x, axis=axis))
+
+
+def valid_correlation(a, b) -> np.ndarray:
+    """``scipy.signal.correlate(a, b, mode="valid", method="fft")`` for 1-D real ``a`` at least as long as ``b``, by
+    the same FFTs (``scipy.fft``, the same lengths): bitwise the same values, without importing ``scipy.signal``
+    (0.7-1.9 s on this 2-core VM, more than the rest of a paper-2dof run on the compiled engine)."""
+    from scipy import fft as sp_fft
+
+    a, b = np.asarray(a, float), np.asarray(b, float)[::-1]
+    if a.ndim != 1 or b.ndim != 1 or b.size > a.size or b.size == 0:
+        raise InputError(f"valid_correlation needs 1-D signals, the first at least as long, got {a.shape}, {b.shape}")
+    n = a.size + b.size - 1
+    nfft = sp_fft.next_fast_len(n, True)
+    full = sp_fft.irfft(sp_fft.rfft(a, nfft) * sp_fft.rfft(b, nfft), nfft)[:n]
+    return full[b.size - 1 : a.size]
 
 
 def xcorr_delay(est, truth, h, i0, i1, max_lag_s=0.5):
@@ -70,10 +85,7 @@ def xcorr_delay(est, truth, h, i0, i1, max_lag_s=0.5):
         raise InputError(
             f"window [{i0}, {i1}) with max lag {L} samples does not fit a record of {est.shape[0]}"
         )
-    from scipy import signal as sps  # here: importing scipy.signal costs 0.8 s, and most users of this module need none
-
-    seg = est[i0 - L : i1 + L]
-    c = sps.correlate(seg, truth[i0:i1], mode="valid", method="fft")  # c[j] <-> lag j - L
+    c = valid_correlation(est[i0 - L : i1 + L], truth[i0:i1])  # c[j] <-> lag j - L
     j = int(np.argmax(c))
     frac = 0.0
     if 0 < j < c.size - 1:

@@ -39,3 +39,18 @@ def test_xcorr_delay_needs_whole_periods_of_a_sine():
     est, truth = np.sin(t - 0.02), np.sin(t)
     assert M.xcorr_delay(est, truth, h, 5000, 19500) == pytest.approx(-0.020, abs=1e-3)
     assert M.xcorr_delay(est, truth, h, 5000, 5000 + int(round(4 * np.pi / h))) == pytest.approx(0.020, abs=1e-4)
+
+
+def test_valid_correlation_is_scipy_signals_bit_for_bit():
+    """The correlation xcorr_delay uses is scipy.signal.correlate(mode="valid", method="fft") to the last bit (the
+    same FFTs), on lengths that pad differently, so Table 2's delays stay what they were."""
+    from scipy import signal
+
+    from nsomo_cosim.metrics import valid_correlation
+
+    rng = np.random.default_rng(1)
+    for n, extra in ((1000, 1000), (12567, 1001), (20001, 999), (7, 0)):
+        a, b = rng.normal(size=n + extra), rng.normal(size=n)
+        np.testing.assert_array_equal(valid_correlation(a, b), signal.correlate(a, b, mode="valid", method="fft"))
+    with pytest.raises(ValueError, match="the first at least as long"):
+        valid_correlation(np.ones(3), np.ones(4))

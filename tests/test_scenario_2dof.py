@@ -146,3 +146,45 @@ def test_open_loop_tail_equals_stepping_every_block():
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     for k in rec[6:]:
         np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-12, err_msg=k)
+
+
+def test_compiled_backend_gives_the_python_blocks_metrics_bit_for_bit(tmp_path):
+    """--backend compiled: the closed loop (plant FMU with its built-in PD + gravity controller) in the compiled
+    engine, then the same sensor, model terms and observers: every recorded signal and every metric of three seeds
+    equals the Python blocks' exactly (the loop has no noise; the C plant and controller do the Python's arithmetic);
+    scenarios the loop cannot express are refused in one line."""
+    from analysis.cli import main
+    from analysis.scenarios import run_scenario
+
+    cfg = two_dof.load_config(None, t_final=4.0, seeds=3)
+    a, c = (two_dof.run(cfg, progress=False, backend=b) for b in ("python", "compiled"))
+    for k in ("plant.q", "plant.dq", "ctrl.tau", "gm.tau_ext", "somo.tau_ext", "nsomo.tau_ext"):
+        assert a["result"][k].shape == c["result"][k].shape == (4001, 3, 2)
+        np.testing.assert_array_equal(c["result"][k], a["result"][k])
+    assert json.dumps(c["metrics"], sort_keys=True) == json.dumps(a["metrics"], sort_keys=True)  # NaN == NaN here
+    assert np.ptp(a["result"]["plant.q"]) > 1.0
+    r = run_scenario("paper-2dof", tmp_path / "c", backend="compiled", t_final=4.0, progress=False)
+    assert json.loads((tmp_path / "c" / "config.json").read_text())["backend"] == "compiled" and r["table"]
+    (tmp_path / "zoh.toml").write_text('disturbance_coupling = "zoh"\n')
+    assert main(["run", "paper-2dof", "--backend", "compiled", "--config", str(tmp_path / "zoh.toml"),
+                 "--out", str(tmp_path / "z")]) == 2
+    assert not (tmp_path / "z").exists()
+
+
+def test_playback_replays_stepped_or_whole_and_refuses_other_points():
+    """Playback gives row k at t_k, stepped (evaluate) or over the whole run (run_trajectory), and refuses points it
+    has no sample for or signals of the wrong length."""
+    from nsomo_cosim.blocks import Playback
+
+    t = np.arange(5) * 0.1
+    x = np.arange(10.0).reshape(5, 2)
+    b = Playback("p", t, {"x": x})
+    b.evaluate(0.3)
+    np.testing.assert_array_equal(b.y["x"], x[3])
+    np.testing.assert_array_equal(b.run_trajectory(t, {})["x"], x)
+    with pytest.raises(ValueError, match="no recorded sample at t = 0.35"):
+        b.evaluate(0.35)
+    with pytest.raises(ValueError, match="are not the recorded ones"):
+        b.run_trajectory(t[:4], {})
+    with pytest.raises(ValueError, match="needs 5 rows"):
+        Playback("p", t, {"x": x[:4]})

@@ -32,6 +32,7 @@ from nsomo_cosim.blocks import (
     ModelTerms,
     ObserverBlock,
     PDGravityController,
+    Playback,
     Sensor,
     SensorNoise,
     SineTrajectory,
@@ -220,14 +221,20 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "
     disturbance : JointProfiles, optional
         The external torque (default: Section 5's), integrated exactly at its jumps by the Python plant
         (``disturbance_coupling = "exact"``) or sampled and held; the FMU plant has only Section 5's.
-    backend : {"python", "fmu"}
+    backend : {"python", "fmu", "compiled"}
         The plant and the observers as Python blocks, or as the native FMUs (``--backend fmu``): the
         controller, sensor and model-term blocks stay in Python; the plant FMU applies the Section 5
         disturbance inside its integrator (``disturbance.paper``), exactly as the Python plant does, so
-        the two backends give the same signals to round-off.
+        the two backends give the same signals to round-off. ``"compiled"``: the closed loop (the plant FMU
+        with its built-in PD + gravity controller, the Section 5 disturbance inside its integrator) runs in the
+        compiled engine (:func:`nsomo_cosim.fmu.engine.run_system`) for the whole horizon first; its recorded
+        ``plant.q``, ``plant.dq`` and ``ctrl.tau`` then feed the same sensor, model-term and observer blocks
+        (:class:`~nsomo_cosim.blocks.Playback`), which run over the whole run at once. The loop has no noise (the
+        controller reads the true state), so one engine run serves every seed. It needs
+        ``t_final`` (``compiled_horizon``).
     """
-    if backend not in ("python", "fmu"):
-        raise InputError(f"unknown backend {backend!r}; choose 'python' or 'fmu'")
+    if backend not in ("python", "fmu", "compiled"):
+        raise InputError(f"unknown backend {backend!r}; choose 'python', 'fmu' or 'compiled'")
     seeds = [cfg.seed] if seeds is None else list(seeds)
     batch = len(seeds) > 1
     exact = cfg.disturbance_coupling == "exact"
@@ -236,7 +243,11 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "
         raise InputError("a disturbance other than Section 5's needs backend='python' (the plant FMU has only "
                          "that one)")
     dist = paper_2dof_disturbance() if disturbance is None else disturbance
-    if backend == "python":
+    if backend == "compiled":
+        check_compiled(cfg, disturbance)
+        loop = compiled_loop(cfg, len(seeds) if batch else None)
+        plant = Playback("plant", loop["t"], {"q": loop["q"], "dq": loop["dq"]})
+    elif backend == "python":
         q0 = np.zeros((len(seeds), 2)) if batch else np.zeros(2)
         plant = PLANTS[cfg.plant]("plant", disturbance=dist if exact else None, substeps=cfg.substeps, q0=q0,
                                   dq0=np.zeros_like(q0))
@@ -247,7 +258,10 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "
         plant = FMUBlock("plant", cached_fmu("plant2dof"), batch=len(seeds) if batch else None, feedthrough=False,
                          parameters={"substeps": cfg.substeps, "disturbance.paper": exact})
     traj = SineTrajectory(cfg.trajectory.amplitude, cfg.trajectory.omega)
-    ctrl = PDGravityController("ctrl", arm, traj, np.array(cfg.controller.Kp), np.array(cfg.controller.Kd))
+    if backend == "compiled":
+        ctrl = Playback("ctrl", loop["t"], {"tau": loop["tau"]})
+    else:
+        ctrl = PDGravityController("ctrl", arm, traj, np.array(cfg.controller.Kp), np.array(cfg.controller.Kd))
     nz = SensorNoise(cfg.noise_bound)
     sensor = Sensor("sensor", 2, nz, nz, nz, seed=seeds if batch else seeds[0])
     m = Master(cfg.h)
@@ -257,7 +271,7 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "
     if not exact:
         m.add(TorqueSource("ext", dist))
         wires.append(("ext.tau_ext", "plant.tau_ext_in"))
-    if backend == "python":
+    if backend in ("python", "compiled"):
         if observers is None:
             observers = {k: observer_from_params(p, 2) for k, p in cfg.observers.items()}
         blocks = [ObserverBlock(name.lower(), obs) for name, obs in observers.items()]
@@ -272,6 +286,39 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "
             wires += [("sensor.q_meas", f"{b.name}.q"), ("sensor.dq_meas", f"{b.name}.dq")]
             keep.append(f"{b.name}.ddq")
     return m.interconnect(wires, keep_default=keep)  # the same-named rest by name: plant.q -> ctrl.q ...
+
+
+def check_compiled(cfg: TwoDofConfig, disturbance=None) -> None:
+    """Refuse, in one line, a scenario the compiled loop cannot express: it has the plant FMU's own arm, its
+    built-in controller (one sine for both joints) and Section 5's disturbance inside its integrator."""
+    why = []
+    if cfg.plant != "two_link":
+        why.append(f"plant {cfg.plant!r} (the loop is the plant FMU's 2-link arm)")
+    if cfg.disturbance_coupling != "exact":
+        why.append(f"disturbance_coupling {cfg.disturbance_coupling!r} (the FMU integrates Section 5's inside)")
+    if disturbance is not None:
+        why.append("another disturbance than Section 5's")
+    if why:
+        raise InputError("--backend compiled cannot run this scenario: " + "; ".join(why) + "; use --backend python")
+
+
+def compiled_loop(cfg: TwoDofConfig, batch: int | None = None) -> dict:
+    """The closed loop in the compiled engine: the plant FMU with its built-in PD + gravity controller and the
+    Section 5 disturbance, recorded at every ``t_k`` from 0 to ``t_final``: ``t`` (N + 1,), ``q``, ``dq``, ``tau``
+    (N + 1, 2), or (N + 1, batch, 2) broadcast over a batch (the loop has no noise)."""
+    from nsomo_cosim.fmu.cache import cached_fmu
+    from nsomo_cosim.fmu.engine import run_system
+
+    params = {"substeps": cfg.substeps, "disturbance.paper": True, "controller.enabled": True,
+              "controller.Kp": list(cfg.controller.Kp), "controller.Kd": list(cfg.controller.Kd),
+              "trajectory.amplitude": cfg.trajectory.amplitude, "trajectory.omega": cfg.trajectory.omega}
+    rec = [("plant", f"{v}[{i}]") for v in ("q", "dq", "tau_cmd") for i in (1, 2)]
+    r = run_system({"plant": (cached_fmu("plant2dof"), params)}, [], rec, cfg.h, cfg.t_final, include_start=True)
+    out = {"t": r["t"]}
+    for v, key in (("q", "q"), ("dq", "dq"), ("tau_cmd", "tau")):
+        x = np.stack([r[("plant", f"{v}[{i}]")] for i in (1, 2)], -1)
+        out[key] = x if batch is None else np.broadcast_to(x[:, None, :], (x.shape[0], batch, 2))
+    return out
 
 
 def truth_signal(t) -> np.ndarray:

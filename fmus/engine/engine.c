@@ -121,7 +121,7 @@ long nsomo_engine_run(int n_fmus, const char **libs, const char **guids, const c
                       const unsigned *par_vr, const int *par_type, const double *par_val, int n_conn,
                       const int *c_src, const unsigned *c_src_vr, const int *c_dst, const unsigned *c_dst_vr,
                       int n_rec, const int *rec_inst, const unsigned *rec_vr, long long t0_ns, long long h_ns,
-                      long steps, double *out, char *err, long errlen) {
+                      long steps, int record_start, double *out, char *err, long errlen) {
     msg_buf = err;
     msg_len = errlen;
     if (err && errlen > 0) err[0] = '\0';
@@ -178,6 +178,16 @@ long nsomo_engine_run(int n_fmus, const char **libs, const char **guids, const c
         transfer_read(fmus, inst_fmu, c, n_conn, c_src, c_src_vr, buf)) {
         rc = setup_failed;
         goto done;
+    }
+    if (record_start) { /* row 0: the outputs at t0, as initialisation left them; then one row after each step */
+        for (int r = 0; r < n_rec; ++r) {
+            const fmi2ValueReference vr = rec_vr[r];
+            if (fmus[inst_fmu[rec_inst[r]]].get_real(c[rec_inst[r]], &vr, 1, &out[r]) > fmi2Warning) {
+                rc = setup_failed;
+                goto done;
+            }
+        }
+        out += n_rec;
     }
     for (long k = 0; k < steps; ++k) {
         const double tk = (double)(t0_ns + k * h_ns) / 1e9, tk1 = (double)(t0_ns + (k + 1) * h_ns) / 1e9;

@@ -37,7 +37,7 @@ def _load() -> ctypes.CDLL:
     lib.nsomo_engine_run.restype = ctypes.c_long
     lib.nsomo_engine_run.argtypes = [ctypes.c_int, s, s, s, ctypes.c_int, i, s, ctypes.c_int, i, u, i, d,
                                      ctypes.c_int, i, u, i, u, ctypes.c_int, i, u, ctypes.c_longlong,
-                                     ctypes.c_longlong, ctypes.c_long, d, ctypes.c_char_p, ctypes.c_long]
+                                     ctypes.c_longlong, ctypes.c_long, ctypes.c_int, d, ctypes.c_char_p, ctypes.c_long]
     return lib
 
 
@@ -75,7 +75,8 @@ def _array(ctype, values):
     return (ctype * max(1, len(values)))(*values)
 
 
-def run_system(simulators: dict, connections, record, step: float, t_final: float, t0: float = 0.0) -> dict:
+def run_system(simulators: dict, connections, record, step: float, t_final: float, t0: float = 0.0,
+               include_start: bool = False) -> dict:
     """Run a system of FMUs in the compiled engine.
 
     Parameters
@@ -88,7 +89,9 @@ def run_system(simulators: dict, connections, record, step: float, t_final: floa
     Returns
     -------
     dict with ``t`` (K,) and, per ``(instance, var)``, the output read after the step from ``t_k`` (K,),
-    ``K = round((t_final - t0) / step)`` (the layout of :func:`analysis.osp.run_libcosim`).
+    ``K = round((t_final - t0) / step)`` (the layout of :func:`analysis.osp.run_libcosim`). With
+    ``include_start``: ``K + 1`` rows, the outputs at ``t_0`` (as initialisation left them) first, then after each
+    step, at ``t = t_0 ... t_K`` (the layout of :class:`nsomo_cosim.master.Master`'s recorder).
     """
     from fmpy import extract, platform, sharedLibraryExtension
 
@@ -138,7 +141,7 @@ def run_system(simulators: dict, connections, record, step: float, t_final: floa
                for var, x, _ in scalar_parameters(simulators[n][1], mds[inst_fmu[i]])]
         conns = [(*ref(s, sv, "connection"), *ref(d, dv, "connection")) for (s, sv), (d, dv) in connections]
         rec = [ref(inst, var, "record") for inst, var in record]
-        out = np.empty((steps, max(1, len(rec))))
+        out = np.empty((steps + int(include_start), max(1, len(rec))))
         err = ctypes.create_string_buffer(1024)
         type_code = {"Real": 0, "Integer": 1, "Boolean": 2}
         strs = lambda xs: _array(ctypes.c_char_p, xs)  # noqa: E731
@@ -149,12 +152,12 @@ def run_system(simulators: dict, connections, record, step: float, t_final: floa
             _array(ctypes.c_double, [p[3] for p in par]), len(conns), _array(ctypes.c_int, [c[0] for c in conns]),
             _array(ctypes.c_uint, [c[1] for c in conns]), _array(ctypes.c_int, [c[2] for c in conns]),
             _array(ctypes.c_uint, [c[3] for c in conns]), len(rec), _array(ctypes.c_int, [r[0] for r in rec]),
-            _array(ctypes.c_uint, [r[1] for r in rec]), t0_ns, h_ns, steps,
+            _array(ctypes.c_uint, [r[1] for r in rec]), t0_ns, h_ns, steps, int(bool(include_start)),
             out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), err, len(err))
     if rc != 0:
         where = "setting up the system" if rc == steps + 1 else f"step {rc - 1} (t = {t0 + (rc - 1) * step:g} s)"
         raise ToolError(f"compiled engine, {where}: {err.value.decode(errors='replace')}")
-    res = {"t": (t0_ns + h_ns * np.arange(steps, dtype=np.int64)) / 1e9}
+    res = {"t": (t0_ns + h_ns * np.arange(steps + int(include_start), dtype=np.int64)) / 1e9}
     for j, key in enumerate(record):
         res[tuple(key)] = out[:, j].copy()
     return res
