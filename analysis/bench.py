@@ -355,7 +355,7 @@ def bench_rtf(quick):
 
     res = {}
     t_final = 4.0 if quick else 20.0
-    two_dof.simulate(two_dof.load_config(t_final=0.1), progress=False, backend="compiled")  # builds: not timed
+    two_dof.simulate(two_dof.load_config(t_final=2.0), progress=False, backend="compiled")  # builds: not timed
     for backend in ("python", "fmu", "compiled"):
         walls = []
         for _ in range(1 if quick else 3):

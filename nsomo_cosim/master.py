@@ -306,7 +306,7 @@ class Master:
         t0_ns = int(round(t0 * 1e9))
         t = (t0_ns + self._h_ns * np.arange(n_steps + 1, dtype=np.int64)) / 1e9
         buffers: dict[str, np.ndarray] = {}
-        show = progress if progress is not None else n_steps > 5000
+        show = (progress if progress is not None else n_steps > 5000) and bool(order)  # no loop: no bar
         bar = None
         if show:
             from tqdm import tqdm
