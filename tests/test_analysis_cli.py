@@ -119,9 +119,4 @@ def test_run_backend_compiled(tmp_path, capsys):
     assert json.loads((out / "metrics.json").read_text())["config"]["backend"] == "compiled"
     s = np.load(out / "signals.npz")
     assert np.ptp(s["plant.q"][:, 6]) > 0.05 and np.abs(s["plant.tau_ext"]).max() > 1.0  # it moved, the string pulled
-    for argv, words in ((["paper-2dof"], "unknown backend 'compiled'"),):
-        capsys.readouterr()
-        assert main(["run", *argv, "--backend", "compiled", "--out", str(tmp_path / argv[0]), "--t-final", "2"]) == 2
-        err = capsys.readouterr().err.strip()
-        assert words in err and "\n" not in err, err
-        assert not (tmp_path / argv[0]).exists()
+    # paper-2dof on the compiled engine: tests/test_scenario_2dof.py (bit for bit, and its one-line refusal)
