@@ -18,8 +18,8 @@ friction (:mod:`nsomo_cosim.drive_model`).
 Gains for a log's sample rate (:func:`default_observers`): GM ``K = min(50, fs / 4)`` 1/s (explicit
 Euler is stable for ``K h < 2``; ``K h = 0.25`` follows a step to 90 % in 8 samples); SOMO ``T = 10``,
 ``Q = 200`` N·m/s (σ must follow robot-scale torques of tens of N·m within 0.1-0.2 s, where the
-paper's 2-DOF ``Q = 20`` needs a second); NSOMO the paper's Table 1, with the exact update below 500 Hz
-(:data:`NSOMO_EXACT_BELOW_HZ`). A TOML file with tables
+paper's 2-DOF ``Q = 20`` needs a second); NSOMO the paper's Table 1, with the implicit update below 500 Hz
+(:data:`NSOMO_IMPLICIT_BELOW_HZ`). A TOML file with tables
 ``[GM]``, ``[SOMO]``, ``[NSOMO]`` replaces them (only the observers it names are run).
 """
 
@@ -109,19 +109,21 @@ def load_session(urdf, log_path, extras_path=None, sort: bool = False, plausible
                    None if extras_path is None else str(extras_path))
 
 
-#: below this sample rate (Hz) NSOMO's default update is the NRL's exact flow over the step, not the explicit one
-NSOMO_EXACT_BELOW_HZ = 500.0
+#: below this sample rate (Hz) NSOMO's default update is the implicit one (the NRL at the new error), not the explicit
+NSOMO_IMPLICIT_BELOW_HZ = 500.0
 
 
 def default_observers(fs_hz: float) -> dict:
     """Observer parameters for a log sampled at ``fs_hz`` (module docstring). NSOMO keeps Table 1's gains; below
-    :data:`NSOMO_EXACT_BELOW_HZ` it takes the exact update: on the 100 Hz motor-current logs of the UR10e and the
-    M0609, with the same pulses for every update (``nsomo-cosim robot-study --config --pulse-nm``), the explicit
-    update's chatter widened its thresholds and it found 102 of the UR10e's 132 leave-one-day-out pulses, the
-    exact one 123 (GM 125), at the same false alarms; on the M0609 both found 24/24 (false alarms 0.10 and 0.22 %)."""
+    :data:`NSOMO_IMPLICIT_BELOW_HZ` it takes the implicit update. Measured on the 100 Hz motor-current logs with the
+    same pulses for every update (``nsomo-cosim robot-study --config --pulse-nm``), leave one day out: the UR10e's
+    132 pulses found 102 (explicit), 125 (implicit), 123 (exact; GM 125), all at 0.14-0.15 % false-alarm samples;
+    the M0609's 24 found 24 (explicit, 0.10 %), 23 (implicit, 0.30 %), 24 (exact, 0.22 %). The exact update costs
+    about ten times the implicit one (the UR10e study: 406 s against 44 s), so it is not the default; a
+    ``[NSOMO] discretization = "exact"`` table in ``--config`` chooses it."""
     if not fs_hz > 0:
         raise InputError(f"sample rate must be > 0, got {fs_hz}")
-    nsomo = NSOMOParams(discretization="exact") if fs_hz < NSOMO_EXACT_BELOW_HZ else NSOMOParams()
+    nsomo = NSOMOParams(discretization="implicit") if fs_hz < NSOMO_IMPLICIT_BELOW_HZ else NSOMOParams()
     return {"GM": GMParams(K=min(50.0, fs_hz / 4)), "SOMO": SOMOParams(T=10.0, Q=200.0), "NSOMO": nsomo}
 
 
