@@ -33,37 +33,12 @@ def test_free_motion_is_the_same_on_both_engines(tmp_path):
     assert np.abs(res["pybullet"]["gm.tau_ext"] - res["mujoco"]["gm.tau_ext"]).max() < 1e-9
 
 
-def test_mujoco_ground_truth_is_what_mujoco_applied(tmp_path, params):
+def test_mujoco_ground_truth_is_what_mujoco_applied(panda_contact_run):
     """A ball pressed into the arm: the step identity M (v+ - v)/h = tau_link - c + tau_ext holds to round-off with
     the ground truth Σ J^T F (Pinocchio's Jacobians at MuJoCo's contact points), which equals MuJoCo's own
     qfrc_constraint; the momentum form holds to O(h) at contact onsets, as on Bullet."""
-    import pinocchio as pin
-
-    from nsomo_cosim.robot_model import URDFModel
-
-    path = write_urdf(tmp_path / "p.urdf", params, collision="mesh")
-    model = URDFModel(path)
-    ball = ContactObject("ball", "sphere", 0.05, path=lambda t: (0.46, 0.25 - 0.2 * min(t, 1.0), 0.62),
-                         stiffness=300.0, damping=20.0)
-    pl = MujocoPandaPlant("panda", path, S.Q_HOME, objects=[ball])
-    pl.setup(0.0)
-    h = 1e-3
-    disc, mom, ext, gap = [], [], [], []
-    for k in range(1500):
-        q, dq = pl.q.copy(), pl.dq.copy()
-        pl.u["tau"] = model.gravity(q) + 50 * (S.Q_HOME - q) - 5 * dq
-        pl.u["f_ext"] = np.zeros(3)
-        p0, b0 = model.terms(q, dq)
-        pl.do_step(k * h, h)
-        M = model.mass_matrix(q)
-        c = pin.rnea(model.model, model.data, q, dq, np.zeros(7))
-        disc.append(M @ (pl.dq - dq) / h - pl.y["tau_link"] + c - pl.y["tau_ext"])
-        p1, _ = model.terms(pl.q, pl.dq)
-        mom.append((p1 - p0) / h - (pl.y["tau_link"] - b0) - pl.y["tau_ext"])
-        ext.append(pl.y["tau_ext"])
-        gap.append(pl.y["tau_ext"] - pl.y["tau_ext_engine"])
-    pl.terminate()
-    assert np.abs(ext).max() > 1.0 and pl.steps == 1500
+    disc, mom, ext, gap = panda_contact_run(MujocoPandaPlant)
+    assert np.abs(ext).max() > 1.0
     assert np.abs(disc).max() < 1e-6
     assert np.abs(gap).max() < 1e-9
     assert np.abs(mom).max() < 5e-3

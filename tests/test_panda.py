@@ -24,45 +24,16 @@ def test_gm_residual_without_contact_exact_model(tmp_path, params):
     assert np.ptp(res["plant.q"][:, 6]) > 1.5  # the end joint really moved (amplitude 1.02 rad)
 
 
-def _contact_run(tmp_path, params, steps=1500, f_ext=None):
-    import pinocchio as pin
-
-    from nsomo_cosim.robot_model import URDFModel
-
-    path = write_urdf(tmp_path / "p.urdf", params, collision="mesh")
-    model = URDFModel(path)
-    ball = ContactObject("ball", "sphere", 0.05, path=lambda t: (0.46, 0.25 - 0.2 * min(t, 1.0), 0.62),
-                         stiffness=300.0, damping=20.0)
-    pl = PandaPlant("panda", path, S.Q_HOME, objects=[] if f_ext is not None else [ball])
-    pl.setup(0.0)
-    h = 1e-3
-    disc, mom, ext = [], [], []
-    for k in range(steps):
-        q, dq = pl.q.copy(), pl.dq.copy()
-        pl.u["tau"] = model.gravity(q) + 50 * (S.Q_HOME - q) - 5 * dq
-        pl.u["f_ext"] = np.zeros(3) if f_ext is None else f_ext(k * h)
-        p0, b0 = model.terms(q, dq)
-        pl.do_step(k * h, h)
-        M = model.mass_matrix(q)
-        c = pin.rnea(model.model, model.data, q, dq, np.zeros(7))
-        disc.append(M @ (pl.dq - dq) / h - pl.y["tau_link"] + c - pl.y["tau_ext"])
-        p1, _ = model.terms(pl.q, pl.dq)
-        mom.append((p1 - p0) / h - (pl.y["tau_link"] - b0) - pl.y["tau_ext"])
-        ext.append(pl.y["tau_ext"])
-    pl.terminate()
-    return np.array(disc), np.array(mom), np.array(ext)
-
-
-def test_ground_truth_under_contact_is_what_pybullet_applied(tmp_path, params):
-    disc, mom, ext = _contact_run(tmp_path, params)
+def test_ground_truth_under_contact_is_what_pybullet_applied(panda_contact_run):
+    disc, mom, ext, _ = panda_contact_run(PandaPlant)
     assert np.abs(ext).max() > 1.0  # there was contact
     assert np.abs(disc).max() < 1e-6  # semi-implicit Euler step: M (v+ - v)/h = tau - c + tau_ext, exactly
     assert np.abs(mom).max() < 5e-3  # the momentum form adds O(h) terms at contact onsets
 
 
-def test_momentum_identity_under_smooth_applied_force(tmp_path, params):
+def test_momentum_identity_under_smooth_applied_force(panda_contact_run):
     f = lambda t: np.array([0.0, 3.0 * np.sin(4 * t), -5.0 * (1 - np.cos(3 * t))])  # noqa: E731
-    disc, mom, ext = _contact_run(tmp_path, params, steps=1500, f_ext=f)
+    disc, mom, ext, _ = panda_contact_run(PandaPlant, steps=1500, f_ext=f)
     assert np.abs(ext).max() > 1.0
     # the momentum form carries the O(h) term h dM/dt (v+ - v)/h of the discrete step: measured 4.0e-4 N·m here,
     # above a 1e-4 target; the exact step identity holds to round-off

@@ -67,14 +67,12 @@ class MujocoPandaPlant(Block):
 
             raise ToolError("the MuJoCo engine needs the mujoco package: pip install 'nsomo-cosim[mujoco]'") from None
 
+        from .plant import panda_plant_arguments
+
         self.mj = mujoco
         self.urdf = str(urdf)
-        self.q0 = np.asarray(q0, float)
-        if self.q0.shape != (7,):
-            raise InputError(f"q0 must have 7 entries, got {self.q0.shape}")
+        self.q0, self.viscous, self.objects = panda_plant_arguments(q0, viscous, objects)
         self.friction = friction
-        self.viscous = np.broadcast_to(np.asarray(viscous, float), (7,))
-        self.objects = list(objects)
         if not h > 0:
             raise InputError(f"the MuJoCo step must be > 0 s, got {h}")
         self.h = h

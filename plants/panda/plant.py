@@ -33,7 +33,16 @@ import numpy as np
 from nsomo_cosim.block import Block
 from nsomo_cosim.errors import InputError
 
-__all__ = ["PandaPlant", "ContactObject"]
+__all__ = ["PandaPlant", "ContactObject", "panda_plant_arguments"]
+
+
+def panda_plant_arguments(q0, viscous, objects):
+    """The arguments every Panda plant block checks the same way (this one and
+    :class:`plants.panda.mujoco_plant.MujocoPandaPlant`): ``(q0 (7,), viscous (7,), objects list)``."""
+    q0 = np.asarray(q0, float)
+    if q0.shape != (7,):
+        raise InputError(f"q0 must have 7 entries, got {q0.shape}")
+    return q0, np.broadcast_to(np.asarray(viscous, float), (7,)), list(objects)
 
 
 class ContactObject:
@@ -126,12 +135,8 @@ class PandaPlant(Block):
 
         self.pb = pb
         self.urdf = str(urdf)
-        self.q0 = np.asarray(q0, float)
-        if self.q0.shape != (7,):
-            raise InputError(f"q0 must have 7 entries, got {self.q0.shape}")
+        self.q0, self.viscous, self.objects = panda_plant_arguments(q0, viscous, objects)
         self.friction = friction
-        self.viscous = np.broadcast_to(np.asarray(viscous, float), (7,))
-        self.objects = list(objects)
         self.h = h
         self.solver_iterations = solver_iterations
         from nsomo_cosim.robot_model import URDFModel
