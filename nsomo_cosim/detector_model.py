@@ -450,8 +450,8 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
     the identified rule and ``safety`` (default :data:`REFIT_SAFETY`, 1.5; a TVDT keeps its gamma), never below
     ``min_fraction`` (default 0) of the identified ones, and wider than identified only where the identified
     threshold flags more than :data:`WIDEN_FRACTION` of the run's samples. On the UR10e, calibrated on one
-    trajectory and scored on another of the same day, this narrows the thresholds to 0.3-0.5 of the cross-day ones
-    with at most 0.4 % false-alarm samples (``nsomo-cosim robot-study``).
+    trajectory and scored on another of the same day, this narrows GM's and NSOMO's thresholds to 0.22-0.34 of the
+    cross-day ones with at most 0.39 % false-alarm samples (``nsomo-cosim robot-study``).
 
     ``method="friction"``: the drive model's friction level and offset are re-fitted (scale and shape kept),
     then each threshold's scale: the run's need, ``safety × max |r| / half-width`` (``safety`` default: each
