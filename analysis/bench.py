@@ -167,7 +167,7 @@ def bench_scaling(quick):
 
 
 def bench_c(quick):
-    from nsomo_cosim.fmu.build import _compiler
+    from nsomo_cosim.cbuild import compiler
     from nsomo_cosim.fmu.spec import c_header, observer_spec
 
     src = fmu_sources()
@@ -175,7 +175,7 @@ def bench_c(quick):
         d = Path(d)
         (d / "variables.h").write_text(c_header(observer_spec(7)))
         exe = d / "bench"
-        cmd = [_compiler(), "-O2", "-std=c99", f"-I{d}", f"-I{src / 'include'}", f"-I{src / 'common'}",
+        cmd = [compiler(), "-O2", "-std=c99", f"-I{d}", f"-I{src / 'include'}", f"-I{src / 'common'}",
                f"-I{src / 'observer'}", "-D_POSIX_C_SOURCE=199309L", str(src / "bench" / "observer_bench.c"),
                str(src / "observer" / "model.c"), "-o", str(exe), "-lm"]
         p = subprocess.run(cmd, capture_output=True, text=True)
@@ -233,7 +233,7 @@ def _pinocchio_floor_exe() -> Path:
     import casadi
     import pinocchio
 
-    from nsomo_cosim.fmu.cache import _cache_dir
+    from nsomo_cosim.cbuild import cache_dir
 
     prefix = next(p for p in Path(pinocchio.__file__).parents if p.name == "cmeel.prefix")
     eigen = Path(casadi.__file__).parent / "include" / "eigen3"
@@ -242,7 +242,7 @@ def _pinocchio_floor_exe() -> Path:
     if cxx is None or not (prefix / "include" / "pinocchio").is_dir() or not eigen.is_dir():
         raise FileNotFoundError("the Pinocchio floor needs a C++ compiler, the pin wheel's headers and casadi's Eigen")
     key = hashlib.sha256(src.read_bytes() + str(prefix).encode() + pinocchio.__version__.encode()).hexdigest()[:16]
-    exe = _cache_dir() / f"pinocchio_floor_{key}"
+    exe = cache_dir() / f"pinocchio_floor_{key}"
     if not exe.exists():
         part = exe.with_name(exe.name + f".{os.getpid()}.part")
         cmd = [cxx, "-O2", "-DNDEBUG", "-std=c++17", *(f"-D{d}" for d in PINOCCHIO_DEFINES), f"-I{prefix / 'include'}",

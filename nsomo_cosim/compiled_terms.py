@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import platform
 import subprocess
 import tempfile
 from functools import cache
@@ -42,14 +41,13 @@ def _library(stem: str, key_parts: list, make):
     beside the FMUs under ``stem`` and the hash of ``key_parts`` (urdf, joint names, ...) and of this file."""
     import casadi as ca
 
-    from .fmu.build import _compiler
-    from .fmu.cache import _cache_dir
+    from .cbuild import cache_dir, compiler, shared_suffix
 
     urdf, joint_names, gravity = key_parts[0], key_parts[1], key_parts[-1]
     key = hashlib.sha256("|".join([Path(urdf).read_text(), *(repr(k) for k in key_parts[1:])]).encode())
     key.update(Path(__file__).read_bytes())  # a change of the expressions here builds anew
-    ext = {"Linux": ".so", "Darwin": ".dylib", "Windows": ".dll"}[platform.system()]
-    path = _cache_dir() / f"{stem}_{len(joint_names)}_{key.hexdigest()[:16]}{ext}"
+    ext = shared_suffix()
+    path = cache_dir() / f"{stem}_{len(joint_names)}_{key.hexdigest()[:16]}{ext}"
     if not path.exists():
         try:
             from adam.casadi import KinDynComputations
@@ -62,7 +60,7 @@ def _library(stem: str, key_parts: list, make):
             cg.add(fm)
             cg.generate(tmp + "/")
             part = Path(tmp) / f"lib{ext}"
-            cmd = [_compiler(), "-O2", "-shared", "-fPIC", str(Path(tmp) / "terms.c"), "-o", str(part), "-lm"]
+            cmd = [compiler(), "-O2", "-shared", "-fPIC", str(Path(tmp) / "terms.c"), "-o", str(part), "-lm"]
             r = subprocess.run(cmd[:2] + ["-fopenmp"] + cmd[2:], capture_output=True, text=True)
             if r.returncode != 0:  # a compiler without OpenMP: the same code, one thread (the pragmas are ignored)
                 r = subprocess.run(cmd, capture_output=True, text=True)

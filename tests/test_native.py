@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from nsomo_cosim.cbuild import build_library
 from nsomo_cosim.fmu import native
 from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params, run_observer
 
@@ -106,9 +107,9 @@ def test_a_library_that_compiles_with_warnings_is_refused(tmp_path, monkeypatch)
     src = tmp_path / "warn.c"
     src.write_text("int nsomo_warn(void) { int unused_variable; return 0; }\n")
     with pytest.raises(RuntimeError, match=r"gave warnings \(treated as errors\):(?s:.*)unused_variable"):
-        native.build_library("nsomo_test_warn", [src], [])
+        build_library("nsomo_test_warn", [src], [])
     src.write_text("int nsomo_warn(void) { return 0; }\n")
-    assert native.build_library("nsomo_test_warn", [src], []).is_file()
+    assert build_library("nsomo_test_warn", [src], []).is_file()
 
 
 def test_nsomo_implicit_c_follows_a_changing_step():

@@ -7,7 +7,6 @@ No network and no cmake: one ``cc`` call per FMU.
 
 from __future__ import annotations
 
-import os
 import platform
 import shutil
 import subprocess
@@ -16,6 +15,7 @@ import zipfile
 from pathlib import Path
 
 from .._files import check_output_file, install_atomically
+from ..cbuild import compiler, shared_suffix
 from ..errors import InputError, ToolError
 from ..resources import fmu_sources
 from .spec import ModelSpec, c_header, modelDescription, observer_spec, plant2dof_spec
@@ -36,11 +36,6 @@ def platform_dir() -> str:
     raise OSError(f"unsupported platform {system}")
 
 
-def _compiler() -> str:
-    for cc in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if cc and shutil.which(cc):
-            return cc
-    raise FileNotFoundError("no C compiler found (set CC, or install gcc)")
 
 
 def _check_binary(lib: Path, cc: str) -> None:
@@ -86,9 +81,9 @@ def build_fmu(spec: ModelSpec, model_dir: str, out, extra_cflags=(), overwrite: 
         (root / "modelDescription.xml").write_text(modelDescription(spec), encoding="utf-8")
         bindir = root / "binaries" / platform_dir()
         bindir.mkdir(parents=True)
-        ext = {"Linux": ".so", "Darwin": ".dylib", "Windows": ".dll"}[platform.system()]
+        ext = shared_suffix()
         lib = bindir / f"{spec.name}{ext}"
-        cmd = [_compiler(), "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-Wno-unused-parameter",
+        cmd = [compiler(), "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-Wno-unused-parameter",
                f"-I{sources}", *extra_cflags, str(sources / "fmi2_glue.c"), str(sources / "model.c"),
                *(str(sources / f) for f in (generated or {}) if f.endswith(".c")), "-o", str(lib), "-lm"]
         p = subprocess.run(cmd, capture_output=True, text=True)

@@ -4,11 +4,11 @@ observer FMU's parameters from a Python observer's parameter dataclass."""
 from __future__ import annotations
 
 import hashlib
-import os
 from pathlib import Path
 
 import numpy as np
 
+from ..cbuild import cache_dir
 from ..resources import fmu_sources
 from .build import build_observer_fmu, build_plant2dof_fmu
 from .spec import modelDescription, observer_spec, plant2dof_spec
@@ -22,10 +22,6 @@ DISCRETIZATION_NUMBER = {"euler": 0, "implicit": 1, "exact": 2, "tustin": 3}
 QUADRATURE_NUMBER = {"rectangle": 0, "held-torque": 1, "trapezoid": 2}
 
 
-def _cache_dir() -> Path:
-    d = Path(os.environ.get("NSOMO_FMU_CACHE", Path.home() / ".cache" / "nsomo-cosim" / "fmus"))
-    d.mkdir(parents=True, exist_ok=True)
-    return d
 
 
 def cached_fmu(kind: str, n: int = 2) -> Path:
@@ -37,7 +33,7 @@ def cached_fmu(kind: str, n: int = 2) -> Path:
     for f in sorted(src.rglob("*")):
         if f.is_file() and f.suffix in (".c", ".h"):
             h.update(f.read_bytes())
-    path = _cache_dir() / f"{spec.name}_{n}_{h.hexdigest()[:16]}.fmu"
+    path = cache_dir() / f"{spec.name}_{n}_{h.hexdigest()[:16]}.fmu"
     if not path.exists():
         if kind == "observer":
             build_observer_fmu(n, path)

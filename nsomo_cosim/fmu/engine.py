@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cbuild import build_library
 from ..errors import InputError, InputKeyError, ToolError
 from ..resources import fmu_sources
-from .native import build_library
 
 __all__ = ["run_system", "scalar_parameters", "xml_value"]
 

@@ -5,31 +5,25 @@
 - ``fmus/plant2dof/step_run.c`` steps the plant FMU's ``model.c`` one communication step for a batch of arms
   (:class:`PlantStepper`, for ``TwoLinkPlant(backend="c")``).
 
-:func:`build_library` compiles a library on first use (the engine of :mod:`.engine` too) and caches it
-beside the FMUs (``$NSOMO_FMU_CACHE``), keyed by the hash of its C sources, headers and generated variable
-table. Without a C compiler :func:`available` is False and building raises ``FileNotFoundError``.
+:func:`nsomo_cosim.cbuild.build_library` compiles each library on first use and caches it beside the FMUs
+(``$NSOMO_FMU_CACHE``), keyed by the hash of its C sources, headers and generated variable table. Without a C
+compiler :func:`available` is False and building raises ``FileNotFoundError``.
 """
 
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import platform
-import subprocess
-import tempfile
 from functools import cache
-from pathlib import Path
 
 import numpy as np
 
-from .._files import install_atomically
+from ..cbuild import build_library, compiler
 from ..errors import DivergedError, InputError, ToolError
 from ..resources import fmu_sources
-from .build import _compiler
-from .cache import DISCRETIZATION_NUMBER, OBSERVER_NUMBER, QUADRATURE_NUMBER, _cache_dir
+from .cache import DISCRETIZATION_NUMBER, OBSERVER_NUMBER, QUADRATURE_NUMBER
 from .spec import c_header, observer_spec
 
-__all__ = ["available", "load", "run_log", "GAIN_ROWS", "build_library", "load_plant", "PlantStepper",
+__all__ = ["available", "load", "run_log", "GAIN_ROWS", "load_plant", "PlantStepper",
            "ObserverInstance"]
 
 #: the per-instance gain rows the library takes, in its order
@@ -40,41 +34,10 @@ GAIN_ROWS = (("GM", "K"), ("SOMO", "T"), ("SOMO", "Q"), ("NSOMO", "k"), ("NSOMO"
 def available() -> bool:
     """A C compiler is on the path (the library can be built)."""
     try:
-        _compiler()
+        compiler()
     except FileNotFoundError:
         return False
     return True
-
-
-def build_library(stem: str, sources: list, include_dirs: list, generated: dict | None = None) -> Path:
-    """A shared library of C ``sources`` (with ``generated`` headers, name -> text, written beside them),
-    compiled once with -O2 -Wall -Wextra (a warning is an error, as for the FMUs) and cached as ``<stem>_<hash>``
-    (the hash of every source, header and generated text)."""
-    src = fmu_sources()
-    h = hashlib.sha256()
-    for text in (generated or {}).values():
-        h.update(text.encode())
-    for f in [*sources, *(p for d in include_dirs for p in sorted(Path(d).glob("*.h")))]:
-        h.update(Path(f).read_bytes())
-    ext = {"Linux": ".so", "Darwin": ".dylib", "Windows": ".dll"}[platform.system()]
-    path = _cache_dir() / f"{stem}_{h.hexdigest()[:16]}{ext}"
-    if not path.exists():
-        with tempfile.TemporaryDirectory(prefix=f"{stem}-") as tmp:
-            for name, text in (generated or {}).items():
-                (Path(tmp) / name).write_text(text)
-            part = Path(tmp) / f"lib{ext}"
-            cmd = [_compiler(), "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-Wno-unused-parameter",
-                   f"-I{tmp}", f"-I{src / 'include'}", *(f"-I{d}" for d in include_dirs), *(str(f) for f in sources),
-                   "-o", str(part), "-lm"]
-            if platform.system() == "Linux":
-                cmd.append("-ldl")
-            p = subprocess.run(cmd, capture_output=True, text=True)
-            if p.returncode != 0:
-                raise ToolError(f"compiling {stem} failed:\n{p.stderr.strip()}")
-            if p.stderr.strip():  # as for the FMUs: the sources compile clean, or not at all
-                raise ToolError(f"compiling {stem} gave warnings (treated as errors):\n{p.stderr.strip()}")
-            install_atomically(path, part)  # concurrent first uses see a whole library or none
-    return path
 
 
 @cache

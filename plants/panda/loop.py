@@ -69,7 +69,7 @@ def _library() -> ctypes.CDLL:
     """``panda_loop.c`` built once (cached beside the FMUs) and bound to the pybullet module's Bullet C API."""
     import pybullet
 
-    from nsomo_cosim.fmu.native import build_library
+    from nsomo_cosim.cbuild import build_library
     from nsomo_cosim.resources import fmu_sources
 
     src = fmu_sources() / "panda_loop"
