@@ -477,11 +477,7 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
     sig = (session.ID[free], session.g[free], session.log.dq[free], session.log.tau[free])
     th, report = {}, {"method": method}
     if method == "refit":
-        drive, rejected = model.drive, np.zeros(model.drive.n, bool)
-        if covered.any():
-            drive = refit_drive_model(model.drive, *sig, joints=covered)
-            rejected = np.asarray(drive.fit["refit"]["rejected_implausible"], bool)
-            covered = covered & ~rejected  # the plausible refits
+        drive = refit_drive_model(model.drive, *sig, joints=covered) if covered.any() else model.drive
         res = residuals(session, drive, model.observers)
         sf = REFIT_SAFETY if safety is None else float(safety)
         fitted, takes = {}, {}
@@ -504,7 +500,6 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
         # changes no threshold would change the residual the identified thresholds were set for
         adopt = np.any(list(takes.values()), axis=0)
         drive = refit_drive_model(model.drive, *sig, joints=adopt) if adopt.any() else model.drive
-        report["rejected_implausible"] = rejected.tolist()
         for k, T in model.thresholds.items():
             th[k] = _merge_thresholds(T, fitted[k], takes[k])
             report[k]["threshold_scale"] = (th[k].half_width() / T.half_width()).tolist()

@@ -122,6 +122,12 @@ class DriveModel:
         return m
 
 
+#: a fitted joint whose single friction term predicts more than this many times the largest torque the joint
+#: carried in the data is a fit of cancelling terms, not a friction model: :func:`identify_drive_model` then keeps
+#: only its rigid-body scale and offset
+REFIT_TERM_FACTOR = 2.0
+
+
 def _stack(parts):
     return [np.concatenate([np.asarray(p[i], float) for p in parts]) for i in range(len(parts[0]))]
 
@@ -183,12 +189,25 @@ def identify_drive_model(sessions, eps: float = 0.02, load_min_nm: float = 5.0,
         if fixed:  # the scale is not identifiable from this data: keep the nominal 1
             xf, kept_f, _, cond = fit_independent(A[:, 1:], tau[:, j] - ID[:, j], collinearity_tol)
             x, kept = np.concatenate([[1.0], xf]), np.concatenate([[0], kept_f + 1])
+        # a friction term larger than the joint ever carried is a fit of cancelling coefficients (a joint the data
+        # barely moves), not a friction model: keep only the rigid-body scale and the offset for that joint
+        terms = np.abs(A[:, 1:] * x[1:]).max(axis=0) if A.shape[1] > 1 else np.zeros(0)
+        implausible = bool(terms.size and terms.max() > REFIT_TERM_FACTOR * np.abs(tau[:, j]).max())
+        if implausible:
+            cols = [0, 1 + OFFSET]
+            xs, kept_s, _, cond = fit_independent(A[:, cols], tau[:, j], collinearity_tol)
+            if not scale_bounds[0] <= xs[0] <= scale_bounds[1]:
+                xo = float(np.mean(tau[:, j] - ID[:, j]))
+                xs, kept_s, fixed = np.array([1.0, xo]), np.array([0, 1]), True
+            x = np.zeros(A.shape[1])
+            x[cols] = xs
+            kept = np.array([cols[c] for c in kept_s])
         scale[j] = x[0]
         coef[j, : A.shape[1] - 1] = x[1:]
         e = tau[:, j] - A @ x
         fit[f"joint{j + 1}"] = {"rms_nm": float(np.sqrt(np.mean(e * e))), "max_abs_nm": float(np.abs(e).max()),
                                 "load_term": use_load, "condition_number": cond, "scale_fixed": bool(fixed),
-                                "scale_standard_error": float(se),
+                                "scale_standard_error": float(se), "friction_implausible": implausible,
                                 "dropped": [(["ID"] + list(FEATURES))[c] for c in range(A.shape[1]) if c not in kept]}
     fit["samples"] = int(N)
     fit["sessions"] = len(sessions)
@@ -220,15 +239,13 @@ def calibrate_drive_model(model: DriveModel, ID, g, dq, tau_meas, joints=None) -
     return replace(model, level=level, offset=offset, fit=fit)
 
 
-#: a refitted joint whose single friction term predicts more than this many times the largest torque the joint
-#: carried in the run is a fit of cancelling terms, not a friction model (:func:`refit_drive_model`)
-REFIT_TERM_FACTOR = 2.0
 
 
 def implausible_terms(model: DriveModel, dq, g, tau_meas, factor: float = REFIT_TERM_FACTOR) -> np.ndarray:
     """Per joint, whether some friction term ``c_k φ_k`` of ``model`` exceeds ``factor × max |tau_meas|`` over the
-    samples given: near-collinear features fitted with large cancelling coefficients (a wrist joint that barely
-    moves in a short run: 6.6e4 N·m per unit on the M0609's joint 6), which predict nonsense on any other motion."""
+    samples given: near-collinear features fitted with large cancelling coefficients (a joint that barely moves in
+    a short run: 6.6e4 N·m per unit on the M0609's joint 6 in 20 s of ``free_joint``, which made NSOMO diverge on
+    the other session), which predict nonsense on any other motion. :func:`identify_drive_model` never keeps one."""
     phi = drive_features(np.asarray(dq, float), np.asarray(g, float), model.eps)
     term = np.abs(phi * model.coef[None, :, :]).max(axis=(0, 2))
     return term > factor * np.abs(np.asarray(tau_meas, float)).max(axis=0)
@@ -237,18 +254,15 @@ def implausible_terms(model: DriveModel, dq, g, tau_meas, factor: float = REFIT_
 def refit_drive_model(model: DriveModel, ID, g, dq, tau_meas, joints, load_min_nm: float = 5.0) -> DriveModel:
     """Identify the drive model anew on one collision-free run (:func:`identify_drive_model`) for the joints of the
     boolean mask ``joints`` (scale, friction shape and offset all from the run; level 1, offset 0); the other
-    joints keep the model's, and so does a joint whose refit is :func:`implausible_terms`. The run's fit and the
-    joints refitted are recorded under ``fit["refit"]``."""
+    joints keep the model's. The run's fit and the joints refitted are recorded under ``fit["refit"]``."""
     joints = np.asarray(joints, bool)
     if joints.shape != (model.n,):
         raise InputError(f"refit joints must be a mask of {model.n}, got shape {joints.shape}")
     new = identify_drive_model([(ID, g, dq, tau_meas)], eps=model.eps, load_min_nm=load_min_nm)
     if new.n != model.n:
         raise InputError(f"the calibration run has {new.n} joints, the drive model {model.n}")
-    rejected = joints & implausible_terms(new, dq, g, tau_meas)
-    joints = joints & ~rejected
     pick = joints[:, None]
-    fit = {**model.fit, "refit": {"joints": joints.tolist(), "rejected_implausible": rejected.tolist(),
+    fit = {**model.fit, "refit": {"joints": joints.tolist(),
                                   **{k: v for k, v in new.fit.items() if k.startswith("joint")
                                      and joints[int(k[5:]) - 1]}}}
     return DriveModel(np.where(joints, new.scale, model.scale), np.where(pick, new.coef, model.coef), model.eps,

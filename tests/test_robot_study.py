@@ -116,20 +116,27 @@ def test_observers_and_pulses_can_be_fixed_for_comparisons(folder, tmp_path, cap
     assert "2 amplitudes for a robot of 6 joints" in capsys.readouterr().err
 
 
-def test_a_cancelling_refit_is_rejected_and_the_joint_kept(folder):
-    """Identified on free_joint's two 20-s halves and calibrated on one of them, the refit of the M0609's joint 6
-    fits cancelling friction terms (6.6e4 N·m per unit) that made NSOMO diverge on the other day's log; the joint
-    keeps its identified drive model and thresholds, and detection on that log runs."""
+def test_identify_keeps_no_cancelling_friction_fit(folder):
+    """20 s of free_joint move some joints too little to separate their friction features: least squares fitted
+    cancelling terms there (6.6e4 N·m per unit on joint 6 before this rule; NSOMO then diverged on the other day's
+    log). identify keeps only the scale and offset on such a joint, says so, and no friction term of the model
+    exceeds twice the joint's largest torque (implausible_terms, computed here on the same samples); calibrated on
+    that run, detection on the other day runs."""
+    from nsomo_cosim.drive_model import OFFSET, implausible_terms
+
     _, urdf, logs = RS.load_manifest(folder / "study.toml", folder)
     S = {lg.name: lg.load(urdf) for lg in logs}
-    m = DM.identify(urdf, [S["free_joint_a.csv"], S["free_joint_b.csv"]], DM.default_observers(100.0), "fixed", 1.5)
-    cal, rep = DM.calibrate(m, S["free_joint_b.csv"], min_coverage=0.0)  # every joint a candidate: only the guard
-    assert rep["rejected_implausible"][5] and not rep["calibrated_joints"][5]
-    np.testing.assert_array_equal(cal.drive.coef[5], m.drive.coef[5])
-    for k, T in m.thresholds.items():
-        assert cal.thresholds[k].fixed[5] == T.fixed[5]
-    flags = DM.detect(cal, S["free_random_a.csv"])["flags"]
-    assert set(flags) >= set(m.observers)
+    run = S["free_joint_b.csv"]
+    m = DM.identify(urdf, [run], DM.default_observers(100.0), "fixed", 1.5)
+    flagged = [j for j in range(6) if m.drive.fit[f"joint{j + 1}"]["friction_implausible"]]
+    assert flagged  # the rule acted on this run
+    assert not implausible_terms(m.drive, run.log.dq, run.g, run.log.tau).any()
+    for j in flagged:  # only the offset is left among the friction features
+        assert not np.delete(m.drive.coef[j], OFFSET).any()
+    base = DM.identify(urdf, [S["free_joint_a.csv"], run], DM.default_observers(100.0), "fixed", 1.5)
+    cal, _ = DM.calibrate(base, run, min_coverage=0.0)
+    for k, r in DM.detect(cal, S["free_random_a.csv"])["residuals"].items():
+        assert np.all(np.isfinite(r)), k
 
 
 def test_slices_of_one_log_make_a_study(tmp_path, capsys):
