@@ -168,7 +168,8 @@ def _summary(scores: dict, slow: dict | None = None) -> dict:
 
 def _score(m, s, amp) -> dict:
     """Both pulse families on one log."""
-    return _summary(DM.score_free_log(m, s, amp), DM.score_free_log(m, s, amp, **SLOW_PULSE))
+    free = DM.detect(m, s)  # the free log's own detection, shared by both families
+    return _summary(DM.score_free_log(m, s, amp, free=free), DM.score_free_log(m, s, amp, free=free, **SLOW_PULSE))
 
 
 def not_worse(cal: dict, unc: dict) -> bool:

@@ -477,7 +477,8 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
     sig = (session.ID[free], session.g[free], session.log.dq[free], session.log.tau[free])
     th, report = {}, {"method": method}
     if method == "refit":
-        drive = refit_drive_model(model.drive, *sig, joints=covered) if covered.any() else model.drive
+        run = identify_drive_model([sig], eps=model.drive.eps) if covered.any() else None  # once, for both merges
+        drive = refit_drive_model(model.drive, run, covered) if covered.any() else model.drive
         res = residuals(session, drive, model.observers)
         sf = REFIT_SAFETY if safety is None else float(safety)
         fitted, takes = {}, {}
@@ -499,7 +500,7 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
         # a joint keeps its identified drive model unless some observer's threshold is refitted on it: a refit that
         # changes no threshold would change the residual the identified thresholds were set for
         adopt = np.any(list(takes.values()), axis=0)
-        drive = refit_drive_model(model.drive, *sig, joints=adopt) if adopt.any() else model.drive
+        drive = refit_drive_model(model.drive, run, adopt) if adopt.any() else model.drive
         for k, T in model.thresholds.items():
             th[k] = _merge_thresholds(T, fitted[k], takes[k])
             report[k]["threshold_scale"] = (th[k].half_width() / T.half_width()).tolist()
@@ -550,14 +551,15 @@ def pulse_amplitude(model: DetectorModel) -> np.ndarray:
 
 
 def score_free_log(model: DetectorModel, session: Session, amplitude_nm, pulse_factor: float = 2.0,
-                   n_pulses: int = 12, rise_s: float = 0.03) -> dict:
+                   n_pulses: int = 12, rise_s: float = 0.03, free: dict | None = None) -> dict:
     """A detector on a collision-free log: per observer its false-alarm samples there (standard metrics) and
     its detection of :func:`synthetic_pulses` of ``pulse_factor × amplitude_nm`` (per joint), rising over
-    ``rise_s``, added to it."""
+    ``rise_s``, added to it. ``free``: :func:`detect` of ``model`` on ``session`` where the caller has it already
+    (several pulse families on one log)."""
     from .scoring import detection_scores
 
     s = session
-    free = detect(model, s)
+    free = detect(model, s) if free is None else free
     k_pulses = min(n_pulses, max(1, int((s.t[-1] - s.t[0]) / 1.5)))  # at most one per 1.5 s of log
     E, label, _ = synthetic_pulses(s.t, amplitude_nm, n_pulses=k_pulses, amplitude_factor=pulse_factor, rise_s=rise_s)
     pulsed = detect(model, with_pulses(s, E, label))

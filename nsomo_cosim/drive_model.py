@@ -251,19 +251,18 @@ def implausible_terms(model: DriveModel, dq, g, tau_meas, factor: float = REFIT_
     return term > factor * np.abs(np.asarray(tau_meas, float)).max(axis=0)
 
 
-def refit_drive_model(model: DriveModel, ID, g, dq, tau_meas, joints, load_min_nm: float = 5.0) -> DriveModel:
-    """Identify the drive model anew on one collision-free run (:func:`identify_drive_model`) for the joints of the
-    boolean mask ``joints`` (scale, friction shape and offset all from the run; level 1, offset 0); the other
-    joints keep the model's. The run's fit and the joints refitted are recorded under ``fit["refit"]``."""
+def refit_drive_model(model: DriveModel, run: DriveModel, joints) -> DriveModel:
+    """``model`` with the joints of the boolean mask ``joints`` taken from ``run``, a drive model identified anew
+    on one collision-free run (:func:`identify_drive_model`): scale, friction shape and offset all from the run,
+    level 1, offset 0; the other joints keep the model's. The run's fit of those joints is recorded under
+    ``fit["refit"]``."""
     joints = np.asarray(joints, bool)
-    if joints.shape != (model.n,):
-        raise InputError(f"refit joints must be a mask of {model.n}, got shape {joints.shape}")
-    new = identify_drive_model([(ID, g, dq, tau_meas)], eps=model.eps, load_min_nm=load_min_nm)
-    if new.n != model.n:
-        raise InputError(f"the calibration run has {new.n} joints, the drive model {model.n}")
+    if joints.shape != (model.n,) or run.n != model.n:
+        raise InputError(f"refit joints must be a mask of {model.n} and the run's model of {model.n} joints, got "
+                         f"{joints.shape} and {run.n}")
     pick = joints[:, None]
     fit = {**model.fit, "refit": {"joints": joints.tolist(),
-                                  **{k: v for k, v in new.fit.items() if k.startswith("joint")
+                                  **{k: v for k, v in run.fit.items() if k.startswith("joint")
                                      and joints[int(k[5:]) - 1]}}}
-    return DriveModel(np.where(joints, new.scale, model.scale), np.where(pick, new.coef, model.coef), model.eps,
+    return DriveModel(np.where(joints, run.scale, model.scale), np.where(pick, run.coef, model.coef), model.eps,
                       np.where(joints, 1.0, model.level), np.where(joints, 0.0, model.offset), fit)
