@@ -309,7 +309,8 @@ def _cmd_calibrate(args):
     if cover:
         print("coverage of the identified range: position " + ", ".join(f"j{j + 1} {100 * c:.0f} %" for j, c in
                                                                    enumerate(cover["q"]))
-              + "; speed " + ", ".join(f"j{j + 1} {100 * c:.0f} %" for j, c in enumerate(cover["dq"])))
+              + "; speed (the direction least covered) "
+              + ", ".join(f"j{j + 1} {100 * c:.0f} %" for j, c in enumerate(cover["dq"])))
     print(f"wrote {args.out}/")
     _theory_line(m2, m.sample_rate_hz or 1.0 / float(np.median(np.diff(s.t))))
     # a calibration that moves a threshold far from the identified one: say so (identify warns in the same case)
