@@ -256,11 +256,15 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source) -> d
         def identify(names):
             return DM.identify(urdf, [S[n] for n in names], observers, "fixed", 1.5, robot)
 
-        def compare(m, amp, unc, cal, test, labels, **where):
-            """One calibration check: calibrate ``m`` on ``cal`` with each of ``labels``, score ``test``."""
+        def compare(m, calibrated, amp, unc, cal, test, labels, **where):
+            """One calibration check: calibrate ``m`` on ``cal`` with each of ``labels``, score ``test``.
+            ``calibrated`` holds ``m``'s calibrations already made, by ``(cal, label)``: a calibration run serves
+            every log it is scored on."""
             row = {**where, "calibrated_on": cal, "log": test, "uncalibrated": unc}
             for label in labels:
-                m2, rep = DM.calibrate(m, S[cal], **CALIBRATIONS[label])
+                if (cal, label) not in calibrated:
+                    calibrated[cal, label] = DM.calibrate(m, S[cal], **CALIBRATIONS[label])
+                m2, rep = calibrated[cal, label]
                 row[label] = _score(m2, S[test], amp)
                 if label == "calibrated":
                     row["coverage"] = rep["coverage"]
@@ -277,27 +281,31 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source) -> d
             say(f"leave out {d}: identify on {len(train)} log(s) of the other days")
             m = identify(train)
             amp = amplitude(m)
-            plain = {}
+            plain, calibrated = {}, {}
             for name in by_day[d]:
                 plain[name] = _score(m, S[name], amp)
                 lodo.append({"left_out_day": d, "log": name, "observers": plain[name],
                              "thresholds_nm": {k: T.half_width().tolist() for k, T in m.thresholds.items()}})
             for cal, test in itertools.permutations(by_day[d], 2):
                 say(f"  calibrate on {cal}, score {test}")
-                same_day.append(compare(m, amp, plain[test], cal, test, CALIBRATIONS, day=d))
+                same_day.append(compare(m, calibrated, amp, plain[test], cal, test, CALIBRATIONS, day=d))
             say(f"  calibrate on each of the {len(train)} log(s) of the other days, score {d}")
             for cal in train if len(train) > 1 else []:  # calibrating on the one identification log changes nothing
                 for test in by_day[d]:
-                    other_day.append(compare(m, amp, plain[test], cal, test, OTHER_DAY, day=d))
-        if len(days) == 1:  # one day: identify on the logs other than the pair
+                    other_day.append(compare(m, calibrated, amp, plain[test], cal, test, OTHER_DAY, day=d))
+        if len(days) == 1:  # one day: identify on the logs other than the pair (the same set serves both orders)
+            models = {}
             for cal, test in itertools.permutations([lg.name for lg in logs], 2):
-                rest = [lg.name for lg in logs if lg.name not in (cal, test)]
+                rest = tuple(lg.name for lg in logs if lg.name not in (cal, test))
                 if not rest:
                     continue
                 say(f"identify on {len(rest)} other log(s), calibrate on {cal}, score {test}")
-                m = identify(rest)
-                amp = amplitude(m)
-                same_day.append(compare(m, amp, _score(m, S[test], amp), cal, test, CALIBRATIONS, day=days[0]))
+                if rest not in models:
+                    m = identify(list(rest))
+                    models[rest] = (m, amplitude(m), {})
+                m, amp, calibrated = models[rest]
+                same_day.append(compare(m, calibrated, amp, _score(m, S[test], amp), cal, test, CALIBRATIONS,
+                                        day=days[0]))
         lolo = []
         for lg in logs:
             say(f"leave out the log {lg.name}")
