@@ -322,8 +322,10 @@ def test_a_friction_term_larger_than_the_joint_ever_carried_is_implausible():
     coef = np.zeros((3, 6))
     coef[:, 0] = 0.1
     coef[1, 2] = 1e4  # tanh+ on joint 2: cancelling-fit size
+    phi = drive_features(dq, g, 0.02)
+    coef[2, 2] = 1.5 * np.abs(tau[:, 2]).max() / np.abs(phi[:, 2, 2]).max()  # joint 3: 1.5 x its torque, kept
     m = DriveModel(np.ones(3), coef)
     got = implausible_terms(m, dq, g, tau)
-    phi = drive_features(dq, g, m.eps)
     by_hand = [np.abs(phi[:, j, :] * coef[j]).max() > 2.0 * np.abs(tau[:, j]).max() for j in range(3)]
     assert got.tolist() == by_hand == [False, True, False]
+    assert implausible_terms(m, dq, g, tau, factor=1.0).tolist() == [False, True, True]
