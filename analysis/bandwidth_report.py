@@ -129,7 +129,7 @@ def df_section(R, folder, data):
 
 
 def tuner_section(R, folder, data, t_final):
-    from analysis.scenarios import two_dof
+    from nsomo_cosim.analysis.scenarios import two_dof
 
     a = 5.0
     w = bw.nsomo_equivalent_bandwidth(a, PAPER_TABLE1["NSOMO"])

@@ -278,9 +278,10 @@ def pinocchio_floor(model, q, dq, repeats: int = 1) -> dict:
 def bench_terms(quick):
     """Model terms ``p, beta`` of the 7-DOF Panda for a log: compiled in one call (``terms(backend="c")``) against
     Pinocchio called per sample from Python, both measured here (the compile is outside the timing)."""
+    from nsomo_cosim.plants.panda.gaz_log import gaz_dir
+    from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
+
     from nsomo_cosim.robot_model import URDFModel
-    from plants.panda.gaz_log import gaz_dir
-    from plants.panda.urdf import load_parameters, write_urdf
 
     rng = np.random.default_rng(0)
     N = 20_000 if quick else 100_000
@@ -461,7 +462,8 @@ def bench_panda_human(quick, folder, backend="python"):
 
 def bench_panda_compiled(quick, folder, pybullet_step_us):
     """panda-sine as ``run panda-sine --backend compiled`` builds it (the plant, controller and bottle as one compiled
-    loop, :class:`plants.panda.loop.PandaLoop`; sensors, model terms and three observers after it), 3 runs of 10 s
+    loop, :class:`~nsomo_cosim.plants.panda.loop.PandaLoop`; sensors, model terms and three observers after
+    it), 3 runs of 10 s
     (``quick``: 1 of 3 s): the wall per step of ``Master.run`` (set-up, the world's loading and the tail included)
     against the same run's own Bullet step (timed inside the C loop, without pybullet's Python wrapper: a lower floor
     than the Python plant's) and against PyBullet's ``stepSimulation`` from Python on the same world."""
@@ -522,9 +524,10 @@ def bench_memory(quick):
     7-DOF log at 1 kHz of one hour (``quick``: one minute), in a child process (its ``ru_maxrss``)."""
     import sys
 
+    from nsomo_cosim.plants.panda.gaz_log import gaz_dir
+    from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
+
     from nsomo_cosim.logs import write_log
-    from plants.panda.gaz_log import gaz_dir
-    from plants.panda.urdf import load_parameters, write_urdf
 
     seconds = 60.0 if quick else 3600.0
     with tempfile.TemporaryDirectory(prefix="nsomo-bench-mem-") as d:
@@ -538,8 +541,9 @@ def bench_memory(quick):
         del q, dq, tau
         t0 = time.perf_counter()
         with open(d / "stderr.txt", "w") as err:
-            p = subprocess.Popen([sys.executable, "-m", "analysis.cli", "offline", "run", "--urdf", str(urdf), "--log",
-                                  str(d / "log.csv"), "--out", str(d / "out")], stdout=subprocess.DEVNULL, stderr=err)
+            p = subprocess.Popen([sys.executable, "-m", "nsomo_cosim.analysis.cli", "offline", "run", "--urdf",
+                                  str(urdf), "--log", str(d / "log.csv"), "--out", str(d / "out")],
+                                 stdout=subprocess.DEVNULL, stderr=err)
             _, status, usage = os.wait4(p.pid, 0)  # this child's own peak resident set (ru_maxrss, KiB on Linux)
         p.returncode = os.waitstatus_to_exitcode(status)
         wall = time.perf_counter() - t0
@@ -556,9 +560,10 @@ def bench_offline_panda_log(quick):
     start to exit (imports included)."""
     import sys
 
+    from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
+    from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
+
     from nsomo_cosim.logs import write_log
-    from plants.panda.gaz_log import gaz_dir, load_gaz_log
-    from plants.panda.urdf import load_parameters, write_urdf
 
     log = load_gaz_log()
     walls = []
@@ -566,10 +571,10 @@ def bench_offline_panda_log(quick):
         d = Path(d)
         write_log(d / "log.csv", log.t, log.q, log.dq, log.tau)
         urdf = write_urdf(d / "panda.urdf", load_parameters(gaz_dir() / "parameters.json"), collision="none")
-        for i in range(1 if quick else 5):  # python -m analysis.cli runs what the nsomo-cosim executable runs
+        for i in range(1 if quick else 5):  # python -m ...analysis.cli runs what nsomo-cosim runs
             t0 = time.perf_counter()
-            p = subprocess.run([sys.executable, "-m", "analysis.cli", "offline", "run", "--urdf", str(urdf), "--log",
-                                str(d / "log.csv"), "--out", str(d / f"out{i}"), "--identify"],
+            p = subprocess.run([sys.executable, "-m", "nsomo_cosim.analysis.cli", "offline", "run", "--urdf", str(urdf),
+                                "--log", str(d / "log.csv"), "--out", str(d / f"out{i}"), "--identify"],
                                capture_output=True, text=True)
             walls.append(time.perf_counter() - t0)
             if p.returncode != 0:
@@ -585,7 +590,7 @@ def bench_engines(quick):
         import libcosimpy  # noqa: F401 - optional (the [test] extra)
     except ImportError:
         libcosimpy = None
-    from analysis import osp
+    from nsomo_cosim.analysis import osp
 
     tf = 1.0 if quick else 5.0
     steps = tf / osp.H

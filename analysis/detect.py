@@ -20,8 +20,8 @@ import time
 
 import matplotlib.pyplot as plt
 import numpy as np
+from nsomo_cosim.analysis import panda_scenarios as S
 
-from analysis import panda_scenarios as S
 from nsomo_cosim.detection import events, fixed_indicator, indicator, isolate
 from nsomo_cosim.observers import OBSERVERS
 from nsomo_cosim.results import result_folder, versions, write_json
@@ -46,7 +46,7 @@ def _signals(res):
 
 
 def _collision_runs(folder):
-    """(name, objects, trajectory) of the collision scenarios, exactly as analysis.panda_scenarios builds them."""
+    """(name, objects, trajectory) of the collision scenarios, exactly as panda_scenarios builds them."""
     from nsomo_cosim.robot_model import URDFModel
 
     model = URDFModel(S.panda_urdfs(folder)[1])

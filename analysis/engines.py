@@ -1,7 +1,8 @@
 """The simulated Panda on two physics engines: ``nsomo-cosim engines --out DIR``.
 
 Every simulated-Panda result of the package rests on PyBullet's contact model; this command runs the same
-scenarios on MuJoCo (:class:`plants.panda.mujoco_plant.MujocoPandaPlant`: the same URDF, controller, sensors,
+scenarios on MuJoCo (:class:`~nsomo_cosim.plants.panda.mujoco_plant.MujocoPandaPlant`:
+the same URDF, controller, sensors,
 bottle, contact objects and observers) and sets the two side by side:
 
 1. **free motion** (``panda-sine``: the circle with the spring-hung bottle, the scenario's sensor noise, the

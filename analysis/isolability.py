@@ -33,7 +33,7 @@ from ._report import Report, save_axes
 DEFAULT_THRESHOLDS = np.array([0.5, 0.5, 0.5, 0.5, 0.2, 0.2, 0.2])  # N·m
 
 def _joint_range():
-    from plants.panda.urdf import JOINT_LIMITS
+    from nsomo_cosim.plants.panda.urdf import JOINT_LIMITS
 
     lim = np.array(JOINT_LIMITS)
     return lim[:, 0], lim[:, 1]
@@ -44,7 +44,7 @@ Q_MIN, Q_MAX = _joint_range()  # rad
 
 def link_surface(link):
     """Triangle centroids, outward normals and areas of link ``link``'s collision mesh (joint frame)."""
-    from plants.panda.urdf import collision_mesh
+    from nsomo_cosim.plants.panda.urdf import collision_mesh
 
     V, T, n = collision_mesh(link)
     P = V[T]
@@ -82,7 +82,8 @@ def isolability(model, poses, thresholds, force):
 
 
 def run_isolability(out, forces=(10.0, 50.0), n_poses=100, tvdt=None, seed=0, overwrite=False):
-    from analysis import panda_scenarios as S
+    from nsomo_cosim.analysis import panda_scenarios as S
+
     from nsomo_cosim.results import result_folder, versions, write_json
     from nsomo_cosim.robot_model import URDFModel
     from nsomo_cosim.thresholds import TVDT

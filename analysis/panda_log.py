@@ -23,6 +23,8 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
+from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
 
 from nsomo_cosim.friction import Sigmoid
 from nsomo_cosim.logs import LogData, RobotExtras, write_log
@@ -33,8 +35,6 @@ from nsomo_cosim.results import result_folder, versions, write_json
 from nsomo_cosim.robot_model import URDFModel
 from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace
 from nsomo_cosim.signals import accelerations
-from plants.panda.gaz_log import gaz_dir, load_gaz_log
-from plants.panda.urdf import load_parameters, write_urdf
 
 from ._report import Report
 

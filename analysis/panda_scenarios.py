@@ -36,6 +36,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from nsomo_cosim.plants.panda.bottle import BottleSpring
+from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
+from nsomo_cosim.plants.panda.loop import PandaLoop
+from nsomo_cosim.plants.panda.plant import ContactObject, PandaPlant
+from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
 from scipy import signal as sps
 
 from nsomo_cosim.blocks import (
@@ -54,11 +59,6 @@ from nsomo_cosim.metrics import rms, xcorr_delay
 from nsomo_cosim.observers import OBSERVERS, PAPER_TABLE1, observer_from_params
 from nsomo_cosim.resources import data_path
 from nsomo_cosim.robot_model import URDFModel
-from plants.panda.bottle import BottleSpring
-from plants.panda.gaz_log import gaz_dir, load_gaz_log
-from plants.panda.loop import PandaLoop
-from plants.panda.plant import ContactObject, PandaPlant
-from plants.panda.urdf import load_parameters, write_urdf
 
 Q_HOME = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 1.7, 0.8])
 KP = np.array([400.0, 400.0, 300.0, 300.0, 100.0, 60.0, 30.0])  # ZOH at 1 kHz: spectral radius 0.997 on the circle
@@ -190,12 +190,15 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
     and ``payload_kg`` adds a mass at the flange link: what changes between two sessions of a real arm.
 
     ``backend="compiled"``: the plant (with its contact objects), its controller and the bottle run as one compiled
-    loop (:class:`plants.panda.loop.PandaLoop`, block ``plant``; the same signals to round-off); the sensors, model
+    loop (:class:`~nsomo_cosim.plants.panda.loop.PandaLoop`,
+    block ``plant``; the same signals to round-off); the sensors, model
     terms and observers are the same blocks, run after it. With a ``detector``, the loop also runs the detection
-    chain per sample (:meth:`~plants.panda.loop.PandaLoop.react`: the robot holds from the first stop), and the
+    chain per sample (:meth:`~nsomo_cosim.plants.panda.loop.PandaLoop.react`:
+    the robot holds from the first stop), and the
     detector block runs after it on the recorded residual: the same decisions, a second computation of them.
 
-    ``engine="mujoco"``: the plant is :class:`plants.panda.mujoco_plant.MujocoPandaPlant` (the same URDF, objects,
+    ``engine="mujoco"``: the plant is
+    :class:`~nsomo_cosim.plants.panda.mujoco_plant.MujocoPandaPlant` (the same URDF, objects,
     ports and ground truth; Python blocks only)."""
     if backend not in ("python", "compiled"):
         raise InputError(f"the Panda scenarios run with backend 'python' or 'compiled', got {backend!r}")
@@ -206,7 +209,7 @@ def build(name, folder, objects=(), trajectory=None, bottle=False, detector=None
     P, nominal, true = panda_urdfs(folder, 1.05 if model_error else 1.0, payload_kg)
     fr = Sigmoid(friction_scale * P.phi1, P.phi2, P.phi3) if friction else None
     if engine == "mujoco":
-        from plants.panda.mujoco_plant import MujocoPandaPlant
+        from nsomo_cosim.plants.panda.mujoco_plant import MujocoPandaPlant
 
         plant = MujocoPandaPlant("plant", true, Q_HOME, friction=fr, viscous=0.05 * friction_scale if friction else 0.0,
                                  objects=objects)
@@ -305,7 +308,7 @@ def surface_point(model: URDFModel, q, link: int, direction) -> np.ndarray:
     """The point of link ``link``'s collision mesh farthest along ``direction`` at configuration ``q``
     (world, m): where an object coming from ``direction`` touches that link first (the mean of the
     mesh vertices within 3 mm of the extreme, so a flat face gives its middle)."""
-    from plants.panda.urdf import collision_mesh
+    from nsomo_cosim.plants.panda.urdf import collision_mesh
 
     R, o = model.placement(q, link)
     W = collision_mesh(link)[0] @ R.T + o
@@ -378,7 +381,7 @@ def _contact_metrics(res, joints, h):
 
 
 def _plot(res, joints, path, title):
-    from analysis.plotting import plot_estimates
+    from nsomo_cosim.analysis.plotting import plot_estimates
 
     ests = {k: res[f"{k.lower()}.tau_ext"] for k in OBSERVERS}
     plot_estimates(res.t, res["plant.tau_ext"], ests, path, joints=[j - 1 for j in joints], title=title,

@@ -2,7 +2,7 @@
 
 ``nsomo-cosim ssp build paper-2dof --out paper-2dof.ssp`` writes a zip with ``SystemStructure.ssd`` and the FMUs
 under ``resources/``: the 2-DOF plant FMU with its built-in PD + gravity controller and the Section 5
-disturbance, feeding the GM, SOMO and NSOMO observer FMUs (the system of :mod:`analysis.osp`, from the same
+disturbance, feeding the GM, SOMO and NSOMO observer FMUs (the system of :mod:`nsomo_cosim.analysis.osp`, from the same
 description: ``osp.SYSTEM``). ``nsomo-cosim ssp run FILE.ssp`` runs it in libcosim and in this project's master and
 compares.
 

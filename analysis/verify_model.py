@@ -10,14 +10,14 @@ that will run) on momentum series whose answer is known (an exact robot model: `
   a momentum jump of 1 N·m·s, which a stable update forgets and an unstable one amplifies;
 * **reaching a torque step** of ``step_nm`` (default 2 x the joint's threshold, or 10 N·m): samples until the
   residual is within 5 % of the step (GM: the closed form ``ceil(log 0.05 / log|1 - h K|)``), and, for NSOMO,
-  Theorem 2's corrected reaching bound (``analysis.theorems.corrected_reaching_bound``, a continuous-time bound
+  Theorem 2's corrected reaching bound (``theorems.corrected_reaching_bound``, a continuous-time bound
   on the time the error takes to reach the sliding surface);
 * **the disturbance bound** of Theorem 3 for that step (NSOMO): the corrected bound on the ultimate error, the
   exact one (the root of ``phi(x) = Delta``), whether the paper's own bound holds for these gains, and the
   simulated steady error;
 * **the chatter band** of the update at this rate in free motion after a disturbance (the residual's largest
   excursion over the last quarter of a run whose external torque went back to 0; explicit NSOMO: the period-2
-  orbit of ``analysis.theorems.discrete_nsomo``);
+  orbit of ``nsomo_cosim.analysis.theorems.discrete_nsomo``);
 * **the smallest constant external torque detected at every steady sample**: the threshold plus the chatter
   band, and how many samples after its onset the first flag comes.
 

@@ -5,7 +5,7 @@
 
 import sys
 
-from analysis.scenarios import run_scenario
+from nsomo_cosim.analysis.scenarios import run_scenario
 
 out = sys.argv[1] if len(sys.argv) > 1 else "runs/paper-2dof-example"
 t_final = float(sys.argv[2]) if len(sys.argv) > 2 else None

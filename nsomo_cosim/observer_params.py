@@ -1,6 +1,15 @@
 """The observers' parameters: validated, frozen dataclasses (GM eq. 14, SOMO eq. 15, NSOMO eqs. 17-18) and the
 paper's Table 1, in a module of their own so that what describes an observer (the FMU's variable table, scenario
-files, detector models) needs no observer code. :mod:`nsomo_cosim.observers` re-exports every name."""
+files, detector models) needs no observer code. :mod:`nsomo_cosim.observers` re-exports every name.
+
+**The observer table.** Each parameter class is one row of :data:`OBSERVER_TABLE`: its ``name``, its
+``number`` (the FMU's ``observer`` parameter and the C headers' ``OBS_<name>``), its ``discretizations`` and
+its ``gains`` (:class:`Gain`: field, unit, rule, description). Everything else is generated from the table:
+the registry of :mod:`nsomo_cosim.observers`, the FMU's gain parameters and numbers
+(:func:`nsomo_cosim.fmu.spec.observer_spec`), the numbers and the gain layout of the generated
+``variables.h`` that the C models compile with, and the gain rows of the whole-log C runs. A new observer is
+one row here plus its update code (a :class:`~nsomo_cosim.observers.MomentumObserver` subclass with
+``params_type`` set, and its branch of ``fmus/observer/model.c``)."""
 
 from __future__ import annotations
 
@@ -12,7 +21,21 @@ import numpy as np
 from ._validation import check_joint_vector, check_open_unit, check_positive
 from .errors import InputError
 
-__all__ = ["GMParams", "SOMOParams", "NSOMOParams", "PAPER_TABLE1", "QUADRATURES"]
+__all__ = ["GMParams", "SOMOParams", "NSOMOParams", "PAPER_TABLE1", "QUADRATURES", "Gain", "OBSERVER_TABLE",
+           "DISCRETIZATION_NUMBER", "QUADRATURE_NUMBER", "GAIN_ROWS", "gain_rows"]
+
+
+@dataclass(frozen=True)
+class Gain:
+    """One gain of an observer's row: its field, FMI unit (``None``: none), rule and the FMU's description.
+
+    ``rule`` is ``"positive"`` (> 0) or ``"open_unit"`` (in (0, 1)); the parameter class checks it, and the
+    FMU checks the same rule on every value set."""
+
+    field: str
+    unit: str | None
+    rule: str
+    description: str
 
 
 def _positive_gain(name, value):
@@ -48,6 +71,14 @@ def _check_quadrature(params):
                          f"quadrature must be 'rectangle', got {q!r}")
 
 
+def _check_gains(params):
+    """Every gain of the row, by its rule, frozen (a float or an array per joint or a batch of them)."""
+    check = {"positive": _positive_gain, "open_unit": _unit_gain}
+    for g in params.gains:
+        val = check[g.rule](f"{params.name.lower()}.{g.field}", getattr(params, g.field))
+        object.__setattr__(params, g.field, _freeze(val))
+
+
 def _freeze(arr):
     arr = np.array(arr, dtype=float)
     arr.setflags(write=False)
@@ -79,10 +110,12 @@ class GMParams:
     discretization: str = "euler"
     quadrature: str = "rectangle"
     name: ClassVar[str] = "GM"
+    number: ClassVar[int] = 1
     discretizations: ClassVar[tuple[str, ...]] = ("euler", "exact", "tustin")
+    gains: ClassVar[tuple[Gain, ...]] = (Gain("K", "1/s", "positive", "GM gain, eq. (14)"),)
 
     def __post_init__(self):
-        object.__setattr__(self, "K", _freeze(_positive_gain("gm.K", self.K)))
+        _check_gains(self)
         _check_discretization(self)
         _check_quadrature(self)
 
@@ -115,13 +148,15 @@ class SOMOParams:
     discretization: str = "euler"
     quadrature: str = "rectangle"
     name: ClassVar[str] = "SOMO"
+    number: ClassVar[int] = 2
     discretizations: ClassVar[tuple[str, ...]] = ("euler", "implicit")
+    gains: ClassVar[tuple[Gain, ...]] = (Gain("T", None, "positive", "SOMO square-root gain, eq. (15)"),
+                                         Gain("Q", "N.m/s", "positive", "SOMO integral gain, eq. (15)"))
 
     def __post_init__(self):
         _check_discretization(self)
         _check_quadrature(self)
-        object.__setattr__(self, "T", _freeze(_positive_gain("somo.T", self.T)))
-        object.__setattr__(self, "Q", _freeze(_positive_gain("somo.Q", self.Q)))
+        _check_gains(self)
         if self.residual not in ("sigma", "full"):
             raise InputError(f"somo.residual must be 'sigma' or 'full', got {self.residual!r}")
 
@@ -160,17 +195,18 @@ class NSOMOParams:
     discretization: str = "euler"
     quadrature: str = "rectangle"
     name: ClassVar[str] = "NSOMO"
+    number: ClassVar[int] = 3
     discretizations: ClassVar[tuple[str, ...]] = ("euler", "implicit", "exact")
+    gains: ClassVar[tuple[Gain, ...]] = (Gain("k", None, "positive", "NRL gain k, eq. (17)"),
+                                         Gain("k2", None, "positive", "NRL far-field weight k2 (eq. 18: 1)"),
+                                         Gain("mu", None, "open_unit", "NRL mu in (0, 1)"),
+                                         Gain("alpha", "1/(N.m.s)", "positive", "NRL alpha > 0"),
+                                         Gain("beta", None, "open_unit", "NRL beta in (0, 1)"))
 
     def __post_init__(self):
         _check_discretization(self)
         _check_quadrature(self)
-        for fname in ("k", "alpha", "k2"):
-            val = _positive_gain(f"nsomo.{fname}", getattr(self, fname))
-            object.__setattr__(self, fname, _freeze(val))
-        for fname in ("mu", "beta"):
-            val = _unit_gain(f"nsomo.{fname}", getattr(self, fname))
-            object.__setattr__(self, fname, _freeze(val))
+        _check_gains(self)
 
 
 #: The paper's Table 1 parameters.
@@ -179,3 +215,33 @@ PAPER_TABLE1 = {
     "SOMO": SOMOParams(T=10.0, Q=20.0),
     "NSOMO": NSOMOParams(k=15.0, mu=0.6, alpha=10.0, beta=0.4, k2=1.0),
 }
+
+#: The observer table, one row (parameter class) per observer in the paper's order; see the module docstring.
+OBSERVER_TABLE: tuple[type, ...] = (GMParams, SOMOParams, NSOMOParams)
+
+#: ``discretization`` -> the FMU's number (``DISC_<NAME>`` in the generated C header)
+DISCRETIZATION_NUMBER = {"euler": 0, "implicit": 1, "exact": 2, "tustin": 3}
+
+#: ``quadrature`` -> the FMU's number (``QUAD_<NAME>``), the order of :data:`QUADRATURES`
+QUADRATURE_NUMBER = {q: i for i, q in enumerate(QUADRATURES)}
+
+def gain_rows(table: tuple[type, ...]) -> tuple[tuple[str, str], ...]:
+    """The gain layout of the compiled update's per-instance gain rows: ``(observer, field)``, row by row."""
+    return tuple((row.name, g.field) for row in table for g in row.gains)
+
+
+#: the gain layout of :data:`OBSERVER_TABLE`
+GAIN_ROWS: tuple[tuple[str, str], ...] = gain_rows(OBSERVER_TABLE)
+
+
+def _check_table():
+    numbers = [row.number for row in OBSERVER_TABLE]
+    if len(set(numbers)) != len(numbers) or min(numbers) < 1:
+        raise RuntimeError(f"observer numbers must be distinct and >= 1, got {numbers}")
+    for row in OBSERVER_TABLE:
+        unknown = set(row.discretizations) - set(DISCRETIZATION_NUMBER)
+        if unknown or {g.rule for g in row.gains} - {"positive", "open_unit"}:
+            raise RuntimeError(f"{row.name}: unknown discretisation or gain rule in its row")
+
+
+_check_table()

@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from typing import ClassVar
 
 import numpy as np
 
@@ -66,7 +67,7 @@ from ._validation import (
     check_signal,
 )
 from .errors import InputError, InputTypeError
-from .observer_params import PAPER_TABLE1, QUADRATURES, GMParams, NSOMOParams, SOMOParams
+from .observer_params import OBSERVER_TABLE, PAPER_TABLE1, QUADRATURES, GMParams, NSOMOParams, SOMOParams
 from .reaching_laws import nrl_exact, nrl_implicit
 
 __all__ = [
@@ -111,6 +112,9 @@ class MomentumObserver:
 
     params: object
     n: int
+    #: the row of the observer table (a parameter class) whose update the class implements; the registry
+    #: (:data:`PARAMS`, :func:`make_observer`) is this module's classes that set it
+    params_type: ClassVar[type | None] = None
     p_hat: np.ndarray | None = field(default=None, init=False, repr=False)
     sigma: np.ndarray | None = field(default=None, init=False, repr=False)
     _u: np.ndarray | None = field(default=None, init=False, repr=False)
@@ -292,6 +296,8 @@ class GM(MomentumObserver):
       is the bilinear transform of ``K/(s + K)``.
     """
 
+    params_type: ClassVar[type] = GMParams
+
     def __init__(self, params: GMParams | None = None, n: int = 2):
         super().__init__(params or GMParams(), n)
         self._kind = self.params.discretization
@@ -322,6 +328,8 @@ class SOMO(MomentumObserver):
     The residual is then ``sigma+`` (or ``u`` with ``residual="full"``): with a constant
     ``tau_ext`` and no noise ``sigma`` equals it exactly once the sliding set is reached.
     """
+
+    params_type: ClassVar[type] = SOMOParams
 
     def __init__(self, params: SOMOParams | None = None, n: int = 2):
         super().__init__(params or SOMOParams(), n)
@@ -372,6 +380,8 @@ class NSOMO(MomentumObserver):
     where backward Euler is slower (:func:`nsomo_cosim.reaching_laws.nrl_exact`; docs/discretization.md).
     """
 
+    params_type: ClassVar[type] = NSOMOParams
+
     def __init__(self, params: NSOMOParams | None = None, n: int = 2):
         super().__init__(params or NSOMOParams(), n)
         P = self.params
@@ -393,12 +403,27 @@ class NSOMO(MomentumObserver):
         return u, u
 
 
-_CLASSES = {"GM": (GM, GMParams), "SOMO": (SOMO, SOMOParams), "NSOMO": (NSOMO, NSOMOParams)}
-#: the observers by name, in the paper's order, and their parameter dataclasses (the one registry)
+def _registry() -> dict:
+    """The observer table's rows with their update classes: every row needs one subclass naming it."""
+    updates = {}
+    todo = list(MomentumObserver.__subclasses__())
+    while todo:
+        cls = todo.pop()
+        todo += cls.__subclasses__()
+        if "params_type" in vars(cls) and cls.__module__ == __name__:
+            updates[cls.params_type] = cls
+    missing = [row.name for row in OBSERVER_TABLE if row not in updates]
+    if missing:
+        raise RuntimeError(f"observer table rows without an update class: {missing}")
+    return {row.name: (updates[row], row) for row in OBSERVER_TABLE}
+
+
+_CLASSES = _registry()
+#: the observers by name, in the paper's order, and their parameter dataclasses (the observer table's rows)
 PARAMS = {k: pcls for k, (_, pcls) in _CLASSES.items()}
 OBSERVERS = tuple(PARAMS)
-#: the classes whose update the compiled code (the FMU's model.c) implements
-_COMPILED = (GM, SOMO, NSOMO)
+#: the classes whose update the compiled code (the FMU's model.c) implements: the table's
+_COMPILED = tuple(cls for cls, _ in _CLASSES.values())
 
 
 def params_to_dict(params) -> dict:

@@ -263,7 +263,7 @@ def nrl_reaching_time(x, k, mu, alpha, beta, k2=1.0):
     ``T = (mu Th + (1 - mu) int_0^Th E(t) dt) / (k beta sqrt(k2))``, ``Th = arctan(sqrt(k2) x^beta)``,
     ``E(t) = exp(-alpha (tan t / sqrt k2)^(1/beta))`` in ``(0, 1]``: the ``mu`` part in closed form, the rest by
     ``NRL_TIME_NODES``-point Gauss-Legendre in ``v`` (``t = t_top v^3``, ``t_top`` where ``alpha s`` reaches
-    ``NRL_TIME_CUT``). Relative error against adaptive quadrature (``analysis.theorems.reaching_time_quad``,
+    ``NRL_TIME_CUT``). Relative error against adaptive quadrature (``nsomo_cosim.analysis.theorems.reaching_time_quad``,
     ``x`` from 1e-9 to 1e4, ``beta`` 0.2-0.8): at most 1e-8 for ``k2 <= 1`` and ``alpha >= 1`` (1e-11 at
     Table 1's ``alpha = 10``, ``beta = 0.4``); it grows where the cut nears ``t = pi/2``, ``alpha`` small and
     ``k2`` large (2e-6 at ``alpha = 0.1``, ``k2 = 1``; 5e-5 at ``alpha = 0.1``, ``k2 = 10``, ``beta = 0.2``).

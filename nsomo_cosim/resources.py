@@ -87,9 +87,9 @@ def verify_data() -> dict:
 
 
 def fmu_sources() -> Path:
-    """The FMU C sources: ``$NSOMO_FMU_SOURCES`` or the installed ``fmus`` resource package."""
+    """The FMU C sources: ``$NSOMO_FMU_SOURCES`` or the installed ``nsomo_cosim.fmus`` resource package."""
     env = os.environ.get("NSOMO_FMU_SOURCES")
-    d = Path(env) if env else Path(str(resources.files("fmus")))
+    d = Path(env) if env else Path(str(resources.files("nsomo_cosim.fmus")))
     if not (d / "common" / "fmi2_glue.c").is_file():
         raise FileNotFoundError(f"FMU C sources not found at {d} (no common/fmi2_glue.c); reinstall nsomo-cosim, "
                                 "or set NSOMO_FMU_SOURCES to a copy of the fmus/ folder")

@@ -10,7 +10,7 @@ Property 1, ``dM/dt = C + C^T``). A :class:`RobotModel` supplies them; it is
 always a separate object from the plant, so model error is explicit.
 
 :class:`TwoLinkArm` is the paper's 2-DOF arm of eqs. (51)-(52). The 7-DOF
-Panda model (Pinocchio, from a URDF) lives in :mod:`plants.panda`.
+Panda model (Pinocchio, from a URDF) lives in :mod:`nsomo_cosim.plants.panda`.
 """
 
 from __future__ import annotations

@@ -34,12 +34,12 @@ def panda_contact_run(tmp_path):
     (the engine's own reading), each ``(steps, 7)``."""
     import numpy as np
     import pinocchio as pin
+    from nsomo_cosim.analysis import panda_scenarios as S
+    from nsomo_cosim.plants.panda.gaz_log import gaz_dir
+    from nsomo_cosim.plants.panda.plant import ContactObject
+    from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
 
-    from analysis import panda_scenarios as S
     from nsomo_cosim.robot_model import URDFModel
-    from plants.panda.gaz_log import gaz_dir
-    from plants.panda.plant import ContactObject
-    from plants.panda.urdf import load_parameters, write_urdf
 
     def run(plant_cls, steps=1500, f_ext=None):
         path = write_urdf(tmp_path / "p.urdf", load_parameters(gaz_dir() / "parameters.json"), collision="mesh")

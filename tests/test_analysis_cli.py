@@ -2,8 +2,8 @@ import json
 import math
 
 import pytest
+from nsomo_cosim.analysis.cli import main
 
-from analysis.cli import main
 from nsomo_cosim import detector_model as DM
 
 
@@ -74,7 +74,7 @@ def test_m0609_study_writes_report(tmp_path, capsys):
 @pytest.mark.slow
 def test_panda_sessions(tmp_path):
     """Simulated sessions of different friction and payload through identify / leave-one-out / calibrate."""
-    from analysis.panda_sessions import run_sessions
+    from nsomo_cosim.analysis.panda_sessions import run_sessions
 
     st = run_sessions(tmp_path / "ps", t_final=20.0)  # 10 s sessions (under one circle period) leave 29 % (GM)
     for r in st["leave_one_session_out"]:
@@ -88,7 +88,7 @@ def test_panda_sessions(tmp_path):
 
 @pytest.mark.slow
 def test_discretization_report_quick(tmp_path):
-    from analysis.theorems import PAPER, discrete_nsomo
+    from nsomo_cosim.analysis.theorems import PAPER, discrete_nsomo
 
     out = tmp_path / "d"
     assert main(["discretization", "--out", str(out), "--quick"]) == 0

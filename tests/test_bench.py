@@ -3,8 +3,8 @@
 import json
 
 import pytest
+from nsomo_cosim.analysis import bench
 
-from analysis import bench
 from nsomo_cosim.reaching_laws import NRL_IMPLICIT_MAX_ITER
 
 
@@ -45,10 +45,10 @@ def test_pinocchio_floor_computes_the_same_terms(tmp_path):
     """The C++ floor of the model-terms benchmark evaluates p and beta as the package does (a second
     implementation, Pinocchio's C++ API against the Python path), so its time is a floor of the same work."""
     import numpy as np
+    from nsomo_cosim.plants.panda.gaz_log import gaz_dir
+    from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
 
     from nsomo_cosim.robot_model import URDFModel
-    from plants.panda.gaz_log import gaz_dir
-    from plants.panda.urdf import load_parameters, write_urdf
 
     m = URDFModel(write_urdf(tmp_path / "p.urdf", load_parameters(gaz_dir() / "parameters.json"), collision="none"),
                   armature=[0.1] * 7)
@@ -101,7 +101,7 @@ def test_panda_human_benchmark_reports_its_own_floor(tmp_path, backend):
 
 
 def test_targets_are_judged_only_on_a_free_machine():
-    from analysis.bench import judge
+    from nsomo_cosim.analysis.bench import judge
 
     free, loaded = {"loaded": False}, {"loaded": True, "why": "load average 3.1"}
     assert judge(5.0, 3.0, True, free) == ("MISSED", False)
@@ -119,7 +119,7 @@ def test_a_competing_process_on_the_same_core_reads_as_loaded():
     import sys
     import time
 
-    from analysis.bench import _usage, load_reading
+    from nsomo_cosim.analysis.bench import _usage, load_reading
 
     def spin(seconds):
         end = time.perf_counter() + seconds

@@ -7,7 +7,7 @@ import pytest
 
 @pytest.mark.slow
 def test_detect_isolates_every_contact_and_raises_no_false_alarm_in_range(tmp_path):
-    from analysis.detect import run_detect
+    from nsomo_cosim.analysis.detect import run_detect
 
     results, _ = run_detect(tmp_path / "detect")
     for o, r in results.items():
@@ -25,8 +25,7 @@ def test_detect_isolates_every_contact_and_raises_no_false_alarm_in_range(tmp_pa
 
 def test_plot_envelope_keeps_every_peak_and_thins_long_lines():
     import numpy as np
-
-    from analysis.plotting import envelope
+    from nsomo_cosim.analysis.plotting import envelope
 
     rng = np.random.default_rng(0)
     t = np.arange(100_000) * 1e-3
@@ -44,8 +43,8 @@ def test_band_envelope_contains_every_samples_band():
     """Each sample's band [lo, hi] lies inside the thinned band drawn over its time (the band's per-bin extremes,
     a closed form checked sample by sample), and the label runs it shades are found exactly."""
     import numpy as np
+    from nsomo_cosim.analysis.plotting import band_envelope, thin_band
 
-    from analysis.plotting import band_envelope, thin_band
     from nsomo_cosim.scoring import runs
 
     rng = np.random.default_rng(1)

@@ -5,8 +5,8 @@ import json
 
 import numpy as np
 import pytest
+from nsomo_cosim.analysis.cli import main
 
-from analysis.cli import main
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim.drive_model import DriveModel, calibrate_drive_model, drive_features, identify_drive_model
 from nsomo_cosim.resources import data_path
@@ -105,7 +105,7 @@ def test_model_round_trip_and_refusals(m0609, tmp_path):
     np.testing.assert_array_equal(a["flags"]["NSOMO"], b["flags"]["NSOMO"])
     np.testing.assert_allclose(a["residuals"]["NSOMO"], b["residuals"]["NSOMO"], atol=1e-12)
     assert m2.provenance["logs"][0]["sha256"] == DM._sha256(M0609 / "free_joint.csv.gz")
-    from plants.two_link import two_link_urdf
+    from nsomo_cosim.plants.two_link import two_link_urdf
 
     other = tmp_path / "arm.urdf"
     other.write_text(two_link_urdf())
@@ -187,7 +187,7 @@ def test_offline_identify_calibrate_detect_cli(tmp_path, capsys):
     assert "s long; calibrate on at least 20 s" in capsys.readouterr().err and not (tmp_path / "s").exists()
     assert main([*cal, "--out", str(tmp_path / "s"), "--accept-short"]) == 0
     # a model for another robot is refused, naming the joints
-    from plants.two_link import two_link_urdf
+    from nsomo_cosim.plants.two_link import two_link_urdf
 
     (tmp_path / "m2" / "robot.urdf").write_text(two_link_urdf())
     assert main(["offline", "detect", "--model", str(tmp_path / "m2"), *fr, "--out", str(tmp_path / "e")]) == 2
@@ -197,7 +197,7 @@ def test_offline_identify_calibrate_detect_cli(tmp_path, capsys):
 def test_calibration_safety_sets_the_margin_over_the_calibration_run():
     """Thresholds after calibration are ``safety x max |r|`` on the calibration run (where that is above the
     floor): doubling the factor doubles them, the model records it, and a bad factor is refused."""
-    from analysis.m0609 import sessions
+    from nsomo_cosim.analysis.m0609 import sessions
 
     urdf, S = sessions()
     m = DM.identify(urdf, S, DM.default_observers(100.0), "fixed", 1.5)
@@ -217,7 +217,7 @@ def test_calibration_safety_sets_the_margin_over_the_calibration_run():
     # the command's help names the default the library uses
     import argparse
 
-    from analysis.offline_cli import _add_calibrate
+    from nsomo_cosim.analysis.offline_cli import _add_calibrate
 
     sub = argparse.ArgumentParser().add_subparsers()
     _add_calibrate(sub)
@@ -238,7 +238,7 @@ def test_unidentifiable_scale_is_kept_nominal():
 def test_friction_calibration_never_narrows_a_threshold_and_reports_coverage():
     """The friction method's default floor (1): every calibrated threshold is at least the identified one, per joint
     and observer, whatever the run; and the coverage of the identified range is the interval overlap, by hand."""
-    from analysis.m0609 import sessions
+    from nsomo_cosim.analysis.m0609 import sessions
 
     urdf, S = sessions()
     m = DM.identify(urdf, S, DM.default_observers(100.0), "fixed", 1.5)
@@ -279,7 +279,7 @@ def test_refit_calibration_is_identification_on_the_run_where_it_narrows_or_must
     identified drive model and thresholds where the run does not cover it, or where the run's thresholds would be
     wider although the identified ones flag at most WIDEN_FRACTION of the run (computed here with the run's own
     drive model)."""
-    from analysis.m0609 import sessions
+    from nsomo_cosim.analysis.m0609 import sessions
 
     urdf, S = sessions()
     obs = DM.default_observers(100.0)

@@ -104,7 +104,7 @@ def _error_dynamics(fs, t_final=6.0):
 
 @pytest.mark.parametrize("fs", [100, 1000])
 def test_implicit_removes_the_period_two_orbit_at_zero_torque(fs):
-    from analysis.theorems import PAPER, discrete_nsomo
+    from nsomo_cosim.analysis.theorems import PAPER, discrete_nsomo
 
     t, d, p = _error_dynamics(fs)
     z = np.zeros_like(p)
@@ -168,7 +168,8 @@ def test_discretization_is_validated_with_the_allowed_names():
 
 
 def test_the_key_works_in_scenario_and_observer_files(tmp_path):
-    from analysis.scenarios import two_dof
+    from nsomo_cosim.analysis.scenarios import two_dof
+
     from nsomo_cosim import detector_model as DM
 
     cfg = two_dof.config_from_dict({"observers": {"NSOMO": {"discretization": "implicit"},
@@ -246,8 +247,9 @@ _NRL_SETS = [dict(k=15.0, mu=0.6, alpha=10.0, beta=0.4, k2=1.0), dict(k=105.9, m
 
 @pytest.mark.parametrize("par", _NRL_SETS)
 def test_nrl_reaching_time_equals_adaptive_quadrature(par):
-    """The 32-point rule against scipy's adaptive quad with the algebraic weight (analysis.theorems, Theorem 2)."""
-    from analysis.theorems import NRLParams, reaching_time_quad
+    """The 32-point rule against scipy's adaptive quad with the algebraic weight (analysis/theorems.py, Theorem 2)."""
+    from nsomo_cosim.analysis.theorems import NRLParams, reaching_time_quad
+
     from nsomo_cosim.reaching_laws import nrl_reaching_time
 
     p = NRLParams(**par)

@@ -138,7 +138,7 @@ def test_observer_fmu_equals_python_with_tvdt(fmus, kind, number, disc, quad):
 
 @pytest.mark.slow
 def test_fmu_backend_reproduces_python_run():
-    from analysis.scenarios import two_dof
+    from nsomo_cosim.analysis.scenarios import two_dof
 
     cfg = two_dof.load_config()
     a = two_dof.run(cfg, progress=False)
@@ -153,7 +153,7 @@ def test_fmu_backend_reproduces_python_run():
 @pytest.mark.slow
 def test_libcosim_matches_project_master(tmp_path):
     pytest.importorskip("libcosimpy")
-    from analysis import osp
+    from nsomo_cosim.analysis import osp
 
     osp.write_system(tmp_path)
     assert (tmp_path / "OspSystemStructure.xml").is_file()

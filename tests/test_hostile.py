@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
+from nsomo_cosim.analysis.cli import main
 
-from analysis.cli import main
 from nsomo_cosim.resources import data_path
 
 M0609 = data_path("doosan_m0609")
@@ -47,7 +47,7 @@ def test_bad_scenario_files(tmp_path, capsys, text, needle):
 
 
 def test_empty_observers_table(tmp_path, capsys):
-    from analysis.scenarios import two_dof
+    from nsomo_cosim.analysis.scenarios import two_dof
 
     base = (two_dof._CONFIG_DIR / "paper-2dof.toml").read_text()
     text = base[:base.index("[observers.GM]")] + "[observers]\n"
@@ -416,7 +416,7 @@ def test_a_compiler_that_writes_no_library_is_refused(tmp_path, capsys, monkeypa
 def test_ssp_packages_of_the_wrong_structure(tmp_path, capsys):
     import zipfile
 
-    from analysis import ssp
+    from nsomo_cosim.analysis import ssp
 
     good = ssp.write_ssp("paper-2dof", tmp_path / "p.ssp")
     with zipfile.ZipFile(good) as z:
@@ -502,7 +502,8 @@ def test_a_label_file_that_is_no_interval_csv_and_an_ssp_that_is_a_device(good_l
 def test_a_bug_keeps_its_traceback(monkeypatch, tmp_path):
     """Only the package's own errors (and the file system's) become one line: a plain ValueError from a bug
     propagates with its traceback."""
-    from analysis import ssp
+    from nsomo_cosim.analysis import ssp
+
     from nsomo_cosim.errors import InputError
 
     def bug(*a, **k):
@@ -559,7 +560,7 @@ def test_calibrate_warns_when_it_moves_a_threshold_far(tmp_path, capsys):
 
 
 def test_a_short_paper_2dof_run_says_its_table_is_not_the_papers():
-    from analysis.scenarios.two_dof import PAPER_T_FINAL, table_markdown
+    from nsomo_cosim.analysis.scenarios.two_dof import PAPER_T_FINAL, table_markdown
 
     m = {"GM": {"iae": [1.0, 2.0], "j1_delay_s": 0.1, "j1_rise_s": 0.2, "j2_settle_s": 0.3, "j2_chatter_rms": 0.01}}
     assert "Note: this run is 5 s long" in table_markdown(m, t_final=5.0)

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from nsomo_cosim.analysis import isolability as I
+from nsomo_cosim.analysis import panda_scenarios as S
 
-from analysis import isolability as I
-from analysis import panda_scenarios as S
 from nsomo_cosim.robot_model import URDFModel
 
 
@@ -75,7 +75,7 @@ def test_scenario_sites_load_the_touched_links_joint(model):
 
 
 def test_isolability_command_writes_report(tmp_path, capsys):
-    from analysis.cli import main
+    from nsomo_cosim.analysis.cli import main
 
     assert main(["isolability", "--out", str(tmp_path / "iso"), "--poses", "2"]) == 0
     assert "names the touched link" in capsys.readouterr().out

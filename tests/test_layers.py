@@ -1,8 +1,11 @@
 """The dependency rule (DESIGN.md): library ``nsomo_cosim`` <- plants ``plants`` <- experiments ``analysis``.
 
-No module imports a higher layer, and no module names another layer's module in a string (an
-``importlib.import_module`` target, a ``"module:attr"`` plugin spec, a config value). ``fmus`` is the
-C-source resource package, found only through ``nsomo_cosim.resources``.
+The three folders install under one import name: ``plants/`` as ``nsomo_cosim.plants``, ``analysis/`` as
+``nsomo_cosim.analysis`` (and the C sources ``fmus/`` as ``nsomo_cosim.fmus``). No module imports a higher
+layer, no module imports a folder by its bare top-level name (installed, that name does not exist), and no
+module names another layer's module in a string (an ``importlib.import_module`` target, a ``"module:attr"``
+plugin spec, a config value). ``nsomo_cosim.fmus`` is the C-source resource package, found only through
+``nsomo_cosim.resources``.
 """
 
 import ast
@@ -13,22 +16,31 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-RANK = {"nsomo_cosim": 0, "plants": 1, "analysis": 2}
+#: folder in the tree -> installed package name
+INSTALLED = {"nsomo_cosim": "nsomo_cosim", "plants": "nsomo_cosim.plants", "analysis": "nsomo_cosim.analysis"}
+RANK = {"nsomo_cosim": 0, "nsomo_cosim.plants": 1, "nsomo_cosim.analysis": 2}
+BARE = ("plants", "analysis", "fmus")
 MODULE_STRING = re.compile(r"^(nsomo_cosim|plants|analysis)(\.[A-Za-z_]\w*)*(:[A-Za-z_]\w*)?$")
 
 
-def _package_of(path: Path) -> str:
-    return path.relative_to(ROOT).parts[0]
+def layer(name: str) -> str:
+    """The layer of a dotted module name: the longest of RANK's packages it lies in (or a bare folder name)."""
+    name = name.split(":")[0]
+    for pkg in sorted(RANK, key=len, reverse=True):
+        if name == pkg or name.startswith(pkg + "."):
+            return pkg
+    return name.split(".")[0]
 
 
 def _module_name(path: Path) -> str:
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    parts = [*INSTALLED[parts[0]].split("."), *parts[1:]]
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
 def violations(src: str, module: str, is_package: bool = False) -> list[str]:
-    """Upward imports and cross-layer module strings in one module's source."""
-    me = module.split(".")[0]
+    """Upward imports, bare folder imports and cross-layer module strings in one module's source."""
+    me = layer(module)
     out = []
     for node in ast.walk(ast.parse(src)):
         targets = []
@@ -40,21 +52,22 @@ def violations(src: str, module: str, is_package: bool = False) -> list[str]:
                 targets = [".".join(base + ([node.module] if node.module else []))]
             else:
                 targets = [node.module or ""]
+            targets += [f"{targets[0]}.{a.name}" for a in node.names]  # from pkg import submodule
         for t in targets:
-            top = t.split(".")[0]
-            if top in RANK and RANK[top] > RANK[me]:
+            if t.split(".")[0] in BARE:
+                out.append(f"line {node.lineno}: imports {t} (not an installed name; nsomo_cosim.{t} is)")
+            if layer(t) in RANK and RANK[layer(t)] > RANK[me]:
                 out.append(f"line {node.lineno}: imports {t} (a higher layer)")
-            if top == "fmus" and module != "nsomo_cosim.resources":
+            if (t == "nsomo_cosim.fmus" or t.startswith("nsomo_cosim.fmus.")) and module != "nsomo_cosim.resources":
                 out.append(f"line {node.lineno}: imports fmus (only nsomo_cosim.resources finds the C sources)")
         if isinstance(node, ast.Constant) and isinstance(node.value, str) and MODULE_STRING.match(node.value):
-            top = node.value.split(".")[0].split(":")[0]
-            if top != me:
+            if layer(node.value) != me:
                 out.append(f"line {node.lineno}: names {node.value!r} (a module of another layer) in a string")
     return out
 
 
 def _sources():
-    for pkg in RANK:
+    for pkg in INSTALLED:
         yield from sorted((ROOT / pkg).rglob("*.py"))
 
 
@@ -77,15 +90,21 @@ def test_config_files_name_no_module():
 
 
 @pytest.mark.parametrize("src, module, bad", [
-    ("import analysis.cli", "nsomo_cosim.bench", True),
-    ("from plants.two_link import TwoLinkPlant", "nsomo_cosim.x", True),
-    ("from analysis.panda_log import load", "plants.panda.scenarios", True),
-    ("PLUGINS = ['analysis.cli:register']", "nsomo_cosim.cli", True),
-    ("x = importlib.import_module('plants.two_link')", "nsomo_cosim.y", True),
-    ("from ..panda_scenarios import run", "analysis.scenarios", False),
-    ("from nsomo_cosim.master import Master", "analysis.cli", False),
-    ("from plants.two_link import TwoLinkPlant", "analysis.scenarios.two_dof", False),
+    ("import nsomo_cosim.analysis.cli", "nsomo_cosim.bench", True),
+    ("from nsomo_cosim.plants.two_link import TwoLinkPlant", "nsomo_cosim.x", True),
+    ("from nsomo_cosim.analysis.panda_log import load", "nsomo_cosim.plants.panda.scenarios", True),
+    ("from plants.two_link import TwoLinkPlant", "nsomo_cosim.analysis.cli", True),
+    ("import analysis.cli", "nsomo_cosim.analysis.x", True),
+    ("from nsomo_cosim import fmus", "nsomo_cosim.blocks", True),
+    ("from nsomo_cosim import analysis", "nsomo_cosim.plants.two_link", True),
+    ("PLUGINS = ['nsomo_cosim.analysis.cli:register']", "nsomo_cosim.cli", True),
+    ("x = importlib.import_module('nsomo_cosim.plants.two_link')", "nsomo_cosim.y", True),
+    ("x = importlib.import_module('plants.two_link')", "nsomo_cosim.analysis.y", True),
+    ("from ..panda_scenarios import run", "nsomo_cosim.analysis.scenarios", False),
+    ("from nsomo_cosim.master import Master", "nsomo_cosim.analysis.cli", False),
+    ("from nsomo_cosim.plants.two_link import TwoLinkPlant", "nsomo_cosim.analysis.scenarios.two_dof", False),
     ("from .. import observers", "nsomo_cosim.fmu.cache", False),
+    ("from ..plant import PandaPlant", "nsomo_cosim.plants.panda.loop", False),
     ('"""Mentions plants in prose."""', "nsomo_cosim.z", False),
 ])
 def test_the_rule_catches_what_it_names(src, module, bad):

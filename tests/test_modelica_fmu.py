@@ -82,7 +82,7 @@ def test_only_observer_models_become_fmus(tmp_path):
 
 
 def test_fmu_build_from_modelica_on_the_command_line(tmp_path, capsys):
-    from analysis.cli import main
+    from nsomo_cosim.analysis.cli import main
 
     out = tmp_path / "gm.fmu"
     assert main(["fmu", "build", "--from-modelica", "GM", "--joints", "2", "--out", str(out)]) == 0

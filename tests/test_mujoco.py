@@ -6,12 +6,11 @@ import json
 
 import numpy as np
 import pytest
-
-from analysis import panda_scenarios as S
-from plants.panda.gaz_log import gaz_dir
-from plants.panda.mujoco_plant import MujocoPandaPlant
-from plants.panda.plant import ContactObject
-from plants.panda.urdf import load_parameters, write_urdf
+from nsomo_cosim.analysis import panda_scenarios as S
+from nsomo_cosim.plants.panda.gaz_log import gaz_dir
+from nsomo_cosim.plants.panda.mujoco_plant import MujocoPandaPlant
+from nsomo_cosim.plants.panda.plant import ContactObject
+from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
 
 mujoco = pytest.importorskip("mujoco")  # in the [test] extra: .ci/run fails on a skip
 
@@ -47,7 +46,7 @@ def test_mujoco_ground_truth_is_what_mujoco_applied(panda_contact_run):
 def test_a_short_impact_on_both_engines(tmp_path):
     """panda-impact up to just after its first strike (8.9 s) on each engine: the contact is on link 4 on both,
     every observer's residual answers it, and the result says which engine ran."""
-    from analysis.scenarios import run_scenario
+    from nsomo_cosim.analysis.scenarios import run_scenario
 
     for eng in S.ENGINES:
         run_scenario("panda-impact", tmp_path / eng, t_final=9.6, progress=False, engine=eng)
@@ -61,7 +60,7 @@ def test_a_short_impact_on_both_engines(tmp_path):
 
 
 def test_engine_refusals(tmp_path, params, capsys):
-    from analysis.cli import main
+    from nsomo_cosim.analysis.cli import main
 
     with pytest.raises(ValueError, match="compiled Panda loop runs on Bullet"):
         S.build("t", tmp_path, engine="mujoco", backend="compiled")
@@ -81,8 +80,8 @@ def test_engine_refusals(tmp_path, params, capsys):
 def test_the_engines_report(tmp_path, capsys):
     """``nsomo-cosim engines`` with short contact runs: both engines' figures are written, MuJoCo's two readings of
     the ground truth agree, and each claim's verdict is what the detection figures say (recomputed here)."""
-    from analysis.cli import main
-    from analysis.engines import claims
+    from nsomo_cosim.analysis.cli import main
+    from nsomo_cosim.analysis.engines import claims
 
     assert main(["engines", "--out", str(tmp_path / "e"), "--t-final", "10", "--no-progress"]) == 0
     r = json.loads((tmp_path / "e" / "engines.json").read_text())

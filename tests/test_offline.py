@@ -4,14 +4,14 @@ import json
 
 import numpy as np
 import pytest
+from nsomo_cosim.analysis.cli import main
+from nsomo_cosim.plants.two_link import TwoLinkPlant, two_link_urdf
 
-from analysis.cli import main
 from nsomo_cosim import Master, TwoLinkArm
 from nsomo_cosim.blocks import PDGravityController, Sensor, SensorNoise, SineTrajectory, TorqueSource
 from nsomo_cosim.disturbances import JointProfiles, Profile, Pulse, Zero
 from nsomo_cosim.logs import read_log, write_log
 from nsomo_cosim.robot_model import URDFModel
-from plants.two_link import TwoLinkPlant, two_link_urdf
 
 
 class Sum(Profile):
@@ -124,7 +124,7 @@ def test_log_read_in_blocks_equals_one_parse(arm_log, tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_real_panda_log(tmp_path):
-    from analysis.panda_log import run_panda_log
+    from nsomo_cosim.analysis.panda_log import run_panda_log
 
     summaries, meta = run_panda_log(tmp_path / "p")
     cv = summaries["cross_validated"]

@@ -87,8 +87,8 @@ def test_corrupt_data_is_refused(tmp_path, monkeypatch):
 
 
 def test_resources_resolve_inside_the_installed_packages():
-    import fmus
     import nsomo_cosim
+    from nsomo_cosim import fmus
 
     assert resources.data_path("panda_gaz2019", "parameters.json").is_relative_to(Path(nsomo_cosim.__file__).parent)
     src = resources.fmu_sources()
@@ -117,12 +117,19 @@ def test_wheel_carries_data_and_c_sources(tmp_path):
     sources = [f.relative_to(ROOT).as_posix() for f in (ROOT / "fmus").rglob("*")
                if f.suffix in (".c", ".h", ".cpp", ".mo") or f.name == "README.md"]
     assert len(sources) >= 20 and "fmus/panda_loop/panda_loop.c" in sources
-    for name in (*sources,  # every C source, header and Modelica file of the tree, a new folder's too
+    for name in (*("nsomo_cosim/" + s for s in sources),  # every C source, header and Modelica file, a new folder's too
                  "nsomo_cosim/data/MANIFEST.json", "nsomo_cosim/data/panda_gaz2019/README.md",
-                 "analysis/scenarios/paper-2dof.toml", "analysis/scenarios/sweep-nsomo.toml",
-                 "plants/panda/gaz_log.py", "plants/panda/loop.py", "plants/panda/bottle.py"):
+                 "nsomo_cosim/analysis/scenarios/paper-2dof.toml", "nsomo_cosim/analysis/scenarios/sweep-nsomo.toml",
+                 "nsomo_cosim/analysis/studies/panda_gaz2019.toml",
+                 "nsomo_cosim/plants/panda/gaz_log.py", "nsomo_cosim/plants/panda/loop.py",
+                 "nsomo_cosim/plants/panda/bottle.py"):
         assert name in names, name
-    assert not any(n.startswith(("tests/", "shared/")) for n in names)
+    # one installed import name: the plants, experiments and C sources install inside nsomo_cosim
+    tops = {n.split("/")[0] for n in names}
+    (dist,) = [t for t in tops if t.endswith(".dist-info")]
+    assert tops == {"nsomo_cosim", dist}, tops
+    entry = zipfile.ZipFile(whl).read(f"{dist}/entry_points.txt").decode()
+    assert "nsomo-cosim = nsomo_cosim.analysis.cli:console" in entry
     # the licence of the code, and the licences of the packaged data beside it
     (lic,) = [n for n in names if n.endswith(".dist-info/licenses/LICENSE")]
     assert "MIT License" in zipfile.ZipFile(whl).read(lic).decode()
@@ -138,8 +145,7 @@ def test_panda_log_from_a_user_folder_equals_the_packaged_copy(tmp_path):
     import gzip
 
     import numpy as np
-
-    from plants.panda.gaz_log import gaz_dir, load_gaz_log
+    from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
 
     for f in gaz_dir().glob("exciting_traj_*.txt.gz"):
         (tmp_path / f.name[:-3]).write_bytes(gzip.decompress(f.read_bytes()))

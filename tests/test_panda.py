@@ -4,11 +4,10 @@ import json
 
 import numpy as np
 import pytest
-
-from analysis import panda_scenarios as S
-from plants.panda.gaz_log import gaz_dir
-from plants.panda.plant import ContactObject, PandaPlant
-from plants.panda.urdf import load_parameters, panda_urdf, write_urdf
+from nsomo_cosim.analysis import panda_scenarios as S
+from nsomo_cosim.plants.panda.gaz_log import gaz_dir
+from nsomo_cosim.plants.panda.plant import ContactObject, PandaPlant
+from nsomo_cosim.plants.panda.urdf import load_parameters, panda_urdf, write_urdf
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +41,7 @@ def test_momentum_identity_under_smooth_applied_force(panda_contact_run):
 
 
 def test_bottle_scenario_short(tmp_path):
-    from analysis.scenarios import run_scenario
+    from nsomo_cosim.analysis.scenarios import run_scenario
 
     r = run_scenario("panda-sine", tmp_path / "s", t_final=4.0, progress=False)
     m = json.loads((tmp_path / "s" / "metrics.json").read_text())

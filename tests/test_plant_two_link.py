@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
+from nsomo_cosim.plants.two_link import TwoLinkPlant
 from scipy.integrate import solve_ivp
 
 from nsomo_cosim.disturbances import JointProfiles, Pulse, SignOfSine, Zero
 from nsomo_cosim.robot_model import TwoLinkArm, TwoLinkParams
-from plants.two_link import TwoLinkPlant
 
 
 def _run(plant, T, h=1e-3, tau=(0.0, 0.0)):

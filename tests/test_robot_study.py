@@ -7,9 +7,9 @@ import gzip
 
 import numpy as np
 import pytest
+from nsomo_cosim.analysis import robot_study as RS
+from nsomo_cosim.analysis.cli import main
 
-from analysis import robot_study as RS
-from analysis.cli import main
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim.resources import data_path
 
@@ -146,7 +146,7 @@ def test_slices_of_one_log_make_a_study(tmp_path, capsys):
     assert not r["leave_one_day_out"] and len(r["calibration_same_day"]) == 6 and len(r["leave_one_log_out"]) == 3
     assert r["source"] == "--robot panda_gaz2019"
     assert "robot-study --robot panda_gaz2019" in (tmp_path / "p" / "report.md").read_text()
-    from plants.panda.gaz_log import load_gaz_log
+    from nsomo_cosim.plants.panda.gaz_log import load_gaz_log
 
     folder, manifest = RS._packaged_folder("panda_gaz2019", tmp_path)
     _, urdf, logs = RS.load_manifest(manifest, folder)

@@ -7,9 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from analysis.cli import main
-from analysis.scenarios import run_scenario, two_dof
+from nsomo_cosim.analysis.cli import main
+from nsomo_cosim.analysis.scenarios import run_scenario, two_dof
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -97,7 +96,7 @@ def test_failed_run_leaves_no_folder(tmp_path, monkeypatch):
         raise RuntimeError("simulated crash")
 
     monkeypatch.setattr(two_dof, "_figures_2dof", boom, raising=False)
-    from analysis import scenarios
+    from nsomo_cosim.analysis import scenarios
 
     monkeypatch.setattr(scenarios, "_figures_2dof", boom)
     with pytest.raises(RuntimeError):
@@ -153,8 +152,8 @@ def test_compiled_backend_gives_the_python_blocks_metrics_bit_for_bit(tmp_path):
     engine, then the same sensor, model terms and observers: every recorded signal and every metric of three seeds
     equals the Python blocks' exactly (the loop has no noise; the C plant and controller do the Python's arithmetic);
     scenarios the loop cannot express are refused in one line."""
-    from analysis.cli import main
-    from analysis.scenarios import run_scenario
+    from nsomo_cosim.analysis.cli import main
+    from nsomo_cosim.analysis.scenarios import run_scenario
 
     cfg = two_dof.load_config(None, t_final=4.0, seeds=3)
     a, c = (two_dof.run(cfg, progress=False, backend=b) for b in ("python", "compiled"))

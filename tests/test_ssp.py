@@ -7,8 +7,7 @@ import zipfile
 
 import numpy as np
 import pytest
-
-from analysis import osp, ssp
+from nsomo_cosim.analysis import osp, ssp
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +68,7 @@ def test_fmpy_runs_the_package_with_its_shipped_parameter_set(package):
 
 
 def test_ssp_run_without_libcosim_is_one_line(package, monkeypatch, capsys):
-    from analysis.cli import main
+    from nsomo_cosim.analysis.cli import main
 
     monkeypatch.setitem(sys.modules, "libcosimpy", None)  # import libcosimpy now raises ImportError
     assert main(["ssp", "run", str(package), "--t-final", "0.1"]) == 2

@@ -3,9 +3,8 @@
 import json
 
 import pytest
-
-from analysis import sweep as S
-from analysis.cli import main
+from nsomo_cosim.analysis import sweep as S
+from nsomo_cosim.analysis.cli import main
 
 
 def _cfg(tmp_path, text):
@@ -90,7 +89,7 @@ def test_a_port_that_is_no_scheduler_fails_within_the_bound(reply):
     import threading
     import time
 
-    from analysis.sweep import _connect
+    from nsomo_cosim.analysis.sweep import _connect
 
     srv = socket.socket()
     srv.bind(("127.0.0.1", 0))
@@ -119,7 +118,7 @@ def test_a_port_that_is_no_scheduler_fails_within_the_bound(reply):
 
 KILLED_SWEEP = """
 import sys
-from analysis.cli import main
+from nsomo_cosim.analysis.cli import main
 sys.exit(main(["sweep", sys.argv[1], "--out", sys.argv[2], "--workers", "2", "--no-progress"]))
 """
 

@@ -1,14 +1,14 @@
 """verify for the user's own observers: each verdict against an independent simulation of the discrete update
-(the error map iterated by hand, or analysis.theorems' map), at the user's rate."""
+(the error map iterated by hand, or nsomo_cosim.analysis.theorems' map), at the user's rate."""
 
 import math
 
 import numpy as np
 import pytest
+from nsomo_cosim.analysis import theorems as th
+from nsomo_cosim.analysis.cli import main
+from nsomo_cosim.analysis.verify_model import check_observers, one_line
 
-from analysis import theorems as th
-from analysis.cli import main
-from analysis.verify_model import check_observers, one_line
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim.resources import data_path
 
@@ -33,7 +33,7 @@ def test_gm_stability_at_the_users_rate(K, stable):
 def test_nsomo_stability_just_inside_and_outside_its_bound(k, stable):
     (v,) = _by_claim(check_observers({"NSOMO": DM.NSOMOParams(k=k)}, H, 1, {"NSOMO": [5.0]}), "stability")
     assert v["holds"] is stable and v["computed"] == pytest.approx(H * k * 2 / 0.6)
-    # the NRL error map x+ = x - h phi(x) from an error of 1 N·m·s (analysis.theorems, not the observer's code)
+    # the NRL error map x+ = x - h phi(x) from an error of 1 N·m·s (analysis/theorems.py, not the observer's)
     d = th.discrete_nsomo(H, th.NRLParams(k=k), tau_ext=0.0, x0=np.array([1.0]), n_iter=4000)
     assert (d["largest_converging_x0"] == 1.0) is stable
 

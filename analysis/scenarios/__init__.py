@@ -29,7 +29,7 @@ SCENARIOS = {
     "panda-human": "Section 6.4: upper/lower arm, back, chest impacts; stop on detection; ISO/TS 15066 forces",
 }
 
-#: the Panda scenarios (analysis.panda_scenarios)
+#: the Panda scenarios (nsomo_cosim.analysis.panda_scenarios)
 _PANDA = tuple(k for k in SCENARIOS if k.startswith("panda-"))
 
 

@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
+from nsomo_cosim.plants.two_link import TwoLinkPlant
 
 from nsomo_cosim._files import load_toml
 from nsomo_cosim._validation import check_joint_vector, check_nonnegative, check_positive
@@ -52,7 +53,6 @@ from nsomo_cosim.observers import (
     params_to_dict,
 )
 from nsomo_cosim.robot_model import TwoLinkArm
-from plants.two_link import TwoLinkPlant
 
 __all__ = [
     "TwoDofConfig",

@@ -6,20 +6,9 @@
 
 #define MODEL_NAME "nsomo_observer"
 
-#define OBS_GM 1
-#define OBS_SOMO 2
-#define OBS_NSOMO 3
-
-/* the parameter 'discretization' */
-#define DISC_EULER 0
-#define DISC_IMPLICIT 1
-#define DISC_EXACT 2
-#define DISC_TUSTIN 3
-
-/* the parameter 'quadrature': how tau, beta, rho enter the momentum over a step */
-#define QUAD_RECTANGLE 0
-#define QUAD_HELD_TORQUE 1 /* tau held, beta and rho trapezoidal */
-#define QUAD_TRAPEZOID 2
+/* The observer, discretisation and quadrature numbers (OBS_*, DISC_*, QUAD_*), the quadrature weights, the
+ * discretisations each observer accepts and the gain layout of the whole-log runs are generated into variables.h
+ * from the observer table (nsomo_cosim.observer_params.OBSERVER_TABLE), with the variable table. */
 
 /* model-internal state slots read outside model.c (the bench harness): NSOMO implicit/exact iteration counts of the
  * last output, over all joints and the most on one joint */

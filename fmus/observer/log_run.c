@@ -2,8 +2,8 @@
  * for a batch of instances, without the FMI calls. Built as a shared library by nsomo_cosim.fmu.native and
  * called through ctypes by nsomo_cosim.observers.run_observer(..., backend="c").
  *
- * Arrays are C-ordered float64: tau, p, beta and out are (N, B, NJ); gains is (B, 8, NJ) with the rows
- * K, T, Q, k, k2, mu, alpha, beta; h and subs are (N - 1): the step to the next sample and the number of
+ * Arrays are C-ordered float64: tau, p, beta and out are (N, B, NJ); gains is (B, N_GAIN_ROWS, NJ) with the
+ * rows of GAIN_ROW_VRS (generated from the observer table: K, T, Q, k, k2, mu, alpha, beta); h and subs are (N - 1): the step to the next sample and the number of
  * equal sub-steps it is crossed in (1, or more across a gap: the inputs held, p interpolated linearly,
  * as run_observer does in Python). rho, the known internal disturbance, is (N, B, NJ) or NULL (zero).
  *
@@ -18,12 +18,11 @@
 
 int nsomo_log_joints(void) { return NJ; }
 
-/* An instance from its start values, observer, discretisation, quadrature and residual kind, and its gains (8 rows of
- * NJ: K, T, Q, k, k2, mu, alpha, beta), through the model's own initialisation. */
+/* An instance from its start values, observer, discretisation, quadrature and residual kind, and its gains
+ * (N_GAIN_ROWS rows of NJ: K, T, Q, k, k2, mu, alpha, beta), through the model's own initialisation. */
 static fmi2Status init_instance(ModelInstance *m, int observer, int discretization, int quadrature, int full_residual,
                                 const double *gains) {
-    static const int rows[8] = {VR_GM_K, VR_SOMO_T, VR_SOMO_Q, VR_NSOMO_K, VR_NSOMO_K2, VR_NSOMO_MU,
-                                VR_NSOMO_ALPHA, VR_NSOMO_BETA};
+    static const int rows[N_GAIN_ROWS] = GAIN_ROW_VRS;
     memset(m, 0, sizeof *m);
     for (int i = 0; i < N_REAL; ++i) m->r[i] = REAL_VARS[i].start;
     for (int i = 0; i < N_INT; ++i) m->iv[i] = (int)INT_VARS[i].start;
@@ -32,7 +31,7 @@ static fmi2Status init_instance(ModelInstance *m, int observer, int discretizati
     m->iv[IX_DISCRETIZATION] = discretization;
     m->iv[IX_QUADRATURE] = quadrature;
     m->bv[BX_SOMO_FULL] = full_residual;
-    for (int g = 0; g < 8; ++g)
+    for (int g = 0; g < N_GAIN_ROWS; ++g)
         for (int i = 0; i < NJ; ++i) m->r[rows[g] + i] = gains[g * NJ + i];
     return model_exit_init(m);
 }
@@ -48,7 +47,7 @@ long nsomo_run_log(long N, long B, int observer, int discretization, int quadrat
         return 1;
     }
     for (long b = 0; b < B; ++b) {
-        if (init_instance(m, observer, discretization, quadrature, full_residual, gains + b * 8 * NJ) != fmi2OK) {
+        if (init_instance(m, observer, discretization, quadrature, full_residual, gains + b * N_GAIN_ROWS * NJ) != fmi2OK) {
             free(m);
             return 1;
         }
@@ -91,8 +90,8 @@ long nsomo_run_log(long N, long B, int observer, int discretization, int quadrat
 }
 
 /* One observer instance as an object, for a compiled loop that steps it with a plant (the Panda's loop reads these
- * functions' addresses): created with its gains (8 rows of NJ, as nsomo_run_log takes one instance's), then per
- * sample its residual from the inputs (the FMU's model_update_outputs; rho NULL for none) and the step to the next
+ * functions' addresses): created with its gains (N_GAIN_ROWS rows of NJ, as nsomo_run_log takes one instance's),
+ * then per sample its residual from the inputs (the FMU's model_update_outputs; rho NULL for none) and the step to the next
  * sample (model_do_step). The model's messages go to err, which must outlive the instance. */
 void *nsomo_observer_new(int observer, int discretization, int quadrature, int full_residual, const double *gains,
                          char *err, long errlen) {

@@ -58,7 +58,6 @@
  * quadrature, and GM tustin's trapezoid on every input and on u (whose quadrature is the rectangle). The rest of
  * the inputs' share is added at the outputs of sample k+1, the rest of u's at sample k's own correction. Returns
  * whether the step is split so (else p^ + h (tau - beta + u - rho), the rectangle). */
-static const double QUAD_WT[3] = {1.0, 1.0, 0.5}, QUAD_WB[3] = {1.0, 0.5, 0.5};
 static int step_weights(const ModelInstance *m, double *wt, double *wb, double *wu) {
     const int quad = m->iv[IX_QUADRATURE];
     if (m->iv[IX_OBSERVER] == OBS_GM && m->iv[IX_DISCRETIZATION] == DISC_TUSTIN) {
@@ -181,13 +180,13 @@ static double nrl_exact(double c, double h, double k, double mu, double alpha, d
 
 fmi2Status model_exit_init(ModelInstance *m) {
     const int obs = m->iv[IX_OBSERVER], disc = m->iv[IX_DISCRETIZATION];
-    const int ok = disc == DISC_EULER || (obs == OBS_GM ? disc == DISC_EXACT || disc == DISC_TUSTIN
-                                          : (disc == DISC_IMPLICIT || (obs == OBS_NSOMO && disc == DISC_EXACT)));
-    if (!ok) {
-        glue_log(m, fmi2Error, "logStatusError", "discretization %d is not one of %s's (%s)", disc,
-                 obs == OBS_GM ? "GM" : (obs == OBS_SOMO ? "SOMO" : "NSOMO"),
-                 obs == OBS_GM ? "0 euler, 2 exact, 3 tustin"
-                               : (obs == OBS_SOMO ? "0 euler, 1 implicit" : "0 euler, 1 implicit, 2 exact"));
+    if (obs < 1 || obs >= N_OBS_NUMBERS || !OBS_DISC_MASK[obs]) {
+        glue_log(m, fmi2Error, "logStatusError", "observer %d is not one of the table's", obs);
+        return fmi2Error;
+    }
+    if (disc < 0 || disc > 30 || !((OBS_DISC_MASK[obs] >> disc) & 1)) {
+        glue_log(m, fmi2Error, "logStatusError", "discretization %d is not one of %s's (%s)", disc, OBS_NAME[obs],
+                 OBS_DISC_TEXT[obs]);
         return fmi2Error;
     }
     const int quad = m->iv[IX_QUADRATURE];

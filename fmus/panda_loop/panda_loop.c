@@ -1,7 +1,7 @@
-/* The simulated Panda's closed loop in one C loop: the Bullet world of plants.panda.PandaPlant, the
+/* The simulated Panda's closed loop in one C loop: the Bullet world of nsomo_cosim.plants.panda.PandaPlant, the
  * PD + gravity controller of nsomo_cosim.blocks.PDGravityController and, optionally, the point mass on an
- * elastic string from the flange of plants.panda.bottle.BottleSpring, stepped together without Python per
- * step. Built as a shared library by plants.panda.loop and called through ctypes (PandaLoop).
+ * elastic string from the flange of nsomo_cosim.plants.panda.bottle.BottleSpring, stepped together without Python per
+ * step. Built as a shared library by nsomo_cosim.plants.panda.loop and called through ctypes (PandaLoop).
  *
  * Bullet is driven through its C client API (bullet3 examples/SharedMemory/PhysicsClientC_API.h and
  * PhysicsDirectC_API.h), whose entry points the pybullet extension module exports: nsomo_panda_bind dlopens
@@ -145,7 +145,7 @@ B3_API(DECLARE)
 /* CasADi's generated function of g(q): int f(const double **arg, double **res, long long *iw, double *w, int mem) */
 typedef int (*CasadiFn)(const double **, double **, long long *, double *, int);
 
-/* the configuration, as plants.panda.loop.Config lays it out (ctypes.Structure) */
+/* the configuration, as nsomo_cosim.plants.panda.loop.Config lays it out (ctypes.Structure) */
 typedef struct {
     int n;                  /* joints (revolute, in chain order) */
     int flange;             /* Bullet link index of the flange (where the string force acts) */

@@ -9,17 +9,15 @@ from pathlib import Path
 import numpy as np
 
 from ..cbuild import cache_dir
+from ..observer_params import DISCRETIZATION_NUMBER, OBSERVER_TABLE, QUADRATURE_NUMBER
 from ..resources import fmu_sources
 from .build import build_observer_fmu, build_plant2dof_fmu
-from .spec import modelDescription, observer_spec, plant2dof_spec
+from .spec import c_header, modelDescription, observer_spec, plant2dof_spec
 
 __all__ = ["cached_fmu", "observer_parameters", "OBSERVER_NUMBER", "DISCRETIZATION_NUMBER", "QUADRATURE_NUMBER"]
 
-OBSERVER_NUMBER = {"GM": 1, "SOMO": 2, "NSOMO": 3}
-#: the FMU's ``discretization`` parameter (see ``fmus/observer/config.h``)
-DISCRETIZATION_NUMBER = {"euler": 0, "implicit": 1, "exact": 2, "tustin": 3}
-#: the FMU's ``quadrature`` parameter (``nsomo_cosim.observers.QUADRATURES``)
-QUADRATURE_NUMBER = {"rectangle": 0, "held-torque": 1, "trapezoid": 2}
+#: the FMU's ``observer`` parameter, from the observer table
+OBSERVER_NUMBER = {row.name: row.number for row in OBSERVER_TABLE}
 
 
 
@@ -29,6 +27,7 @@ def cached_fmu(kind: str, n: int = 2) -> Path:
     the hash of the C sources and of the model description."""
     spec = observer_spec(n) if kind == "observer" else plant2dof_spec()
     h = hashlib.sha256(modelDescription(spec).encode())
+    h.update(c_header(spec).encode())  # the generated numbers and gain layout, which the description does not hold
     src = fmu_sources()
     for f in sorted(src.rglob("*")):
         if f.is_file() and f.suffix in (".c", ".h"):
@@ -43,14 +42,10 @@ def cached_fmu(kind: str, n: int = 2) -> Path:
 
 
 def observer_parameters(name: str, params) -> dict:
-    """FMU parameters of an observer from its Python parameter dataclass."""
+    """FMU parameters of an observer from its Python parameter dataclass (its row of the observer table)."""
     d = {"observer": OBSERVER_NUMBER[name], "discretization": DISCRETIZATION_NUMBER[params.discretization],
          "quadrature": QUADRATURE_NUMBER[params.quadrature]}
-    if name == "GM":
-        d["gm.K"] = params.K
-    elif name == "SOMO":
-        d.update({"somo.T": params.T, "somo.Q": params.Q, "somo.full_residual": params.residual == "full"})
-    else:
-        d.update({"nsomo.k": params.k, "nsomo.mu": params.mu, "nsomo.alpha": params.alpha,
-                  "nsomo.beta": params.beta, "nsomo.k2": params.k2})
+    d.update({f"{name.lower()}.{g.field}": getattr(params, g.field) for g in params.gains})
+    if hasattr(params, "residual"):  # SOMO's residual kind
+        d[f"{name.lower()}.full_residual"] = params.residual == "full"
     return {k: np.asarray(v, dtype=float) for k, v in d.items()}

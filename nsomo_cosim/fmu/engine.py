@@ -7,7 +7,7 @@ previous step, ``fmi2DoStep`` on every instance, outputs read. No Python runs pe
 small FMUs runs at the cost of its FMUs and of plain FMI calls. The library is compiled on first use and
 cached like the FMUs (``$NSOMO_FMU_CACHE``).
 
-The system is the one :mod:`analysis.osp`-style descriptions give: instances named with their FMU and
+The system is the one :mod:`nsomo_cosim.analysis.osp`-style descriptions give: instances named with their FMU and
 parameters (a vector parameter by its base name, as ``FMUBlock`` takes them), scalar Real connections
 ``((src, "var[i]"), (dst, "var[i]"))``, and the outputs to record.
 """
@@ -89,7 +89,7 @@ def run_system(simulators: dict, connections, record, step: float, t_final: floa
     Returns
     -------
     dict with ``t`` (K,) and, per ``(instance, var)``, the output read after the step from ``t_k`` (K,),
-    ``K = round((t_final - t0) / step)`` (the layout of :func:`analysis.osp.run_libcosim`). With
+    ``K = round((t_final - t0) / step)`` (the layout of :func:`nsomo_cosim.analysis.osp.run_libcosim`). With
     ``include_start``: ``K + 1`` rows, the outputs at ``t_0`` (as initialisation left them) first, then after each
     step, at ``t = t_0 ... t_K`` (the layout of :class:`nsomo_cosim.master.Master`'s recorder).
     """

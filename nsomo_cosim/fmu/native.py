@@ -19,16 +19,13 @@ import numpy as np
 
 from ..cbuild import build_library, compiler
 from ..errors import DivergedError, InputError, ToolError
+from ..observer_params import GAIN_ROWS
 from ..resources import fmu_sources
 from .cache import DISCRETIZATION_NUMBER, OBSERVER_NUMBER, QUADRATURE_NUMBER
 from .spec import c_header, observer_spec
 
 __all__ = ["available", "load", "run_log", "GAIN_ROWS", "load_plant", "PlantStepper",
            "ObserverInstance"]
-
-#: the per-instance gain rows the library takes, in its order
-GAIN_ROWS = (("GM", "K"), ("SOMO", "T"), ("SOMO", "Q"), ("NSOMO", "k"), ("NSOMO", "k2"), ("NSOMO", "mu"),
-             ("NSOMO", "alpha"), ("NSOMO", "beta"))
 
 
 def available() -> bool:
@@ -62,10 +59,11 @@ def load(n: int) -> ctypes.CDLL:
 
 
 def _gains(params, batch: tuple, n: int) -> np.ndarray:
-    """The C update's gain rows (:data:`GAIN_ROWS`) of ``params`` for a batch, ``(B, 8, n)``: this observer's rows
-    broadcast to ``(*batch, n)``; the other observers' rows (zero) are never read by its update."""
+    """The C update's gain rows (:data:`~nsomo_cosim.observer_params.GAIN_ROWS`, the generated header's
+    ``GAIN_ROW_VRS``) of ``params`` for a batch, ``(B, rows, n)``: this observer's rows broadcast to
+    ``(*batch, n)``; the other observers' rows (zero) are never read by its update."""
     B = int(np.prod(batch, dtype=int))
-    gains = np.zeros((B, 8, n))
+    gains = np.zeros((B, len(GAIN_ROWS), n))
     for row, (kind, name) in enumerate(GAIN_ROWS):
         if params.name == kind:
             gains[:, row, :] = np.broadcast_to(np.asarray(getattr(params, name), float), (*batch, n)).reshape(B, n)

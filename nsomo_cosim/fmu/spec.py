@@ -13,7 +13,14 @@ from dataclasses import dataclass, field
 from xml.sax.saxutils import quoteattr
 
 from ..errors import InputError, InputKeyError
-from ..observer_params import PAPER_TABLE1
+from ..observer_params import (
+    DISCRETIZATION_NUMBER,
+    OBSERVER_TABLE,
+    PAPER_TABLE1,
+    QUADRATURE_NUMBER,
+    QUADRATURES,
+    gain_rows,
+)
 
 __all__ = ["Var", "ModelSpec", "observer_spec", "plant2dof_spec", "modelica_spec", "modelica_map_header",
            "modelDescription", "c_header", "variables_markdown"]
@@ -48,6 +55,7 @@ class ModelSpec:
     n_state: int = 0
     sources: tuple = ()
     step_size: float = 1e-3
+    defines: tuple = ()  # further lines of the generated C header (the observer table's numbers and layout)
 
     def __post_init__(self):
         order = [v for t in ("Real", "Integer", "Boolean") for v in self.vars if v.type == t]
@@ -101,23 +109,11 @@ def observer_spec(n: int) -> ModelSpec:
         v.append(Var(f"tau_ext[{i + 1}]", R, "output", unit="N.m", group="TAU_EXT",
                      description="estimated external torque r_k",
                      deps=(f"p[{i + 1}]", f"tau[{i + 1}]", f"beta[{i + 1}]", f"rho[{i + 1}]")))  # GM tustin
-    v += _vec("gm.K", "GM_K", n, type=R, causality="parameter", start=_p(T1["GM"].K), unit="1/s",
-              rule="positive", description="GM gain, eq. (14)")
-    v += _vec("somo.T", "SOMO_T", n, type=R, causality="parameter", start=_p(T1["SOMO"].T), rule="positive",
-              description="SOMO square-root gain, eq. (15)")
-    v += _vec("somo.Q", "SOMO_Q", n, type=R, causality="parameter", start=_p(T1["SOMO"].Q), unit="N.m/s",
-              rule="positive", description="SOMO integral gain, eq. (15)")
-    P = T1["NSOMO"]
-    v += _vec("nsomo.k", "NSOMO_K", n, type=R, causality="parameter", start=_p(P.k), rule="positive",
-              description="NRL gain k, eq. (17)")
-    v += _vec("nsomo.k2", "NSOMO_K2", n, type=R, causality="parameter", start=_p(P.k2), rule="positive",
-              description="NRL far-field weight k2 (eq. 18: 1)")
-    v += _vec("nsomo.mu", "NSOMO_MU", n, type=R, causality="parameter", start=_p(P.mu), rule="open_unit",
-              description="NRL mu in (0, 1)")
-    v += _vec("nsomo.alpha", "NSOMO_ALPHA", n, type=R, causality="parameter", start=_p(P.alpha), unit="1/(N.m.s)",
-              rule="positive", description="NRL alpha > 0")
-    v += _vec("nsomo.beta", "NSOMO_BETA", n, type=R, causality="parameter", start=_p(P.beta), rule="open_unit",
-              description="NRL beta in (0, 1)")
+    for row in OBSERVER_TABLE:  # each observer's gains, from its row of the observer table
+        for g in row.gains:
+            start = getattr(T1[row.name], g.field) if row.name in T1 else getattr(row(), g.field)
+            v += _vec(f"{row.name.lower()}.{g.field}", f"{row.name}_{g.field.upper()}", n, type=R,
+                      causality="parameter", start=_p(start), unit=g.unit, rule=g.rule, description=g.description)
     for i in range(n):
         for j in range(5):
             v.append(Var(f"tvdt.theta[{i + 1},{j + 1}]", R, "parameter", group="THETA",
@@ -139,8 +135,10 @@ def observer_spec(n: int) -> ModelSpec:
               description="momentum estimate (GM tustin, a quadrature other than 0: its part known before the next "
               "sample's inputs)")
     v += _vec("sigma", "SIGMA", n, type=R, causality="local", unit="N.m", description="SOMO integral state")
-    v.append(Var("observer", "Integer", "parameter", start=3, rule="range", min=1, max=3, group="OBSERVER",
-                 description="1 GM, 2 SOMO, 3 NSOMO"))
+    numbers = [row.number for row in OBSERVER_TABLE]
+    v.append(Var("observer", "Integer", "parameter", start=OBSERVER_TABLE[-1].number, rule="range", min=min(numbers),
+                 max=max(numbers), group="OBSERVER",
+                 description=", ".join(f"{row.number} {row.name}" for row in OBSERVER_TABLE)))
     v.append(Var("discretization", "Integer", "parameter", start=0, rule="range", min=0, max=3,
                  group="DISCRETIZATION", description="0 euler (eqs. 14-18 explicit), 1 implicit (SOMO, NSOMO), "
                  "2 exact (GM, NSOMO) / 3 tustin (GM); see docs/fmu.md"))
@@ -160,7 +158,38 @@ def observer_spec(n: int) -> ModelSpec:
                      description="indicator eq. (49)"))
     return ModelSpec("nsomo_observer", f"GM/SOMO/NSOMO momentum observer with TVDT detection, {n} joints", n, v,
                      n_state=7 * n + 5,  # model.c's ST_* slots
-                     sources=("fmi2_glue.c", "model.c"))
+                     sources=("fmi2_glue.c", "model.c"), defines=observer_defines())
+
+
+def observer_defines() -> tuple[str, ...]:
+    """The C side of the observer table (:data:`~nsomo_cosim.observer_params.OBSERVER_TABLE`), for the
+    generated ``variables.h``: ``OBS_<NAME>``, ``DISC_<NAME>``, ``QUAD_<NAME>`` numbers, the quadrature weights,
+    which discretisations each observer accepts (``OBS_DISC_MASK``, with the names and the accepted list for
+    the error message) and the gain layout of the whole-log runs (``N_GAIN_ROWS``, ``GAIN_ROW_VRS``)."""
+    top = max(row.number for row in OBSERVER_TABLE) + 1
+    names, mask, text = ['""'] * top, ["0"] * top, ['""'] * top
+    lines = [f"#define OBS_{row.name} {row.number}" for row in OBSERVER_TABLE]
+    lines += [f"#define DISC_{d.upper()} {i}" for d, i in DISCRETIZATION_NUMBER.items()]
+    lines += [f"#define QUAD_{q.upper().replace('-', '_')} {i}" for q, i in QUADRATURE_NUMBER.items()]
+    for row in OBSERVER_TABLE:
+        names[row.number] = f'"{row.name}"'
+        mask[row.number] = str(sum(1 << DISCRETIZATION_NUMBER[d] for d in row.discretizations))
+        text[row.number] = '"' + ", ".join(f"{DISCRETIZATION_NUMBER[d]} {d}" for d in row.discretizations) + '"'
+    wt = ", ".join(repr(QUADRATURES[q][0]) for q in QUADRATURE_NUMBER)
+    wb = ", ".join(repr(QUADRATURES[q][1]) for q in QUADRATURE_NUMBER)
+    rows = gain_rows(OBSERVER_TABLE)
+    vrs = ", ".join(f"VR_{kind}_{field.upper()}" for kind, field in rows)
+    lines += [f"#define N_OBS_NUMBERS {top}",
+              f"static const char *const OBS_NAME[{top}] = {{{', '.join(names)}}};",
+              f"static const int OBS_DISC_MASK[{top}] = {{{', '.join(mask)}}};",
+              f"static const char *const OBS_DISC_TEXT[{top}] = {{{', '.join(text)}}};",
+              f"#define N_QUAD {len(QUADRATURE_NUMBER)}",
+              "/* quadrature -> weight of tau_k, of beta_k + rho_k (QUADRATURES) */",
+              f"static const double QUAD_WT[{len(QUADRATURE_NUMBER)}] = {{{wt}}};",
+              f"static const double QUAD_WB[{len(QUADRATURE_NUMBER)}] = {{{wb}}};",
+              f"#define N_GAIN_ROWS {len(rows)}",
+              f"#define GAIN_ROW_VRS {{{vrs}}}"]
+    return tuple(lines)
 
 
 def plant2dof_spec() -> ModelSpec:
@@ -382,7 +411,7 @@ def c_header(spec: ModelSpec) -> str:
         return [f"static const VarInfo {cname}[{len(rows)}] = {{"] + body + ["};"]
 
     lines += table("Real", "REAL_VARS") + table("Integer", "INT_VARS") + table("Boolean", "BOOL_VARS")
-    lines += ["#endif", ""]
+    lines += [*spec.defines, "#endif", ""]
     return "\n".join(lines)
 
 

@@ -1,6 +1,6 @@
-"""The simulated Panda's closed loop in one compiled loop: :class:`~plants.panda.plant.PandaPlant` with its
+"""The simulated Panda's closed loop in one compiled loop: :class:`~nsomo_cosim.plants.panda.plant.PandaPlant` with its
 contact objects, its :class:`~nsomo_cosim.blocks.PDGravityController` and, optionally, the
-:class:`~plants.panda.bottle.BottleSpring` on its flange, stepped together in C (``fmus/panda_loop/panda_loop.c``)
+:class:`~.bottle.BottleSpring` on its flange, stepped together in C (``fmus/panda_loop/panda_loop.c``)
 with no Python per step.
 
 The C loop drives Bullet through its C client API, which the pybullet extension module exports (it is
@@ -12,7 +12,7 @@ controller's gravity ``g(q)`` is CasADi's generated code for the controller's UR
 ``z_i x (p - o_i)`` from the joint frames' world poses that Bullet reports (the joint axes from the URDF), so it
 is a second implementation of what the Python plant gets from Pinocchio.
 
-Contact objects (:class:`~plants.panda.plant.ContactObject`) are built and moved as the Python plant does, and
+Contact objects (:class:`~.plant.ContactObject`) are built and moved as the Python plant does, and
 each step's contact points are read back for ``f_contact``, ``contact_link`` and the ground truth. The loop has no
 inputs; a reaction to a detector (the controller's ``stop``) is closed inside it: :meth:`PandaLoop.react`.
 
@@ -129,7 +129,7 @@ class PandaLoop(Block):
     """``plant`` + ``controller`` (+ ``string``) as one block, stepped in compiled code.
 
     Outputs: the plant's (``q``, ``dq``, ``tau_meas``, ``tau_link``, ``tau_ext``, ``f_contact``, ``contact_link``,
-    ``flange_pos``, ``flange_vel``; see :class:`~plants.panda.plant.PandaPlant`), the controller's ``tau``
+    ``flange_pos``, ``flange_vel``; see :class:`~nsomo_cosim.plants.panda.plant.PandaPlant`), the controller's ``tau``
     (N·m) and the string's ``f_ext`` (N, world; zero without a string). No inputs, so a master runs it after
     its loop through :meth:`run_trajectory`, in one call for the whole run (it can be stepped too).
 

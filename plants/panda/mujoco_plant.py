@@ -1,4 +1,4 @@
-"""The Panda as a MuJoCo plant block: the same URDF, ports and ground truth as :class:`plants.panda.plant.PandaPlant`.
+"""The Panda as a MuJoCo plant block: the same URDF, ports and ground truth as :class:`.plant.PandaPlant`.
 
 MuJoCo (``mujoco`` on the package index) loads the package's generated URDF as it is (the same links, inertias and
 collision meshes). What is set so that it simulates the same arm as the PyBullet plant:
@@ -10,7 +10,7 @@ collision meshes). What is set so that it simulates the same arm as the PyBullet
 * no self-collision (PyBullet's ``loadURDF`` computes none without a flag): robot geoms have ``contype 1``,
   ``conaffinity 0``; contact objects ``contype 0``, ``conaffinity 1``, so objects touch the robot and nothing
   else;
-* a :class:`~plants.panda.plant.ContactObject` is a body of its mass on three slide joints, held on its path by
+* a :class:`~.plant.ContactObject` is a body of its mass on three slide joints, held on its path by
   servos (:data:`HOLD_W`) limited to its ``max_force`` (PyBullet: a position constraint of that strength), with
   one sphere or box geom; its contact with the robot is MuJoCo's soft contact in direct mode, retuned every step
   so that it acts as a spring-damper of the object's stiffness and damping in N/m and N·s/m (``_retune``;
@@ -51,7 +51,7 @@ SOLIMP = (0.5, 0.5, 0.001, 0.5, 2.0)
 
 class MujocoPandaPlant(Block):
     """MuJoCo Panda (7 DOF, fixed base), pure torque control: the ports and parameters of
-    :class:`plants.panda.plant.PandaPlant`, plus the output ``tau_ext_engine`` (MuJoCo's ``qfrc_constraint``)."""
+    :class:`.plant.PandaPlant`, plus the output ``tau_ext_engine`` (MuJoCo's ``qfrc_constraint``)."""
 
     inputs = ("tau", "f_ext")
     outputs = ("q", "dq", "tau_meas", "tau_link", "tau_ext", "tau_ext_engine", "f_contact", "contact_link",

@@ -38,7 +38,7 @@ __all__ = ["PandaPlant", "ContactObject", "panda_plant_arguments"]
 
 def panda_plant_arguments(q0, viscous, objects):
     """The arguments every Panda plant block checks the same way (this one and
-    :class:`plants.panda.mujoco_plant.MujocoPandaPlant`): ``(q0 (7,), viscous (7,), objects list)``."""
+    :class:`nsomo_cosim.plants.panda.mujoco_plant.MujocoPandaPlant`): ``(q0 (7,), viscous (7,), objects list)``."""
     q0 = np.asarray(q0, float)
     if q0.shape != (7,):
         raise InputError(f"q0 must have 7 entries, got {q0.shape}")
