@@ -280,7 +280,6 @@ def bench_terms(quick):
     Pinocchio called per sample from Python, both measured here (the compile is outside the timing)."""
     from nsomo_cosim.plants.panda.gaz_log import gaz_dir
     from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
-
     from nsomo_cosim.robot_model import URDFModel
 
     rng = np.random.default_rng(0)
@@ -524,10 +523,9 @@ def bench_memory(quick):
     7-DOF log at 1 kHz of one hour (``quick``: one minute), in a child process (its ``ru_maxrss``)."""
     import sys
 
+    from nsomo_cosim.logs import write_log
     from nsomo_cosim.plants.panda.gaz_log import gaz_dir
     from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
-
-    from nsomo_cosim.logs import write_log
 
     seconds = 60.0 if quick else 3600.0
     with tempfile.TemporaryDirectory(prefix="nsomo-bench-mem-") as d:
@@ -560,10 +558,9 @@ def bench_offline_panda_log(quick):
     start to exit (imports included)."""
     import sys
 
+    from nsomo_cosim.logs import write_log
     from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
     from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
-
-    from nsomo_cosim.logs import write_log
 
     log = load_gaz_log()
     walls = []

@@ -20,8 +20,8 @@ import time
 
 import matplotlib.pyplot as plt
 import numpy as np
-from nsomo_cosim.analysis import panda_scenarios as S
 
+from nsomo_cosim.analysis import panda_scenarios as S
 from nsomo_cosim.detection import events, fixed_indicator, indicator, isolate
 from nsomo_cosim.observers import OBSERVERS
 from nsomo_cosim.results import result_folder, versions, write_json

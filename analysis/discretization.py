@@ -31,8 +31,6 @@ import math
 import time
 
 import numpy as np
-from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
-from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
 
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim.disturbances import JointProfiles, Pulse, SignOfSine, paper_2dof_disturbance
@@ -41,6 +39,8 @@ from nsomo_cosim.logs import RobotExtras
 from nsomo_cosim.metrics import rms
 from nsomo_cosim.observers import PAPER_TABLE1, observer_from_params, run_observer
 from nsomo_cosim.offline import run_offline
+from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
+from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
 from nsomo_cosim.results import result_folder, versions, write_json
 from nsomo_cosim.robot_model import URDFModel
 

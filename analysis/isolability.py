@@ -83,7 +83,6 @@ def isolability(model, poses, thresholds, force):
 
 def run_isolability(out, forces=(10.0, 50.0), n_poses=100, tvdt=None, seed=0, overwrite=False):
     from nsomo_cosim.analysis import panda_scenarios as S
-
     from nsomo_cosim.results import result_folder, versions, write_json
     from nsomo_cosim.robot_model import URDFModel
     from nsomo_cosim.thresholds import TVDT

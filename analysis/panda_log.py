@@ -23,38 +23,21 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
-from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
-from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
 
+from nsomo_cosim.detector_model import synthetic_pulses
 from nsomo_cosim.friction import Sigmoid
 from nsomo_cosim.logs import LogData, RobotExtras, write_log
 from nsomo_cosim.metrics import rms
 from nsomo_cosim.observers import OBSERVERS
 from nsomo_cosim.offline import run_offline
+from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
+from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
 from nsomo_cosim.results import result_folder, versions, write_json
 from nsomo_cosim.robot_model import URDFModel
 from nsomo_cosim.scoring import detection_scores, detection_scores_with_grace
 from nsomo_cosim.signals import accelerations
 
 from ._report import Report
-
-
-def pulses(t, t0, t1, n_pulses, joints, amplitude, width, seed=0):
-    """``n_pulses`` Hann-shaped pulses (N·m, peak ``amplitude``, duration ``width`` s) on the given
-    joints (0-based, cycled), at random, non-overlapping times in ``[t0, t1 - width]``."""
-    rng = np.random.default_rng(seed)
-    E = np.zeros((t.size, 7))
-    label = np.zeros(t.size, bool)
-    slots = np.linspace(t0, t1 - width, n_pulses + 1)[:-1]
-    gap = (t1 - t0) / n_pulses - width
-    onsets = slots + rng.uniform(0.1 * gap, 0.9 * gap, n_pulses)
-    for i, on in enumerate(onsets):
-        j = joints[i % len(joints)]
-        sel = (t >= on) & (t < on + width)
-        x = (t[sel] - on) / width
-        E[sel, j] += amplitude * np.sign(rng.uniform(-1, 1)) * 0.5 * (1 - np.cos(2 * np.pi * x))
-        label |= sel
-    return E, label, onsets
 
 
 def _evaluate(log, model, extras, fraction, safety, onsets, E, label, width):
@@ -116,7 +99,9 @@ def run_panda_log(out, data_dir=None, overwrite=False, fraction=0.6, amplitude=5
         n_id = int(round(fraction * len(log.t)))
         t_split = float(log.t[n_id])
         # synthetic pulses on the held-out part (joints 2 and 4, alternating)
-        E, label, onsets = pulses(log.t, t_split + 0.2, float(log.t[-1]) - 0.1, n_pulses, [1, 3], amplitude, width)
+        E, label, onsets = synthetic_pulses(log.t, np.full(log.n, amplitude), n_pulses, 1.0, rise_s=width / 3,
+                                            hold_s=width / 3, joints=[1, 3], start_s=t_split + 0.2,
+                                            end_s=float(log.t[-1]) - 0.1, shape="hann")
         summaries = {}
         for i, sf in enumerate(safeties):
             summary, base, res, tv, _ = _evaluate(log, model, extras, fraction, sf, onsets, E, label, width)

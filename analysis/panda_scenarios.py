@@ -36,11 +36,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from nsomo_cosim.plants.panda.bottle import BottleSpring
-from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
-from nsomo_cosim.plants.panda.loop import PandaLoop
-from nsomo_cosim.plants.panda.plant import ContactObject, PandaPlant
-from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
 from scipy import signal as sps
 
 from nsomo_cosim.blocks import (
@@ -57,6 +52,11 @@ from nsomo_cosim.friction import Sigmoid
 from nsomo_cosim.master import Master
 from nsomo_cosim.metrics import rms, xcorr_delay
 from nsomo_cosim.observers import OBSERVERS, PAPER_TABLE1, observer_from_params
+from nsomo_cosim.plants.panda.bottle import BottleSpring
+from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
+from nsomo_cosim.plants.panda.loop import PandaLoop
+from nsomo_cosim.plants.panda.plant import ContactObject, PandaPlant
+from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
 from nsomo_cosim.resources import data_path
 from nsomo_cosim.robot_model import URDFModel
 

@@ -196,10 +196,9 @@ def _packaged_folder(robot: str, scratch: Path) -> tuple[Path, Path]:
         raise InputError(f"--robot must be one of {list(PACKAGED)} (or pass --data DIR), got {robot!r}")
     if robot == "doosan_m0609":
         return data_path("doosan_m0609"), MANIFESTS / "m0609.toml"
+    from nsomo_cosim.logs import write_log
     from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
     from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
-
-    from nsomo_cosim.logs import write_log
 
     log = load_gaz_log()
     write_log(scratch / "panda_log.csv", log.t, log.q, log.dq, log.tau)

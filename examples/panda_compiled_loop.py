@@ -10,12 +10,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from nsomo_cosim import Master, blocks, make_observer
 from nsomo_cosim.plants.panda.gaz_log import gaz_dir
 from nsomo_cosim.plants.panda.loop import PandaLoop
 from nsomo_cosim.plants.panda.plant import ContactObject, PandaPlant
 from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
-
-from nsomo_cosim import Master, blocks, make_observer
 from nsomo_cosim.robot_model import URDFModel
 
 t_final = float(sys.argv[1]) if len(sys.argv) > 1 else 3.0

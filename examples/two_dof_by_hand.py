@@ -6,11 +6,11 @@
 import sys
 
 import numpy as np
-from nsomo_cosim.plants.two_link import TwoLinkPlant
 
 from nsomo_cosim import Master, TwoLinkArm, blocks, make_observer
 from nsomo_cosim.disturbances import paper_2dof_disturbance
 from nsomo_cosim.metrics import iae
+from nsomo_cosim.plants.two_link import TwoLinkPlant
 
 t_final = float(sys.argv[1]) if len(sys.argv) > 1 else 20.0
 arm = TwoLinkArm()                       # the observer's (and controller's) model

@@ -323,32 +323,57 @@ class DetectorModel:
 
 
 def synthetic_pulses(t, thresholds_nm, n_pulses: int = 12, amplitude_factor: float = 2.0, rise_s: float = 0.03,
-                     hold_s: float = 0.3, seed: int = 0):
-    """Trapezoidal external-torque pulses of known timing to add to a collision-free log.
+                     hold_s: float = 0.3, seed: int = 0, joints=None, start_s: float | None = None,
+                     end_s: float | None = None, shape: str = "trapezoid"):
+    """Trapezoidal external-torque pulses of known timing to add to a collision-free log (the one pulse
+    generator of the package: the studies, ``panda-log`` and ``offline`` scores use it).
 
-    Pulse i acts on joint ``i mod n`` with amplitude ``amplitude_factor × thresholds_nm[j]`` and random sign,
-    rising linearly over ``rise_s``, held ``hold_s``, falling over ``rise_s``; onsets are spread over the log.
-    Returns ``(E (N, n) N·m, label (N,) bool, onsets (K,) s)``. Inject with ``tau - E`` (the actuators would
-    have needed ``tau - E`` for the recorded motion had ``E`` acted), so the observers estimate ``+E``.
+    Pulse i acts on joint ``joints[i mod len(joints)]`` (0-based; default every joint in turn) with amplitude
+    ``amplitude_factor × thresholds_nm[j]`` and random sign, rising linearly over ``rise_s``, held ``hold_s``,
+    falling over ``rise_s`` (``shape="hann"``: a raised cosine over the same width ``2 rise_s + hold_s``); onsets are
+    spread over ``[start_s, end_s]`` (default the log less 0.5 s at each end),
+    one at a random place in each of ``n_pulses`` equal slots. Returns ``(E (N, n) N·m, label (N,) bool, onsets
+    (K,) s)``. Inject with ``tau - E`` (the actuators would have needed ``tau - E`` for the recorded motion had
+    ``E`` acted), so the observers estimate ``+E``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t = np.arange(0.0, 20.0, 0.01)
+    >>> E, label, onsets = synthetic_pulses(t, [10.0, 4.0], n_pulses=4)
+    >>> onsets.size, float(np.abs(E).max(axis=0)[1])
+    (4, 8.0)
     """
     t = np.asarray(t, float)
     thr = np.asarray(thresholds_nm, float)
     n = thr.size
+    joints = list(range(n)) if joints is None else [int(j) for j in joints]
+    if not joints or min(joints) < 0 or max(joints) >= n:
+        raise InputError(f"pulse joints must be in 0..{n - 1}, got {joints}")
+    if shape not in ("trapezoid", "hann"):
+        raise InputError(f"pulse shape must be 'trapezoid' or 'hann', got {shape!r}")
     rng = np.random.default_rng(seed)
     width = 2 * rise_s + hold_s
-    slots = np.linspace(t[0] + 0.5, t[-1] - width - 0.5, n_pulses + 1)
+    start = t[0] + 0.5 if start_s is None else float(start_s)
+    last = t[-1] - width - 0.5 if end_s is None else float(end_s) - width  # the last onset a slot may start at
+    slots = np.linspace(start, last, n_pulses + 1)
     gap = slots[1] - slots[0] - width
     if gap <= 0:
-        raise InputError(f"the log ({t[-1] - t[0]:.1f} s) is too short for {n_pulses} pulses of {width:.2f} s")
+        raise InputError(f"{last + width - start:.1f} s of log is too short for {n_pulses} pulses of {width:.2f} s")
     onsets = slots[:-1] + rng.uniform(0.1, 0.9, n_pulses) * gap
     E = np.zeros((t.size, n))
     label = np.zeros(t.size, bool)
     for i, on in enumerate(onsets):
-        j = i % n
+        j = joints[i % len(joints)]
         x = t - on
-        shape = np.clip(np.minimum(x / rise_s, (width - x) / rise_s), 0.0, 1.0)
-        E[:, j] += np.sign(rng.uniform(-1, 1)) * amplitude_factor * thr[j] * shape
-        label |= shape > 0
+        if shape == "hann":
+            inside = (x >= 0) & (x < width)
+            form = np.where(inside, 0.5 * (1 - np.cos(2 * np.pi * x / width)), 0.0)
+        else:
+            form = np.clip(np.minimum(x / rise_s, (width - x) / rise_s), 0.0, 1.0)
+            inside = form > 0
+        E[:, j] += np.sign(rng.uniform(-1, 1)) * amplitude_factor * thr[j] * form
+        label |= inside
     return E, label, onsets
 
 

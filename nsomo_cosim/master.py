@@ -93,9 +93,20 @@ class Master:
 
     Examples
     --------
-    >>> m = Master(h=1e-3)                                   # doctest: +SKIP
-    >>> m.add(plant, ctrl).interconnect()                    # doctest: +SKIP (plant.q -> ctrl.q ...)
-    >>> res = m.run(t_final=1.0, record=["plant.q"])         # doctest: +SKIP
+    A recorded momentum that grows by 1 N·m·s per second with no joint torque is a constant external torque of
+    1 N·m; a GM observer stepped on it by the master (ports joined by name, ``log.p -> gm.p``) estimates it:
+
+    >>> import numpy as np
+    >>> from nsomo_cosim.blocks import ObserverBlock, Playback
+    >>> from nsomo_cosim.observers import make_observer
+    >>> t = np.arange(0.0, 2.0005, 1e-3)
+    >>> zero = np.zeros((t.size, 1))
+    >>> m = Master(h=1e-3)
+    >>> _ = m.add(Playback("log", t, {"tau": zero, "beta": zero, "p": t[:, None]}),
+    ...           ObserverBlock("gm", make_observer("GM", 1, K=25.0))).interconnect()
+    >>> res = m.run(2.0, record=["gm.tau_ext"])
+    >>> res["gm.tau_ext"].shape, round(float(res["gm.tau_ext"][-1, 0]), 6)
+    ((2001, 1), 1.0)
     """
 
     def __init__(self, h: float):

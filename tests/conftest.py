@@ -34,11 +34,11 @@ def panda_contact_run(tmp_path):
     (the engine's own reading), each ``(steps, 7)``."""
     import numpy as np
     import pinocchio as pin
+
     from nsomo_cosim.analysis import panda_scenarios as S
     from nsomo_cosim.plants.panda.gaz_log import gaz_dir
     from nsomo_cosim.plants.panda.plant import ContactObject
     from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
-
     from nsomo_cosim.robot_model import URDFModel
 
     def run(plant_cls, steps=1500, f_ext=None):

@@ -2,9 +2,9 @@ import json
 import math
 
 import pytest
-from nsomo_cosim.analysis.cli import main
 
 from nsomo_cosim import detector_model as DM
+from nsomo_cosim.analysis.cli import main
 
 
 @pytest.mark.slow

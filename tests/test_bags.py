@@ -5,9 +5,9 @@ import json
 
 import numpy as np
 import pytest
-from nsomo_cosim.analysis.cli import main
 
 from nsomo_cosim import detector_model as DM
+from nsomo_cosim.analysis.cli import main
 from nsomo_cosim.bags import _BagWriter, _joint_state, read_joint_states
 from nsomo_cosim.logs import read_any, read_log, write_log
 from nsomo_cosim.resources import data_path

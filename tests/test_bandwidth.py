@@ -3,9 +3,9 @@ import math
 import control as ct
 import numpy as np
 import pytest
-from nsomo_cosim.analysis import bandwidth as bw
 from scipy.integrate import quad
 
+from nsomo_cosim.analysis import bandwidth as bw
 from nsomo_cosim.observers import PAPER_TABLE1
 
 DB3 = -20 * math.log10(math.sqrt(2))

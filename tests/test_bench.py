@@ -3,8 +3,8 @@
 import json
 
 import pytest
-from nsomo_cosim.analysis import bench
 
+from nsomo_cosim.analysis import bench
 from nsomo_cosim.reaching_laws import NRL_IMPLICIT_MAX_ITER
 
 
@@ -45,9 +45,9 @@ def test_pinocchio_floor_computes_the_same_terms(tmp_path):
     """The C++ floor of the model-terms benchmark evaluates p and beta as the package does (a second
     implementation, Pinocchio's C++ API against the Python path), so its time is a floor of the same work."""
     import numpy as np
+
     from nsomo_cosim.plants.panda.gaz_log import gaz_dir
     from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
-
     from nsomo_cosim.robot_model import URDFModel
 
     m = URDFModel(write_urdf(tmp_path / "p.urdf", load_parameters(gaz_dir() / "parameters.json"), collision="none"),

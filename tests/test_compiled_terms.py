@@ -3,9 +3,9 @@ Pinocchio path, a second implementation of the same rigid-body algorithms."""
 
 import numpy as np
 import pytest
+
 from nsomo_cosim.plants.panda.gaz_log import gaz_dir
 from nsomo_cosim.plants.panda.urdf import load_parameters, write_urdf
-
 from nsomo_cosim.resources import data_path
 from nsomo_cosim.robot_model import URDFModel
 

@@ -25,6 +25,7 @@ def test_detect_isolates_every_contact_and_raises_no_false_alarm_in_range(tmp_pa
 
 def test_plot_envelope_keeps_every_peak_and_thins_long_lines():
     import numpy as np
+
     from nsomo_cosim.analysis.plotting import envelope
 
     rng = np.random.default_rng(0)
@@ -43,8 +44,8 @@ def test_band_envelope_contains_every_samples_band():
     """Each sample's band [lo, hi] lies inside the thinned band drawn over its time (the band's per-bin extremes,
     a closed form checked sample by sample), and the label runs it shades are found exactly."""
     import numpy as np
-    from nsomo_cosim.analysis.plotting import band_envelope, thin_band
 
+    from nsomo_cosim.analysis.plotting import band_envelope, thin_band
     from nsomo_cosim.scoring import runs
 
     rng = np.random.default_rng(1)

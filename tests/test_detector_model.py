@@ -5,9 +5,9 @@ import json
 
 import numpy as np
 import pytest
-from nsomo_cosim.analysis.cli import main
 
 from nsomo_cosim import detector_model as DM
+from nsomo_cosim.analysis.cli import main
 from nsomo_cosim.drive_model import DriveModel, calibrate_drive_model, drive_features, identify_drive_model
 from nsomo_cosim.resources import data_path
 

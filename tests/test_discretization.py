@@ -168,9 +168,8 @@ def test_discretization_is_validated_with_the_allowed_names():
 
 
 def test_the_key_works_in_scenario_and_observer_files(tmp_path):
-    from nsomo_cosim.analysis.scenarios import two_dof
-
     from nsomo_cosim import detector_model as DM
+    from nsomo_cosim.analysis.scenarios import two_dof
 
     cfg = two_dof.config_from_dict({"observers": {"NSOMO": {"discretization": "implicit"},
                                                   "GM": {"K": 7.5, "discretization": "exact"}}})
@@ -249,7 +248,6 @@ _NRL_SETS = [dict(k=15.0, mu=0.6, alpha=10.0, beta=0.4, k2=1.0), dict(k=105.9, m
 def test_nrl_reaching_time_equals_adaptive_quadrature(par):
     """The 32-point rule against scipy's adaptive quad with the algebraic weight (analysis/theorems.py, Theorem 2)."""
     from nsomo_cosim.analysis.theorems import NRLParams, reaching_time_quad
-
     from nsomo_cosim.reaching_laws import nrl_reaching_time
 
     p = NRLParams(**par)

@@ -22,8 +22,11 @@ def test_public_names_have_docstrings(name):
     assert not missing, f"{name}: {missing} have no docstring"
 
 
-@pytest.mark.parametrize("name", ["nsomo_cosim.observers", "nsomo_cosim.scoring"])
+@pytest.mark.parametrize("name", MODULES)
 def test_docstring_examples_run(name):
+    """Every module's numpydoc examples run and give what they show (a module without one passes)."""
     mod = importlib.import_module(name)
     r = doctest.testmod(mod, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
-    assert r.failed == 0 and r.attempted > 0, r
+    assert r.failed == 0, r
+    if name in ("nsomo_cosim.observers", "nsomo_cosim.scoring", "nsomo_cosim.detector_model", "nsomo_cosim.master"):
+        assert r.attempted > 0, f"{name} lost its examples"

@@ -3,8 +3,8 @@ libcosim on the same FMU system, and its refusals."""
 
 import numpy as np
 import pytest
-from nsomo_cosim.analysis import osp, ssp
 
+from nsomo_cosim.analysis import osp, ssp
 from nsomo_cosim.fmu.cache import cached_fmu
 from nsomo_cosim.fmu.engine import run_system
 
@@ -73,7 +73,6 @@ def test_any_ssp_package_runs_in_the_compiled_engine(tmp_path):
     import zipfile
 
     from nsomo_cosim.analysis.cli import main
-
     from nsomo_cosim.fmu.ssp_run import run_ssp
 
     package = ssp.write_ssp("paper-2dof", tmp_path / "p.ssp")

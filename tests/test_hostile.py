@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
-from nsomo_cosim.analysis.cli import main
 
+from nsomo_cosim.analysis.cli import main
 from nsomo_cosim.resources import data_path
 
 M0609 = data_path("doosan_m0609")
@@ -503,7 +503,6 @@ def test_a_bug_keeps_its_traceback(monkeypatch, tmp_path):
     """Only the package's own errors (and the file system's) become one line: a plain ValueError from a bug
     propagates with its traceback."""
     from nsomo_cosim.analysis import ssp
-
     from nsomo_cosim.errors import InputError
 
     def bug(*a, **k):

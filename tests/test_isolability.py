@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+
 from nsomo_cosim.analysis import isolability as I
 from nsomo_cosim.analysis import panda_scenarios as S
-
 from nsomo_cosim.robot_model import URDFModel
 
 

@@ -75,8 +75,8 @@ def test_unknown_parameters_and_models_are_refused():
 def test_verify_takes_the_nrl_from_the_modelica_source():
     """Theorem 1's CasADi maximisation uses the NRL compiled from NsomoCosim.mo; it equals reaching_laws.nrl."""
     import casadi as ca
-    from nsomo_cosim.analysis import theorems as th
 
+    from nsomo_cosim.analysis import theorems as th
     from nsomo_cosim.reaching_laws import nrl
 
     S = ca.SX.sym("S")
@@ -89,6 +89,7 @@ def test_theorem2_3_dynamics_come_from_the_modelica_source():
     """The reaching-time ODE in x = |S|^beta (Theorem 2) is built from the Modelica NRL (as is Theorem 3's
     OCP, checked through its result in tests/test_theorems.py); it equals -beta k (1 + k2 x^2) / D(S)."""
     import casadi as ca
+
     from nsomo_cosim.analysis import theorems as th
     p = th.NRLParams(k=15.0, mu=0.6, alpha=10.0, beta=0.4, k2=1.3)
     x = ca.SX.sym("x")
@@ -103,8 +104,8 @@ def test_static_corrections_for_the_describing_functions():
     """The SOMO and NSOMO corrections taken from the Modelica blocks equal eq. (15)'s terms and eq. (17); the
     NSOMO describing function built on them equals python-control's on reaching_laws.nrl."""
     import control as ct
-    from nsomo_cosim.analysis import bandwidth as bw
 
+    from nsomo_cosim.analysis import bandwidth as bw
     from nsomo_cosim.modelica import correction
     from nsomo_cosim.reaching_laws import nrl
 

@@ -4,13 +4,13 @@ import json
 
 import numpy as np
 import pytest
-from nsomo_cosim.analysis.cli import main
-from nsomo_cosim.plants.two_link import TwoLinkPlant, two_link_urdf
 
 from nsomo_cosim import Master, TwoLinkArm
+from nsomo_cosim.analysis.cli import main
 from nsomo_cosim.blocks import PDGravityController, Sensor, SensorNoise, SineTrajectory, TorqueSource
 from nsomo_cosim.disturbances import JointProfiles, Profile, Pulse, Zero
 from nsomo_cosim.logs import read_log, write_log
+from nsomo_cosim.plants.two_link import TwoLinkPlant, two_link_urdf
 from nsomo_cosim.robot_model import URDFModel
 
 

@@ -145,6 +145,7 @@ def test_panda_log_from_a_user_folder_equals_the_packaged_copy(tmp_path):
     import gzip
 
     import numpy as np
+
     from nsomo_cosim.plants.panda.gaz_log import gaz_dir, load_gaz_log
 
     for f in gaz_dir().glob("exciting_traj_*.txt.gz"):

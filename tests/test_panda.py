@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+
 from nsomo_cosim.analysis import panda_scenarios as S
 from nsomo_cosim.plants.panda.gaz_log import gaz_dir
 from nsomo_cosim.plants.panda.plant import ContactObject, PandaPlant

@@ -5,13 +5,13 @@ import ctypes
 
 import numpy as np
 import pytest
-from nsomo_cosim.analysis import panda_scenarios as S
-from nsomo_cosim.plants.panda.loop import PandaLoop, key_gravity
-from nsomo_cosim.plants.panda.plant import ContactObject
 
+from nsomo_cosim.analysis import panda_scenarios as S
 from nsomo_cosim.compiled_terms import compiled_gravity
 from nsomo_cosim.friction import ViscousCoulomb
 from nsomo_cosim.master import Master
+from nsomo_cosim.plants.panda.loop import PandaLoop, key_gravity
+from nsomo_cosim.plants.panda.plant import ContactObject
 from nsomo_cosim.robot_model import URDFModel
 
 REC = ["plant.q", "plant.dq", "plant.tau_meas", "plant.tau_link", "plant.tau_ext", "plant.flange_pos",

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
-from nsomo_cosim.plants.two_link import TwoLinkPlant
 from scipy.integrate import solve_ivp
 
 from nsomo_cosim.disturbances import JointProfiles, Pulse, SignOfSine, Zero
+from nsomo_cosim.plants.two_link import TwoLinkPlant
 from nsomo_cosim.robot_model import TwoLinkArm, TwoLinkParams
 
 

@@ -7,10 +7,10 @@ import gzip
 
 import numpy as np
 import pytest
-from nsomo_cosim.analysis import robot_study as RS
-from nsomo_cosim.analysis.cli import main
 
 from nsomo_cosim import detector_model as DM
+from nsomo_cosim.analysis import robot_study as RS
+from nsomo_cosim.analysis.cli import main
 from nsomo_cosim.resources import data_path
 
 M0609 = data_path("doosan_m0609")

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from nsomo_cosim.analysis.cli import main
 from nsomo_cosim.analysis.scenarios import run_scenario, two_dof
 

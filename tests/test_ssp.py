@@ -7,6 +7,7 @@ import zipfile
 
 import numpy as np
 import pytest
+
 from nsomo_cosim.analysis import osp, ssp
 
 

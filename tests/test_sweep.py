@@ -3,6 +3,7 @@
 import json
 
 import pytest
+
 from nsomo_cosim.analysis import sweep as S
 from nsomo_cosim.analysis.cli import main
 

@@ -4,8 +4,9 @@ import math
 
 import numpy as np
 import pytest
-from nsomo_cosim.analysis import theorems as th
 from scipy.integrate import quad
+
+from nsomo_cosim.analysis import theorems as th
 
 
 def test_theorem1_holds_at_paper_parameters():
@@ -108,8 +109,8 @@ def test_sqrt_integral_identity_used_in_corrected_bound():
 def test_casadi_nrl_equals_the_library_nrl():
     """The symbolic copy used by the casadi checks against the one NRL of nsomo_cosim.reaching_laws."""
     import casadi as ca
-    from nsomo_cosim.analysis.theorems import _nrl_casadi
 
+    from nsomo_cosim.analysis.theorems import _nrl_casadi
     from nsomo_cosim.reaching_laws import nrl
 
     S = ca.SX.sym("S")

@@ -5,11 +5,11 @@ import math
 
 import numpy as np
 import pytest
+
+from nsomo_cosim import detector_model as DM
 from nsomo_cosim.analysis import theorems as th
 from nsomo_cosim.analysis.cli import main
 from nsomo_cosim.analysis.verify_model import check_observers, one_line
-
-from nsomo_cosim import detector_model as DM
 from nsomo_cosim.resources import data_path
 
 H = 0.01  # 100 Hz

@@ -25,7 +25,6 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
-from nsomo_cosim.plants.two_link import TwoLinkPlant
 
 from nsomo_cosim._files import load_toml
 from nsomo_cosim._validation import check_joint_vector, check_nonnegative, check_positive
@@ -52,6 +51,7 @@ from nsomo_cosim.observers import (
     observer_from_params,
     params_to_dict,
 )
+from nsomo_cosim.plants.two_link import TwoLinkPlant
 from nsomo_cosim.robot_model import TwoLinkArm
 
 __all__ = [
