@@ -50,6 +50,7 @@ __all__ = [
     "NRLParams",
     "PAPER",
     "theorem1",
+    "verdict",
     "reaching_time_quad",
     "reaching_time_casadi",
     "reaching_time_sup_quad",
@@ -105,7 +106,7 @@ def _check_delta(delta):
     return float(delta)
 
 
-def _verdict(claim, params, claimed, computed, holds, method, tolerance, counterexample=None,
+def verdict(claim, params, claimed, computed, holds, method, tolerance, counterexample=None,
              corrected_bound=None, **extra):
     for name, v in (("claimed", claimed), ("computed", computed)):
         if v is None or not np.all(np.isfinite(v)):
@@ -159,7 +160,7 @@ def theorem1(p: NRLParams = PAPER, n_grid: int = 20001, s_max: float = 100.0, n_
         best = max(best, -float(r["f"]))
     worst_grid = float(np.max(prod))
     holds = grid_ok and best <= 1e-12
-    return _verdict(
+    return verdict(
         "theorem1_S_Sdot_nonpositive", p.as_dict(), 0.0, max(worst_grid, best), holds,
         method=f"dense grid of {S.size} points in [-{s_max}, {s_max}] (sign identity) and casadi/IPOPT "
                f"multi-start maximisation ({n_starts} starts)",
@@ -283,7 +284,7 @@ def theorem2(p: NRLParams = PAPER, tol: float = 1e-7):
             S0 = 10.0 ** ls * (1 + 1e-9)
             cex = {"S0": S0, "t_quad": reaching_time_quad(S0, p),
                    "t_casadi": reaching_time_casadi(S0, p), "claimed": claimed}
-    return _verdict(
+    return verdict(
         "theorem2_reaching_time_bound", p.as_dict(), claimed, sup, holds,
         method="supremum of eq. (22) over S0 by scipy quad on [0, ∞) in x = S^beta, and by casadi CVODES "
                "quadrature over theta = atan(sqrt(k2) x); t(S0) by quad (algebraic weight) and by CVODES + "
@@ -408,7 +409,7 @@ def theorem3(delta: float, p: NRLParams = PAPER, tol: float = 1e-4):
     cex = None if holds else {"tau_ext": f"constant {delta} N·m (or any constant in ({claimed and p.phi(claimed):.6g}, "
                                          f"{delta}) N·m)", "ultimate_abs_ptilde": exact,
                               "phi_at_claimed_bound": float(p.phi(claimed))}
-    return _verdict(
+    return verdict(
         "theorem3_ultimate_bound", {**p.as_dict(), "Delta": delta}, claimed, exact, holds,
         method="exact root of phi(x) = Delta (brentq); casadi/IPOPT optimal control over |tau_ext| <= Delta "
                "(RK4 multiple shooting); LSODA simulations with constant, bang-bang and sinusoidal tau_ext",

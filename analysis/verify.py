@@ -6,6 +6,7 @@ claim and parameter case) and the figures.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import time
@@ -37,7 +38,7 @@ def _theorem3_light(delta, p):
     if abs(sims["constant"] - exact) > 1e-6 * max(exact, 1e-12) + 1e-12:
         raise AssertionError(f"theorem 3: simulation {sims['constant']} vs root {exact} at {p}, Delta {delta}")
     holds = exact <= claimed * (1 + 1e-12)
-    return th._verdict(
+    return th.verdict(
         "theorem3_ultimate_bound", {**p.as_dict(), "Delta": delta}, claimed, exact, holds,
         method="exact root of phi(x) = Delta (brentq) and LSODA simulation under constant tau_ext = Delta",
         tolerance="agree to 1e-6 relative",
@@ -48,114 +49,134 @@ def _theorem3_light(delta, p):
     )
 
 
-def build_verdicts(quick: bool = False, progress: bool = True):
+def build_verdicts(quick: bool = False, progress: bool = True) -> list[dict]:
+    """Every verdict of the report, in its order: the continuous theorems on the paper's parameters and a grid,
+    then the discrete-time studies. Each case is ``(check, params, extra)``, ``check`` a function of this module
+    returning the case's verdicts."""
     grid = {k: v[::2] for k, v in GRID.items()} if quick else GRID
     params = list(grid_params(grid))
-    verdicts = []
-    jobs = [("t1", th.PAPER, None), ("t2", th.PAPER, None)]
-    jobs += [("t3_full", th.PAPER, d) for d in DELTAS_MAIN]
-    jobs += [("t3", th.PAPER, d) for d in (DELTAS_RANGE[::3] if quick else DELTAS_RANGE)]
-    jobs += [(kind, p, None) for p in params for kind in ("t1", "t2")]
-    jobs += [("t3", p, 5.0) for p in params]
+    t1 = functools.partial(_theorem1, n_starts=6 if quick else 12)
+    jobs = [(t1, th.PAPER, None), (_theorem2, th.PAPER, None)]
+    jobs += [(_theorem3_full, th.PAPER, d) for d in DELTAS_MAIN]
+    jobs += [(_theorem3, th.PAPER, d) for d in (DELTAS_RANGE[::3] if quick else DELTAS_RANGE)]
+    jobs += [(check, p, None) for p in params for check in (t1, _theorem2)]
+    jobs += [(_theorem3, p, 5.0) for p in params]
     hs = (1e-4, 1e-3, 1e-2)
-    jobs += [("dn", th.NRLParams(k=k), h) for h in hs for k in (5.0, 15.0, 50.0)]
-    jobs += [("ds", (T, Q), h) for h in hs for (T, Q) in ((10.0, 20.0), (1.6 * math.sqrt(200), 200.0),
-                                                        (1.0, 2000.0))]
+    jobs += [(_discrete_nsomo, th.NRLParams(k=k), h) for h in hs for k in (5.0, 15.0, 50.0)]
+    jobs += [(_discrete_somo, (T, Q), h) for h in hs for (T, Q) in ((10.0, 20.0), (1.6 * math.sqrt(200), 200.0),
+                                                                   (1.0, 2000.0))]
     his = (1e-3, 1e-2) if quick else (1e-4, 1e-3, 1e-2)
-    jobs += [("din", th.NRLParams(k=k), h) for h in his for k in (5.0, 15.0, 50.0)]
-    jobs += [("dii", th.PAPER, (h, D)) for h in his for D in (1.0, 5.0)]
-    jobs += [("dsi", (T, Q), h) for h in his for (T, Q) in ((10.0, 20.0), (1.6 * math.sqrt(200), 200.0))]
-    jobs += [("dsl", (10.0, 20.0, L), h) for h in (1e-3, 1e-2) for L in (10.0, 19.0, 25.0)]
-    jobs += [("dex", th.PAPER, h) for h in his]
-    jobs += [("dxi", th.PAPER, (h, D)) for h in his for D in (1.0, 5.0)]
-    jobs += [("dld", th.PAPER, h) for h in (1e-3, 1e-2)]
-    for kind, p, extra in tqdm(jobs, desc="verify", disable=not progress, unit="case"):
-        if kind == "t1":
-            v = th.theorem1(p, n_starts=6 if quick else 12)
-        elif kind == "t2":
-            v = th.theorem2(p)
-        elif kind == "t3_full":
-            v = th.theorem3(extra, p)
-        elif kind == "t3":
-            v = _theorem3_light(extra, p)
-        elif kind == "dn":
-            d = th.discrete_nsomo(extra, p)
-            agree = abs(d["band_r"] - d["analytic_period2_r"]) <= 1e-6 * d["analytic_period2_r"]
-            if not agree:
-                raise AssertionError(f"discrete NSOMO: iteration {d['band_r']} vs analytic {d['analytic_period2_r']}")
-            v = th._verdict(
-                "sec322_nrl_no_chattering_discrete", {**p.as_dict(), "h": extra}, 0.0, d["band_r"],
-                d["band_r"] <= 1e-12,
-                method="iteration of the discrete NSOMO error map from 57 starts (tau_ext = 0) and the analytic "
-                       "period-2 orbit phi(x_c) = 2 x_c/h",
-                tolerance="agree to 1e-6 relative",
-                counterexample={"tau_ext": 0.0, "band_r_Nm": d["band_r"], "band_ptilde_Nms": d["band_ptilde"]},
-                corrected_bound=d["analytic_period2_r"], discrete=d,
-            )
-        elif kind == "ds":
-            T, Q = p
-            d = th.discrete_somo(extra, T=T, Q=Q)
-            v = th._verdict(
-                "somo_discrete_band", {"T": T, "Q": Q, "h": extra, "tau_ext": 1.0}, Q * extra,
-                d["band_sigma"] if math.isfinite(d["band_sigma"]) else 1e300, d["converges"],
-                method="iteration of the discrete super-twisting error map; claimed = the O(Q h) band",
-                tolerance="converges: band <= 10 Q h", discrete=d,
-            )
-        elif kind == "din":
-            verdicts += _implicit_nsomo_reaching(p, extra)
-            continue
-        elif kind == "dii":
-            h, D = extra
-            d = th.implicit_nsomo_invariant(h, D, p)
-            v = _invariant_verdict(
-                "implicit_nsomo_invariant_set", p, h, D, d, d["bound_e"],
-                max(d["sup_e_plus"].values()) <= d["x_star"] * (1 + 1e-9),
-                method="the shipped implicit update iterated under constant, alternating and random |d| <= Delta, "
-                       "from 0 and from |p~0| = 1000, over 2 s; claimed = x* + h Delta with phi(x*) = Delta")
-        elif kind == "dsi":
-            T, Q = p
-            d = th.implicit_somo_finite_steps(extra, T=T, Q=Q, n_max=int(round(4.0 / extra)))
-            v = th._verdict(
-                "implicit_somo_finite_steps", {"T": T, "Q": Q, "h": extra, "tau_ext": 1.0}, float(round(4.0 / extra)),
-                float(d["max_steps"]), d["all_reached_and_held"],
-                method="the shipped implicit SOMO on an exact momentum from 24 starts (p~0, sigma0); computed = the "
-                       "most steps until sigma = tau_ext exactly (then held for the rest of 4 s); claimed: within 4 s",
-                tolerance="round-off of p - p_hat over h", discrete=d,
-            )
-        elif kind == "dsl":
-            T, Q, L = p
-            d = th.implicit_somo_lipschitz(extra, L, T=T, Q=Q)
-            within = d["sup_error"] <= d["bound"] * (1 + 1e-6)
-            v = th._verdict(
-                "implicit_somo_rate_bound", {"T": T, "Q": Q, "L": L, "h": extra}, d["bound"], d["sup_error"],
-                within == (L <= Q),
-                method="the shipped implicit SOMO under tau_ext = L sin t (rate <= L); claim: |r_k - tau_ext_k| <= L h "
-                       "(r_k = tau_ext_{k-1}) if and only if L <= Q",
-                tolerance="1e-6 relative", discrete=d,
-                counterexample=None if within else {"L": L, "sup_error": d["sup_error"]},
-            )
-        elif kind == "dex":
-            d = th.exact_nsomo_reaching(extra, p)
-            v = th._verdict(
-                "exact_nsomo_reaching_steps", {**p.as_dict(), "h": extra}, float(max(d["claimed_steps"])),
-                float(max(d["steps"])), d["agree"] and d["monotone_and_sign_kept"],
-                method="the shipped exact update (the NRL's flow over each step) iterated from 27 starts |p~0| in "
-                       "[1e-9, 1e4] until p~ = 0 exactly; claimed: ceil(T(|p~0|)/h) steps at every start, T the "
-                       "continuous reaching time by adaptive quadrature; every step keeps the sign and decreases |p~|",
-                tolerance="exact step counts (either neighbour where T/h is within 1e-6 of an integer)", discrete=d)
-        elif kind == "dxi":
-            h, D = extra
-            d = th.exact_nsomo_invariant(h, D, p)
-            v = _invariant_verdict(
-                "exact_nsomo_invariant_set", p, h, D, d, d["x_h"], True,
-                method="the shipped exact update iterated under constant, alternating and random |d| <= Delta, from 0 "
-                       "and from |p~0| = 1000, over 2 s; claimed = x_h with Phi_h(x_h + h Delta) = x_h (below the "
-                       "continuous ultimate bound x*, phi(x*) = Delta)")
-        elif kind == "dld":
-            verdicts += _answer_delay(p, extra)
-            continue
-        verdicts.append(v)
+    jobs += [(_implicit_nsomo_reaching, th.NRLParams(k=k), h) for h in his for k in (5.0, 15.0, 50.0)]
+    jobs += [(_implicit_nsomo_invariant, th.PAPER, (h, D)) for h in his for D in (1.0, 5.0)]
+    jobs += [(_implicit_somo_steps, (T, Q), h) for h in his for (T, Q) in ((10.0, 20.0), (1.6 * math.sqrt(200), 200.0))]
+    jobs += [(_implicit_somo_rate, (10.0, 20.0, L), h) for h in (1e-3, 1e-2) for L in (10.0, 19.0, 25.0)]
+    jobs += [(_exact_nsomo_reaching, th.PAPER, h) for h in his]
+    jobs += [(_exact_nsomo_invariant, th.PAPER, (h, D)) for h in his for D in (1.0, 5.0)]
+    jobs += [(_answer_delay, th.PAPER, h) for h in (1e-3, 1e-2)]
+    verdicts = []
+    for check, p, extra in tqdm(jobs, desc="verify", disable=not progress, unit="case"):
+        verdicts += check(p, extra)
     return verdicts
+
+
+def _theorem1(p, _, n_starts):
+    return [th.theorem1(p, n_starts=n_starts)]
+
+
+def _theorem2(p, _):
+    return [th.theorem2(p)]
+
+
+def _theorem3_full(p, delta):
+    return [th.theorem3(delta, p)]
+
+
+def _theorem3(p, delta):
+    return [_theorem3_light(delta, p)]
+
+
+def _discrete_nsomo(p, h):
+    d = th.discrete_nsomo(h, p)
+    agree = abs(d["band_r"] - d["analytic_period2_r"]) <= 1e-6 * d["analytic_period2_r"]
+    if not agree:
+        raise AssertionError(f"discrete NSOMO: iteration {d['band_r']} vs analytic {d['analytic_period2_r']}")
+    return [th.verdict(
+        "sec322_nrl_no_chattering_discrete", {**p.as_dict(), "h": h}, 0.0, d["band_r"],
+        d["band_r"] <= 1e-12,
+        method="iteration of the discrete NSOMO error map from 57 starts (tau_ext = 0) and the analytic "
+               "period-2 orbit phi(x_c) = 2 x_c/h",
+        tolerance="agree to 1e-6 relative",
+        counterexample={"tau_ext": 0.0, "band_r_Nm": d["band_r"], "band_ptilde_Nms": d["band_ptilde"]},
+        corrected_bound=d["analytic_period2_r"], discrete=d,
+    )]
+
+
+def _discrete_somo(gains, h):
+    T, Q = gains
+    d = th.discrete_somo(h, T=T, Q=Q)
+    return [th.verdict(
+        "somo_discrete_band", {"T": T, "Q": Q, "h": h, "tau_ext": 1.0}, Q * h,
+        d["band_sigma"] if math.isfinite(d["band_sigma"]) else 1e300, d["converges"],
+        method="iteration of the discrete super-twisting error map; claimed = the O(Q h) band",
+        tolerance="converges: band <= 10 Q h", discrete=d,
+    )]
+
+
+def _implicit_nsomo_invariant(p, extra):
+    h, D = extra
+    d = th.implicit_nsomo_invariant(h, D, p)
+    return [_invariant_verdict(
+        "implicit_nsomo_invariant_set", p, h, D, d, d["bound_e"],
+        max(d["sup_e_plus"].values()) <= d["x_star"] * (1 + 1e-9),
+        method="the shipped implicit update iterated under constant, alternating and random |d| <= Delta, "
+               "from 0 and from |p~0| = 1000, over 2 s; claimed = x* + h Delta with phi(x*) = Delta")]
+
+
+def _implicit_somo_steps(gains, h):
+    T, Q = gains
+    d = th.implicit_somo_finite_steps(h, T=T, Q=Q, n_max=int(round(4.0 / h)))
+    return [th.verdict(
+        "implicit_somo_finite_steps", {"T": T, "Q": Q, "h": h, "tau_ext": 1.0}, float(round(4.0 / h)),
+        float(d["max_steps"]), d["all_reached_and_held"],
+        method="the shipped implicit SOMO on an exact momentum from 24 starts (p~0, sigma0); computed = the "
+               "most steps until sigma = tau_ext exactly (then held for the rest of 4 s); claimed: within 4 s",
+        tolerance="round-off of p - p_hat over h", discrete=d,
+    )]
+
+
+def _implicit_somo_rate(gains, h):
+    T, Q, L = gains
+    d = th.implicit_somo_lipschitz(h, L, T=T, Q=Q)
+    within = d["sup_error"] <= d["bound"] * (1 + 1e-6)
+    return [th.verdict(
+        "implicit_somo_rate_bound", {"T": T, "Q": Q, "L": L, "h": h}, d["bound"], d["sup_error"],
+        within == (L <= Q),
+        method="the shipped implicit SOMO under tau_ext = L sin t (rate <= L); claim: |r_k - tau_ext_k| <= L h "
+               "(r_k = tau_ext_{k-1}) if and only if L <= Q",
+        tolerance="1e-6 relative", discrete=d,
+        counterexample=None if within else {"L": L, "sup_error": d["sup_error"]},
+    )]
+
+
+def _exact_nsomo_reaching(p, h):
+    d = th.exact_nsomo_reaching(h, p)
+    return [th.verdict(
+        "exact_nsomo_reaching_steps", {**p.as_dict(), "h": h}, float(max(d["claimed_steps"])),
+        float(max(d["steps"])), d["agree"] and d["monotone_and_sign_kept"],
+        method="the shipped exact update (the NRL's flow over each step) iterated from 27 starts |p~0| in "
+               "[1e-9, 1e4] until p~ = 0 exactly; claimed: ceil(T(|p~0|)/h) steps at every start, T the "
+               "continuous reaching time by adaptive quadrature; every step keeps the sign and decreases |p~|",
+        tolerance="exact step counts (either neighbour where T/h is within 1e-6 of an integer)", discrete=d)]
+
+
+def _exact_nsomo_invariant(p, extra):
+    h, D = extra
+    d = th.exact_nsomo_invariant(h, D, p)
+    return [_invariant_verdict(
+        "exact_nsomo_invariant_set", p, h, D, d, d["x_h"], True,
+        method="the shipped exact update iterated under constant, alternating and random |d| <= Delta, from 0 "
+               "and from |p~0| = 1000, over 2 s; claimed = x_h with Phi_h(x_h + h Delta) = x_h (below the "
+               "continuous ultimate bound x*, phi(x*) = Delta)")]
 
 
 def _invariant_verdict(claim, p, h, delta, d, bound, also, method):
@@ -163,7 +184,7 @@ def _invariant_verdict(claim, p, h, delta, d, bound, also, method):
     largest error from 0 and the error reached from 1000 stay within ``bound``, and ``also`` holds."""
     worst = max(d["sup_e"].values())
     entered = max(d["final_from_1e3"].values())
-    return th._verdict(claim, {**p.as_dict(), "h": h, "Delta": delta}, bound, worst,
+    return th.verdict(claim, {**p.as_dict(), "h": h, "Delta": delta}, bound, worst,
                        worst <= bound * (1 + 1e-9) and entered <= bound * (1 + 1e-9) and also, method=method,
                        tolerance="1e-9 relative", discrete=d, corrected_bound=None)
 
@@ -181,14 +202,14 @@ def _answer_delay(p, h):
     ex = d["excess_samples"]
     worst = max(ex["implicit"].values())
     return [
-        th._verdict(
+        th.verdict(
             "implicit_nsomo_one_sample_later_linearised", {**p.as_dict(), "h": h}, 1.0,
             1.0 + lin, lin <= 1e-9,
             method="the error maps linearised at |tau_ext| = 1 and 5 N·m (lambda = phi'(x*) by CasADi): group delay "
                    "at zero frequency 1/(h lambda) samples explicit, 1 + 1/(h lambda) implicit; checked against the "
                    "impulse responses' centroids (1e-9) and scipy.signal.group_delay at 1 rad/s (2e-3)",
             tolerance="1e-9 samples", discrete=d["linear"]),
-        th._verdict(
+        th.verdict(
             "implicit_nsomo_delay_within_one_sample", {**p.as_dict(), "h": h}, 1.0, float(worst),
             worst <= 1.0 + 1e-9,
             method="the shipped euler, implicit and exact observers on an exact momentum: tau_ext = 5 sin t "
@@ -209,14 +230,14 @@ def _implicit_nsomo_reaching(p, h):
     params = {**p.as_dict(), "h": h}
     e1 = float(nrl_implicit(1e-6, h, p.k, p.mu, p.alpha, p.beta, p.k2)[0])
     return [
-        th._verdict(
+        th.verdict(
             "implicit_nsomo_reaches_zero", params, 0.0, e1, e1 == 0.0,
             method="one implicit step from |p~| = 1e-6 N·m·s (tau_ext = 0): the root of a + h phi(a) = c > 0 is "
                    "positive, so p~ = 0 is approached, never reached (the continuous NRL reaches it in finite time)",
             tolerance="exact", counterexample={"p_tilde_0": 1e-6, "p_tilde_1": e1},
             corrected_bound=max(d["bound"]), corrected_holds=d["bound_holds"] and d["monotone_and_sign_kept"],
             discrete=d),
-        th._verdict(
+        th.verdict(
             "implicit_nsomo_reaching_steps", params, float(max(d["bound"])), float(max(d["steps"])),
             d["bound_holds"] and d["monotone_and_sign_kept"],
             method="the shipped implicit update iterated from 27 starts |p~0| in [1e-9, 1e4] to |p~| <= 1e-12; "

@@ -8,6 +8,8 @@ name and writes ``metrics.json``, ``table.md``, ``signals.npz``, figures and
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -15,22 +17,16 @@ import numpy as np
 from nsomo_cosim.errors import InputError
 from nsomo_cosim.results import result_folder, versions, write_json
 
-__all__ = ["SCENARIOS", "run_scenario", "scenario_names"]
+__all__ = ["SCENARIOS", "REGISTRY", "Scenario", "run_scenario", "scenario_names"]
 
-#: name -> one-line description
-SCENARIOS = {
-    "paper-2dof": "Section 5: 2-DOF arm, GM/SOMO/NSOMO side by side, Table 2 and Figure 5",
-    "panda-identify": "Section 6.2: collision-free Panda runs (static, circle at 3 speeds) for threshold "
-                      "identification",
-    "panda-impact": "Section 6.3.1 A: a soft cushion strikes the Panda's elbow twice during the circle (Table 3)",
-    "panda-sine": "Section 6.3.1 B: a bottle on an elastic string hangs from the flange (Table 3)",
-    "panda-balloon": "Section 6.3.2: a balloon slowly squeezes the end link at a fixed pose (Table 3)",
-    "panda-hand-squeeze": "Section 6.3.2: a hand squeezes the end link at a fixed pose (Table 3)",
-    "panda-human": "Section 6.4: upper/lower arm, back, chest impacts; stop on detection; ISO/TS 15066 forces",
-}
+@dataclass(frozen=True)
+class Scenario:
+    """A registered scenario: its one-line description, its runner (``run(name, out, *, config, overwrite,
+    progress, backend, force, engine, **overrides) -> dict``) and whether it has the Panda (``--engine``)."""
 
-#: the Panda scenarios (nsomo_cosim.analysis.panda_scenarios)
-_PANDA = tuple(k for k in SCENARIOS if k.startswith("panda-"))
+    description: str
+    run: Callable[..., dict]
+    panda: bool = False
 
 
 def scenario_names() -> list[str]:
@@ -70,55 +66,80 @@ def run_scenario(name: str, out, *, config=None, overwrite=False, progress=None,
     dict with ``metrics``, ``table`` (Markdown), ``wall_s`` and ``out``.
     """
     _check_name(name)
-    out = Path(out)
-    if engine != "pybullet" and name not in _PANDA:
+    scenario = REGISTRY[name]
+    if engine != "pybullet" and not scenario.panda:
         raise InputError(f"--engine chooses the Panda's physics engine; {name} has no Panda")
-    if name == "paper-2dof":
-        from . import two_dof
+    return scenario.run(name, Path(out), config=config, overwrite=overwrite, progress=progress, backend=backend,
+                        force=force, engine=engine, **overrides)
 
-        cfg = two_dof.load_config(config, **overrides)
-        check_work(cfg.work_estimate(), force)
-        with result_folder(out, overwrite=overwrite) as tmp:
-            r = two_dof.run(cfg, progress=progress, backend=backend)
-            table = two_dof.table_markdown(r["metrics"], seeds=cfg.seeds, t_final=cfg.t_final)
-            config_dict = {"scenario": name, "backend": backend, **cfg.to_dict(),
-                           "seeds_used": r["seeds"], "versions": versions()}
-            metrics = {**r["metrics"], "config": config_dict, "wall_s": r["wall_s"],
-                       "paper_table2": two_dof.PAPER_TABLE2}
-            write_json(tmp / "metrics.json", metrics)
-            write_json(tmp / "config.json", config_dict)
-            head = (f"# {name}: Table 2, ours beside the paper's\n\n"
-                    f"{cfg.seeds} noise seed(s) from {cfg.seed}"
-                    f"{' (mean ± std)' if cfg.seeds > 1 else ''}; h = {cfg.h} s; t_f = {cfg.t_final} s; "
-                    f"backend {backend}; wall {r['wall_s']:.2f} s.\n\n")
-            (tmp / "table.md").write_text(head + table)
-            res = r["result"]
-            res.save_npz(tmp / "signals.npz")
-            _figures_2dof(res, cfg, tmp)
-        return {"metrics": r["metrics"], "table": table, "wall_s": r["wall_s"], "out": out}
-    if name in _PANDA:
-        if backend not in ("python", "compiled") or overrides.get("seeds") not in (None, 1) or config is not None:
-            raise InputError(f"{name} runs with the python or compiled backend, one seed and its built-in parameters")
-        from ..panda_scenarios import run_panda as run
 
-        tf = overrides.get("t_final")
-        if tf is not None and not (isinstance(tf, int | float) and 0 < tf < float("inf")):
-            raise InputError(f"t_final must be a positive number of seconds, got {tf!r}")
-        check_work({"steps": int(1000 * (tf or 30.0)), "seeds": 1, "bytes": 8 * int(1000 * (tf or 30.0)) * 7 * 12},
-                   force)
-        with result_folder(out, overwrite=overwrite) as tmp:
-            metrics, table = run(name, tmp, t_final=overrides.get("t_final"), progress=progress, backend=backend,
-                                 engine=engine)
-            metrics["config"] = {"scenario": name, "t_final": overrides.get("t_final"), "backend": backend,
-                                 "engine": engine,
-                                 "sensors": metrics.get("sensors"), "versions": versions()}
-            write_json(tmp / "metrics.json", metrics)
-            write_json(tmp / "config.json", metrics["config"])
-            head = (f"# {name}\n\n{SCENARIOS[name]}\n\nwall {metrics['wall_s']:.1f} s for {metrics['sim_s']:g} s "
-                    f"simulated (engine {engine}, backend {backend})\n\n")
-            (tmp / "table.md").write_text(head + table)
-        return {"metrics": metrics, "table": table, "wall_s": metrics["wall_s"], "out": out}
-    raise AssertionError("unreachable")  # pragma: no cover
+def _run_2dof(name, out, *, config, overwrite, progress, backend, force, engine, **overrides) -> dict:
+    from . import two_dof
+
+    cfg = two_dof.load_config(config, **overrides)
+    check_work(cfg.work_estimate(), force)
+    with result_folder(out, overwrite=overwrite) as tmp:
+        r = two_dof.run(cfg, progress=progress, backend=backend)
+        table = two_dof.table_markdown(r["metrics"], seeds=cfg.seeds, t_final=cfg.t_final)
+        config_dict = {"scenario": name, "backend": backend, **cfg.to_dict(),
+                       "seeds_used": r["seeds"], "versions": versions()}
+        metrics = {**r["metrics"], "config": config_dict, "wall_s": r["wall_s"],
+                   "paper_table2": two_dof.PAPER_TABLE2}
+        write_json(tmp / "metrics.json", metrics)
+        write_json(tmp / "config.json", config_dict)
+        head = (f"# {name}: Table 2, ours beside the paper's\n\n"
+                f"{cfg.seeds} noise seed(s) from {cfg.seed}"
+                f"{' (mean ± std)' if cfg.seeds > 1 else ''}; h = {cfg.h} s; t_f = {cfg.t_final} s; "
+                f"backend {backend}; wall {r['wall_s']:.2f} s.\n\n")
+        (tmp / "table.md").write_text(head + table)
+        res = r["result"]
+        res.save_npz(tmp / "signals.npz")
+        _figures_2dof(res, cfg, tmp)
+    return {"metrics": r["metrics"], "table": table, "wall_s": r["wall_s"], "out": out}
+
+
+def _run_panda(name, out, *, config, overwrite, progress, backend, force, engine, **overrides) -> dict:
+    if backend not in ("python", "compiled") or overrides.get("seeds") not in (None, 1) or config is not None:
+        raise InputError(f"{name} runs with the python or compiled backend, one seed and its built-in parameters")
+    from ..panda_scenarios import run_panda as run
+
+    tf = overrides.get("t_final")
+    if tf is not None and not (isinstance(tf, int | float) and 0 < tf < float("inf")):
+        raise InputError(f"t_final must be a positive number of seconds, got {tf!r}")
+    check_work({"steps": int(1000 * (tf or 30.0)), "seeds": 1, "bytes": 8 * int(1000 * (tf or 30.0)) * 7 * 12},
+               force)
+    with result_folder(out, overwrite=overwrite) as tmp:
+        metrics, table = run(name, tmp, t_final=overrides.get("t_final"), progress=progress, backend=backend,
+                             engine=engine)
+        metrics["config"] = {"scenario": name, "t_final": overrides.get("t_final"), "backend": backend,
+                             "engine": engine,
+                             "sensors": metrics.get("sensors"), "versions": versions()}
+        write_json(tmp / "metrics.json", metrics)
+        write_json(tmp / "config.json", metrics["config"])
+        head = (f"# {name}\n\n{SCENARIOS[name]}\n\nwall {metrics['wall_s']:.1f} s for {metrics['sim_s']:g} s "
+                f"simulated (engine {engine}, backend {backend})\n\n")
+        (tmp / "table.md").write_text(head + table)
+    return {"metrics": metrics, "table": table, "wall_s": metrics["wall_s"], "out": out}
+
+
+#: the scenario registry: name -> :class:`Scenario` (a new scenario is a row here and its runner)
+REGISTRY = {
+    "paper-2dof": Scenario("Section 5: 2-DOF arm, GM/SOMO/NSOMO side by side, Table 2 and Figure 5", _run_2dof),
+    "panda-identify": Scenario("Section 6.2: collision-free Panda runs (static, circle at 3 speeds) for threshold "
+                               "identification", _run_panda, panda=True),
+    "panda-impact": Scenario("Section 6.3.1 A: a soft cushion strikes the Panda's elbow twice during the circle "
+                             "(Table 3)", _run_panda, panda=True),
+    "panda-sine": Scenario("Section 6.3.1 B: a bottle on an elastic string hangs from the flange (Table 3)", _run_panda,
+                           panda=True),
+    "panda-balloon": Scenario("Section 6.3.2: a balloon slowly squeezes the end link at a fixed pose (Table 3)",
+                              _run_panda, panda=True),
+    "panda-hand-squeeze": Scenario("Section 6.3.2: a hand squeezes the end link at a fixed pose (Table 3)", _run_panda,
+                                   panda=True),
+    "panda-human": Scenario("Section 6.4: upper/lower arm, back, chest impacts; stop on detection; ISO/TS 15066 "
+                            "forces", _run_panda, panda=True),
+}
+#: name -> one-line description
+SCENARIOS = {k: v.description for k, v in REGISTRY.items()}
 
 
 def _figures_2dof(res, cfg, folder):
