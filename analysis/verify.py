@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from nsomo_cosim.results import result_folder, versions, write_json
 
+from . import discrete_maps as dm
 from . import theorems as th
 from ._report import Report, fmt, save_axes
 
@@ -96,7 +97,7 @@ def _theorem3(p, delta):
 
 
 def _discrete_nsomo(p, h):
-    d = th.discrete_nsomo(h, p)
+    d = dm.discrete_nsomo(h, p)
     agree = abs(d["band_r"] - d["analytic_period2_r"]) <= 1e-6 * d["analytic_period2_r"]
     if not agree:
         raise AssertionError(f"discrete NSOMO: iteration {d['band_r']} vs analytic {d['analytic_period2_r']}")
@@ -113,7 +114,7 @@ def _discrete_nsomo(p, h):
 
 def _discrete_somo(gains, h):
     T, Q = gains
-    d = th.discrete_somo(h, T=T, Q=Q)
+    d = dm.discrete_somo(h, T=T, Q=Q)
     return [th.verdict(
         "somo_discrete_band", {"T": T, "Q": Q, "h": h, "tau_ext": 1.0}, Q * h,
         d["band_sigma"] if math.isfinite(d["band_sigma"]) else 1e300, d["converges"],
@@ -124,7 +125,7 @@ def _discrete_somo(gains, h):
 
 def _implicit_nsomo_invariant(p, extra):
     h, D = extra
-    d = th.implicit_nsomo_invariant(h, D, p)
+    d = dm.implicit_nsomo_invariant(h, D, p)
     return [_invariant_verdict(
         "implicit_nsomo_invariant_set", p, h, D, d, d["bound_e"],
         max(d["sup_e_plus"].values()) <= d["x_star"] * (1 + 1e-9),
@@ -134,7 +135,7 @@ def _implicit_nsomo_invariant(p, extra):
 
 def _implicit_somo_steps(gains, h):
     T, Q = gains
-    d = th.implicit_somo_finite_steps(h, T=T, Q=Q, n_max=int(round(4.0 / h)))
+    d = dm.implicit_somo_finite_steps(h, T=T, Q=Q, n_max=int(round(4.0 / h)))
     return [th.verdict(
         "implicit_somo_finite_steps", {"T": T, "Q": Q, "h": h, "tau_ext": 1.0}, float(round(4.0 / h)),
         float(d["max_steps"]), d["all_reached_and_held"],
@@ -146,7 +147,7 @@ def _implicit_somo_steps(gains, h):
 
 def _implicit_somo_rate(gains, h):
     T, Q, L = gains
-    d = th.implicit_somo_lipschitz(h, L, T=T, Q=Q)
+    d = dm.implicit_somo_lipschitz(h, L, T=T, Q=Q)
     within = d["sup_error"] <= d["bound"] * (1 + 1e-6)
     return [th.verdict(
         "implicit_somo_rate_bound", {"T": T, "Q": Q, "L": L, "h": h}, d["bound"], d["sup_error"],
@@ -159,7 +160,7 @@ def _implicit_somo_rate(gains, h):
 
 
 def _exact_nsomo_reaching(p, h):
-    d = th.exact_nsomo_reaching(h, p)
+    d = dm.exact_nsomo_reaching(h, p)
     return [th.verdict(
         "exact_nsomo_reaching_steps", {**p.as_dict(), "h": h}, float(max(d["claimed_steps"])),
         float(max(d["steps"])), d["agree"] and d["monotone_and_sign_kept"],
@@ -171,7 +172,7 @@ def _exact_nsomo_reaching(p, h):
 
 def _exact_nsomo_invariant(p, extra):
     h, D = extra
-    d = th.exact_nsomo_invariant(h, D, p)
+    d = dm.exact_nsomo_invariant(h, D, p)
     return [_invariant_verdict(
         "exact_nsomo_invariant_set", p, h, D, d, d["x_h"], True,
         method="the shipped exact update iterated under constant, alternating and random |d| <= Delta, from 0 "
@@ -180,7 +181,7 @@ def _exact_nsomo_invariant(p, extra):
 
 
 def _invariant_verdict(claim, p, h, delta, d, bound, also, method):
-    """An invariant-set verdict of a shipped update under ``|d| <= delta`` (:func:`theorems._disturbed_runs`): the
+    """An invariant-set verdict of a shipped update under ``|d| <= delta`` (the runs of :mod:`.discrete_maps`): the
     largest error from 0 and the error reached from 1000 stay within ``bound``, and ``also`` holds."""
     worst = max(d["sup_e"].values())
     entered = max(d["final_from_1e3"].values())
@@ -192,7 +193,7 @@ def _invariant_verdict(claim, p, h, delta, d, bound, also, method):
 def _answer_delay(p, h):
     """Two verdicts on how much later the implicit NSOMO answers than the explicit one (the design goal: "no more
     than one sample"): linearised (closed form), and the shipped observers on a sine and on a jump."""
-    d = th.nsomo_answer_delays(h, p)
+    d = dm.nsomo_answer_delays(h, p)
     for row in d["linear"]:
         for name in ("euler", "implicit"):  # the closed form against the impulse response and scipy's group delay
             cf = row["closed_form"][name]
@@ -226,7 +227,7 @@ def _answer_delay(p, h):
 def _implicit_nsomo_reaching(p, h):
     from nsomo_cosim.reaching_laws import nrl_implicit
 
-    d = th.implicit_nsomo_reaching(h, p)
+    d = dm.implicit_nsomo_reaching(h, p)
     params = {**p.as_dict(), "h": h}
     e1 = float(nrl_implicit(1e-6, h, p.k, p.mu, p.alpha, p.beta, p.k2)[0])
     return [
@@ -283,7 +284,7 @@ def _fig_discrete(folder):
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for k in (5.0, 15.0, 50.0):
         p = th.NRLParams(k=k)
-        ax.loglog(hs * 1e3, [th.discrete_nsomo(h, p, x0=[1e-3, 1.0], n_iter=4000)["band_r"] for h in hs],
+        ax.loglog(hs * 1e3, [dm.discrete_nsomo(h, p, x0=[1e-3, 1.0], n_iter=4000)["band_r"] for h in hs],
                   label=f"NSOMO k = {k:g}")
     ax.loglog(hs * 1e3, 20.0 * hs, "k--", label="SOMO σ band ≈ Q h (Q = 20)")
     save_axes(fig, ax, folder / "discrete_chattering.png",

@@ -38,6 +38,7 @@ from nsomo_cosim.errors import InputError
 from nsomo_cosim.observers import observer_from_params, run_observer
 from nsomo_cosim.results import result_folder, versions, write_json
 
+from . import discrete_maps as dm
 from . import theorems as th
 from ._report import Report
 
@@ -193,7 +194,7 @@ def check_observers(observers: dict, h: float, n: int, thresholds: dict | None =
             band = float(np.abs(rr[len(rr) // 2:]).max()) if np.isfinite(rr).all() else float("inf")
             analytic = None
             if name == "NSOMO" and par.discretization == "euler":
-                analytic = th.discrete_nsomo(h, _nrl(par, j, n), tau_ext=0.0, x0=np.array([1.0]), n_iter=4000)[
+                analytic = dm.discrete_nsomo(h, _nrl(par, j, n), tau_ext=0.0, x0=np.array([1.0]), n_iter=4000)[
                     "analytic_period2_r"]
             out.append(_verdict("chatter_band", name, j, pj, analytic, band,
                                 analytic is None or band <= analytic * (1 + 1e-6) + 1e-9,

@@ -104,7 +104,8 @@ def _error_dynamics(fs, t_final=6.0):
 
 @pytest.mark.parametrize("fs", [100, 1000])
 def test_implicit_removes_the_period_two_orbit_at_zero_torque(fs):
-    from nsomo_cosim.analysis.theorems import PAPER, discrete_nsomo
+    from nsomo_cosim.analysis.discrete_maps import discrete_nsomo
+    from nsomo_cosim.analysis.theorems import PAPER
 
     t, d, p = _error_dynamics(fs)
     z = np.zeros_like(p)

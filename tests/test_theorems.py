@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
+from nsomo_cosim.analysis import discrete_maps as dm
 from nsomo_cosim.analysis import theorems as th
 
 
@@ -82,7 +83,7 @@ def test_hypotheses_refused_with_name():
 
 
 def test_discrete_nsomo_period2_orbit_closed_form():
-    d = th.discrete_nsomo(1e-3, x0=[1e-4, 1.0], n_iter=4000)
+    d = dm.discrete_nsomo(1e-3, x0=[1e-4, 1.0], n_iter=4000)
     xc = d["analytic_period2_ptilde"]
     assert xc - 1e-3 * th.PAPER.phi(xc) == pytest.approx(-xc, rel=1e-9)  # x -> -x
     assert d["band_r"] == pytest.approx(d["analytic_period2_r"], rel=1e-6)
@@ -90,12 +91,12 @@ def test_discrete_nsomo_period2_orbit_closed_form():
 
 
 def test_discrete_nsomo_constant_disturbance_converges():
-    d = th.discrete_nsomo(1e-3, tau_ext=5.0, x0=[0.01, 1.0], n_iter=4000)
+    d = dm.discrete_nsomo(1e-3, tau_ext=5.0, x0=[0.01, 1.0], n_iter=4000)
     assert d["band_r"] < 1e-10
 
 
 def test_discrete_somo_band_order_qh():
-    d = th.discrete_somo(1e-3, T=10.0, Q=20.0, tau_ext=1.0)
+    d = dm.discrete_somo(1e-3, T=10.0, Q=20.0, tau_ext=1.0)
     assert d["converges"] and d["band_sigma"] <= 10 * 20.0 * 1e-3
 
 
@@ -110,11 +111,11 @@ def test_casadi_nrl_equals_the_library_nrl():
     """The symbolic copy used by the casadi checks against the one NRL of nsomo_cosim.reaching_laws."""
     import casadi as ca
 
-    from nsomo_cosim.analysis.theorems import _nrl_casadi
+    from nsomo_cosim.analysis.theorems import nrl_casadi
     from nsomo_cosim.reaching_laws import nrl
 
     S = ca.SX.sym("S")
-    f = ca.Function("f", [S], [_nrl_casadi(S, 0.6, 10.0, 0.4, 15.0, 1.3)])
+    f = ca.Function("f", [S], [nrl_casadi(S, 0.6, 10.0, 0.4, 15.0, 1.3)])
     for s in np.r_[-np.geomspace(1e-6, 50, 20), 0.0, np.geomspace(1e-6, 50, 20)]:
         assert float(f(s)) == pytest.approx(float(nrl(s, 15.0, 0.6, 10.0, 0.4, 1.3)), rel=1e-12, abs=1e-300)
 
@@ -129,7 +130,7 @@ def test_implicit_nsomo_invariant_interval_is_the_closed_form(h):
 
     D = 5.0
     xs = brentq(lambda x: -nrl(x, 15.0, 0.6, 10.0, 0.4, 1.0) - D, 0.0, 10.0, xtol=1e-15)
-    v = th.implicit_nsomo_invariant(h, D)
+    v = dm.implicit_nsomo_invariant(h, D)
     assert v["sup_e"]["constant"] == pytest.approx(xs + h * D, rel=1e-9)
     assert v["sup_e_plus"]["constant"] == pytest.approx(xs, rel=1e-9)
     assert max(v["sup_e"].values()) <= (xs + h * D) * (1 + 1e-9)
@@ -137,16 +138,16 @@ def test_implicit_nsomo_invariant_interval_is_the_closed_form(h):
 
 
 def test_implicit_nsomo_reaching_keeps_the_sign_and_meets_its_step_bound():
-    r = th.implicit_nsomo_reaching(1e-3)
+    r = dm.implicit_nsomo_reaching(1e-3)
     assert r["monotone_and_sign_kept"] and r["bound_holds"]
     assert all(0 < s <= b for s, b in zip(r["steps"], r["bound"], strict=True))
 
 
 def test_implicit_somo_estimate_is_the_previous_sample_under_a_rate_bound():
-    v = th.implicit_somo_lipschitz(1e-2, 10.0)  # L = 10 < Q = 20: r_k = tau_ext_{k-1} exactly
+    v = dm.implicit_somo_lipschitz(1e-2, 10.0)  # L = 10 < Q = 20: r_k = tau_ext_{k-1} exactly
     assert v["sup_error_vs_previous_sample"] <= 1e-9 and v["sup_error"] <= v["bound"] * (1 + 1e-6)
-    assert th.implicit_somo_lipschitz(1e-2, 25.0)["sup_error"] > 10 * 0.25  # L > Q: it leaves the sliding set
-    f = th.implicit_somo_finite_steps(1e-2)
+    assert dm.implicit_somo_lipschitz(1e-2, 25.0)["sup_error"] > 10 * 0.25  # L > Q: it leaves the sliding set
+    f = dm.implicit_somo_finite_steps(1e-2)
     assert f["all_reached_and_held"] and 0 < f["max_steps"] < 400
 
 
@@ -159,11 +160,11 @@ def test_exact_nsomo_reaches_zero_in_the_continuous_time_and_its_invariant_is_th
 
     from nsomo_cosim.reaching_laws import nrl
 
-    r = th.exact_nsomo_reaching(h)
+    r = dm.exact_nsomo_reaching(h)
     assert r["agree"] and r["monotone_and_sign_kept"]
     assert r["steps"][-1] == math.ceil(th.reaching_time_quad(1e4) / h)
     D = 5.0
-    v = th.exact_nsomo_invariant(h, D)
+    v = dm.exact_nsomo_invariant(h, D)
     assert v["sup_e"]["constant"] == pytest.approx(v["x_h"], rel=1e-9)
     assert max(v["sup_e"].values()) <= v["x_h"] * (1 + 1e-9) and max(v["final_from_1e3"].values()) <= v["x_h"] * 1.001
     sol = solve_ivp(lambda t, s: nrl(s, 15.0, 0.6, 10.0, 0.4, 1.0), (0.0, h), [v["x_h"] + h * D], rtol=1e-12,
@@ -190,7 +191,7 @@ def test_implicit_nsomo_answers_one_sample_later_on_a_sine_and_two_on_a_jump(h):
     """Closed form (linearised): the implicit group delay is the explicit one plus exactly one sample, here against
     the impulse responses; the shipped observers on a sine agree with it to 0.01 sample, and a jump through zero
     costs two samples (the verification report's counterexample to "no more than one sample")."""
-    d = th.nsomo_answer_delays(h)
+    d = dm.nsomo_answer_delays(h)
     for row in d["linear"]:
         g = row["h_lambda"]
         assert row["euler_centroid"] == pytest.approx(1 / g, rel=1e-9)

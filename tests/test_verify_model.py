@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from nsomo_cosim import detector_model as DM
+from nsomo_cosim.analysis import discrete_maps as dm
 from nsomo_cosim.analysis import theorems as th
 from nsomo_cosim.analysis.cli import main
 from nsomo_cosim.analysis.verify_model import check_observers, one_line
@@ -34,7 +35,7 @@ def test_nsomo_stability_just_inside_and_outside_its_bound(k, stable):
     (v,) = _by_claim(check_observers({"NSOMO": DM.NSOMOParams(k=k)}, H, 1, {"NSOMO": [5.0]}), "stability")
     assert v["holds"] is stable and v["computed"] == pytest.approx(H * k * 2 / 0.6)
     # the NRL error map x+ = x - h phi(x) from an error of 1 N·m·s (analysis/theorems.py, not the observer's)
-    d = th.discrete_nsomo(H, th.NRLParams(k=k), tau_ext=0.0, x0=np.array([1.0]), n_iter=4000)
+    d = dm.discrete_nsomo(H, th.NRLParams(k=k), tau_ext=0.0, x0=np.array([1.0]), n_iter=4000)
     assert (d["largest_converging_x0"] == 1.0) is stable
 
 
@@ -43,7 +44,7 @@ def test_step_answer_band_and_sensitivity_against_independent_maps():
                                                                                     "NSOMO": [5.0, 2.0]})
     for r in _by_claim(v, "step_reaching", "GM"):  # r_k = D (1 - (1 - hK)^k): first k within 5 % of D
         assert r["samples"] == math.ceil(math.log(0.05) / math.log(1 - H * 25.0)) and r["holds"]
-    band = th.discrete_nsomo(H, th.PAPER, tau_ext=0.0, x0=np.array([1.0]), n_iter=4000)["band_r"]
+    band = dm.discrete_nsomo(H, th.PAPER, tau_ext=0.0, x0=np.array([1.0]), n_iter=4000)["band_r"]
     for c in _by_claim(v, "chatter_band", "NSOMO"):  # the observer's period-2 orbit is the error map's
         assert c["computed"] == pytest.approx(band, rel=1e-9) and c["holds"]
     for s in _by_claim(v, "smallest_detectable_torque", "NSOMO"):
