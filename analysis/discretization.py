@@ -32,6 +32,7 @@ import time
 
 import numpy as np
 
+from nsomo_cosim import detector_eval as DE
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim.disturbances import JointProfiles, Pulse, SignOfSine, paper_2dof_disturbance
 from nsomo_cosim.friction import Sigmoid
@@ -224,7 +225,7 @@ def m0609_study(safety: float = 1.5) -> dict:
     model = DM.identify(urdf, S, obs, "fixed", safety, "doosan_m0609")
     noise = {s.name: {k: rms(r, axis=0).tolist()
                       for k, r in DM.residuals(s, model.drive, obs).items()} for s in S}
-    loso = DM.leave_one_out(urdf, S, obs, rule="fixed", safety=safety)
+    loso = DE.leave_one_out(urdf, S, obs, rule="fixed", safety=safety)
     return {"residual_rms_nm": noise, "leave_one_session_out": loso, "safety": safety}
 
 

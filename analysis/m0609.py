@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from nsomo_cosim import detector_eval as DE
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim.resources import data_path, open_text
 from nsomo_cosim.results import result_folder, versions, write_json
@@ -86,9 +87,9 @@ def calibration_margin(model, session, safeties=(1.1, 1.2, 1.3, 1.5), ctrl_thres
         for name, (cal, test) in halves.items():
             m2, _ = DM.calibrate(model, session.select(cal), safety=sf)
             rest = session.select(test)
-            rec = {"safety": sf, "split": name, "own": DM.score_free_log(m2, rest, DM.pulse_amplitude(m2))}
+            rec = {"safety": sf, "split": name, "own": DE.score_free_log(m2, rest, DE.pulse_amplitude(m2))}
             if ctrl_thresholds is not None:
-                rec["controller_sized"] = DM.score_free_log(m2, rest, np.asarray(ctrl_thresholds))
+                rec["controller_sized"] = DE.score_free_log(m2, rest, np.asarray(ctrl_thresholds))
             out.append(rec)
     return out
 
@@ -100,7 +101,7 @@ def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "t
     loso = []
     for rule in rules:
         for sf in safeties:
-            for rec in DM.leave_one_out(urdf, S, obs, rule=rule, safety=sf):
+            for rec in DE.leave_one_out(urdf, S, obs, rule=rule, safety=sf):
                 loso.append({"rule": rule, "safety": sf, **rec})
     model = DM.identify(urdf, S, obs, "fixed", 1.5, "doosan_m0609")
     fr = S[1]
@@ -109,15 +110,15 @@ def run_study(out, overwrite=False, safeties=(1.2, 1.5, 2.0), rules=("fixed", "t
         head = fr.t < fr.t[0] + T
         m2, _ = DM.calibrate(model, fr.select(head))
         rest = fr.select(~head)
-        amp = DM.pulse_amplitude(model)
+        amp = DE.pulse_amplitude(model)
         cal.append({"calibration_s": T, "evaluated_s": float(rest.t[-1] - rest.t[0]),
-                    "calibrated": DM.score_free_log(m2, rest, amp), "uncalibrated": DM.score_free_log(model, rest, amp),
+                    "calibrated": DE.score_free_log(m2, rest, amp), "uncalibrated": DE.score_free_log(model, rest, amp),
                     "friction_level": m2.drive.level.tolist(), "offset_nm": m2.drive.offset.tolist()})
     data = controller_data()
     ctrl = controller_residual(data)
     ctrl["sources"] = controller_sources(data)
     margin = calibration_margin(model, fr, ctrl_thresholds=ctrl["thresholds_nm"])
-    loso_ctrl = [{"left_out": S[i].name, "observers": DM.score_free_log(
+    loso_ctrl = [{"left_out": S[i].name, "observers": DE.score_free_log(
         DM.identify(urdf, [S[1 - i]], obs, "fixed", 1.5, "doosan_m0609"), S[i], np.asarray(ctrl["thresholds_nm"]))}
         for i in range(2)]
     wall = time.perf_counter() - t0
@@ -199,7 +200,7 @@ def register(sub):
         r = run_study(args.out, overwrite=args.overwrite)
         for c in r["calibration"]:
             for k, v in c["calibrated"].items():
-                print(f"calibrated on {c['calibration_s']:>2} s: {k:6s} {DM.describe_score(v)}")
+                print(f"calibrated on {c['calibration_s']:>2} s: {k:6s} {DE.describe_score(v)}")
         print(f"wrote {args.out}/report.md, report.html, study.json in {r['wall_s']:.0f} s")
         return 0
 

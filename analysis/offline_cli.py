@@ -230,13 +230,8 @@ def _sessions(urdf, args):
 
 
 def _cmd_identify(args):
-    from nsomo_cosim.detector_model import (
-        default_observers,
-        describe_score,
-        identify,
-        leave_one_out,
-        load_observer_config,
-    )
+    from nsomo_cosim.detector_eval import describe_score, leave_one_out
+    from nsomo_cosim.detector_model import default_observers, identify, load_observer_config
 
     check_safety("--safety", args.safety)
     sessions = _sessions(args.urdf, args)

@@ -24,7 +24,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from nsomo_cosim.detector_model import synthetic_pulses
+from nsomo_cosim.detector_eval import synthetic_pulses
 from nsomo_cosim.friction import Sigmoid
 from nsomo_cosim.logs import LogData, RobotExtras, write_log
 from nsomo_cosim.metrics import rms

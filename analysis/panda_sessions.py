@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nsomo_cosim import detector_eval as DE
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim.errors import InputError
 from nsomo_cosim.logs import write_log
@@ -65,15 +66,15 @@ def run_sessions(out, overwrite=False, t_final: float = 20.0, safety: float = 1.
         sess = {n: DM.load_session(urdf, lg, ex) for n, (lg, ex, _) in files.items()}
         obs = DM.default_observers(1000.0)
         train = [sess[n] for n in SESSIONS]
-        loso = DM.leave_one_out(urdf, train, obs, "fixed", safety, "panda_sim")
+        loso = DE.leave_one_out(urdf, train, obs, "fixed", safety, "panda_sim")
         model = DM.identify(urdf, train, obs, "fixed", safety, "panda_sim")
         dep = sess[dep_name]
         half = dep.t < dep.t[0] + 0.5 * (dep.t[-1] - dep.t[0])
         m2, _ = DM.calibrate(model, dep.select(half))
         rest = dep.select(~half)
-        amp = DM.pulse_amplitude(model)
-        deployment = {"calibrated": DM.score_free_log(m2, rest, amp),
-                      "uncalibrated": DM.score_free_log(model, rest, amp), "friction_level": m2.drive.level.tolist()}
+        amp = DE.pulse_amplitude(model)
+        deployment = {"calibrated": DE.score_free_log(m2, rest, amp),
+                      "uncalibrated": DE.score_free_log(model, rest, amp), "friction_level": m2.drive.level.tolist()}
         wall = time.perf_counter() - t0
         study = {"sessions": {n: {"friction_scale": fs, "payload_kg": pl} for n, (fs, pl) in SESSIONS.items()},
                  "deployment_session": {"name": dep_name, "friction_scale": dfs, "payload_kg": dpl},
@@ -94,7 +95,7 @@ def run_sessions(out, overwrite=False, t_final: float = 20.0, safety: float = 1.
                   np.round(v["thresholds_nm"], 2).tolist()] for r in loso for k, v in r["observers"].items()])
         R.h(f"Deployment: identified on the three sessions, calibrated on the first half of {dep_name}")
         R.table(["observer", "calibrated", "uncalibrated"],
-                [[k, DM.describe_score(v), DM.describe_score(deployment["uncalibrated"][k])]
+                [[k, DE.describe_score(v), DE.describe_score(deployment["uncalibrated"][k])]
                  for k, v in deployment["calibrated"].items()])
         R.write(tmp)
     return study
@@ -113,9 +114,9 @@ def register(sub):
         st = run_sessions(args.out, overwrite=args.overwrite, t_final=args.t_final)
         for r in st["leave_one_session_out"]:
             for k, v in r["observers"].items():
-                print(f"left out {r['left_out']}: {k:6s} {DM.describe_score(v)}")
+                print(f"left out {r['left_out']}: {k:6s} {DE.describe_score(v)}")
         for k, v in st["deployment"]["calibrated"].items():
-            print(f"deployment, calibrated: {k:6s} {DM.describe_score(v)}")
+            print(f"deployment, calibrated: {k:6s} {DE.describe_score(v)}")
         print(f"wrote {args.out}/report.md, report.html, study.json, the logs, in {st['wall_s']:.0f} s")
         return 0
 

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nsomo_cosim import detector_eval as DE
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim._files import load_toml
 from nsomo_cosim.errors import InputError
@@ -169,7 +170,7 @@ def _summary(scores: dict, slow: dict | None = None) -> dict:
 def _score(m, s, amp) -> dict:
     """Both pulse families on one log."""
     free = DM.detect(m, s)  # the free log's own detection, shared by both families
-    return _summary(DM.score_free_log(m, s, amp, free=free), DM.score_free_log(m, s, amp, free=free, **SLOW_PULSE))
+    return _summary(DE.score_free_log(m, s, amp, free=free), DE.score_free_log(m, s, amp, free=free, **SLOW_PULSE))
 
 
 def not_worse(cal: dict, unc: dict) -> bool:
@@ -251,7 +252,7 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source) -> d
         by_day = {d: [lg.name for lg in logs if lg.day == d] for d in days}
 
         def amplitude(m):  # the pulses' reference: fixed by --pulse-nm, else the model's largest threshold
-            return DM.pulse_amplitude(m) if pulse_nm is None else pulse_nm
+            return DE.pulse_amplitude(m) if pulse_nm is None else pulse_nm
 
         def identify(names):
             return DM.identify(urdf, [S[n] for n in names], observers, "fixed", 1.5, robot)

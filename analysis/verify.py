@@ -242,7 +242,7 @@ def _implicit_nsomo_reaching(p, h):
             "implicit_nsomo_reaching_steps", params, float(max(d["bound"])), float(max(d["steps"])),
             d["bound_holds"] and d["monotone_and_sign_kept"],
             method="the shipped implicit update iterated from 27 starts |p~0| in [1e-9, 1e4] to |p~| <= 1e-12; "
-                   "claimed = the step bound of theorems.implicit_nsomo_reaching; every step keeps the sign and "
+                   "claimed = the step bound of discrete_maps.implicit_nsomo_reaching; every step keeps the sign and "
                    "decreases |p~|",
             tolerance="exact step counts", discrete=d),
     ]

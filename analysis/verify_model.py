@@ -17,7 +17,7 @@ that will run) on momentum series whose answer is known (an exact robot model: `
   simulated steady error;
 * **the chatter band** of the update at this rate in free motion after a disturbance (the residual's largest
   excursion over the last quarter of a run whose external torque went back to 0; explicit NSOMO: the period-2
-  orbit of ``nsomo_cosim.analysis.theorems.discrete_nsomo``);
+  orbit of ``nsomo_cosim.analysis.discrete_maps.discrete_nsomo``);
 * **the smallest constant external torque detected at every steady sample**: the threshold plus the chatter
   band, and how many samples after its onset the first flag comes.
 

@@ -42,8 +42,7 @@ from .offline import observer_residuals
 from .thresholds import TVDT, identify_tvdt
 
 __all__ = ["Session", "load_session", "default_observers", "load_observer_config", "DetectorModel", "identify",
-           "calibrate", "detect", "synthetic_pulses", "score_free_log", "describe_score", "leave_one_out",
-           "pulse_amplitude", "CALIBRATION_SAFETY", "CALIBRATION_METHODS"]
+           "calibrate", "detect", "CALIBRATION_SAFETY", "CALIBRATION_METHODS"]
 
 FORMAT = "nsomo-cosim detector model v1"
 
@@ -322,61 +321,6 @@ class DetectorModel:
                              f"{urdf} has {m.joint_names} ({m.n})")
 
 
-def synthetic_pulses(t, thresholds_nm, n_pulses: int = 12, amplitude_factor: float = 2.0, rise_s: float = 0.03,
-                     hold_s: float = 0.3, seed: int = 0, joints=None, start_s: float | None = None,
-                     end_s: float | None = None, shape: str = "trapezoid"):
-    """Trapezoidal external-torque pulses of known timing to add to a collision-free log (the one pulse
-    generator of the package: the studies, ``panda-log`` and ``offline`` scores use it).
-
-    Pulse i acts on joint ``joints[i mod len(joints)]`` (0-based; default every joint in turn) with amplitude
-    ``amplitude_factor × thresholds_nm[j]`` and random sign, rising linearly over ``rise_s``, held ``hold_s``,
-    falling over ``rise_s`` (``shape="hann"``: a raised cosine over the same width ``2 rise_s + hold_s``); onsets are
-    spread over ``[start_s, end_s]`` (default the log less 0.5 s at each end),
-    one at a random place in each of ``n_pulses`` equal slots. Returns ``(E (N, n) N·m, label (N,) bool, onsets
-    (K,) s)``. Inject with ``tau - E`` (the actuators would have needed ``tau - E`` for the recorded motion had
-    ``E`` acted), so the observers estimate ``+E``.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> t = np.arange(0.0, 20.0, 0.01)
-    >>> E, label, onsets = synthetic_pulses(t, [10.0, 4.0], n_pulses=4)
-    >>> onsets.size, float(np.abs(E).max(axis=0)[1])
-    (4, 8.0)
-    """
-    t = np.asarray(t, float)
-    thr = np.asarray(thresholds_nm, float)
-    n = thr.size
-    joints = list(range(n)) if joints is None else [int(j) for j in joints]
-    if not joints or min(joints) < 0 or max(joints) >= n:
-        raise InputError(f"pulse joints must be in 0..{n - 1}, got {joints}")
-    if shape not in ("trapezoid", "hann"):
-        raise InputError(f"pulse shape must be 'trapezoid' or 'hann', got {shape!r}")
-    rng = np.random.default_rng(seed)
-    width = 2 * rise_s + hold_s
-    start = t[0] + 0.5 if start_s is None else float(start_s)
-    last = t[-1] - width - 0.5 if end_s is None else float(end_s) - width  # the last onset a slot may start at
-    slots = np.linspace(start, last, n_pulses + 1)
-    gap = slots[1] - slots[0] - width
-    if gap <= 0:
-        raise InputError(f"{last + width - start:.1f} s of log is too short for {n_pulses} pulses of {width:.2f} s")
-    onsets = slots[:-1] + rng.uniform(0.1, 0.9, n_pulses) * gap
-    E = np.zeros((t.size, n))
-    label = np.zeros(t.size, bool)
-    for i, on in enumerate(onsets):
-        j = joints[i % len(joints)]
-        x = t - on
-        if shape == "hann":
-            inside = (x >= 0) & (x < width)
-            form = np.where(inside, 0.5 * (1 - np.cos(2 * np.pi * x / width)), 0.0)
-        else:
-            form = np.clip(np.minimum(x / rise_s, (width - x) / rise_s), 0.0, 1.0)
-            inside = form > 0
-        E[:, j] += np.sign(rng.uniform(-1, 1)) * amplitude_factor * thr[j] * form
-        label |= inside
-    return E, label, onsets
-
-
 def identify(urdf, sessions: list, observers: dict, rule: str = "fixed", safety: float = 1.2, robot: str = "",
              eps: float = 0.02, load_min_nm: float = 5.0) -> DetectorModel:
     """Drive model and thresholds from the collision-free samples of every session."""
@@ -564,63 +508,3 @@ def detect(model: DetectorModel, session: Session) -> dict:
     return {"residuals": res, "bands": bands, "flags": {k: indicator(res[k], *bands[k]) for k in res}}
 
 
-def with_pulses(session: Session, E, label) -> Session:
-    """The session with the external torque ``E`` injected (``tau - E``) and ``label`` as its label."""
-    return replace(session, log=replace(session.log, tau=session.log.tau - E, label=np.asarray(label, bool)))
-
-
-def pulse_amplitude(model: DetectorModel) -> np.ndarray:
-    """The largest threshold half-width among the model's observers, per joint (N·m): the reference amplitude of
-    the synthetic pulses of :func:`score_free_log`, the same for every observer."""
-    return np.max([T.half_width() for T in model.thresholds.values()], axis=0)
-
-
-def score_free_log(model: DetectorModel, session: Session, amplitude_nm, pulse_factor: float = 2.0,
-                   n_pulses: int = 12, rise_s: float = 0.03, free: dict | None = None) -> dict:
-    """A detector on a collision-free log: per observer its false-alarm samples there (standard metrics) and
-    its detection of :func:`synthetic_pulses` of ``pulse_factor × amplitude_nm`` (per joint), rising over
-    ``rise_s``, added to it. ``free``: :func:`detect` of ``model`` on ``session`` where the caller has it already
-    (several pulse families on one log)."""
-    from .scoring import detection_scores
-
-    s = session
-    free = detect(model, s) if free is None else free
-    k_pulses = min(n_pulses, max(1, int((s.t[-1] - s.t[0]) / 1.5)))  # at most one per 1.5 s of log
-    E, label, _ = synthetic_pulses(s.t, amplitude_nm, n_pulses=k_pulses, amplitude_factor=pulse_factor, rise_s=rise_s)
-    pulsed = detect(model, with_pulses(s, E, label))
-    out = {}
-    for k in model.observers:
-        fa = detection_scores(s.t, free["flags"][k], np.zeros(s.t.size))
-        pu = detection_scores(s.t, pulsed["flags"][k], label)
-        out[k] = {"false_alarm_fraction": fa["false_alarm_fraction"], "false_alarm_samples": fa["false_alarm_samples"],
-                  "false_alarm_events": fa["false_alarm_events"],
-                  "thresholds_nm": model.thresholds[k].half_width().tolist(),
-                  "pulses_detected": pu["detected"], "pulses": pu["events"], "median_delay_ms": pu["median_delay_ms"],
-                  "max_delay_ms": pu["max_delay_ms"], "pulse_false_alarm_fraction": pu["false_alarm_fraction"]}
-    return out
-
-
-def describe_score(v: dict) -> str:
-    """One line of :func:`score_free_log`'s figures for one observer."""
-    from .scoring import describe_delay
-
-    return (f"false-alarm samples {v['false_alarm_samples']} ({100 * v['false_alarm_fraction']:.2f} %), pulses "
-            f"{v['pulses_detected']}/{v['pulses']}, {describe_delay(v['median_delay_ms'], v['max_delay_ms'])}")
-
-
-def leave_one_out(urdf, sessions: list, observers: dict, rule: str = "fixed", safety: float = 1.2, robot: str = "",
-                  pulse_factor: float = 2.0, n_pulses: int = 12, **kw) -> list[dict]:
-    """For each session: identify on the others, then :func:`score_free_log` on the left-out one, with pulses of
-    ``pulse_factor`` × the largest threshold among the observers, per joint."""
-    if len(sessions) < 2:
-        raise InputError("leave-one-log-out needs at least two logs")
-    out = []
-    for i, s in enumerate(sessions):
-        others = [x for j, x in enumerate(sessions) if j != i]
-        m = identify(urdf, others, observers, rule, safety, robot, **kw)
-        amp = pulse_amplitude(m)
-        scores = score_free_log(m, s, amp, pulse_factor, n_pulses)
-        out.append({"left_out": s.name, "identified_on": [x.name for x in others],
-                    "pulse_amplitude_nm": (pulse_factor * amp).tolist(),
-                    "pulses": next(iter(scores.values()))["pulses"], "observers": scores})
-    return out

@@ -88,7 +88,8 @@ def test_panda_sessions(tmp_path):
 
 @pytest.mark.slow
 def test_discretization_report_quick(tmp_path):
-    from nsomo_cosim.analysis.theorems import PAPER, discrete_nsomo
+    from nsomo_cosim.analysis.discrete_maps import discrete_nsomo
+    from nsomo_cosim.analysis.theorems import PAPER
 
     out = tmp_path / "d"
     assert main(["discretization", "--out", str(out), "--quick"]) == 0

@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from nsomo_cosim import detector_eval as DE
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim.analysis.cli import main
 from nsomo_cosim.drive_model import DriveModel, calibrate_drive_model, drive_features, identify_drive_model
@@ -86,14 +87,14 @@ def test_m0609_leave_one_session_out(m0609):
     """The acceptance criterion on the real logs: thresholds from one session, < 0.5 % false-alarm samples on the
     other, synthetic pulses (2 x the largest threshold) detected; measured delays 22-33 ms median."""
     urdf, S = m0609
-    loo = DM.leave_one_out(urdf, S, DM.default_observers(100.0), rule="fixed", safety=1.5)
+    loo = DE.leave_one_out(urdf, S, DM.default_observers(100.0), rule="fixed", safety=1.5)
     for rec in loo:
         for k in ("GM", "NSOMO"):
             v = rec["observers"][k]
             assert v["false_alarm_fraction"] < 0.005, (rec["left_out"], k, v)
             assert v["pulses_detected"] == v["pulses"] == 12 and v["median_delay_ms"] <= 40, (rec["left_out"], k, v)
     # the same pulses on a detector that never flags: the metric counts them as missed
-    assert DM.synthetic_pulses(S[1].t, np.ones(6))[1].any()
+    assert DE.synthetic_pulses(S[1].t, np.ones(6))[1].any()
 
 
 def test_model_round_trip_and_refusals(m0609, tmp_path):

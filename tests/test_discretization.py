@@ -115,7 +115,7 @@ def test_implicit_removes_the_period_two_orbit_at_zero_torque(fs):
         for disc in ("euler", "implicit"):
             obs = make_observer(name, 2, discretization=disc)
             band[name, disc] = np.ptp(run_observer(obs, t, z, p, z)[tail], axis=0).max()
-    # the explicit NSOMO sits on the analytic period-2 orbit r = +-2 x_c / h (theorems.discrete_nsomo)
+    # the explicit NSOMO sits on the analytic period-2 orbit r = +-2 x_c / h (discrete_maps.discrete_nsomo)
     orbit = discrete_nsomo(1.0 / fs, PAPER)["analytic_period2_r"]
     assert band["NSOMO", "euler"] == pytest.approx(2 * orbit, rel=1e-3)
     assert band["NSOMO", "implicit"] <= band["NSOMO", "euler"] / 10

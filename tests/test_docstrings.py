@@ -28,5 +28,5 @@ def test_docstring_examples_run(name):
     mod = importlib.import_module(name)
     r = doctest.testmod(mod, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert r.failed == 0, r
-    if name in ("nsomo_cosim.observers", "nsomo_cosim.scoring", "nsomo_cosim.detector_model", "nsomo_cosim.master"):
+    if name in ("nsomo_cosim.observers", "nsomo_cosim.scoring", "nsomo_cosim.detector_eval", "nsomo_cosim.master"):
         assert r.attempted > 0, f"{name} lost its examples"

@@ -80,7 +80,7 @@ def test_verify_takes_the_nrl_from_the_modelica_source():
     from nsomo_cosim.reaching_laws import nrl
 
     S = ca.SX.sym("S")
-    f = ca.Function("f", [S], [th._nrl_casadi(S, 0.6, 10.0, 0.4, 15.0, 1.0)])
+    f = ca.Function("f", [S], [th.nrl_casadi(S, 0.6, 10.0, 0.4, 15.0, 1.0)])
     for s in np.r_[-np.geomspace(1e-9, 1e4, 30), 0.0, np.geomspace(1e-9, 1e4, 30)]:
         assert float(f(s)) == pytest.approx(float(nrl(s, 15.0, 0.6, 10.0, 0.4, 1.0)), rel=1e-12, abs=1e-300)
 

@@ -8,6 +8,7 @@ import gzip
 import numpy as np
 import pytest
 
+from nsomo_cosim import detector_eval as DE
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim.analysis import robot_study as RS
 from nsomo_cosim.analysis.cli import main
@@ -46,12 +47,12 @@ def test_the_study_follows_its_protocol(folder, tmp_path):
     S = {lg.name: DM.load_session(urdf, lg.path, lg.extras) for lg in logs}
     obs = DM.default_observers(r["sample_rate_hz"])
     m = DM.identify(urdf, [S["free_joint_a.csv"], S["free_joint_b.csv"]], obs, "fixed", 1.5, "m0609-halves")
-    amp = DM.pulse_amplitude(m)
+    amp = DE.pulse_amplitude(m)
     row = r["calibration_same_day"][2]
     for label, kw in (("calibrated", {}), ("friction_floor_1", {"method": "friction"})):
         cal, _ = DM.calibrate(m, S["free_random_a.csv"], **kw)
-        by_hand = DM.score_free_log(cal, S["free_random_b.csv"], amp)
-        slow = DM.score_free_log(cal, S["free_random_b.csv"], amp, pulse_factor=1.0, rise_s=0.15)
+        by_hand = DE.score_free_log(cal, S["free_random_b.csv"], amp)
+        slow = DE.score_free_log(cal, S["free_random_b.csv"], amp, pulse_factor=1.0, rise_s=0.15)
         for k in obs:
             v = row[label][k]
             assert v["false_alarm_fraction"] == by_hand[k]["false_alarm_fraction"]
