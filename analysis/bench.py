@@ -30,6 +30,7 @@ TARGET_FIGURES = {
     "nsomo_step_us_n7": ("observer_step_us", "NSOMO_n7", "median"),
     "nsomo_per_instance_us_batch1000": ("observer_step_us", "NSOMO_n7_batch1000_per_instance", "median"),
     "c_step_ns_n7": ("c_step_ns", "NSOMO_n7", "median"),
+    "c_nsomo_ratio_to_floor": ("c_step_ns", "NSOMO_n7_ratio_to_floor"),
     "c_nsomo_implicit_step_ns_n7": ("c_step_ns", "NSOMO_implicit_typical_n7", "median"),
     "c_nsomo_implicit_wide_step_ns_n7": ("c_step_ns", "NSOMO_implicit_wide_n7", "median"),
     "log_c_nsomo_ns_per_sample_n7": ("log_c_ns_per_sample", "NSOMO_n7", "median"),
@@ -63,6 +64,7 @@ def _figure(result: dict, path: tuple) -> float:
 
 
 TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_step_ns_n7": 200.0,
+           "c_nsomo_ratio_to_floor": 1.3,
            "c_nsomo_implicit_step_ns_n7": 2000.0, "c_nsomo_implicit_wide_step_ns_n7": 2000.0,
            "log_c_nsomo_ns_per_sample_n7": 300.0, "log_c_gm_ns_per_sample_n2": 60.0,
            "fmu_step_us_n7": 15.0, "rtf_paper2dof_python": 20.0, "rtf_paper2dof_compiled": 100.0,
@@ -182,15 +184,23 @@ def bench_c(quick):
         if p.returncode != 0:
             raise ToolError(f"compiling the C benchmark failed: {p.stderr.strip()}")
         out = subprocess.run([str(exe), "200000" if quick else "2000000"], capture_output=True, text=True, check=True)
-    res = {}
+    res, floor = {}, []
     for line in out.stdout.split("\n"):
         if line.strip():
-            obs, disc, inp, *ns, worst, iters, most, _ = line.split()
+            obs, disc, inp, *ns, worst, iters, most, last = line.split()
+            if disc == "floor":  # measured before and after the explicit NSOMO, both kept
+                floor += [float(x) for x in ns]
+                floor_last = float(last)
+                continue
             key = f"{obs}_n7" if disc == "euler" else f"{obs}_{disc}_{inp}_n7"
             res[key] = {**_stats([float(x) for x in ns], "ns/step"), "note": "5 repeats, -O2",
-                        "worst_block_ns": float(worst), "input": inp}
+                        "worst_block_ns": float(worst), "input": inp, "last_output": float(last)}
             if obs == "NSOMO" and disc == "implicit":
                 res[key].update(iterations_mean=float(iters), iterations_max=int(float(most)))
+    # the explicit NSOMO against its arithmetic floor (observer_bench.c's run_floor), min against min
+    res["NSOMO_floor_n7"] = {**_stats(floor, "ns/step"), "note": "the NRL and the momentum update alone, 2 x 5 "
+                             "repeats around the explicit NSOMO's, -O2", "last_output": floor_last}
+    res["NSOMO_n7_ratio_to_floor"] = res["NSOMO_n7"]["min"] / res["NSOMO_floor_n7"]["min"]
     return res
 
 
@@ -667,7 +677,7 @@ def run_bench(out, quick=False):
     if quick:  # the quick memory section is a short run, no figure of the 1-h target
         measured["memory_offline_1h_gb"] = float("nan")
     lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
-                       "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",
+                       "c_nsomo_ratio_to_floor", "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",
                        "log_c_nsomo_ns_per_sample_n7", "log_c_gm_ns_per_sample_n2", "memory_offline_1h_gb",
                        "model_terms_us_per_sample", "model_terms_ratio_to_pinocchio_cpp",
                        "panda_step_ratio_to_pybullet", "panda_step_ratio_to_pybullet_in_run",

@@ -18,6 +18,9 @@ def test_observer_and_c_benchmarks_report(tmp_path):
     assert c["NSOMO_n7"]["unit"] == "ns/step" and c["NSOMO_n7"]["median"] > 0
     for k in ("GM_exact_typical_n7", "GM_tustin_typical_n7", "SOMO_implicit_typical_n7", "NSOMO_implicit_wide_n7"):
         assert c[k]["median"] > 0, k
+    # the floor is the same arithmetic as the FMU's explicit update: the same last output, to the printed digits
+    assert c["NSOMO_floor_n7"]["last_output"] == c["NSOMO_n7"]["last_output"] != 0.0
+    assert c["NSOMO_n7_ratio_to_floor"] == c["NSOMO_n7"]["min"] / c["NSOMO_floor_n7"]["min"] > 0
     wide = c["NSOMO_implicit_wide_n7"]
     # the root finder's iterations, counted by the C code itself, stay far below the cap on every regime
     assert 1.0 <= wide["iterations_mean"] <= wide["iterations_max"] < NRL_IMPLICIT_MAX_ITER

@@ -2,6 +2,9 @@
  * ModelInstance, NJ joints, for every observer and discretisation. Prints one line per pair:
  * "<observer> <discretization> <input> <ns/step, repeat 1> ... <repeat 5> <max ns/step> <mean iterations per joint>
  *  <most iterations on one joint> <last output>".
+ * "NSOMO floor" is the explicit NSOMO's arithmetic alone on plain arrays (the NRL, eq. 18, and the momentum
+ * update, with the gains' constants hoisted: no FMI instance, input check, detection or state slots), on the same
+ * inputs: the floor the FMU's update is measured against.
  * Inputs: "typical" (a 97-sample sawtooth of the momentum, 1e-3 N.m.s steps) and, for the implicit NSOMO, "wide"
  * (momentum errors log-uniform over 1e-12 .. 1e3 N.m.s, random signs: every regime of the root finder).
  * Built and run by `nsomo-cosim bench`. */
@@ -63,6 +66,44 @@ static void run(int obs, int disc, const char *oname, const char *dname, int use
            ns[0], ns[1], ns[2], ns[3], ns[4], worst * 1e9, iters / ((double)steps * NJ), most, m.r[VR_TAU_EXT]);
 }
 
+static void run_floor(long steps) {
+    double k[NJ], mu[NJ], omu[NJ], nal[NJ], be[NJ], k2[NJ], phat[NJ], rho[NJ], out[NJ] = {0.0};
+    double p[NJ], tau[NJ], beta[NJ];
+    for (int i = 0; i < NJ; ++i) {
+        k[i] = REAL_VARS[VR_NSOMO_K + i].start;
+        mu[i] = REAL_VARS[VR_NSOMO_MU + i].start;
+        omu[i] = 1.0 - mu[i];
+        nal[i] = -REAL_VARS[VR_NSOMO_ALPHA + i].start;
+        be[i] = REAL_VARS[VR_NSOMO_BETA + i].start;
+        k2[i] = REAL_VARS[VR_NSOMO_K2 + i].start;
+        phat[i] = 0.0;
+        rho[i] = 0.0;
+    }
+    double ns[5];
+    const double h = 1e-3;
+    for (int rep = 0; rep < 5; ++rep) {
+        const double t0 = now();
+        for (long s = 0; s < steps; ++s) {
+            for (int i = 0; i < NJ; ++i) {
+                p[i] = 1e-3 * (double)((s + i) % 97);
+                tau[i] = 0.5;
+                beta[i] = 0.2;
+            }
+            for (int i = 0; i < NJ; ++i) {
+                const double pt = p[i] - phat[i], a = fabs(pt);
+                const double g = k[i] / (mu[i] + omu[i] * exp(nal[i] * a));
+                const double ab = a > 0.0 ? exp(be[i] * log(a)) : 1.0;
+                const double u = g * (a / ab + k2[i] * (a * ab)) * ((pt > 0) - (pt < 0));
+                out[i] = u;
+                phat[i] += h * (tau[i] - beta[i] + u - rho[i]);
+            }
+        }
+        ns[rep] = (now() - t0) / steps * 1e9;
+    }
+    printf("NSOMO floor typical %.2f %.2f %.2f %.2f %.2f %.2f 0.000 0 %.6g\n", ns[0], ns[1], ns[2], ns[3], ns[4], 0.0,
+           out[0]);
+}
+
 int main(int argc, char **argv) {
     long steps = argc > 1 ? atol(argv[1]) : 2000000;
     unsigned long long s = 88172645463325252ull; /* xorshift64 */
@@ -76,7 +117,9 @@ int main(int argc, char **argv) {
     run(OBS_GM, DISC_TUSTIN, "GM", "tustin", 0, steps);
     run(OBS_SOMO, DISC_EULER, "SOMO", "euler", 0, steps);
     run(OBS_SOMO, DISC_IMPLICIT, "SOMO", "implicit", 0, steps);
+    run_floor(steps);
     run(OBS_NSOMO, DISC_EULER, "NSOMO", "euler", 0, steps);
+    run_floor(steps);
     run(OBS_NSOMO, DISC_IMPLICIT, "NSOMO", "implicit", 0, steps);
     run(OBS_NSOMO, DISC_IMPLICIT, "NSOMO", "implicit", 1, steps);
     return 0;

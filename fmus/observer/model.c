@@ -53,6 +53,7 @@
 #define ST_LMU(i) (m->st[5 * NJ + 4 + (i)])
 #define ST_LHK(i) (m->st[6 * NJ + 4 + (i)])
 #define ST_LHK_H (m->st[7 * NJ + 4]) /* the step ST_LHK was computed for (0: none yet) */
+#define ST_STABLE_H (m->st[7 * NJ + 5]) /* the step the explicit update's stability was last checked for (0: none) */
 
 /* The weights of tau_k, of beta_k + rho_k and of u_k in a step's sample-k part (nsomo_cosim.observers): per
  * quadrature, and GM tustin's trapezoid on every input and on u (whose quadrature is the rectangle). The rest of
@@ -210,16 +211,24 @@ fmi2Status model_exit_init(ModelInstance *m) {
     return fmi2OK;
 }
 
+/* The inputs tau, p, beta, rho, q, dq, ddq are the first 7 NJ Reals of the table (spec.observer_spec), so one pass
+ * over them finds a NaN or infinity: x - x is 0 for every finite x and NaN otherwise, and the loop has no branch;
+ * the input is named only when one is found. */
+#if VR_TAU != 0 || VR_P != NJ || VR_BETA != 2 * NJ || VR_RHO != 3 * NJ || VR_Q != 4 * NJ || VR_DQ != 5 * NJ || \
+    VR_DDQ != 6 * NJ
+#error "the observer's inputs are not the first 7 NJ Reals of its variable table"
+#endif
 static fmi2Status check_inputs(ModelInstance *m) {
-    static const int groups[7] = {VR_TAU, VR_P, VR_BETA, VR_RHO, VR_Q, VR_DQ, VR_DDQ};
-    for (int g = 0; g < 7; ++g)
-        for (int i = 0; i < NJ; ++i) {
-            double x = m->r[groups[g] + i];
-            if (!isfinite(x)) {
-                glue_log(m, fmi2Error, "logStatusError", "input %s is NaN or infinite",
-                         REAL_VARS[groups[g] + i].name);
-                return fmi2Error;
-            }
+    double acc[4] = {0.0, 0.0, 0.0, 0.0}; /* four independent sums of x - x: no branch, no long add chain */
+    int i = 0;
+    for (; i + 4 <= 7 * NJ; i += 4)
+        for (int j = 0; j < 4; ++j) acc[j] += m->r[i + j] - m->r[i + j];
+    for (; i < 7 * NJ; ++i) acc[0] += m->r[i] - m->r[i];
+    if (acc[0] + acc[1] + acc[2] + acc[3] == 0.0) return fmi2OK;
+    for (i = 0; i < 7 * NJ; ++i)
+        if (!isfinite(m->r[i])) {
+            glue_log(m, fmi2Error, "logStatusError", "input %s is NaN or infinite", REAL_VARS[i].name);
+            return fmi2Error;
         }
     return fmi2OK;
 }
@@ -236,9 +245,11 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     double wt, wb, wu;
     const int split = step_weights(m, &wt, &wb, &wu);
     int last = 0, iter_sum = 0, iter_max = 0;
+    const int initialised = ST_INITIALISED != 0.0;
+    const int u_split = split && wu != 1.0 && h > 0.0; /* GM tustin: part of u at sample k */
     for (int i = 0; i < NJ; ++i) {
         const double p = m->r[VR_P + i];
-        double phat = ST_INITIALISED ? m->r[VR_P_HAT + i] : p; /* p^_0 = p_0 */
+        double phat = initialised ? m->r[VR_P_HAT + i] : p; /* p^_0 = p_0 */
         if (split) { /* the rest of the inputs' share of the step, from this sample's inputs */
             if (h > 0.0)
                 phat = phat + h * ((1.0 - wt) * m->r[VR_TAU + i] - (1.0 - wb) * m->r[VR_BETA + i] -
@@ -311,7 +322,7 @@ fmi2Status model_update_outputs(ModelInstance *m) {
         }
         ST_U(i) = u;
         ST_SGN(i) = s_;
-        if (split && wu != 1.0 && h > 0.0) ST_PK(i) = ST_PK(i) + ((1.0 - wu) * h) * u; /* GM tustin's u at sample k */
+        if (u_split) ST_PK(i) = ST_PK(i) + ((1.0 - wu) * h) * u; /* GM tustin's u at sample k */
         m->r[VR_TAU_EXT + i] = r;
         /* detection, eq. (49) */
         int hit;
@@ -338,7 +349,8 @@ fmi2Status model_update_outputs(ModelInstance *m) {
 fmi2Status model_do_step(ModelInstance *m, double t, double h) {
     (void)t;
     const int obs = m->iv[IX_OBSERVER], disc = m->iv[IX_DISCRETIZATION];
-    for (int i = 0; i < NJ && obs != OBS_SOMO && disc == DISC_EULER; ++i) {
+    /* the explicit update's stability, checked again only when the step changes (the gains are fixed parameters) */
+    for (int i = 0; i < NJ && obs != OBS_SOMO && disc == DISC_EULER && h != ST_STABLE_H; ++i) {
         const double gain = obs == OBS_GM ? m->r[VR_GM_K + i]
                                           : m->r[VR_NSOMO_K + i] * (1.0 + m->r[VR_NSOMO_K2 + i]) / m->r[VR_NSOMO_MU + i];
         if (h * gain >= 2.0) {
@@ -349,6 +361,7 @@ fmi2Status model_do_step(ModelInstance *m, double t, double h) {
             return fmi2Discard;
         }
     }
+    ST_STABLE_H = h;
     if (!ST_INITIALISED) {
         for (int i = 0; i < NJ; ++i) {
             m->r[VR_P_HAT + i] = m->r[VR_P + i];
@@ -359,16 +372,18 @@ fmi2Status model_do_step(ModelInstance *m, double t, double h) {
     const int somo = obs == OBS_SOMO;
     double wt, wb, wu;
     const int split = step_weights(m, &wt, &wb, &wu);
-    for (int i = 0; i < NJ; ++i) {
-        if (split)
+    if (split) /* one loop per case: no branch inside */
+        for (int i = 0; i < NJ; ++i)
             m->r[VR_P_HAT + i] = ST_PK(i) + h * ((wt * m->r[VR_TAU + i] - wb * m->r[VR_BETA + i] -
                                                   wb * m->r[VR_RHO + i]) + wu * ST_U(i));
-        else
+    else
+        for (int i = 0; i < NJ; ++i)
             m->r[VR_P_HAT + i] = m->r[VR_P_HAT + i] + h * (m->r[VR_TAU + i] - m->r[VR_BETA + i] + ST_U(i) -
                                                            m->r[VR_RHO + i]);
-        if (somo)
-            m->r[VR_SIGMA + i] = disc == DISC_IMPLICIT ? ST_X(i) : m->r[VR_SIGMA + i] + h * m->r[VR_SOMO_Q + i] * ST_SGN(i);
-    }
+    if (somo && disc == DISC_IMPLICIT)
+        for (int i = 0; i < NJ; ++i) m->r[VR_SIGMA + i] = ST_X(i);
+    else if (somo)
+        for (int i = 0; i < NJ; ++i) m->r[VR_SIGMA + i] = m->r[VR_SIGMA + i] + h * m->r[VR_SOMO_Q + i] * ST_SGN(i);
     ST_H = h;
     /* the outputs stay r_k (those of the sample just stepped) until an input is set again */
     return fmi2OK;
