@@ -35,6 +35,7 @@ import numpy as np
 from nsomo_cosim import detector_eval as DE
 from nsomo_cosim import detector_model as DM
 from nsomo_cosim._files import load_toml
+from nsomo_cosim._validation import check_safety
 from nsomo_cosim.errors import InputError
 from nsomo_cosim.resources import data_path
 from nsomo_cosim.results import result_folder, versions, write_json
@@ -58,6 +59,8 @@ OTHER_DAY = ("calibrated", "friction_floor_1")
 #: the second pulse family: as large as the largest uncalibrated threshold, rising over 150 ms (real collisions
 #: rise slowly; the first family, 2 x over 30 ms, is found by every detector in a few samples)
 SLOW_PULSE = {"pulse_factor": 1.0, "rise_s": 0.15}
+#: the safety factor of every identification by default (the smallest with every same-day UR10e check under 0.5 %)
+STUDY_SAFETY = 1.5
 #: false-alarm budget of the standard metrics (DESIGN.md): under it a calibration's extra false alarms are allowed
 #: if it detects no fewer slow pulses, no later
 FA_BUDGET = 0.005
@@ -208,11 +211,14 @@ def _packaged_folder(robot: str, scratch: Path) -> tuple[Path, Path]:
 
 
 def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: bool = True, config=None,
-              pulse_nm=None, robot: str | None = None) -> dict:
+              pulse_nm=None, robot: str | None = None, rule: str = "fixed", safety: float = STUDY_SAFETY) -> dict:
     """Run the protocol of the module docstring and write ``out``; returns the study's figures. Without ``data``,
     the packaged logs of ``robot`` (:data:`PACKAGED`, default the M0609). ``pulse_nm``
     (per joint, N·m) fixes the pulses' reference amplitude, so that runs of different observers compare (default:
-    the largest threshold among the model's observers, which depends on them)."""
+    the largest threshold among the model's observers, which depends on them). ``rule`` and ``safety``: the
+    threshold rule and safety factor of every identification (``identify``'s, :data:`DM.RULES`)."""
+    DM.check_rule(rule, "--rule: ")
+    check_safety("--safety", safety)
     if data is not None and robot is not None:
         raise InputError("give --data DIR (your robot's folder) or --robot NAME (a packaged one), not both")
     import tempfile
@@ -226,10 +232,10 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
             folder = Path(data)
             mpath = find_manifest(folder, manifest)
             source = f"--data {folder}"
-        return _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source)
+        return _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule, safety)
 
 
-def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source) -> dict:
+def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule, safety) -> dict:
     t_start = time.perf_counter()
     robot, urdf, logs = load_manifest(mpath, folder)
 
@@ -255,7 +261,7 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source) -> d
             return DE.pulse_amplitude(m) if pulse_nm is None else pulse_nm
 
         def identify(names):
-            return DM.identify(urdf, [S[n] for n in names], observers, "fixed", 1.5, robot)
+            return DM.identify(urdf, [S[n] for n in names], observers, rule, safety, robot)
 
         def compare(m, calibrated, amp, unc, cal, test, labels, **where):
             """One calibration check: calibrate ``m`` on ``cal`` with each of ``labels``, score ``test``.
@@ -317,7 +323,7 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source) -> d
         result = {"robot": robot, "manifest": str(mpath), "data": str(folder), "source": source,
                   "sample_rate_hz": fs,
                   "pulse_reference_nm": None if pulse_nm is None else pulse_nm.tolist(), "slow_pulse": SLOW_PULSE,
-                  "false_alarm_budget": FA_BUDGET,
+                  "false_alarm_budget": FA_BUDGET, "rule": rule, "safety": safety,
                   "config": None if config is None else str(config),
                   "observers": {k: DM.params_to_dict(v) for k, v in observers.items()},
                   "leave_one_day_out": lodo, "calibration_same_day": same_day,
@@ -370,11 +376,13 @@ def _report(r: dict, days) -> Report:
     pulses = ("2 x the largest observer threshold per joint" if r["pulse_reference_nm"] is None else
               f"2 x {r['pulse_reference_nm']} N·m")
     extra = (f" --config {r['config']}" if r["config"] else "") + (
-        f" --pulse-nm {','.join(f'{x:g}' for x in r['pulse_reference_nm'])}" if r["pulse_reference_nm"] else "")
+        f" --pulse-nm {','.join(f'{x:g}' for x in r['pulse_reference_nm'])}" if r["pulse_reference_nm"] else "") + (
+        f" --rule {r['rule']}" if r["rule"] != "fixed" else "") + (
+        f" --safety {r['safety']:g}" if r["safety"] != STUDY_SAFETY else "")
     R.p(f"Regenerate with `nsomo-cosim robot-study {r['source']}{extra} --out DIR` (manifest "
         f"{Path(r['manifest']).name};"
-        f" {len(days)} day(s); sample rate {r['sample_rate_hz']:.0f} Hz; observers {observers}; fixed rule, "
-        f"safety 1.5; pulses {pulses}; standard metrics). Wall {r['wall_s']:.0f} s.")
+        f" {len(days)} day(s); sample rate {r['sample_rate_hz']:.0f} Hz; observers {observers}; {r['rule']} rule, "
+        f"safety {r['safety']:g}; pulses {pulses}; standard metrics). Wall {r['wall_s']:.0f} s.")
     obs = list(r["observers"])
     R.h("Summary")
     R.p("Per check and observer: the worst false-alarm samples over its logs, the pulses detected (fast: 2 x, 30 ms "
@@ -448,12 +456,16 @@ def register(sub):
     p.add_argument("--pulse-nm", metavar="A1,A2,...", help="the synthetic pulses' reference amplitude per joint "
                    "(N·m; the pulses are 2 x it), so that studies of different observers compare (default: the "
                    "largest identified threshold among the observers)")
+    p.add_argument("--rule", choices=DM.RULES, default="fixed", help="the threshold rule of every identification: "
+                   "fixed (safety x max |r|, the default) or tvdt (the paper's eqs. 43-46)")
+    p.add_argument("--safety", type=float, default=STUDY_SAFETY, help=f"the safety factor of every identification "
+                   f"(default {STUDY_SAFETY})")
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     add_out_options(p)
 
     def _cmd(args):
         r = run_study(args.out, data=args.data, manifest=args.manifest, overwrite=args.overwrite, robot=args.robot,
-                      progress=not args.no_progress, config=args.config,
+                      progress=not args.no_progress, config=args.config, rule=args.rule, safety=args.safety,
                       pulse_nm=None if args.pulse_nm is None else _floats(args.pulse_nm))
         cal = r["calibration_same_day"]
         if cal:

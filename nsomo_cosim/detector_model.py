@@ -42,7 +42,7 @@ from .offline import observer_residuals
 from .thresholds import TVDT, identify_tvdt
 
 __all__ = ["Session", "load_session", "default_observers", "load_observer_config", "DetectorModel", "identify",
-           "calibrate", "detect", "CALIBRATION_SAFETY", "CALIBRATION_METHODS"]
+           "calibrate", "detect", "check_rule", "RULES", "CALIBRATION_SAFETY", "CALIBRATION_METHODS"]
 
 FORMAT = "nsomo-cosim detector model v1"
 
@@ -178,7 +178,8 @@ def residuals(session: Session, drive: DriveModel, observers: dict) -> dict:
 RULES = ("fixed", "tvdt")
 
 
-def _check_rule(rule, where: str = "") -> None:
+def check_rule(rule, where: str = "") -> None:
+    """Refuse a threshold rule that is not one of :data:`RULES` (``where`` prefixes the message)."""
     if rule not in RULES:
         raise InputError(f"{where}threshold rule must be 'fixed' or 'tvdt', got {rule!r}")
 
@@ -193,7 +194,7 @@ class Threshold:
     tvdt: TVDT | None = None
 
     def __post_init__(self):
-        _check_rule(self.rule)
+        check_rule(self.rule)
         check_safety("threshold safety factor", self.safety)
         if self.rule == "fixed":
             fx = np.asarray(self.fixed, float) if self.fixed is not None else np.empty(0)
@@ -223,7 +224,7 @@ class Threshold:
 
 def fit_thresholds(res_list, sessions, rule: str, safety: float, observer: str, robot: str) -> Threshold:
     """Thresholds of one observer from its residuals on the collision-free samples of several sessions."""
-    _check_rule(rule)
+    check_rule(rule)
     check_safety("safety factor", safety)
     if rule == "fixed":
         peak = np.max([np.abs(r[s.free]).max(axis=0) for r, s in zip(res_list, sessions, strict=True)], axis=0)
@@ -283,7 +284,7 @@ class DetectorModel:
             for k, v in d["thresholds"].items():
                 if k not in obs:
                     raise InputError(f"thresholds for {k!r}, an observer the model does not have ({list(obs)})")
-                _check_rule(v["rule"], f"{k}: ")
+                check_rule(v["rule"], f"{k}: ")
                 if v["rule"] == "fixed":
                     th[k] = Threshold("fixed", v["safety"], np.array(v["fixed_nm"], float))
                     if th[k].fixed.shape != (n,):

@@ -178,3 +178,30 @@ def test_not_worse_is_the_budget_rule():
     assert RS.not_worse(cal(delay=101.0), u) and not RS.not_worse(cal(delay=101.5), u)
     assert not RS.not_worse(cal(delay=float("nan")), u)  # none found in time where uncalibrated found them
     assert RS.not_worse(cal(delay=120.0), {"GM": {**u["GM"], "slow_median_delay_ms": float("nan")}})
+
+
+@pytest.mark.slow
+def test_the_study_takes_the_threshold_rule_and_safety(folder, tmp_path):
+    """--rule tvdt --safety 1.8: every identification uses them; a left-out day's scores equal the
+    detector-model functions called directly with that rule."""
+    r = RS.run_study(tmp_path / "t", data=folder, progress=False, rule="tvdt", safety=1.8)
+    assert (r["rule"], r["safety"]) == ("tvdt", 1.8)
+    assert "tvdt rule, safety 1.8" in (tmp_path / "t" / "report.md").read_text()
+    _, urdf, logs = RS.load_manifest(folder / "study.toml", folder)
+    S = {lg.name: DM.load_session(urdf, lg.path, lg.extras) for lg in logs}
+    m = DM.identify(urdf, [S["free_random_a.csv"], S["free_random_b.csv"]], DM.default_observers(r["sample_rate_hz"]),
+                    "tvdt", 1.8, "m0609-halves")
+    assert all(T.rule == "tvdt" for T in m.thresholds.values())
+    by_hand = DE.score_free_log(m, S["free_joint_a.csv"], DE.pulse_amplitude(m))
+    (row,) = [x for x in r["leave_one_day_out"] if x["log"] == "free_joint_a.csv"]
+    for k, v in by_hand.items():
+        assert row["observers"][k]["false_alarm_fraction"] == v["false_alarm_fraction"]
+        assert row["observers"][k]["pulses"] == f"{v['pulses_detected']}/{v['pulses']}"
+
+
+def test_the_study_refuses_an_unknown_rule_or_safety(tmp_path):
+    with pytest.raises(Exception, match="--rule: threshold rule must be 'fixed' or 'tvdt', got 'max'"):
+        RS.run_study(tmp_path / "x", robot="doosan_m0609", rule="max", progress=False)
+    with pytest.raises(Exception, match="--safety"):
+        RS.run_study(tmp_path / "y", robot="doosan_m0609", safety=-1.0, progress=False)
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
