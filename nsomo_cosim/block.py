@@ -42,6 +42,10 @@ class Block:
     feedthrough: bool = False
     #: Inputs that may be left unconnected, with their values.
     input_defaults: dict = {}
+    #: True when :meth:`run_trajectory` touches nothing but this block and its arguments, so that the master may
+    #: run it in a thread beside other such blocks (the package's sensor, model terms, friction, observer and
+    #: detector blocks); False (the default) keeps a block on the calling thread.
+    parallel_trajectory: bool = False
 
     def __init__(self, name: str):
         if not isinstance(name, str) or not name or "." in name:
@@ -69,7 +73,9 @@ class Block:
 
         A block that overrides this may be run once, after the loop, instead of being stepped: the
         :class:`~nsomo_cosim.master.Master` does so for a block none of whose outputs reaches a stepped block
-        (an observer, its model terms, a sensor that feeds only them). ``setup`` has been called before.
+        (an observer, its model terms, a sensor that feeds only them). ``setup`` has been called before. A block
+        whose :attr:`parallel_trajectory` is true may be run in a thread beside the other such blocks of its level
+        (those that read none of each other's outputs).
 
         Parameters
         ----------

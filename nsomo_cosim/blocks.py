@@ -132,9 +132,11 @@ class _NoiseStream:
         self._buf = None
         self._i = chunk
 
-    def next_chunk(self) -> np.ndarray:
-        """The next ``chunk`` draws at once, shape ``(chunk, B, n_signals, n)``."""
-        return np.stack([r.uniform(-1.0, 1.0, size=(self.chunk, self.n_signals, self.n)) for r in self.rngs],
+    def next_chunk(self, chunks: int = 1) -> np.ndarray:
+        """The next ``chunks`` chunks of draws at once, shape ``(chunks * chunk, B, n_signals, n)``: one call per
+        generator, the same values in the same order as ``chunks`` calls of one chunk (a generator's uniform draws
+        are consecutive in its stream)."""
+        return np.stack([r.uniform(-1.0, 1.0, size=(chunks * self.chunk, self.n_signals, self.n)) for r in self.rngs],
                         axis=1)
 
     def next(self) -> np.ndarray:
@@ -164,6 +166,8 @@ class Sensor(Block):
         One seed, or one per batch member (then the signals must have a
         leading batch axis of that length).
     """
+
+    parallel_trajectory = True
 
     inputs = ("q", "dq", "tau")
     outputs = ("q_meas", "dq_meas", "tau_meas")
@@ -212,7 +216,7 @@ class Sensor(Block):
 
     def run_trajectory(self, t, u):
         """The whole run at once: the same draws as stepping (chunk by chunk), so bitwise the same signals."""
-        e = np.concatenate([self._noise.next_chunk() for _ in range(-(-t.shape[0] // self._noise.chunk))])
+        e = self._noise.next_chunk(-(-t.shape[0] // self._noise.chunk))
         e = e[:t.shape[0]] * self._bounds  # (N + 1, B, 3, n)
         if not self.batch:
             e = e[:, 0]
@@ -227,6 +231,8 @@ class ModelTerms(Block):
     ``beta = g(q) - C^T(q, dq) dq`` (N·m), from the observer's own
     :class:`~nsomo_cosim.robot_model.RobotModel`.
     """
+
+    parallel_trajectory = True
 
     inputs = ("q", "dq")
     outputs = ("p", "beta")
@@ -255,6 +261,8 @@ class ObserverBlock(Block):
     gives ``r_k`` from ``p_k`` (the first call initialises ``p_hat = p_0``);
     ``do_step`` advances the observer with ``tau_k``, ``beta_k`` and the step.
     """
+
+    parallel_trajectory = True
 
     inputs = ("tau", "p", "beta", "rho")
     outputs = ("tau_ext",)
@@ -299,6 +307,8 @@ class FrictionCompensation(Block):
     Input ``dq`` (rad/s); output ``rho`` (N·m), to connect to the observers' ``rho``.
     """
 
+    parallel_trajectory = True
+
     inputs = ("dq",)
     outputs = ("rho",)
     feedthrough = True
@@ -324,6 +334,8 @@ class Detector(Block):
     to raise a flag. The outputs at ``t_k`` are the decision on the inputs of ``t_{k-1}`` (a unit delay, as a
     digital safety loop has), so the loop controller -> observer -> detector -> controller has no algebraic loop.
     """
+
+    parallel_trajectory = True
 
     inputs = ("r", "q", "dq")
     outputs = ("flags", "link", "stop")

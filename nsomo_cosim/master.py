@@ -36,6 +36,7 @@ observers' C update). ``run(..., defer=False)`` steps every block.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from graphlib import CycleError, TopologicalSorter
 
@@ -43,6 +44,9 @@ import numpy as np
 
 from .block import Block
 from .errors import InputError, InputKeyError, InputTypeError
+
+#: the most deferred blocks of one level that :meth:`Master.run` runs side by side (threads)
+TAIL_THREADS = max(1, min(4, os.cpu_count() or 1))
 
 __all__ = ["Master", "Result"]
 
@@ -359,9 +363,26 @@ class Master:
         return Result(t=t, signals={key: buffers[key] for key in dict.fromkeys(record)}, h=self.h)
 
     def _run_tail(self, tail: list[str], t: np.ndarray, signals: dict) -> None:
-        """Run the deferred blocks in order on the recorded trajectories; their outputs join ``signals``."""
+        """Run the deferred blocks on the recorded trajectories; their outputs join ``signals``.
+
+        The blocks go in levels: a level's blocks read only signals recorded or made by earlier levels, so where
+        every block of a level allows it (:attr:`~nsomo_cosim.block.Block.parallel_trajectory`) they run side by
+        side in threads (a whole-run C call such as an observer's compiled update releases the GIL), at most
+        :data:`TAIL_THREADS` at once; their outputs are checked and joined in the tail's order, so the signals,
+        and the first error raised, are those of running them one by one."""
+        from concurrent.futures import ThreadPoolExecutor
+
         n_points = t.shape[0]
-        for name in tail:
+        level, levels = {}, []
+        for name in tail:  # the tail is in dependency order: a block's level is one past its sources'
+            srcs = [self._conn.get((name, port)) for port in self.blocks[name].inputs]
+            lv = 1 + max((level[src[0]] for src in srcs if src is not None and src[0] in level), default=-1)
+            level[name] = lv
+            if lv == len(levels):
+                levels.append([])
+            levels[lv].append(name)
+
+        def inputs(name):
             b = self.blocks[name]
             u = {}
             for port in b.inputs:
@@ -371,13 +392,26 @@ class Master:
                 else:
                     val = np.asarray(b.u[port], dtype=float)
                     u[port] = np.broadcast_to(val, (n_points,) + val.shape)
+            return u
+
+        def run(name):
             try:
-                y = b.run_trajectory(t, u)
+                return self.blocks[name].run_trajectory(t, inputs(name))
             except (ValueError, ArithmeticError) as exc:  # name the block, as a stepped one's error would show
                 raise type(exc)(f"block {name!r} (run after the loop): {exc}") from exc
-            for port in b.outputs:
-                val = None if y is None else y.get(port)
-                if val is None or np.shape(val)[:1] != (n_points,):
-                    raise InputError(f"block {name!r}: run_trajectory must give output {port!r} with "
-                                     f"{n_points} rows, got {None if val is None else np.shape(val)}")
-                signals[f"{name}.{port}"] = val
+
+        with ThreadPoolExecutor(max_workers=TAIL_THREADS) as pool:
+            for names in levels:
+                if len(names) == 1 or not all(self.blocks[name].parallel_trajectory for name in names):
+                    outs = [run(name) for name in names]
+                else:
+                    futures = [pool.submit(run, name) for name in names]
+                    outs = [f.result() for f in futures]  # the first failing block in the tail's order raises
+                for name, y in zip(names, outs, strict=True):
+                    b = self.blocks[name]
+                    for port in b.outputs:
+                        val = None if y is None else y.get(port)
+                        if val is None or np.shape(val)[:1] != (n_points,):
+                            raise InputError(f"block {name!r}: run_trajectory must give output {port!r} with "
+                                             f"{n_points} rows, got {None if val is None else np.shape(val)}")
+                        signals[f"{name}.{port}"] = val

@@ -274,3 +274,63 @@ def test_a_block_refuses_an_unknown_backend_by_name():
         ObserverBlock("nsomo", make_observer("NSOMO", 2), backend="gpu")
     with pytest.raises(ValueError, match="model: backend must be 'python', 'c' or 'auto', got 'cuda'"):
         ModelTerms("model", TwoLinkArm(), backend="cuda")
+
+
+def _observer_pair_master():
+    from nsomo_cosim.blocks import ObserverBlock, Playback
+    from nsomo_cosim.observers import make_observer
+
+    t = np.arange(0.0, 1.0005, 1e-3)
+    rng = np.random.default_rng(3)
+    tau = rng.normal(0, 1, (t.size, 2))
+    sig = {"tau": tau, "beta": np.zeros_like(tau), "p": np.cumsum(1e-3 * tau, 0) + 0.01 * t[:, None]}
+    m = Master(h=1e-3)
+    m.add(Playback("log", t, sig), ObserverBlock("gm", make_observer("GM", 2, K=25.0), backend="python"),
+          ObserverBlock("nsomo", make_observer("NSOMO", 2), backend="python")).interconnect()
+    return m
+
+
+def test_a_deferred_level_in_threads_gives_the_signals_of_one_by_one(monkeypatch):
+    """The two observers read only the playback: one level, run side by side; the signals are bitwise those of
+    running them one at a time and of stepping them in the loop."""
+    from nsomo_cosim import master as M
+
+    rec = ["gm.tau_ext", "nsomo.tau_ext"]
+    monkeypatch.setattr(M, "TAIL_THREADS", 2)
+    par = _observer_pair_master().run(1.0, record=rec, progress=False)
+    monkeypatch.setattr(M, "TAIL_THREADS", 1)
+    one = _observer_pair_master().run(1.0, record=rec, progress=False)
+    stepped = _observer_pair_master().run(1.0, record=rec, progress=False, defer=False)
+    for k in rec:
+        assert np.array_equal(par[k], one[k]) and np.array_equal(par[k], stepped[k]), k
+
+
+def test_a_deferred_level_raises_the_first_failing_block_in_order(monkeypatch):
+    """Two failing blocks of one level: the error is the first one's in the tail's order, however the threads
+    finish (the first sleeps)."""
+    import time
+
+    from nsomo_cosim import master as M
+    from nsomo_cosim.blocks import Playback
+
+    class Fails(Block):
+        inputs, outputs, parallel_trajectory = ("x",), ("y",), True
+
+        def __init__(self, name, pause):
+            super().__init__(name)
+            self.pause = pause
+
+        def evaluate(self, t):
+            self.y["y"] = self.u["x"]
+
+        def run_trajectory(self, t, u):
+            time.sleep(self.pause)
+            raise ValueError(f"{self.name} fails")
+
+    monkeypatch.setattr(M, "TAIL_THREADS", 2)
+    t = np.arange(0.0, 0.0105, 1e-3)
+    m = Master(h=1e-3)
+    m.add(Playback("src", t, {"x": np.zeros((t.size, 1))}), Fails("a", 0.2), Fails("b", 0.0))
+    m.interconnect([("src.x", "a.x"), ("src.x", "b.x")])
+    with pytest.raises(ValueError, match="block 'a' \\(run after the loop\\): a fails"):
+        m.run(0.01, record=["a.y", "b.y"], progress=False)

@@ -5,8 +5,15 @@
 
 #include "glue.h"
 
-static char *msg_buf;
-static long msg_len;
+/* per thread: whole-log runs of several observers or batch parts go side by side in threads (nsomo_cosim.fmu.native),
+ * each with its own buffer */
+#if defined(_MSC_VER)
+#define NSOMO_THREAD_LOCAL __declspec(thread)
+#else
+#define NSOMO_THREAD_LOCAL __thread
+#endif
+static NSOMO_THREAD_LOCAL char *msg_buf;
+static NSOMO_THREAD_LOCAL long msg_len;
 
 void native_log_to(char *buf, long len) {
     msg_buf = buf;
