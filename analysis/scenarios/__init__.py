@@ -83,7 +83,7 @@ def _run_2dof(name, out, *, config, overwrite, progress, backend, force, engine,
         table = two_dof.table_markdown(r["metrics"], seeds=cfg.seeds, t_final=cfg.t_final)
         config_dict = {"scenario": name, "backend": backend, **cfg.to_dict(),
                        "seeds_used": r["seeds"], "versions": versions()}
-        metrics = {**r["metrics"], "config": config_dict, "wall_s": r["wall_s"],
+        metrics = {**r["metrics"], "config": config_dict, "wall_s": r["wall_s"], "setup_s": r["setup_s"],
                    "paper_table2": two_dof.PAPER_TABLE2}
         write_json(tmp / "metrics.json", metrics)
         write_json(tmp / "config.json", config_dict)

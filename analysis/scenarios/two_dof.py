@@ -370,8 +370,25 @@ def simulate(cfg: TwoDofConfig, progress=None, backend: str = "python") -> tuple
     return res, seeds
 
 
+def prepare(backend: str) -> None:
+    """What a backend loads once per process, before a run is timed: for ``"compiled"`` the plant FMU (built
+    and cached on first use), the compiled engine and the observers' whole-log library (the benchmark's rule: a
+    compile or a library load is not the simulation)."""
+    if backend == "compiled":
+        from nsomo_cosim.fmu import engine, native
+        from nsomo_cosim.fmu.block import read_fmu
+        from nsomo_cosim.fmu.cache import cached_fmu
+
+        read_fmu(cached_fmu("plant2dof"))  # fmpy and the model description, which the engine run reads
+        engine.load()
+        native.load(2)
+
+
 def run(cfg: TwoDofConfig, progress=None, backend: str = "python") -> dict:
-    """Simulate and compute the metrics. Returns ``{"result", "metrics", "per_seed", "wall_s"}``."""
+    """Simulate and compute the metrics. Returns ``{"result", "metrics", "per_seed", "wall_s", "setup_s"}``:
+    ``wall_s`` the simulation, ``setup_s`` what :func:`prepare` loaded before it."""
+    t_setup = time.perf_counter()
+    prepare(backend)
     t0 = time.perf_counter()
     res, seeds = simulate(cfg, progress=progress, backend=backend)
     wall = time.perf_counter() - t0
@@ -384,7 +401,8 @@ def run(cfg: TwoDofConfig, progress=None, backend: str = "python") -> dict:
         per = [compute_metrics(res.t, cfg.h, truth, e) for e in ests]
         per_seed[name] = per
         metrics[name] = _aggregate(per)
-    return {"result": res, "metrics": metrics, "per_seed": per_seed, "wall_s": wall, "seeds": seeds}
+    return {"result": res, "metrics": metrics, "per_seed": per_seed, "wall_s": wall, "setup_s": t0 - t_setup,
+            "seeds": seeds}
 
 
 def _fmt(v, std=None, nd=2):

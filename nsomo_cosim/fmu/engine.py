@@ -25,11 +25,12 @@ from ..cbuild import build_library
 from ..errors import InputError, InputKeyError, ToolError
 from ..resources import fmu_sources
 
-__all__ = ["run_system", "scalar_parameters", "xml_value"]
+__all__ = ["run_system", "scalar_parameters", "xml_value", "load"]
 
 
 @cache
-def _load() -> ctypes.CDLL:
+def load() -> ctypes.CDLL:
+    """The compiled engine (``fmus/engine/engine.c``) as a library, built once and cached."""
     src = fmu_sources()
     lib = ctypes.CDLL(str(build_library("nsomo_engine", [src / "engine" / "engine.c"], [])))
     i, u, d, s = ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_uint), ctypes.POINTER(ctypes.c_double), \
@@ -103,7 +104,7 @@ def run_system(simulators: dict, connections, record, step: float, t_final: floa
     steps = int(round((t_final - t0) / step))
     if h_ns <= 0 or steps < 1:
         raise InputError(f"the step {step} s must be at least 1 ns and the horizon at least one step")
-    lib = _load()
+    lib = load()
     names = list(simulators)
     with tempfile.TemporaryDirectory(prefix="nsomo-engine-") as tmp:
         fmu_index, libs, guids, resources, mds = {}, [], [], [], []
