@@ -216,8 +216,10 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
     the packaged logs of ``robot`` (:data:`PACKAGED`, default the M0609). ``pulse_nm``
     (per joint, N·m) fixes the pulses' reference amplitude, so that runs of different observers compare (default:
     the largest threshold among the model's observers, which depends on them). ``rule`` and ``safety``: the
-    threshold rule and safety factor of every identification (``identify``'s, :data:`DM.RULES`)."""
-    DM.check_rule(rule, "--rule: ")
+    threshold rule and safety factor of every identification (``identify``'s, :data:`DM.RULES`, or ``"auto"``:
+    :func:`nsomo_cosim.detector_eval.select_rule` on the identification logs, grouped by day)."""
+    if rule != "auto":
+        DM.check_rule(rule, "--rule: ")
     check_safety("--safety", safety)
     if data is not None and robot is not None:
         raise InputError("give --data DIR (your robot's folder) or --robot NAME (a packaged one), not both")
@@ -260,8 +262,16 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule
         def amplitude(m):  # the pulses' reference: fixed by --pulse-nm, else the model's largest threshold
             return DE.pulse_amplitude(m) if pulse_nm is None else pulse_nm
 
+        selections = []
+
         def identify(names):
-            return DM.identify(urdf, [S[n] for n in names], observers, rule, safety, robot)
+            if rule != "auto":
+                return DM.identify(urdf, [S[n] for n in names], observers, rule, safety, robot)
+            day_of = {lg.name: lg.day for lg in logs}  # "auto": the rule the identification logs support
+            groups = [day_of[n] for n in names] if len({day_of[n] for n in names}) > 1 else list(names)
+            m, rep = DE.select_rule(urdf, [S[n] for n in names], groups, observers, safety, robot)
+            selections.append({"identified_on": list(names), "rules": {k: v["rule"] for k, v in rep.items()}})
+            return m
 
         def compare(m, calibrated, amp, unc, cal, test, labels, **where):
             """One calibration check: calibrate ``m`` on ``cal`` with each of ``labels``, score ``test``.
@@ -323,7 +333,7 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule
         result = {"robot": robot, "manifest": str(mpath), "data": str(folder), "source": source,
                   "sample_rate_hz": fs,
                   "pulse_reference_nm": None if pulse_nm is None else pulse_nm.tolist(), "slow_pulse": SLOW_PULSE,
-                  "false_alarm_budget": FA_BUDGET, "rule": rule, "safety": safety,
+                  "false_alarm_budget": FA_BUDGET, "rule": rule, "safety": safety, "rule_selections": selections,
                   "config": None if config is None else str(config),
                   "observers": {k: DM.params_to_dict(v) for k, v in observers.items()},
                   "leave_one_day_out": lodo, "calibration_same_day": same_day,
@@ -456,8 +466,10 @@ def register(sub):
     p.add_argument("--pulse-nm", metavar="A1,A2,...", help="the synthetic pulses' reference amplitude per joint "
                    "(N·m; the pulses are 2 x it), so that studies of different observers compare (default: the "
                    "largest identified threshold among the observers)")
-    p.add_argument("--rule", choices=DM.RULES, default="fixed", help="the threshold rule of every identification: "
-                   "fixed (safety x max |r|, the default) or tvdt (the paper's eqs. 43-46)")
+    p.add_argument("--rule", choices=(*DM.RULES, "auto"), default="fixed", help="the threshold rule of every "
+                   "identification: fixed (safety x max |r|, the default), tvdt (the paper's eqs. 43-46) or auto (per "
+                   "observer, the one the identification logs support when each of their days is left out in turn: "
+                   "detector_eval.select_rule)")
     p.add_argument("--safety", type=float, default=STUDY_SAFETY, help=f"the safety factor of every identification "
                    f"(default {STUDY_SAFETY})")
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")

@@ -1,5 +1,6 @@
 """Evaluating a detector model on collision-free logs: synthetic external-torque pulses of known timing, the
-standard scores of a model on a free log with and without them, and leave-one-log-out. The model itself
+standard scores of a model on a free log with and without them, leave-one-log-out, and the choice of the
+threshold rule that the logs themselves support (:func:`select_rule`). The model itself
 (identify, calibrate, detect) is :mod:`nsomo_cosim.detector_model`."""
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from .detector_model import DetectorModel, Session, detect, identify
 from .errors import InputError
 
 __all__ = ["synthetic_pulses", "with_pulses", "pulse_amplitude", "score_free_log", "describe_score",
-           "leave_one_out"]
+           "leave_one_out", "select_rule", "SELECT_PULSES", "SELECT_BUDGET"]
 
 
 def synthetic_pulses(t, thresholds_nm, n_pulses: int = 12, amplitude_factor: float = 2.0, rise_s: float = 0.03,
@@ -130,3 +131,59 @@ def leave_one_out(urdf, sessions: list, observers: dict, rule: str = "fixed", sa
                     "pulse_amplitude_nm": (pulse_factor * amp).tolist(),
                     "pulses": next(iter(scores.values()))["pulses"], "observers": scores})
     return out
+
+
+#: the slow pulses a rule choice is judged on (1 x the reference, 150 ms rise: closer to a real collision)
+SELECT_PULSES = {"pulse_factor": 1.0, "rise_s": 0.15}
+#: the false-alarm budget of a rule choice (the standard metrics' 0.5 % of collision-free samples)
+SELECT_BUDGET = 0.005
+
+
+def select_rule(urdf, sessions: list, groups: list, observers: dict, safety: float = 1.5, robot: str = "",
+                budget: float = SELECT_BUDGET):
+    """Per observer, the threshold rule the sessions themselves support, and the model identified with it.
+
+    Each group of sessions (``groups[i]`` labels ``sessions[i]``: a day, or each log its own) is left out in turn:
+    the rest is identified with both rules (fixed and the paper's TVDT, eq. 43-46, the same ``safety``) and the
+    left-out logs are scored with the same slow pulses (:data:`SELECT_PULSES`, referenced to the fixed model's
+    thresholds). TVDT is chosen for an observer where its worst false-alarm fraction stays within ``budget`` and it
+    detects at least as many pulses as fixed thresholds, no later (median of the logs' medians); otherwise fixed.
+    Fewer than two groups: fixed, as nothing can be left out. Returns ``(model, report)``: the model identified on
+    every session with the chosen rule per observer, and per observer the figures of both rules.
+    """
+    if len(groups) != len(sessions):
+        raise InputError(f"select_rule: {len(groups)} group labels for {len(sessions)} sessions")
+    labels = list(dict.fromkeys(groups))
+    fixed = identify(urdf, sessions, observers, "fixed", safety, robot)
+    if len(labels) < 2:
+        return fixed, {k: {"rule": "fixed", "why": "one group: nothing to leave out"} for k in observers}
+    tally = {k: {r: {"worst_false_alarm_fraction": 0.0, "detected": 0, "pulses": 0, "delays": []}
+                 for r in ("fixed", "tvdt")} for k in observers}
+    for label in labels:
+        train = [s for s, g in zip(sessions, groups, strict=True) if g != label]
+        test = [s for s, g in zip(sessions, groups, strict=True) if g == label]
+        models = {r: identify(urdf, train, observers, r, safety, robot) for r in ("fixed", "tvdt")}
+        amp = pulse_amplitude(models["fixed"])
+        for r, m in models.items():
+            for s in test:
+                sc = score_free_log(m, s, amp, **SELECT_PULSES)
+                for k, v in sc.items():
+                    t = tally[k][r]
+                    t["worst_false_alarm_fraction"] = max(t["worst_false_alarm_fraction"], v["false_alarm_fraction"])
+                    t["detected"] += v["pulses_detected"]
+                    t["pulses"] += v["pulses"]
+                    t["delays"].append(v["median_delay_ms"])
+    tvdt = identify(urdf, sessions, observers, "tvdt", safety, robot)
+    report, thresholds = {}, {}
+    for k in observers:
+        f, t = tally[k]["fixed"], tally[k]["tvdt"]
+        for x in (f, t):
+            d = np.asarray(x.pop("delays"), float)
+            x["median_delay_ms"] = float(np.nanmedian(d)) if np.isfinite(d).any() else float("nan")
+        no_later = not (t["median_delay_ms"] > f["median_delay_ms"])  # nan (nothing detected) is not later
+        take = t["worst_false_alarm_fraction"] <= budget and t["detected"] >= f["detected"] and no_later
+        report[k] = {"rule": "tvdt" if take else "fixed", "fixed": f, "tvdt": t, "budget": budget,
+                     "left_out": labels}
+        thresholds[k] = (tvdt if take else fixed).thresholds[k]
+    model = replace(fixed, thresholds=thresholds, provenance={**fixed.provenance, "rule_selection": report})
+    return model, report

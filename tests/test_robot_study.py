@@ -205,3 +205,49 @@ def test_the_study_refuses_an_unknown_rule_or_safety(tmp_path):
     with pytest.raises(Exception, match="--safety"):
         RS.run_study(tmp_path / "y", robot="doosan_m0609", safety=-1.0, progress=False)
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+@pytest.mark.slow
+def test_select_rule_follows_its_rule_on_the_groups_left_out(folder):
+    """select_rule's figures are the leave-one-day-out scores of both rules computed directly, its choice is the
+    docstring's rule on them, and its model carries the chosen rule's thresholds; one group gives fixed."""
+    _, urdf, logs = RS.load_manifest(folder / "study.toml", folder)
+    S = [DM.load_session(urdf, lg.path, lg.extras) for lg in logs]
+    days = [lg.day for lg in logs]
+    obs = DM.default_observers(100.0)
+    model, rep = DE.select_rule(urdf, S, days, obs, 1.5, "r")
+    by_rule = {}
+    for r in ("fixed", "tvdt"):
+        worst, found, n = {k: 0.0 for k in obs}, {k: 0 for k in obs}, {k: 0 for k in obs}
+        for d in dict.fromkeys(days):
+            train = [s for s, g in zip(S, days, strict=True) if g != d]
+            fixed = DM.identify(urdf, train, obs, "fixed", 1.5, "r")
+            m = fixed if r == "fixed" else DM.identify(urdf, train, obs, r, 1.5, "r")
+            for s in [s for s, g in zip(S, days, strict=True) if g == d]:
+                sc = DE.score_free_log(m, s, DE.pulse_amplitude(fixed), pulse_factor=1.0, rise_s=0.15)
+                for k in obs:
+                    worst[k] = max(worst[k], sc[k]["false_alarm_fraction"])
+                    found[k] += sc[k]["pulses_detected"]
+                    n[k] += sc[k]["pulses"]
+        by_rule[r] = (worst, found, n)
+    every = {r: DM.identify(urdf, S, obs, r, 1.5, "r") for r in ("fixed", "tvdt")}
+    # these 20-s halves leave every rule over the 0.5 % budget across days; a budget of 1 lets the other tests decide
+    loose, rep_loose = DE.select_rule(urdf, S, days, obs, 1.5, "r", budget=1.0)
+    chosen = set()
+    for budget, mod, rp in ((0.005, model, rep), (1.0, loose, rep_loose)):
+        for k in obs:
+            for r in ("fixed", "tvdt"):
+                assert rp[k][r]["worst_false_alarm_fraction"] == by_rule[r][0][k]
+                assert (rp[k][r]["detected"], rp[k][r]["pulses"]) == (by_rule[r][1][k], by_rule[r][2][k])
+            f, t = rp[k]["fixed"], rp[k]["tvdt"]
+            take = (t["worst_false_alarm_fraction"] <= budget and t["detected"] >= f["detected"]
+                    and not t["median_delay_ms"] > f["median_delay_ms"])
+            assert rp[k]["rule"] == ("tvdt" if take else "fixed")
+            assert mod.thresholds[k].rule == rp[k]["rule"]
+            assert np.array_equal(mod.thresholds[k].half_width(), every[rp[k]["rule"]].thresholds[k].half_width())
+            chosen.add(rp[k]["rule"])
+    assert chosen == {"fixed", "tvdt"}  # both branches of the choice are taken
+    one, why = DE.select_rule(urdf, S[:2], ["d", "d"], obs, 1.5, "r")
+    assert all(T.rule == "fixed" for T in one.thresholds.values()) and all(v["rule"] == "fixed" for v in why.values())
+    with pytest.raises(Exception, match="2 group labels for 4 sessions"):
+        DE.select_rule(urdf, S, days[:2], obs, 1.5, "r")
