@@ -172,8 +172,9 @@ def _add_identify(osub):
     _common(p, "a collision-free log (repeat for several sessions)", several=True)
     p.add_argument("--config", metavar="OBS.toml", help="observer parameters: tables [GM], [SOMO], [NSOMO] "
                    "(default: gains for the log's sample rate, see the README)")
-    p.add_argument("--rule", choices=("fixed", "tvdt"), default="fixed",
-                   help="threshold rule (default fixed: safety x max |r| over the logs)")
+    p.add_argument("--rule", choices=("fixed", "tvdt", "auto"), default="fixed",
+                   help="threshold rule (default fixed: safety x max |r| over the logs; tvdt: the paper's eqs. "
+                   "43-46; auto: per observer, the one the logs support when each is left out in turn)")
     p.add_argument("--safety", type=float, default=1.5, help="margin factor on the thresholds (default 1.5)")
     p.add_argument("--robot", default="", help="robot name stored in the model")
     p.set_defaults(func=_cmd_identify)
@@ -230,7 +231,7 @@ def _sessions(urdf, args):
 
 
 def _cmd_identify(args):
-    from nsomo_cosim.detector_eval import describe_score, leave_one_out
+    from nsomo_cosim.detector_eval import describe_score, leave_one_out, select_rule
     from nsomo_cosim.detector_model import default_observers, identify, load_observer_config
 
     check_safety("--safety", args.safety)
@@ -239,11 +240,25 @@ def _cmd_identify(args):
     observers = load_observer_config(args.config) if args.config else default_observers(fs)
     robot = args.robot or next((s.extras.robot for s in sessions if s.extras.robot), "")
     with result_folder(args.out, overwrite=args.overwrite) as tmp:
-        m = identify(args.urdf, sessions, observers, args.rule, args.safety, robot)
+        if args.rule == "auto":  # its leave-one-log-out of both rules is the choice's own report
+            m, chosen = select_rule(args.urdf, sessions, [s.name for s in sessions], observers, args.safety, robot)
+            loo = []
+        else:
+            m = identify(args.urdf, sessions, observers, args.rule, args.safety, robot)
+            loo = leave_one_out(args.urdf, sessions, observers, args.rule, args.safety, robot) if len(sessions) > 1 \
+                else []
         m.provenance["rule"] = {"threshold": args.rule, "safety": args.safety, "sample_rate_hz": fs}
-        m.provenance["leave_one_log_out"] = loo = (
-            leave_one_out(args.urdf, sessions, observers, args.rule, args.safety, robot) if len(sessions) > 1 else [])
+        m.provenance["leave_one_log_out"] = loo
         m.save(tmp, args.urdf)
+    if args.rule == "auto":
+        for k, v in chosen.items():
+            if "fixed" in v:
+                f, t = v["fixed"], v["tvdt"]
+                print(f"{k:6s} rule {v['rule']}: logs left out in turn, slow pulses: fixed {f['detected']}/"
+                      f"{f['pulses']} ({100 * f['worst_false_alarm_fraction']:.2f} % false alarms at worst), tvdt "
+                      f"{t['detected']}/{t['pulses']} ({100 * t['worst_false_alarm_fraction']:.2f} %)")
+            else:
+                print(f"{k:6s} rule {v['rule']}: {v['why']}")
     for k, T in m.thresholds.items():
         print(f"{k:6s} thresholds ({T.rule}, safety {T.safety:g}) {np.round(T.half_width(), 2).tolist()} N·m")
     print(f"torque scale {np.round(m.drive.scale, 3).tolist()}")

@@ -330,3 +330,27 @@ def test_a_friction_term_larger_than_the_joint_ever_carried_is_implausible():
     by_hand = [np.abs(phi[:, j, :] * coef[j]).max() > 2.0 * np.abs(tau[:, j]).max() for j in range(3)]
     assert got.tolist() == by_hand == [False, True, False]
     assert implausible_terms(m, dq, g, tau, factor=1.0).tolist() == [False, True, True]
+
+
+@pytest.mark.slow
+def test_offline_identify_rule_auto_saves_the_rules_the_logs_support(m0609, tmp_path, capsys):
+    """``offline identify --rule auto``: each observer's saved rule and thresholds are select_rule's with each log
+    left out in turn, computed directly; the model detects as saved (a mixed-rule model round-trips)."""
+    from nsomo_cosim import detector_eval as DE
+
+    u = str(M0609 / "m0609.urdf")
+    logs = []
+    for n in ("free_joint", "free_random"):
+        logs += ["--log", str(M0609 / f"{n}.csv.gz"), "--extras", str(M0609 / f"extras_{n}.json")]
+    assert main(["offline", "identify", "--urdf", u, *logs, "--rule", "auto", "--out", str(tmp_path / "a")]) == 0
+    out = capsys.readouterr().out
+    d = json.loads((tmp_path / "a" / "model.json").read_text())
+    urdf, sessions = m0609
+    direct, rep = DE.select_rule(urdf, sessions, [s.name for s in sessions], DM.default_observers(100.0), 1.5,
+                                 d["robot"])
+    for k, v in rep.items():
+        assert d["thresholds"][k]["rule"] == v["rule"] and f"{k:6s} rule {v['rule']}" in out
+    assert {v["rule"] for v in rep.values()} == {"fixed", "tvdt"}  # this pair of logs takes both
+    back = DM.DetectorModel.load(tmp_path / "a")
+    for k in rep:
+        assert np.allclose(back.thresholds[k].half_width(), direct.thresholds[k].half_width(), rtol=1e-12, atol=0)
