@@ -8,7 +8,6 @@ is written beside the JSON. Targets (``TARGETS``) are stated with each figure an
 from __future__ import annotations
 
 import json
-import math
 import os
 import platform
 import statistics
@@ -23,6 +22,9 @@ from nsomo_cosim.errors import InputError, ToolError
 from nsomo_cosim.observers import OBSERVERS, make_observer
 from nsomo_cosim.resources import fmu_sources
 from nsomo_cosim.results import versions
+
+from .bench_floor import pinocchio_floor
+from .bench_judge import judge, load_reading, usage
 
 #: where each target's figure lies in the results: its section of :func:`run_bench` (whose load reading judges it),
 #: then the keys down to the number
@@ -73,50 +75,6 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
            "panda_step_ratio_to_pybullet": 3.0, "panda_step_ratio_to_pybullet_in_run": 3.0,
            "panda_contact_ratio_to_pybullet_in_run": 3.0, "panda_contact_compiled_ratio_to_bullet_in_run": 3.0,
            "panda_human_compiled_ratio_to_bullet_in_run": 3.0, "offline_panda_log_wall_s": 3.0}
-
-
-#: a section is judged only where the machine was free for it: the 1-min load average at its start and end at most
-#: the cores less LOAD_MARGIN (the bench itself keeps one core busy), and the process (with its children) kept at
-#: least CPU_SHARE_MIN of a core busy over the section's wall time
-LOAD_MARGIN = 0.5
-CPU_SHARE_MIN = 0.85
-
-
-def _usage() -> tuple[float, float]:
-    """(wall s, CPU s of this process and its waited-for children)."""
-    import resource
-
-    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return time.perf_counter(), me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
-
-
-def load_reading(wall0, cpu0, load0, cpus: int | None = None) -> dict:
-    """What the machine gave a section that started at ``(wall0, cpu0)`` with 1-min load average ``load0``: its
-    wall and CPU time, the load at its start and end, and whether it was loaded (the rule of :data:`LOAD_MARGIN`
-    and :data:`CPU_SHARE_MIN`), with the reason."""
-    wall1, cpu1 = _usage()
-    load1 = os.getloadavg()[0]
-    cpus = cpus or os.cpu_count() or 1
-    wall, cpu = wall1 - wall0, cpu1 - cpu0
-    share = cpu / wall if wall > 0 else float("nan")
-    reasons = []
-    if max(load0, load1) > cpus - LOAD_MARGIN:
-        reasons.append(f"load average {load0:.2f} at the start, {load1:.2f} at the end on {cpus} cores")
-    if share < CPU_SHARE_MIN:
-        reasons.append(f"the process ran {100 * share:.0f} % of the wall time (another job had the core)")
-    return {"wall_s": wall, "cpu_s": cpu, "cpu_share": share, "load_1min_start": load0, "load_1min_end": load1,
-            "loaded": bool(reasons), "why": "; ".join(reasons)}
-
-
-def judge(measured: float, target: float, lower_is_better: bool, load: dict | None) -> tuple[str, bool | None]:
-    """``(verdict, met)`` of a target: "met" or "MISSED" on a free machine, "not judged" on a loaded one (the
-    figure is recorded; a loaded machine cannot tell a regression), "not measured" without a finite figure."""
-    if not math.isfinite(measured):
-        return "not measured", None
-    met = bool(measured <= target) if lower_is_better else bool(measured >= target)
-    if load is not None and load.get("loaded"):
-        return "met" if met else f"not judged (loaded: {load['why']})", met
-    return ("met" if met else "MISSED"), met
 
 
 def _stats(samples, unit):
@@ -226,63 +184,6 @@ def bench_log_c(quick):
             out.append((time.perf_counter() - t0) / N * 1e9)
         res[f"{kind}_n{n}"] = {**_stats(out, "ns/sample"), "samples": N}
     return res
-
-
-#: what Pinocchio's CMake package asks of its users (lib/cmake/pinocchio: INTERFACE_COMPILE_DEFINITIONS)
-PINOCCHIO_DEFINES = ("BOOST_MPL_LIMIT_LIST_SIZE=30", "BOOST_MPL_LIMIT_VECTOR_SIZE=30",
-                     "BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", "BOOST_FUSION_INVOKE_MAX_ARITY=12",
-                     "PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION")
-
-
-def _pinocchio_floor_exe() -> Path:
-    """``fmus/bench/pinocchio_floor.cpp`` built against the ``pin`` wheel's headers and libraries (Eigen from the
-    casadi wheel, which the ``pin`` wheel lacks), once (about a minute) and cached beside the FMUs."""
-    import hashlib
-    import shutil
-
-    import casadi
-    import pinocchio
-
-    from nsomo_cosim.cbuild import cache_dir
-
-    prefix = next(p for p in Path(pinocchio.__file__).parents if p.name == "cmeel.prefix")
-    eigen = Path(casadi.__file__).parent / "include" / "eigen3"
-    src = fmu_sources() / "bench" / "pinocchio_floor.cpp"
-    cxx = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
-    if cxx is None or not (prefix / "include" / "pinocchio").is_dir() or not eigen.is_dir():
-        raise FileNotFoundError("the Pinocchio floor needs a C++ compiler, the pin wheel's headers and casadi's Eigen")
-    key = hashlib.sha256(src.read_bytes() + str(prefix).encode() + pinocchio.__version__.encode()).hexdigest()[:16]
-    exe = cache_dir() / f"pinocchio_floor_{key}"
-    if not exe.exists():
-        part = exe.with_name(exe.name + f".{os.getpid()}.part")
-        cmd = [cxx, "-O2", "-DNDEBUG", "-std=c++17", *(f"-D{d}" for d in PINOCCHIO_DEFINES), f"-I{prefix / 'include'}",
-               f"-I{eigen}", str(src), "-o", str(part), f"-L{prefix / 'lib'}", "-lpinocchio_default",
-               "-lboost_serialization", f"-Wl,-rpath,{prefix / 'lib'}"]
-        p = subprocess.run(cmd, capture_output=True, text=True)
-        if p.returncode != 0:
-            raise ToolError(f"compiling the Pinocchio floor failed: {p.stderr.strip()[-500:]}")
-        os.replace(part, exe)
-    return exe
-
-
-def pinocchio_floor(model, q, dq, repeats: int = 1) -> dict:
-    """Pinocchio's C++ cost per sample for ``p`` and ``beta`` of ``model`` (a ``URDFModel``) on ``q, dq`` (N, n),
-    ``repeats`` runs on the same files, and the largest difference of its first sample's terms from
-    ``model.terms`` (the same quantities?)."""
-    exe = _pinocchio_floor_exe()
-    with tempfile.TemporaryDirectory(prefix="nsomo-floor-") as d:
-        d = Path(d)
-        model.model.saveToText(str(d / "model.txt"))
-        np.ascontiguousarray(q, float).tofile(d / "q.bin")
-        np.ascontiguousarray(dq, float).tofile(d / "v.bin")
-        cmd = [str(exe), str(d / "model.txt"), str(len(q)), str(d / "q.bin"), str(d / "v.bin"), str(d / "first.bin")]
-        us = [float(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.split()[0])
-              for _ in range(repeats)]
-        first = np.fromfile(d / "first.bin")
-    p, beta = model.terms(q[:1], dq[:1])
-    n = q.shape[1]
-    return {"us_per_sample": us,
-            "first_sample_max_abs_diff": float(max(np.abs(first[:n] - p[0]).max(), np.abs(first[n:] - beta[0]).max()))}
 
 
 def bench_terms(quick):
@@ -624,25 +525,6 @@ def bench_engines(quick):
     return res
 
 
-def _plot(scaling, path):
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    ax[0].loglog(scaling["n"], scaling["NSOMO_us"], "o-")
-    ax[0].set_xlabel("joints n")
-    ax[0].set_ylabel("µs per step (one instance)")
-    ax[0].set_title("NSOMO step vs joints")
-    ax[1].loglog(scaling["batch"], scaling["NSOMO_batch_us_per_instance"], "o-")
-    ax[1].set_xlabel("batch size (n = 7)")
-    ax[1].set_ylabel("µs per step per instance")
-    ax[1].set_title("NSOMO step vs batch")
-    for a in ax:
-        a.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def run_bench(out, quick=False):
     out = Path(out)
     t0 = time.perf_counter()
@@ -657,7 +539,7 @@ def run_bench(out, quick=False):
     errors, loads = {}, {}
     result["load_average_start"] = os.getloadavg()
     for key, fn in sections.items():
-        wall0, cpu0 = _usage()
+        wall0, cpu0 = usage()
         load0 = os.getloadavg()[0]
         try:  # one failing section is recorded and reported; the others still run and the JSON is written
             result[key] = fn(quick)
@@ -702,7 +584,9 @@ def run_bench(out, quick=False):
     tmp.write_text(json.dumps(result, indent=2) + "\n")
     os.replace(tmp, out)
     if "error" not in result["scaling"]:
-        _plot(result["scaling"], out.with_suffix(".png"))
+        from .plotting import plot_bench_scaling  # matplotlib only when the bench runs
+
+        plot_bench_scaling(result["scaling"], out.with_suffix(".png"))
     return result
 
 

@@ -126,3 +126,21 @@ def plot_detection(t, residuals: dict, bands: dict, label, flags: dict, path, ti
         fig.suptitle(title)
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def plot_bench_scaling(scaling, path):
+    """The bench's scaling figure: NSOMO's step against the joints and against the batch size."""
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    ax[0].loglog(scaling["n"], scaling["NSOMO_us"], "o-")
+    ax[0].set_xlabel("joints n")
+    ax[0].set_ylabel("µs per step (one instance)")
+    ax[0].set_title("NSOMO step vs joints")
+    ax[1].loglog(scaling["batch"], scaling["NSOMO_batch_us_per_instance"], "o-")
+    ax[1].set_xlabel("batch size (n = 7)")
+    ax[1].set_ylabel("µs per step per instance")
+    ax[1].set_title("NSOMO step vs batch")
+    for a in ax:
+        a.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

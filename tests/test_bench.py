@@ -5,6 +5,8 @@ import json
 import pytest
 
 from nsomo_cosim.analysis import bench
+from nsomo_cosim.analysis.bench_floor import pinocchio_floor
+from nsomo_cosim.analysis.plotting import plot_bench_scaling
 from nsomo_cosim.reaching_laws import NRL_IMPLICIT_MAX_ITER
 
 
@@ -56,7 +58,7 @@ def test_pinocchio_floor_computes_the_same_terms(tmp_path):
     m = URDFModel(write_urdf(tmp_path / "p.urdf", load_parameters(gaz_dir() / "parameters.json"), collision="none"),
                   armature=[0.1] * 7)
     rng = np.random.default_rng(1)
-    r = bench.pinocchio_floor(m, rng.uniform(-1, 1, (500, 7)), rng.normal(0, 1, (500, 7)))
+    r = pinocchio_floor(m, rng.uniform(-1, 1, (500, 7)), rng.normal(0, 1, (500, 7)))
     assert r["first_sample_max_abs_diff"] < 1e-10 and len(r["us_per_sample"]) == 1 and r["us_per_sample"][0] > 0
 
 
@@ -69,7 +71,7 @@ def test_memory_benchmark_measures_a_child_run():
 def test_scaling_plot(tmp_path):
     s = bench.bench_scaling(quick=True)
     assert len(s["NSOMO_us"]) == len(s["n"]) == 7
-    bench._plot(s, tmp_path / "scaling.png")
+    plot_bench_scaling(s, tmp_path / "scaling.png")
     assert (tmp_path / "scaling.png").stat().st_size > 1000
     json.dumps(s)
 
@@ -104,7 +106,7 @@ def test_panda_human_benchmark_reports_its_own_floor(tmp_path, backend):
 
 
 def test_targets_are_judged_only_on_a_free_machine():
-    from nsomo_cosim.analysis.bench import judge
+    from nsomo_cosim.analysis.bench_judge import judge
 
     free, loaded = {"loaded": False}, {"loaded": True, "why": "load average 3.1"}
     assert judge(5.0, 3.0, True, free) == ("MISSED", False)
@@ -122,7 +124,8 @@ def test_a_competing_process_on_the_same_core_reads_as_loaded():
     import sys
     import time
 
-    from nsomo_cosim.analysis.bench import _usage, load_reading
+    from nsomo_cosim.analysis.bench_judge import load_reading
+    from nsomo_cosim.analysis.bench_judge import usage as _usage
 
     def spin(seconds):
         end = time.perf_counter() + seconds
