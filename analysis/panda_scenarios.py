@@ -332,33 +332,43 @@ CONTACT_SITES = {"panda-impact": (4, (0.0, 0.0, 1.0)), "panda-balloon": (6, (0.0
                  "panda-hand-squeeze": (6, (0.0, 0.6, 0.8))}
 
 
+def _impact(name, model):
+    traj = CircleTrajectory()
+    link, u = CONTACT_SITES[name]
+    objects = []
+    for t_hit, speed in ((9.0, 0.78), (21.0, 0.5)):  # cushion speeds (m/s)
+        target = surface_point(model, traj(t_hit)[0], link, u)
+        objects.append(ContactObject(f"cushion@{t_hit}", "box", [0.05, 0.05, 0.05],
+                                     strike_path(target, u, t_hit, 0.25, 0.03, speed),
+                                     stiffness=2000.0, damping=40.0, mass=0.5))
+    return objects, traj, False
+
+
+def _sine(name, model):
+    return [], CircleTrajectory(), True
+
+
+def _squeeze(name, model):
+    link, u = CONTACT_SITES[name]
+    target = surface_point(model, Q_HOME, link, u)
+    # balloon: 0.12 m, 150 N/m, pressed 6 cm (about 10 N); hand: 0.05 m, 1500 N/m, pressed 3 cm (about 15 N)
+    radius, k, c, depth = (0.12, 150.0, 10.0, 0.06) if name == "panda-balloon" else (0.05, 1500.0, 40.0, 0.03)
+    objects = [ContactObject(f"squeeze{i}", "sphere", radius, squeeze_path(target, u, t_on, radius, depth=depth),
+                             stiffness=k, damping=c, mass=0.3) for i, t_on in enumerate((4.0, 17.0))]
+    return objects, HoldTrajectory(), False
+
+
+#: the contact scenarios' builders: name -> ``(name, model) -> (objects, trajectory, bottle)``
+CONTACT_BUILDERS = {"panda-impact": _impact, "panda-sine": _sine, "panda-balloon": _squeeze,
+                    "panda-hand-squeeze": _squeeze}
+
+
 def contact_setup(name, model: URDFModel):
     """``(objects, trajectory, bottle)`` of a contact scenario (impact, sine, balloon, hand-squeeze); ``model``
     places the objects on the reference trajectory's links (:data:`CONTACT_SITES`)."""
-    objects, traj, bottle = [], None, False
-    if name == "panda-impact":
-        traj = CircleTrajectory()
-        link, u = CONTACT_SITES[name]
-        for t_hit, speed in ((9.0, 0.78), (21.0, 0.5)):  # cushion speeds (m/s)
-            target = surface_point(model, traj(t_hit)[0], link, u)
-            objects.append(ContactObject(f"cushion@{t_hit}", "box", [0.05, 0.05, 0.05],
-                                         strike_path(target, u, t_hit, 0.25, 0.03, speed),
-                                         stiffness=2000.0, damping=40.0, mass=0.5))
-    elif name == "panda-sine":
-        traj, bottle = CircleTrajectory(), True
-    elif name in ("panda-balloon", "panda-hand-squeeze"):
-        traj = HoldTrajectory()
-        link, u = CONTACT_SITES[name]
-        target = surface_point(model, Q_HOME, link, u)
-        # balloon: 0.12 m, 150 N/m, pressed 6 cm (about 10 N); hand: 0.05 m, 1500 N/m, pressed 3 cm (about 15 N)
-        radius, k, c, depth = (0.12, 150.0, 10.0, 0.06) if name == "panda-balloon" else (0.05, 1500.0, 40.0, 0.03)
-        for i, t_on in enumerate((4.0, 17.0)):
-            objects.append(ContactObject(f"squeeze{i}", "sphere", radius,
-                                         squeeze_path(target, u, t_on, radius, depth=depth),
-                                         stiffness=k, damping=c, mass=0.3))
-    else:
+    if name not in CONTACT_BUILDERS:
         raise InputKeyError(f"unknown Panda scenario {name!r}")
-    return objects, traj, bottle
+    return CONTACT_BUILDERS[name](name, model)
 
 
 def _contact_metrics(res, joints, h):
@@ -393,35 +403,41 @@ REC = ["plant.tau_ext", "plant.f_contact", "plant.q", "plant.dq", "gm.tau_ext", 
 
 def run_panda(name, out_dir, t_final=None, progress=None, backend="python", engine="pybullet"):
     """Run one Panda scenario into ``out_dir`` (already created, temporary); returns (metrics, table_md)."""
-    out_dir = Path(out_dir)
-    h = 1e-3
-    t_final = 30.0 if t_final is None else float(t_final)
+    run = {"panda-identify": _run_identify, "panda-human": _run_human}.get(name, _run_contact)
+    return run(name, Path(out_dir), 30.0 if t_final is None else float(t_final), progress, backend, engine)
+
+
+def _run_identify(name, out_dir, t_final, progress, backend, engine):
+    """panda-identify: the collision-free runs thresholds are identified on."""
     wall0 = time.perf_counter()
     info = {}
-    if name == "panda-identify":
-        runs = {"static": HoldTrajectory(), "static_pose2": HoldAt([0.4, -0.2, 0.3, 0.2, -0.2, 0.2, -0.5]),
-                "circle_x0.5": CircleTrajectory(0.5), "circle_x1": CircleTrajectory(1.0),
-                "circle_x1.5": CircleTrajectory(1.5)}
-        metrics = {}
-        per = max(t_final / len(runs), 2.0)
-        for rn, traj in runs.items():
-            m, info = build(name, out_dir, trajectory=traj, backend=backend, engine=engine)
-            res = m.run(per, record=REC + ["sensor.q_meas", "sensor.dq_meas"], progress=progress)
-            np.savez_compressed(out_dir / f"identify_{rn}.npz", t=res.t, **{k: v for k, v in res.signals.items()})
-            metrics[rn] = {k: {"rms_residual_nm": rms(res[f"{k.lower()}.tau_ext"]).tolist()}
-                           for k in OBSERVERS}
-            if rn == "circle_x1":
-                _plot(res, REPORT_JOINTS[name], out_dir / "identify_circle.png",
-                      "panda-identify: collision-free circle")
-        wall = time.perf_counter() - wall0
-        rows = ["| run | " + " | ".join(f"{k} RMS residual joints 1-7 (N·m)" for k in OBSERVERS) + " |",
-                "|---|---|---|---|"]
-        for rn, mm in metrics.items():
-            rows.append(f"| {rn} | " + " | ".join(", ".join(f"{x:.3f}" for x in mm[k]["rms_residual_nm"])
-                                                  for k in OBSERVERS) + " |")
-        return {"runs": metrics, "sensors": info, "wall_s": wall, "sim_s": per * len(runs)}, "\n".join(rows) + "\n"
-    if name == "panda-human":
-        return _run_human(out_dir, progress, backend, engine)
+    runs = {"static": HoldTrajectory(), "static_pose2": HoldAt([0.4, -0.2, 0.3, 0.2, -0.2, 0.2, -0.5]),
+            "circle_x0.5": CircleTrajectory(0.5), "circle_x1": CircleTrajectory(1.0),
+            "circle_x1.5": CircleTrajectory(1.5)}
+    metrics = {}
+    per = max(t_final / len(runs), 2.0)
+    for rn, traj in runs.items():
+        m, info = build(name, out_dir, trajectory=traj, backend=backend, engine=engine)
+        res = m.run(per, record=REC + ["sensor.q_meas", "sensor.dq_meas"], progress=progress)
+        np.savez_compressed(out_dir / f"identify_{rn}.npz", t=res.t, **{k: v for k, v in res.signals.items()})
+        metrics[rn] = {k: {"rms_residual_nm": rms(res[f"{k.lower()}.tau_ext"]).tolist()}
+                       for k in OBSERVERS}
+        if rn == "circle_x1":
+            _plot(res, REPORT_JOINTS[name], out_dir / "identify_circle.png",
+                  "panda-identify: collision-free circle")
+    wall = time.perf_counter() - wall0
+    rows = ["| run | " + " | ".join(f"{k} RMS residual joints 1-7 (N·m)" for k in OBSERVERS) + " |",
+            "|---|---|---|---|"]
+    for rn, mm in metrics.items():
+        rows.append(f"| {rn} | " + " | ".join(", ".join(f"{x:.3f}" for x in mm[k]["rms_residual_nm"])
+                                              for k in OBSERVERS) + " |")
+    return {"runs": metrics, "sensors": info, "wall_s": wall, "sim_s": per * len(runs)}, "\n".join(rows) + "\n"
+
+
+def _run_contact(name, out_dir, t_final, progress, backend, engine):
+    """A contact scenario of :data:`CONTACT_BUILDERS`: the run, its metrics against the ground truth and Table 3."""
+    h = 1e-3
+    wall0 = time.perf_counter()
     model = URDFModel(panda_urdfs(out_dir)[1])
     objects, traj, bottle = contact_setup(name, model)
     m, info = build(name, out_dir, objects=objects, trajectory=traj, bottle=bottle, backend=backend, engine=engine)
@@ -458,7 +474,9 @@ def human_setup(part: str, model: URDFModel, traj):
     return obj, Detector("det", 7, threshold=np.array([4.0, 6.0, 4.0, 4.0, 2.0, 2.0, 1.0]), debounce=3)
 
 
-def _run_human(out_dir, progress, backend="python", engine="pybullet"):
+def _run_human(name, out_dir, t_final, progress, backend="python", engine="pybullet"):
+    """panda-human: each body part struck in turn, the robot stopping on detection (its own durations: ``t_final``
+    does not apply), forces against ISO/TS 15066."""
     limits = json.loads(data_path("iso_ts_15066_limits.json").read_text())
     wall0 = time.perf_counter()
     traj = CircleTrajectory(1.5)
