@@ -263,11 +263,12 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule
             return DE.pulse_amplitude(m) if pulse_nm is None else pulse_nm
 
         selections = []
+        day_of = {lg.name: lg.day for lg in logs}
 
         def identify(names):
             if rule != "auto":
                 return DM.identify(urdf, [S[n] for n in names], observers, rule, safety, robot)
-            day_of = {lg.name: lg.day for lg in logs}  # "auto": the rule the identification logs support
+            # "auto": the rule the identification logs support, their days (or, within one day, logs) left out
             groups = [day_of[n] for n in names] if len({day_of[n] for n in names}) > 1 else list(names)
             m, rep = DE.select_rule(urdf, [S[n] for n in names], groups, observers, safety, robot)
             selections.append({"identified_on": list(names), "rules": {k: v["rule"] for k, v in rep.items()}})

@@ -9,7 +9,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .detector_model import DetectorModel, Session, detect, identify
+from .detector_model import DetectorModel, Session, detect, identify, identify_rules
 from .errors import InputError
 
 __all__ = ["synthetic_pulses", "with_pulses", "pulse_amplitude", "score_free_log", "describe_score",
@@ -154,15 +154,15 @@ def select_rule(urdf, sessions: list, groups: list, observers: dict, safety: flo
     if len(groups) != len(sessions):
         raise InputError(f"select_rule: {len(groups)} group labels for {len(sessions)} sessions")
     labels = list(dict.fromkeys(groups))
-    fixed = identify(urdf, sessions, observers, "fixed", safety, robot)
     if len(labels) < 2:
+        fixed = identify(urdf, sessions, observers, "fixed", safety, robot)
         return fixed, {k: {"rule": "fixed", "why": "one group: nothing to leave out"} for k in observers}
     tally = {k: {r: {"worst_false_alarm_fraction": 0.0, "detected": 0, "pulses": 0, "delays": []}
                  for r in ("fixed", "tvdt")} for k in observers}
     for label in labels:
         train = [s for s, g in zip(sessions, groups, strict=True) if g != label]
         test = [s for s, g in zip(sessions, groups, strict=True) if g == label]
-        models = {r: identify(urdf, train, observers, r, safety, robot) for r in ("fixed", "tvdt")}
+        models = identify_rules(urdf, train, observers, ("fixed", "tvdt"), safety, robot)
         amp = pulse_amplitude(models["fixed"])
         for r, m in models.items():
             for s in test:
@@ -173,7 +173,8 @@ def select_rule(urdf, sessions: list, groups: list, observers: dict, safety: flo
                     t["detected"] += v["pulses_detected"]
                     t["pulses"] += v["pulses"]
                     t["delays"].append(v["median_delay_ms"])
-    tvdt = identify(urdf, sessions, observers, "tvdt", safety, robot)
+    every = identify_rules(urdf, sessions, observers, ("fixed", "tvdt"), safety, robot)
+    fixed, tvdt = every["fixed"], every["tvdt"]
     report, thresholds = {}, {}
     for k in observers:
         f, t = tally[k]["fixed"], tally[k]["tvdt"]

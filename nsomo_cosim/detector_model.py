@@ -42,7 +42,7 @@ from .offline import observer_residuals
 from .thresholds import TVDT, identify_tvdt
 
 __all__ = ["Session", "load_session", "default_observers", "load_observer_config", "DetectorModel", "identify",
-           "calibrate", "detect", "check_rule", "RULES", "CALIBRATION_SAFETY", "CALIBRATION_METHODS"]
+           "calibrate", "detect", "check_rule", "RULES", "identify_rules", "CALIBRATION_SAFETY", "CALIBRATION_METHODS"]
 
 FORMAT = "nsomo-cosim detector model v1"
 
@@ -325,19 +325,29 @@ class DetectorModel:
 def identify(urdf, sessions: list, observers: dict, rule: str = "fixed", safety: float = 1.2, robot: str = "",
              eps: float = 0.02, load_min_nm: float = 5.0) -> DetectorModel:
     """Drive model and thresholds from the collision-free samples of every session."""
+    return identify_rules(urdf, sessions, observers, (rule,), safety, robot, eps, load_min_nm)[rule]
+
+
+def identify_rules(urdf, sessions: list, observers: dict, rules: tuple, safety: float = 1.2, robot: str = "",
+                   eps: float = 0.02, load_min_nm: float = 5.0) -> dict:
+    """:func:`identify` for several threshold rules at once: ``rule -> DetectorModel``, the drive model and the
+    residuals (which do not depend on the rule) computed once for all of them."""
     from . import __version__
     from .robot_model import URDFModel
 
     drive = identify_drive_model([(s.ID[s.free], s.g[s.free], s.log.dq[s.free], s.log.tau[s.free]) for s in sessions],
                                  eps=eps, load_min_nm=load_min_nm)
     res = [residuals(s, drive, observers) for s in sessions]
-    th = {k: fit_thresholds([r[k] for r in res], sessions, rule, safety, k, robot) for k in observers}
-    m = URDFModel(urdf)
+    names = URDFModel(urdf).joint_names
     prov = {"package_version": __version__, "logs": [{"name": s.name, "sha256": s.sha256, "extras": s.extras_path,
                                                       "samples": int(s.t.size), "free_samples": int(s.free.sum())}
                                                      for s in sessions],
             "identified_range": operating_range(sessions)}
-    return DetectorModel(robot, _sha256(urdf), m.joint_names, drive, observers, th, prov)
+    out = {}
+    for rule in rules:
+        th = {k: fit_thresholds([r[k] for r in res], sessions, rule, safety, k, robot) for k in observers}
+        out[rule] = DetectorModel(robot, _sha256(urdf), names, drive, observers, th, dict(prov))
+    return out
 
 
 def operating_range(sessions: list) -> dict:
