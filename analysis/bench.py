@@ -35,6 +35,8 @@ TARGET_FIGURES = {
     "c_nsomo_ratio_to_floor": ("c_step_ns", "NSOMO_n7_ratio_to_floor"),
     "c_nsomo_implicit_step_ns_n7": ("c_step_ns", "NSOMO_implicit_typical_n7", "median"),
     "c_nsomo_implicit_wide_step_ns_n7": ("c_step_ns", "NSOMO_implicit_wide_n7", "median"),
+    "c_nsomo_implicit_ratio_to_euler": ("c_step_ns", "NSOMO_implicit_ratio_to_euler"),
+    "c_nsomo_exact_ratio_to_euler": ("c_step_ns", "NSOMO_exact_ratio_to_euler"),
     "log_c_nsomo_ns_per_sample_n7": ("log_c_ns_per_sample", "NSOMO_n7", "median"),
     "log_c_gm_ns_per_sample_n2": ("log_c_ns_per_sample", "GM_n2", "median"),
     "fmu_step_us_n7": ("fmu_step_us", "NSOMO_n7_exchange", "median"),
@@ -68,6 +70,7 @@ def _figure(result: dict, path: tuple) -> float:
 TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_step_ns_n7": 200.0,
            "c_nsomo_ratio_to_floor": 1.3,
            "c_nsomo_implicit_step_ns_n7": 2000.0, "c_nsomo_implicit_wide_step_ns_n7": 2000.0,
+           "c_nsomo_implicit_ratio_to_euler": 4.0, "c_nsomo_exact_ratio_to_euler": 10.0,
            "log_c_nsomo_ns_per_sample_n7": 300.0, "log_c_gm_ns_per_sample_n2": 60.0,
            "fmu_step_us_n7": 15.0, "rtf_paper2dof_python": 20.0, "rtf_paper2dof_compiled": 100.0,
            "rtf_panda": 3.0, "memory_offline_1h_gb": 2.0,
@@ -153,12 +156,16 @@ def bench_c(quick):
             key = f"{obs}_n7" if disc == "euler" else f"{obs}_{disc}_{inp}_n7"
             res[key] = {**_stats([float(x) for x in ns], "ns/step"), "note": "5 repeats, -O2",
                         "worst_block_ns": float(worst), "input": inp, "last_output": float(last)}
-            if obs == "NSOMO" and disc == "implicit":
+            if obs == "NSOMO" and disc in ("implicit", "exact"):
                 res[key].update(iterations_mean=float(iters), iterations_max=int(float(most)))
     # the explicit NSOMO against its arithmetic floor (observer_bench.c's run_floor), min against min
     res["NSOMO_floor_n7"] = {**_stats(floor, "ns/step"), "note": "the NRL and the momentum update alone, 2 x 5 "
                              "repeats around the explicit NSOMO's, -O2", "last_output": floor_last}
     res["NSOMO_n7_ratio_to_floor"] = res["NSOMO_n7"]["min"] / res["NSOMO_floor_n7"]["min"]
+    # the implicit and exact updates against the explicit one, min against min, on the worse of the two inputs
+    for disc in ("implicit", "exact"):
+        res[f"NSOMO_{disc}_ratio_to_euler"] = max(res[f"NSOMO_{disc}_{inp}_n7"]["min"] for inp in ("typical", "wide")) \
+            / res["NSOMO_n7"]["min"]
     return res
 
 

@@ -388,12 +388,22 @@ class NSOMO(MomentumObserver):
         # constants of eq. (17), precomputed for the hot path: u = g(|x|) |x|^(1-beta) (1 + k2 |x|^(2 beta)) sgn x
         self._c = (P.k, P.mu, 1.0 - P.mu, -P.alpha, 1.0 - P.beta, 2.0 * P.beta, P.k2)
         self._implicit = P.discretization != "euler"
-        self._solve = nrl_exact if P.discretization == "exact" else nrl_implicit
+        self._warm = self._warm_h = None  # the implicit update's warm start (reaching_laws.nrl_implicit)
+
+    def reset(self, p0):
+        super().reset(p0)
+        self._warm = self._warm_h = None
+        return self
 
     def _correction(self, ptilde):
         if self._implicit and self._h is not None:
             P = self.params
-            _, phi, _ = self._solve(np.abs(ptilde), self._h, P.k, P.mu, P.alpha, P.beta, P.k2)
+            if P.discretization == "exact":
+                _, phi, _ = nrl_exact(np.abs(ptilde), self._h, P.k, P.mu, P.alpha, P.beta, P.k2)
+            else:
+                if self._warm_h != self._h or self._warm.shape[1:] != np.shape(ptilde):
+                    self._warm, self._warm_h = np.zeros((3,) + np.shape(ptilde)), self._h  # as model.c's ST_W*
+                _, phi, _ = nrl_implicit(np.abs(ptilde), self._h, P.k, P.mu, P.alpha, P.beta, P.k2, warm=self._warm)
             u = phi * np.sign(ptilde)
             return u, u
         k, mu, omu, nal, e1, e2, k2 = self._c

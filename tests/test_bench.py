@@ -23,9 +23,12 @@ def test_observer_and_c_benchmarks_report(tmp_path):
     # the floor is the same arithmetic as the FMU's explicit update: the same last output, to the printed digits
     assert c["NSOMO_floor_n7"]["last_output"] == c["NSOMO_n7"]["last_output"] != 0.0
     assert c["NSOMO_n7_ratio_to_floor"] == c["NSOMO_n7"]["min"] / c["NSOMO_floor_n7"]["min"] > 0
-    wide = c["NSOMO_implicit_wide_n7"]
-    # the root finder's iterations, counted by the C code itself, stay far below the cap on every regime
-    assert 1.0 <= wide["iterations_mean"] <= wide["iterations_max"] < NRL_IMPLICIT_MAX_ITER
+    for disc in ("implicit", "exact"):
+        wide = c[f"NSOMO_{disc}_wide_n7"]
+        # the root finder's iterations, counted by the C code itself, stay far below the cap on every regime
+        assert 0.5 <= wide["iterations_mean"] <= wide["iterations_max"] < NRL_IMPLICIT_MAX_ITER
+        worst = max(c[f"NSOMO_{disc}_{inp}_n7"]["min"] for inp in ("typical", "wide"))
+        assert c[f"NSOMO_{disc}_ratio_to_euler"] == worst / c["NSOMO_n7"]["min"] > 0
 
 
 def test_log_c_benchmark_reports_per_sample_costs():

@@ -245,17 +245,84 @@ _NRL_SETS = [dict(k=15.0, mu=0.6, alpha=10.0, beta=0.4, k2=1.0), dict(k=105.9, m
              dict(k=3.0, mu=0.9, alpha=100.0, beta=0.6, k2=0.1), dict(k=15.0, mu=0.3, alpha=100.0, beta=0.5, k2=10.0)]
 
 
+#: the sets and two corners where small alpha and large k2 or small beta stretch the table's range
+_NRL_CORNERS = [dict(k=15.0, mu=0.6, alpha=0.1, beta=0.2, k2=10.0), dict(k=15.0, mu=0.05, alpha=1.0, beta=0.05, k2=1.0),
+                dict(k=15.0, mu=0.6, alpha=0.1, beta=0.8, k2=10.0)]
+
+
+def _I_theta(x, mu, alpha, beta, k2, **_):
+    """k beta sqrt(k2) T(x) as the integral of D(theta) = mu + (1 - mu) E over theta (Theorem 2's change of
+    variable), by QUADPACK on pieces split where alpha s passes 1e-6 ... 30: a second, independent route."""
+    from scipy.integrate import quad
+
+    r = math.sqrt(k2)
+    th = lambda s: math.atan(r * s**beta)  # noqa: E731
+    f = lambda t: mu + (1 - mu) * math.exp(-alpha * (math.tan(t) / r) ** (1 / beta))  # noqa: E731
+    top = th(x)
+    cuts = sorted({0.0, top} | {th(s / alpha) for s in (1e-6, 1e-4, 1e-2, 0.1, 0.3, 1, 3, 10, 20, 30)
+                                if th(s / alpha) < top})
+    return sum(quad(f, a, b, epsabs=0.0, epsrel=1e-13, limit=500)[0] for a, b in zip(cuts[:-1], cuts[1:], strict=True))
+
+
 @pytest.mark.parametrize("par", _NRL_SETS)
 def test_nrl_reaching_time_equals_adaptive_quadrature(par):
-    """The 32-point rule against scipy's adaptive quad with the algebraic weight (analysis/theorems.py, Theorem 2)."""
+    """The tabulated reaching time against scipy's adaptive quad with the algebraic weight (analysis/theorems.py,
+    Theorem 2: itself good to about 1e-10 here) and against the theta-form quadrature to 1e-13."""
     from nsomo_cosim.analysis.theorems import NRLParams, reaching_time_quad
     from nsomo_cosim.reaching_laws import nrl_reaching_time
 
     p = NRLParams(**par)
-    for x in (1e-9, 1e-4, 0.01, 0.3, 3.0, 50.0, 1e4):
+    scale = par["k"] * par["beta"] * math.sqrt(par["k2"])
+    for x in (1e-9, 3e-8 / par["alpha"], 1e-4, 0.01, 0.3, 3.0, 50.0, 1e4):  # the second: just inside the table
         assert nrl_reaching_time(x, **par) == pytest.approx(reaching_time_quad(x, p), rel=1e-9)
-    hard = dict(k=15.0, mu=0.6, alpha=0.1, beta=0.2, k2=10.0)  # the documented worst corner: 5e-5
-    assert nrl_reaching_time(1e4, **hard) == pytest.approx(reaching_time_quad(1e4, NRLParams(**hard)), rel=1e-4)
+        assert nrl_reaching_time(x, **par) * scale == pytest.approx(_I_theta(x, **par), rel=1e-13, abs=0.0)
+
+
+@pytest.mark.parametrize("par", _NRL_CORNERS)
+def test_nrl_reaching_time_holds_in_the_corners(par):
+    """Where the old 32-point rule was off by 5e-5 (alpha = 0.1, k2 = 10, beta = 0.2), the table holds 1e-10."""
+    from nsomo_cosim.reaching_laws import nrl_reaching_time
+
+    scale = par["k"] * par["beta"] * math.sqrt(par["k2"])
+    for x in np.geomspace(1e-9, 1e4, 14):
+        assert nrl_reaching_time(x, **par) * scale == pytest.approx(_I_theta(x, **par), rel=1e-10, abs=0.0)
+
+
+@pytest.mark.parametrize("par", _NRL_SETS + _NRL_CORNERS)
+def test_nrl_exact_moves_the_reaching_time_by_the_step_to_round_off(par):
+    """T(c) - T(a) = h with T from the independent theta-form quadrature: the error, in units of the step, is
+    what the round-off of I(c) - I(a) allows (I is O(1), the step 1e-3 ... 1e-2 of it)."""
+    from nsomo_cosim.reaching_laws import nrl_exact
+
+    c = np.geomspace(1e-7, 1e3, 23)
+    for h in (1e-3, 1e-2):
+        a, _, it = nrl_exact(c, h, **par)
+        H = h * par["k"] * par["beta"] * math.sqrt(par["k2"])
+        moved = np.flatnonzero(a > 0)
+        assert moved.size >= 5
+        for i in moved:
+            assert abs(_I_theta(c[i], **par) - _I_theta(a[i], **par) - H) <= 2e-11 * H
+        assert it.max() <= 4
+
+
+def test_nrl_implicit_warm_start_gives_the_same_root_in_fewer_iterations():
+    """On a smooth sequence of errors the warm start (the last root along its tangent) finds the cold start's root
+    to round-off with fewer iterations; a start outside the bracket is ignored."""
+    par = _NRL_SETS[0]
+    c = 0.02 + 0.015 * np.sin(np.linspace(0, 6, 400))[:, None] * np.array([1.0, 0.5, 2.0])
+    warm = np.zeros((3, 3))
+    cold_its = warm_its = 0
+    for row in c:
+        a0, phi0, i0 = nrl_implicit(row, 1e-3, **par)
+        a1, phi1, i1 = nrl_implicit(row, 1e-3, **par, warm=warm)
+        np.testing.assert_allclose(a1, a0, rtol=1e-14)
+        np.testing.assert_allclose(phi1, phi0, rtol=1e-14)
+        cold_its += i0.sum()
+        warm_its += i1.sum()
+    assert warm_its < 0.7 * cold_its
+    bad = np.array([[50.0] * 3, [0.0] * 3, [1.0] * 3])  # a tangent pointing far outside the bracket
+    a2, _, _ = nrl_implicit(c[0], 1e-3, **par, warm=bad)
+    np.testing.assert_allclose(a2, nrl_implicit(c[0], 1e-3, **par)[0], rtol=1e-14)
 
 
 @pytest.mark.parametrize("par", _NRL_SETS)

@@ -257,6 +257,41 @@ def test_fmu_state_save_and_restore(fmus):
     d.close()
 
 
+@pytest.mark.parametrize("disc", ["exact", "implicit"])
+def test_fmu_state_of_another_instance_carries_its_nsomo_gains(fmus, disc):
+    """The exact update's reaching-time table follows the parameters, not the instance: a state taken from an
+    instance with other NRL gains and set into this one steps as that instance does (the table is rebuilt), and the
+    implicit update's warm start travels with the state."""
+    def start(mu):
+        d = Driver(fmus["obs2"])
+        d.s.setupExperiment(startTime=0.0)
+        d.s.enterInitializationMode()
+        d.s.setInteger([d.vr["observer"], d.vr["discretization"]], [3, DISCRETIZATION_NUMBER[disc]])
+        d.s.setReal(d.vrs("nsomo.mu", 2), [mu, mu])
+        d.s.exitInitializationMode()
+        return d
+
+    a, b = start(0.6), start(0.2)
+    p, out = b.vrs("p", 2), b.vrs("tau_ext", 2)
+    for k in range(5):
+        for d in (a, b):
+            d.s.setReal(p, [0.3 * k, -0.2 * k])
+            d.s.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
+    state = b.s.getFMUstate()
+    a.s.setFMUstate(state)  # an FMU state is the whole instance state: b's gains come with it
+    diverse = False
+    for k in range(5, 12):
+        for d in (a, b):
+            d.s.setReal(p, [0.3 * k * (-1) ** k, -0.2 * k])
+            d.s.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
+        assert a.s.getReal(out) == b.s.getReal(out)
+        diverse |= a.s.getReal(out)[0] != 0.0
+    assert diverse
+    b.s.freeFMUstate(state)
+    a.close()
+    b.close()
+
+
 FUZZ = r'''
 import random, sys
 import fmpy

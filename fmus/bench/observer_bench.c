@@ -5,7 +5,7 @@
  * "NSOMO floor" is the explicit NSOMO's arithmetic alone on plain arrays (the NRL, eq. 18, and the momentum
  * update, with the gains' constants hoisted: no FMI instance, input check, detection or state slots), on the same
  * inputs: the floor the FMU's update is measured against.
- * Inputs: "typical" (a 97-sample sawtooth of the momentum, 1e-3 N.m.s steps) and, for the implicit NSOMO, "wide"
+ * Inputs: "typical" (a 97-sample sawtooth of the momentum, 1e-3 N.m.s steps) and, for the implicit and exact NSOMO, "wide"
  * (momentum errors log-uniform over 1e-12 .. 1e3 N.m.s, random signs: every regime of the root finder).
  * Built and run by `nsomo-cosim bench`. */
 #include <math.h>
@@ -122,5 +122,7 @@ int main(int argc, char **argv) {
     run_floor(steps);
     run(OBS_NSOMO, DISC_IMPLICIT, "NSOMO", "implicit", 0, steps);
     run(OBS_NSOMO, DISC_IMPLICIT, "NSOMO", "implicit", 1, steps);
+    run(OBS_NSOMO, DISC_EXACT, "NSOMO", "exact", 0, steps);
+    run(OBS_NSOMO, DISC_EXACT, "NSOMO", "exact", 1, steps);
     return 0;
 }

@@ -41,6 +41,9 @@ typedef struct {
     const fmi2CallbackFunctions *callbacks;
     char instanceName[128];
     int loggingOn;
+#ifdef MODEL_EXTRA
+    MODEL_EXTRA /* a model's data derived from its parameters (config.h), outside the FMU state */
+#endif
 } ModelInstance;
 
 /* logging, for models */

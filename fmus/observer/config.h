@@ -15,6 +15,18 @@
 #define ST_INDEX_ITER_SUM (4 * NJ + 2)
 #define ST_INDEX_ITER_MAX (4 * NJ + 3)
 
+/* NSOMO exact: the NRL's tabulated reaching-time function per joint (nsomo_cosim.reaching_laws.NRLTable), kept in
+ * the instance outside the FMU state (it follows from the parameters, and carries those it was built for) */
+#define NRL_TAB_M 96 /* as NRL_TABLE_INTERVALS and NRL_TABLE_DEGREE there */
+#define NRL_TAB_P 12
+typedef struct {
+    double key[4]; /* mu, alpha, beta, k2 it was built for (all 0: not built) */
+    double mu, alpha, beta, k2, r, y_lo, y_hi, w, C_top;
+    double c[NRL_TAB_M][NRL_TAB_P + 1]; /* I on interval j in powers of x in [-1, 1] */
+    double lo[NRL_TAB_M], hi[NRL_TAB_M], dlo[NRL_TAB_M], dhi[NRL_TAB_M]; /* I and dI/dy at its ends */
+} NrlTable;
+#define MODEL_EXTRA NrlTable nrl[NJ];
+
 #define N_THETA 5 /* regressor W = [|ddq|, dq^2, |q|, exp(-gamma dq^2), sgn|dq|], eq. (44) */
 
 #endif

@@ -35,6 +35,7 @@
  * The operations are in the same order as the Python code, so the results agree to round-off.
  */
 #include <math.h>
+#include <string.h>
 
 #include "config.h"
 #include "glue.h"
@@ -54,6 +55,11 @@
 #define ST_LHK(i) (m->st[6 * NJ + 4 + (i)])
 #define ST_LHK_H (m->st[7 * NJ + 4]) /* the step ST_LHK was computed for (0: none yet) */
 #define ST_STABLE_H (m->st[7 * NJ + 5]) /* the step the explicit update's stability was last checked for (0: none) */
+/* NSOMO implicit's warm start: per joint the last root ln|e+|, its ln c and d ln|e+| / d ln c there (0: none, or
+ * the step has changed since) */
+#define ST_WZ(i) (m->st[7 * NJ + 6 + (i)])
+#define ST_WLC(i) (m->st[8 * NJ + 6 + (i)])
+#define ST_WS(i) (m->st[9 * NJ + 6 + (i)])
 
 /* The weights of tau_k, of beta_k + rho_k and of u_k in a step's sample-k part (nsomo_cosim.observers): per
  * quadrature, and GM tustin's trapezoid on every input and on u (whose quadrature is the rectangle). The rest of
@@ -72,111 +78,282 @@ static int step_weights(const ModelInstance *m, double *wt, double *wb, double *
 }
 
 #define NRL_IMPLICIT_MAX_ITER 60 /* as in nsomo_cosim.reaching_laws */
-#define NRL_IMPLICIT_TOL 1e-9
+#define NRL_IMPLICIT_TOL 1e-9 /* a Newton or bisection step */
+#define NRL_IMPLICIT_TOL_HALLEY 1e-6 /* a Halley step */
 
 static double sgn(double x) { return (x > 0) - (x < 0); }
 
 void model_reset(ModelInstance *m) { (void)m; }
 
-/* ln|e+| = ln of the root a of a + h phi(a) = c (c > 0), and phi(a): nsomo_cosim.reaching_laws.nrl_implicit, the same
- * operations in the same order. */
-static double nrl_implicit(double c, double h, double k, double mu, double alpha, double beta, double k2,
-                           double lhk, double lk2, double lmu, double *phi, int *iterations) {
-    const double lc = log(c);
-    double z_hi = fmin(lc, fmin((lc - lhk) / (1.0 - beta), (lc - lhk - lk2) / (1.0 + beta)));
-    const double l3 = lc - log(3.0), lhkm = lhk - lmu;
-    double z_lo = fmin(l3, fmin((l3 - lhkm) / (1.0 - beta), (l3 - lhkm - lk2) / (1.0 + beta)));
-    double z = z_hi;
-    int it = 0;
-    /* with ab = a^beta: a + h phi(a) = a^(1-beta) W, W = ab + h g (1 + k2 ab^2); G = (1-beta) z - ln c + ln W */
-    double ph = 0.0;
-    while (it < NRL_IMPLICIT_MAX_ITER) {
-        const double a = exp(z), ab = exp(beta * z);
-        const double E = exp(-alpha * a), D = mu + (1.0 - mu) * E;
-        const double hg = h * k / D, ab2 = ab * ab;
-        const double tail = hg * (1.0 + k2 * ab2);
-        const double W = ab + tail;
-        const double G = (1.0 - beta) * z - lc + log(W);
-        const double dg = a * (1.0 - mu) * alpha * E / D;
-        const double dG = (1.0 - beta) + (beta * ab + hg * dg * (1.0 + k2 * ab2) + 2.0 * beta * hg * k2 * ab2) / W;
-        if (G > 0.0) z_hi = z; else z_lo = z;
-        double zn = z - G / dG;
-        if (!(zn >= z_lo && zn <= z_hi)) zn = 0.5 * (z_lo + z_hi);
-        /* phi at zn from this evaluation (see reaching_laws.nrl_implicit) */
-        const double s_ = (1.0 - beta) + dg + 2.0 * beta * k2 * ab2 / (1.0 + k2 * ab2);
-        const double x = G + s_ * (zn - z);
-        ph = (c / h) * (tail / W) * (1.0 + x + 0.5 * x * x);
-        const double step = fabs(zn - z);
-        z = zn;
-        ++it;
-        if (!(step > NRL_IMPLICIT_TOL && G != 0.0)) break;
+/* ln|e+| = ln of the root a of a + h phi(a) = c[i] (c[i] > 0; joints with c[i] = 0 get phi = 0), and phi(a), for
+ * every joint: nsomo_cosim.reaching_laws.nrl_implicit, the same operations in the same order. The joints iterate in
+ * lockstep (each iteration over the joints still active), so the processor overlaps their independent chains of
+ * exp, log and division instead of waiting on one joint's. */
+static void nrl_implicit_all(ModelInstance *m, const double *c, double h, double *phi, int *iterations) {
+    double z[NJ], z_lo[NJ], z_hi[NJ], lc[NJ];
+    int active[NJ], n_active = 0;
+    for (int i = 0; i < NJ; ++i) {
+        phi[i] = 0.0;
+        iterations[i] = 0;
+        active[i] = c[i] > 0.0;
+        if (!active[i]) continue;
+        ++n_active;
+        const double beta = m->r[VR_NSOMO_BETA + i], lhk = ST_LHK(i), lk2 = ST_LK2(i);
+        lc[i] = log(c[i]);
+        z_hi[i] = fmin(lc[i], fmin((lc[i] - lhk) / (1.0 - beta), (lc[i] - lhk - lk2) / (1.0 + beta)));
+        const double l3 = lc[i] - log(3.0), lhkm = lhk - ST_LMU(i);
+        z_lo[i] = fmin(l3, fmin((l3 - lhkm) / (1.0 - beta), (l3 - lhkm - lk2) / (1.0 + beta)));
+        /* from the last root moved along its tangent, when that lies inside the bracket; else the upper bound */
+        const double zw = ST_WZ(i) + (lc[i] - ST_WLC(i)) * ST_WS(i);
+        z[i] = ST_WS(i) != 0.0 && zw > z_lo[i] && zw < z_hi[i] ? zw : z_hi[i];
     }
-    *iterations = it;
-    *phi = ph;
-    return z;
-}
-
-/* The 32-point Gauss-Legendre rule on [0, 1] of nsomo_cosim.reaching_laws (numpy's leggauss, to 17 digits): a
- * constant table, so instances in several threads share nothing they write. */
-#define NRL_TIME_NODES 32 /* as in nsomo_cosim.reaching_laws */
-#define NRL_TIME_CUT 40.0
-static const double GL_V[NRL_TIME_NODES] = {
-    0.0013680690752592151, 0.0071942442273658092, 0.017618872206246805, 0.032546962031130167,
-    0.051839422116973954, 0.075316193133715015, 0.10275810201602881, 0.13390894062985514,
-    0.16847786653489238, 0.20614212137961885, 0.24655004553388532, 0.28932436193468236,
-    0.33406569885893617, 0.38035631887393145, 0.42776401920860174, 0.47584616715613082,
-    0.52415383284386918, 0.57223598079139826, 0.61964368112606849, 0.66593430114106389,
-    0.71067563806531764, 0.75344995446611462, 0.79385787862038115, 0.83152213346510762,
-    0.86609105937014486, 0.89724189798397114, 0.92468380686628504, 0.94816057788302599,
-    0.96745303796886983, 0.98238112779375319, 0.99280575577263419, 0.99863193092474078};
-static const double GL_W[NRL_TIME_NODES] = {
-    0.0035093050047352529, 0.0081371973654528716, 0.012696032654631012, 0.017136931456510882,
-    0.021417949011113418, 0.025499029631188046, 0.029342046739267783, 0.032911111388180841,
-    0.036172897054424169, 0.039096947893535114, 0.041655962113473353, 0.043826046502201892,
-    0.04558693934788189, 0.046922199540402255, 0.047819360039637354, 0.04827004425736383,
-    0.04827004425736383, 0.047819360039637354, 0.046922199540402255, 0.04558693934788189,
-    0.043826046502201892, 0.041655962113473353, 0.039096947893535114, 0.036172897054424169,
-    0.032911111388180841, 0.029342046739267783, 0.025499029631188046, 0.021417949011113418,
-    0.017136931456510882, 0.012696032654631012, 0.0081371973654528716, 0.0035093050047352529};
-
-/* E(t) = exp(-alpha (tan t / r)^(1/beta)), r = sqrt(k2): reaching_laws._nrl_E */
-static double nrl_E(double theta, double alpha, double beta, double r) {
-    return exp(-alpha * pow(tan(theta) / r, 1.0 / beta));
-}
-
-/* I(t) = mu t + (1 - mu) int_0^t E: reaching_laws._nrl_I */
-static double nrl_I(double theta, double mu, double alpha, double beta, double r) {
-    const double top = fmin(theta, atan(r * pow(NRL_TIME_CUT / alpha, beta)));
-    double s = 0.0;
-    for (int j = 0; j < NRL_TIME_NODES; ++j) {
-        const double v = GL_V[j];
-        s += GL_W[j] * nrl_E(top * (v * v * v), alpha, beta, r) * 3.0 * v * v;
-    }
-    return mu * theta + (1.0 - mu) * (s * top);
-}
-
-/* |e+| after the NRL's flow over h from c > 0, and the mean correction (c - a)/h: reaching_laws.nrl_exact */
-static double nrl_exact(double c, double h, double k, double mu, double alpha, double beta, double k2, double *phi,
-                        int *iterations) {
-    const double r = sqrt(k2), H = h * k * beta * r;
-    const double Tc = atan(r * pow(c, beta));
-    const double target = nrl_I(Tc, mu, alpha, beta, r) - H;
-    int it = 0;
-    double a = 0.0;
-    if (target > 0.0) {
-        double th = fmax(Tc - H / mu, 0.0);
-        while (it < NRL_IMPLICIT_MAX_ITER) {
-            const double G = nrl_I(th, mu, alpha, beta, r) - target;
-            const double step = -G / (mu + (1.0 - mu) * nrl_E(th, alpha, beta, r));
-            th = fmin(th + step, Tc);
-            ++it;
-            if (!(fabs(step) > 1e-15)) break;
+    for (int it = 0; it < NRL_IMPLICIT_MAX_ITER && n_active > 0; ++it) {
+        for (int i = 0; i < NJ; ++i) {
+            if (!active[i]) continue;
+            const double k = m->r[VR_NSOMO_K + i], mu = m->r[VR_NSOMO_MU + i], alpha = m->r[VR_NSOMO_ALPHA + i];
+            const double beta = m->r[VR_NSOMO_BETA + i], k2 = m->r[VR_NSOMO_K2 + i];
+            const double hk = h * k, omu = 1.0 - mu, b1 = 1.0 - beta, bb = beta * beta;
+            /* with ab = a^beta: a + h phi(a) = a^(1-beta) W, W = ab + h g (1 + k2 ab^2); G = (1-beta) z - ln c + ln W */
+            const double zi = z[i], a = exp(zi), ab = exp(beta * zi);
+            const double E = exp(-alpha * a), invD = 1.0 / (mu + omu * E);
+            const double hg = hk * invD, m_ = alpha * a, q2 = k2 * ab * ab, Q = 1.0 + q2, dQ = 2.0 * beta * q2;
+            const double tail = hg * Q, invW = 1.0 / (ab + tail);
+            const double G = b1 * zi - lc[i] + log(ab + tail);
+            const double dg = m_ * omu * E * invD; /* d ln g / dz */
+            const double W1 = (beta * ab + hg * (dg * Q + dQ)) * invW; /* W'/W */
+            const double W2 = (bb * ab + hg * (Q * dg * (2.0 * dg + 1.0 - m_) + 2.0 * dg * dQ + 2.0 * beta * dQ)) * invW;
+            const double dG = b1 + W1, d2G = W2 - W1 * W1;
+            if (G > 0.0) z_hi[i] = zi; else z_lo[i] = zi;
+            double tol = NRL_IMPLICIT_TOL_HALLEY;
+            double zn = zi - 2.0 * G * dG / (2.0 * dG * dG - G * d2G); /* Halley: next error of the step cubed */
+            if (!(zn >= z_lo[i] && zn <= z_hi[i])) { zn = zi - G / dG; tol = NRL_IMPLICIT_TOL; } /* Newton: squared */
+            if (!(zn >= z_lo[i] && zn <= z_hi[i])) { zn = 0.5 * (z_lo[i] + z_hi[i]); tol = NRL_IMPLICIT_TOL; }
+            const double d = zn - zi;
+            z[i] = zn;
+            ++iterations[i];
+            if (!(fabs(d) > tol && G != 0.0)) {
+                /* phi at zn from this evaluation: ln phi = ln g + (1-beta) z + ln(1 + k2 a^(2 beta)), whose first
+                   and second derivatives in z are s1, s2 (see reaching_laws.nrl_implicit) */
+                const double s1 = b1 + dg + 2.0 * beta * q2 / Q, s2 = dg * (1.0 - m_ + dg) + 4.0 * bb * q2 / (Q * Q);
+                const double x = G + d * (s1 + 0.5 * s2 * d);
+                phi[i] = (c[i] / h) * (tail * invW) * (1.0 + x + 0.5 * x * x);
+                ST_WZ(i) = zn;
+                ST_WLC(i) = lc[i];
+                ST_WS(i) = 1.0 / dG;
+                active[i] = 0;
+                --n_active;
+            }
         }
-        a = pow(tan(th) / r, 1.0 / beta);
     }
-    *iterations = it;
-    *phi = (c - a) / h;
-    return a;
+}
+
+/* The NRL's reaching-time function I(y), y = ln|S|, tabulated per joint when initialisation ends (the gains are
+ * fixed parameters): reaching_laws.NRLTable, the same construction (Chebyshev interpolation of (1 - E) dtheta/dy on
+ * NRL_TAB_M intervals, term-by-term integration, I = theta - (1 - mu) K interpolated and kept in powers of x). The
+ * table lives outside the FMU state (it follows from the parameters) and carries the parameters it was built for. */
+#define NRL_TIME_CUT 40.0 /* as in nsomo_cosim.reaching_laws */
+#define NRL_TABLE_LOW 1e-8
+#define NRL_TABLE_Q 0.25
+#define NRL_TABLE_SERIES 28
+#define NRL_EXACT_TOL 1e-8
+#define NRL_TAB_N (NRL_TAB_P + 1)
+
+/* K below the table: reaching_laws._nrl_K_low */
+static double nrl_K_low(double u, double alpha, double beta, double r, double k2) {
+    const double q = -k2 * u * u, ib = 1.0 / beta;
+    double w = 1.0, s1 = 0.0, s2 = 0.0;
+    for (int m = 0; m < NRL_TABLE_SERIES; ++m) {
+        s1 += w / (ib + 2 * m + 1.0);
+        s2 += w / (2 * ib + 2 * m + 1.0);
+        w *= q;
+    }
+    const double s = pow(u, ib);
+    return alpha * r * u * s * (s1 - 0.5 * alpha * s * s2);
+}
+
+static void nrl_table_build(NrlTable *t, double mu, double alpha, double beta, double k2) {
+    const double PI = 3.14159265358979323846;
+    const double r = sqrt(k2);
+    t->mu = mu; t->alpha = alpha; t->beta = beta; t->k2 = k2; t->r = r;
+    t->y_lo = fmin(log(NRL_TABLE_LOW / alpha), log(NRL_TABLE_Q / k2) / (2.0 * beta));
+    t->y_hi = log(NRL_TIME_CUT / alpha);
+    const double w = (t->y_hi - t->y_lo) / NRL_TAB_M;
+    t->w = w;
+    double x[NRL_TAB_N], to_coef[NRL_TAB_N][NRL_TAB_N], T[NRL_TAB_N][NRL_TAB_N + 1], pw[NRL_TAB_N][NRL_TAB_N];
+    for (int j = 0; j < NRL_TAB_N; ++j) x[j] = -cos(PI * (j + 0.5) / NRL_TAB_N);
+    for (int n = 0; n < NRL_TAB_N; ++n)
+        for (int j = 0; j < NRL_TAB_N; ++j)
+            to_coef[n][j] = (n == 0 ? 1.0 : 2.0) / NRL_TAB_N * cos(n * PI * (NRL_TAB_N - 1 - j + 0.5) / NRL_TAB_N);
+    for (int j = 0; j < NRL_TAB_N; ++j)
+        for (int n = 0; n <= NRL_TAB_N; ++n) T[j][n] = cos(n * acos(x[j]));
+    /* the power-series coefficients of T_n: T_0 = 1, T_1 = x, T_{n+1} = 2x T_n - T_{n-1} */
+    memset(pw, 0, sizeof pw);
+    pw[0][0] = 1.0;
+    if (NRL_TAB_N > 1) pw[1][1] = 1.0;
+    for (int n = 1; n + 1 < NRL_TAB_N; ++n)
+        for (int k = 0; k < NRL_TAB_N; ++k)
+            pw[n + 1][k] = (k > 0 ? 2.0 * pw[n][k - 1] : 0.0) - pw[n - 1][k];
+    double K_left = nrl_K_low(exp(beta * t->y_lo), alpha, beta, r, k2);
+    for (int iv = 0; iv < NRL_TAB_M; ++iv) {
+        const double yl = t->y_lo + w * iv;
+        double Y[NRL_TAB_N], u[NRL_TAB_N], f[NRL_TAB_N], c[NRL_TAB_N + 2], A[NRL_TAB_N + 1], Iv[NRL_TAB_N];
+        for (int j = 0; j < NRL_TAB_N; ++j) {
+            Y[j] = yl + 0.5 * w * (x[j] + 1.0);
+            u[j] = exp(beta * Y[j]);
+            f[j] = -expm1(-alpha * exp(Y[j])) * (beta * r) * u[j] / (1.0 + k2 * u[j] * u[j]);
+        }
+        for (int n = 0; n < NRL_TAB_N; ++n) {
+            double acc = 0.0;
+            for (int j = 0; j < NRL_TAB_N; ++j) acc += f[j] * to_coef[n][j];
+            c[n] = acc;
+        }
+        c[NRL_TAB_N] = c[NRL_TAB_N + 1] = 0.0;
+        A[1] = c[0] - 0.5 * c[2];
+        for (int n = 2; n <= NRL_TAB_N; ++n) A[n] = (c[n - 1] - c[n + 1]) / (2.0 * n);
+        double a0 = 0.0;
+        for (int n = 1; n <= NRL_TAB_N; ++n) a0 -= A[n] * ((n & 1) ? -1.0 : 1.0);
+        A[0] = a0;
+        double total = 0.0;
+        for (int n = 0; n <= NRL_TAB_N; ++n) {
+            A[n] *= 0.5 * w;
+            total += A[n];
+        }
+        for (int j = 0; j < NRL_TAB_N; ++j) {
+            double K = 0.0;
+            for (int n = 0; n <= NRL_TAB_N; ++n) K += A[n] * T[j][n];
+            Iv[j] = atan(r * u[j]) - (1.0 - mu) * (K_left + K);
+        }
+        K_left += total;
+        double ch[NRL_TAB_N];
+        for (int n = 0; n < NRL_TAB_N; ++n) {
+            double acc = 0.0;
+            for (int j = 0; j < NRL_TAB_N; ++j) acc += Iv[j] * to_coef[n][j];
+            ch[n] = acc;
+        }
+        double lo = 0.0, hi = 0.0, dlo = 0.0, dhi = 0.0;
+        for (int k = 0; k < NRL_TAB_N; ++k) {
+            double acc = 0.0;
+            for (int n = 0; n < NRL_TAB_N; ++n) acc += ch[n] * pw[n][k];
+            t->c[iv][k] = acc;
+            const double sg = (k & 1) ? -1.0 : 1.0;
+            lo += acc * sg;
+            hi += acc;
+            dlo += acc * (k * -sg);
+            dhi += acc * k;
+        }
+        t->lo[iv] = lo;
+        t->hi[iv] = hi;
+        t->dlo[iv] = dlo * (2.0 / w);
+        t->dhi[iv] = dhi * (2.0 / w);
+    }
+    t->C_top = t->hi[NRL_TAB_M - 1] - mu * atan(r * exp(beta * t->y_hi));
+    t->key[0] = mu; t->key[1] = alpha; t->key[2] = beta; t->key[3] = k2;
+}
+
+/* the joint's table, rebuilt if the parameters are not those it was built for (after fmi2SetFMUstate) */
+static const NrlTable *nrl_table(ModelInstance *m, int i) {
+    NrlTable *t = &m->nrl[i];
+    const double mu = m->r[VR_NSOMO_MU + i], al = m->r[VR_NSOMO_ALPHA + i], be = m->r[VR_NSOMO_BETA + i],
+                 k2 = m->r[VR_NSOMO_K2 + i];
+    if (t->key[0] != mu || t->key[1] != al || t->key[2] != be || t->key[3] != k2) nrl_table_build(t, mu, al, be, k2);
+    return t;
+}
+
+/* I(y) and dI/dy on table interval j (Horner in x) */
+static double nrl_I_poly(const NrlTable *t, int j, double y, double *dI) {
+    const double x = 2.0 * ((y - t->y_lo) / t->w - j) - 1.0;
+    const double *c = t->c[j];
+    double v = c[NRL_TAB_P], d = 0.0;
+    for (int k = NRL_TAB_P - 1; k >= 0; --k) {
+        d = d * x + v;
+        v = v * x + c[k];
+    }
+    *dI = d * (2.0 / t->w);
+    return v;
+}
+
+/* I at y = ln|S|: reaching_laws._nrl_I_of_y */
+static double nrl_I_of_y(const NrlTable *t, double y) {
+    if (y < t->y_lo) {
+        const double u = exp(t->beta * y);
+        return atan(t->r * u) - (1.0 - t->mu) * nrl_K_low(u, t->alpha, t->beta, t->r, t->k2);
+    }
+    if (y >= t->y_hi) return t->mu * atan(t->r * exp(t->beta * y)) + t->C_top;
+    int j = (int)floor((y - t->y_lo) / t->w);
+    if (j > NRL_TAB_M - 1) j = NRL_TAB_M - 1;
+    double dI;
+    return nrl_I_poly(t, j, y, &dI);
+}
+
+/* |e+| after the NRL's flow over h from c[i] (c[i] = 0: phi = 0), and the mean correction (c - a)/h, for every joint:
+ * reaching_laws.nrl_exact. The joints inside the table iterate in lockstep, as in nrl_implicit_all. */
+static void nrl_exact_all(ModelInstance *m, const double *c, double h, double *phi, int *iterations) {
+    const NrlTable *tab[NJ];
+    double y[NJ], T[NJ], y0[NJ], y1[NJ];
+    int jv[NJ], active[NJ], n_active = 0;
+    for (int i = 0; i < NJ; ++i) {
+        const NrlTable *t = tab[i] = nrl_table(m, i);
+        active[i] = 0;
+        iterations[i] = 0;
+        phi[i] = 0.0;
+        y[i] = -INFINITY; /* a = 0 */
+        if (!(c[i] > 0.0)) continue;
+        T[i] = nrl_I_of_y(t, log(c[i])) - h * m->r[VR_NSOMO_K + i] * t->beta * t->r;
+        if (!(T[i] > 0.0)) continue; /* the sliding set is reached inside the step */
+        if (T[i] >= t->hi[NRL_TAB_M - 1]) { /* E dropped: I = mu theta + C_top */
+            y[i] = log(tan((T[i] - t->C_top) / t->mu) / t->r) / t->beta;
+        } else if (T[i] < t->lo[0]) { /* Newton on the series */
+            double z = log(tan(T[i]) / t->r) / t->beta;
+            int it = 0;
+            while (it < NRL_IMPLICIT_MAX_ITER) {
+                const double u = exp(t->beta * z);
+                const double G = atan(t->r * u) - (1.0 - t->mu) * nrl_K_low(u, t->alpha, t->beta, t->r, t->k2) - T[i];
+                const double dI = (t->mu + (1.0 - t->mu) * exp(-t->alpha * exp(z))) * t->beta * t->r * u /
+                                  (1.0 + t->k2 * u * u);
+                const double zn = z - G / dI, step = fabs(zn - z);
+                z = zn;
+                ++it;
+                if (!(step > NRL_EXACT_TOL && G != 0.0)) break;
+            }
+            y[i] = z;
+            iterations[i] = it;
+        } else {
+            int lo = 0, hi = NRL_TAB_M; /* the last interval whose left end is <= T */
+            while (hi - lo > 1) {
+                const int mid = (lo + hi) / 2;
+                if (t->lo[mid] <= T[i]) lo = mid; else hi = mid;
+            }
+            const int j = jv[i] = lo;
+            const double I0 = t->lo[j], D = t->hi[j] - I0;
+            y0[i] = t->y_lo + t->w * j;
+            y1[i] = y0[i] + t->w;
+            const double s = (T[i] - I0) / D, s1 = 1.0 - s; /* cubic Hermite inverse */
+            const double z = (1.0 + 2.0 * s) * s1 * s1 * y0[i] + s * s1 * s1 * D / t->dlo[j] +
+                             s * s * (3.0 - 2.0 * s) * y1[i] + s * s * (s - 1.0) * D / t->dhi[j];
+            y[i] = fmin(fmax(z, y0[i]), y1[i]);
+            active[i] = 1;
+            ++n_active;
+        }
+    }
+    for (int it = 0; it < NRL_IMPLICIT_MAX_ITER && n_active > 0; ++it)
+        for (int i = 0; i < NJ; ++i) {
+            if (!active[i]) continue;
+            double dI;
+            const double G = nrl_I_poly(tab[i], jv[i], y[i], &dI) - T[i];
+            if (G < 0.0) y0[i] = y[i];
+            if (G > 0.0) y1[i] = y[i];
+            double yn = y[i] - G / dI;
+            if (!(yn >= y0[i] && yn <= y1[i])) yn = 0.5 * (y0[i] + y1[i]);
+            const double step = fabs(yn - y[i]);
+            y[i] = yn;
+            ++iterations[i];
+            if (!(step > NRL_EXACT_TOL && G != 0.0)) {
+                active[i] = 0;
+                --n_active;
+            }
+        }
+    for (int i = 0; i < NJ; ++i)
+        if (c[i] > 0.0) phi[i] = (c[i] - fmin(exp(y[i]), c[i])) / h;
 }
 
 fmi2Status model_exit_init(ModelInstance *m) {
@@ -202,6 +379,8 @@ fmi2Status model_exit_init(ModelInstance *m) {
         ST_LMU(i) = log(m->r[VR_NSOMO_MU + i]);
     }
     ST_LHK_H = 0.0;
+    if (obs == OBS_NSOMO && disc == DISC_EXACT)
+        for (int i = 0; i < NJ; ++i) nrl_table(m, i); /* built here, not in the first step */
     for (int k = 0; k < NJ * N_THETA; ++k)
         if (m->r[VR_W_MIN + k] > m->r[VR_W_MAX + k]) {
             glue_log(m, fmi2Error, "logStatusError", "%s > %s", REAL_VARS[VR_W_MIN + k].name,
@@ -247,6 +426,7 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     int last = 0, iter_sum = 0, iter_max = 0;
     const int initialised = ST_INITIALISED != 0.0;
     const int u_split = split && wu != 1.0 && h > 0.0; /* GM tustin: part of u at sample k */
+    double pts[NJ];
     for (int i = 0; i < NJ; ++i) {
         const double p = m->r[VR_P + i];
         double phat = initialised ? m->r[VR_P_HAT + i] : p; /* p^_0 = p_0 */
@@ -256,7 +436,30 @@ fmi2Status model_update_outputs(ModelInstance *m) {
                                    (1.0 - wb) * m->r[VR_RHO + i]);
             ST_PK(i) = phat;
         }
-        const double pt = p - phat;
+        pts[i] = p - phat;
+    }
+    /* NSOMO implicit and exact: the corrections of all joints first (the implicit ones in lockstep) */
+    double nphi[NJ], na[NJ];
+    int nit[NJ];
+    const int nrl_solved = obs == OBS_NSOMO && (disc == DISC_IMPLICIT || disc == DISC_EXACT) && h > 0.0;
+    if (nrl_solved) {
+        for (int i = 0; i < NJ; ++i) na[i] = fabs(pts[i]);
+        if (disc == DISC_EXACT) {
+            nrl_exact_all(m, na, h, nphi, nit);
+        } else {
+            if (ST_LHK_H != h) { /* a new step: ln(h k) of every joint */
+                for (int j = 0; j < NJ; ++j) {
+                    ST_LHK(j) = log(h * m->r[VR_NSOMO_K + j]);
+                    ST_WS(j) = 0.0; /* no warm start across a change of step */
+                }
+                ST_LHK_H = h;
+            }
+            nrl_implicit_all(m, na, h, nphi, nit);
+        }
+    }
+    for (int i = 0; i < NJ; ++i) {
+        const double p = m->r[VR_P + i];
+        const double pt = pts[i], phat = p - pt;
         double s_ = sgn(pt);
         double u, r;
         if (obs == OBS_GM) {
@@ -284,24 +487,11 @@ fmi2Status model_update_outputs(ModelInstance *m) {
                 u = T * sqrt(fabs(pt)) * s_ + sigma;
                 r = full ? u : sigma;
             }
-        } else if ((disc == DISC_IMPLICIT || disc == DISC_EXACT) && h > 0.0) {
-            double phi = 0.0;
-            int it = 0;
-            if (pt != 0.0 && disc == DISC_EXACT)
-                nrl_exact(fabs(pt), h, m->r[VR_NSOMO_K + i], m->r[VR_NSOMO_MU + i], m->r[VR_NSOMO_ALPHA + i],
-                          m->r[VR_NSOMO_BETA + i], m->r[VR_NSOMO_K2 + i], &phi, &it);
-            else if (pt != 0.0) {
-                if (ST_LHK_H != h) { /* a new step: ln(h k) of every joint */
-                    for (int j = 0; j < NJ; ++j) ST_LHK(j) = log(h * m->r[VR_NSOMO_K + j]);
-                    ST_LHK_H = h;
-                }
-                nrl_implicit(fabs(pt), h, m->r[VR_NSOMO_K + i], m->r[VR_NSOMO_MU + i], m->r[VR_NSOMO_ALPHA + i],
-                             m->r[VR_NSOMO_BETA + i], m->r[VR_NSOMO_K2 + i], ST_LHK(i), ST_LK2(i), ST_LMU(i), &phi,
-                             &it);
-            }
+        } else if (nrl_solved) {
+            const int it = nit[i];
             iter_sum += it;
             if (it > iter_max) iter_max = it;
-            u = phi * s_;
+            u = nphi[i] * s_;
             r = u;
         } else {
             const double k = m->r[VR_NSOMO_K + i], mu = m->r[VR_NSOMO_MU + i];

@@ -157,7 +157,7 @@ def observer_spec(n: int) -> ModelSpec:
                      deps=(f"p[{i + 1}]", f"q[{i + 1}]", f"dq[{i + 1}]", f"ddq[{i + 1}]"),
                      description="indicator eq. (49)"))
     return ModelSpec("nsomo_observer", f"GM/SOMO/NSOMO momentum observer with TVDT detection, {n} joints", n, v,
-                     n_state=7 * n + 6,  # model.c's ST_* slots
+                     n_state=10 * n + 6,  # model.c's ST_* slots
                      sources=("fmi2_glue.c", "model.c"), defines=observer_defines())
 
 
