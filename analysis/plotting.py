@@ -44,8 +44,12 @@ def plot_estimates(t, truth, estimates: dict, path, joints=None, title="", truth
     truth = np.asarray(truth)
     n = truth.shape[-1]
     joints = list(range(n)) if joints is None else list(joints)
-    fig, axes = plt.subplots(2, len(joints), figsize=(5.5 * len(joints), 6.5), squeeze=False,
-                             sharex=True, layout="constrained")  # laid out in the one draw savefig makes
+    W, H = 5.5 * len(joints), 6.5
+    # fixed margins (inches), as plot_detection's: a layout engine measures every tick label first
+    fig, axes = plt.subplots(2, len(joints), figsize=(W, H), squeeze=False, sharex=True,
+                             gridspec_kw={"left": 0.85 / W, "right": 1 - 0.2 / W, "bottom": 0.55 / H,
+                                          "top": 1 - (0.85 if title else 0.45) / H, "wspace": 1.0 / 5.5,
+                                          "hspace": 0.35})
     for c, j in enumerate(joints):
         ax = axes[0, c]
         ax.plot(*envelope(t, truth[:, j]), color=COLORS["truth"], lw=1.2, label=truth_label)

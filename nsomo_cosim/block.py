@@ -21,11 +21,17 @@ interchangeable: the master only uses this contract.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Block"]
+__all__ = ["Block", "run_batch_parts"]
+
+#: the threads :func:`run_batch_parts` splits a batch over (the cores, at most 4)
+BATCH_PARTS = max(1, min(4, os.cpu_count() or 1))
 
 
 class Block:
@@ -95,3 +101,21 @@ class Block:
     # -- helpers -----------------------------------------------------------------
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r}>"
+
+
+def run_batch_parts(fn, u: dict, parts: int | None = None) -> dict:
+    """``fn(u)`` for inputs of shape ``(N + 1, B, ...)`` whose batch members are independent, computed on parts of
+    the batch (axis 1) in threads and joined: the same values, bitwise, in about ``1/parts`` of the time where
+    ``fn`` releases the GIL (a compiled call, numpy's elementwise loops). Inputs without that batch axis (held
+    values broadcast over time) are passed whole to every part; with no batch axis, or ``B < 2``, ``fn(u)``.
+    ``fn`` returns a dict of arrays with the batch on axis 1."""
+    parts = BATCH_PARTS if parts is None else parts
+    sizes = {np.shape(v)[1] for v in u.values() if np.ndim(v) >= 3}
+    if len(sizes) != 1 or parts < 2 or (B := sizes.pop()) < 2:
+        return fn(u)
+    edges = np.linspace(0, B, min(parts, B) + 1).astype(int)
+    chunks = [{k: (v[:, a:b] if np.ndim(v) >= 3 else v) for k, v in u.items()}
+              for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    with ThreadPoolExecutor(len(chunks)) as pool:
+        outs = list(pool.map(fn, chunks))
+    return {k: np.concatenate([o[k] for o in outs], axis=1) for k in outs[0]}

@@ -9,16 +9,16 @@ Plants are blocks too; they live in the top-level ``plants`` package.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from ._validation import check_backend, check_finite, check_nonnegative, check_positive
-from .block import Block
+from .block import Block, run_batch_parts
 from .detection import isolate
 from .disturbances import JointProfiles
 from .errors import InputError
-from .observers import MomentumObserver, run_observer
+from .observers import MomentumObserver, observer_from_params, run_observer
 from .robot_model import RobotModel
 
 __all__ = [
@@ -132,11 +132,12 @@ class _NoiseStream:
         self._buf = None
         self._i = chunk
 
-    def next_chunk(self, chunks: int = 1) -> np.ndarray:
+    def next_chunk(self, chunks: int = 1, members=None) -> np.ndarray:
         """The next ``chunks`` chunks of draws at once, shape ``(chunks * chunk, B, n_signals, n)``: one call per
         generator, the same values in the same order as ``chunks`` calls of one chunk (a generator's uniform draws
-        are consecutive in its stream)."""
-        return np.stack([r.uniform(-1.0, 1.0, size=(chunks * self.chunk, self.n_signals, self.n)) for r in self.rngs],
+        are consecutive in its stream). ``members``: those batch members' generators only (each draws once)."""
+        rngs = self.rngs if members is None else [self.rngs[b] for b in members]
+        return np.stack([r.uniform(-1.0, 1.0, size=(chunks * self.chunk, self.n_signals, self.n)) for r in rngs],
                         axis=1)
 
     def next(self) -> np.ndarray:
@@ -215,13 +216,21 @@ class Sensor(Block):
         return x
 
     def run_trajectory(self, t, u):
-        """The whole run at once: the same draws as stepping (chunk by chunk), so bitwise the same signals."""
-        e = self._noise.next_chunk(-(-t.shape[0] // self._noise.chunk))
-        e = e[:t.shape[0]] * self._bounds  # (N + 1, B, 3, n)
+        """The whole run at once: the same draws as stepping (chunk by chunk), so bitwise the same signals; a
+        batch's members in threads, each member's generator drawing in one of them."""
+        chunks = -(-t.shape[0] // self._noise.chunk)
         if not self.batch:
-            e = e[:, 0]
-        return {dst: self._measure(i, u[src] + e[..., i, :])
-                for i, (src, dst) in enumerate(zip(self.inputs, self.outputs, strict=True))}
+            e = self._noise.next_chunk(chunks)[:t.shape[0], 0] * self._bounds  # (N + 1, 3, n)
+            return {dst: self._measure(i, u[src] + e[..., i, :])
+                    for i, (src, dst) in enumerate(zip(self.inputs, self.outputs, strict=True))}
+
+        def part(v):
+            e = self._noise.next_chunk(chunks, v["member"][0, :, 0])[:t.shape[0]] * self._bounds  # (N + 1, b, 3, n)
+            return {dst: self._measure(i, v[src] + e[..., i, :])
+                    for i, (src, dst) in enumerate(zip(self.inputs, self.outputs, strict=True))}
+
+        member = np.arange(len(self.seeds))[None, :, None]  # which generators a part draws from
+        return run_batch_parts(part, {**{k: u[k] for k in self.inputs}, "member": member})
 
 
 class ModelTerms(Block):
@@ -249,8 +258,11 @@ class ModelTerms(Block):
     def run_trajectory(self, t, u):
         """Every sample in one call of the model's terms with this block's ``backend`` (``"auto"``: the
         compiled terms of a URDF where they apply, equal to the per-sample Pinocchio path to 1e-10)."""
-        p, beta = self.model.terms(u["q"], u["dq"], backend=self.backend)
-        return {"p": p, "beta": beta}
+        def part(v):
+            p, beta = self.model.terms(v["q"], v["dq"], backend=self.backend)
+            return {"p": p, "beta": beta}
+
+        return run_batch_parts(part, u)  # a batch's members in threads: the terms are per sample
 
 
 class ObserverBlock(Block):
@@ -298,7 +310,18 @@ class ObserverBlock(Block):
         object is then left as its reset left it)."""
         rho = u["rho"]
         rho = None if not np.any(rho) else rho
-        return {"tau_ext": run_observer(self.observer, t, u["tau"], u["p"], u["beta"], rho, backend=self.backend)}
+        params = self.observer.params
+        if self.backend == "python" or any(np.ndim(getattr(params, f.name)) > 1 for f in fields(params)):
+            return {"tau_ext": run_observer(self.observer, t, u["tau"], u["p"], u["beta"], rho, backend=self.backend)}
+
+        def part(v):  # a batch's members in threads (gains shared by the batch): one observer per part
+            obs = observer_from_params(params, self.observer.n)
+            return {"tau_ext": run_observer(obs, t, v["tau"], v["p"], v["beta"], v.get("rho"), backend=self.backend)}
+
+        out = run_batch_parts(part, {"tau": u["tau"], "p": u["p"], "beta": u["beta"], **({} if rho is None else
+                                                                                           {"rho": rho})})
+        self.observer.reset(u["p"][0])  # as run_observer leaves it
+        return out
 
 
 class FrictionCompensation(Block):

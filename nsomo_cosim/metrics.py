@@ -45,18 +45,21 @@ def rms(x, axis=0):
 
 
 def valid_correlation(a, b) -> np.ndarray:
-    """``scipy.signal.correlate(a, b, mode="valid", method="fft")`` for 1-D real ``a`` at least as long as ``b``, by
+    """``scipy.signal.correlate(a, b, mode="valid", method="fft")`` for real ``a`` at least as long as the 1-D ``b``, by
     the same FFTs (``scipy.fft``, the same lengths): bitwise the same values, without importing ``scipy.signal``
-    (0.7-1.9 s on this 2-core VM, more than the rest of a paper-2dof run on the compiled engine)."""
+    (0.7-1.9 s on this 2-core VM, more than the rest of a paper-2dof run on the compiled engine). A 2-D ``a``
+    (N, B) is B series along axis 0, correlated with the one ``b`` in one batched transform."""
     from scipy import fft as sp_fft
 
     a, b = np.asarray(a, float), np.asarray(b, float)[::-1]
-    if a.ndim != 1 or b.ndim != 1 or b.size > a.size or b.size == 0:
-        raise InputError(f"valid_correlation needs 1-D signals, the first at least as long, got {a.shape}, {b.shape}")
-    n = a.size + b.size - 1
+    if a.ndim not in (1, 2) or b.ndim != 1 or b.size > a.shape[0] or b.size == 0:
+        raise InputError(f"valid_correlation needs a 1-D or 2-D signal at least as long as a 1-D one, got {a.shape}, "
+                         f"{b.shape}")
+    n = a.shape[0] + b.size - 1
     nfft = sp_fft.next_fast_len(n, True)
-    full = sp_fft.irfft(sp_fft.rfft(a, nfft) * sp_fft.rfft(b, nfft), nfft)[:n]
-    return full[b.size - 1 : a.size]
+    fb = sp_fft.rfft(b, nfft)
+    full = sp_fft.irfft(sp_fft.rfft(a, nfft, axis=0) * (fb if a.ndim == 1 else fb[:, None]), nfft, axis=0)[:n]
+    return full[b.size - 1 : a.shape[0]]
 
 
 def xcorr_delay(est, truth, h, i0, i1, max_lag_s=0.5):
@@ -64,7 +67,9 @@ def xcorr_delay(est, truth, h, i0, i1, max_lag_s=0.5):
 
     Parameters
     ----------
-    est, truth : array_like, shape (N,)
+    est : array_like, shape (N,) or (N, B)
+        The estimate, or B of them (then the lags are returned as an array of B).
+    truth : array_like, shape (N,)
     h : float
         Sample time (s).
     i0, i1 : int
@@ -86,6 +91,13 @@ def xcorr_delay(est, truth, h, i0, i1, max_lag_s=0.5):
             f"window [{i0}, {i1}) with max lag {L} samples does not fit a record of {est.shape[0]}"
         )
     c = valid_correlation(est[i0 - L : i1 + L], truth[i0:i1])  # c[j] <-> lag j - L
+    if c.ndim == 2:  # a batch of estimates (N, B): one lag each
+        return np.array([_peak_lag(c[:, b], L, h) for b in range(c.shape[1])])
+    return _peak_lag(c, L, h)
+
+
+def _peak_lag(c, L, h):
+    """The lag (s) of the correlation's peak, refined by a parabola through its neighbours."""
     j = int(np.argmax(c))
     frac = 0.0
     if 0 < j < c.size - 1:

@@ -334,3 +334,40 @@ def test_a_deferred_level_raises_the_first_failing_block_in_order(monkeypatch):
     m.interconnect([("src.x", "a.x"), ("src.x", "b.x")])
     with pytest.raises(ValueError, match="block 'a' \\(run after the loop\\): a fails"):
         m.run(0.01, record=["a.y", "b.y"], progress=False)
+
+
+def test_batch_parts_in_threads_equal_the_whole_batch_bitwise():
+    """run_batch_parts: a batch split over threads and joined gives fn of the whole batch, bitwise, for uneven parts
+    and inputs held without a batch axis; the observer, model-terms and sensor blocks use it (their members are
+    independent), so their trajectories equal one call over the whole batch."""
+    from nsomo_cosim.block import run_batch_parts
+    from nsomo_cosim.blocks import ModelTerms, ObserverBlock
+    from nsomo_cosim.observers import make_observer, run_observer
+    from nsomo_cosim.robot_model import TwoLinkArm
+
+    rng = np.random.default_rng(7)
+    N, B = 400, 5
+    u = {"x": rng.normal(size=(N, B, 2)), "held": rng.normal(size=(N, 2))}
+
+    def fn(v):
+        return {"y": np.cumsum(v["x"], axis=0) * v["held"][:, None, :],
+                "i": np.broadcast_to(np.arange(v["x"].shape[1])[None, :, None], v["x"].shape)}
+
+    whole, parts = fn(u), run_batch_parts(fn, u, parts=3)
+    np.testing.assert_array_equal(parts["y"], whole["y"])
+    # each part numbers its members from 0: the parts are [0:1], [1:3], [3:5], joined in order
+    np.testing.assert_array_equal(parts["i"][0], [[0, 0], [0, 0], [1, 1], [0, 0], [1, 1]])
+    assert run_batch_parts(fn, {"x": u["x"][:, :1], "held": u["held"]}, parts=3)["y"].shape == (N, 1, 2)
+
+    t = np.arange(N) * 1e-3
+    tau = rng.normal(size=(N, B, 2))
+    p = np.cumsum(1e-3 * tau, axis=0) + rng.normal(size=(1, B, 1))
+    obs = ObserverBlock("nsomo", make_observer("NSOMO", 2, discretization="implicit"), backend="c")
+    got = obs.run_trajectory(t, {"tau": tau, "p": p, "beta": np.zeros_like(p), "rho": np.zeros(())})["tau_ext"]
+    ref = run_observer(make_observer("NSOMO", 2, discretization="implicit"), t, tau, p, np.zeros_like(p), backend="c")
+    np.testing.assert_array_equal(got, ref)
+    q, dq = rng.normal(size=(N, B, 2)), rng.normal(size=(N, B, 2))
+    terms = ModelTerms("m", TwoLinkArm()).run_trajectory(t, {"q": q, "dq": dq})
+    p_ref, beta_ref = TwoLinkArm().terms(q, dq)
+    np.testing.assert_array_equal(terms["p"], p_ref)
+    np.testing.assert_array_equal(terms["beta"], beta_ref)

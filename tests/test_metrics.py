@@ -52,5 +52,9 @@ def test_valid_correlation_is_scipy_signals_bit_for_bit():
     for n, extra in ((1000, 1000), (12567, 1001), (20001, 999), (7, 0)):
         a, b = rng.normal(size=n + extra), rng.normal(size=n)
         np.testing.assert_array_equal(valid_correlation(a, b), signal.correlate(a, b, mode="valid", method="fft"))
-    with pytest.raises(ValueError, match="the first at least as long"):
+        batch = rng.normal(size=(n + extra, 3))  # a batch along axis 1: each column as scipy correlates it alone
+        got = valid_correlation(batch, b)
+        for j in range(3):
+            np.testing.assert_array_equal(got[:, j], signal.correlate(batch[:, j], b, mode="valid", method="fft"))
+    with pytest.raises(ValueError, match="at least as long as a 1-D one"):
         valid_correlation(np.ones(3), np.ones(4))

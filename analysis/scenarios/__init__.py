@@ -9,6 +9,7 @@ name and writes ``metrics.json``, ``table.md``, ``signals.npz``, figures and
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -93,8 +94,11 @@ def _run_2dof(name, out, *, config, overwrite, progress, backend, force, engine,
                 f"backend {backend}; wall {r['wall_s']:.2f} s.\n\n")
         (tmp / "table.md").write_text(head + table)
         res = r["result"]
-        res.save_npz(tmp / "signals.npz")
-        _figures_2dof(res, cfg, tmp)
+        # the signals are deflated in a thread while the figures are drawn (zlib releases the GIL)
+        with ThreadPoolExecutor(1) as pool:
+            saved = pool.submit(res.save_npz, tmp / "signals.npz")
+            _figures_2dof(res, cfg, tmp)
+            saved.result()
     return {"metrics": r["metrics"], "table": table, "wall_s": r["wall_s"], "out": out}
 
 

@@ -326,22 +326,32 @@ def truth_signal(t) -> np.ndarray:
     return paper_2dof_disturbance().sample(t)
 
 
-def compute_metrics(t, h, truth, est) -> dict:
-    """Table 2 metrics for one estimate ``est`` of shape ``(N, 2)`` (see :mod:`metrics`)."""
-    t = np.asarray(t)
+def _delay_window(t, h):
+    """``(i0, i1)``: the whole periods of the J1 sine after 1 s, as :func:`compute_metrics` correlates them."""
     t_end = t[-1]
-    sq = SignOfSine(5.0, 1.0)
-    jumps = sq.step_times(0.0, t_end + h)
     period = 2 * math.pi
     n_per = int((t_end - 1.0 - 0.5) // period)
     i0 = int(round(1.0 / h))
     i1 = i0 + int(round(max(n_per, 0) * period / h)) if n_per >= 1 else len(t) - int(round(0.5 / h))
+    return i0, i1
+
+
+def compute_metrics(t, h, truth, est, j1_delay_s=None) -> dict:
+    """Table 2 metrics for one estimate ``est`` of shape ``(N, 2)`` (see :mod:`metrics`); ``j1_delay_s``: its J1
+    delay when computed already (a batch of seeds in one correlation)."""
+    t = np.asarray(t)
+    t_end = t[-1]
+    sq = SignOfSine(5.0, 1.0)
+    jumps = sq.step_times(0.0, t_end + h)
+    if j1_delay_s is None:
+        i0, i1 = _delay_window(t, h)
+        j1_delay_s = xcorr_delay(est[:, 0], truth[:, 0], h, i0, i1, max_lag_s=0.5)
     full_jumps = [j for j in jumps if j > 0]
     settle = settling_times(est[:, 1], truth[:, 1], t, full_jumps, band=0.05)
     finite = [s for s in settle if np.isfinite(s)]
     return {
         "iae": iae(est, truth, h).tolist(),
-        "j1_delay_s": xcorr_delay(est[:, 0], truth[:, 0], h, i0, i1, max_lag_s=0.5),
+        "j1_delay_s": float(j1_delay_s),
         "j1_rise_s": rise_time(est[:, 0], t, 5.0, 0.97, 0.05),
         "j2_settle_s": float(np.mean(finite)) if finite else float("nan"),
         "j2_settle_per_step_s": settle,
@@ -398,7 +408,9 @@ def run(cfg: TwoDofConfig, progress=None, backend: str = "python") -> dict:
     for name in cfg.observers:
         est = res[f"{name.lower()}.tau_ext"]
         ests = [est] if est.ndim == 2 else [est[:, b] for b in range(est.shape[1])]
-        per = [compute_metrics(res.t, cfg.h, truth, e) for e in ests]
+        i0, i1 = _delay_window(res.t, cfg.h)  # every seed's J1 delay in one batched correlation
+        delays = np.atleast_1d(xcorr_delay(est[..., 0], truth[:, 0], cfg.h, i0, i1, max_lag_s=0.5))
+        per = [compute_metrics(res.t, cfg.h, truth, e, d) for e, d in zip(ests, delays, strict=True)]
         per_seed[name] = per
         metrics[name] = _aggregate(per)
     return {"result": res, "metrics": metrics, "per_seed": per_seed, "wall_s": wall, "setup_s": t0 - t_setup,

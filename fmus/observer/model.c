@@ -412,6 +412,36 @@ static fmi2Status check_inputs(ModelInstance *m) {
     return fmi2OK;
 }
 
+/* p^ at this sample: the state, and for a split step the rest of the inputs' share of the step, from this sample's
+ * inputs (p^_0 = p_0 before the first step) */
+static inline double phat_at(const ModelInstance *m, int i, int split, int initialised, double h, double wt,
+                             double wb) {
+    double phat = initialised ? m->r[VR_P_HAT + i] : m->r[VR_P + i];
+    if (split && h > 0.0)
+        phat = phat + h * ((1.0 - wt) * m->r[VR_TAU + i] - (1.0 - wb) * m->r[VR_BETA + i] -
+                           (1.0 - wb) * m->r[VR_RHO + i]);
+    return phat;
+}
+
+/* NSOMO implicit and exact: phi and the iterations of every joint at this sample */
+static void nrl_solve_all(ModelInstance *m, int disc, int split, int initialised, double h, double wt, double wb,
+                          double *phi, int *iterations) {
+    double c[NJ];
+    for (int i = 0; i < NJ; ++i) c[i] = fabs(m->r[VR_P + i] - phat_at(m, i, split, initialised, h, wt, wb));
+    if (disc == DISC_EXACT) {
+        nrl_exact_all(m, c, h, phi, iterations);
+        return;
+    }
+    if (ST_LHK_H != h) { /* a new step: ln(h k) of every joint */
+        for (int j = 0; j < NJ; ++j) {
+            ST_LHK(j) = log(h * m->r[VR_NSOMO_K + j]);
+            ST_WS(j) = 0.0; /* no warm start across a change of step */
+        }
+        ST_LHK_H = h;
+    }
+    nrl_implicit_all(m, c, h, phi, iterations);
+}
+
 fmi2Status model_update_outputs(ModelInstance *m) {
     fmi2Status s = check_inputs(m);
     if (s != fmi2OK) return s;
@@ -426,40 +456,16 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     int last = 0, iter_sum = 0, iter_max = 0;
     const int initialised = ST_INITIALISED != 0.0;
     const int u_split = split && wu != 1.0 && h > 0.0; /* GM tustin: part of u at sample k */
-    double pts[NJ];
-    for (int i = 0; i < NJ; ++i) {
-        const double p = m->r[VR_P + i];
-        double phat = initialised ? m->r[VR_P_HAT + i] : p; /* p^_0 = p_0 */
-        if (split) { /* the rest of the inputs' share of the step, from this sample's inputs */
-            if (h > 0.0)
-                phat = phat + h * ((1.0 - wt) * m->r[VR_TAU + i] - (1.0 - wb) * m->r[VR_BETA + i] -
-                                   (1.0 - wb) * m->r[VR_RHO + i]);
-            ST_PK(i) = phat;
-        }
-        pts[i] = p - phat;
-    }
     /* NSOMO implicit and exact: the corrections of all joints first (the implicit ones in lockstep) */
-    double nphi[NJ], na[NJ];
+    double nphi[NJ];
     int nit[NJ];
     const int nrl_solved = obs == OBS_NSOMO && (disc == DISC_IMPLICIT || disc == DISC_EXACT) && h > 0.0;
-    if (nrl_solved) {
-        for (int i = 0; i < NJ; ++i) na[i] = fabs(pts[i]);
-        if (disc == DISC_EXACT) {
-            nrl_exact_all(m, na, h, nphi, nit);
-        } else {
-            if (ST_LHK_H != h) { /* a new step: ln(h k) of every joint */
-                for (int j = 0; j < NJ; ++j) {
-                    ST_LHK(j) = log(h * m->r[VR_NSOMO_K + j]);
-                    ST_WS(j) = 0.0; /* no warm start across a change of step */
-                }
-                ST_LHK_H = h;
-            }
-            nrl_implicit_all(m, na, h, nphi, nit);
-        }
-    }
+    if (nrl_solved) nrl_solve_all(m, disc, split, initialised, h, wt, wb, nphi, nit);
     for (int i = 0; i < NJ; ++i) {
         const double p = m->r[VR_P + i];
-        const double pt = pts[i], phat = p - pt;
+        const double phat = phat_at(m, i, split, initialised, h, wt, wb);
+        if (split) ST_PK(i) = phat;
+        const double pt = p - phat;
         double s_ = sgn(pt);
         double u, r;
         if (obs == OBS_GM) {
