@@ -80,6 +80,22 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
            "panda_human_compiled_ratio_to_bullet_in_run": 3.0, "offline_panda_log_wall_s": 3.0}
 
 
+#: the targets a figure meets from above (real-time factors); every other figure (a time, a memory, a ratio to a floor
+#: or to another path) meets its target from below
+HIGHER_IS_BETTER = frozenset({"rtf_paper2dof_python", "rtf_paper2dof_compiled", "rtf_panda"})
+
+
+def judge_targets(measured: dict, loads: dict) -> dict:
+    """Every target's verdict from its measured figure and its section's load reading (:func:`bench_judge.judge`,
+    from below unless it is in :data:`HIGHER_IS_BETTER`)."""
+    out = {}
+    for k, v in measured.items():
+        verdict, met = judge(v, TARGETS[k], k not in HIGHER_IS_BETTER, loads.get(TARGET_FIGURES[k][0]))
+        out[k] = {"target": TARGETS[k], "measured": v, "met": met, "verdict": verdict,
+                  "section": TARGET_FIGURES[k][0], "ratio_measured_to_target": v / TARGETS[k]}
+    return out
+
+
 def _stats(samples, unit):
     return {"median": statistics.median(samples), "min": min(samples), "max": max(samples), "repeats": len(samples),
             "unit": unit}
@@ -565,18 +581,7 @@ def run_bench(out, quick=False):
     measured = {k: _figure(result, path) for k, path in TARGET_FIGURES.items()}
     if quick:  # the quick memory section is a short run, no figure of the 1-h target
         measured["memory_offline_1h_gb"] = float("nan")
-    lower_is_better = {"nsomo_step_us_n7", "nsomo_per_instance_us_batch1000", "c_step_ns_n7", "fmu_step_us_n7",
-                       "c_nsomo_ratio_to_floor", "c_nsomo_implicit_step_ns_n7", "c_nsomo_implicit_wide_step_ns_n7",
-                       "log_c_nsomo_ns_per_sample_n7", "log_c_gm_ns_per_sample_n2", "memory_offline_1h_gb",
-                       "model_terms_us_per_sample", "model_terms_ratio_to_pinocchio_cpp",
-                       "panda_step_ratio_to_pybullet", "panda_step_ratio_to_pybullet_in_run",
-                       "panda_contact_ratio_to_pybullet_in_run", "panda_contact_compiled_ratio_to_bullet_in_run",
-                       "panda_human_compiled_ratio_to_bullet_in_run", "offline_panda_log_wall_s"}
-    result["targets"] = {}
-    for k, v in measured.items():
-        verdict, met = judge(v, TARGETS[k], k in lower_is_better, loads.get(TARGET_FIGURES[k][0]))
-        result["targets"][k] = {"target": TARGETS[k], "measured": v, "met": met, "verdict": verdict,
-                                "section": TARGET_FIGURES[k][0], "ratio_measured_to_target": v / TARGETS[k]}
+    result["targets"] = judge_targets(measured, loads)
     for k, t in result["targets"].items():  # a target with no figure says why
         if t["met"] is None:
             skipped = [f"{name}: {v['skipped']}" for name, v in result.get(TARGET_FIGURES[k][0], {}).items()

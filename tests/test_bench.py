@@ -154,3 +154,16 @@ def test_a_competing_process_on_the_same_core_reads_as_loaded():
         os.sched_setaffinity(0, mask)
     assert not alone["loaded"] and alone["cpu_share"] > 0.9
     assert shared["loaded"] and shared["cpu_share"] < 0.7 and "another job had the core" in shared["why"]
+
+
+def test_only_real_time_factors_meet_their_targets_from_above():
+    """A new target is judged from below unless it is a real-time factor: a ratio to the explicit update, a time or
+    a memory that grew past its target is missed, not met (the direction once came from a hand-kept list)."""
+    assert set(bench.TARGETS) == set(bench.TARGET_FIGURES)
+    assert bench.HIGHER_IS_BETTER == {k for k in bench.TARGETS if k.startswith("rtf_")}
+    free = {"loaded": False, "why": ""}
+    got = bench.judge_targets({"c_nsomo_implicit_ratio_to_euler": 5.3, "c_nsomo_exact_ratio_to_euler": 4.6,
+                               "rtf_paper2dof_compiled": 150.0, "c_step_ns_n7": 250.0}, {"c_step_ns": free,
+                                                                                          "master_vs_engine": free})
+    assert [got[k]["met"] for k in ("c_nsomo_implicit_ratio_to_euler", "c_nsomo_exact_ratio_to_euler",
+                                    "rtf_paper2dof_compiled", "c_step_ns_n7")] == [False, True, True, False]
