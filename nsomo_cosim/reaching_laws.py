@@ -381,6 +381,8 @@ class _TableSet:
         self.coef = np.stack([t.coef for t in tabs])
         for name in ("lo", "hi", "dlo", "dhi"):
             setattr(self, name, np.stack([getattr(t, name) for t in tabs]))
+        self.lo_el = self.lo[inv.ravel()].reshape(inv.shape + (NRL_TABLE_INTERVALS,))  # per element: I's left ends
+        self.top = self.hi[inv, NRL_TABLE_INTERVALS - 1]  # and I at the table's top
 
     def poly(self, y, j=None):
         """``I(y)`` and ``dI/dy`` elementwise; ``j``: the table interval to use (else the one holding ``y``)."""
@@ -469,10 +471,8 @@ def nrl_exact(c, h, k, mu, alpha, beta, k2=1.0):
     iterations = np.zeros(c.shape, dtype=int)
     y = np.zeros(c.shape)
     M = NRL_TABLE_INTERVALS
-    lo0 = ts.lo[ts.index, 0]
-    top = ts.hi[ts.index, M - 1]
-    high = moving & (target >= top)
-    low = moving & (target < lo0)
+    high = moving & (target >= ts.top)
+    low = moving & (target < ts.lo_el[:, 0])
     mid = moving & ~high & ~low
     if high.any():  # E dropped: I = mu theta + C_top
         th = (target[high] - ts.C_top[high]) / ts.mu[high]
@@ -480,7 +480,7 @@ def nrl_exact(c, h, k, mu, alpha, beta, k2=1.0):
     if mid.any():
         idx = ts.index[mid]
         T = target[mid]
-        j = np.clip(np.sum(ts.lo[idx] <= T[:, None], axis=1) - 1, 0, M - 1)
+        j = np.clip(np.sum(ts.lo_el[mid] <= T[:, None], axis=1) - 1, 0, M - 1)
         I0, I1, d0, d1 = ts.lo[idx, j], ts.hi[idx, j], ts.dlo[idx, j], ts.dhi[idx, j]
         w = ts.w[mid]
         y0 = ts.y_lo[mid] + w * j
@@ -490,14 +490,20 @@ def nrl_exact(c, h, k, mu, alpha, beta, k2=1.0):
         z = (1 + 2 * s) * (1 - s) ** 2 * y0 + s * (1 - s) ** 2 * D / d0 + s * s * (3 - 2 * s) * y1 \
             + s * s * (s - 1) * D / d1
         z = np.clip(z, y0, y1)
-        sub = _Sub(ts, mid)
+        # the interval's polynomial in y: x = ax y + bx, I = sum cf_k x^k, dI/dy = ax sum k cf_k x^(k-1)
+        cf = ts.coef[idx, j]
+        ax = 2.0 / w
+        bx = -ax * ts.y_lo[mid] - 2.0 * j - 1.0
+        dcf = cf[:, 1:] * _POWERS
         active = np.ones(T.shape, bool)
         its = np.zeros(T.shape, dtype=int)
         for _ in range(NRL_IMPLICIT_MAX_ITER):
             if not active.any():
                 break
-            Iz, dI = sub.poly(z, j)
-            G = Iz - T
+            x = ax * z + bx
+            xp = np.cumprod(np.broadcast_to(x[:, None], (x.size, NRL_TABLE_DEGREE)), axis=1)  # x^1 .. x^P
+            G = cf[:, 0] + np.sum(cf[:, 1:] * xp, axis=1) - T
+            dI = ax * (dcf[:, 0] + np.sum(dcf[:, 1:] * xp[:, :-1], axis=1))
             y0 = np.where(active & (G < 0.0), z, y0)
             y1 = np.where(active & (G > 0.0), z, y1)
             zn = z - G / dI
