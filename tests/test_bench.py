@@ -27,6 +27,10 @@ def test_observer_and_c_benchmarks_report(tmp_path):
         wide = c[f"NSOMO_{disc}_wide_n7"]
         # the root finder's iterations, counted by the C code itself, stay far below the cap on every regime
         assert 0.5 <= wide["iterations_mean"] <= wide["iterations_max"] < NRL_IMPLICIT_MAX_ITER
+        # the first guesses hold: the implicit update's table (or warm start) leaves about one Halley step per joint,
+        # the exact update's Hermite inverse two Newton steps (iterations counted by the C code: no timing)
+        for inp in ("typical", "wide"):
+            assert c[f"NSOMO_{disc}_{inp}_n7"]["iterations_mean"] <= (1.25 if disc == "implicit" else 2.2), (disc, inp)
         worst = max(c[f"NSOMO_{disc}_{inp}_n7"]["min"] for inp in ("typical", "wide"))
         assert c[f"NSOMO_{disc}_ratio_to_euler"] == worst / c["NSOMO_n7"]["min"] > 0
 

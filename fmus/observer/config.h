@@ -25,7 +25,17 @@ typedef struct {
     double c[NRL_TAB_M][NRL_TAB_P + 1]; /* I on interval j in powers of x in [-1, 1] */
     double lo[NRL_TAB_M], hi[NRL_TAB_M], dlo[NRL_TAB_M], dhi[NRL_TAB_M]; /* I and dI/dy at its ends */
 } NrlTable;
-#define MODEL_EXTRA NrlTable nrl[NJ];
+/* NSOMO implicit: per joint a table of the root ln|e+| against ln|p~| for one step h, a first guess within 1e-7
+ * (cubic Hermite on NRL_GUESS_N nodes), built once a step has repeated NRL_GUESS_AFTER times; C only (the Python
+ * copy starts from its warm start or the bracket, the same roots to round-off) */
+#define NRL_GUESS_N 1024
+#define NRL_GUESS_AFTER 3
+typedef struct {
+    double key[6]; /* h, k, mu, alpha, beta, k2 it was built for (h = 0: not built) */
+    double x0, inv_dx, dx;
+    double z[NRL_GUESS_N], dz[NRL_GUESS_N]; /* the root and d ln|e+| / d ln|p~| at x0 + j dx */
+} NrlGuess;
+#define MODEL_EXTRA NrlTable nrl[NJ]; NrlGuess guess[NJ]; double guess_h; int guess_seen;
 
 #define N_THETA 5 /* regressor W = [|ddq|, dq^2, |q|, exp(-gamma dq^2), sgn|dq|], eq. (44) */
 

@@ -85,11 +85,76 @@ static double sgn(double x) { return (x > 0) - (x < 0); }
 
 void model_reset(ModelInstance *m) { (void)m; }
 
+/* G(z) = ln(a + h phi(a)) - lc at z = ln a and dG/dz, in the solver's form (nrl_implicit_all) */
+static double nrl_implicit_G(double z, double lc, double h, double k, double mu, double alpha, double beta, double k2,
+                             double *dG) {
+    const double a = exp(z), ab = exp(beta * z), E = exp(-alpha * a), D = mu + (1.0 - mu) * E;
+    const double hg = h * k / D, q2 = k2 * ab * ab, W = ab + hg * (1.0 + q2);
+    const double dg = alpha * a * (1.0 - mu) * E / D;
+    *dG = (1.0 - beta) + (beta * ab + hg * (dg * (1.0 + q2) + 2.0 * beta * q2)) / W;
+    return (1.0 - beta) * z - lc + log(W);
+}
+
+/* joint i's first-guess table for the step h: the roots at NRL_GUESS_N points of ln c spanning the
+ * scales where the law's terms cross ((hk)^(1/beta), (mu/(hk k2))^(1/beta), 1/alpha) by a margin, each by bracketed
+ * Newton to 1e-13 from the last node's root */
+static void nrl_guess_build(NrlGuess *g, double h, double k, double mu, double alpha, double beta, double k2) {
+    const double hk = h * k;
+    const double s1 = log(hk) / beta, s2 = log(mu / (hk * k2)) / beta, s3 = -log(alpha);
+    /* beyond the crossings one term dominates, and the others fall as e^(-beta (distance)): 16 / beta e-folds of
+       margin leave them below 1e-7 (at most 60) */
+    const double margin = fmin(16.0 / beta, 60.0);
+    const double zmin = fmin(s1, fmin(s2, s3)) - margin, zmax = fmax(s1, fmax(s2, s3)) + margin;
+    double d;
+    const double x0 = nrl_implicit_G(zmin, 0.0, h, k, mu, alpha, beta, k2, &d);
+    const double x1 = nrl_implicit_G(zmax, 0.0, h, k, mu, alpha, beta, k2, &d);
+    g->x0 = x0;
+    g->dx = (x1 - x0) / (NRL_GUESS_N - 1);
+    g->inv_dx = 1.0 / g->dx;
+    double z = zmin;
+    for (int j = 0; j < NRL_GUESS_N; ++j) {
+        const double lc = x0 + g->dx * j;
+        double lo = zmin - 50.0, hi = lc, dG = 1.0; /* the root is below ln c and above a far lower bound */
+        for (int it = 0; it < 100; ++it) {
+            const double G = nrl_implicit_G(z, lc, h, k, mu, alpha, beta, k2, &dG);
+            if (G > 0.0) hi = z; else lo = z;
+            double zn = z - G / dG;
+            if (!(zn > lo && zn < hi)) zn = 0.5 * (lo + hi);
+            const double step = fabs(zn - z);
+            z = zn;
+            if (!(step > 1e-13)) break;
+        }
+        nrl_implicit_G(z, lc, h, k, mu, alpha, beta, k2, &dG);
+        g->z[j] = z;
+        g->dz[j] = 1.0 / dG;
+    }
+    g->key[0] = h; g->key[1] = k; g->key[2] = mu; g->key[3] = alpha; g->key[4] = beta; g->key[5] = k2;
+}
+
+/* the table's guess of ln|e+| at ln c = lc (cubic Hermite), or NAN outside it */
+static double nrl_guess(const NrlGuess *g, double lc) {
+    const double t = (lc - g->x0) * g->inv_dx;
+    if (!(t >= 0.0 && t < NRL_GUESS_N - 1)) return NAN;
+    const int j = (int)t;
+    const double s = t - j, s1 = 1.0 - s;
+    return (1.0 + 2.0 * s) * s1 * s1 * g->z[j] + s * s1 * s1 * g->dx * g->dz[j] + s * s * (3.0 - 2.0 * s) * g->z[j + 1] +
+           s * s * (s - 1.0) * g->dx * g->dz[j + 1];
+}
+
+/* whether joint i's first-guess table holds this step and these gains */
+static int nrl_guess_valid(const ModelInstance *m, int i, double h) {
+    const NrlGuess *g = &m->guess[i];
+    return g->key[0] == h && g->key[1] == m->r[VR_NSOMO_K + i] && g->key[2] == m->r[VR_NSOMO_MU + i] &&
+           g->key[3] == m->r[VR_NSOMO_ALPHA + i] && g->key[4] == m->r[VR_NSOMO_BETA + i] &&
+           g->key[5] == m->r[VR_NSOMO_K2 + i];
+}
+
 /* ln|e+| = ln of the root a of a + h phi(a) = c[i] (c[i] > 0; joints with c[i] = 0 get phi = 0), and phi(a), for
  * every joint: nsomo_cosim.reaching_laws.nrl_implicit, the same operations in the same order. The joints iterate in
  * lockstep (each iteration over the joints still active), so the processor overlaps their independent chains of
  * exp, log and division instead of waiting on one joint's. */
-static void nrl_implicit_all(ModelInstance *m, const double *c, double h, double *phi, int *iterations) {
+static void nrl_implicit_all(ModelInstance *m, const double *c, double h, double *phi, int *iterations,
+                             int use_table) {
     double z[NJ], z_lo[NJ], z_hi[NJ], lc[NJ];
     int active[NJ], n_active = 0;
     for (int i = 0; i < NJ; ++i) {
@@ -103,9 +168,11 @@ static void nrl_implicit_all(ModelInstance *m, const double *c, double h, double
         z_hi[i] = fmin(lc[i], fmin((lc[i] - lhk) / (1.0 - beta), (lc[i] - lhk - lk2) / (1.0 + beta)));
         const double l3 = lc[i] - log(3.0), lhkm = lhk - ST_LMU(i);
         z_lo[i] = fmin(l3, fmin((l3 - lhkm) / (1.0 - beta), (l3 - lhkm - lk2) / (1.0 + beta)));
-        /* from the last root moved along its tangent, when that lies inside the bracket; else the upper bound */
+        /* from the step's first-guess table, else the last root moved along its tangent, when inside the bracket;
+           else the upper bound */
+        const double zt = use_table ? nrl_guess(&m->guess[i], lc[i]) : NAN;
         const double zw = ST_WZ(i) + (lc[i] - ST_WLC(i)) * ST_WS(i);
-        z[i] = ST_WS(i) != 0.0 && zw > z_lo[i] && zw < z_hi[i] ? zw : z_hi[i];
+        z[i] = zt > z_lo[i] && zt < z_hi[i] ? zt : ST_WS(i) != 0.0 && zw > z_lo[i] && zw < z_hi[i] ? zw : z_hi[i];
     }
     for (int it = 0; it < NRL_IMPLICIT_MAX_ITER && n_active > 0; ++it) {
         for (int i = 0; i < NJ; ++i) {
@@ -439,7 +506,20 @@ static void nrl_solve_all(ModelInstance *m, int disc, int split, int initialised
         }
         ST_LHK_H = h;
     }
-    nrl_implicit_all(m, c, h, phi, iterations);
+    /* the first-guess tables, once this step has come NRL_GUESS_AFTER times in a row (a log whose steps jitter
+       never builds them) */
+    if (h == m->guess_h) {
+        if (m->guess_seen < NRL_GUESS_AFTER) ++m->guess_seen;
+    } else {
+        m->guess_h = h;
+        m->guess_seen = 1;
+    }
+    int use_table = m->guess_seen >= NRL_GUESS_AFTER;
+    for (int i = 0; i < NJ && use_table; ++i)
+        if (!nrl_guess_valid(m, i, h))
+            nrl_guess_build(&m->guess[i], h, m->r[VR_NSOMO_K + i], m->r[VR_NSOMO_MU + i], m->r[VR_NSOMO_ALPHA + i],
+                            m->r[VR_NSOMO_BETA + i], m->r[VR_NSOMO_K2 + i]);
+    nrl_implicit_all(m, c, h, phi, iterations, use_table);
 }
 
 fmi2Status model_update_outputs(ModelInstance *m) {
