@@ -292,6 +292,27 @@ def test_fmu_state_of_another_instance_carries_its_nsomo_gains(fmus, disc):
     b.close()
 
 
+@pytest.mark.parametrize("tvdt", [False, True])
+def test_a_correction_that_overflows_is_refused_by_name(fmus, tvdt):
+    """NSOMO's explicit correction of a momentum error of 1e300 N·m·s overflows (|e|^(1+beta)): the update refuses it,
+    naming the joint, on the paper's path (fixed thresholds: a loop of its own) and on the general one (TVDT)."""
+    d = Driver(fmus["obs2"])
+    s = d.s
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.setInteger([d.vr["observer"]], [3])
+    s.setBoolean([d.vr["tvdt.enabled"]], [tvdt])
+    s.exitInitializationMode()
+    p = d.vrs("p", 2)
+    s.setReal(p, [0.0, 0.0])
+    s.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
+    s.setReal(p, [0.5, 1e300])
+    with pytest.raises(FMICallException):
+        s.getReal(d.vrs("tau_ext", 2))
+    assert "tau_ext[2] is not finite (p[2] = 1e+300, p_hat = " in d.last()
+    d.close()
+
+
 FUZZ = r'''
 import random, sys
 import fmpy

@@ -522,6 +522,51 @@ static void nrl_solve_all(ModelInstance *m, int disc, int split, int initialised
     nrl_implicit_all(m, c, h, phi, iterations, use_table);
 }
 
+/* |u| of the explicit NSOMO at p~, eq. (17)-(18): u = -NRL(p~) */
+static inline double nrl_explicit(const ModelInstance *m, int i, double pt) {
+    const double k = m->r[VR_NSOMO_K + i], mu = m->r[VR_NSOMO_MU + i];
+    const double al = m->r[VR_NSOMO_ALPHA + i], be = m->r[VR_NSOMO_BETA + i], k2 = m->r[VR_NSOMO_K2 + i];
+    const double a = fabs(pt);
+    const double g = k / (mu + (1.0 - mu) * exp(-al * a));
+    /* |p~|^(1-beta) + k2 |p~|^(1+beta) = a/ab + k2 a ab with ab = |p~|^beta: one log and one exp (cheaper than two
+       pow; equal to round-off). ab > 0 for every a > 0 (beta ln a >= -744.5 beta > -745), and a = 0 gives u = 0 (the
+       limit). */
+    const double ab = a > 0.0 ? exp(be * log(a)) : 1.0;
+    return g * (a / ab + k2 * (a * ab));
+}
+
+/* the explicit NSOMO with fixed thresholds and the rectangle (the paper's case): the update of the general loop
+ * below, without its other cases' branches; a non-finite correction is found after the loop (x - x is NaN for it) */
+static fmi2Status nsomo_explicit_outputs(ModelInstance *m, int initialised) {
+    double acc = 0.0;
+    int last = 0;
+    for (int i = 0; i < NJ; ++i) {
+        const double p = m->r[VR_P + i];
+        const double pt = p - (initialised ? m->r[VR_P_HAT + i] : p);
+        const double s_ = sgn(pt);
+        const double u = nrl_explicit(m, i, pt) * s_;
+        acc += u - u;
+        ST_U(i) = u;
+        ST_SGN(i) = s_;
+        m->r[VR_TAU_EXT + i] = u;
+        const int hit = fabs(u) > m->r[VR_THRESHOLD + i]; /* eq. (49) */
+        m->bv[BX_COLLISION + i] = hit;
+        last = hit ? i + 1 : last;
+    }
+    if (acc != 0.0 || acc != acc)
+        for (int i = 0; i < NJ; ++i)
+            if (!isfinite(ST_U(i))) {
+                const double p = m->r[VR_P + i];
+                glue_log(m, fmi2Error, "logStatusError", "tau_ext[%d] is not finite (p[%d] = %g, p_hat = %g)", i + 1,
+                         i + 1, p, initialised ? m->r[VR_P_HAT + i] : p);
+                return fmi2Error;
+            }
+    m->iv[IX_COLLIDED_LINK] = last; /* eq. (50) */
+    ST_ITER_SUM = 0;
+    ST_ITER_MAX = 0;
+    return fmi2OK;
+}
+
 fmi2Status model_update_outputs(ModelInstance *m) {
     fmi2Status s = check_inputs(m);
     if (s != fmi2OK) return s;
@@ -535,6 +580,7 @@ fmi2Status model_update_outputs(ModelInstance *m) {
     const int split = step_weights(m, &wt, &wb, &wu);
     int last = 0, iter_sum = 0, iter_max = 0;
     const int initialised = ST_INITIALISED != 0.0;
+    if (obs == OBS_NSOMO && disc == DISC_EULER && !tvdt && !split) return nsomo_explicit_outputs(m, initialised);
     const int u_split = split && wu != 1.0 && h > 0.0; /* GM tustin: part of u at sample k */
     /* NSOMO implicit and exact: the corrections of all joints first (the implicit ones in lockstep) */
     double nphi[NJ];
@@ -580,15 +626,7 @@ fmi2Status model_update_outputs(ModelInstance *m) {
             u = nphi[i] * s_;
             r = u;
         } else {
-            const double k = m->r[VR_NSOMO_K + i], mu = m->r[VR_NSOMO_MU + i];
-            const double al = m->r[VR_NSOMO_ALPHA + i], be = m->r[VR_NSOMO_BETA + i], k2 = m->r[VR_NSOMO_K2 + i];
-            const double a = fabs(pt);
-            const double g = k / (mu + (1.0 - mu) * exp(-al * a));
-            /* |p~|^(1-beta) + k2 |p~|^(1+beta) = a/ab + k2 a ab with ab = |p~|^beta: one log and one exp (cheaper
-               than two pow; equal to round-off). ab > 0 for every a > 0 (beta ln a >= -744.5 beta > -745), and
-               a = 0 gives u = 0 (the limit). */
-            const double ab = a > 0.0 ? exp(be * log(a)) : 1.0;
-            u = g * (a / ab + k2 * (a * ab)) * s_; /* eq. (17)-(18): u = -NRL(p~) */
+            u = nrl_explicit(m, i, pt) * s_;
             r = u;
         }
         if (!isfinite(u)) {
