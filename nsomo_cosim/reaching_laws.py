@@ -495,47 +495,55 @@ def nrl_exact(c, h, k, mu, alpha, beta, k2=1.0):
         ax = 2.0 / w
         bx = -ax * ts.y_lo[mid] - 2.0 * j - 1.0
         dcf = cf[:, 1:] * _POWERS
-        active = np.ones(T.shape, bool)
-        its = np.zeros(T.shape, dtype=int)
-        for _ in range(NRL_IMPLICIT_MAX_ITER):
-            if not active.any():
-                break
+
+        def interval(z):
             x = ax * z + bx
             xp = np.cumprod(np.broadcast_to(x[:, None], (x.size, NRL_TABLE_DEGREE)), axis=1)  # x^1 .. x^P
-            G = cf[:, 0] + np.sum(cf[:, 1:] * xp, axis=1) - T
-            dI = ax * (dcf[:, 0] + np.sum(dcf[:, 1:] * xp[:, :-1], axis=1))
-            y0 = np.where(active & (G < 0.0), z, y0)
-            y1 = np.where(active & (G > 0.0), z, y1)
-            zn = z - G / dI
-            zn = np.where((zn >= y0) & (zn <= y1), zn, 0.5 * (y0 + y1))
-            step = np.abs(zn - z)
-            z = np.where(active, zn, z)
-            its += active
-            active &= (step > NRL_EXACT_TOL) & (G != 0.0)
+            return (cf[:, 0] + np.sum(cf[:, 1:] * xp, axis=1) - T,
+                    ax * (dcf[:, 0] + np.sum(dcf[:, 1:] * xp[:, :-1], axis=1)))
+
+        z, its = _newton(z, interval, (y0, y1))
         y[mid] = z
         iterations[mid] = its
     if low.any():  # Newton on the series, from theta = target (K << theta there)
         sub = _Sub(ts, low)
         T = target[low]
         z = np.log(np.tan(T) / sub.r) / sub.beta
-        active = np.ones(T.shape, bool)
-        its = np.zeros(T.shape, dtype=int)
-        for _ in range(NRL_IMPLICIT_MAX_ITER):
-            if not active.any():
-                break
+
+        def series(z):
             u = np.exp(sub.beta * z)
             G = np.arctan(sub.r * u) - (1.0 - sub.mu) * _nrl_K_low(u, sub.alpha, sub.beta, sub.r, sub.k2) - T
             D = sub.mu + (1.0 - sub.mu) * np.exp(-sub.alpha * np.exp(z))
-            dI = D * sub.beta * sub.r * u / (1.0 + sub.k2 * u * u)
-            zn = z - G / dI
-            step = np.abs(zn - z)
-            z = np.where(active, zn, z)
-            its += active
-            active &= (step > NRL_EXACT_TOL) & (G != 0.0)
+            return G, D * sub.beta * sub.r * u / (1.0 + sub.k2 * u * u)
+
+        z, its = _newton(z, series)
         y[low] = z
         iterations[low] = its
     a = np.minimum(np.where(moving, np.exp(y), 0.0), c)
     return a.reshape(shape), ((c - a) / h).reshape(shape), iterations.reshape(shape)
+
+
+def _newton(z, f, bracket=None):
+    """Newton per element from ``z`` on ``f(z) -> (G, dG/dz)``, each element stopping once its step is below
+    ``NRL_EXACT_TOL`` (or ``G`` is 0), at most ``NRL_IMPLICIT_MAX_ITER`` steps; with ``bracket = (lo, hi)`` kept up to
+    date from the sign of ``G``, a step that leaves it is bisection. Returns ``(z, iterations)``."""
+    lo, hi = bracket if bracket is not None else (None, None)
+    active = np.ones(z.shape, bool)
+    its = np.zeros(z.shape, dtype=int)
+    for _ in range(NRL_IMPLICIT_MAX_ITER):
+        if not active.any():
+            break
+        G, dG = f(z)
+        zn = z - G / dG
+        if bracket is not None:
+            lo = np.where(active & (G < 0.0), z, lo)
+            hi = np.where(active & (G > 0.0), z, hi)
+            zn = np.where((zn >= lo) & (zn <= hi), zn, 0.5 * (lo + hi))
+        step = np.abs(zn - z)
+        z = np.where(active, zn, z)
+        its += active
+        active &= (step > NRL_EXACT_TOL) & (G != 0.0)
+    return z, its
 
 
 class _Sub:
