@@ -305,6 +305,20 @@ def test_nrl_exact_moves_the_reaching_time_by_the_step_to_round_off(par):
         assert it.max() <= 4
 
 
+@pytest.mark.parametrize("par", _NRL_SETS + _NRL_CORNERS)
+def test_nrl_exact_below_the_table_moves_at_the_law_s_rate(par):
+    """Tiny errors and a short step put the root below the table (the series branch): over the step the flow moves
+    at the law's own rate, (c - a)/h = phi(c) to first order in h, the closed form of eq. (17)."""
+    from nsomo_cosim.reaching_laws import nrl, nrl_exact, nrl_table
+
+    t = nrl_table(par["mu"], par["alpha"], par["beta"], par["k2"])
+    c = math.exp(t.y_lo) * np.geomspace(1e-3, 0.5, 6)  # every one below the table's low end
+    h = 1e-6 * c.min() / -nrl(c.min(), **par)  # a step that moves the smallest by 1e-6 of itself
+    a, phi, it = nrl_exact(c, h, **par)
+    assert np.all((a > 0) & (a < c)) and it.min() >= 1
+    np.testing.assert_allclose(phi, -nrl(c, **par), rtol=2e-6)  # the next term: h phi'/2, below 1e-6 here
+
+
 def test_nrl_implicit_warm_start_gives_the_same_root_in_fewer_iterations():
     """On a smooth sequence of errors the warm start (the last root along its tangent) finds the cold start's root
     to round-off with fewer iterations; a start outside the bracket is ignored."""
