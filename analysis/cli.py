@@ -75,7 +75,14 @@ def _cmd_scenarios(args):
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: the commands this module defines itself: for one of them the other commands' modules (0.2 s of imports) are not
+#: loaded to build the parser
+CORE_COMMANDS = ("run", "scenarios")
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``nsomo-cosim`` parser; ``only``: one of :data:`CORE_COMMANDS`, whose parser alone is then built (it parses
+    that command's arguments as the whole parser does)."""
     parser = _Parser(
         prog="nsomo-cosim",
         description="Sensorless collision detection: GM, SOMO and NSOMO momentum observers, "
@@ -89,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     p = sub.add_parser("scenarios", help="list the scenarios", description="List the scenarios.")
     p.set_defaults(func=_cmd_scenarios)
+    if only in CORE_COMMANDS:
+        return parser
     from .bench import add_parser as _add_bench
     from .offline_cli import add_parser as _add_offline
 
@@ -127,7 +136,7 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["offline"] and len(argv) > 1 and argv[1] not in (*SUBCOMMANDS, "-h", "--help"):
         argv.insert(1, "run")  # 'offline --urdf ...' (the one-log command before subcommands) is 'offline run'
-    parser = build_parser()
+    parser = build_parser(only=argv[0] if argv[:1] and argv[0] in CORE_COMMANDS else None)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error (2, one line): the code, as from a command

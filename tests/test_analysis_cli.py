@@ -1,5 +1,6 @@
 import json
 import math
+import subprocess
 
 import pytest
 
@@ -121,3 +122,24 @@ def test_run_backend_compiled(tmp_path, capsys):
     s = np.load(out / "signals.npz")
     assert np.ptp(s["plant.q"][:, 6]) > 0.05 and np.abs(s["plant.tau_ext"]).max() > 1.0  # it moved, the string pulled
     # paper-2dof on the compiled engine: tests/test_scenario_2dof.py (bit for bit, and its one-line refusal)
+
+
+def test_the_core_commands_parse_alike_without_the_other_commands_modules():
+    """For 'run' and 'scenarios' main builds only their parser (the other commands' modules are not imported): it
+    gives the same arguments as the whole parser, and the whole one still lists every command."""
+    import sys as _sys
+
+    from nsomo_cosim.analysis.cli import CORE_COMMANDS, build_parser
+
+    argv = ["run", "paper-2dof", "--seeds", "3", "--backend", "compiled", "--out", "x", "--overwrite"]
+    whole, core = vars(build_parser().parse_args(argv)), vars(build_parser(only="run").parse_args(argv))
+    assert whole == core and whole["seeds"] == 3
+    assert vars(build_parser(only="scenarios").parse_args(["scenarios"])) == vars(build_parser().parse_args(
+        ["scenarios"]))
+    names = set(build_parser()._subparsers._group_actions[0].choices)
+    assert set(CORE_COMMANDS) < names and {"offline", "bench", "robot-study", "verify"} <= names
+    code = ("import sys; from nsomo_cosim.analysis.cli import build_parser; build_parser(only='run'); "
+            "print(sorted(m for m in sys.modules if m.startswith('nsomo_cosim.analysis.') and "
+            "m.split('.')[2] in ('bench', 'robot_study', 'ssp', 'discretization', 'sweep')))")
+    out = subprocess.run([_sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out
