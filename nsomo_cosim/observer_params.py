@@ -20,6 +20,7 @@ import numpy as np
 
 from ._validation import check_joint_vector, check_open_unit, check_positive
 from .errors import InputError
+from .reaching_laws import NRL_TABLE_MIN_BETA
 
 __all__ = ["GMParams", "SOMOParams", "NSOMOParams", "PAPER_TABLE1", "QUADRATURES", "Gain", "OBSERVER_TABLE",
            "DISCRETIZATION_NUMBER", "QUADRATURE_NUMBER", "GAIN_ROWS", "gain_rows"]
@@ -207,6 +208,9 @@ class NSOMOParams:
         _check_discretization(self)
         _check_quadrature(self)
         _check_gains(self)
+        if self.discretization == "exact" and np.any(np.asarray(self.beta) < NRL_TABLE_MIN_BETA):
+            raise InputError(f"NSOMO discretization 'exact' needs beta >= {NRL_TABLE_MIN_BETA} (its tabulated "
+                                  f"reaching time holds 1e-9 there), got beta = {self.beta}; use 'implicit'")
 
 
 #: The paper's Table 1 parameters.

@@ -22,6 +22,7 @@ from functools import cache
 import numpy as np
 
 from ._validation import check_open_unit, check_positive
+from .errors import InputError
 
 __all__ = [
     "constant_rate",
@@ -267,6 +268,9 @@ NRL_TABLE_LOW = 1e-8
 NRL_TABLE_Q = 0.25
 #: terms of that series: ``NRL_TABLE_Q^m`` falls below 1e-17 at ``m = 28``
 NRL_TABLE_SERIES = 28
+#: the smallest beta the table takes: below it the table's intervals grow wider than the gain's transition and
+#: its error passes 1e-9 (1e-7 and a step at the table's top at beta = 0.001)
+NRL_TABLE_MIN_BETA = 0.01
 #: :func:`nrl_exact` stops once a Newton step in ``ln |S+|`` is below this (the next error is of its square)
 NRL_EXACT_TOL = 1e-8
 
@@ -325,6 +329,9 @@ class NRLTable:
 
     def __init__(self, mu, alpha, beta, k2):
         self.mu, self.alpha, self.beta, self.k2 = float(mu), float(alpha), float(beta), float(k2)
+        if not self.beta >= NRL_TABLE_MIN_BETA:
+            raise InputError(f"the NRL's tabulated reaching time needs beta >= {NRL_TABLE_MIN_BETA} (its error passes "
+                             f"1e-9 below), got beta = {self.beta}")
         self.r = r = math.sqrt(self.k2)
         mu, alpha, beta, k2 = self.mu, self.alpha, self.beta, self.k2
         M = NRL_TABLE_INTERVALS

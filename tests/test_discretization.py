@@ -319,6 +319,28 @@ def test_nrl_exact_below_the_table_moves_at_the_law_s_rate(par):
     np.testing.assert_allclose(phi, -nrl(c, **par), rtol=2e-6)  # the next term: h phi'/2, below 1e-6 here
 
 
+def test_nrl_reaching_time_at_the_smallest_beta_it_takes():
+    """beta = 0.01 with k2 = 1000 and mu = 0.01, the worst of a grid over beta, alpha, k2, mu (a probe, December
+    2026): the table still holds about 1e-9 against the theta-form quadrature."""
+    from nsomo_cosim.reaching_laws import nrl_reaching_time
+
+    par = dict(k=1.0, mu=0.01, alpha=1.0, beta=0.01, k2=1000.0)
+    scale = par["beta"] * math.sqrt(par["k2"])
+    for x in np.geomspace(1e-6, 1e3, 9):
+        assert nrl_reaching_time(x, **par) * scale == pytest.approx(_I_theta(x, **par), rel=2e-9, abs=0.0)
+
+
+def test_exact_nsomo_refuses_a_beta_below_its_table():
+    """The table holds 1e-9 down to beta = 0.01 (tests above); below, NSOMOParams and the table refuse, one line."""
+    from nsomo_cosim.reaching_laws import nrl_reaching_time
+
+    with pytest.raises(ValueError, match=r"NSOMO discretization 'exact' needs beta >= 0.01 .*got beta = 0.005"):
+        make_observer("NSOMO", 2, discretization="exact", beta=0.005)
+    make_observer("NSOMO", 2, discretization="implicit", beta=0.005)  # the implicit update takes any beta
+    with pytest.raises(ValueError, match="the NRL's tabulated reaching time needs beta >= 0.01"):
+        nrl_reaching_time(1.0, 15.0, 0.6, 10.0, 0.001)
+
+
 def test_nrl_implicit_warm_start_gives_the_same_root_in_fewer_iterations():
     """On a smooth sequence of errors the warm start (the last root along its tangent) finds the cold start's root
     to round-off with fewer iterations; a start outside the bracket is ignored."""

@@ -313,6 +313,21 @@ def test_a_correction_that_overflows_is_refused_by_name(fmus, tvdt):
     d.close()
 
 
+def test_exact_nsomo_refuses_a_beta_below_its_table(fmus):
+    """Below beta = 0.01 the tabulated reaching time no longer holds 1e-9: the FMU refuses the exact update there
+    when initialisation ends, naming the gain, as NSOMOParams does (tests/test_discretization.py)."""
+    d = Driver(fmus["obs2"])
+    s = d.s
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.setInteger([d.vr["observer"], d.vr["discretization"]], [3, DISCRETIZATION_NUMBER["exact"]])
+    s.setReal(d.vrs("nsomo.beta", 2), [0.4, 0.005])
+    with pytest.raises(FMICallException):
+        s.exitInitializationMode()
+    assert "discretization exact needs nsomo.beta[2] >= 0.01" in d.last()
+    d.close()
+
+
 FUZZ = r'''
 import random, sys
 import fmpy

@@ -221,6 +221,7 @@ static void nrl_implicit_all(ModelInstance *m, const double *c, double h, double
 #define NRL_TIME_CUT 40.0 /* as in nsomo_cosim.reaching_laws */
 #define NRL_TABLE_LOW 1e-8
 #define NRL_TABLE_Q 0.25
+#define NRL_TABLE_MIN_BETA 0.01
 #define NRL_TABLE_SERIES 28
 #define NRL_EXACT_TOL 1e-8
 #define NRL_TAB_N (NRL_TAB_P + 1)
@@ -447,7 +448,16 @@ fmi2Status model_exit_init(ModelInstance *m) {
     }
     ST_LHK_H = 0.0;
     if (obs == OBS_NSOMO && disc == DISC_EXACT)
-        for (int i = 0; i < NJ; ++i) nrl_table(m, i); /* built here, not in the first step */
+        for (int i = 0; i < NJ; ++i) {
+            if (!(m->r[VR_NSOMO_BETA + i] >= NRL_TABLE_MIN_BETA)) {
+                glue_log(m, fmi2Error, "logStatusError",
+                         "discretization exact needs %s >= %g (its tabulated reaching time holds 1e-9 there), got %g; "
+                         "use implicit", REAL_VARS[VR_NSOMO_BETA + i].name, NRL_TABLE_MIN_BETA,
+                         m->r[VR_NSOMO_BETA + i]);
+                return fmi2Error;
+            }
+            nrl_table(m, i); /* built here, not in the first step */
+        }
     for (int k = 0; k < NJ * N_THETA; ++k)
         if (m->r[VR_W_MIN + k] > m->r[VR_W_MAX + k]) {
             glue_log(m, fmi2Error, "logStatusError", "%s > %s", REAL_VARS[VR_W_MIN + k].name,
