@@ -328,7 +328,8 @@ class NRLTable:
     """
 
     def __init__(self, mu, alpha, beta, k2):
-        self.mu, self.alpha, self.beta, self.k2 = float(mu), float(alpha), float(beta), float(k2)
+        self.mu, self.alpha = float(check_open_unit("mu", mu)), float(check_positive("alpha", alpha))
+        self.beta, self.k2 = float(check_open_unit("beta", beta)), float(check_positive("k2", k2))
         if not self.beta >= NRL_TABLE_MIN_BETA:
             raise InputError(f"the NRL's tabulated reaching time needs beta >= {NRL_TABLE_MIN_BETA} (its error passes "
                              f"1e-9 below), got beta = {self.beta}")

@@ -339,6 +339,12 @@ def test_exact_nsomo_refuses_a_beta_below_its_table():
     make_observer("NSOMO", 2, discretization="implicit", beta=0.005)  # the implicit update takes any beta
     with pytest.raises(ValueError, match="the NRL's tabulated reaching time needs beta >= 0.01"):
         nrl_reaching_time(1.0, 15.0, 0.6, 10.0, 0.001)
+    from nsomo_cosim.reaching_laws import nrl_table
+
+    for bad, msg in ((dict(mu=0.0), "mu must lie in the open interval"), (dict(alpha=-1.0), "alpha must be > 0"),
+                     (dict(k2=float("nan")), "k2 must be a finite number")):
+        with pytest.raises(ValueError, match=msg):
+            nrl_table(**{**dict(mu=0.6, alpha=10.0, beta=0.4, k2=1.0), **bad})
 
 
 def test_nrl_implicit_warm_start_gives_the_same_root_in_fewer_iterations():
