@@ -212,6 +212,10 @@ def _add_calibrate(osub):
                    "CALIBRATION_SAFETY, 1.3, for friction)")
     p.add_argument("--accept-short", action="store_true",
                    help="calibrate on a run shorter than nsomo_cosim.detector_model.MIN_CALIBRATION_S (20 s)")
+    p.add_argument("--region", action="store_true",
+                   help="detect with the calibration only inside the configurations the run visited, with the model "
+                   "given outside: never worse than it in the studies, less of the calibration's gain "
+                   "(docs/detection.md)")
     p.set_defaults(func=_cmd_calibrate)
 
 
@@ -303,7 +307,8 @@ def _cmd_calibrate(args):
         safety = args.safety
         if safety is None and args.method == "friction":
             safety = CALIBRATION_SAFETY
-        m2, rep = calibrate(m, s, min_fraction=args.min_fraction, safety=safety, method=args.method)
+        m2, rep = calibrate(m, s, min_fraction=args.min_fraction, safety=safety, method=args.method,
+                            region=args.region)
         m2.save(tmp, urdf)
     joints = [f"j{j + 1}" for j, c in enumerate(rep["calibrated_joints"]) if c]
     if args.method == "friction":
@@ -321,6 +326,10 @@ def _cmd_calibrate(args):
                                                                    enumerate(cover["q"]))
               + "; speed (the direction least covered) "
               + ", ".join(f"j{j + 1} {100 * c:.0f} %" for j, c in enumerate(cover["dq"])))
+    if args.region:
+        print("region: " + ", ".join(f"j{j + 1} [{a:.2f}, {b:.2f}]" for j, (a, b) in
+                                     enumerate(zip(m2.region["q_min"], m2.region["q_max"], strict=True)))
+              + f" rad; outside it the model of {args.model} detects")
     print(f"wrote {args.out}/")
     _theory_line(m2, m.sample_rate_hz or 1.0 / float(np.median(np.diff(s.t))))
     # a calibration that moves a threshold far from the identified one: say so (identify warns in the same case)

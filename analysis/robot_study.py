@@ -50,12 +50,14 @@ __all__ = ["StudyLog", "load_manifest", "find_manifest", "run_study", "register"
 MANIFESTS = Path(__file__).parent / "studies"
 #: the calibrations compared on another trajectory of the same day: the package's default (``refit``), the
 #: friction-only method with thresholds never narrowed (the default before), and the one before that (thresholds
-#: down to half the identified ones, every joint calibrated whatever the run covers)
+#: down to half the identified ones, every joint calibrated whatever the run covers), and the default bounded by
+#: its run's configurations (``calibrate(..., region=True)``, ``offline calibrate --region``)
 CALIBRATIONS = {"calibrated": {}, "friction_floor_1": {"method": "friction"},
-                "narrowing_floor_0.5": {"method": "friction", "min_fraction": 0.5, "min_coverage": 0.0}}
+                "narrowing_floor_0.5": {"method": "friction", "min_fraction": 0.5, "min_coverage": 0.0},
+                "refit_region": {"region": True}}
 #: the calibrations also judged when the calibration run is from another day than the scored log (a misuse: the
 #: calibration is for the deployment day)
-OTHER_DAY = ("calibrated", "friction_floor_1")
+OTHER_DAY = ("calibrated", "friction_floor_1", "refit_region")
 #: the second pulse family: as large as the largest uncalibrated threshold, rising over 150 ms (real collisions
 #: rise slowly; the first family, 2 x over 30 ms, is found by every detector in a few samples)
 SLOW_PULSE = {"pulse_factor": 1.0, "rise_s": 0.15}

@@ -243,6 +243,10 @@ class DetectorModel:
     observers: dict
     thresholds: dict
     provenance: dict
+    #: a calibration bounded by its run (``calibrate(..., region=True)``): the box of configurations the run
+    #: visited (``q_min``, ``q_max``, lists of n, rad) and the model that detects outside it (the one calibrated)
+    region: dict | None = None
+    fallback: DetectorModel | None = None
 
     def save(self, folder, urdf) -> None:
         folder = Path(folder)
@@ -258,6 +262,11 @@ class DetectorModel:
         d = {"format": FORMAT, "robot": self.robot, "urdf_sha256": self.urdf_sha256, "joint_names": self.joint_names,
              "drive": self.drive.to_dict(), "observers": {k: params_to_dict(v) for k, v in self.observers.items()},
              "thresholds": th, "provenance": self.provenance}
+        if self.region is not None:  # the model that detects outside the calibration run's region, in a subfolder
+            (folder / FALLBACK_DIR).mkdir()
+            self.fallback.save(folder / FALLBACK_DIR, urdf)
+            d["region"] = {"q_min": list(self.region["q_min"]), "q_max": list(self.region["q_max"]),
+                           "fallback": FALLBACK_DIR}
         from .results import write_json
 
         write_json(folder / "model.json", d)
@@ -291,8 +300,19 @@ class DetectorModel:
                         raise InputError(f"{k}: {th[k].fixed.size} fixed thresholds for {n} joints")
                 else:
                     th[k] = Threshold(v["rule"], v["safety"], None, TVDT.load(folder / v["tvdt_file"], n=n))
+            region = fallback = None
+            if "region" in d:
+                reg = d["region"]
+                region = {key: np.asarray(reg[key], float) for key in ("q_min", "q_max")}
+                if any(v.shape != (n,) or not np.all(np.isfinite(v)) for v in region.values()) or np.any(
+                        region["q_min"] > region["q_max"]):
+                    raise InputError(f"region: q_min and q_max must be {n} finite angles each, q_min <= q_max")
+                region = {key: v.tolist() for key, v in region.items()}
+                fallback = cls.load(folder / str(reg["fallback"]))
+                if fallback.joint_names != names:
+                    raise InputError(f"the fallback model in {reg['fallback']!r} is for other joints")
             return cls(d["robot"], d["urdf_sha256"], names, DriveModel.from_dict(d["drive"], n), obs, th,
-                       d["provenance"])
+                       d["provenance"], region, fallback)
         except KeyError as exc:
             raise InputError(f"detector model {f}: missing key {exc}") from None
         except (TypeError, AttributeError) as exc:
@@ -378,6 +398,21 @@ def coverage(identified: dict, session: Session) -> dict:
     return {"q": (inside / span).tolist(), "dq": dq.tolist()}
 
 
+#: ``calibrate(..., region=True)``: a configuration is inside the calibration run's box when every joint lies within
+#: its range widened by this fraction of the span, and at least :data:`REGION_MARGIN_RAD`
+REGION_MARGIN = 0.1
+REGION_MARGIN_RAD = 0.05
+#: where a region-bounded model keeps the model that detects outside the region
+FALLBACK_DIR = "outside_region"
+
+
+def in_region(region: dict, q) -> np.ndarray:
+    """Per sample, whether every joint of ``q`` (N, n) lies in the region's box, widened by the margins."""
+    lo, hi = np.asarray(region["q_min"], float), np.asarray(region["q_max"], float)
+    pad = np.maximum(REGION_MARGIN * (hi - lo), REGION_MARGIN_RAD)
+    return np.all((q >= lo - pad) & (q <= hi + pad), axis=1)
+
+
 #: calibrated thresholds never drop below this fraction of the identified ones (:func:`calibrate`, method
 #: ``"friction"``)
 CALIBRATION_FLOOR = 1.0
@@ -418,7 +453,7 @@ def _merge_thresholds(old: Threshold, new: Threshold, joints) -> Threshold:
 
 def calibrate(model: DetectorModel, session: Session, min_fraction: float | None = None,
               safety: float | None = None, min_coverage: float = MIN_COVERAGE,
-              method: str = CALIBRATION_METHOD) -> tuple[DetectorModel, dict]:
+              method: str = CALIBRATION_METHOD, region: bool = False) -> tuple[DetectorModel, dict]:
     """Re-estimate the session-dependent parts on a collision-free run of the deployment session.
 
     Only the joints the run covers (at least ``min_coverage`` of the identified position range and of the
@@ -439,6 +474,12 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
     identified thresholds. With the floor of 1 it never narrows a threshold, so it cannot add false alarms where
     the identified detector had none; narrowing on its evidence (the old floor of 0.5) made false alarms worse on
     another trajectory of the same day (M0609's held-back log: GM 0.40 -> 3.32 %).
+
+    ``region=True`` bounds the calibration by its run: it detects only inside the box of configurations the run
+    visited (:func:`in_region`), and ``model`` itself detects outside, its own drive model and thresholds on its
+    own observers' residuals (:func:`detect` runs both). On the UR10e and the Panda log it is "never worse" in
+    every same-day check and cuts the false alarms of a calibration on another day 3-8 ×, at the price of most of
+    a same-day calibration's gain where the day's trajectories differ (docs/detection.md).
 
     The report gives the method, the coverage and which joints were calibrated."""
     if method not in CALIBRATION_METHODS:
@@ -503,11 +544,15 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
             report[k] = {"threshold_scale": factor.tolist(), "safety": sf}
     report["coverage"] = cover
     report["calibrated_joints"] = covered.tolist()
-    prov = {**model.provenance, "calibration": {"log": session.name, "sha256": session.sha256,
+    prov = {**model.provenance, "calibration": {"log": session.name, "sha256": session.sha256, "region": bool(region),
                                                 "samples": int(session.t.size),
                                                 "duration_s": float(session.t[-1] - session.t[0]),
                                                 "min_fraction": min_fraction, **report}}
-    return DetectorModel(model.robot, model.urdf_sha256, model.joint_names, drive, model.observers, th, prov), report
+    report["region"] = bool(region)
+    box = operating_range([session]) if region else None
+    return DetectorModel(model.robot, model.urdf_sha256, model.joint_names, drive, model.observers, th, prov,
+                         None if box is None else {"q_min": box["q_min"], "q_max": box["q_max"]},
+                         model if region else None), report
 
 
 def detect(model: DetectorModel, session: Session) -> dict:
@@ -516,6 +561,12 @@ def detect(model: DetectorModel, session: Session) -> dict:
         raise InputError(f"the log has {session.log.n} joints, the detector model {model.drive.n}")
     res = residuals(session, model.drive, model.observers)
     bands = {k: model.thresholds[k].band(session) for k in res}
+    if model.region is not None:  # outside the calibration run's region, the fallback model's residual and band
+        out = detect(model.fallback, session)
+        inside = in_region(model.region, session.log.q)[:, None]
+        res = {k: np.where(inside, r, out["residuals"][k]) for k, r in res.items()}
+        bands = {k: (np.where(inside, lo, out["bands"][k][0]), np.where(inside, hi, out["bands"][k][1]))
+                 for k, (lo, hi) in bands.items()}
     return {"residuals": res, "bands": bands, "flags": {k: indicator(res[k], *bands[k]) for k in res}}
 
 

@@ -177,6 +177,14 @@ def test_offline_identify_calibrate_detect_cli(tmp_path, capsys):
     assert (tmp_path / "d" / "residuals.csv").is_file() and (tmp_path / "d" / "residuals.png").is_file()
     flags = np.loadtxt(tmp_path / "d" / "flags.csv", delimiter=",", skiprows=1)
     assert flags[:, 3].mean() < 0.005  # NSOMO on its calibration run
+    # --region: the calibration bounded by its run; on the run itself every sample is inside, so the flags agree
+    capsys.readouterr()
+    assert main(["offline", "calibrate", "--model", str(tmp_path / "m"), *fr, "--out", str(tmp_path / "m3"),
+                 "--region"]) == 0
+    assert "region: j1 [" in capsys.readouterr().out
+    assert (tmp_path / "m3" / "outside_region" / "model.json").is_file()
+    assert main(["offline", "detect", "--model", str(tmp_path / "m3"), *fr, "--out", str(tmp_path / "d3")]) == 0
+    np.testing.assert_array_equal(np.loadtxt(tmp_path / "d3" / "flags.csv", delimiter=",", skiprows=1), flags)
     # a calibration run shorter than MIN_CALIBRATION_S is refused (it would shrink the thresholds too far)
     short = tmp_path / "short.csv"
     short.write_text("\n".join(gzip.decompress((M0609 / "free_random.csv.gz").read_bytes()).decode()
@@ -354,3 +362,47 @@ def test_offline_identify_rule_auto_saves_the_rules_the_logs_support(m0609, tmp_
     back = DM.DetectorModel.load(tmp_path / "a")
     for k in rep:
         assert np.allclose(back.thresholds[k].half_width(), direct.thresholds[k].half_width(), rtol=1e-12, atol=0)
+
+
+def test_a_region_bounded_calibration_detects_as_the_calibration_inside_and_the_model_outside(tmp_path):
+    """calibrate(..., region=True): on every sample whose configuration lies in the calibration run's box (widened
+    by the margins) the residuals, bands and flags are the plain calibration's; elsewhere they are the identified
+    model's own (its drive model, its observers' residuals): both computed here by detect() of each model alone.
+    The model saves and loads with its region and the model outside it."""
+    from nsomo_cosim.analysis.m0609 import sessions
+
+    urdf, S = sessions()
+    obs = DM.default_observers(100.0)
+    m = DM.identify(urdf, S, obs, "fixed", 1.5)
+    run = S[1].select(slice(0, 3000))
+    plain, _ = DM.calibrate(m, run)
+    bounded, rep = DM.calibrate(m, run, region=True)
+    assert rep["region"] and bounded.fallback is m and plain.region is None
+    box = DM.operating_range([run])
+    assert bounded.region == {"q_min": box["q_min"], "q_max": box["q_max"]}
+    test = S[0]  # the other session: partly inside the box, partly outside
+    inside = DM.in_region(bounded.region, test.log.q)
+    assert 0.02 < inside.mean() < 0.98, inside.mean()
+    lo, hi = np.array(box["q_min"]), np.array(box["q_max"])
+    pad = np.maximum(0.1 * (hi - lo), 0.05)
+    np.testing.assert_array_equal(inside, np.all((test.log.q >= lo - pad) & (test.log.q <= hi + pad), axis=1))
+    got, cal, ident = DM.detect(bounded, test), DM.detect(plain, test), DM.detect(m, test)
+    for k in obs:
+        for part in ("residuals", "flags"):
+            np.testing.assert_array_equal(got[part][k][inside], cal[part][k][inside])
+            np.testing.assert_array_equal(got[part][k][~inside], ident[part][k][~inside])
+        for i in (0, 1):
+            np.testing.assert_array_equal(got["bands"][k][i][~inside], ident["bands"][k][i][~inside])
+    bounded.save(tmp_path, urdf)
+    back = DM.DetectorModel.load(tmp_path)
+    assert back.region == bounded.region and back.fallback.region is None
+    again = DM.detect(back, test)
+    for k in obs:
+        np.testing.assert_array_equal(again["flags"][k], got["flags"][k])
+    import json
+
+    d = json.loads((tmp_path / "model.json").read_text())
+    d["region"]["q_min"] = d["region"]["q_min"][:2]
+    (tmp_path / "model.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="region: q_min and q_max must be 6 finite angles each"):
+        DM.DetectorModel.load(tmp_path)
