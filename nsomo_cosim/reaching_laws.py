@@ -558,9 +558,5 @@ class _Sub:
     """The elements ``mask`` of a :class:`_TableSet`."""
 
     def __init__(self, ts: _TableSet, mask):
-        for name in ("mu", "alpha", "beta", "k2", "r", "y_lo", "w"):
+        for name in ("mu", "alpha", "beta", "k2", "r"):
             setattr(self, name, getattr(ts, name)[mask])
-        self.index = ts.index[mask]
-        self.coef = ts.coef
-
-    poly = _TableSet.poly
