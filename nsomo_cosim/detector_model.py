@@ -308,7 +308,9 @@ class DetectorModel:
                         region["q_min"] > region["q_max"]):
                     raise InputError(f"region: q_min and q_max must be {n} finite angles each, q_min <= q_max")
                 region = {key: v.tolist() for key, v in region.items()}
-                fallback = cls.load(folder / str(reg["fallback"]))
+                if reg["fallback"] != FALLBACK_DIR:
+                    raise InputError(f"region: the model outside it is in {FALLBACK_DIR!r}, got {reg['fallback']!r}")
+                fallback = cls.load(folder / FALLBACK_DIR)
                 if fallback.joint_names != names:
                     raise InputError(f"the fallback model in {reg['fallback']!r} is for other joints")
             return cls(d["robot"], d["urdf_sha256"], names, DriveModel.from_dict(d["drive"], n), obs, th,

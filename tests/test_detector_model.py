@@ -402,6 +402,9 @@ def test_a_region_bounded_calibration_detects_as_the_calibration_inside_and_the_
     import json
 
     d = json.loads((tmp_path / "model.json").read_text())
+    (tmp_path / "model.json").write_text(json.dumps({**d, "region": {**d["region"], "fallback": "../elsewhere"}}))
+    with pytest.raises(ValueError, match="region: the model outside it is in 'outside_region', got '../elsewhere'"):
+        DM.DetectorModel.load(tmp_path)
     d["region"]["q_min"] = d["region"]["q_min"][:2]
     (tmp_path / "model.json").write_text(json.dumps(d))
     with pytest.raises(ValueError, match="region: q_min and q_max must be 6 finite angles each"):
