@@ -75,14 +75,24 @@ def _cmd_scenarios(args):
     return 0
 
 
-#: the commands this module defines itself: for one of them the other commands' modules (0.2 s of imports) are not
-#: loaded to build the parser
+#: the commands this module defines itself
 CORE_COMMANDS = ("run", "scenarios")
+#: the other commands: the module (of this package) that adds each one's parser, and the function that does. For a
+#: command named on the command line only its module is imported (the others' imports cost 0.2 s);
+#: tests/test_analysis_cli.py checks this table against the whole parser
+COMMAND_MODULES = {
+    "offline": ("offline_cli", "add_parser"), "bench": ("bench", "add_parser"), "sweep": ("sweep", "add_parser"),
+    "fmu": ("fmu_cli", "register"), "log": ("log_cli", "register"), "robot-study": ("robot_study", "register"),
+    "engines": ("engines", "register"),
+    **{c: ("report_cli", "register") for c in ("verify", "bandwidth", "detect", "discretization", "isolability",
+                                               "m0609-study", "panda-log", "panda-sessions", "ssp")},
+}
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    """The ``nsomo-cosim`` parser; ``only``: one of :data:`CORE_COMMANDS`, whose parser alone is then built (it parses
-    that command's arguments as the whole parser does)."""
+    """The ``nsomo-cosim`` parser; ``only``: a command (of :data:`CORE_COMMANDS` or :data:`COMMAND_MODULES`) whose
+    parser alone is then built, with those its module adds beside it (it parses that command's arguments as the
+    whole parser does)."""
     parser = _Parser(
         prog="nsomo-cosim",
         description="Sensorless collision detection: GM, SOMO and NSOMO momentum observers, "
@@ -97,6 +107,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("scenarios", help="list the scenarios", description="List the scenarios.")
     p.set_defaults(func=_cmd_scenarios)
     if only in CORE_COMMANDS:
+        return parser
+    if only in COMMAND_MODULES:
+        import importlib
+
+        module, func = COMMAND_MODULES[only]
+        getattr(importlib.import_module(f"{__package__}.{module}"), func)(sub)
         return parser
     from .bench import add_parser as _add_bench
     from .offline_cli import add_parser as _add_offline
@@ -136,7 +152,8 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["offline"] and len(argv) > 1 and argv[1] not in (*SUBCOMMANDS, "-h", "--help"):
         argv.insert(1, "run")  # 'offline --urdf ...' (the one-log command before subcommands) is 'offline run'
-    parser = build_parser(only=argv[0] if argv[:1] and argv[0] in CORE_COMMANDS else None)
+    parser = build_parser(only=argv[0] if argv[:1] and (argv[0] in CORE_COMMANDS or argv[0] in COMMAND_MODULES)
+                          else None)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error (2, one line): the code, as from a command

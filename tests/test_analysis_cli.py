@@ -138,6 +138,14 @@ def test_the_core_commands_parse_alike_without_the_other_commands_modules():
         ["scenarios"]))
     names = set(build_parser()._subparsers._group_actions[0].choices)
     assert set(CORE_COMMANDS) < names and {"offline", "bench", "robot-study", "verify"} <= names
+    from nsomo_cosim.analysis.cli import COMMAND_MODULES
+
+    # every other command is in the table, and its module's parser alone holds it, parsing as the whole one does
+    assert names == set(CORE_COMMANDS) | set(COMMAND_MODULES)
+    for cmd in COMMAND_MODULES:
+        assert cmd in build_parser(only=cmd)._subparsers._group_actions[0].choices, cmd
+    verify = ["verify", "--out", "x", "--quick"]
+    assert vars(build_parser(only="verify").parse_args(verify)) == vars(build_parser().parse_args(verify))
     code = ("import sys; from nsomo_cosim.analysis.cli import build_parser; build_parser(only='run'); "
             "print(sorted(m for m in sys.modules if m.startswith('nsomo_cosim.analysis.') and "
             "m.split('.')[2] in ('bench', 'robot_study', 'ssp', 'discretization', 'sweep')))")
