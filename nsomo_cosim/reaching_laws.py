@@ -184,10 +184,15 @@ def nrl_implicit(c, h, k, mu, alpha, beta, k2=1.0, warm=None):
         there (``0``: none; zeros to begin with, and again when ``h`` changes). The iteration then starts from
         the last root moved along that tangent, where that lies inside the bracket: 1.6 iterations per joint
         instead of 2.7 on the benchmark's smooth input, the same root to round-off.
+
+    Returns
+    -------
+    a : ndarray
+        ``|S+|``, the root.
     phi : ndarray
         ``phi(a)``, the correction's magnitude (``(c - a)/h`` up to round-off).
     iterations : ndarray of int
-        Newton/bisection iterations per entry (0 where ``c = 0``).
+        Halley/Newton/bisection iterations per entry (0 where ``c = 0``).
     """
     c, k, mu, alpha, beta, k2 = _broadcast(c, k, mu, alpha, beta, k2)
     shape = c.shape
@@ -392,16 +397,13 @@ class _TableSet:
         self.lo_el = self.lo[inv.ravel()].reshape(inv.shape + (NRL_TABLE_INTERVALS,))  # per element: I's left ends
         self.top = self.hi[inv, NRL_TABLE_INTERVALS - 1]  # and I at the table's top
 
-    def poly(self, y, j=None):
-        """``I(y)`` and ``dI/dy`` elementwise; ``j``: the table interval to use (else the one holding ``y``)."""
-        if j is None:
-            j = np.clip(np.floor((y - self.y_lo) / self.w), 0, NRL_TABLE_INTERVALS - 1).astype(int)
+    def value(self, y):
+        """``I(y)`` elementwise on the table interval holding each ``y`` (clipped to the table)."""
+        j = np.clip(np.floor((y - self.y_lo) / self.w), 0, NRL_TABLE_INTERVALS - 1).astype(int)
         x = 2.0 * ((y - self.y_lo) / self.w - j) - 1.0
         cf = self.coef[self.index, j]  # (..., P + 1)
         xp = np.cumprod(np.broadcast_to(x[..., None], cf.shape), axis=-1)  # x^1 .. x^(P+1)
-        value = cf[..., 0] + np.sum(cf[..., 1:] * xp[..., :-1], axis=-1)
-        slope = cf[..., 1] + np.sum(cf[..., 2:] * _POWERS[1:] * xp[..., :-2], axis=-1)
-        return value, slope * (2.0 / self.w)
+        return cf[..., 0] + np.sum(cf[..., 1:] * xp[..., :-1], axis=-1)
 
 
 _POWERS = np.arange(1.0, NRL_TABLE_DEGREE + 1)
@@ -421,12 +423,11 @@ def _table_set(mu, alpha, beta, k2) -> _TableSet:
 def _nrl_I_of_y(y, ts: _TableSet):
     """``I`` (see :class:`NRLTable`) at ``y = ln |S|``, elementwise: the series below the table, the table, and
     the closed form above it."""
-    u = np.exp(ts.beta * np.minimum(y, ts.y_hi))
     low = y < ts.y_lo
     high = y >= ts.y_hi
-    out = ts.poly(np.clip(y, ts.y_lo, ts.y_hi))[0]
+    out = ts.value(np.clip(y, ts.y_lo, ts.y_hi))
     if low.any():
-        ul = u[low]
+        ul = np.exp(ts.beta[low] * y[low])
         out[low] = np.arctan(ts.r[low] * ul) - (1.0 - ts.mu[low]) * _nrl_K_low(
             ul, ts.alpha[low], ts.beta[low], ts.r[low], ts.k2[low])
     if high.any():
