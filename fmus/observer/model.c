@@ -85,14 +85,33 @@ static double sgn(double x) { return (x > 0) - (x < 0); }
 
 void model_reset(ModelInstance *m) { (void)m; }
 
-/* G(z) = ln(a + h phi(a)) - lc at z = ln a and dG/dz, in the solver's form (nrl_implicit_all) */
-static double nrl_implicit_G(double z, double lc, double h, double k, double mu, double alpha, double beta, double k2,
-                             double *dG) {
-    const double a = exp(z), ab = exp(beta * z), E = exp(-alpha * a), D = mu + (1.0 - mu) * E;
-    const double hg = h * k / D, q2 = k2 * ab * ab, W = ab + hg * (1.0 + q2);
-    const double dg = alpha * a * (1.0 - mu) * E / D;
-    *dG = (1.0 - beta) + (beta * ab + hg * (dg * (1.0 + q2) + 2.0 * beta * q2)) / W;
-    return (1.0 - beta) * z - lc + log(W);
+/* At z = ln a: G(z) = ln(a + h phi(a)) - lc and its first two derivatives, with what phi at the root needs; with
+ * ab = a^beta, a + h phi(a) = a^(1-beta) W, W = ab + h g (1 + k2 ab^2), so G = (1-beta) z - ln c + ln W
+ * (reaching_laws.nrl_implicit, the same operations in the same order) */
+typedef struct {
+    double G, dG, d2G;
+    double tail_invW, dg, q2, Q, m; /* h g (1 + k2 ab^2) / W, d ln g / dz, k2 ab^2, 1 + k2 ab^2, alpha a */
+} NrlImplicitTerms;
+
+static inline NrlImplicitTerms nrl_implicit_terms(double z, double lc, double hk, double mu, double alpha, double beta,
+                                                  double k2) {
+    NrlImplicitTerms e;
+    const double omu = 1.0 - mu, b1 = 1.0 - beta, bb = beta * beta;
+    const double a = exp(z), ab = exp(beta * z);
+    const double E = exp(-alpha * a), invD = 1.0 / (mu + omu * E);
+    const double hg = hk * invD;
+    e.m = alpha * a;
+    e.q2 = k2 * ab * ab;
+    e.Q = 1.0 + e.q2;
+    const double dQ = 2.0 * beta * e.q2, tail = hg * e.Q, invW = 1.0 / (ab + tail);
+    e.G = b1 * z - lc + log(ab + tail);
+    e.dg = e.m * omu * E * invD;
+    const double W1 = (beta * ab + hg * (e.dg * e.Q + dQ)) * invW; /* W'/W */
+    const double W2 = (bb * ab + hg * (e.Q * e.dg * (2.0 * e.dg + 1.0 - e.m) + 2.0 * e.dg * dQ + 2.0 * beta * dQ)) * invW;
+    e.dG = b1 + W1;
+    e.d2G = W2 - W1 * W1;
+    e.tail_invW = tail * invW;
+    return e;
 }
 
 /* joint i's first-guess table for the step h: the roots at NRL_GUESS_N points of ln c spanning the
@@ -105,28 +124,26 @@ static void nrl_guess_build(NrlGuess *g, double h, double k, double mu, double a
        margin leave them below 1e-7 (at most 60) */
     const double margin = fmin(16.0 / beta, 60.0);
     const double zmin = fmin(s1, fmin(s2, s3)) - margin, zmax = fmax(s1, fmax(s2, s3)) + margin;
-    double d;
-    const double x0 = nrl_implicit_G(zmin, 0.0, h, k, mu, alpha, beta, k2, &d);
-    const double x1 = nrl_implicit_G(zmax, 0.0, h, k, mu, alpha, beta, k2, &d);
+    const double x0 = nrl_implicit_terms(zmin, 0.0, hk, mu, alpha, beta, k2).G; /* ln c at the ends */
+    const double x1 = nrl_implicit_terms(zmax, 0.0, hk, mu, alpha, beta, k2).G;
     g->x0 = x0;
     g->dx = (x1 - x0) / (NRL_GUESS_N - 1);
     g->inv_dx = 1.0 / g->dx;
     double z = zmin;
     for (int j = 0; j < NRL_GUESS_N; ++j) {
         const double lc = x0 + g->dx * j;
-        double lo = zmin - 50.0, hi = lc, dG = 1.0; /* the root is below ln c and above a far lower bound */
+        double lo = zmin - 50.0, hi = lc; /* the root is below ln c and above a far lower bound */
         for (int it = 0; it < 100; ++it) {
-            const double G = nrl_implicit_G(z, lc, h, k, mu, alpha, beta, k2, &dG);
-            if (G > 0.0) hi = z; else lo = z;
-            double zn = z - G / dG;
+            const NrlImplicitTerms e = nrl_implicit_terms(z, lc, hk, mu, alpha, beta, k2);
+            if (e.G > 0.0) hi = z; else lo = z;
+            double zn = z - e.G / e.dG;
             if (!(zn > lo && zn < hi)) zn = 0.5 * (lo + hi);
             const double step = fabs(zn - z);
             z = zn;
             if (!(step > 1e-13)) break;
         }
-        nrl_implicit_G(z, lc, h, k, mu, alpha, beta, k2, &dG);
         g->z[j] = z;
-        g->dz[j] = 1.0 / dG;
+        g->dz[j] = 1.0 / nrl_implicit_terms(z, lc, hk, mu, alpha, beta, k2).dG;
     }
     g->key[0] = h; g->key[1] = k; g->key[2] = mu; g->key[3] = alpha; g->key[4] = beta; g->key[5] = k2;
 }
@@ -177,19 +194,10 @@ static void nrl_implicit_all(ModelInstance *m, const double *c, double h, double
     for (int it = 0; it < NRL_IMPLICIT_MAX_ITER && n_active > 0; ++it) {
         for (int i = 0; i < NJ; ++i) {
             if (!active[i]) continue;
-            const double k = m->r[VR_NSOMO_K + i], mu = m->r[VR_NSOMO_MU + i], alpha = m->r[VR_NSOMO_ALPHA + i];
-            const double beta = m->r[VR_NSOMO_BETA + i], k2 = m->r[VR_NSOMO_K2 + i];
-            const double hk = h * k, omu = 1.0 - mu, b1 = 1.0 - beta, bb = beta * beta;
-            /* with ab = a^beta: a + h phi(a) = a^(1-beta) W, W = ab + h g (1 + k2 ab^2); G = (1-beta) z - ln c + ln W */
-            const double zi = z[i], a = exp(zi), ab = exp(beta * zi);
-            const double E = exp(-alpha * a), invD = 1.0 / (mu + omu * E);
-            const double hg = hk * invD, m_ = alpha * a, q2 = k2 * ab * ab, Q = 1.0 + q2, dQ = 2.0 * beta * q2;
-            const double tail = hg * Q, invW = 1.0 / (ab + tail);
-            const double G = b1 * zi - lc[i] + log(ab + tail);
-            const double dg = m_ * omu * E * invD; /* d ln g / dz */
-            const double W1 = (beta * ab + hg * (dg * Q + dQ)) * invW; /* W'/W */
-            const double W2 = (bb * ab + hg * (Q * dg * (2.0 * dg + 1.0 - m_) + 2.0 * dg * dQ + 2.0 * beta * dQ)) * invW;
-            const double dG = b1 + W1, d2G = W2 - W1 * W1;
+            const double beta = m->r[VR_NSOMO_BETA + i], b1 = 1.0 - beta, bb = beta * beta, zi = z[i];
+            const NrlImplicitTerms e = nrl_implicit_terms(zi, lc[i], h * m->r[VR_NSOMO_K + i], m->r[VR_NSOMO_MU + i],
+                                                          m->r[VR_NSOMO_ALPHA + i], beta, m->r[VR_NSOMO_K2 + i]);
+            const double G = e.G, dG = e.dG, d2G = e.d2G;
             if (G > 0.0) z_hi[i] = zi; else z_lo[i] = zi;
             double tol = NRL_IMPLICIT_TOL_HALLEY;
             double zn = zi - 2.0 * G * dG / (2.0 * dG * dG - G * d2G); /* Halley: next error of the step cubed */
@@ -201,9 +209,10 @@ static void nrl_implicit_all(ModelInstance *m, const double *c, double h, double
             if (!(fabs(d) > tol && G != 0.0)) {
                 /* phi at zn from this evaluation: ln phi = ln g + (1-beta) z + ln(1 + k2 a^(2 beta)), whose first
                    and second derivatives in z are s1, s2 (see reaching_laws.nrl_implicit) */
-                const double s1 = b1 + dg + 2.0 * beta * q2 / Q, s2 = dg * (1.0 - m_ + dg) + 4.0 * bb * q2 / (Q * Q);
+                const double s1 = b1 + e.dg + 2.0 * beta * e.q2 / e.Q;
+                const double s2 = e.dg * (1.0 - e.m + e.dg) + 4.0 * bb * e.q2 / (e.Q * e.Q);
                 const double x = G + d * (s1 + 0.5 * s2 * d);
-                phi[i] = (c[i] / h) * (tail * invW) * (1.0 + x + 0.5 * x * x);
+                phi[i] = (c[i] / h) * e.tail_invW * (1.0 + x + 0.5 * x * x);
                 ST_WZ(i) = zn;
                 ST_WLC(i) = lc[i];
                 ST_WS(i) = 1.0 / dG;
