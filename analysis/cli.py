@@ -77,15 +77,15 @@ def _cmd_scenarios(args):
 
 #: the commands this module defines itself
 CORE_COMMANDS = ("run", "scenarios")
-#: the other commands: the module (of this package) that adds each one's parser, and the function that does. For a
-#: command named on the command line only its module is imported (the others' imports cost 0.2 s);
-#: tests/test_analysis_cli.py checks this table against the whole parser
+#: the other commands: the module (of this package) that adds each one's parser, and the function that does, in
+#: the order of the help. For a command named on the command line only its module is imported (the others' imports
+#: cost 0.2 s); tests/test_analysis_cli.py checks this table against what the modules register
 COMMAND_MODULES = {
     "offline": ("offline_cli", "add_parser"), "bench": ("bench", "add_parser"), "sweep": ("sweep", "add_parser"),
-    "fmu": ("fmu_cli", "register"), "log": ("log_cli", "register"), "robot-study": ("robot_study", "register"),
-    "engines": ("engines", "register"),
+    "fmu": ("fmu_cli", "register"), "log": ("log_cli", "register"),
     **{c: ("report_cli", "register") for c in ("verify", "bandwidth", "detect", "discretization", "isolability",
                                                "m0609-study", "panda-log", "panda-sessions", "ssp")},
+    "robot-study": ("robot_study", "register"), "engines": ("engines", "register"),
 }
 
 
@@ -108,31 +108,11 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_scenarios)
     if only in CORE_COMMANDS:
         return parser
-    if only in COMMAND_MODULES:
-        import importlib
+    import importlib
 
-        module, func = COMMAND_MODULES[only]
+    wanted = [COMMAND_MODULES[only]] if only in COMMAND_MODULES else dict.fromkeys(COMMAND_MODULES.values())
+    for module, func in wanted:  # each module once (one adds several commands)
         getattr(importlib.import_module(f"{__package__}.{module}"), func)(sub)
-        return parser
-    from .bench import add_parser as _add_bench
-    from .offline_cli import add_parser as _add_offline
-
-    _add_offline(sub)
-    _add_bench(sub)
-    from .sweep import add_parser as _add_sweep
-
-    _add_sweep(sub)
-    from .engines import register as _add_engines
-    from .fmu_cli import register as _add_fmu
-    from .log_cli import register as _add_log
-    from .report_cli import register as _add_reports
-    from .robot_study import register as _add_robot_study
-
-    _add_fmu(sub)
-    _add_log(sub)
-    _add_reports(sub)
-    _add_robot_study(sub)
-    _add_engines(sub)
     return parser
 
 

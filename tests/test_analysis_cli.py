@@ -141,7 +141,9 @@ def test_the_core_commands_parse_alike_without_the_other_commands_modules():
     from nsomo_cosim.analysis.cli import COMMAND_MODULES
 
     # every other command is in the table, and its module's parser alone holds it, parsing as the whole one does
-    assert names == set(CORE_COMMANDS) | set(COMMAND_MODULES)
+    assert names == set(CORE_COMMANDS) | set(COMMAND_MODULES) == {
+        "run", "scenarios", "offline", "bench", "sweep", "fmu", "log", "verify", "bandwidth", "detect",
+        "discretization", "isolability", "m0609-study", "panda-log", "panda-sessions", "ssp", "robot-study", "engines"}
     for cmd in COMMAND_MODULES:
         assert cmd in build_parser(only=cmd)._subparsers._group_actions[0].choices, cmd
     verify = ["verify", "--out", "x", "--quick"]
