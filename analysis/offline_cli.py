@@ -11,13 +11,13 @@ import numpy as np
 from nsomo_cosim._validation import check_safety
 from nsomo_cosim.errors import InputError
 from nsomo_cosim.results import result_folder, versions, write_json
-from nsomo_cosim.scoring import describe_delay
+from nsomo_cosim.scoring import FALSE_ALARM_BUDGET, describe_delay
 
 from ._options import add_out_options
 
 SUBCOMMANDS = ("run", "identify", "detect", "calibrate")
-#: a leave-one-log-out false-alarm fraction above this makes `identify` warn (the M0609 study's criterion, 0.5 %)
-LOO_WARN_FRACTION = 0.005
+#: a leave-one-log-out false-alarm fraction above this makes `identify` warn (the standard budget, 0.5 %)
+LOO_WARN_FRACTION = FALSE_ALARM_BUDGET
 
 
 def add_parser(sub):

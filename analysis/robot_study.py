@@ -39,6 +39,7 @@ from nsomo_cosim._validation import check_safety
 from nsomo_cosim.errors import InputError
 from nsomo_cosim.resources import data_path
 from nsomo_cosim.results import result_folder, versions, write_json
+from nsomo_cosim.scoring import FALSE_ALARM_BUDGET
 
 from ._options import add_out_options
 from ._progress import Stages
@@ -63,9 +64,9 @@ OTHER_DAY = ("calibrated", "friction_floor_1", "refit_region")
 SLOW_PULSE = {"pulse_factor": 1.0, "rise_s": 0.15}
 #: the safety factor of every identification by default (the smallest with every same-day UR10e check under 0.5 %)
 STUDY_SAFETY = 1.5
-#: false-alarm budget of the standard metrics (DESIGN.md): under it a calibration's extra false alarms are allowed
-#: if it detects no fewer slow pulses, no later
-FA_BUDGET = 0.005
+#: the false-alarm budget (:data:`nsomo_cosim.scoring.FALSE_ALARM_BUDGET`): under it a calibration's extra false
+#: alarms are allowed if it detects no fewer slow pulses, no later
+FA_BUDGET = FALSE_ALARM_BUDGET
 
 
 @dataclass(frozen=True)

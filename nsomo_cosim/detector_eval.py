@@ -11,6 +11,7 @@ import numpy as np
 
 from .detector_model import DetectorModel, Session, detect, identify, identify_rules
 from .errors import InputError
+from .scoring import FALSE_ALARM_BUDGET, describe_delay, detection_scores
 
 __all__ = ["synthetic_pulses", "with_pulses", "pulse_amplitude", "score_free_log", "describe_score",
            "leave_one_out", "select_rule", "SELECT_PULSES", "SELECT_BUDGET"]
@@ -88,8 +89,6 @@ def score_free_log(model: DetectorModel, session: Session, amplitude_nm, pulse_f
     its detection of :func:`synthetic_pulses` of ``pulse_factor × amplitude_nm`` (per joint), rising over
     ``rise_s``, added to it. ``free``: :func:`detect` of ``model`` on ``session`` where the caller has it already
     (several pulse families on one log)."""
-    from .scoring import detection_scores
-
     s = session
     free = detect(model, s) if free is None else free
     k_pulses = min(n_pulses, max(1, int((s.t[-1] - s.t[0]) / 1.5)))  # at most one per 1.5 s of log
@@ -109,8 +108,6 @@ def score_free_log(model: DetectorModel, session: Session, amplitude_nm, pulse_f
 
 def describe_score(v: dict) -> str:
     """One line of :func:`score_free_log`'s figures for one observer."""
-    from .scoring import describe_delay
-
     return (f"false-alarm samples {v['false_alarm_samples']} ({100 * v['false_alarm_fraction']:.2f} %), pulses "
             f"{v['pulses_detected']}/{v['pulses']}, {describe_delay(v['median_delay_ms'], v['max_delay_ms'])}")
 
@@ -135,8 +132,8 @@ def leave_one_out(urdf, sessions: list, observers: dict, rule: str = "fixed", sa
 
 #: the slow pulses a rule choice is judged on (1 x the reference, 150 ms rise: closer to a real collision)
 SELECT_PULSES = {"pulse_factor": 1.0, "rise_s": 0.15}
-#: the false-alarm budget of a rule choice (the standard metrics' 0.5 % of collision-free samples)
-SELECT_BUDGET = 0.005
+#: the false-alarm budget of a rule choice (:data:`nsomo_cosim.scoring.FALSE_ALARM_BUDGET`)
+SELECT_BUDGET = FALSE_ALARM_BUDGET
 
 
 def select_rule(urdf, sessions: list, groups: list, observers: dict, safety: float = 1.5, robot: str = "",

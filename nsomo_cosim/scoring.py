@@ -24,7 +24,11 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["runs", "detection_scores", "detection_scores_with_grace", "describe_delay"]
+__all__ = ["runs", "detection_scores", "detection_scores_with_grace", "describe_delay", "FALSE_ALARM_BUDGET"]
+
+#: the false-alarm budget a detector on collision-free motion is judged against: 0.5 % of its samples (the
+#: leave-one-out warning of ``offline identify``, the threshold-rule choice, the studies' "not worse")
+FALSE_ALARM_BUDGET = 0.005
 
 
 def runs(mask) -> np.ndarray:
