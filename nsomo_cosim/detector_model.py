@@ -546,15 +546,17 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
             report[k] = {"threshold_scale": factor.tolist(), "safety": sf}
     report["coverage"] = cover
     report["calibrated_joints"] = covered.tolist()
-    prov = {**model.provenance, "calibration": {"log": session.name, "sha256": session.sha256, "region": bool(region),
+    report["region"] = bool(region)
+    prov = {**model.provenance, "calibration": {"log": session.name, "sha256": session.sha256,
                                                 "samples": int(session.t.size),
                                                 "duration_s": float(session.t[-1] - session.t[0]),
                                                 "min_fraction": min_fraction, **report}}
-    report["region"] = bool(region)
-    box = operating_range([session]) if region else None
+    box = None
+    if region:
+        run_range = operating_range([session])
+        box = {"q_min": run_range["q_min"], "q_max": run_range["q_max"]}
     return DetectorModel(model.robot, model.urdf_sha256, model.joint_names, drive, model.observers, th, prov,
-                         None if box is None else {"q_min": box["q_min"], "q_max": box["q_max"]},
-                         model if region else None), report
+                         box, model if region else None), report
 
 
 def detect(model: DetectorModel, session: Session) -> dict:

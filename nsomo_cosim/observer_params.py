@@ -210,7 +210,7 @@ class NSOMOParams:
         _check_gains(self)
         if self.discretization == "exact" and np.any(np.asarray(self.beta) < NRL_TABLE_MIN_BETA):
             raise InputError(f"NSOMO discretization 'exact' needs beta >= {NRL_TABLE_MIN_BETA} (its tabulated "
-                                  f"reaching time holds 1e-9 there), got beta = {self.beta}; use 'implicit'")
+                             f"reaching time holds 1e-9 there), got beta = {self.beta}; use 'implicit'")
 
 
 #: The paper's Table 1 parameters.

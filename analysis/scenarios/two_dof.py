@@ -405,10 +405,11 @@ def run(cfg: TwoDofConfig, progress=None, backend: str = "python") -> dict:
     truth = truth_signal(res.t)
     res.signals["truth.tau_ext"] = truth
     metrics, per_seed = {}, {}
+    i0, i1 = _delay_window(res.t, cfg.h)
     for name in cfg.observers:
         est = res[f"{name.lower()}.tau_ext"]
         ests = [est] if est.ndim == 2 else [est[:, b] for b in range(est.shape[1])]
-        i0, i1 = _delay_window(res.t, cfg.h)  # every seed's J1 delay in one batched correlation
+        # every seed's J1 delay in one batched correlation
         delays = np.atleast_1d(xcorr_delay(est[..., 0], truth[:, 0], cfg.h, i0, i1, max_lag_s=0.5))
         per = [compute_metrics(res.t, cfg.h, truth, e, d) for e, d in zip(ests, delays, strict=True)]
         per_seed[name] = per
