@@ -216,6 +216,10 @@ def _add_calibrate(osub):
                    help="detect with the calibration only inside the configurations the run visited, with the model "
                    "given outside: never worse than it in the studies, less of the calibration's gain "
                    "(docs/detection.md)")
+    p.add_argument("--unguarded", action="store_true",
+                   help="let the calibrated thresholds flag without the guard: by default the model given always "
+                   "flags and the calibration's own flags count while few of them go unconfirmed by it "
+                   "(nsomo_cosim.detector_model.GUARD; docs/detection.md)")
     p.set_defaults(func=_cmd_calibrate)
 
 
@@ -308,7 +312,7 @@ def _cmd_calibrate(args):
         if safety is None and args.method == "friction":
             safety = CALIBRATION_SAFETY
         m2, rep = calibrate(m, s, min_fraction=args.min_fraction, safety=safety, method=args.method,
-                            region=args.region)
+                            region=args.region, guard=not args.unguarded)
         m2.save(tmp, urdf)
     joints = [f"j{j + 1}" for j, c in enumerate(rep["calibrated_joints"]) if c]
     if args.method == "friction":
@@ -330,6 +334,11 @@ def _cmd_calibrate(args):
         print("region: " + ", ".join(f"j{j + 1} [{a:.2f}, {b:.2f}]" for j, (a, b) in
                                      enumerate(zip(m2.region["q_min"], m2.region["q_max"], strict=True)))
               + f" rad; outside it the model of {args.model} detects")
+    if m2.guard is not None:
+        g = m2.guard
+        print(f"guard: the model of {args.model} flags too; the calibration's own flags count while those it does not "
+              f"confirm within {g['confirm_s']:g} s sum to under {g['level_s']:g} s per joint (forgotten over "
+              f"{g['tau_s']:g} s)")
     print(f"wrote {args.out}/")
     _theory_line(m2, m.sample_rate_hz or 1.0 / float(np.median(np.diff(s.t))))
     # a calibration that moves a threshold far from the identified one: say so (identify warns in the same case)

@@ -53,12 +53,17 @@ MANIFESTS = Path(__file__).parent / "studies"
 #: friction-only method with thresholds never narrowed (the default before), and the one before that (thresholds
 #: down to half the identified ones, every joint calibrated whatever the run covers), and the default bounded by
 #: its run's configurations (``calibrate(..., region=True)``, ``offline calibrate --region``)
-CALIBRATIONS = {"calibrated": {}, "friction_floor_1": {"method": "friction"},
-                "narrowing_floor_0.5": {"method": "friction", "min_fraction": 0.5, "min_coverage": 0.0},
+CALIBRATIONS = {"calibrated": {}, "refit_unguarded": {"guard": False}, "friction_floor_1": {"method": "friction"},
+                "narrowing_floor_0.5": {"method": "friction", "min_fraction": 0.5, "min_coverage": 0.0,
+                                        "guard": False},
                 "refit_region": {"region": True}}
+#: the report's column heads of the calibrations
+HEADERS = {"uncalibrated": "uncal.", "calibrated": "refit, guarded (default)", "refit_unguarded": "refit unguarded",
+           "friction_floor_1": "friction, floor 1", "narrowing_floor_0.5": "old: floor 0.5",
+           "refit_region": "refit, region"}
 #: the calibrations also judged when the calibration run is from another day than the scored log (a misuse: the
 #: calibration is for the deployment day)
-OTHER_DAY = ("calibrated", "friction_floor_1", "refit_region")
+OTHER_DAY = ("calibrated", "refit_unguarded", "friction_floor_1", "refit_region")
 #: the second pulse family: as large as the largest uncalibrated threshold, rising over 150 ms (real collisions
 #: rise slowly; the first family, 2 x over 30 ms, is found by every detector in a few samples)
 SLOW_PULSE = {"pulse_factor": 1.0, "rise_s": 0.15}
@@ -169,7 +174,7 @@ def _summary(scores: dict, slow: dict | None = None) -> dict:
                "threshold_mean_nm": float(np.mean(v["thresholds_nm"]))} for k, v in scores.items()}
     for k, v in (slow or {}).items():
         out[k].update({"slow_pulses": f"{v['pulses_detected']}/{v['pulses']}", "slow_detected": v["pulses_detected"],
-                       "slow_median_delay_ms": v["median_delay_ms"]})
+                       "slow_median_delay_ms": v["median_delay_ms"], "slow_delay_ms": v["pulse_delay_ms"]})
     return out
 
 
@@ -181,14 +186,15 @@ def _score(m, s, amp) -> dict:
 
 def not_worse(cal: dict, unc: dict) -> bool:
     """A calibration is not worse than the uncalibrated detector on a log when, for every observer, its
-    false-alarm samples are no more than uncalibrated or under :data:`FA_BUDGET`, and it detects no fewer slow
-    pulses, with a median delay no longer (1 ms of slack for the sample grid's rounding)."""
+    false-alarm samples are no more than uncalibrated or under :data:`FA_BUDGET`, and every slow pulse the
+    uncalibrated detector finds it finds too, no later (pulse by pulse, 1 ms of slack for the sample grid's
+    rounding; a median over the pulses each finds would call a calibration that finds one more, late pulse
+    "later")."""
     def ok(c, u):
         fa = c["false_alarm_fraction"] <= max(u["false_alarm_fraction"], FA_BUDGET)
-        found = c["slow_detected"] >= u["slow_detected"]
-        cd, ud = c["slow_median_delay_ms"], u["slow_median_delay_ms"]
-        late = np.isfinite(ud) and (not np.isfinite(cd) or cd > ud + 1.0)
-        return fa and found and not late
+        cd, ud = np.asarray(c["slow_delay_ms"], float), np.asarray(u["slow_delay_ms"], float)
+        found = np.isfinite(ud)
+        return fa and bool(np.all(np.isfinite(cd[found]) & (cd[found] <= ud[found] + 1.0)))
     return all(ok(cal[k], unc[k]) for k in unc)
 
 
@@ -422,7 +428,7 @@ def _report(r: dict, days) -> Report:
                 rows.append([x["day"], x["calibrated_on"], x["log"], k,
                              *[c for label in ("uncalibrated", *CALIBRATIONS) for c in _slow_cells(x[label][k])]])
         R.table(["day", "calibrated on", "scored on", "observer",
-                 *[f"{h} {c}" for h in ("uncal.", "refit (default)", "friction, floor 1", "old: floor 0.5")
+                 *[f"{HEADERS.get(h, h)} {c}" for h in ("uncalibrated", *CALIBRATIONS)
                    for c in ("FA", "slow", "delay ms", "thr")]], rows)
         n = len(r["calibration_same_day"])
         R.p("; ".join(f"{label}: no more false alarms in {sum(x[f'{label}_no_more_false_alarms'] for x in cal)} of "

@@ -102,7 +102,8 @@ def score_free_log(model: DetectorModel, session: Session, amplitude_nm, pulse_f
                   "false_alarm_events": fa["false_alarm_events"],
                   "thresholds_nm": model.thresholds[k].half_width().tolist(),
                   "pulses_detected": pu["detected"], "pulses": pu["events"], "median_delay_ms": pu["median_delay_ms"],
-                  "max_delay_ms": pu["max_delay_ms"], "pulse_false_alarm_fraction": pu["false_alarm_fraction"]}
+                  "max_delay_ms": pu["max_delay_ms"], "pulse_delay_ms": pu["event_delay_ms"],
+                  "pulse_false_alarm_fraction": pu["false_alarm_fraction"]}
     return out
 
 

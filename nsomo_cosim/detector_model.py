@@ -247,6 +247,10 @@ class DetectorModel:
     #: visited (``q_min``, ``q_max``, lists of n, rad) and the model that detects outside it (the one calibrated)
     region: dict | None = None
     fallback: DetectorModel | None = None
+    #: a guarded calibration (``calibrate(..., guard=True)``, the default): the model it was calibrated from
+    #: (``fallback``) always flags, and the calibration adds its own flags only while its recent unconfirmed ones
+    #: stay under a budget (:func:`guard_gate`); the gate's parameters ``level_s``, ``tau_s``, ``confirm_s``
+    guard: dict | None = None
 
     def save(self, folder, urdf) -> None:
         folder = Path(folder)
@@ -262,11 +266,14 @@ class DetectorModel:
         d = {"format": FORMAT, "robot": self.robot, "urdf_sha256": self.urdf_sha256, "joint_names": self.joint_names,
              "drive": self.drive.to_dict(), "observers": {k: params_to_dict(v) for k, v in self.observers.items()},
              "thresholds": th, "provenance": self.provenance}
-        if self.region is not None:  # the model that detects outside the calibration run's region, in a subfolder
+        if self.fallback is not None:  # the model it was calibrated from, in a subfolder
             (folder / FALLBACK_DIR).mkdir()
             self.fallback.save(folder / FALLBACK_DIR, urdf)
-            d["region"] = {"q_min": list(self.region["q_min"]), "q_max": list(self.region["q_max"]),
-                           "fallback": FALLBACK_DIR}
+            d["fallback"] = FALLBACK_DIR
+        if self.region is not None:
+            d["region"] = {"q_min": list(self.region["q_min"]), "q_max": list(self.region["q_max"])}
+        if self.guard is not None:
+            d["guard"] = dict(self.guard)
         from .results import write_json
 
         write_json(folder / "model.json", d)
@@ -300,7 +307,7 @@ class DetectorModel:
                         raise InputError(f"{k}: {th[k].fixed.size} fixed thresholds for {n} joints")
                 else:
                     th[k] = Threshold(v["rule"], v["safety"], None, TVDT.load(folder / v["tvdt_file"], n=n))
-            region = fallback = None
+            region = fallback = guard = None
             if "region" in d:
                 reg = d["region"]
                 region = {key: np.asarray(reg[key], float) for key in ("q_min", "q_max")}
@@ -308,13 +315,23 @@ class DetectorModel:
                         region["q_min"] > region["q_max"]):
                     raise InputError(f"region: q_min and q_max must be {n} finite angles each, q_min <= q_max")
                 region = {key: v.tolist() for key, v in region.items()}
-                if reg["fallback"] != FALLBACK_DIR:
-                    raise InputError(f"region: the model outside it is in {FALLBACK_DIR!r}, got {reg['fallback']!r}")
-                fallback = cls.load(folder / FALLBACK_DIR)
+            if "guard" in d:
+                guard = d["guard"]
+                if not isinstance(guard, dict) or set(guard) != set(GUARD):
+                    raise InputError(f"guard: give {sorted(GUARD)}, got {guard!r:.80}")
+                check_guard(guard)
+            sub = d.get("fallback", (d.get("region") or {}).get("fallback"))  # before: under "region"
+            if (region is not None or guard is not None) != (sub is not None):
+                raise InputError("a region or guard needs the model it was calibrated from (\"fallback\"), and "
+                                 "only they do")
+            if sub is not None:
+                if sub not in (FALLBACK_DIR, LEGACY_FALLBACK_DIR):
+                    raise InputError(f"the model it was calibrated from is in {FALLBACK_DIR!r}, got {sub!r}")
+                fallback = cls.load(folder / sub)
                 if fallback.joint_names != names:
-                    raise InputError(f"the fallback model in {reg['fallback']!r} is for other joints")
+                    raise InputError(f"the fallback model in {sub!r} is for other joints")
             return cls(d["robot"], d["urdf_sha256"], names, DriveModel.from_dict(d["drive"], n), obs, th,
-                       d["provenance"], region, fallback)
+                       d["provenance"], region, fallback, guard)
         except KeyError as exc:
             raise InputError(f"detector model {f}: missing key {exc}") from None
         except (TypeError, AttributeError) as exc:
@@ -404,8 +421,50 @@ def coverage(identified: dict, session: Session) -> dict:
 #: its range widened by this fraction of the span, and at least :data:`REGION_MARGIN_RAD`
 REGION_MARGIN = 0.1
 REGION_MARGIN_RAD = 0.05
-#: where a region-bounded model keeps the model that detects outside the region
-FALLBACK_DIR = "outside_region"
+#: where a calibrated model keeps the model it was calibrated from (a guarded or region-bounded calibration)
+FALLBACK_DIR = "uncalibrated"
+#: the same, as the first region-bounded models named it
+LEGACY_FALLBACK_DIR = "outside_region"
+#: the gate of a guarded calibration (:func:`guard_gate`): its unconfirmed flags may sum to ``level_s`` seconds per
+#: joint, forgotten with time constant ``tau_s``; a flag is confirmed when the model it was calibrated from flags
+#: within ``confirm_s`` after it. Chosen on the UR10e's free logs (``nsomo-cosim robot-study``): calibrated on
+#: another day than the one scored, the unguarded refit flags up to 22.7 % of a log, this gate 0.37 %
+#: (0.05 / 60 / 0.2 s: 0.69 %; 0.1 / 30 / 0.5 s: 1.23 %); on another trajectory of the same day it keeps most of
+#: the refit's gain (slow pulses: GM 389, NSOMO 372 of 408 against 393, 378 unguarded and 385, 365 uncalibrated)
+GUARD = {"level_s": 0.03, "tau_s": 60.0, "confirm_s": 0.1}
+
+
+def check_guard(guard: dict) -> None:
+    for key, v in guard.items():
+        if isinstance(v, bool) or not isinstance(v, int | float) or not (np.isfinite(v) and v > 0):
+            raise InputError(f"guard {key} must be a finite number > 0 (s), got {v!r}")
+
+
+def guard_gate(t, cal, unc, level_s: float, tau_s: float, confirm_s: float) -> np.ndarray:
+    """Per sample and joint, whether a guarded calibration's own flags count (:data:`GUARD`).
+
+    ``cal`` (N, n): the calibrated detector's flags; ``unc`` (N, n): those of the model it was calibrated from. A
+    calibrated flag is *unconfirmed* where the uncalibrated detector flags no joint from that sample to
+    ``confirm_s`` after it: a collision the uncalibrated detector also sees confirms the calibration's earlier
+    flags, a drive model that does not hold today does not. The unconfirmed flags of each joint are summed
+    (seconds), forgotten with time constant ``tau_s``, and the gate is open while that sum, as known at the
+    sample (``confirm_s`` later than the flags it counts), is below ``level_s``. Causal with no look-ahead: each
+    sample's gate uses flags up to ``confirm_s`` before it. By construction the calibration adds at most about
+    ``level_s + confirm_s`` seconds of unconfirmed flags per joint at once, and ``level_s / tau_s`` of the time
+    after that."""
+    from scipy.signal import lfilter
+
+    t = np.asarray(t, float)
+    h = float(np.median(np.diff(t)))
+    N = t.size
+    D = max(1, int(round(confirm_s / h)))
+    seen = np.concatenate([[0], np.cumsum(np.any(unc, axis=1))])  # uncalibrated flags on any joint, summed
+    i = np.arange(N)
+    confirmed = (seen[np.minimum(i + D + 1, N)] - seen[i]) > 0
+    e = (cal & ~confirmed[:, None]).astype(float) * h
+    total = lfilter([1.0], [1.0, -np.exp(-h / tau_s)], e, axis=0)
+    known = np.concatenate([np.zeros((min(D, N), cal.shape[1])), total[:N - D]])  # the sum D samples ago
+    return known < level_s
 
 
 def in_region(region: dict, q) -> np.ndarray:
@@ -455,7 +514,8 @@ def _merge_thresholds(old: Threshold, new: Threshold, joints) -> Threshold:
 
 def calibrate(model: DetectorModel, session: Session, min_fraction: float | None = None,
               safety: float | None = None, min_coverage: float = MIN_COVERAGE,
-              method: str = CALIBRATION_METHOD, region: bool = False) -> tuple[DetectorModel, dict]:
+              method: str = CALIBRATION_METHOD, region: bool = False,
+              guard: bool = True) -> tuple[DetectorModel, dict]:
     """Re-estimate the session-dependent parts on a collision-free run of the deployment session.
 
     Only the joints the run covers (at least ``min_coverage`` of the identified position range and of the
@@ -547,6 +607,7 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
     report["coverage"] = cover
     report["calibrated_joints"] = covered.tolist()
     report["region"] = bool(region)
+    report["guard"] = dict(GUARD) if guard else None
     prov = {**model.provenance, "calibration": {"log": session.name, "sha256": session.sha256,
                                                 "samples": int(session.t.size),
                                                 "duration_s": float(session.t[-1] - session.t[0]),
@@ -556,7 +617,7 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
         run_range = operating_range([session])
         box = {"q_min": run_range["q_min"], "q_max": run_range["q_max"]}
     return DetectorModel(model.robot, model.urdf_sha256, model.joint_names, drive, model.observers, th, prov,
-                         box, model if region else None), report
+                         box, model if region or guard else None, dict(GUARD) if guard else None), report
 
 
 def detect(model: DetectorModel, session: Session) -> dict:
@@ -565,12 +626,19 @@ def detect(model: DetectorModel, session: Session) -> dict:
         raise InputError(f"the log has {session.log.n} joints, the detector model {model.drive.n}")
     res = residuals(session, model.drive, model.observers)
     bands = {k: model.thresholds[k].band(session) for k in res}
+    flags = {k: indicator(res[k], *bands[k]) for k in res}
+    if model.fallback is None:
+        return {"residuals": res, "bands": bands, "flags": flags}
+    out = detect(model.fallback, session)
+    if model.guard is not None:  # the uncalibrated flags, and the calibrated ones while the gate is open
+        flags = {k: out["flags"][k] | (f & guard_gate(session.t, f, out["flags"][k], **model.guard))
+                 for k, f in flags.items()}
     if model.region is not None:  # outside the calibration run's region, the fallback model's residual and band
-        out = detect(model.fallback, session)
         inside = in_region(model.region, session.log.q)[:, None]
         res = {k: np.where(inside, r, out["residuals"][k]) for k, r in res.items()}
         bands = {k: (np.where(inside, lo, out["bands"][k][0]), np.where(inside, hi, out["bands"][k][1]))
                  for k, (lo, hi) in bands.items()}
-    return {"residuals": res, "bands": bands, "flags": {k: indicator(res[k], *bands[k]) for k in res}}
+        flags = {k: np.where(inside, f, out["flags"][k]) for k, f in flags.items()}
+    return {"residuals": res, "bands": bands, "flags": flags}
 
 

@@ -72,8 +72,9 @@ def detection_scores(t, flags, label) -> dict:
     Returns
     -------
     dict with ``events``, ``detected``, ``missed``, ``delay_ms`` (per detected run with an observed
-    onset), ``median_delay_ms``, ``max_delay_ms``, ``mean_delay_ms``, ``delays_observed`` (how many
-    runs have an observed onset), ``false_alarm_samples``, ``label0_samples``,
+    onset), ``event_delay_ms`` (per run, in order: its delay, NaN where it is missed or its onset unobserved,
+    so that two detectors compare run by run), ``median_delay_ms``, ``max_delay_ms``, ``mean_delay_ms``,
+    ``delays_observed`` (how many runs have an observed onset), ``false_alarm_samples``, ``label0_samples``,
     ``false_alarm_fraction``, ``false_alarm_events``, ``false_alarm_events_touching_label``,
     ``flagged_samples``, ``variant`` = ``"standard"``.
 
@@ -91,13 +92,15 @@ def detection_scores(t, flags, label) -> dict:
     """
     t, f, lab = _inputs(t, flags, label)
     ev = runs(lab)
-    detected, delays = 0, []
+    detected, delays, per_event = 0, [], []
     for a, b in ev:
         hit = np.nonzero(f[a:b])[0]
+        per_event.append(np.nan)
         if hit.size:
             detected += 1
             if a > 0:
                 delays.append(t[a + hit[0]] - t[a])
+                per_event[-1] = 1e3 * delays[-1]
     fa = f & ~lab
     fa_runs = runs(fa)
     touch = 0
@@ -106,7 +109,7 @@ def detection_scores(t, flags, label) -> dict:
             touch += 1
     n0 = int((~lab).sum())
     return {"variant": "standard", "events": int(len(ev)), "detected": int(detected), "missed": int(len(ev) - detected),
-            **_stats_ms(delays), "delays_observed": int(sum(1 for a, _ in ev if a > 0)),
+            **_stats_ms(delays), "event_delay_ms": per_event, "delays_observed": int(sum(1 for a, _ in ev if a > 0)),
             "false_alarm_samples": int(fa.sum()), "label0_samples": n0,
             "false_alarm_fraction": float(fa.sum() / n0) if n0 else float("nan"),
             "false_alarm_events": int(len(fa_runs)), "false_alarm_events_touching_label": int(touch),

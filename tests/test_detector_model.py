@@ -182,7 +182,7 @@ def test_offline_identify_calibrate_detect_cli(tmp_path, capsys):
     assert main(["offline", "calibrate", "--model", str(tmp_path / "m"), *fr, "--out", str(tmp_path / "m3"),
                  "--region"]) == 0
     assert "region: j1 [" in capsys.readouterr().out
-    assert (tmp_path / "m3" / "outside_region" / "model.json").is_file()
+    assert (tmp_path / "m3" / "uncalibrated" / "model.json").is_file()
     assert main(["offline", "detect", "--model", str(tmp_path / "m3"), *fr, "--out", str(tmp_path / "d3")]) == 0
     np.testing.assert_array_equal(np.loadtxt(tmp_path / "d3" / "flags.csv", delimiter=",", skiprows=1), flags)
     # a calibration run shorter than MIN_CALIBRATION_S is refused (it would shrink the thresholds too far)
@@ -375,9 +375,9 @@ def test_a_region_bounded_calibration_detects_as_the_calibration_inside_and_the_
     obs = DM.default_observers(100.0)
     m = DM.identify(urdf, S, obs, "fixed", 1.5)
     run = S[1].select(slice(0, 3000))
-    plain, _ = DM.calibrate(m, run)
-    bounded, rep = DM.calibrate(m, run, region=True)
-    assert rep["region"] and bounded.fallback is m and plain.region is None
+    plain, _ = DM.calibrate(m, run, guard=False)
+    bounded, rep = DM.calibrate(m, run, region=True, guard=False)
+    assert rep["region"] and bounded.fallback is m and plain.region is None and bounded.guard is None
     box = DM.operating_range([run])
     assert bounded.region == {"q_min": box["q_min"], "q_max": box["q_max"]}
     test = S[0]  # the other session: partly inside the box, partly outside
@@ -402,10 +402,97 @@ def test_a_region_bounded_calibration_detects_as_the_calibration_inside_and_the_
     import json
 
     d = json.loads((tmp_path / "model.json").read_text())
-    (tmp_path / "model.json").write_text(json.dumps({**d, "region": {**d["region"], "fallback": "../elsewhere"}}))
-    with pytest.raises(ValueError, match="region: the model outside it is in 'outside_region', got '../elsewhere'"):
+    (tmp_path / "model.json").write_text(json.dumps({**d, "fallback": "../elsewhere"}))
+    with pytest.raises(ValueError, match="the model it was calibrated from is in 'uncalibrated', got '../elsewhere'"):
         DM.DetectorModel.load(tmp_path)
+    # a region-bounded model saved before the fallback had its own key (under "region", in outside_region/) loads
+    (tmp_path / "uncalibrated").rename(tmp_path / "outside_region")
+    old = {k: v for k, v in d.items() if k != "fallback"}
+    (tmp_path / "model.json").write_text(json.dumps({**old, "region": {**d["region"], "fallback": "outside_region"}}))
+    legacy = DM.detect(DM.DetectorModel.load(tmp_path), test)
+    for k in obs:
+        np.testing.assert_array_equal(legacy["flags"][k], got["flags"][k])
     d["region"]["q_min"] = d["region"]["q_min"][:2]
     (tmp_path / "model.json").write_text(json.dumps(d))
     with pytest.raises(ValueError, match="region: q_min and q_max must be 6 finite angles each"):
+        DM.DetectorModel.load(tmp_path)
+
+
+def _gate_by_loop(t, cal, unc, level_s, tau_s, confirm_s):
+    """guard_gate's docstring, sample by sample: the reference the vectorised gate is checked against."""
+    h = float(np.median(np.diff(t)))
+    D = max(1, int(round(confirm_s / h)))
+    N, n = cal.shape
+    any_unc = unc.any(axis=1)
+    gate = np.ones((N, n), bool)
+    total = np.zeros(n)
+    history = []
+    for i in range(N):
+        confirmed = any_unc[i:i + D + 1].any()
+        total = total * np.exp(-h / tau_s) + h * (cal[i] & ~confirmed)
+        history.append(total.copy())
+        gate[i] = (history[i - D] if i >= D else np.zeros(n)) < level_s
+    return gate
+
+
+def test_the_guard_gate_follows_its_definition_and_cuts_an_unconfirmed_stream_after_level_plus_confirm():
+    """guard_gate against a sample-by-sample loop of its docstring on random flags; and its closed form: a
+    calibrated flag that nothing confirms, on every sample from t = 0, is let through for confirm_s (the look-back)
+    plus the time its sum takes to reach level_s, h (1 - a^(k+1)) / (1 - a) >= level_s with a = exp(-h / tau_s),
+    then never again while it lasts; flags the uncalibrated detector confirms within confirm_s never close it."""
+    rng = np.random.default_rng(3)
+    t = np.arange(4000) * 0.01
+    cal = rng.random((t.size, 3)) < 0.05
+    unc = rng.random((t.size, 3)) < 0.002
+    for g in ({"level_s": 0.03, "tau_s": 5.0, "confirm_s": 0.1}, DM.GUARD):
+        np.testing.assert_array_equal(DM.guard_gate(t, cal, unc, **g), _gate_by_loop(t, cal, unc, **g))
+    h, g = 0.01, DM.GUARD
+    stream = np.ones((t.size, 1), bool)
+    open_ = DM.guard_gate(t, stream, np.zeros_like(stream), **g)
+    a = np.exp(-h / g["tau_s"])
+    k = int(np.ceil(np.log(1 - g["level_s"] * (1 - a) / h) / np.log(a))) - 1  # first sample whose sum >= level
+    D = round(g["confirm_s"] / h)
+    assert open_[:D + k].all() and not open_[D + k:].any(), (np.flatnonzero(~open_)[:3], D + k)
+    # the same stream, confirmed every 0.05 s by the uncalibrated detector: never closed
+    confirm = np.zeros_like(stream)
+    confirm[::5] = True
+    assert DM.guard_gate(t, stream, confirm, **g).all()
+
+
+def test_a_guarded_calibration_flags_what_the_uncalibrated_model_flags_and_its_own_flags_while_the_gate_is_open(
+        tmp_path):
+    """calibrate()'s default guard: on the other M0609 session the guarded model's flags are the identified
+    model's flags, or the unguarded calibration's where guard_gate is open (each detector run alone here); so it
+    never misses what the identified model finds. It saves and loads with its guard and the model it came from."""
+    from nsomo_cosim.analysis.m0609 import sessions
+
+    urdf, S = sessions()
+    m = DM.identify(urdf, S, DM.default_observers(100.0), "fixed", 1.5)
+    run = S[1].select(slice(0, 3000))
+    plain, _ = DM.calibrate(m, run, guard=False)
+    guarded, rep = DM.calibrate(m, run)
+    assert guarded.guard == DM.GUARD == rep["guard"] and guarded.fallback is m and plain.fallback is None
+    test = S[0]
+    got, cal, ident = DM.detect(guarded, test), DM.detect(plain, test), DM.detect(m, test)
+    differs = False
+    for k in m.observers:
+        gate = DM.guard_gate(test.t, cal["flags"][k], ident["flags"][k], **DM.GUARD)
+        np.testing.assert_array_equal(got["flags"][k], ident["flags"][k] | (cal["flags"][k] & gate))
+        np.testing.assert_array_equal(got["residuals"][k], cal["residuals"][k])
+        assert not (ident["flags"][k] & ~got["flags"][k]).any()
+        differs |= bool((got["flags"][k] != cal["flags"][k]).any())
+    assert differs  # the gate closed somewhere on this other-session log
+    guarded.save(tmp_path, urdf)
+    back = DM.DetectorModel.load(tmp_path)
+    assert back.guard == DM.GUARD and back.fallback.guard is None
+    for k in m.observers:
+        np.testing.assert_array_equal(DM.detect(back, test)["flags"][k], got["flags"][k])
+    import json
+
+    d = json.loads((tmp_path / "model.json").read_text())
+    (tmp_path / "model.json").write_text(json.dumps({**d, "guard": {**d["guard"], "tau_s": -1}}))
+    with pytest.raises(ValueError, match="guard tau_s must be a finite number > 0"):
+        DM.DetectorModel.load(tmp_path)
+    (tmp_path / "model.json").write_text(json.dumps({k: v for k, v in d.items() if k != "fallback"}))
+    with pytest.raises(ValueError, match="a region or guard needs the model it was calibrated from"):
         DM.DetectorModel.load(tmp_path)

@@ -165,19 +165,21 @@ def test_slices_of_one_log_make_a_study(tmp_path, capsys):
 
 def test_not_worse_is_the_budget_rule():
     """A calibration is not worse where no observer has more false-alarm samples than uncalibrated or the 0.5 %
-    budget, detects no fewer slow pulses, and none later than 1 ms (closed cases)."""
-    u = {"GM": {"false_alarm_fraction": 0.0, "slow_detected": 10, "slow_median_delay_ms": 100.0}}
+    budget, and it finds every slow pulse the uncalibrated detector finds, none more than 1 ms later (closed
+    cases, pulse by pulse: NaN is a missed pulse)."""
+    nan = float("nan")
+    u = {"GM": {"false_alarm_fraction": 0.0, "slow_delay_ms": [100.0, 100.0, nan]}}
 
-    def cal(fa=0.0, found=10, delay=100.0):
-        return {"GM": {"false_alarm_fraction": fa, "slow_detected": found, "slow_median_delay_ms": delay}}
+    def cal(fa=0.0, delays=(100.0, 100.0, nan)):
+        return {"GM": {"false_alarm_fraction": fa, "slow_delay_ms": list(delays)}}
 
     assert RS.not_worse(cal(0.004), u) and RS.not_worse(cal(0.005), u)
     assert not RS.not_worse(cal(0.006), u)
     assert RS.not_worse(cal(0.02), {"GM": {**u["GM"], "false_alarm_fraction": 0.03}})  # fewer than uncalibrated
-    assert not RS.not_worse(cal(found=9), u) and RS.not_worse(cal(found=11), u)
-    assert RS.not_worse(cal(delay=101.0), u) and not RS.not_worse(cal(delay=101.5), u)
-    assert not RS.not_worse(cal(delay=float("nan")), u)  # none found in time where uncalibrated found them
-    assert RS.not_worse(cal(delay=120.0), {"GM": {**u["GM"], "slow_median_delay_ms": float("nan")}})
+    assert not RS.not_worse(cal(delays=(100.0, nan, nan)), u)  # a pulse the uncalibrated detector finds, missed
+    assert RS.not_worse(cal(delays=(100.0, 100.0, 300.0)), u)  # one more found, late: its median rises, not worse
+    assert RS.not_worse(cal(delays=(101.0, 60.0, nan)), u) and not RS.not_worse(cal(delays=(101.5, 60.0, nan)), u)
+    assert RS.not_worse(cal(delays=(nan, nan, 120.0)), {"GM": {**u["GM"], "slow_delay_ms": [nan, nan, nan]}})
 
 
 @pytest.mark.slow
