@@ -12,15 +12,16 @@ Everything goes through the package's own ``offline identify`` / ``calibrate`` p
    rise, 0.3 s hold, 2 x the largest observer threshold per joint) added to its torque;
 2. **calibrate on another trajectory of the same day**: with the same identification, calibrate on one log of
    the left-out day and score another log of that day (a different trajectory), beside the uncalibrated
-   score of that log; both the package's calibration (thresholds never below the identified ones,
-   ``detector_model.CALIBRATION_FLOOR``; joints the run covers less than ``MIN_COVERAGE`` of kept as identified)
-   and the one it replaced (thresholds down to half the identified ones, every joint calibrated), with the
-   pulses of the uncalibrated model so that delays compare;
+   score of that log, for each of :data:`CALIBRATIONS` (the package's guarded ``refit``, the same unguarded, the
+   ``friction`` method, the old narrowing rule, and ``refit`` bounded by its run's region), with the pulses of
+   the uncalibrated model so that delays compare; and calibrated on a log of another day (:data:`OTHER_DAY`, a
+   misuse, to show what it costs);
 3. **leave one log out**: identify on every other log (the same day's other trajectories included) and score the
    left-out one.
 
-A calibration is "never worse" in a check when none of its observers has more false-alarm samples than the
-uncalibrated detector on the same log. Results: ``OUT/report.md``, ``report.html``, ``study.json``.
+A calibration is "not worse" in a check (:func:`not_worse`) when none of its observers has more false-alarm samples
+than the uncalibrated detector on the same log or the 0.5 % budget, and each finds every slow pulse the
+uncalibrated one finds, no later. Results: ``OUT/report.md``, ``report.html``, ``study.json``.
 """
 
 from __future__ import annotations
