@@ -176,6 +176,10 @@ def _add_identify(osub):
                    help="threshold rule (default fixed: safety x max |r| over the logs; tvdt: the paper's eqs. "
                    "43-46; auto: per observer, the one the logs support when each is left out in turn)")
     p.add_argument("--safety", type=float, default=1.5, help="margin factor on the thresholds (default 1.5)")
+    p.add_argument("--peak-quantile", type=float, default=1.0, metavar="Q",
+                   help="the fixed rule's peak: this quantile of |r| over the logs' samples instead of the largest "
+                   "(default 1: the max; 0.9995 found more slow pulses on all three robots' free logs within the "
+                   "0.5 %% budget: docs/detection.md)")
     p.add_argument("--robot", default="", help="robot name stored in the model")
     p.set_defaults(func=_cmd_identify)
 
@@ -240,9 +244,12 @@ def _sessions(urdf, args):
 
 def _cmd_identify(args):
     from nsomo_cosim.detector_eval import describe_score, leave_one_out, select_rule
-    from nsomo_cosim.detector_model import default_observers, identify, load_observer_config
+    from nsomo_cosim.detector_model import check_peak_quantile, default_observers, identify, load_observer_config
 
     check_safety("--safety", args.safety)
+    q = check_peak_quantile(args.peak_quantile)
+    if q < 1.0 and args.rule != "fixed":
+        raise InputError(f"--peak-quantile sets the fixed rule's peak; it does not go with --rule {args.rule}")
     sessions = _sessions(args.urdf, args)
     fs = 1.0 / float(np.median(np.concatenate([np.diff(s.t) for s in sessions])))
     observers = load_observer_config(args.config) if args.config else default_observers(fs)
@@ -252,10 +259,11 @@ def _cmd_identify(args):
             m, chosen = select_rule(args.urdf, sessions, [s.name for s in sessions], observers, args.safety, robot)
             loo = []
         else:
-            m = identify(args.urdf, sessions, observers, args.rule, args.safety, robot)
-            loo = leave_one_out(args.urdf, sessions, observers, args.rule, args.safety, robot) if len(sessions) > 1 \
-                else []
-        m.provenance["rule"] = {"threshold": args.rule, "safety": args.safety, "sample_rate_hz": fs}
+            m = identify(args.urdf, sessions, observers, args.rule, args.safety, robot, peak_quantile=q)
+            loo = leave_one_out(args.urdf, sessions, observers, args.rule, args.safety, robot,
+                                peak_quantile=q) if len(sessions) > 1 else []
+        m.provenance["rule"] = {"threshold": args.rule, "safety": args.safety, "sample_rate_hz": fs,
+                                "peak_quantile": q}
         m.provenance["leave_one_log_out"] = loo
         m.save(tmp, args.urdf)
     if args.rule == "auto":

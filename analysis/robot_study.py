@@ -221,7 +221,8 @@ def _packaged_folder(robot: str, scratch: Path) -> tuple[Path, Path]:
 
 
 def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: bool = True, config=None,
-              pulse_nm=None, robot: str | None = None, rule: str = "fixed", safety: float = STUDY_SAFETY) -> dict:
+              pulse_nm=None, robot: str | None = None, rule: str = "fixed", safety: float = STUDY_SAFETY,
+              peak_quantile: float = 1.0) -> dict:
     """Run the protocol of the module docstring and write ``out``; returns the study's figures. Without ``data``,
     the packaged logs of ``robot`` (:data:`PACKAGED`, default the M0609). ``pulse_nm``
     (per joint, N·m) fixes the pulses' reference amplitude, so that runs of different observers compare (default:
@@ -231,6 +232,9 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
     if rule != "auto":
         DM.check_rule(rule, "--rule: ")
     check_safety("--safety", safety)
+    peak_quantile = DM.check_peak_quantile(peak_quantile)
+    if peak_quantile < 1.0 and rule != "fixed":
+        raise InputError(f"--peak-quantile sets the fixed rule's peak; it does not go with --rule {rule}")
     if data is not None and robot is not None:
         raise InputError("give --data DIR (your robot's folder) or --robot NAME (a packaged one), not both")
     import tempfile
@@ -244,10 +248,10 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
             folder = Path(data)
             mpath = find_manifest(folder, manifest)
             source = f"--data {folder}"
-        return _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule, safety)
+        return _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule, safety, peak_quantile)
 
 
-def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule, safety) -> dict:
+def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule, safety, peak_quantile) -> dict:
     t_start = time.perf_counter()
     robot, urdf, logs = load_manifest(mpath, folder)
 
@@ -277,7 +281,8 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule
 
         def identify(names):
             if rule != "auto":
-                return DM.identify(urdf, [S[n] for n in names], observers, rule, safety, robot)
+                return DM.identify(urdf, [S[n] for n in names], observers, rule, safety, robot,
+                                   peak_quantile=peak_quantile)
             # "auto": the rule the identification logs support, their days (or, within one day, logs) left out
             groups = [day_of[n] for n in names] if len({day_of[n] for n in names}) > 1 else list(names)
             m, rep = DE.select_rule(urdf, [S[n] for n in names], groups, observers, safety, robot)
@@ -344,7 +349,8 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule
         result = {"robot": robot, "manifest": str(mpath), "data": str(folder), "source": source,
                   "sample_rate_hz": fs,
                   "pulse_reference_nm": None if pulse_nm is None else pulse_nm.tolist(), "slow_pulse": SLOW_PULSE,
-                  "false_alarm_budget": FA_BUDGET, "rule": rule, "safety": safety, "rule_selections": selections,
+                  "false_alarm_budget": FA_BUDGET, "rule": rule, "safety": safety, "peak_quantile": peak_quantile,
+                  "rule_selections": selections,
                   "config": None if config is None else str(config),
                   "observers": {k: DM.params_to_dict(v) for k, v in observers.items()},
                   "leave_one_day_out": lodo, "calibration_same_day": same_day,
@@ -399,7 +405,8 @@ def _report(r: dict, days) -> Report:
     extra = (f" --config {r['config']}" if r["config"] else "") + (
         f" --pulse-nm {','.join(f'{x:g}' for x in r['pulse_reference_nm'])}" if r["pulse_reference_nm"] else "") + (
         f" --rule {r['rule']}" if r["rule"] != "fixed" else "") + (
-        f" --safety {r['safety']:g}" if r["safety"] != STUDY_SAFETY else "")
+        f" --safety {r['safety']:g}" if r["safety"] != STUDY_SAFETY else "") + (
+        f" --peak-quantile {r['peak_quantile']:g}" if r["peak_quantile"] != 1.0 else "")
     R.p(f"Regenerate with `nsomo-cosim robot-study {r['source']}{extra} --out DIR` (manifest "
         f"{Path(r['manifest']).name};"
         f" {len(days)} day(s); sample rate {r['sample_rate_hz']:.0f} Hz; observers {observers}; {r['rule']} rule, "
@@ -483,12 +490,15 @@ def register(sub):
                    "detector_eval.select_rule)")
     p.add_argument("--safety", type=float, default=STUDY_SAFETY, help=f"the safety factor of every identification "
                    f"(default {STUDY_SAFETY})")
+    p.add_argument("--peak-quantile", type=float, default=1.0, metavar="Q", help="the fixed rule's peak in every "
+                   "identification: this quantile of |r| instead of the largest (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     add_out_options(p)
 
     def _cmd(args):
         r = run_study(args.out, data=args.data, manifest=args.manifest, overwrite=args.overwrite, robot=args.robot,
                       progress=not args.no_progress, config=args.config, rule=args.rule, safety=args.safety,
+                      peak_quantile=args.peak_quantile,
                       pulse_nm=None if args.pulse_nm is None else _floats(args.pulse_nm))
         cal = r["calibration_same_day"]
         if cal:

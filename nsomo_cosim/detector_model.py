@@ -222,12 +222,29 @@ class Threshold:
         return self.fixed if self.rule == "fixed" else 0.5 * (self.tvdt.v_upper + self.tvdt.v_lower)
 
 
-def fit_thresholds(res_list, sessions, rule: str, safety: float, observer: str, robot: str) -> Threshold:
-    """Thresholds of one observer from its residuals on the collision-free samples of several sessions."""
+def check_peak_quantile(q) -> float:
+    """Refuse a peak quantile outside (0.9, 1]; returns it as a float."""
+    if isinstance(q, bool) or not isinstance(q, int | float) or not (0.9 < q <= 1.0):
+        raise InputError(f"the peak quantile must be a number in (0.9, 1] (1: the largest residual), got {q!r}")
+    return float(q)
+
+
+def fit_thresholds(res_list, sessions, rule: str, safety: float, observer: str, robot: str,
+                   peak_quantile: float = 1.0) -> Threshold:
+    """Thresholds of one observer from its residuals on the collision-free samples of several sessions.
+
+    ``fixed``: ``safety`` × the residual's peak per joint, the largest ``|r|`` over every session, or with
+    ``peak_quantile < 1`` that quantile of ``|r|`` over their samples pooled (``numpy.quantile``, linear), which a
+    few samples of a hard stop or a transient cannot set (the UR10e's joint 2: 157 N·m by the max)."""
     check_rule(rule)
     check_safety("safety factor", safety)
+    q = check_peak_quantile(peak_quantile)
     if rule == "fixed":
-        peak = np.max([np.abs(r[s.free]).max(axis=0) for r, s in zip(res_list, sessions, strict=True)], axis=0)
+        if q == 1.0:
+            peak = np.max([np.abs(r[s.free]).max(axis=0) for r, s in zip(res_list, sessions, strict=True)], axis=0)
+        else:
+            pooled = np.concatenate([np.abs(r[s.free]) for r, s in zip(res_list, sessions, strict=True)])
+            peak = np.quantile(pooled, q, axis=0)
         return Threshold("fixed", safety, safety * peak)
     st = [np.concatenate(x) for x in zip(*[(r[s.free], s.log.q[s.free], s.log.dq[s.free], s.ddq[s.free])
                                            for r, s in zip(res_list, sessions, strict=True)], strict=True)]
@@ -362,18 +379,20 @@ class DetectorModel:
 
 
 def identify(urdf, sessions: list, observers: dict, rule: str = "fixed", safety: float = 1.2, robot: str = "",
-             eps: float = 0.02, load_min_nm: float = 5.0) -> DetectorModel:
-    """Drive model and thresholds from the collision-free samples of every session."""
-    return identify_rules(urdf, sessions, observers, (rule,), safety, robot, eps, load_min_nm)[rule]
+             eps: float = 0.02, load_min_nm: float = 5.0, peak_quantile: float = 1.0) -> DetectorModel:
+    """Drive model and thresholds from the collision-free samples of every session (``peak_quantile``: the fixed
+    rule's peak, :func:`fit_thresholds`)."""
+    return identify_rules(urdf, sessions, observers, (rule,), safety, robot, eps, load_min_nm, peak_quantile)[rule]
 
 
 def identify_rules(urdf, sessions: list, observers: dict, rules: tuple, safety: float = 1.2, robot: str = "",
-                   eps: float = 0.02, load_min_nm: float = 5.0) -> dict:
+                   eps: float = 0.02, load_min_nm: float = 5.0, peak_quantile: float = 1.0) -> dict:
     """:func:`identify` for several threshold rules at once: ``rule -> DetectorModel``, the drive model and the
     residuals (which do not depend on the rule) computed once for all of them."""
     from . import __version__
     from .robot_model import URDFModel
 
+    peak_quantile = check_peak_quantile(peak_quantile)
     drive = identify_drive_model([(s.ID[s.free], s.g[s.free], s.log.dq[s.free], s.log.tau[s.free]) for s in sessions],
                                  eps=eps, load_min_nm=load_min_nm)
     res = [residuals(s, drive, observers) for s in sessions]
@@ -382,9 +401,12 @@ def identify_rules(urdf, sessions: list, observers: dict, rules: tuple, safety: 
                                                       "samples": int(s.t.size), "free_samples": int(s.free.sum())}
                                                      for s in sessions],
             "identified_range": operating_range(sessions)}
+    if peak_quantile < 1.0:
+        prov["peak_quantile"] = peak_quantile
     out = {}
     for rule in rules:
-        th = {k: fit_thresholds([r[k] for r in res], sessions, rule, safety, k, robot) for k in observers}
+        th = {k: fit_thresholds([r[k] for r in res], sessions, rule, safety, k, robot, peak_quantile)
+              for k in observers}
         out[rule] = DetectorModel(robot, _sha256(urdf), names, drive, observers, th, dict(prov))
     return out
 

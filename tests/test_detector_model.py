@@ -496,3 +496,46 @@ def test_a_guarded_calibration_flags_what_the_uncalibrated_model_flags_and_its_o
     (tmp_path / "model.json").write_text(json.dumps({k: v for k, v in d.items() if k != "fallback"}))
     with pytest.raises(ValueError, match="a region or guard needs the model it was calibrated from"):
         DM.DetectorModel.load(tmp_path)
+
+
+def test_the_fixed_rule_takes_a_peak_quantile_of_the_pooled_residuals():
+    """fit_thresholds(..., peak_quantile=q): safety × the q-quantile of |r| over the sessions' free samples pooled.
+    Closed form: |r| = 1 .. 10001 split over two sessions (one sample labelled, left out) has the linear 0.9995
+    quantile 1 + 0.9995 × 10000 = 9996 and the max 10001; identify() passes it on and records it."""
+    from types import SimpleNamespace
+
+    vals = np.arange(1.0, 10002.0)
+    rng = np.random.default_rng(0)
+    r = rng.permutation(vals) * rng.choice([-1.0, 1.0], vals.size)
+    a, b = r[:4000, None], np.concatenate([r[4000:], [1e9]])[:, None]  # a labelled outlier, not free
+    sa = SimpleNamespace(free=np.ones(a.shape[0], bool))
+    sb = SimpleNamespace(free=np.concatenate([np.ones(b.shape[0] - 1, bool), [False]]))
+    T = DM.fit_thresholds([a, b], [sa, sb], "fixed", 1.5, "GM", "")
+    assert T.fixed.tolist() == [1.5 * 10001]
+    T = DM.fit_thresholds([a, b], [sa, sb], "fixed", 1.5, "GM", "", peak_quantile=0.9995)
+    np.testing.assert_allclose(T.fixed, [1.5 * 9996], rtol=1e-12)
+    for bad in (0.5, 1.01, True, float("nan")):
+        with pytest.raises(ValueError, match="the peak quantile must be a number in"):
+            DM.fit_thresholds([a], [sa], "fixed", 1.5, "GM", "", peak_quantile=bad)
+    from nsomo_cosim.analysis.m0609 import sessions
+
+    urdf, S = sessions()
+    obs = {"GM": DM.default_observers(100.0)["GM"]}
+    m = DM.identify(urdf, S, obs, "fixed", 1.5, peak_quantile=0.9995)
+    assert m.provenance["peak_quantile"] == 0.9995
+    res = [DM.residuals(s, m.drive, obs)["GM"][s.free] for s in S]
+    np.testing.assert_allclose(m.thresholds["GM"].fixed, 1.5 * np.quantile(np.abs(np.concatenate(res)), 0.9995, axis=0),
+                               rtol=1e-12)
+    assert np.all(m.thresholds["GM"].fixed < DM.identify(urdf, S, obs, "fixed", 1.5).thresholds["GM"].fixed)
+
+
+def test_identify_refuses_a_peak_quantile_with_another_rule_or_out_of_range(tmp_path, capsys):
+    """--peak-quantile is the fixed rule's; with --rule tvdt, or outside (0.9, 1], one line and no model."""
+    u = str(M0609 / "m0609.urdf")
+    log = ["--log", str(M0609 / "free_random.csv.gz"), "--extras", str(M0609 / "extras_free_random.json")]
+    for extra, msg in ((["--rule", "tvdt", "--peak-quantile", "0.999"], "does not go with --rule tvdt"),
+                       (["--peak-quantile", "0.5"], "the peak quantile must be a number in (0.9, 1]")):
+        assert main(["offline", "identify", "--urdf", u, *log, *extra, "--out", str(tmp_path / "m")]) == 2
+        err = capsys.readouterr().err
+        assert msg in err and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / "m").exists()
