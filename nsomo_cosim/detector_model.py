@@ -42,7 +42,8 @@ from .offline import observer_residuals
 from .thresholds import TVDT, identify_tvdt
 
 __all__ = ["Session", "load_session", "default_observers", "load_observer_config", "DetectorModel", "identify",
-           "calibrate", "detect", "check_rule", "RULES", "identify_rules", "CALIBRATION_SAFETY", "CALIBRATION_METHODS"]
+           "calibrate", "detect", "check_rule", "RULES", "identify_rules", "CALIBRATION_SAFETY", "CALIBRATION_METHODS",
+           "GUARD", "guard_gate", "check_guard", "check_peak_quantile", "fit_thresholds"]
 
 FORMAT = "nsomo-cosim detector model v1"
 
@@ -477,8 +478,10 @@ def guard_gate(t, cal, unc, level_s: float, tau_s: float, confirm_s: float) -> n
     from scipy.signal import lfilter
 
     t = np.asarray(t, float)
-    h = float(np.median(np.diff(t)))
     N = t.size
+    if N < 2:  # no step to count over
+        return np.ones(np.shape(cal), bool)
+    h = float(np.median(np.diff(t)))
     D = max(1, int(round(confirm_s / h)))
     seen = np.concatenate([[0], np.cumsum(np.any(unc, axis=1))])  # uncalibrated flags on any joint, summed
     i = np.arange(N)
