@@ -458,6 +458,7 @@ GUARD = {"level_s": 0.03, "tau_s": 60.0, "confirm_s": 0.1}
 
 
 def check_guard(guard: dict) -> None:
+    """Refuse a guard whose parameters (:data:`GUARD`'s keys, seconds) are not finite numbers > 0."""
     for key, v in guard.items():
         if isinstance(v, bool) or not isinstance(v, int | float) or not (np.isfinite(v) and v > 0):
             raise InputError(f"guard {key} must be a finite number > 0 (s), got {v!r}")

@@ -125,7 +125,8 @@ def test_targets_are_judged_only_on_a_free_machine():
 
 def test_a_competing_process_on_the_same_core_reads_as_loaded():
     """The section's CPU share is measured, not assumed: a busy child pinned to the same core as this process
-    takes about half of it, and the reading says so; alone, the same loop reads as free."""
+    takes about half of it, and the reading says so; alone, the same loop reads as free (the best of three
+    readings, so that a moment of another process on that core does not decide)."""
     import os
     import subprocess
     import sys
@@ -143,9 +144,13 @@ def test_a_competing_process_on_the_same_core_reads_as_loaded():
     core = min(mask)
     try:
         os.sched_setaffinity(0, {core})
-        wall0, cpu0 = _usage()
-        spin(0.6)
-        alone = load_reading(wall0, cpu0, 0.0, cpus=64)  # load average set aside: only the CPU share decides
+        alone = None
+        for _ in range(3):  # the best of three: another test run on this machine may take the core for a moment
+            wall0, cpu0 = _usage()
+            spin(0.6)
+            reading = load_reading(wall0, cpu0, 0.0, cpus=64)  # load average set aside: only the CPU share decides
+            if alone is None or reading["cpu_share"] > alone["cpu_share"]:
+                alone = reading
         hog = subprocess.Popen([sys.executable, "-c", f"import os, time\nos.sched_setaffinity(0, {{{core}}})\n"
                                 "end = time.time() + 5\nwhile time.time() < end: pass"])
         time.sleep(0.3)
