@@ -24,7 +24,7 @@ from nsomo_cosim.resources import fmu_sources
 from nsomo_cosim.results import versions
 
 from .bench_floor import pinocchio_floor
-from .bench_judge import judge, load_reading, usage
+from .bench_judge import judge, load_reading, speed_reading, usage
 
 #: where each target's figure lies in the results: its section of :func:`run_bench` (whose load reading judges it),
 #: then the keys down to the number
@@ -85,12 +85,19 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
 HIGHER_IS_BETTER = frozenset({"rtf_paper2dof_python", "rtf_paper2dof_compiled", "rtf_panda"})
 
 
-def judge_targets(measured: dict, loads: dict) -> dict:
-    """Every target's verdict from its measured figure and its section's load reading (:func:`bench_judge.judge`,
-    from below unless it is in :data:`HIGHER_IS_BETTER`)."""
+#: the targets that are ratios to a floor or another path measured in the same run, or a memory: judged whatever the
+#: machine's speed (every other target is an absolute time or rate, which a slow phase of the machine moves)
+SPEED_INDEPENDENT = frozenset(k for k in TARGETS if "ratio" in k or k.startswith("memory_"))
+
+
+def judge_targets(measured: dict, loads: dict, speed: dict | None = None) -> dict:
+    """Every target's verdict from its measured figure, its section's load reading and, for an absolute time or
+    rate, the run's speed reading (:func:`bench_judge.judge`, :func:`bench_judge.speed_reading`; from below unless
+    it is in :data:`HIGHER_IS_BETTER`)."""
     out = {}
     for k, v in measured.items():
-        verdict, met = judge(v, TARGETS[k], k not in HIGHER_IS_BETTER, loads.get(TARGET_FIGURES[k][0]))
+        verdict, met = judge(v, TARGETS[k], k not in HIGHER_IS_BETTER, loads.get(TARGET_FIGURES[k][0]),
+                             None if k in SPEED_INDEPENDENT else speed)
         out[k] = {"target": TARGETS[k], "measured": v, "met": met, "verdict": verdict,
                   "section": TARGET_FIGURES[k][0], "ratio_measured_to_target": v / TARGETS[k]}
     return out
@@ -581,7 +588,9 @@ def run_bench(out, quick=False):
     measured = {k: _figure(result, path) for k, path in TARGET_FIGURES.items()}
     if quick:  # the quick memory section is a short run, no figure of the 1-h target
         measured["memory_offline_1h_gb"] = float("nan")
-    result["targets"] = judge_targets(measured, loads)
+    floor = result.get("c_step_ns", {}).get("NSOMO_floor_n7")
+    result["speed"] = speed_reading(floor["median"] if isinstance(floor, dict) else float("nan"))
+    result["targets"] = judge_targets(measured, loads, result["speed"])
     for k, t in result["targets"].items():  # a target with no figure says why
         if t["met"] is None:
             skipped = [f"{name}: {v['skipped']}" for name, v in result.get(TARGET_FIGURES[k][0], {}).items()
@@ -615,6 +624,10 @@ def add_parser(sub):
         if out.with_suffix(".png").is_dir():
             raise InputError(f"{out.with_suffix('.png')} is a folder; the scaling plot is written there")
         r = run_bench(out, quick=args.quick)
+        sp = r["speed"]
+        state = "slow: absolute times not judged where missed" if sp["slow"] else "normal"
+        print(f"machine speed: arithmetic floor {sp['floor_ns']:.0f} ns, {sp['factor']:.2f} x its reference "
+              f"{sp['reference_ns']:g} ns ({state})")
         for k, t in r["targets"].items():
             if t["met"] is None:
                 print(f"{k:34s} not measured ({t['not_measured']}) target {t['target']:g}")

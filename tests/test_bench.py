@@ -176,3 +176,27 @@ def test_only_real_time_factors_meet_their_targets_from_above():
                                                                                           "master_vs_engine": free})
     assert [got[k]["met"] for k in ("c_nsomo_implicit_ratio_to_euler", "c_nsomo_exact_ratio_to_euler",
                                     "rtf_paper2dof_compiled", "c_step_ns_n7")] == [False, True, True, False]
+
+
+def test_a_slow_phase_is_read_from_the_runs_own_floor_and_spares_only_absolute_times():
+    """The speed reading is the run's arithmetic floor against its reference (closed cases at the 1.3 x bound);
+    on a slow machine a missed absolute time or rate is "not judged (slow machine: ...)", while a ratio to a floor
+    of the same run and a memory are still judged, and a met target stays met."""
+    from nsomo_cosim.analysis.bench_judge import FLOOR_REFERENCE_NS, speed_reading
+
+    assert not speed_reading(1.3 * FLOOR_REFERENCE_NS)["slow"] and speed_reading(1.31 * FLOOR_REFERENCE_NS)["slow"]
+    assert not speed_reading(float("nan"))["slow"] and not speed_reading(60.0)["slow"]
+    slow, free = speed_reading(220.0), {"loaded": False, "why": ""}
+    assert "220 ns, 1.79 x" in slow["why"]
+    assert bench.SPEED_INDEPENDENT == {k for k in bench.TARGETS if "ratio" in k or k.startswith("memory_")}
+    figures = {"c_step_ns_n7": 258.0, "rtf_paper2dof_python": 15.0, "c_nsomo_exact_ratio_to_euler": 11.0,
+               "memory_offline_1h_gb": 2.5, "log_c_gm_ns_per_sample_n2": 40.0}
+    loads = {bench.TARGET_FIGURES[k][0]: free for k in figures}
+    got = bench.judge_targets(figures, loads, slow)
+    assert got["c_step_ns_n7"]["verdict"].startswith("not judged (slow machine") and not got["c_step_ns_n7"]["met"]
+    assert got["rtf_paper2dof_python"]["verdict"].startswith("not judged (slow machine")
+    assert got["c_nsomo_exact_ratio_to_euler"]["verdict"] == "MISSED"
+    assert got["memory_offline_1h_gb"]["verdict"] == "MISSED"
+    assert got["log_c_gm_ns_per_sample_n2"]["verdict"] == "met"
+    normal = bench.judge_targets(figures, loads, speed_reading(110.0))
+    assert normal["c_step_ns_n7"]["verdict"] == "MISSED" and normal["rtf_paper2dof_python"]["verdict"] == "MISSED"
