@@ -247,9 +247,7 @@ def _cmd_identify(args):
     from nsomo_cosim.detector_model import check_peak_quantile, default_observers, identify, load_observer_config
 
     check_safety("--safety", args.safety)
-    q = check_peak_quantile(args.peak_quantile)
-    if q < 1.0 and args.rule != "fixed":
-        raise InputError(f"--peak-quantile sets the fixed rule's peak; it does not go with --rule {args.rule}")
+    q = check_peak_quantile(args.peak_quantile, args.rule)
     sessions = _sessions(args.urdf, args)
     fs = 1.0 / float(np.median(np.concatenate([np.diff(s.t) for s in sessions])))
     observers = load_observer_config(args.config) if args.config else default_observers(fs)

@@ -232,9 +232,7 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
     if rule != "auto":
         DM.check_rule(rule, "--rule: ")
     check_safety("--safety", safety)
-    peak_quantile = DM.check_peak_quantile(peak_quantile)
-    if peak_quantile < 1.0 and rule != "fixed":
-        raise InputError(f"--peak-quantile sets the fixed rule's peak; it does not go with --rule {rule}")
+    peak_quantile = DM.check_peak_quantile(peak_quantile, rule)
     if data is not None and robot is not None:
         raise InputError("give --data DIR (your robot's folder) or --robot NAME (a packaged one), not both")
     import tempfile

@@ -223,10 +223,13 @@ class Threshold:
         return self.fixed if self.rule == "fixed" else 0.5 * (self.tvdt.v_upper + self.tvdt.v_lower)
 
 
-def check_peak_quantile(q) -> float:
-    """Refuse a peak quantile outside (0.9, 1]; returns it as a float."""
+def check_peak_quantile(q, rule: str = "fixed") -> float:
+    """Refuse a peak quantile outside (0.9, 1], or under 1 with a ``rule`` other than ``fixed`` (whose peak it
+    is); returns it as a float."""
     if isinstance(q, bool) or not isinstance(q, int | float) or not (0.9 < q <= 1.0):
         raise InputError(f"the peak quantile must be a number in (0.9, 1] (1: the largest residual), got {q!r}")
+    if q < 1.0 and rule != "fixed":
+        raise InputError(f"--peak-quantile sets the fixed rule's peak; it does not go with --rule {rule}")
     return float(q)
 
 
@@ -569,6 +572,11 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
     every same-day check and cuts the false alarms of a calibration on another day 3-8 ×, at the price of most of
     a same-day calibration's gain where the day's trajectories differ (docs/detection.md).
 
+    ``guard=True`` (default): ``model`` keeps flagging beside the calibration, whose own flags count only while
+    :func:`guard_gate` is open (:data:`GUARD`): every collision ``model`` finds is found, no later. On the UR10e
+    it is not worse than uncalibrated in every same-day and other-day check (worst 0.24 / 0.37 % false-alarm
+    samples; unguarded 0.39 / 22.7 %), at up to half the same-day gain where synthetic pulses are dense.
+
     The report gives the method, the coverage and which joints were calibrated."""
     if method not in CALIBRATION_METHODS:
         raise InputError(f"calibration method must be one of {list(CALIBRATION_METHODS)}, got {method!r}")
@@ -643,7 +651,7 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
         run_range = operating_range([session])
         box = {"q_min": run_range["q_min"], "q_max": run_range["q_max"]}
     return DetectorModel(model.robot, model.urdf_sha256, model.joint_names, drive, model.observers, th, prov,
-                         box, model if region or guard else None, dict(GUARD) if guard else None), report
+                         box, model if region or guard else None, report["guard"]), report
 
 
 def detect(model: DetectorModel, session: Session) -> dict:
