@@ -136,9 +136,23 @@ class _NoiseStream:
         """The next ``chunks`` chunks of draws at once, shape ``(chunks * chunk, B, n_signals, n)``: one call per
         generator, the same values in the same order as ``chunks`` calls of one chunk (a generator's uniform draws
         are consecutive in its stream). ``members``: those batch members' generators only (each draws once)."""
-        rngs = self.rngs if members is None else [self.rngs[b] for b in members]
-        return np.stack([r.uniform(-1.0, 1.0, size=(chunks * self.chunk, self.n_signals, self.n)) for r in rngs],
-                        axis=1)
+        members = range(len(self.rngs)) if members is None else members
+        return np.stack([self.member_chunk(b, chunks) for b in members], axis=1)
+
+    def member_chunk(self, b: int, chunks: int = 1, out: np.ndarray | None = None) -> np.ndarray:
+        """Member ``b``'s next ``chunks`` chunks of draws, ``(chunks * chunk, n_signals, n)``, into ``out`` when
+        given (a buffer reused: no fresh pages to fault in). ``2 U - 1`` of the generator's ``random()``, which
+        is ``uniform(-1, 1)``'s ``-1 + 2 U`` bitwise."""
+        shape = (chunks * self.chunk, self.n_signals, self.n)
+        if out is None:
+            out = np.empty(shape)
+        elif out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous:
+            raise InputError(f"member_chunk: out must be a C-ordered float64 array of shape {shape}, got "
+                             f"{out.shape} {out.dtype}")
+        self.rngs[b].random(out=out)
+        out *= 2.0
+        out -= 1.0
+        return out
 
     def next(self) -> np.ndarray:
         """Unit-bound noise, shape ``(B, n_signals, n)``."""

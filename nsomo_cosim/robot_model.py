@@ -133,6 +133,13 @@ class TwoLinkArm:
         """``g(q)``, eq. (52), shape ``(..., 2)`` (N·m)."""
         return np.stack(self._gravity(self._check(q)), -1)
 
+    @property
+    def term_constants(self) -> tuple[float, float, float, float, float]:
+        """``(a, b, d, g1, g2)`` of eq. (52) as :meth:`terms` uses them: ``M = [[a + 2 b cos q2, d + b cos q2],
+        [d + b cos q2, d]]``, ``g = [g1 cos q1 + g2 cos(q1 + q2), g2 cos(q1 + q2)]``; what the C copy of the terms
+        (``fmus/plant2dof/model.c``) is given."""
+        return self._a, self._b, self._d, self._g1, self._g2
+
     def terms(self, q, dq, backend: str = "python") -> tuple[np.ndarray, np.ndarray]:
         """``(p, beta)``: ``p = M(q) dq`` (N·m·s) and ``beta = g(q) - C^T(q, dq) dq`` (N·m), eq. (52), with one
         validation and shared trigonometry. For eq. (51), ``C^T dq = [0, -C0 dq1 (dq1 + dq2)]``.

@@ -129,3 +129,49 @@ def test_nsomo_implicit_c_follows_a_changing_step():
     b = run_observer(obs, t, tau, p, beta, backend="c", max_step=1.0)
     assert np.abs(a).max() > 10.0
     np.testing.assert_allclose(b, a, rtol=0, atol=1e-9)
+
+
+def test_observe_2dof_equals_the_sensor_model_and_observer_blocks_with_quantisation():
+    """The one-pass chain of ``run paper-2dof --backend compiled`` (fmus/plant2dof/observe_run.c) against the
+    blocks it replaces, stepped by the master over the same recorded run: a noisy, quantised sensor of three
+    seeds (every signal a different step), the 2-link model terms, GM, SOMO (implicit) and NSOMO (exact), all
+    bit for bit; a NaN in the run is refused in one line naming the observer and the sample."""
+    from nsomo_cosim.blocks import ModelTerms, ObserverBlock, Playback, Sensor, SensorNoise
+    from nsomo_cosim.master import Master
+    from nsomo_cosim.robot_model import TwoLinkArm
+
+    h, N = 1e-3, 1501
+    m = Master(h)
+    t = 1_000_000 * np.arange(N, dtype=np.int64) / 1e9  # the master's integer-nanosecond clock
+    rng = np.random.default_rng(3)
+    q = np.cumsum(rng.normal(0, 1e-3, (N, 2)), 0) + [0.3, -0.4]
+    dq, tau = np.gradient(q, h, axis=0), np.sin(7 * t)[:, None] * [2.0, -1.5] + rng.normal(0, 0.01, (N, 2))
+    noise = (SensorNoise(1e-3, 2.5e-4), SensorNoise(2e-3, 1e-3), SensorNoise(5e-3, 2e-3))
+    params = {"GM": PAPER_TABLE1["GM"], "SOMO": dataclasses.replace(PAPER_TABLE1["SOMO"], discretization="implicit"),
+              "NSOMO": dataclasses.replace(PAPER_TABLE1["NSOMO"], discretization="exact")}
+    seeds = [4, 5, 6]
+    arm = TwoLinkArm()
+    got = native.observe_2dof(arm, t, q, dq, tau, Sensor("s", 2, *noise, seed=seeds), params)
+    B = len(seeds)
+    m.add(Playback("plant", t, {k: np.broadcast_to(v[:, None], (N, B, 2)) for k, v in (("q", q), ("dq", dq),
+                                                                                       ("tau", tau))}),
+          Sensor("sensor", 2, *noise, seed=seeds), ModelTerms("model", arm),
+          *[ObserverBlock(k.lower(), observer_from_params(p, 2)) for k, p in params.items()])
+    wires = [("plant.q", "sensor.q"), ("plant.dq", "sensor.dq"), ("plant.tau", "sensor.tau"),
+             ("sensor.q_meas", "model.q"), ("sensor.dq_meas", "model.dq")]
+    for k in params:
+        wires += [("sensor.tau_meas", f"{k.lower()}.tau"), ("model.p", f"{k.lower()}.p"),
+                  ("model.beta", f"{k.lower()}.beta")]
+    res = m.interconnect(wires).run(t[-1], record=["sensor.tau_meas"] + [f"{k.lower()}.tau_ext" for k in params],
+                                    progress=False)
+    assert np.all(np.abs(res["sensor.tau_meas"] / 2e-3 - np.round(res["sensor.tau_meas"] / 2e-3)) < 1e-9)
+    for k in params:
+        assert got[k].shape == (N, B, 2)
+        np.testing.assert_array_equal(got[k], res[f"{k.lower()}.tau_ext"], err_msg=k)
+    assert np.ptp(got["GM"]) > 0.1
+    bad = tau.copy()
+    bad[700, 1] = np.nan
+    with pytest.raises(native.InputError, match=r"^GM \(C\): .*\(at sample 700\)$"):
+        native.observe_2dof(arm, t, q, dq, bad, Sensor("s", 2, *noise, seed=seeds), params)
+    with pytest.raises(native.InputError, match="q, dq, tau"):
+        native.observe_2dof(arm, t, q[:, :1], dq, tau, Sensor("s", 2, *noise, seed=seeds), params)

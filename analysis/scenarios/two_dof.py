@@ -321,6 +321,26 @@ def compiled_loop(cfg: TwoDofConfig, batch: int | None = None) -> dict:
     return out
 
 
+def simulate_compiled(cfg: TwoDofConfig, seeds: list[int]) -> Result:
+    """``--backend compiled``: the closed loop in the compiled engine (:func:`compiled_loop`), then the Section 5
+    sensor, the model terms and the observers over it in one compiled pass per seed
+    (:func:`nsomo_cosim.fmu.native.observe_2dof`): the signals :func:`build_master` with ``backend="compiled"``
+    gives through its sensor, model-term and observer blocks, bit for bit (tests), without the signals between
+    them (the measured state, ``p`` and ``beta`` are not kept)."""
+    from nsomo_cosim.fmu.native import observe_2dof
+
+    check_compiled(cfg)
+    loop = compiled_loop(cfg)
+    batch = len(seeds) > 1
+    nz = SensorNoise(cfg.noise_bound)
+    sensor = Sensor("sensor", 2, nz, nz, nz, seed=seeds if batch else seeds[0])
+    est = observe_2dof(TwoLinkArm(), loop["t"], loop["q"], loop["dq"], loop["tau"], sensor, cfg.observers)
+    signals = {f"plant.{k}": loop[k] for k in ("q", "dq")} | {"ctrl.tau": loop["tau"]}
+    if batch:  # the loop has no noise: one run for every seed
+        signals = {k: np.broadcast_to(v[:, None, :], (v.shape[0], len(seeds), 2)) for k, v in signals.items()}
+    return Result(t=loop["t"], signals=signals | {f"{k.lower()}.tau_ext": v for k, v in est.items()}, h=cfg.h)
+
+
 def truth_signal(t) -> np.ndarray:
     """``tau_ext`` at the sample times (N·m), shape ``(N, 2)``."""
     return paper_2dof_disturbance().sample(t)
@@ -373,7 +393,11 @@ def _aggregate(per_seed: list[dict]) -> dict:
 
 
 def simulate(cfg: TwoDofConfig, progress=None, backend: str = "python") -> tuple[Result, list[int]]:
+    """The scenario's recorded signals (``plant.q``, ``plant.dq``, ``ctrl.tau`` and each observer's ``tau_ext``)
+    and its seeds. ``"compiled"``: :func:`simulate_compiled`; the others: the master of :func:`build_master`."""
     seeds = list(range(cfg.seed, cfg.seed + cfg.seeds))
+    if backend == "compiled":
+        return simulate_compiled(cfg, seeds), seeds
     m = build_master(cfg, seeds=seeds, backend=backend)
     rec = ["plant.q", "plant.dq", "ctrl.tau"] + [f"{k.lower()}.tau_ext" for k in cfg.observers]
     res = m.run(cfg.t_final, record=rec, progress=progress)
@@ -382,8 +406,8 @@ def simulate(cfg: TwoDofConfig, progress=None, backend: str = "python") -> tuple
 
 def prepare(backend: str) -> None:
     """What a backend loads once per process, before a run is timed: for ``"compiled"`` the plant FMU (built
-    and cached on first use), the compiled engine and the observers' whole-log library (the benchmark's rule: a
-    compile or a library load is not the simulation)."""
+    and cached on first use), the compiled engine, the observers' library and the plant's, which runs the sensor,
+    model terms and observers (the benchmark's rule: a compile or a library load is not the simulation)."""
     if backend == "compiled":
         from nsomo_cosim.fmu import engine, native
         from nsomo_cosim.fmu.block import read_fmu
@@ -392,6 +416,7 @@ def prepare(backend: str) -> None:
         read_fmu(cached_fmu("plant2dof"))  # fmpy and the model description, which the engine run reads
         engine.load()
         native.load(2)
+        native.load_plant()
 
 
 def run(cfg: TwoDofConfig, progress=None, backend: str = "python") -> dict:

@@ -7,4 +7,7 @@
 #define NJ 2
 #define PI_ 3.14159265358979323846
 
+/* the model terms p and beta of eq. (52) (model.c), for the native libraries beside the FMU */
+void plant2dof_terms(const double *k, double q1, double q2, double v1, double v2, double *p, double *beta);
+
 #endif

@@ -72,13 +72,23 @@ static void command(ModelInstance *m, const Consts *k) {
     S_CMD2 = g2 + m->r[VR_KP + 1] * (qd - S_Q2) + m->r[VR_KD + 1] * (dqd - S_V2);
 }
 
+/* p = M(q) dq and beta = g(q) - C^T(q, dq) dq of eq. (52), from the constants k = {a, b, d, g1, g2} of consts()
+ * (nsomo_cosim.robot_model.TwoLinkArm.terms: the same operations in the same order) */
+void plant2dof_terms(const double *k, double q1, double q2, double v1, double v2, double *p, double *beta) {
+    const double c2 = cos(q2);
+    const double m11 = k[0] + 2.0 * k[1] * c2, m12 = k[2] + k[1] * c2;
+    const double c0 = k[1] * sin(q2);
+    const double g2 = k[4] * cos(q1 + q2);
+    p[0] = m11 * v1 + m12 * v2;
+    p[1] = m12 * v1 + k[2] * v2;
+    beta[0] = k[3] * cos(q1) + g2;
+    beta[1] = g2 - (-c0 * v1 * (v1 + v2));
+}
+
 static void outputs(ModelInstance *m) {
     const Consts k = consts(m);
     const double q1 = S_Q1, q2 = S_Q2, v1 = S_V1, v2 = S_V2;
-    const double c2 = cos(q2);
-    const double m11 = k.a + 2.0 * k.b * c2, m12 = k.d + k.b * c2;
-    const double c0 = k.b * sin(q2);
-    const double g2 = k.g2 * cos(q1 + q2);
+    const double kk[5] = {k.a, k.b, k.d, k.g1, k.g2};
     double d1, d2, a1, a2;
     dist(m, m->time, m->time, &d1, &d2);
     rhs(&k, q1, q2, v1, v2, S_TAU1 + d1, S_TAU2 + d2, &a1, &a2);
@@ -88,10 +98,7 @@ static void outputs(ModelInstance *m) {
     m->r[VR_DQ + 1] = v2;
     m->r[VR_DDQ + 0] = a1;
     m->r[VR_DDQ + 1] = a2;
-    m->r[VR_P + 0] = m11 * v1 + m12 * v2;
-    m->r[VR_P + 1] = m12 * v1 + k.d * v2;
-    m->r[VR_BETA + 0] = k.g1 * cos(q1) + g2;
-    m->r[VR_BETA + 1] = g2 - (-c0 * v1 * (v1 + v2));
+    plant2dof_terms(kk, q1, q2, v1, v2, m->r + VR_P, m->r + VR_BETA);
     m->r[VR_TAU_EXT + 0] = d1;
     m->r[VR_TAU_EXT + 1] = d2;
     command(m, &k);

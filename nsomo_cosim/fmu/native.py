@@ -3,7 +3,10 @@
 - ``fmus/observer/log_run.c`` steps the observer FMU's ``model.c`` over a recorded series and a batch of
   instances (:func:`run_log`, for ``run_observer(..., backend="c")``);
 - ``fmus/plant2dof/step_run.c`` steps the plant FMU's ``model.c`` one communication step for a batch of arms
-  (:class:`PlantStepper`, for ``TwoLinkPlant(backend="c")``).
+  (:class:`PlantStepper`, for ``TwoLinkPlant(backend="c")``);
+- ``fmus/plant2dof/observe_run.c`` runs the Section 5 sensor, the plant's model terms and the observers over a
+  recorded 2-DOF run in one pass per noise member (:func:`observe_2dof`, for ``run paper-2dof --backend
+  compiled``).
 
 :func:`nsomo_cosim.cbuild.build_library` compiles each library on first use and caches it beside the FMUs
 (``$NSOMO_FMU_CACHE``), keyed by the hash of its C sources, headers and generated variable table. Without a C
@@ -25,7 +28,7 @@ from .cache import DISCRETIZATION_NUMBER, OBSERVER_NUMBER, QUADRATURE_NUMBER
 from .spec import c_header, observer_spec
 
 __all__ = ["available", "load", "run_log", "GAIN_ROWS", "load_plant", "PlantStepper",
-           "ObserverInstance"]
+           "ObserverInstance", "observe_2dof"]
 
 
 def available() -> bool:
@@ -108,6 +111,7 @@ def load_plant() -> ctypes.CDLL:
 
     src = fmu_sources()
     path = build_library("nsomo_plant2dof_step", [src / "plant2dof" / "step_run.c", src / "plant2dof" / "model.c",
+                                                           src / "plant2dof" / "observe_run.c",
                                                            src / "common" / "native_log.c"],
                          [src / "common", src / "plant2dof"], {"variables.h": c_header(plant2dof_spec())})
     lib = ctypes.CDLL(str(path))
@@ -115,6 +119,10 @@ def load_plant() -> ctypes.CDLL:
     lib.nsomo_plant_step.restype = ctypes.c_long
     lib.nsomo_plant_step.argtypes = [d, ctypes.c_int, ctypes.c_int, ctypes.c_long, ctypes.c_double,
                                      ctypes.c_double, d, d, d, ctypes.c_char_p, ctypes.c_long]
+    lib.nsomo_2dof_observe.restype = ctypes.c_long
+    lib.nsomo_2dof_observe.argtypes = [ctypes.c_long, d, d, d, d, d, d, d, d, ctypes.c_int,
+                                       ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p, ctypes.c_void_p,
+                                       ctypes.c_long, ctypes.c_long, d]
     return lib
 
 
@@ -164,3 +172,84 @@ def run_log(params, dt, subs, tau, p, beta, rho=None) -> np.ndarray:
     if rc != 0:
         raise InputError(f"{params.name} (C): {err.value.decode(errors='replace')} (at sample {rc - 1})")
     return out.reshape(shape)
+
+
+def observe_2dof(arm, t, q, dq, tau, sensor, observers: dict, parts: int | None = None) -> dict:
+    """The observers' residuals on a recorded 2-DOF run measured by ``sensor``, in one compiled pass per noise
+    member (``fmus/plant2dof/observe_run.c``): what :class:`~nsomo_cosim.blocks.Sensor`,
+    :class:`~nsomo_cosim.blocks.ModelTerms` and one :class:`~nsomo_cosim.blocks.ObserverBlock` per observer give
+    over the whole run, the same operations in the same order, without the signals between them.
+
+    Parameters
+    ----------
+    arm : TwoLinkArm
+        The observers' model (its :attr:`~nsomo_cosim.robot_model.TwoLinkArm.term_constants`).
+    t : (N,) increasing times (s); q, dq, tau : (N, 2) the true run (rad, rad/s, N·m), shared by every member.
+    sensor : Sensor
+        Its seeds (the members), bounds and resolutions; its generators are fresh ones (``noise_stream``), so
+        member ``b`` draws what a run with seed ``seeds[b]`` draws.
+    observers : dict name -> observer parameters
+        GM, SOMO and NSOMO parameters (:mod:`~nsomo_cosim.observer_params`), run by their C update, gains shared
+        by the members.
+    parts : int, optional
+        Threads the members are split over (default :data:`~nsomo_cosim.block.BATCH_PARTS`).
+
+    Returns
+    -------
+    dict name -> (N, B, 2) residuals (N·m), or (N, 2) for a sensor of one seed.
+    """
+    from ..block import BATCH_PARTS
+
+    t = np.asarray(t, float)
+    run = [np.ascontiguousarray(x, dtype=float) for x in (q, dq, tau)]
+    N = t.shape[0]
+    if t.ndim != 1 or N < 2 or any(x.shape != (N, 2) for x in run):
+        raise InputError(f"observe_2dof needs t (N,) and q, dq, tau (N, 2) with N >= 2, got t {t.shape}, "
+                         f"{', '.join(str(x.shape) for x in run)}")
+    h = np.ascontiguousarray(np.diff(t))
+    if not np.all(h > 0):
+        raise InputError(f"time stamps must be strictly increasing (t[{int(np.argmax(~(h > 0))) + 1}])")
+    for name, params in observers.items():
+        if getattr(params, "name", None) not in OBSERVER_NUMBER:
+            raise InputError(f"observer {name!r}: observe_2dof takes GM, SOMO or NSOMO parameters, got "
+                             f"{type(params).__name__}")
+    lib, names = load_plant(), list(observers)
+    k = np.ascontiguousarray(arm.term_constants, dtype=float)
+    bounds, res = (np.ascontiguousarray(x, dtype=float) for x in (sensor.bounds, sensor.resolutions))
+    B = len(sensor.seeds)
+    out = np.empty((len(names), N, B, 2))
+    stream = sensor.noise_stream()
+    chunks = -(-N // stream.chunk)
+    residual = ctypes.cast(load(2).nsomo_observer_residual, ctypes.c_void_p).value
+    advance = ctypes.cast(load(2).nsomo_observer_advance, ctypes.c_void_p).value
+
+    def member(b, buf):
+        noise = stream.member_chunk(b, chunks, out=buf)  # its first N rows are read
+        inst = [ObserverInstance(observers[name], 2) for name in names]
+        addr = (ctypes.c_void_p * len(inst))(*[i.address for i in inst])
+        rc = lib.nsomo_2dof_observe(N, _ptr(k), *(_ptr(x) for x in run), _ptr(noise), _ptr(bounds), _ptr(res),
+                                    _ptr(h), len(inst), addr, residual, advance, B, b, _ptr(out))
+        if rc < 0:
+            raise MemoryError("observe_2dof (C): out of memory")
+        if rc != 0:
+            i, o = divmod(rc - 1, len(inst))
+            raise InputError(f"{observers[names[o]].name} (C): "
+                             f"{inst[o].err.value.decode(errors='replace')} (at sample {i})")
+
+    def members(span):  # consecutive members per thread: their rows share cache lines only at the edges
+        buf = np.empty((chunks * stream.chunk, 3, 2))
+        for b in range(*span):
+            member(b, buf)
+
+    parts = max(1, min(BATCH_PARTS if parts is None else parts, B))
+    edges = np.linspace(0, B, parts + 1).astype(int)
+    spans = list(zip(edges[:-1], edges[1:], strict=True))
+    if parts == 1:
+        members(spans[0])
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(parts) as pool:
+            list(pool.map(members, spans))
+    single = not sensor.batch
+    return {name: (out[o, :, 0] if single else out[o]) for o, name in enumerate(names)}
