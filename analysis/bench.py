@@ -54,6 +54,8 @@ TARGET_FIGURES = {
     "panda_contact_compiled_ratio_to_bullet_in_run": ("rtf", "panda_contact_scenarios_compiled", "worst_ratio_in_run"),
     "panda_human_compiled_ratio_to_bullet_in_run": ("rtf", "panda_human_compiled", "worst_ratio_in_run"),
     "offline_panda_log_wall_s": ("offline_panda_log", "wall_s", "median"),
+    "paper2dof_20_seeds_simulation_speedup_ratio": ("paper2dof_command", "simulation_speedup_ratio"),
+    "paper2dof_20_seeds_command_speedup_ratio": ("paper2dof_command", "command_speedup_ratio"),
 }
 
 
@@ -77,12 +79,15 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
            "model_terms_us_per_sample": 5.0, "model_terms_ratio_to_pinocchio_cpp": 2.0,
            "panda_step_ratio_to_pybullet": 3.0, "panda_step_ratio_to_pybullet_in_run": 3.0,
            "panda_contact_ratio_to_pybullet_in_run": 3.0, "panda_contact_compiled_ratio_to_bullet_in_run": 3.0,
-           "panda_human_compiled_ratio_to_bullet_in_run": 3.0, "offline_panda_log_wall_s": 3.0}
+           "panda_human_compiled_ratio_to_bullet_in_run": 3.0, "offline_panda_log_wall_s": 3.0,
+           "paper2dof_20_seeds_simulation_speedup_ratio": 10.0, "paper2dof_20_seeds_command_speedup_ratio": 3.0}
 
 
 #: the targets a figure meets from above (real-time factors); every other figure (a time, a memory, a ratio to a floor
 #: or to another path) meets its target from below
-HIGHER_IS_BETTER = frozenset({"rtf_paper2dof_python", "rtf_paper2dof_compiled", "rtf_panda"})
+HIGHER_IS_BETTER = frozenset({"rtf_paper2dof_python", "rtf_paper2dof_compiled", "rtf_panda",
+                              "paper2dof_20_seeds_simulation_speedup_ratio",
+                              "paper2dof_20_seeds_command_speedup_ratio"})
 
 
 #: the targets that are ratios to a floor or another path measured in the same run, or a memory: judged whatever the
@@ -289,6 +294,37 @@ def bench_fmu(quick):
             "exchange_over_raw_call": ex["median"] / floor["median"],
             "note": "through FMUBlock (fmpy): evaluate (setReal x6 ports, getReal/Boolean/Integer) + doStep; the floor "
                     "is one fmi2DoStep called through ctypes on the same instance"}
+
+
+def bench_paper2dof_command(quick):
+    """``nsomo-cosim run paper-2dof --seeds 20`` end to end, each backend in a fresh process as a user runs it
+    (start-up, metrics, figures, files), the two alternated: the command's wall time and the simulation's
+    (``wall_s`` of its ``metrics.json``), and the compiled engine's speed-ups over the Python blocks, median against
+    median. Quick: 4 s simulated, one run each."""
+    import sys
+
+    seeds, t_final, repeats = 20, 4.0 if quick else 20.0, 1 if quick else 3
+    walls = {"python": [], "compiled": []}
+    sims = {"python": [], "compiled": []}
+    with tempfile.TemporaryDirectory() as d:
+        for i in range(repeats + 1):  # the first round builds and caches the FMU and libraries: not kept
+            for backend in ("python", "compiled"):
+                out = Path(d) / backend
+                t0 = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "nsomo_cosim.analysis.cli", "run", "paper-2dof", "--seeds",
+                                str(seeds), "--t-final", str(t_final), "--backend", backend, "--out", str(out),
+                                "--overwrite"], check=True, capture_output=True, text=True)
+                wall = time.perf_counter() - t0
+                if i:
+                    walls[backend].append(wall)
+                    sims[backend].append(json.loads((out / "metrics.json").read_text())["wall_s"])
+    res = {"seeds": seeds, "t_final_s": t_final}
+    for backend in walls:
+        res[f"{backend}_command_s"] = _stats(walls[backend], "s, the command end to end")
+        res[f"{backend}_simulation_s"] = _stats(sims[backend], "s, wall_s of metrics.json")
+    res["simulation_speedup_ratio"] = statistics.median(sims["python"]) / statistics.median(sims["compiled"])
+    res["command_speedup_ratio"] = statistics.median(walls["python"]) / statistics.median(walls["compiled"])
+    return res
 
 
 def bench_rtf(quick):
@@ -563,7 +599,7 @@ def run_bench(out, quick=False):
               "versions": versions(), "quick": quick}
     sections = {"observer_step_us": bench_observers, "c_step_ns": bench_c, "log_c_ns_per_sample": bench_log_c,
                 "model_terms": bench_terms,
-                "fmu_step_us": bench_fmu, "rtf": bench_rtf,
+                "fmu_step_us": bench_fmu, "rtf": bench_rtf, "paper2dof_command": bench_paper2dof_command,
                 "master_vs_engine": bench_engines, "scaling": bench_scaling, "memory_offline": bench_memory,
                 "offline_panda_log": bench_offline_panda_log}
     errors, loads = {}, {}

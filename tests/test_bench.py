@@ -200,3 +200,18 @@ def test_a_slow_phase_is_read_from_the_runs_own_floor_and_spares_only_absolute_t
     assert got["log_c_gm_ns_per_sample_n2"]["verdict"] == "met"
     normal = bench.judge_targets(figures, loads, speed_reading(110.0))
     assert normal["c_step_ns_n7"]["verdict"] == "MISSED" and normal["rtf_paper2dof_python"]["verdict"] == "MISSED"
+
+
+@pytest.mark.slow
+def test_paper2dof_command_section_times_both_backends_as_a_user_runs_them():
+    """The 20-seed command, each backend in its own process: every simulation fits in its command's wall time,
+    and the speed-ups are the medians' quotients (not timed against a target here: bench judges them)."""
+    r = bench.bench_paper2dof_command(quick=True)
+    assert r["seeds"] == 20 and r["t_final_s"] == 4.0
+    for b in ("python", "compiled"):
+        cmd, sim = r[f"{b}_command_s"], r[f"{b}_simulation_s"]
+        assert cmd["repeats"] == sim["repeats"] == 1 and 0 < sim["max"] < cmd["min"]
+    assert r["simulation_speedup_ratio"] == pytest.approx(
+        r["python_simulation_s"]["median"] / r["compiled_simulation_s"]["median"], rel=1e-12, abs=0)
+    assert r["command_speedup_ratio"] == pytest.approx(
+        r["python_command_s"]["median"] / r["compiled_command_s"]["median"], rel=1e-12, abs=0)

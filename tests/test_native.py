@@ -171,7 +171,7 @@ def test_observe_2dof_equals_the_sensor_model_and_observer_blocks_with_quantisat
     assert np.ptp(got["GM"]) > 0.1
     bad = tau.copy()
     bad[700, 1] = np.nan
-    with pytest.raises(native.InputError, match=r"^GM \(C\): .*\(at sample 700\)$"):
+    with pytest.raises(native.InputError, match=r"^GM \(C\): input tau\[2\] is NaN or infinite \(at sample 700\)$"):
         native.observe_2dof(arm, t, q, dq, bad, Sensor("s", 2, *noise, seed=seeds), params)
     with pytest.raises(native.InputError, match="q, dq, tau"):
         native.observe_2dof(arm, t, q[:, :1], dq, tau, Sensor("s", 2, *noise, seed=seeds), params)

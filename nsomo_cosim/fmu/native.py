@@ -58,6 +58,8 @@ def load(n: int) -> ctypes.CDLL:
     lib.nsomo_observer_new.restype = ctypes.c_void_p
     lib.nsomo_observer_new.argtypes = [ctypes.c_int] * 4 + [d, ctypes.c_char_p, ctypes.c_long]
     lib.nsomo_observer_free.argtypes = [ctypes.c_void_p]
+    lib.native_log_to.restype = None
+    lib.native_log_to.argtypes = [ctypes.c_char_p, ctypes.c_long]
     return lib
 
 
@@ -220,21 +222,23 @@ def observe_2dof(arm, t, q, dq, tau, sensor, observers: dict, parts: int | None 
     out = np.empty((len(names), N, B, 2))
     stream = sensor.noise_stream()
     chunks = -(-N // stream.chunk)
-    residual = ctypes.cast(load(2).nsomo_observer_residual, ctypes.c_void_p).value
-    advance = ctypes.cast(load(2).nsomo_observer_advance, ctypes.c_void_p).value
+    obs_lib = load(2)
+    residual = ctypes.cast(obs_lib.nsomo_observer_residual, ctypes.c_void_p).value
+    advance = ctypes.cast(obs_lib.nsomo_observer_advance, ctypes.c_void_p).value
 
     def member(b, buf):
         noise = stream.member_chunk(b, chunks, out=buf)  # its first N rows are read
         inst = [ObserverInstance(observers[name], 2) for name in names]
         addr = (ctypes.c_void_p * len(inst))(*[i.address for i in inst])
+        msg = ctypes.create_string_buffer(512)
+        obs_lib.native_log_to(msg, len(msg))  # this thread's observer messages, whichever instance refuses
         rc = lib.nsomo_2dof_observe(N, _ptr(k), *(_ptr(x) for x in run), _ptr(noise), _ptr(bounds), _ptr(res),
                                     _ptr(h), len(inst), addr, residual, advance, B, b, _ptr(out))
         if rc < 0:
             raise MemoryError("observe_2dof (C): out of memory")
         if rc != 0:
             i, o = divmod(rc - 1, len(inst))
-            raise InputError(f"{observers[names[o]].name} (C): "
-                             f"{inst[o].err.value.decode(errors='replace')} (at sample {i})")
+            raise InputError(f"{observers[names[o]].name} (C): {msg.value.decode(errors='replace')} (at sample {i})")
 
     def members(span):  # consecutive members per thread: their rows share cache lines only at the edges
         buf = np.empty((chunks * stream.chunk, 3, 2))
