@@ -321,6 +321,9 @@ def _cmd_calibrate(args):
                             region=args.region, guard=not args.unguarded)
         m2.save(tmp, urdf)
     joints = [f"j{j + 1}" for j, c in enumerate(rep["calibrated_joints"]) if c]
+    if rep["replaces"] is not None:  # calibrated anew from the model the given one was calibrated from
+        print(f"{args.model} was calibrated on {rep['replaces']}: this calibration replaces that one")
+        m = m2.fallback if m2.fallback is not None else m
     if args.method == "friction":
         print(f"calibrated on {s.name} ({s.t[-1] - s.t[0]:.1f} s), joints {', '.join(joints) or 'none'}: friction "
               f"level {np.round(m2.drive.level, 2).tolist()}, offset {np.round(m2.drive.offset, 2).tolist()} N·m")
@@ -339,10 +342,10 @@ def _cmd_calibrate(args):
     if args.region:
         print("region: " + ", ".join(f"j{j + 1} [{a:.2f}, {b:.2f}]" for j, (a, b) in
                                      enumerate(zip(m2.region["q_min"], m2.region["q_max"], strict=True)))
-              + f" rad; outside it the model of {args.model} detects")
+              + " rad; outside it the identified model detects")
     if m2.guard is not None:
         g = m2.guard
-        print(f"guard: the model of {args.model} flags too; the calibration's own flags count while those it does not "
+        print("guard: the identified model flags too; the calibration's own flags count while those it does not "
               f"confirm within {g['confirm_s']:g} s sum to under {g['level_s']:g} s per joint (forgotten over "
               f"{g['tau_s']:g} s)")
     print(f"wrote {args.out}/")

@@ -577,7 +577,19 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
     it is not worse than uncalibrated in every same-day and other-day check (worst 0.24 / 0.37 % false-alarm
     samples; unguarded 0.39 / 22.7 %), at up to half the same-day gain where synthetic pulses are dense.
 
+    A model calibrated already is calibrated anew from the model it was calibrated from (its ``fallback``): a new
+    calibration replaces the old one (``report["replaces"]`` names the old run), so calibrating every morning does
+    not stack the days' calibrations. A calibrated model that kept no fallback (unguarded, no region) is refused.
+
     The report gives the method, the coverage and which joints were calibrated."""
+    replaces = None
+    while "calibration" in model.provenance:  # the model this one was calibrated from, calibrated anew
+        if model.fallback is None:
+            raise InputError(f"this detector model is calibrated already (on "
+                             f"{model.provenance['calibration'].get('log')}) without the guard or a region, so it "
+                             "keeps no model to calibrate anew; calibrate the identified model instead")
+        replaces = replaces or model.provenance["calibration"].get("log")
+        model = model.fallback
     if method not in CALIBRATION_METHODS:
         raise InputError(f"calibration method must be one of {list(CALIBRATION_METHODS)}, got {method!r}")
     if safety is not None:
@@ -639,6 +651,7 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
             th[k] = replace(T.scaled(factor), safety=sf)
             report[k] = {"threshold_scale": factor.tolist(), "safety": sf}
     report["coverage"] = cover
+    report["replaces"] = replaces
     report["calibrated_joints"] = covered.tolist()
     report["region"] = bool(region)
     report["guard"] = dict(GUARD) if guard else None

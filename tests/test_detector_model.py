@@ -185,6 +185,15 @@ def test_offline_identify_calibrate_detect_cli(tmp_path, capsys):
     assert (tmp_path / "m3" / "uncalibrated" / "model.json").is_file()
     assert main(["offline", "detect", "--model", str(tmp_path / "m3"), *fr, "--out", str(tmp_path / "d3")]) == 0
     np.testing.assert_array_equal(np.loadtxt(tmp_path / "d3" / "flags.csv", delimiter=",", skiprows=1), flags)
+    # calibrating the calibrated model again replaces its calibration: the saved model nests one level, not two
+    capsys.readouterr()
+    assert main(["offline", "calibrate", "--model", str(tmp_path / "m2"), *fr, "--out", str(tmp_path / "m4")]) == 0
+    assert f"{tmp_path / 'm2'} was calibrated on free_random" in capsys.readouterr().out
+    assert (tmp_path / "m4" / "uncalibrated" / "model.json").is_file()
+    assert not (tmp_path / "m4" / "uncalibrated" / "uncalibrated").exists()
+    m2d, m4d = (json.loads((tmp_path / x / "model.json").read_text()) for x in ("m2", "m4"))
+    assert m4d["provenance"]["calibration"].pop("replaces") == "free_random.csv.gz"
+    assert m2d["provenance"]["calibration"].pop("replaces") is None and m4d == m2d  # as calibrated once
     # a calibration run shorter than MIN_CALIBRATION_S is refused (it would shrink the thresholds too far)
     short = tmp_path / "short.csv"
     short.write_text("\n".join(gzip.decompress((M0609 / "free_random.csv.gz").read_bytes()).decode()
@@ -496,6 +505,30 @@ def test_a_guarded_calibration_flags_what_the_uncalibrated_model_flags_and_its_o
     (tmp_path / "model.json").write_text(json.dumps({k: v for k, v in d.items() if k != "fallback"}))
     with pytest.raises(ValueError, match="a region or guard needs the model it was calibrated from"):
         DM.DetectorModel.load(tmp_path)
+
+
+def test_calibrating_a_calibrated_model_replaces_its_calibration_instead_of_stacking_it(tmp_path):
+    """A second calibration (tomorrow's run) starts from the identified model the first one kept: the same model,
+    flags and thresholds as calibrating the identified model on that run directly (a second path), one level of
+    fallback, the old run named in the report; a calibration that kept no identified model is refused."""
+    from nsomo_cosim.analysis.m0609 import sessions
+
+    urdf, S = sessions()
+    m = DM.identify(urdf, S, DM.default_observers(100.0), "fixed", 1.5)
+    day1, day2 = S[1].select(slice(0, 3000)), S[0].select(slice(0, 3000))
+    first, rep1 = DM.calibrate(m, day1)
+    again, rep = DM.calibrate(first, day2)
+    direct, _ = DM.calibrate(m, day2)
+    assert rep1["replaces"] is None and rep["replaces"] == day1.name != day2.name
+    assert again.fallback is m and again.fallback.fallback is None
+    assert again.provenance["calibration"]["log"] == day2.name
+    for k in m.observers:
+        np.testing.assert_array_equal(again.thresholds[k].half_width(), direct.thresholds[k].half_width())
+        np.testing.assert_array_equal(DM.detect(again, S[1])["flags"][k], DM.detect(direct, S[1])["flags"][k])
+    assert not np.array_equal(first.thresholds["GM"].half_width(), again.thresholds["GM"].half_width())
+    plain, _ = DM.calibrate(m, day1, guard=False)
+    with pytest.raises(ValueError, match=r"calibrated already \(on .*\) without the guard or a region"):
+        DM.calibrate(plain, day2)
 
 
 def test_the_fixed_rule_takes_a_peak_quantile_of_the_pooled_residuals():
