@@ -54,8 +54,8 @@ TARGET_FIGURES = {
     "panda_contact_compiled_ratio_to_bullet_in_run": ("rtf", "panda_contact_scenarios_compiled", "worst_ratio_in_run"),
     "panda_human_compiled_ratio_to_bullet_in_run": ("rtf", "panda_human_compiled", "worst_ratio_in_run"),
     "offline_panda_log_wall_s": ("offline_panda_log", "wall_s", "median"),
-    "paper2dof_20_seeds_simulation_speedup_ratio": ("paper2dof_command", "simulation_speedup_ratio"),
-    "paper2dof_20_seeds_command_speedup_ratio": ("paper2dof_command", "command_speedup_ratio"),
+    "paper2dof_20_seeds_simulation_speedup": ("paper2dof_command", "simulation_speedup_ratio"),
+    "paper2dof_20_seeds_command_speedup": ("paper2dof_command", "command_speedup_ratio"),
 }
 
 
@@ -80,19 +80,17 @@ TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_
            "panda_step_ratio_to_pybullet": 3.0, "panda_step_ratio_to_pybullet_in_run": 3.0,
            "panda_contact_ratio_to_pybullet_in_run": 3.0, "panda_contact_compiled_ratio_to_bullet_in_run": 3.0,
            "panda_human_compiled_ratio_to_bullet_in_run": 3.0, "offline_panda_log_wall_s": 3.0,
-           "paper2dof_20_seeds_simulation_speedup_ratio": 10.0, "paper2dof_20_seeds_command_speedup_ratio": 3.0}
+           "paper2dof_20_seeds_simulation_speedup": 10.0, "paper2dof_20_seeds_command_speedup": 3.0}
 
 
-#: the targets a figure meets from above (real-time factors); every other figure (a time, a memory, a ratio to a floor
-#: or to another path) meets its target from below
-HIGHER_IS_BETTER = frozenset({"rtf_paper2dof_python", "rtf_paper2dof_compiled", "rtf_panda",
-                              "paper2dof_20_seeds_simulation_speedup_ratio",
-                              "paper2dof_20_seeds_command_speedup_ratio"})
+#: the targets a figure meets from above (real-time factors ``rtf_*``, speed-ups ``*_speedup``); every other figure (a
+#: time, a memory, a ratio to a floor or to another path) meets its target from below
+HIGHER_IS_BETTER = frozenset(k for k in TARGETS if k.startswith("rtf_") or k.endswith("_speedup"))
 
 
 #: the targets that are ratios to a floor or another path measured in the same run, or a memory: judged whatever the
 #: machine's speed (every other target is an absolute time or rate, which a slow phase of the machine moves)
-SPEED_INDEPENDENT = frozenset(k for k in TARGETS if "ratio" in k or k.startswith("memory_"))
+SPEED_INDEPENDENT = frozenset(k for k in TARGETS if "ratio" in k or k.endswith("_speedup") or k.startswith("memory_"))
 
 
 def judge_targets(measured: dict, loads: dict, speed: dict | None = None) -> dict:

@@ -17,7 +17,11 @@ Everything goes through the package's own ``offline identify`` / ``calibrate`` p
    the uncalibrated model so that delays compare; and calibrated on a log of another day (:data:`OTHER_DAY`, a
    misuse, to show what it costs);
 3. **leave one log out**: identify on every other log (the same day's other trajectories included) and score the
-   left-out one.
+   left-out one;
+4. **deployment**: identify on every log, as ``offline identify`` on all of a robot's free logs, then calibrate on
+   one log and score each other one (:data:`DEPLOYMENT`), beside the identified model's score of it. The scored log
+   is one the identification saw, so its uncalibrated score is in-sample; the calibration's is not. It is the only
+   calibration check of a robot with one log per day (the M0609).
 
 A calibration is "not worse" in a check (:func:`not_worse`) when none of its observers has more false-alarm samples
 than the uncalibrated detector on the same log or the 0.5 % budget, and each finds every slow pulse the
@@ -65,6 +69,8 @@ HEADERS = {"uncalibrated": "uncal.", "calibrated": "refit, guarded (default)", "
 #: the calibrations also judged when the calibration run is from another day than the scored log (a misuse: the
 #: calibration is for the deployment day)
 OTHER_DAY = ("calibrated", "refit_unguarded", "friction_floor_1", "refit_region")
+#: the calibrations judged in the deployment protocol (identified on every log, calibrated on one, scored on another)
+DEPLOYMENT = OTHER_DAY
 #: the second pulse family: as large as the largest uncalibrated threshold, rising over 150 ms (real collisions
 #: rise slowly; the first family, 2 x over 30 ms, is found by every detector in a few samples)
 SLOW_PULSE = {"pulse_factor": 1.0, "rise_s": 0.15}
@@ -343,6 +349,16 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule
             m = identify([x.name for x in logs if x.name != lg.name])
             lolo.append({"log": lg.name, "day": lg.day,
                          "observers": _score(m, S[lg.name], amplitude(m))})
+        deployment = []
+        if len(logs) > 1:
+            names = [lg.name for lg in logs]
+            say(f"deployment: identify on all {len(names)} logs, calibrate on each, score the others")
+            m = identify(names)
+            amp = amplitude(m)
+            plain, calibrated = {n: _score(m, S[n], amp) for n in names}, {}
+            for cal, test in itertools.permutations(names, 2):
+                deployment.append(compare(m, calibrated, amp, plain[test], cal, test, DEPLOYMENT, day=day_of[test],
+                                          calibration_day=day_of[cal]))
         wall = time.perf_counter() - t_start
         result = {"robot": robot, "manifest": str(mpath), "data": str(folder), "source": source,
                   "sample_rate_hz": fs,
@@ -352,7 +368,7 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule
                   "config": None if config is None else str(config),
                   "observers": {k: DM.params_to_dict(v) for k, v in observers.items()},
                   "leave_one_day_out": lodo, "calibration_same_day": same_day,
-                  "calibration_other_day": other_day, "leave_one_log_out": lolo,
+                  "calibration_other_day": other_day, "leave_one_log_out": lolo, "deployment": deployment,
                   "wall_s": wall, "versions": versions()}
         write_json(tmp / "study.json", result)
         _report(result, days).write(tmp)
@@ -386,6 +402,8 @@ def summary_rows(r: dict) -> list:
     for label in OTHER_DAY:
         checks.append((f"other day, {label}", [x[label] for x in r["calibration_other_day"]]))
     checks.append(("leave one log out", [x["observers"] for x in r["leave_one_log_out"]]))
+    for label in ("uncalibrated", *DEPLOYMENT):
+        checks.append((f"deployment, {label}", [x[label] for x in r.get("deployment", [])]))
     return [[name, k, *_pooled([v[k] for v in vals])] for name, vals in checks if vals for k in r["observers"]]
 
 
@@ -456,6 +474,20 @@ def _report(r: dict, days) -> Report:
     R.h("Leave one log out")
     R.table(["log", "day", "observer", "false-alarm samples", "pulses", "delay median / max (ms)"],
             [[x["log"], x["day"], k, *_cells(x["observers"][k])] for x in r["leave_one_log_out"] for k in obs])
+    if r.get("deployment"):
+        R.h("Deployment: identified on every log, calibrated on one, scored on another")
+        R.p("As `offline identify` on all the free logs, then `offline calibrate` on one: the scored log is one the "
+            "identification saw (its uncalibrated score is in-sample), the calibration did not. Columns as above.")
+        R.table(["calibrated on (day)", "scored on (day)", "observer",
+                 *[f"{HEADERS.get(h, h)} {c}" for h in ("uncalibrated", *DEPLOYMENT)
+                   for c in ("FA", "slow", "delay ms", "thr")]],
+                [[f"{x['calibrated_on']} ({x['calibration_day']})", f"{x['log']} ({x['day']})", k,
+                  *[c for label in ("uncalibrated", *DEPLOYMENT) for c in _slow_cells(x[label][k])]]
+                 for x in r["deployment"] for k in obs])
+        n = len(r["deployment"])
+        R.p("; ".join(f"{label}: no more false alarms in {sum(x[f'{label}_no_more_false_alarms'] for x in dep)} "
+                      f"of {n}, not worse in {sum(x[f'{label}_not_worse'] for x in dep)} of {n}"
+                      for label in DEPLOYMENT for dep in [r["deployment"]]) + ".")
     return R
 
 
@@ -504,6 +536,11 @@ def register(sub):
                 print(f"calibration {label}: not worse than uncalibrated in "
                       f"{sum(x[label + '_not_worse'] for x in cal)} of {len(cal)} same-day checks, no more false "
                       f"alarms in {sum(x[label + '_no_more_false_alarms'] for x in cal)}")
+        dep = r["deployment"]
+        if dep:
+            print("deployment (identified on every log, calibrated on one, scored on another): "
+                  + "; ".join(f"{label} not worse in {sum(x[label + '_not_worse'] for x in dep)} of {len(dep)}"
+                              for label in DEPLOYMENT))
         worst = max((v["false_alarm_fraction"], k, x["log"]) for x in r["leave_one_log_out"]
                     for k, v in x["observers"].items())
         print(f"leave one log out: worst false-alarm samples {100 * worst[0]:.2f} % ({worst[1]} on {worst[2]})")

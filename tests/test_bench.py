@@ -166,10 +166,13 @@ def test_a_competing_process_on_the_same_core_reads_as_loaded():
 
 
 def test_only_real_time_factors_meet_their_targets_from_above():
-    """A new target is judged from below unless it is a real-time factor: a ratio to the explicit update, a time or
-    a memory that grew past its target is missed, not met (the direction once came from a hand-kept list)."""
+    """A new target is judged from below unless it is a real-time factor or a speed-up: a ratio to the explicit
+    update, a time or a memory that grew past its target is missed, not met (the direction once came from a
+    hand-kept list)."""
     assert set(bench.TARGETS) == set(bench.TARGET_FIGURES)
-    assert bench.HIGHER_IS_BETTER == {k for k in bench.TARGETS if k.startswith("rtf_")}
+    assert bench.HIGHER_IS_BETTER == {k for k in bench.TARGETS if k.startswith("rtf_") or k.endswith("_speedup")}
+    assert {"paper2dof_20_seeds_simulation_speedup", "rtf_panda"} <= bench.HIGHER_IS_BETTER
+    assert "paper2dof_20_seeds_command_speedup" in bench.SPEED_INDEPENDENT  # both backends timed in the same run
     free = {"loaded": False, "why": ""}
     got = bench.judge_targets({"c_nsomo_implicit_ratio_to_euler": 5.3, "c_nsomo_exact_ratio_to_euler": 4.6,
                                "rtf_paper2dof_compiled": 150.0, "c_step_ns_n7": 250.0}, {"c_step_ns": free,
@@ -188,7 +191,8 @@ def test_a_slow_phase_is_read_from_the_runs_own_floor_and_spares_only_absolute_t
     assert not speed_reading(float("nan"))["slow"] and not speed_reading(60.0)["slow"]
     slow, free = speed_reading(220.0), {"loaded": False, "why": ""}
     assert "220 ns, 1.79 x" in slow["why"]
-    assert bench.SPEED_INDEPENDENT == {k for k in bench.TARGETS if "ratio" in k or k.startswith("memory_")}
+    assert bench.SPEED_INDEPENDENT == {k for k in bench.TARGETS
+                                       if "ratio" in k or k.endswith("_speedup") or k.startswith("memory_")}
     figures = {"c_step_ns_n7": 258.0, "rtf_paper2dof_python": 15.0, "c_nsomo_exact_ratio_to_euler": 11.0,
                "memory_offline_1h_gb": 2.5, "log_c_gm_ns_per_sample_n2": 40.0}
     loads = {bench.TARGET_FIGURES[k][0]: free for k in figures}

@@ -70,8 +70,25 @@ def test_the_study_follows_its_protocol(folder, tmp_path):
                 c[k]["false_alarm_fraction"] <= max(u[k]["false_alarm_fraction"], 0.005)
                 and c[k]["slow_detected"] >= u[k]["slow_detected"]
                 and not (u[k]["slow_median_delay_ms"] < c[k]["slow_median_delay_ms"] - 1.0) for k in obs)
+    # deployment: identified on all four logs, calibrated on each, scored on the other three; one pair by hand
+    assert len(r["deployment"]) == 12 and {x["calibrated_on"] for x in r["deployment"]} == set(S)
+    m_all = DM.identify(urdf, [S[lg.name] for lg in logs], obs, "fixed", 1.5, "m0609-halves")
+    amp_all = DE.pulse_amplitude(m_all)
+    pair = ("free_random_a.csv", "free_joint_b.csv")
+    row = next(x for x in r["deployment"] if (x["calibrated_on"], x["log"]) == pair)
+    assert (row["day"], row["calibration_day"]) == ("2019-03-28", "2019-04-02")
+    cal, _ = DM.calibrate(m_all, S["free_random_a.csv"])
+    for label, model in (("uncalibrated", m_all), ("calibrated", cal)):
+        slow = DE.score_free_log(model, S["free_joint_b.csv"], amp_all, pulse_factor=1.0, rise_s=0.15)
+        for k in obs:
+            assert row[label][k]["slow_detected"] == slow[k]["pulses_detected"]
+            assert row[label][k]["false_alarm_fraction"] == DE.score_free_log(
+                model, S["free_joint_b.csv"], amp_all)[k]["false_alarm_fraction"]
+    for x in r["deployment"]:  # the guard: every slow pulse the identified model finds, found
+        assert all(x["calibrated"][k]["slow_detected"] >= x["uncalibrated"][k]["slow_detected"] for k in obs)
     text = (tmp_path / "o" / "report.md").read_text()
     assert "Leave one day out" in text and "not worse in" in text
+    assert "Deployment: identified on every log" in text and "| deployment, calibrated | GM |" in text
 
 
 def test_without_data_it_runs_the_packaged_m0609(tmp_path, capsys):
