@@ -507,6 +507,7 @@ def test_a_guarded_calibration_flags_what_the_uncalibrated_model_flags_and_its_o
         DM.DetectorModel.load(tmp_path)
 
 
+@pytest.mark.slow
 def test_calibrating_a_calibrated_model_replaces_its_calibration_instead_of_stacking_it(tmp_path):
     """A second calibration (tomorrow's run) starts from the identified model the first one kept: the same model,
     flags and thresholds as calibrating the identified model on that run directly (a second path), one level of
