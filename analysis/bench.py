@@ -31,6 +31,8 @@ from .bench_judge import judge, load_reading, speed_reading, usage
 TARGET_FIGURES = {
     "nsomo_step_us_n7": ("observer_step_us", "NSOMO_n7", "median"),
     "nsomo_per_instance_us_batch1000": ("observer_step_us", "NSOMO_n7_batch1000_per_instance", "median"),
+    "python_nsomo_implicit_ratio_to_euler": ("observer_step_us", "NSOMO_implicit_ratio_to_euler"),
+    "python_nsomo_exact_ratio_to_euler": ("observer_step_us", "NSOMO_exact_ratio_to_euler"),
     "c_step_ns_n7": ("c_step_ns", "NSOMO_n7", "median"),
     "c_nsomo_ratio_to_floor": ("c_step_ns", "NSOMO_n7_ratio_to_floor"),
     "c_nsomo_implicit_step_ns_n7": ("c_step_ns", "NSOMO_implicit_typical_n7", "median"),
@@ -70,6 +72,7 @@ def _figure(result: dict, path: tuple) -> float:
 
 
 TARGETS = {"nsomo_step_us_n7": 10.0, "nsomo_per_instance_us_batch1000": 0.1, "c_step_ns_n7": 200.0,
+           "python_nsomo_implicit_ratio_to_euler": 4.0, "python_nsomo_exact_ratio_to_euler": 10.0,
            "c_nsomo_ratio_to_floor": 1.3,
            "c_nsomo_implicit_step_ns_n7": 2000.0, "c_nsomo_implicit_wide_step_ns_n7": 2000.0,
            "c_nsomo_implicit_ratio_to_euler": 4.0, "c_nsomo_exact_ratio_to_euler": 10.0,
@@ -136,11 +139,18 @@ def bench_observers(quick):
         for b in (1, 10, 100, 1000, 10000):
             s = _time_observer(kind, 7, batch=b, steps=max(20, steps // max(1, b // 100)), repeats=3)
             res[f"{kind}_n7_batch{b}_per_instance"] = _stats([x / b for x in s], "us/step/instance")
-    for kind, disc in (("GM", "exact"), ("GM", "tustin"), ("SOMO", "implicit"), ("NSOMO", "implicit")):
+    for kind, disc in (("GM", "exact"), ("GM", "tustin"), ("SOMO", "implicit"), ("NSOMO", "implicit"),
+                       ("NSOMO", "exact")):
         res[f"{kind}_{disc}_n7"] = _stats(_time_observer(kind, 7, steps=steps, discretization=disc), "us/step")
-    res["NSOMO_implicit_n7_batch1000_per_instance"] = _stats(
-        [x / 1000 for x in _time_observer("NSOMO", 7, batch=1000, steps=20, repeats=3, discretization="implicit")],
-        "us/step/instance")
+    for disc in ("implicit", "exact"):
+        res[f"NSOMO_{disc}_n7_batch1000_per_instance"] = _stats(
+            [x / 1000 for x in _time_observer("NSOMO", 7, batch=1000, steps=20, repeats=3, discretization=disc)],
+            "us/step/instance")
+        # against the explicit update, median against median: one instance (as a stepped block) and 1000 (the
+        # arithmetic, without numpy's per-call cost)
+        res[f"NSOMO_{disc}_ratio_to_euler"] = res[f"NSOMO_{disc}_n7"]["median"] / res["NSOMO_n7"]["median"]
+        res[f"NSOMO_{disc}_batch1000_ratio_to_euler"] = (res[f"NSOMO_{disc}_n7_batch1000_per_instance"]["median"]
+                                                         / res["NSOMO_n7_batch1000_per_instance"]["median"])
     return res
 
 

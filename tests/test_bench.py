@@ -15,6 +15,10 @@ def test_observer_and_c_benchmarks_report(tmp_path):
     o = bench.bench_observers(quick=True)
     assert o["NSOMO_n7"]["unit"] == "us/step" and o["NSOMO_n7"]["median"] > 0
     assert {"NSOMO_n7_batch1000_per_instance", "GM_n2", "SOMO_n7"} <= set(o)
+    for disc in ("implicit", "exact"):  # the Python updates against the explicit one, as the C ones below
+        assert o[f"NSOMO_{disc}_ratio_to_euler"] == o[f"NSOMO_{disc}_n7"]["median"] / o["NSOMO_n7"]["median"] > 0
+        assert o[f"NSOMO_{disc}_batch1000_ratio_to_euler"] == (o[f"NSOMO_{disc}_n7_batch1000_per_instance"]["median"]
+                                                               / o["NSOMO_n7_batch1000_per_instance"]["median"])
     c = bench.bench_c(quick=True)
     assert "error" not in c, c
     assert c["NSOMO_n7"]["unit"] == "ns/step" and c["NSOMO_n7"]["median"] > 0
