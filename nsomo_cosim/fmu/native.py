@@ -208,9 +208,15 @@ def observe_2dof(arm, t, q, dq, tau, sensor, observers: dict, parts: int | None 
     if t.ndim != 1 or N < 2 or any(x.shape != (N, 2) for x in run):
         raise InputError(f"observe_2dof needs t (N,) and q, dq, tau (N, 2) with N >= 2, got t {t.shape}, "
                          f"{', '.join(str(x.shape) for x in run)}")
+    for name, x in (("t", t), ("q", run[0]), ("dq", run[1]), ("tau", run[2])):
+        if not np.all(np.isfinite(x)):
+            at = tuple(int(i) for i in np.argwhere(~np.isfinite(x))[0])
+            raise InputError(f"observe_2dof: {name}[{', '.join(map(str, at))}] is {x[at]}; the run must be finite")
     h = np.ascontiguousarray(np.diff(t))
     if not np.all(h > 0):
         raise InputError(f"time stamps must be strictly increasing (t[{int(np.argmax(~(h > 0))) + 1}])")
+    if getattr(sensor, "n", None) != 2:
+        raise InputError(f"observe_2dof needs a sensor of 2 joints, got {getattr(sensor, 'n', None)}")
     for name, params in observers.items():
         if getattr(params, "name", None) not in OBSERVER_NUMBER:
             raise InputError(f"observer {name!r}: observe_2dof takes GM, SOMO or NSOMO parameters, got "
