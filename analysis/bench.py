@@ -319,10 +319,13 @@ def bench_paper2dof_command(quick):
             for backend in ("python", "compiled"):
                 out = Path(d) / backend
                 t0 = time.perf_counter()
-                subprocess.run([sys.executable, "-m", "nsomo_cosim.analysis.cli", "run", "paper-2dof", "--seeds",
-                                str(seeds), "--t-final", str(t_final), "--backend", backend, "--out", str(out),
-                                "--overwrite"], check=True, capture_output=True, text=True)
+                p = subprocess.run([sys.executable, "-m", "nsomo_cosim.analysis.cli", "run", "paper-2dof", "--seeds",
+                                    str(seeds), "--t-final", str(t_final), "--backend", backend, "--out", str(out),
+                                    "--overwrite"], capture_output=True, text=True)
                 wall = time.perf_counter() - t0
+                if p.returncode != 0:  # the command's own one-line error, as the user would read it
+                    last = (p.stderr.strip().splitlines() or ["(no message)"])[-1]
+                    raise ToolError(f"run paper-2dof --backend {backend} exited {p.returncode}: {last}")
                 if i:
                     walls[backend].append(wall)
                     sims[backend].append(json.loads((out / "metrics.json").read_text())["wall_s"])

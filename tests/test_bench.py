@@ -223,3 +223,13 @@ def test_paper2dof_command_section_times_both_backends_as_a_user_runs_them():
         r["python_simulation_s"]["median"] / r["compiled_simulation_s"]["median"], rel=1e-12, abs=0)
     assert r["command_speedup_ratio"] == pytest.approx(
         r["python_command_s"]["median"] / r["compiled_command_s"]["median"], rel=1e-12, abs=0)
+
+
+def test_paper2dof_command_section_names_a_failing_command(monkeypatch):
+    """A command that fails is a section error naming the backend and the command's last line, not a traceback
+    from subprocess (here the interpreter itself is replaced by one that fails at once)."""
+    import sys
+
+    monkeypatch.setattr(sys, "executable", "/bin/false")
+    with pytest.raises(bench.ToolError, match=r"^run paper-2dof --backend python exited 1: \(no message\)$"):
+        bench.bench_paper2dof_command(quick=True)
