@@ -221,6 +221,8 @@ def observe_2dof(arm, t, q, dq, tau, sensor, observers: dict, parts: int | None 
         if getattr(params, "name", None) not in OBSERVER_NUMBER:
             raise InputError(f"observer {name!r}: observe_2dof takes GM, SOMO or NSOMO parameters, got "
                              f"{type(params).__name__}")
+    if not hasattr(arm, "term_constants"):
+        raise InputError(f"observe_2dof needs the 2-DOF arm's model (TwoLinkArm), got {type(arm).__name__}")
     lib, names = load_plant(), list(observers)
     k = np.ascontiguousarray(arm.term_constants, dtype=float)
     bounds, res = (np.ascontiguousarray(x, dtype=float) for x in (sensor.bounds, sensor.resolutions))
@@ -238,8 +240,11 @@ def observe_2dof(arm, t, q, dq, tau, sensor, observers: dict, parts: int | None 
         addr = (ctypes.c_void_p * len(inst))(*[i.address for i in inst])
         msg = ctypes.create_string_buffer(512)
         obs_lib.native_log_to(msg, len(msg))  # this thread's observer messages, whichever instance refuses
-        rc = lib.nsomo_2dof_observe(N, _ptr(k), *(_ptr(x) for x in run), _ptr(noise), _ptr(bounds), _ptr(res),
-                                    _ptr(h), len(inst), addr, residual, advance, B, b, _ptr(out))
+        try:
+            rc = lib.nsomo_2dof_observe(N, _ptr(k), *(_ptr(x) for x in run), _ptr(noise), _ptr(bounds), _ptr(res),
+                                        _ptr(h), len(inst), addr, residual, advance, B, b, _ptr(out))
+        finally:
+            obs_lib.native_log_to(None, 0)  # no pointer left to this buffer once it is gone
         if rc < 0:
             raise MemoryError("observe_2dof (C): out of memory")
         if rc != 0:
