@@ -179,7 +179,7 @@ def _add_identify(osub):
     p.add_argument("--peak-quantile", type=float, default=1.0, metavar="Q",
                    help="the fixed rule's peak: this quantile of |r| over the logs' samples instead of the largest "
                    "(default 1: the max; 0.9995 found more slow pulses on all three robots' free logs within the "
-                   "0.5 %% budget: docs/detection.md)")
+                   "0.5 %% budget: docs/detection.md); with --rule auto, the fixed candidate's")
     p.add_argument("--robot", default="", help="robot name stored in the model")
     p.set_defaults(func=_cmd_identify)
 
@@ -254,7 +254,8 @@ def _cmd_identify(args):
     robot = args.robot or next((s.extras.robot for s in sessions if s.extras.robot), "")
     with result_folder(args.out, overwrite=args.overwrite) as tmp:
         if args.rule == "auto":  # its leave-one-log-out of both rules is the choice's own report
-            m, chosen = select_rule(args.urdf, sessions, [s.name for s in sessions], observers, args.safety, robot)
+            m, chosen = select_rule(args.urdf, sessions, [s.name for s in sessions], observers, args.safety, robot,
+                                    peak_quantile=q)
             loo = []
         else:
             m = identify(args.urdf, sessions, observers, args.rule, args.safety, robot, peak_quantile=q)

@@ -289,7 +289,8 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule
                                    peak_quantile=peak_quantile)
             # "auto": the rule the identification logs support, their days (or, within one day, logs) left out
             groups = [day_of[n] for n in names] if len({day_of[n] for n in names}) > 1 else list(names)
-            m, rep = DE.select_rule(urdf, [S[n] for n in names], groups, observers, safety, robot)
+            m, rep = DE.select_rule(urdf, [S[n] for n in names], groups, observers, safety, robot,
+                                    peak_quantile=peak_quantile)
             selections.append({"identified_on": list(names), "rules": {k: v["rule"] for k, v in rep.items()}})
             return m
 

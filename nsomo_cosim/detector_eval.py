@@ -138,7 +138,7 @@ SELECT_BUDGET = FALSE_ALARM_BUDGET
 
 
 def select_rule(urdf, sessions: list, groups: list, observers: dict, safety: float = 1.5, robot: str = "",
-                budget: float = SELECT_BUDGET):
+                budget: float = SELECT_BUDGET, peak_quantile: float = 1.0):
     """Per observer, the threshold rule the sessions themselves support, and the model identified with it.
 
     Each group of sessions (``groups[i]`` labels ``sessions[i]``: a day, or each log its own) is left out in turn:
@@ -146,21 +146,22 @@ def select_rule(urdf, sessions: list, groups: list, observers: dict, safety: flo
     left-out logs are scored with the same slow pulses (:data:`SELECT_PULSES`, referenced to the fixed model's
     thresholds). TVDT is chosen for an observer where its worst false-alarm fraction stays within ``budget`` and it
     detects at least as many pulses as fixed thresholds, no later (median of the logs' medians); otherwise fixed.
-    Fewer than two groups: fixed, as nothing can be left out. Returns ``(model, report)``: the model identified on
-    every session with the chosen rule per observer, and per observer the figures of both rules.
+    Fewer than two groups: fixed, as nothing can be left out. ``peak_quantile``: the fixed candidate's peak
+    (:func:`~nsomo_cosim.detector_model.fit_thresholds`), in every identification. Returns ``(model, report)``: the
+    model identified on every session with the chosen rule per observer, and per observer the figures of both rules.
     """
     if len(groups) != len(sessions):
         raise InputError(f"select_rule: {len(groups)} group labels for {len(sessions)} sessions")
     labels = list(dict.fromkeys(groups))
     if len(labels) < 2:
-        fixed = identify(urdf, sessions, observers, "fixed", safety, robot)
+        fixed = identify(urdf, sessions, observers, "fixed", safety, robot, peak_quantile=peak_quantile)
         return fixed, {k: {"rule": "fixed", "why": "one group: nothing to leave out"} for k in observers}
     tally = {k: {r: {"worst_false_alarm_fraction": 0.0, "detected": 0, "pulses": 0, "delays": []}
                  for r in ("fixed", "tvdt")} for k in observers}
     for label in labels:
         train = [s for s, g in zip(sessions, groups, strict=True) if g != label]
         test = [s for s, g in zip(sessions, groups, strict=True) if g == label]
-        models = identify_rules(urdf, train, observers, ("fixed", "tvdt"), safety, robot)
+        models = identify_rules(urdf, train, observers, ("fixed", "tvdt"), safety, robot, peak_quantile=peak_quantile)
         amp = pulse_amplitude(models["fixed"])
         for r, m in models.items():
             for s in test:
@@ -171,7 +172,7 @@ def select_rule(urdf, sessions: list, groups: list, observers: dict, safety: flo
                     t["detected"] += v["pulses_detected"]
                     t["pulses"] += v["pulses"]
                     t["delays"].append(v["median_delay_ms"])
-    every = identify_rules(urdf, sessions, observers, ("fixed", "tvdt"), safety, robot)
+    every = identify_rules(urdf, sessions, observers, ("fixed", "tvdt"), safety, robot, peak_quantile=peak_quantile)
     fixed, tvdt = every["fixed"], every["tvdt"]
     report, thresholds = {}, {}
     for k in observers:

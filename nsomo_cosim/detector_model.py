@@ -225,10 +225,10 @@ class Threshold:
 
 def check_peak_quantile(q, rule: str = "fixed") -> float:
     """Refuse a peak quantile outside (0.9, 1], or under 1 with a ``rule`` other than ``fixed`` (whose peak it
-    is); returns it as a float."""
+    is) or ``auto`` (whose fixed candidate takes it); returns it as a float."""
     if isinstance(q, bool) or not isinstance(q, int | float) or not (0.9 < q <= 1.0):
         raise InputError(f"the peak quantile must be a number in (0.9, 1] (1: the largest residual), got {q!r}")
-    if q < 1.0 and rule != "fixed":
+    if q < 1.0 and rule not in ("fixed", "auto"):
         raise InputError(f"--peak-quantile sets the fixed rule's peak; it does not go with --rule {rule}")
     return float(q)
 

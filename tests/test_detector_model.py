@@ -563,6 +563,34 @@ def test_the_fixed_rule_takes_a_peak_quantile_of_the_pooled_residuals():
     assert np.all(m.thresholds["GM"].fixed < DM.identify(urdf, S, obs, "fixed", 1.5).thresholds["GM"].fixed)
 
 
+@pytest.mark.slow
+def test_rule_auto_takes_the_peak_quantile_for_its_fixed_candidate(m0609, tmp_path, capsys):
+    """--rule auto --peak-quantile Q: every identification of the choice fits the fixed candidate at the quantile,
+    so an observer left on fixed thresholds has those of identify(..., "fixed", peak_quantile=Q) (a second path),
+    lower than by the max; the command records the quantile."""
+    from nsomo_cosim import detector_eval as DE
+
+    urdf, sessions = m0609
+    obs = DM.default_observers(100.0)
+    groups = [s.name for s in sessions]
+    m, rep = DE.select_rule(urdf, sessions, groups, obs, 1.5, "r", peak_quantile=0.9995)
+    at_q = DM.identify(urdf, sessions, obs, "fixed", 1.5, "r", peak_quantile=0.9995)
+    by_max = DM.identify(urdf, sessions, obs, "fixed", 1.5, "r")
+    fixed = [k for k, v in rep.items() if v["rule"] == "fixed"]
+    assert fixed
+    for k in fixed:
+        np.testing.assert_array_equal(m.thresholds[k].fixed, at_q.thresholds[k].fixed)
+        assert np.all(m.thresholds[k].fixed < by_max.thresholds[k].fixed)
+    u = str(M0609 / "m0609.urdf")
+    logs = []
+    for n in ("free_joint", "free_random"):
+        logs += ["--log", str(M0609 / f"{n}.csv.gz"), "--extras", str(M0609 / f"extras_{n}.json")]
+    assert main(["offline", "identify", "--urdf", u, *logs, "--rule", "auto", "--peak-quantile", "0.9995",
+                 "--out", str(tmp_path / "a")]) == 0
+    d = json.loads((tmp_path / "a" / "model.json").read_text())
+    assert d["provenance"]["rule"]["peak_quantile"] == 0.9995 and d["provenance"]["peak_quantile"] == 0.9995
+
+
 def test_identify_refuses_a_peak_quantile_with_another_rule_or_out_of_range(tmp_path, capsys):
     """--peak-quantile is the fixed rule's; with --rule tvdt, or outside (0.9, 1], one line and no model."""
     u = str(M0609 / "m0609.urdf")
