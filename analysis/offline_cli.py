@@ -180,6 +180,9 @@ def _add_identify(osub):
                    help="the fixed rule's peak: this quantile of |r| over the logs' samples instead of the largest "
                    "(default 1: the max; 0.9995 found more slow pulses on all three robots' free logs within the "
                    "0.5 %% budget: docs/detection.md); with --rule auto, the fixed candidate's")
+    p.add_argument("--nsomo-discretization", choices=("auto",), default=None,
+                   help="auto: NSOMO's update (euler, implicit or exact) the logs support when each is left out in "
+                   "turn, judged on slow pulses within the 0.5 %% budget (default: the sample rate's, or --config's)")
     p.add_argument("--robot", default="", help="robot name stored in the model")
     p.set_defaults(func=_cmd_identify)
 
@@ -243,7 +246,7 @@ def _sessions(urdf, args):
 
 
 def _cmd_identify(args):
-    from nsomo_cosim.detector_eval import describe_score, leave_one_out, select_rule
+    from nsomo_cosim.detector_eval import describe_score, leave_one_out, select_discretization, select_rule
     from nsomo_cosim.detector_model import check_peak_quantile, default_observers, identify, load_observer_config
 
     check_safety("--safety", args.safety)
@@ -252,6 +255,13 @@ def _cmd_identify(args):
     fs = 1.0 / float(np.median(np.concatenate([np.diff(s.t) for s in sessions])))
     observers = load_observer_config(args.config) if args.config else default_observers(fs)
     robot = args.robot or next((s.extras.robot for s in sessions if s.extras.robot), "")
+    disc = None
+    if args.nsomo_discretization == "auto":  # chosen first, then the rule (auto: on the chosen update)
+        if "NSOMO" not in observers:
+            raise InputError("--nsomo-discretization auto chooses NSOMO's update; --config has no [NSOMO]")
+        observers, disc = select_discretization(args.urdf, sessions, [s.name for s in sessions], observers,
+                                                "fixed" if args.rule == "auto" else args.rule, args.safety, robot,
+                                                peak_quantile=q)
     with result_folder(args.out, overwrite=args.overwrite) as tmp:
         if args.rule == "auto":  # its leave-one-log-out of both rules is the choice's own report
             m, chosen = select_rule(args.urdf, sessions, [s.name for s in sessions], observers, args.safety, robot,
@@ -264,7 +274,14 @@ def _cmd_identify(args):
         m.provenance["rule"] = {"threshold": args.rule, "safety": args.safety, "sample_rate_hz": fs,
                                 "peak_quantile": q}
         m.provenance["leave_one_log_out"] = loo
+        if disc is not None:
+            m.provenance["nsomo_discretization_selection"] = disc
         m.save(tmp, args.urdf)
+    if disc is not None:
+        print(f"NSOMO   update {disc['choice']}: " + ("; ".join(
+            f"{d} {disc[d]['detected']}/{disc[d]['pulses']} slow pulses, {disc[d]['median_delay_ms']:.0f} ms, "
+            f"{100 * disc[d]['worst_false_alarm_fraction']:.2f} % false alarms at worst"
+            for d in ("euler", "implicit", "exact")) if "why" not in disc else disc["why"]))
     if args.rule == "auto":
         for k, v in chosen.items():
             if "fixed" in v:

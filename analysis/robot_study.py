@@ -228,13 +228,17 @@ def _packaged_folder(robot: str, scratch: Path) -> tuple[Path, Path]:
 
 def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: bool = True, config=None,
               pulse_nm=None, robot: str | None = None, rule: str = "fixed", safety: float = STUDY_SAFETY,
-              peak_quantile: float = 1.0) -> dict:
+              peak_quantile: float = 1.0, nsomo_discretization: str | None = None) -> dict:
     """Run the protocol of the module docstring and write ``out``; returns the study's figures. Without ``data``,
     the packaged logs of ``robot`` (:data:`PACKAGED`, default the M0609). ``pulse_nm``
     (per joint, N·m) fixes the pulses' reference amplitude, so that runs of different observers compare (default:
     the largest threshold among the model's observers, which depends on them). ``rule`` and ``safety``: the
     threshold rule and safety factor of every identification (``identify``'s, :data:`DM.RULES`, or ``"auto"``:
-    :func:`nsomo_cosim.detector_eval.select_rule` on the identification logs, grouped by day)."""
+    :func:`nsomo_cosim.detector_eval.select_rule` on the identification logs, grouped by day).
+    ``nsomo_discretization="auto"``: every identification first chooses NSOMO's update from its own logs, grouped
+    the same way (:func:`nsomo_cosim.detector_eval.select_discretization`)."""
+    if nsomo_discretization not in (None, "auto"):
+        raise InputError(f"--nsomo-discretization takes auto, got {nsomo_discretization!r}")
     if rule != "auto":
         DM.check_rule(rule, "--rule: ")
     check_safety("--safety", safety)
@@ -252,10 +256,12 @@ def run_study(out, data=None, manifest=None, overwrite: bool = False, progress: 
             folder = Path(data)
             mpath = find_manifest(folder, manifest)
             source = f"--data {folder}"
-        return _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule, safety, peak_quantile)
+        return _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule, safety, peak_quantile,
+                    nsomo_discretization)
 
 
-def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule, safety, peak_quantile) -> dict:
+def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule, safety, peak_quantile,
+         nsomo_discretization=None) -> dict:
     t_start = time.perf_counter()
     robot, urdf, logs = load_manifest(mpath, folder)
 
@@ -284,14 +290,22 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule
         day_of = {lg.name: lg.day for lg in logs}
 
         def identify(names):
-            if rule != "auto":
-                return DM.identify(urdf, [S[n] for n in names], observers, rule, safety, robot,
-                                   peak_quantile=peak_quantile)
-            # "auto": the rule the identification logs support, their days (or, within one day, logs) left out
+            # the choices are made on the identification logs alone, their days (or, within one day, logs) left out
             groups = [day_of[n] for n in names] if len({day_of[n] for n in names}) > 1 else list(names)
-            m, rep = DE.select_rule(urdf, [S[n] for n in names], groups, observers, safety, robot,
-                                    peak_quantile=peak_quantile)
-            selections.append({"identified_on": list(names), "rules": {k: v["rule"] for k, v in rep.items()}})
+            obs, chosen = observers, {"identified_on": list(names)}
+            if nsomo_discretization == "auto" and "NSOMO" in observers:
+                obs, rep = DE.select_discretization(urdf, [S[n] for n in names], groups, observers,
+                                                    "fixed" if rule == "auto" else rule, safety, robot,
+                                                    peak_quantile=peak_quantile)
+                chosen["nsomo_discretization"] = rep["choice"]
+            if rule != "auto":
+                m = DM.identify(urdf, [S[n] for n in names], obs, rule, safety, robot, peak_quantile=peak_quantile)
+            else:
+                m, rep = DE.select_rule(urdf, [S[n] for n in names], groups, obs, safety, robot,
+                                        peak_quantile=peak_quantile)
+                chosen["rules"] = {k: v["rule"] for k, v in rep.items()}
+            if len(chosen) > 1:
+                selections.append(chosen)
             return m
 
         def compare(m, calibrated, amp, unc, cal, test, labels, **where):
@@ -365,6 +379,7 @@ def _run(out, folder, mpath, overwrite, progress, config, pulse_nm, source, rule
                   "sample_rate_hz": fs,
                   "pulse_reference_nm": None if pulse_nm is None else pulse_nm.tolist(), "slow_pulse": SLOW_PULSE,
                   "false_alarm_budget": FA_BUDGET, "rule": rule, "safety": safety, "peak_quantile": peak_quantile,
+                  "nsomo_discretization": nsomo_discretization,
                   "rule_selections": selections,
                   "config": None if config is None else str(config),
                   "observers": {k: DM.params_to_dict(v) for k, v in observers.items()},
@@ -423,7 +438,8 @@ def _report(r: dict, days) -> Report:
         f" --pulse-nm {','.join(f'{x:g}' for x in r['pulse_reference_nm'])}" if r["pulse_reference_nm"] else "") + (
         f" --rule {r['rule']}" if r["rule"] != "fixed" else "") + (
         f" --safety {r['safety']:g}" if r["safety"] != STUDY_SAFETY else "") + (
-        f" --peak-quantile {r['peak_quantile']:g}" if r["peak_quantile"] != 1.0 else "")
+        f" --peak-quantile {r['peak_quantile']:g}" if r["peak_quantile"] != 1.0 else "") + (
+        " --nsomo-discretization auto" if r.get("nsomo_discretization") == "auto" else "")
     R.p(f"Regenerate with `nsomo-cosim robot-study {r['source']}{extra} --out DIR` (manifest "
         f"{Path(r['manifest']).name};"
         f" {len(days)} day(s); sample rate {r['sample_rate_hz']:.0f} Hz; observers {observers}; {r['rule']} rule, "
@@ -523,13 +539,15 @@ def register(sub):
                    f"(default {STUDY_SAFETY})")
     p.add_argument("--peak-quantile", type=float, default=1.0, metavar="Q", help="the fixed rule's peak in every "
                    "identification: this quantile of |r| instead of the largest (default 1)")
+    p.add_argument("--nsomo-discretization", choices=("auto",), default=None, help="auto: every identification "
+                   "chooses NSOMO's update from its own logs (detector_eval.select_discretization)")
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     add_out_options(p)
 
     def _cmd(args):
         r = run_study(args.out, data=args.data, manifest=args.manifest, overwrite=args.overwrite, robot=args.robot,
                       progress=not args.no_progress, config=args.config, rule=args.rule, safety=args.safety,
-                      peak_quantile=args.peak_quantile,
+                      peak_quantile=args.peak_quantile, nsomo_discretization=args.nsomo_discretization,
                       pulse_nm=None if args.pulse_nm is None else _floats(args.pulse_nm))
         cal = r["calibration_same_day"]
         if cal:

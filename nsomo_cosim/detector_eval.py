@@ -1,7 +1,7 @@
 """Evaluating a detector model on collision-free logs: synthetic external-torque pulses of known timing, the
-standard scores of a model on a free log with and without them, leave-one-log-out, and the choice of the
-threshold rule that the logs themselves support (:func:`select_rule`). The model itself
-(identify, calibrate, detect) is :mod:`nsomo_cosim.detector_model`."""
+standard scores of a model on a free log with and without them, leave-one-log-out, and the choices the logs
+themselves support: the threshold rule (:func:`select_rule`) and NSOMO's update (:func:`select_discretization`).
+The model itself (identify, calibrate, detect) is :mod:`nsomo_cosim.detector_model`."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from .errors import InputError
 from .scoring import FALSE_ALARM_BUDGET, describe_delay, detection_scores
 
 __all__ = ["synthetic_pulses", "with_pulses", "pulse_amplitude", "score_free_log", "describe_score",
-           "leave_one_out", "select_rule", "SELECT_PULSES", "SELECT_BUDGET"]
+           "leave_one_out", "select_rule", "select_discretization", "NSOMO_DISCRETIZATIONS", "SELECT_PULSES",
+           "SELECT_BUDGET"]
 
 
 def synthetic_pulses(t, thresholds_nm, n_pulses: int = 12, amplitude_factor: float = 2.0, rise_s: float = 0.03,
@@ -187,3 +188,58 @@ def select_rule(urdf, sessions: list, groups: list, observers: dict, safety: flo
         thresholds[k] = (tvdt if take else fixed).thresholds[k]
     model = replace(fixed, thresholds=thresholds, provenance={**fixed.provenance, "rule_selection": report})
     return model, report
+
+
+#: the NSOMO updates :func:`select_discretization` compares (eq. 17 stepped explicitly, backward Euler, the exact flow)
+NSOMO_DISCRETIZATIONS = ("euler", "implicit", "exact")
+
+
+def select_discretization(urdf, sessions: list, groups: list, observers: dict, rule: str = "fixed",
+                          safety: float = 1.5, robot: str = "", budget: float = SELECT_BUDGET,
+                          peak_quantile: float = 1.0):
+    """NSOMO's update (:data:`NSOMO_DISCRETIZATIONS`) that the sessions themselves support, as :func:`select_rule`
+    chooses a rule.
+
+    Each group of sessions is left out in turn: the rest is identified with each update (NSOMO alone, the same
+    ``rule`` and ``safety``) and the left-out logs are scored with the same slow pulses (:data:`SELECT_PULSES`,
+    referenced to the thresholds of ``observers`` identified on the rest, so every update meets the same pulses).
+    The update chosen keeps its worst false-alarm fraction within ``budget`` and detects the most pulses; between
+    those, the sooner (median of the logs' medians); then the one ``observers`` has. With fewer than two groups, or
+    no update within the budget, ``observers`` is kept. Returns ``(observers, report)``: ``observers`` with
+    NSOMO's update chosen, and per update its figures."""
+    if "NSOMO" not in observers:
+        raise InputError("select_discretization chooses NSOMO's update; the observers have no NSOMO")
+    if len(groups) != len(sessions):
+        raise InputError(f"select_discretization: {len(groups)} group labels for {len(sessions)} sessions")
+    given = observers["NSOMO"].discretization
+    labels = list(dict.fromkeys(groups))
+    if len(labels) < 2:
+        return dict(observers), {"choice": given, "why": "one group: nothing to leave out"}
+    cands = {d: {"NSOMO": replace(observers["NSOMO"], discretization=d)} for d in NSOMO_DISCRETIZATIONS}
+    tally = {d: {"worst_false_alarm_fraction": 0.0, "detected": 0, "pulses": 0, "delays": []} for d in cands}
+    for label in labels:
+        train = [s for s, g in zip(sessions, groups, strict=True) if g != label]
+        test = [s for s, g in zip(sessions, groups, strict=True) if g == label]
+        amp = pulse_amplitude(identify(urdf, train, observers, rule, safety, robot, peak_quantile=peak_quantile))
+        for d, obs in cands.items():
+            m = identify(urdf, train, obs, rule, safety, robot, peak_quantile=peak_quantile)
+            for s in test:
+                v = score_free_log(m, s, amp, **SELECT_PULSES)["NSOMO"]
+                t = tally[d]
+                t["worst_false_alarm_fraction"] = max(t["worst_false_alarm_fraction"], v["false_alarm_fraction"])
+                t["detected"] += v["pulses_detected"]
+                t["pulses"] += v["pulses"]
+                t["delays"].append(v["median_delay_ms"])
+    for t in tally.values():
+        d = np.asarray(t.pop("delays"), float)
+        t["median_delay_ms"] = float(np.nanmedian(d)) if np.isfinite(d).any() else float("nan")
+
+    def rank(d):  # more pulses first, then sooner (nothing detected: last), then the given update
+        t = tally[d]
+        delay = t["median_delay_ms"] if np.isfinite(t["median_delay_ms"]) else float("inf")
+        return (-t["detected"], delay, d != given)
+
+    within = [d for d in cands if tally[d]["worst_false_alarm_fraction"] <= budget]
+    choice = min(within, key=rank) if within else given
+    report = {"choice": choice, "given": given, "budget": budget, "left_out": labels, **tally}
+    return {**observers, "NSOMO": replace(observers["NSOMO"], discretization=choice)}, report

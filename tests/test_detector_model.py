@@ -1,5 +1,6 @@
 """Drive model, saved detector model and the offline identify / calibrate / detect commands."""
 
+import dataclasses
 import gzip
 import json
 
@@ -589,6 +590,49 @@ def test_rule_auto_takes_the_peak_quantile_for_its_fixed_candidate(m0609, tmp_pa
                  "--out", str(tmp_path / "a")]) == 0
     d = json.loads((tmp_path / "a" / "model.json").read_text())
     assert d["provenance"]["rule"]["peak_quantile"] == 0.9995 and d["provenance"]["peak_quantile"] == 0.9995
+
+
+@pytest.mark.slow
+def test_nsomo_update_chosen_by_the_logs_left_out_in_turn(m0609, tmp_path, capsys):
+    """select_discretization: each update's figures are those of identifying NSOMO with it on the other log and
+    scoring the left-out one with the default observers' slow pulses (recomputed here); the choice is the rule's
+    (within budget, most pulses, then soonest, then the given update) applied to those figures; one group keeps
+    the given update; offline identify --nsomo-discretization auto saves the chosen update and its figures."""
+    from nsomo_cosim import detector_eval as DE
+
+    urdf, S = m0609
+    obs = DM.default_observers(100.0)
+    chosen, rep = DE.select_discretization(urdf, S, [s.name for s in S], obs, "fixed", 1.5, "r")
+    for d in DE.NSOMO_DISCRETIZATIONS:
+        worst, found, delays = 0.0, 0, []
+        for i in (0, 1):
+            train, test = [S[1 - i]], S[i]
+            amp = DE.pulse_amplitude(DM.identify(urdf, train, obs, "fixed", 1.5, "r"))
+            m = DM.identify(urdf, train, {"NSOMO": dataclasses.replace(obs["NSOMO"], discretization=d)}, "fixed",
+                            1.5, "r")
+            v = DE.score_free_log(m, test, amp, **DE.SELECT_PULSES)["NSOMO"]
+            worst, found = max(worst, v["false_alarm_fraction"]), found + v["pulses_detected"]
+            delays.append(v["median_delay_ms"])
+        assert (rep[d]["worst_false_alarm_fraction"], rep[d]["detected"]) == (worst, found), d
+        assert rep[d]["median_delay_ms"] == pytest.approx(float(np.nanmedian(delays)), rel=1e-12, abs=0)
+    ok = [d for d in DE.NSOMO_DISCRETIZATIONS if rep[d]["worst_false_alarm_fraction"] <= DE.SELECT_BUDGET]
+    best = min(ok, key=lambda d: (-rep[d]["detected"], rep[d]["median_delay_ms"], d != "implicit"))
+    assert rep["choice"] == best == chosen["NSOMO"].discretization and chosen["GM"] == obs["GM"]
+    one, why = DE.select_discretization(urdf, S, ["d", "d"], obs, "fixed", 1.5, "r")
+    assert one["NSOMO"] == obs["NSOMO"] and why["why"] == "one group: nothing to leave out"
+    with pytest.raises(ValueError, match="the observers have no NSOMO"):
+        DE.select_discretization(urdf, S, ["a", "b"], {"GM": obs["GM"]})
+    u = str(M0609 / "m0609.urdf")
+    logs = []
+    for n in ("free_joint", "free_random"):
+        logs += ["--log", str(M0609 / f"{n}.csv.gz"), "--extras", str(M0609 / f"extras_{n}.json")]
+    capsys.readouterr()
+    assert main(["offline", "identify", "--urdf", u, *logs, "--nsomo-discretization", "auto",
+                 "--out", str(tmp_path / "a")]) == 0
+    assert f"NSOMO   update {best}: euler " in capsys.readouterr().out
+    d = json.loads((tmp_path / "a" / "model.json").read_text())
+    assert d["observers"]["NSOMO"]["discretization"] == best
+    assert d["provenance"]["nsomo_discretization_selection"]["choice"] == best
 
 
 def test_identify_refuses_a_peak_quantile_with_another_rule_or_out_of_range(tmp_path, capsys):

@@ -270,3 +270,22 @@ def test_select_rule_follows_its_rule_on_the_groups_left_out(folder):
     assert all(T.rule == "fixed" for T in one.thresholds.values()) and all(v["rule"] == "fixed" for v in why.values())
     with pytest.raises(Exception, match="2 group labels for 4 sessions"):
         DE.select_rule(urdf, S, days[:2], obs, 1.5, "r")
+
+
+@pytest.mark.slow
+def test_the_study_can_choose_nsomos_update_in_every_identification(tmp_path):
+    """--nsomo-discretization auto: each identification chooses from its own logs, grouped by day; one training day
+    keeps the given update, the deployment identification (both days) takes select_discretization's choice on them,
+    and the report says how to regenerate it."""
+    r = RS.run_study(tmp_path / "n", robot="doosan_m0609", progress=False, nsomo_discretization="auto")
+    sel = {tuple(x["identified_on"]): x["nsomo_discretization"] for x in r["rule_selections"]}
+    _, urdf, logs = RS.load_manifest(RS.MANIFESTS / "m0609.toml", M0609)
+    S = [DM.load_session(urdf, lg.path, lg.extras) for lg in logs]
+    _, rep = DE.select_discretization(urdf, S, [lg.day for lg in logs], DM.default_observers(100.0), "fixed", 1.5,
+                                      r["robot"])
+    assert sel[tuple(lg.name for lg in logs)] == rep["choice"]
+    assert all(v == "implicit" for k, v in sel.items() if len(k) == 1)
+    assert r["observers"]["NSOMO"]["discretization"] == "implicit"  # the given one; the choices are per model
+    assert "--nsomo-discretization auto" in (tmp_path / "n" / "report.md").read_text()
+    with pytest.raises(ValueError, match="--nsomo-discretization takes auto"):
+        RS.run_study(tmp_path / "x", robot="doosan_m0609", progress=False, nsomo_discretization="euler")
