@@ -96,14 +96,21 @@ HIGHER_IS_BETTER = frozenset(k for k in TARGETS if k.startswith("rtf_") or k.end
 SPEED_INDEPENDENT = frozenset(k for k in TARGETS if "ratio" in k or k.endswith("_speedup") or k.startswith("memory_"))
 
 
-def judge_targets(measured: dict, loads: dict, speed: dict | None = None) -> dict:
+#: the verdict of a missed target in a ``--quick`` run, whose runs are shorter than the targets are set for
+QUICK_NOT_JUDGED = "not judged (--quick: shorter runs than the targets are set for; run bench without --quick)"
+
+
+def judge_targets(measured: dict, loads: dict, speed: dict | None = None, quick: bool = False) -> dict:
     """Every target's verdict from its measured figure, its section's load reading and, for an absolute time or
     rate, the run's speed reading (:func:`bench_judge.judge`, :func:`bench_judge.speed_reading`; from below unless
-    it is in :data:`HIGHER_IS_BETTER`)."""
+    it is in :data:`HIGHER_IS_BETTER`). ``quick``: a missed target is :data:`QUICK_NOT_JUDGED` (a smoke test's
+    short runs carry their fixed costs: the 20-seed command over 4 s, the Python step over 500 steps)."""
     out = {}
     for k, v in measured.items():
         verdict, met = judge(v, TARGETS[k], k not in HIGHER_IS_BETTER, loads.get(TARGET_FIGURES[k][0]),
                              None if k in SPEED_INDEPENDENT else speed)
+        if quick and met is False:
+            verdict = QUICK_NOT_JUDGED
         out[k] = {"target": TARGETS[k], "measured": v, "met": met, "verdict": verdict,
                   "section": TARGET_FIGURES[k][0], "ratio_measured_to_target": v / TARGETS[k]}
     return out
@@ -637,7 +644,7 @@ def run_bench(out, quick=False):
         measured["memory_offline_1h_gb"] = float("nan")
     floor = result.get("c_step_ns", {}).get("NSOMO_floor_n7")
     result["speed"] = speed_reading(floor["median"] if isinstance(floor, dict) else float("nan"))
-    result["targets"] = judge_targets(measured, loads, result["speed"])
+    result["targets"] = judge_targets(measured, loads, result["speed"], quick=quick)
     for k, t in result["targets"].items():  # a target with no figure says why
         if t["met"] is None:
             skipped = [f"{name}: {v['skipped']}" for name, v in result.get(TARGET_FIGURES[k][0], {}).items()

@@ -206,6 +206,10 @@ def test_a_slow_phase_is_read_from_the_runs_own_floor_and_spares_only_absolute_t
     assert got["c_nsomo_exact_ratio_to_euler"]["verdict"] == "MISSED"
     assert got["memory_offline_1h_gb"]["verdict"] == "MISSED"
     assert got["log_c_gm_ns_per_sample_n2"]["verdict"] == "met"
+    quick = bench.judge_targets(figures, loads, speed_reading(110.0), quick=True)
+    assert [quick[k]["verdict"] for k in ("c_step_ns_n7", "log_c_gm_ns_per_sample_n2")] == [bench.QUICK_NOT_JUDGED,
+                                                                                           "met"]
+    assert quick["c_step_ns_n7"]["met"] is False  # the figure's own comparison is kept
     normal = bench.judge_targets(figures, loads, speed_reading(110.0))
     assert normal["c_step_ns_n7"]["verdict"] == "MISSED" and normal["rtf_paper2dof_python"]["verdict"] == "MISSED"
 
