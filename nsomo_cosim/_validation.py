@@ -92,6 +92,16 @@ def check_signal(name, value, n):
     return arr
 
 
+def check_increasing(t) -> np.ndarray:
+    """The steps ``diff(t)`` of sample times ``t`` (a float array), refused unless every one is > 0 (a NaN
+    included), naming the first sample out of order."""
+    dt = np.diff(t)
+    if np.any(~(dt > 0)):
+        k = int(np.argmax(~(dt > 0)))
+        raise InputError(f"time stamps must be strictly increasing (t[{k + 1}] <= t[{k}])")
+    return dt
+
+
 #: where a computation may run: ``"python"``, the compiled code (``"c"``), or the compiled code where it applies
 BACKENDS = ("python", "c", "auto")
 

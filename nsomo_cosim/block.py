@@ -28,7 +28,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Block", "run_batch_parts"]
+__all__ = ["Block", "run_batch_parts", "run_batch_spans"]
 
 #: the threads :func:`run_batch_parts` splits a batch over (the cores, at most 4)
 BATCH_PARTS = max(1, min(4, os.cpu_count() or 1))
@@ -113,9 +113,18 @@ def run_batch_parts(fn, u: dict, parts: int | None = None) -> dict:
     sizes = {np.shape(v)[1] for v in u.values() if np.ndim(v) >= 3}
     if len(sizes) != 1 or parts < 2 or (B := sizes.pop()) < 2:
         return fn(u)
-    edges = np.linspace(0, B, min(parts, B) + 1).astype(int)
-    chunks = [{k: (v[:, a:b] if np.ndim(v) >= 3 else v) for k, v in u.items()}
-              for a, b in zip(edges[:-1], edges[1:], strict=True)]
-    with ThreadPoolExecutor(len(chunks)) as pool:
-        outs = list(pool.map(fn, chunks))
+    outs = run_batch_spans(lambda a, b: fn({k: (v[:, a:b] if np.ndim(v) >= 3 else v) for k, v in u.items()}), B,
+                           parts)
     return {k: np.concatenate([o[k] for o in outs], axis=1) for k in outs[0]}
+
+
+def run_batch_spans(fn, B: int, parts: int | None = None) -> list:
+    """``[fn(a, b), ...]`` over consecutive spans ``[a, b)`` of a batch of ``B`` members, at most ``parts`` of them
+    (default :data:`BATCH_PARTS`), side by side in threads (one span: called directly), in span order."""
+    parts = max(1, min(BATCH_PARTS if parts is None else parts, B))
+    edges = np.linspace(0, B, parts + 1).astype(int)
+    spans = list(zip(edges[:-1].tolist(), edges[1:].tolist(), strict=True))
+    if len(spans) == 1:
+        return [fn(*spans[0])]
+    with ThreadPoolExecutor(len(spans)) as pool:
+        return list(pool.map(lambda ab: fn(*ab), spans))

@@ -63,6 +63,7 @@ import numpy as np
 
 from ._validation import (
     check_backend,
+    check_increasing,
     check_positive,
     check_signal,
 )
@@ -519,10 +520,7 @@ def run_observer(observer: MomentumObserver, t, tau, p, beta, rho=None, max_step
         raise InputError(
             f"shapes do not match: t {t.shape}, tau {tau.shape}, p {p.shape}, beta {beta.shape}"
         )
-    dt = np.diff(t)
-    if np.any(~(dt > 0)):
-        k = int(np.argmax(~(dt > 0)))
-        raise InputError(f"time stamps must be strictly increasing (t[{k + 1}] <= t[{k}])")
+    dt = check_increasing(t)
     if rho is not None:
         rho = check_signal("rho", rho, n)
     if max_step is not None:

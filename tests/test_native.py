@@ -171,7 +171,7 @@ def test_observe_2dof_equals_the_sensor_model_and_observer_blocks_with_quantisat
     assert np.ptp(got["GM"]) > 0.1
     bad = tau.copy()
     bad[700, 1] = np.nan
-    with pytest.raises(native.InputError, match=r"^observe_2dof: tau\[700, 1\] is nan; the run must be finite$"):
+    with pytest.raises(native.InputError, match=r"^signal tau contains NaN or inf \(first at index \(700, 1\)\)$"):
         native.observe_2dof(arm, t, q, dq, bad, Sensor("s", 2, *noise, seed=seeds), params)
     gap = t.copy()
     gap[900:] += 10.0  # a 10-s step: the explicit GM update refuses it, in the C pass, naming the sample
@@ -179,5 +179,5 @@ def test_observe_2dof_equals_the_sensor_model_and_observer_blocks_with_quantisat
         native.observe_2dof(arm, gap, q, dq, tau, Sensor("s", 2, *noise, seed=seeds), params)
     with pytest.raises(native.InputError, match="a sensor of 2 joints, got 3"):
         native.observe_2dof(arm, t, q, dq, tau, Sensor("s", 3, seed=seeds), params)
-    with pytest.raises(native.InputError, match="q, dq, tau"):
+    with pytest.raises(native.InputError, match=r"^signal q must have shape \(\.\.\., 2\), got \(1501, 1\)$"):
         native.observe_2dof(arm, t, q[:, :1], dq, tau, Sensor("s", 2, *noise, seed=seeds), params)

@@ -10,8 +10,8 @@
  * k: {a, b, d, g1, g2} of eq. (52); q, dq, tau: (N, 2), the recorded run (shared by the batch); noise: (N, 3, 2),
  * this member's unit draws (q, dq, tau); bounds and res: (3, 2); h: (N - 1), the steps; instances: n_obs
  * observer instances, fresh; out: n_obs arrays (N, B, 2) one after the other, of which this call writes member b.
- * Returns 0, 1 + k * n_obs + o when observer o refused sample k (its message is in its own buffer), or -1 when
- * out of memory. */
+ * Returns 0, 1 + k * n_obs + o when observer o refused sample k (its message is in the buffer the caller gave the
+ * observer library's native_log_to in this thread), or -1 when out of memory. */
 #include <math.h>
 #include <stddef.h>
 #include <stdlib.h>

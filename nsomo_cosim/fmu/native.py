@@ -200,21 +200,16 @@ def observe_2dof(arm, t, q, dq, tau, sensor, observers: dict, parts: int | None 
     -------
     dict name -> (N, B, 2) residuals (N·m), or (N, 2) for a sensor of one seed.
     """
-    from ..block import BATCH_PARTS
+    from .._validation import check_finite, check_increasing, check_signal
+    from ..block import run_batch_spans
 
-    t = np.asarray(t, float)
-    run = [np.ascontiguousarray(x, dtype=float) for x in (q, dq, tau)]
-    N = t.shape[0]
-    if t.ndim != 1 or N < 2 or any(x.shape != (N, 2) for x in run):
+    t = check_finite("t", t)
+    run = [np.ascontiguousarray(check_signal(name, x, 2)) for name, x in (("q", q), ("dq", dq), ("tau", tau))]
+    N = t.shape[0] if t.ndim == 1 else 0
+    if N < 2 or any(x.shape != (N, 2) for x in run):
         raise InputError(f"observe_2dof needs t (N,) and q, dq, tau (N, 2) with N >= 2, got t {t.shape}, "
                          f"{', '.join(str(x.shape) for x in run)}")
-    for name, x in (("t", t), ("q", run[0]), ("dq", run[1]), ("tau", run[2])):
-        if not np.all(np.isfinite(x)):
-            at = tuple(int(i) for i in np.argwhere(~np.isfinite(x))[0])
-            raise InputError(f"observe_2dof: {name}[{', '.join(map(str, at))}] is {x[at]}; the run must be finite")
-    h = np.ascontiguousarray(np.diff(t))
-    if not np.all(h > 0):
-        raise InputError(f"time stamps must be strictly increasing (t[{int(np.argmax(~(h > 0))) + 1}])")
+    h = np.ascontiguousarray(check_increasing(t))
     if getattr(sensor, "n", None) != 2:
         raise InputError(f"observe_2dof needs a sensor of 2 joints, got {getattr(sensor, 'n', None)}")
     for name, params in observers.items():
@@ -251,20 +246,11 @@ def observe_2dof(arm, t, q, dq, tau, sensor, observers: dict, parts: int | None 
             i, o = divmod(rc - 1, len(inst))
             raise InputError(f"{observers[names[o]].name} (C): {msg.value.decode(errors='replace')} (at sample {i})")
 
-    def members(span):  # consecutive members per thread: their rows share cache lines only at the edges
+    def members(a, b):  # consecutive members per thread: their rows share cache lines only at the edges
         buf = np.empty((chunks * stream.chunk, 3, 2))
-        for b in range(*span):
-            member(b, buf)
+        for j in range(a, b):
+            member(j, buf)
 
-    parts = max(1, min(BATCH_PARTS if parts is None else parts, B))
-    edges = np.linspace(0, B, parts + 1).astype(int)
-    spans = list(zip(edges[:-1], edges[1:], strict=True))
-    if parts == 1:
-        members(spans[0])
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(parts) as pool:
-            list(pool.map(members, spans))
+    run_batch_spans(members, B, parts)
     single = not sensor.batch
     return {name: (out[o, :, 0] if single else out[o]) for o, name in enumerate(names)}
