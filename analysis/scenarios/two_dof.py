@@ -262,8 +262,7 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "
         ctrl = Playback("ctrl", loop["t"], {"tau": loop["tau"]})
     else:
         ctrl = PDGravityController("ctrl", arm, traj, np.array(cfg.controller.Kp), np.array(cfg.controller.Kd))
-    nz = SensorNoise(cfg.noise_bound)
-    sensor = Sensor("sensor", 2, nz, nz, nz, seed=seeds if batch else seeds[0])
+    sensor = paper_sensor(cfg, seeds)
     m = Master(cfg.h)
     m.add(plant, ctrl, sensor, ModelTerms("model", arm))
     wires = [("sensor.q_meas", "model.q"), ("sensor.dq_meas", "model.dq")]
@@ -286,6 +285,12 @@ def build_master(cfg: TwoDofConfig, seeds=None, observers=None, backend: str = "
             wires += [("sensor.q_meas", f"{b.name}.q"), ("sensor.dq_meas", f"{b.name}.dq")]
             keep.append(f"{b.name}.ddq")
     return m.interconnect(wires, keep_default=keep)  # the same-named rest by name: plant.q -> ctrl.q ...
+
+
+def paper_sensor(cfg: TwoDofConfig, seeds: list[int]) -> Sensor:
+    """The scenario's sensor: uniform noise of ``noise_bound`` on q, dq and tau, one seed or a batch of them."""
+    nz = SensorNoise(cfg.noise_bound)
+    return Sensor("sensor", 2, nz, nz, nz, seed=seeds if len(seeds) > 1 else seeds[0])
 
 
 def check_compiled(cfg: TwoDofConfig, disturbance=None) -> None:
@@ -330,14 +335,11 @@ def simulate_compiled(cfg: TwoDofConfig, seeds: list[int]) -> Result:
     from nsomo_cosim.fmu.native import observe_2dof
 
     check_compiled(cfg)
-    loop = compiled_loop(cfg)
     batch = len(seeds) > 1
-    nz = SensorNoise(cfg.noise_bound)
-    sensor = Sensor("sensor", 2, nz, nz, nz, seed=seeds if batch else seeds[0])
-    est = observe_2dof(TwoLinkArm(), loop["t"], loop["q"], loop["dq"], loop["tau"], sensor, cfg.observers)
-    signals = {f"plant.{k}": loop[k] for k in ("q", "dq")} | {"ctrl.tau": loop["tau"]}
-    if batch:  # the loop has no noise: one run for every seed
-        signals = {k: np.broadcast_to(v[:, None, :], (v.shape[0], len(seeds), 2)) for k, v in signals.items()}
+    loop = compiled_loop(cfg, len(seeds) if batch else None)
+    run = [loop[k][:, 0] if batch else loop[k] for k in ("q", "dq", "tau")]  # no noise: one run serves every seed
+    est = observe_2dof(TwoLinkArm(), loop["t"], *run, paper_sensor(cfg, seeds), cfg.observers)
+    signals = {"plant.q": loop["q"], "plant.dq": loop["dq"], "ctrl.tau": loop["tau"]}
     return Result(t=loop["t"], signals=signals | {f"{k.lower()}.tau_ext": v for k, v in est.items()}, h=cfg.h)
 
 
