@@ -138,6 +138,33 @@ SELECT_PULSES = {"pulse_factor": 1.0, "rise_s": 0.15}
 SELECT_BUDGET = FALSE_ALARM_BUDGET
 
 
+def _left_out(sessions: list, groups: list):
+    """``(train, test)`` for each group of sessions left out in turn (``groups[i]`` labels ``sessions[i]``)."""
+    for label in dict.fromkeys(groups):
+        yield ([s for s, g in zip(sessions, groups, strict=True) if g != label],
+               [s for s, g in zip(sessions, groups, strict=True) if g == label])
+
+
+def _tally() -> dict:
+    """A choice's figures over the logs left out, filled by :func:`_count` and closed by :func:`_close`."""
+    return {"worst_false_alarm_fraction": 0.0, "detected": 0, "pulses": 0, "delays": []}
+
+
+def _count(t: dict, v: dict) -> None:
+    """Add one left-out log's score of one observer (:func:`score_free_log`) to a tally."""
+    t["worst_false_alarm_fraction"] = max(t["worst_false_alarm_fraction"], v["false_alarm_fraction"])
+    t["detected"] += v["pulses_detected"]
+    t["pulses"] += v["pulses"]
+    t["delays"].append(v["median_delay_ms"])
+
+
+def _close(t: dict) -> dict:
+    """A tally's median delay (ms): the median of the logs' medians, NaN where none detected a pulse."""
+    d = np.asarray(t.pop("delays"), float)
+    t["median_delay_ms"] = float(np.nanmedian(d)) if np.isfinite(d).any() else float("nan")
+    return t
+
+
 def select_rule(urdf, sessions: list, groups: list, observers: dict, safety: float = 1.5, robot: str = "",
                 budget: float = SELECT_BUDGET, peak_quantile: float = 1.0):
     """Per observer, the threshold rule the sessions themselves support, and the model identified with it.
@@ -157,30 +184,19 @@ def select_rule(urdf, sessions: list, groups: list, observers: dict, safety: flo
     if len(labels) < 2:
         fixed = identify(urdf, sessions, observers, "fixed", safety, robot, peak_quantile=peak_quantile)
         return fixed, {k: {"rule": "fixed", "why": "one group: nothing to leave out"} for k in observers}
-    tally = {k: {r: {"worst_false_alarm_fraction": 0.0, "detected": 0, "pulses": 0, "delays": []}
-                 for r in ("fixed", "tvdt")} for k in observers}
-    for label in labels:
-        train = [s for s, g in zip(sessions, groups, strict=True) if g != label]
-        test = [s for s, g in zip(sessions, groups, strict=True) if g == label]
+    tally = {k: {r: _tally() for r in ("fixed", "tvdt")} for k in observers}
+    for train, test in _left_out(sessions, groups):
         models = identify_rules(urdf, train, observers, ("fixed", "tvdt"), safety, robot, peak_quantile=peak_quantile)
         amp = pulse_amplitude(models["fixed"])
         for r, m in models.items():
             for s in test:
-                sc = score_free_log(m, s, amp, **SELECT_PULSES)
-                for k, v in sc.items():
-                    t = tally[k][r]
-                    t["worst_false_alarm_fraction"] = max(t["worst_false_alarm_fraction"], v["false_alarm_fraction"])
-                    t["detected"] += v["pulses_detected"]
-                    t["pulses"] += v["pulses"]
-                    t["delays"].append(v["median_delay_ms"])
+                for k, v in score_free_log(m, s, amp, **SELECT_PULSES).items():
+                    _count(tally[k][r], v)
     every = identify_rules(urdf, sessions, observers, ("fixed", "tvdt"), safety, robot, peak_quantile=peak_quantile)
     fixed, tvdt = every["fixed"], every["tvdt"]
     report, thresholds = {}, {}
     for k in observers:
-        f, t = tally[k]["fixed"], tally[k]["tvdt"]
-        for x in (f, t):
-            d = np.asarray(x.pop("delays"), float)
-            x["median_delay_ms"] = float(np.nanmedian(d)) if np.isfinite(d).any() else float("nan")
+        f, t = _close(tally[k]["fixed"]), _close(tally[k]["tvdt"])
         no_later = not (t["median_delay_ms"] > f["median_delay_ms"])  # nan (nothing detected) is not later
         take = t["worst_false_alarm_fraction"] <= budget and t["detected"] >= f["detected"] and no_later
         report[k] = {"rule": "tvdt" if take else "fixed", "fixed": f, "tvdt": t, "budget": budget,
@@ -216,23 +232,15 @@ def select_discretization(urdf, sessions: list, groups: list, observers: dict, r
     if len(labels) < 2:
         return dict(observers), {"choice": given, "why": "one group: nothing to leave out"}
     cands = {d: {"NSOMO": replace(observers["NSOMO"], discretization=d)} for d in NSOMO_DISCRETIZATIONS}
-    tally = {d: {"worst_false_alarm_fraction": 0.0, "detected": 0, "pulses": 0, "delays": []} for d in cands}
-    for label in labels:
-        train = [s for s, g in zip(sessions, groups, strict=True) if g != label]
-        test = [s for s, g in zip(sessions, groups, strict=True) if g == label]
+    tally = {d: _tally() for d in cands}
+    for train, test in _left_out(sessions, groups):
         amp = pulse_amplitude(identify(urdf, train, observers, rule, safety, robot, peak_quantile=peak_quantile))
         for d, obs in cands.items():
             m = identify(urdf, train, obs, rule, safety, robot, peak_quantile=peak_quantile)
             for s in test:
-                v = score_free_log(m, s, amp, **SELECT_PULSES)["NSOMO"]
-                t = tally[d]
-                t["worst_false_alarm_fraction"] = max(t["worst_false_alarm_fraction"], v["false_alarm_fraction"])
-                t["detected"] += v["pulses_detected"]
-                t["pulses"] += v["pulses"]
-                t["delays"].append(v["median_delay_ms"])
+                _count(tally[d], score_free_log(m, s, amp, **SELECT_PULSES)["NSOMO"])
     for t in tally.values():
-        d = np.asarray(t.pop("delays"), float)
-        t["median_delay_ms"] = float(np.nanmedian(d)) if np.isfinite(d).any() else float("nan")
+        _close(t)
 
     def rank(d):  # more pulses first, then sooner (nothing detected: last), then the given update
         t = tally[d]
