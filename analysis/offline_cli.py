@@ -246,7 +246,13 @@ def _sessions(urdf, args):
 
 
 def _cmd_identify(args):
-    from nsomo_cosim.detector_eval import describe_score, leave_one_out, select_discretization, select_rule
+    from nsomo_cosim.detector_eval import (
+        NSOMO_DISCRETIZATIONS,
+        describe_score,
+        leave_one_out,
+        select_discretization,
+        select_rule,
+    )
     from nsomo_cosim.detector_model import check_peak_quantile, default_observers, identify, load_observer_config
 
     check_safety("--safety", args.safety)
@@ -281,7 +287,7 @@ def _cmd_identify(args):
         print(f"NSOMO   update {disc['choice']}: " + ("; ".join(
             f"{d} {disc[d]['detected']}/{disc[d]['pulses']} slow pulses, {disc[d]['median_delay_ms']:.0f} ms, "
             f"{100 * disc[d]['worst_false_alarm_fraction']:.2f} % false alarms at worst"
-            for d in ("euler", "implicit", "exact")) if "why" not in disc else disc["why"]))
+            for d in NSOMO_DISCRETIZATIONS) if "why" not in disc else disc["why"]))
     if args.rule == "auto":
         for k, v in chosen.items():
             if "fixed" in v:
@@ -323,7 +329,7 @@ def _model_and_session(args, what):
 
 
 def _cmd_calibrate(args):
-    from nsomo_cosim.detector_model import CALIBRATION_SAFETY, MIN_CALIBRATION_S, calibrate
+    from nsomo_cosim.detector_model import CALIBRATION_SAFETY, MIN_CALIBRATION_S, calibrate, calibrated_from
 
     m, urdf, s = _model_and_session(args, "a collision-free run of the deployment session")
     span = float(s.t[-1] - s.t[0])
@@ -341,7 +347,7 @@ def _cmd_calibrate(args):
     joints = [f"j{j + 1}" for j, c in enumerate(rep["calibrated_joints"]) if c]
     if rep["replaces"] is not None:  # calibrated anew from the model the given one was calibrated from
         print(f"{args.model} was calibrated on {rep['replaces']}: this calibration replaces that one")
-        m = m2.fallback if m2.fallback is not None else m
+        m = calibrated_from(m)[0]  # the model the thresholds below are compared with
     if args.method == "friction":
         print(f"calibrated on {s.name} ({s.t[-1] - s.t[0]:.1f} s), joints {', '.join(joints) or 'none'}: friction "
               f"level {np.round(m2.drive.level, 2).tolist()}, offset {np.round(m2.drive.offset, 2).tolist()} N·m")

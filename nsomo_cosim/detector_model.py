@@ -43,7 +43,7 @@ from .thresholds import TVDT, identify_tvdt
 
 __all__ = ["Session", "load_session", "default_observers", "load_observer_config", "DetectorModel", "identify",
            "calibrate", "detect", "check_rule", "RULES", "identify_rules", "CALIBRATION_SAFETY", "CALIBRATION_METHODS",
-           "GUARD", "guard_gate", "check_guard", "check_peak_quantile", "fit_thresholds"]
+           "GUARD", "guard_gate", "check_guard", "check_peak_quantile", "fit_thresholds", "calibrated_from"]
 
 FORMAT = "nsomo-cosim detector model v1"
 
@@ -541,6 +541,22 @@ def _merge_thresholds(old: Threshold, new: Threshold, joints) -> Threshold:
                                                     fit, lo, hi))
 
 
+def calibrated_from(model: DetectorModel) -> tuple[DetectorModel, str | None]:
+    """The model a calibration of ``model`` starts from, and the run of the calibration it replaces: ``model`` and
+    None for a model not calibrated; for one calibrated already, the model it was calibrated from (its
+    ``fallback``) and its calibration run. A calibrated model that kept no fallback (unguarded, no region) is
+    refused."""
+    replaces = None
+    while "calibration" in model.provenance:
+        if model.fallback is None:
+            raise InputError(f"this detector model is calibrated already (on "
+                             f"{model.provenance['calibration'].get('log')}) without the guard or a region, so it "
+                             "keeps no model to calibrate anew; calibrate the identified model instead")
+        replaces = replaces or model.provenance["calibration"].get("log")
+        model = model.fallback
+    return model, replaces
+
+
 def calibrate(model: DetectorModel, session: Session, min_fraction: float | None = None,
               safety: float | None = None, min_coverage: float = MIN_COVERAGE,
               method: str = CALIBRATION_METHOD, region: bool = False,
@@ -582,14 +598,7 @@ def calibrate(model: DetectorModel, session: Session, min_fraction: float | None
     not stack the days' calibrations. A calibrated model that kept no fallback (unguarded, no region) is refused.
 
     The report gives the method, the coverage and which joints were calibrated."""
-    replaces = None
-    while "calibration" in model.provenance:  # the model this one was calibrated from, calibrated anew
-        if model.fallback is None:
-            raise InputError(f"this detector model is calibrated already (on "
-                             f"{model.provenance['calibration'].get('log')}) without the guard or a region, so it "
-                             "keeps no model to calibrate anew; calibrate the identified model instead")
-        replaces = replaces or model.provenance["calibration"].get("log")
-        model = model.fallback
+    model, replaces = calibrated_from(model)
     if method not in CALIBRATION_METHODS:
         raise InputError(f"calibration method must be one of {list(CALIBRATION_METHODS)}, got {method!r}")
     if safety is not None:
