@@ -429,6 +429,19 @@ def _slow_cells(v: dict) -> list:
             f"{v['threshold_mean_nm']:.2f}"]
 
 
+def _slow_heads(labels) -> list:
+    """The column heads of :func:`_slow_cells`, uncalibrated and then each calibration of ``labels``."""
+    return [f"{HEADERS.get(h, h)} {c}" for h in ("uncalibrated", *labels) for c in ("FA", "slow", "delay ms", "thr")]
+
+
+def _verdicts(rows: list, labels) -> str:
+    """Per calibration of ``labels``: in how many of a check's ``rows`` it had no more false alarms, and was not
+    worse."""
+    n = len(rows)
+    return "; ".join(f"{label}: no more false alarms in {sum(x[f'{label}_no_more_false_alarms'] for x in rows)} of "
+                     f"{n}, not worse in {sum(x[f'{label}_not_worse'] for x in rows)} of {n}" for label in labels) + "."
+
+
 def _report(r: dict, days) -> Report:
     R = Report(f"Robot study: {r['robot'] or 'robot'}")
     observers = ", ".join(f"{k} ({v['discretization']})" for k, v in r["observers"].items())
@@ -468,13 +481,8 @@ def _report(r: dict, days) -> Report:
             for k in obs:
                 rows.append([x["day"], x["calibrated_on"], x["log"], k,
                              *[c for label in ("uncalibrated", *CALIBRATIONS) for c in _slow_cells(x[label][k])]])
-        R.table(["day", "calibrated on", "scored on", "observer",
-                 *[f"{HEADERS.get(h, h)} {c}" for h in ("uncalibrated", *CALIBRATIONS)
-                   for c in ("FA", "slow", "delay ms", "thr")]], rows)
-        n = len(r["calibration_same_day"])
-        R.p("; ".join(f"{label}: no more false alarms in {sum(x[f'{label}_no_more_false_alarms'] for x in cal)} of "
-                      f"{n}, not worse in {sum(x[f'{label}_not_worse'] for x in cal)} of {n}"
-                      for label in CALIBRATIONS for cal in [r["calibration_same_day"]]) + ".")
+        R.table(["day", "calibrated on", "scored on", "observer", *_slow_heads(CALIBRATIONS)], rows)
+        R.p(_verdicts(r["calibration_same_day"], CALIBRATIONS))
     if r["calibration_other_day"]:
         R.h("Calibrated on another day (a misuse: calibration is for the deployment day)")
         R.p("Identified on the other days; calibrated on one of their logs, scored on each log of the left-out day.")
@@ -495,16 +503,11 @@ def _report(r: dict, days) -> Report:
         R.h("Deployment: identified on every log, calibrated on one, scored on another")
         R.p("As `offline identify` on all the free logs, then `offline calibrate` on one: the scored log is one the "
             "identification saw (its uncalibrated score is in-sample), the calibration did not. Columns as above.")
-        R.table(["calibrated on (day)", "scored on (day)", "observer",
-                 *[f"{HEADERS.get(h, h)} {c}" for h in ("uncalibrated", *DEPLOYMENT)
-                   for c in ("FA", "slow", "delay ms", "thr")]],
+        R.table(["calibrated on (day)", "scored on (day)", "observer", *_slow_heads(DEPLOYMENT)],
                 [[f"{x['calibrated_on']} ({x['calibration_day']})", f"{x['log']} ({x['day']})", k,
                   *[c for label in ("uncalibrated", *DEPLOYMENT) for c in _slow_cells(x[label][k])]]
                  for x in r["deployment"] for k in obs])
-        n = len(r["deployment"])
-        R.p("; ".join(f"{label}: no more false alarms in {sum(x[f'{label}_no_more_false_alarms'] for x in dep)} "
-                      f"of {n}, not worse in {sum(x[f'{label}_not_worse'] for x in dep)} of {n}"
-                      for label in DEPLOYMENT for dep in [r["deployment"]]) + ".")
+        R.p(_verdicts(r["deployment"], DEPLOYMENT))
     return R
 
 
